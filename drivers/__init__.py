@@ -1,0 +1,1 @@
+"""Instrument and camera drivers, and their simulated counterparts. Knows nothing of analysis."""

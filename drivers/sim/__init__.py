@@ -1,0 +1,1 @@
+"""Simulated instruments reached through the same code path as real ones."""
