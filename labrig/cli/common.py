@@ -1,0 +1,31 @@
+"""Shared CLI pieces: the console, quantity options, and the user-error types the CLI prints in one line."""
+
+from __future__ import annotations
+
+from rich.console import Console
+
+from analysis.errors import AnalysisError
+from drivers.errors import DriverError
+from labrig.errors import LabrigError
+from labrig.units import parse_quantity
+
+console = Console()
+err_console = Console(stderr=True)
+
+#: Exceptions that mean "the user can fix this": printed as one line, exit code 2, no traceback.
+USER_ERRORS: tuple[type[Exception], ...] = (LabrigError, DriverError, AnalysisError)
+
+
+def hz(text: str, name: str = "frequency") -> float:
+    """Parse a CLI frequency such as `35k` or `35kHz` into Hz."""
+    return parse_quantity(text, "Hz", name)
+
+
+def seconds(text: str, name: str = "time") -> float:
+    """Parse a CLI duration such as `2ms` or `0.5s` into seconds."""
+    return parse_quantity(text, "s", name)
+
+
+def volts(text: str, name: str = "voltage") -> float:
+    """Parse a CLI voltage such as `75` or `75V` into volts."""
+    return parse_quantity(text, "V", name)
