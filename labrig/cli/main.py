@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import sys
 
-import click
 import typer
+from rich.markup import escape
 
 from labrig import __version__
 from labrig.cli.common import USER_ERRORS, err_console
@@ -43,21 +43,12 @@ def run(argv: list[str] | None = None) -> int:
     """Run the CLI with `argv` and return its exit code; user errors print one line and give 2."""
     _register()
     try:
-        app(args=argv, prog_name="labrig", standalone_mode=False)
+        app(args=argv, prog_name="labrig")  # standalone: usage errors print themselves and exit 2
+    except SystemExit as exc:
+        return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
     except USER_ERRORS as exc:
-        err_console.print(f"[bold red]error:[/] {exc}", highlight=False, soft_wrap=True)
+        err_console.print(f"[bold red]error:[/] {escape(str(exc))}", highlight=False, soft_wrap=True)
         return 2
-    except click.exceptions.Exit as exc:
-        return exc.exit_code
-    except click.exceptions.Abort:
-        err_console.print("[bold red]aborted[/]")
-        return 130
-    except click.ClickException as exc:
-        exc.show()
-        return 2
-    except KeyboardInterrupt:
-        err_console.print("[bold red]interrupted[/] — outputs were switched off")
-        return 130
     return 0
 
 
