@@ -33,10 +33,19 @@ def _root(
     """Drive, film, track and model vibration-driven milli-bristle-bots."""
 
 
+_registered = False
+
+
 def _register() -> None:
-    from labrig.cli import bench_cmds
+    global _registered
+    if _registered:
+        return
+    _registered = True
+    from labrig.cli import bench_cmds, session_cmds, sweep_cmds
 
     bench_cmds.register(app)
+    sweep_cmds.register(app)
+    session_cmds.register(app)
 
 
 def run(argv: list[str] | None = None) -> int:

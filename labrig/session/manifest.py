@@ -65,7 +65,7 @@ class SessionManifest(BaseModel):
 class StepRecord(BaseModel):
     """One journal line: a recorded step, written (fsynced) before the next step begins."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", ser_json_inf_nan="constants")
 
     step_id: str
     run: int

@@ -1,0 +1,229 @@
+"""The open bench: generator, amplifier and camera wired together, with the safe state guaranteed on exit."""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+
+import numpy as np
+
+from drivers.agilent33220a import Agilent33220A
+from drivers.amplifier import KrohnHite7602M
+from drivers.camera.base import Camera, CameraSettings
+from drivers.errors import LimitExceeded
+from labrig.bench_config import BenchConfig
+from labrig.errors import ConfigError
+from labrig.plan import SweepPlan
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Readback:
+    """What the generator reports after a step was configured."""
+
+    freq_hz: float
+    vpp: float
+    load_ohm: float
+
+
+@dataclass(frozen=True)
+class PlanCheck:
+    """The outcome of checking a whole plan against every limit of the bench."""
+
+    generator_vpp: float
+    vpp_ceiling: float
+    max_current_a: float
+    drive_on_per_step_s: float
+
+
+def make_amplifier(config: BenchConfig) -> KrohnHite7602M:
+    amp = config.amplifier
+    return KrohnHite7602M(gain_v_per_v=amp.gain_v_per_v, max_output_v_peak=amp.max_output_v_peak,
+                          max_current_a_peak=amp.max_current_a_peak, input_impedance_ohm=amp.input_impedance_ohm,
+                          slew_v_per_us=amp.slew_v_per_us)
+
+
+def check_plan(config: BenchConfig, plan: SweepPlan) -> PlanCheck:
+    """Check every step of `plan` against the safety limits, the amplifier and the generator; raise on the first."""
+    safety = config.safety
+    if plan.volts > safety.max_pzt_volts:
+        raise ConfigError(f"plan voltage {plan.volts:g} V exceeds safety.max_pzt_volts = {safety.max_pzt_volts:g} V",
+                          "lower --volts, or raise the limit in the bench file if the PZT and amplifier allow it")
+    if plan.drive_on_per_step_s > safety.max_drive_on_s:
+        raise ConfigError(f"each step keeps the output on for {plan.drive_on_per_step_s:g} s (settle + record), more "
+                          f"than safety.max_drive_on_s = {safety.max_drive_on_s:g} s",
+                          "shorten --settle/--record or raise the limit in the bench file")
+    amplifier = make_amplifier(config)
+    freqs = plan.frequencies()
+    for freq in freqs:
+        amplifier.check_drive(float(freq), plan.volts, config.pzt.capacitance_f)
+    vpp = amplifier.generator_vpp_for(plan.volts)
+    ceiling = amplifier.generator_vpp_for(safety.max_pzt_volts)
+    Agilent33220A.validate_sine(float(freqs.min()), vpp, load_ohm=config.amplifier.generator_load_ohm,
+                                max_vpp=ceiling)
+    Agilent33220A.validate_sine(float(freqs.max()), vpp, load_ohm=config.amplifier.generator_load_ohm,
+                                max_vpp=ceiling)
+    current = 2 * np.pi * float(freqs.max()) * config.pzt.capacitance_f * plan.volts
+    return PlanCheck(generator_vpp=vpp, vpp_ceiling=ceiling, max_current_a=current,
+                     drive_on_per_step_s=plan.drive_on_per_step_s)
+
+
+class Bench:
+    """Opens a bench's instruments (starting the simulated world for the `sim` bench) and keeps them safe.
+
+    Usage: `with Bench(config, robot=...) as bench:` — on leaving the block by any path the generator's
+    output is switched off (confirmed by read-back where the link allows) and the instruments are released.
+    """
+
+    def __init__(self, config: BenchConfig, *, sim_robot=None, realtime: bool = False,
+                 open_camera: bool = True) -> None:
+        self.config = config
+        self.amplifier = make_amplifier(config)
+        self.vpp_ceiling = self.amplifier.generator_vpp_for(config.safety.max_pzt_volts)
+        self._sim_robot = sim_robot
+        self._realtime = realtime
+        self._open_camera = open_camera
+        self.world = None
+        self.generator: Agilent33220A | None = None
+        self.camera: Camera | None = None
+
+    # ---- lifecycle ------------------------------------------------------------------------
+    def open(self) -> Bench:
+        try:
+            resource = self.config.generator.resource
+            if self.config.is_simulated:
+                resource = self._start_world()
+            self.generator = Agilent33220A.open(resource, timeout_s=self.config.generator.timeout_s,
+                                                visa_backend=self.config.generator.visa_backend)
+            self.generator.prepare_safe(self.config.amplifier.generator_load_ohm)
+            if self._open_camera:
+                self.camera = self._make_camera()
+                self.camera.open()
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def _start_world(self) -> str:
+        from labrig.sim.world import SimWorld
+
+        if self._sim_robot is None:
+            from labrig.sim.robot import SimRobot
+            from labrig.robot import load_robot
+
+            profile = load_robot("60deg")
+            self._sim_robot = SimRobot(profile.params, profile.drive_amplitude_per_volt,
+                                       self.config.sim or _default_gap())
+        self.world = SimWorld(self.config, self._sim_robot, realtime=self._realtime)
+        return self.world.start()
+
+    def _make_camera(self) -> Camera:
+        cam = self.config.camera
+        settings = CameraSettings(fps=cam.fps, width=cam.width, height=cam.height, codec=cam.codec)
+        if cam.backend == "sim":
+            if self.world is None:
+                raise ConfigError("camera.backend = 'sim' needs the simulated generator (generator.resource = 'sim')",
+                                  "use a real camera backend (opencv or folder) on a real bench")
+            return self.world.camera
+        if cam.backend == "opencv":
+            from drivers.camera.opencv import OpenCVCamera
+
+            return OpenCVCamera(cam.source, settings)
+        from drivers.camera.folder import FolderCamera
+
+        return FolderCamera(Path(cam.watch_dir), timeout_s=cam.handoff_timeout_s)
+
+    def close(self) -> None:
+        """Output off first, then release everything; never raises."""
+        self.safe_off()
+        if self.generator is not None:
+            try:
+                self.generator.local()
+            except Exception as exc:  # noqa: BLE001 - leaving the safe state is what matters here
+                log.warning("could not return the generator to local control: %s", exc)
+            try:
+                self.generator.close()
+            except Exception as exc:  # noqa: BLE001
+                log.warning("closing the generator failed: %s", exc)
+            self.generator = None
+        if self.camera is not None:
+            try:
+                self.camera.close()
+            except Exception as exc:  # noqa: BLE001
+                log.warning("closing the camera failed: %s", exc)
+            self.camera = None
+        if self.world is not None:
+            self.world.stop()
+            self.world = None
+
+    def __enter__(self) -> Bench:
+        return self.open()
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
+
+    # ---- identity -------------------------------------------------------------------------
+    def identities(self) -> dict[str, str]:
+        out = {"amplifier": self.amplifier.describe()}
+        if self.generator is not None:
+            ident = self.generator.identity
+            out["generator"] = f"{ident.manufacturer} {ident.model} serial {ident.serial} firmware {ident.firmware}"
+        if self.camera is not None:
+            out["camera"] = self.camera.describe()
+        return out
+
+    # ---- per-step actions -----------------------------------------------------------------
+    def configure(self, freq_hz: float, pzt_volts: float) -> Readback:
+        """Set frequency and amplitude for `pzt_volts` at the PZT, with the output off; read both back."""
+        if pzt_volts > self.config.safety.max_pzt_volts:
+            raise LimitExceeded(f"{pzt_volts:g} V at the PZT exceeds safety.max_pzt_volts = "
+                                f"{self.config.safety.max_pzt_volts:g} V — lower the voltage")
+        self.amplifier.check_drive(freq_hz, pzt_volts, self.config.pzt.capacitance_f)
+        vpp = self.amplifier.generator_vpp_for(pzt_volts)
+        gen = self._gen()
+        gen.configure_sine(freq_hz, vpp, max_vpp=self.vpp_ceiling)
+        return Readback(freq_hz=gen.frequency(), vpp=gen.amplitude(), load_ohm=gen.output_load())
+
+    def output_on(self) -> None:
+        self._gen().output_on()
+
+    def output_off(self) -> bool:
+        """Switch the output off and confirm it; raises if the generator cannot be reached."""
+        gen = self._gen()
+        gen.output_off()
+        return not gen.output_is_on()
+
+    def safe_off(self) -> bool:
+        """Best-effort OFF on any connection state; returns whether OFF was confirmed. Never raises."""
+        if self.generator is None:
+            return False
+        try:
+            return bool(self.generator.safe_off())
+        except Exception as exc:  # noqa: BLE001 - safe_off is the last line of defence
+            log.error("safe_off failed: %s", exc)
+            return False
+
+    def wait(self, seconds: float) -> None:
+        """Let `seconds` pass: on the sim bench's virtual clock, or for real."""
+        if seconds <= 0:
+            return
+        if self.world is not None:
+            self.world.camera.advance(seconds)
+        else:
+            time.sleep(seconds)
+
+    def _gen(self) -> Agilent33220A:
+        if self.generator is None:
+            raise RuntimeError("bench is not open")
+        return self.generator
+
+
+def _default_gap():
+    from labrig.bench_config import SimConfig
+
+    return SimConfig()

@@ -1,0 +1,127 @@
+"""`labrig sessions list|show` and `labrig analyze`: look at sessions and re-analyse their videos offline."""
+
+from __future__ import annotations
+
+import json
+import math
+import multiprocessing
+import os
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+
+import typer
+from rich.progress import Progress
+from rich.table import Table
+
+from labrig.atomic import write_text_atomic
+from labrig.cli.common import console
+from labrig.errors import SessionError
+from labrig.session.manifest import utc_now
+from labrig.session.store import MANIFEST, Session
+from labrig.worker import analyze_step
+
+sessions_app = typer.Typer(help="List and inspect sessions.", no_args_is_help=True)
+
+
+@sessions_app.command("list")
+def sessions_list(
+    sessions_dir: Path = typer.Option(Path("sessions"), "--sessions-dir", help="where session folders are"),
+) -> None:
+    """One line per session: id, robot, bench, status, steps recorded of planned."""
+    folders = sorted(p.parent for p in sessions_dir.glob(f"*/{MANIFEST}")) if sessions_dir.is_dir() else []
+    if not folders:
+        console.print(f"no sessions under {sessions_dir}")
+        return
+    table = Table("session", "robot", "bench", "status", "steps", "analysed")
+    for folder in folders:
+        try:
+            session = Session.open(folder)
+            manifest = session.manifest
+        except SessionError as exc:
+            table.add_row(folder.name, "", "", f"[red]unreadable[/] ({exc.problem})", "", "")
+            continue
+        table.add_row(folder.name, manifest.robot_name, manifest.bench.name, _status(manifest.status),
+                      f"{len(session.steps())}/{manifest.plan.n_steps}", str(len(session.speeds())))
+    console.print(table)
+
+
+@sessions_app.command("show")
+def sessions_show(session_path: Path = typer.Argument(..., help="a session folder")) -> None:
+    """Summarise one session: provenance, instruments, plan, progress and the measured speeds."""
+    session = Session.open(session_path)
+    manifest = session.manifest
+    plan = manifest.plan
+    info = Table(show_header=False, title=session.path.name)
+    info.add_row("status", _status(manifest.status) + (f" ({manifest.status_detail})" if manifest.status_detail else ""))
+    info.add_row("robot", manifest.robot_name)
+    info.add_row("bench", f"{manifest.bench.name} ({'simulated' if manifest.bench.is_simulated else 'real'})")
+    for name, ident in manifest.instruments.items():
+        info.add_row(name, ident)
+    info.add_row("plan", f"{plan.start_hz / 1e3:g}–{plan.stop_hz / 1e3:g} kHz step {plan.step_hz / 1e3:g} kHz, "
+                         f"{plan.volts:g} V, {plan.repeats} repeat(s), {plan.order}")
+    info.add_row("steps", f"{len(session.steps())} of {plan.n_steps} recorded")
+    if manifest.invocations:
+        prov = manifest.invocations[0].provenance
+        info.add_row("labrig", f"{prov.labrig_version} (git {prov.git_commit or 'n/a'}) on {prov.host}, "
+                               f"Python {prov.python}")
+    analyses = sorted(p.name for p in (session.path / "analyses").iterdir()) if (session.path / "analyses").is_dir() else []
+    info.add_row("analyses", ", ".join(analyses) or "none")
+    console.print(info)
+    speeds = session.speeds()
+    if len(speeds):
+        grouped = speeds.groupby("freq_hz").agg(mean=("speed_mm_s", "mean"), std=("speed_mm_s", "std"),
+                                                n=("speed_mm_s", "count"),
+                                                predicted=("predicted_speed_mm_s", "first"))
+        fwd = grouped["mean"].idxmax()
+        bwd = grouped["mean"].idxmin()
+        console.print(f"fastest forward: {grouped.loc[fwd, 'mean']:+.2f} mm/s at {fwd / 1e3:g} kHz; "
+                      f"fastest backward: {grouped.loc[bwd, 'mean']:+.2f} mm/s at {bwd / 1e3:g} kHz")
+
+
+def analyze(
+    session_path: Path = typer.Argument(..., help="a session folder"),
+    name: str | None = typer.Option(None, "--name", help="analysis name (folder under analyses/); default: a timestamp"),
+    px_per_mm: float | None = typer.Option(None, "--px-per-mm", help="override the bench calibration"),
+    forward: str | None = typer.Option(None, "--forward", help="override the forward direction (+x, -x, +y, -y, degrees)"),
+    fps: float | None = typer.Option(None, "--fps", help="override the frame rate of the videos"),
+    jobs: int = typer.Option(max(1, min(2, os.cpu_count() or 1)), "--jobs", help="parallel tracking processes"),
+) -> None:
+    """Re-track every recorded video into analyses/<name>/ — the raw data and the live analysis stay untouched."""
+    session = Session.open(session_path)
+    manifest = session.manifest
+    name = name or "reanalysis-" + utc_now().strftime("%Y%m%dT%H%M%SZ")
+    root = session.analysis_root(name)
+    if root.exists():
+        raise SessionError(f"analysis {name!r} already exists in {session.path.name}",
+                           "choose another --name; analyses are never overwritten")
+    options = dict(manifest.tracking)
+    for key, value in (("px_per_mm", px_per_mm), ("forward", forward), ("fps", fps)):
+        if value is not None:
+            options[key] = value
+    records = session.steps()
+    if not records:
+        raise SessionError(f"session {session.path.name} has no recorded steps", "record some with labrig resume")
+    (root / "tracks").mkdir(parents=True)
+    write_text_atomic(root / "analysis.json", json.dumps(
+        {"name": name, "created_utc": utc_now().isoformat(), "tracking": options, "steps": len(records)}, indent=2))
+    context = multiprocessing.get_context("spawn")
+    with Progress(console=console) as progress, ProcessPoolExecutor(max_workers=max(1, jobs), mp_context=context) as pool:
+        task = progress.add_task(f"analysing {len(records)} videos", total=len(records))
+        futures = [pool.submit(analyze_step, str(session.path / r.video), options, str(root / "tracks"), r.step_id)
+                   for r in records]
+        for future in as_completed(futures):
+            future.result()
+            progress.advance(task)
+    table = session.rebuild_speeds(root)
+    found = table["speed_mm_s"].map(lambda v: isinstance(v, float) and math.isfinite(v)).sum()
+    console.print(f"analysis [bold]{name}[/]: {found} of {len(records)} steps measured → {root / 'speeds.csv'}")
+
+
+def _status(status: str) -> str:
+    colour = {"complete": "green", "running": "cyan", "interrupted": "yellow", "failed": "red"}[status]
+    return f"[{colour}]{status}[/]"
+
+
+def register(app: typer.Typer) -> None:
+    app.add_typer(sessions_app, name="sessions")
+    app.command("analyze")(analyze)

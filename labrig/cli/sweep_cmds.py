@@ -1,0 +1,144 @@
+"""`labrig run-sweep` and `labrig resume`: the main job, with a progress bar and a dry-run."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import typer
+from pydantic import ValidationError
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+from labrig.bench_config import load_bench
+from labrig.cli.common import console, hz, seconds, volts
+from labrig.errors import ConfigError
+from labrig.plan import SweepPlan
+from labrig.robot import load_robot
+from labrig.runner import RunnerHooks, StepEvent, Terminated
+from labrig.session.store import Session
+from labrig.sweep import (create_session, estimate, predictions_table, require_space, resumable, run_session,
+                          tracking_options)
+from labrig.units import format_hz
+
+REPOSITION = ("prompt", "auto", "never")
+
+
+def run_sweep(
+    robot: str = typer.Option(..., "--robot", help="robot profile: 60deg, 45deg or a TOML path"),
+    bench: str = typer.Option("sim", "--bench", help="built-in bench (sim) or a bench TOML file"),
+    start: str = typer.Option("10k", "--start", help="first frequency"),
+    stop: str = typer.Option("100k", "--stop", help="last frequency"),
+    step: str = typer.Option("1k", "--step", help="frequency step"),
+    at: str = typer.Option("75", "--volts", help="peak volts at the PZT"),
+    repeats: int = typer.Option(3, "--repeats", help="repeats of the whole sweep (error bars)"),
+    order: str = typer.Option("ascending", "--order", help="ascending, descending, shuffled or alternating"),
+    settle: str = typer.Option("0.5s", "--settle", help="time with the drive on before recording"),
+    record: str = typer.Option("1s", "--record", help="recording time per step"),
+    seed: int = typer.Option(0, "--seed", help="seed of the shuffled order"),
+    realtime: bool = typer.Option(False, "--realtime", help="sim bench: run on the wall clock instead of a virtual one"),
+    reposition: str = typer.Option("auto", "--reposition", help="prompt, auto (sim resets itself) or never"),
+    dry_run: bool = typer.Option(False, "--dry-run", help="check and print the plan; switch nothing on"),
+    sessions_dir: Path = typer.Option(Path("sessions"), "--sessions-dir", help="where session folders go"),
+    overrides: list[str] = typer.Option([], "--set", help="override a robot profile field, e.g. kappa=20"),
+) -> None:
+    """Step the plan on the bench, film and track every step, and store speeds beside the model's predictions."""
+    if reposition not in REPOSITION:
+        raise ConfigError(f"--reposition {reposition!r} is not known", f"use one of {', '.join(REPOSITION)}")
+    profile = load_robot(robot, overrides)
+    config = load_bench(bench)
+    plan = _plan(start=hz(start, "--start"), stop=hz(stop, "--stop"), step=hz(step, "--step"),
+                 volts=volts(at, "--volts"), repeats=repeats, order=order, settle=seconds(settle, "--settle"),
+                 record=seconds(record, "--record"), seed=seed)
+    dry = estimate(config, plan, sessions_dir)
+    _print_plan(plan, config.name, profile.name, dry)
+    if dry_run:
+        console.print("[green]dry run: every limit checked for the whole plan; nothing was switched on[/]")
+        return
+    require_space(dry, sessions_dir)
+    with console.status("computing the model's predictions"):
+        predictions = predictions_table(profile, plan)
+    session = create_session(sessions_dir, robot, profile, config, plan, tracking_options(config))
+    session.write_predictions(predictions)
+    console.print(f"session [bold]{session.path}[/]")
+    _run(session, realtime=realtime, reposition=reposition)
+
+
+def resume(
+    session_path: Path = typer.Argument(..., help="the session folder to complete"),
+    realtime: bool = typer.Option(False, "--realtime", help="sim bench: run on the wall clock"),
+    reposition: str = typer.Option("auto", "--reposition", help="prompt, auto or never"),
+) -> None:
+    """Complete an interrupted session: only the steps its journal lacks are run; nothing is redone or lost."""
+    if reposition not in REPOSITION:
+        raise ConfigError(f"--reposition {reposition!r} is not known", f"use one of {', '.join(REPOSITION)}")
+    session = resumable(Session.open(session_path))
+    manifest = session.manifest
+    done = len(session.steps())
+    console.print(f"resuming [bold]{session.path}[/]: {done} of {manifest.plan.n_steps} steps already recorded")
+    _run(session, realtime=realtime, reposition=reposition)
+
+
+def _plan(*, start: float, stop: float, step: float, volts: float, repeats: int, order: str, settle: float,
+          record: float, seed: int) -> SweepPlan:
+    try:
+        return SweepPlan(start_hz=start, stop_hz=stop, step_hz=step, volts=volts, repeats=repeats, order=order,
+                         settle_s=settle, record_s=record, seed=seed)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        where = ".".join(str(p) for p in first["loc"]) or "plan"
+        raise ConfigError(f"plan option {where}: {first['msg']}", "check the values given to run-sweep") from None
+
+
+def _print_plan(plan: SweepPlan, bench_name: str, robot_name: str, dry) -> None:
+    console.print(
+        f"plan: {robot_name} on bench {bench_name}: {format_hz(plan.start_hz)} → {format_hz(plan.stop_hz)} in "
+        f"{format_hz(plan.step_hz)} steps ({plan.n_frequencies} frequencies) × {plan.repeats} repeat(s), "
+        f"{plan.order}, {plan.volts:g} V at the PZT (generator {dry.check.generator_vpp:.4g} Vpp, ceiling "
+        f"{dry.check.vpp_ceiling:.4g} Vpp), settle {plan.settle_s:g} s + record {plan.record_s:g} s per step")
+    console.print(
+        f"      {dry.n_steps} steps, about {dry.duration_s / 60:.1f} min on a real bench, about "
+        f"{dry.disk_bytes / 2**20:.0f} MiB of video ({dry.free_bytes / 2**30:.1f} GiB free), peak PZT current "
+        f"{dry.check.max_current_a * 1e3:.0f} mA")
+
+
+def _run(session: Session, *, realtime: bool, reposition: str) -> None:
+    manifest = session.manifest
+    columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+               TextColumn("{task.fields[freq]}"), TextColumn("last {task.fields[speed]}"),
+               TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn())
+    with Progress(*columns, console=console, transient=False) as progress:
+        done = len(session.steps())
+        task = progress.add_task("sweep", total=manifest.plan.n_steps, completed=done, freq="", speed="–")
+        state = {"speed": "–"}
+
+        def on_step(event: StepEvent) -> None:
+            progress.update(task, completed=event.done, freq=f"{format_hz(event.step.freq_hz)} run {event.step.run}",
+                            speed=state["speed"])
+
+        def on_analysis(step_id: str, summary: dict) -> None:
+            speed = summary.get("speed_mm_s")
+            if isinstance(speed, (int, float)) and math.isfinite(speed):
+                state["speed"] = f"{speed:+.2f} mm/s"
+            progress.update(task, speed=state["speed"])
+
+        def prompt(message: str) -> None:
+            progress.stop()
+            console.input(message)
+            progress.start()
+
+        hooks = RunnerHooks(on_step=on_step, on_analysis=on_analysis, prompt=prompt)
+        try:
+            run_session(session, realtime=realtime, reposition=reposition, hooks=hooks)
+        except (KeyboardInterrupt, Terminated) as exc:
+            progress.stop()
+            console.print(f"[yellow]interrupted ({'Ctrl-C' if isinstance(exc, KeyboardInterrupt) else 'SIGTERM'})"
+                          f"[/]: output switched off; finish with: labrig resume {session.path}")
+            raise typer.Exit(130) from None
+    speeds = session.speeds()
+    console.print(f"[green]complete[/]: {len(session.steps())} steps recorded, {len(speeds)} analysed → "
+                  f"{session.path / 'speeds.csv'}")
+
+
+def register(app: typer.Typer) -> None:
+    app.command("run-sweep")(run_sweep)
+    app.command("resume")(resume)

@@ -1,0 +1,37 @@
+"""Numbers as the report prints them: kHz for frequencies, mm/s for speeds, blanks for missing values."""
+
+from __future__ import annotations
+
+import math
+
+
+def _missing(value: float | None) -> bool:
+    return value is None or (isinstance(value, float) and not math.isfinite(value))
+
+
+def khz(value_hz: float | None, digits: int = 2) -> str:
+    return "—" if _missing(value_hz) else f"{value_hz / 1e3:.{digits}f}"
+
+
+def number(value: float | None, digits: int = 2) -> str:
+    return "—" if _missing(value) else f"{value:.{digits}f}"
+
+
+def signed(value: float | None, digits: int = 2) -> str:
+    return "—" if _missing(value) else f"{value:+.{digits}f}"
+
+
+def with_error(value: float | None, error: float | None, digits: int = 2) -> str:
+    """'value ± error', or just the value when there is no error."""
+    if _missing(value):
+        return "—"
+    return f"{value:.{digits}f}" if _missing(error) or error == 0 else f"{value:.{digits}f} ± {error:.{digits}f}"
+
+
+def sig(value: float | None, digits: int = 4) -> str:
+    """A physical constant to `digits` significant figures."""
+    return "—" if _missing(value) else f"{value:.{digits}g}"
+
+
+def percent(value: float | None, digits: int = 1) -> str:
+    return "—" if _missing(value) else f"{100 * value:+.{digits}f} %"

@@ -1,0 +1,96 @@
+"""The physical side of the sim bench: the emulated generator on loopback, the robot on the floor, the camera."""
+
+from __future__ import annotations
+
+import threading
+from collections import Counter
+
+import numpy as np
+
+from drivers.camera.base import CameraSettings
+from drivers.camera.sim import SimCamera
+from drivers.sim.emulator33220a import Emulator33220A
+from drivers.sim.scene import SceneRenderer, SceneStyle
+from drivers.sim.scpi_server import SCPIServer
+from labrig.bench_config import BenchConfig
+from labrig.sim.robot import SimRobot
+
+#: Where the robot is put down, as a fraction of the frame width (it may walk either way).
+START_FRACTION = 0.5
+
+
+class SimWorld:
+    """Generator emulator, robot and camera sharing one clock; the robot moves only while the output drives it.
+
+    The robot's speed is read from the emulator's physical state (output on, sine, frequency and the real
+    terminal voltage into the amplifier), never from what the runner meant to set.
+    """
+
+    def __init__(self, bench: BenchConfig, robot: SimRobot, realtime: bool = False) -> None:
+        self.bench = bench
+        self.robot = robot
+        cam = bench.camera
+        self._style = SceneStyle(width=cam.width, height=cam.height, px_per_mm=cam.px_per_mm,
+                                 noise_sigma=bench.sim.noise_sigma if bench.sim else 0.0,
+                                 seed=bench.sim.seed if bench.sim else 0)
+        self.camera = SimCamera(CameraSettings(fps=cam.fps, width=cam.width, height=cam.height, codec=cam.codec),
+                                motion=self._motion, renderer=SceneRenderer(self._style),
+                                clock="realtime" if realtime else "virtual")
+        self.emulator = Emulator33220A(attached_load_ohm=bench.amplifier.input_impedance_ohm,
+                                       clock=self.camera.now_s)
+        self.server = SCPIServer(self.emulator)
+        self._lock = threading.Lock()
+        self._visits: Counter[float] = Counter()
+        self._seen_on_at: float | None = None
+        self._x_px = cam.width * START_FRACTION
+        self._y_px = cam.height * 0.5
+        self._t_last = 0.0
+        self.last_true_speed_mm_s: float | None = None
+        self.repositions = 0
+
+    # ---- lifecycle ------------------------------------------------------------------------
+    def start(self) -> str:
+        """Serve the emulator on loopback; returns its VISA resource string."""
+        self.server.start()
+        return self.server.resource
+
+    def stop(self) -> None:
+        self.server.stop()
+
+    # ---- what the camera sees -------------------------------------------------------------
+    def drive_speed_mm_s(self) -> float:
+        """The robot's speed at the generator's actual state, in mm/s along +x (0 when not driven)."""
+        snap = self.emulator.snapshot()
+        if not snap.output_on or snap.function != "SIN":
+            return 0.0
+        amp = self.bench.amplifier
+        pzt_volts = min(snap.terminal_vpp / 2 * amp.gain_v_per_v, amp.max_output_v_peak)
+        freq = round(snap.frequency_hz, 3)
+        if self._seen_on_at != snap.changed_at:
+            self._seen_on_at = snap.changed_at
+            self._visits[freq] += 1
+        return self.robot.speed_mm_s(freq, pzt_volts, self._visits[freq])
+
+    def _motion(self, times_s: np.ndarray) -> np.ndarray:
+        with self._lock:
+            snap = self.emulator.snapshot()
+            speed = self.drive_speed_mm_s()
+            self.last_true_speed_mm_s = speed
+            px_s = speed * self.bench.camera.px_per_mm
+            moving_since = max(self._t_last, snap.changed_at) if speed else np.inf
+            elapsed = np.clip(np.asarray(times_s, dtype=float) - moving_since, 0.0, None)
+            x = self._x_px + px_s * elapsed
+            self._x_px = float(x[-1])
+            self._t_last = float(times_s[-1])
+            poses = np.column_stack([x, np.full_like(x, self._y_px), np.zeros_like(x)])
+        return poses
+
+    # ---- the operator's hands -------------------------------------------------------------
+    def dot_x_px(self) -> float:
+        return self._x_px
+
+    def reposition(self) -> None:
+        """Pick the robot up and put it back at the start (the sim bench does this itself)."""
+        with self._lock:
+            self._x_px = self.bench.camera.width * START_FRACTION
+            self.repositions += 1

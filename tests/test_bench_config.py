@@ -1,0 +1,64 @@
+"""Bench files: the built-ins load, the example documents every field, mistakes give one line."""
+
+import math
+import re
+from pathlib import Path
+
+import pytest
+
+from labrig.bench_config import AmplifierConfig, BenchConfig, load_bench
+from labrig.errors import ConfigError
+
+EXAMPLE = Path(__file__).resolve().parents[1] / "labrig" / "benches" / "real-example.toml"
+
+
+def test_sim_bench_loads():
+    bench = load_bench("sim")
+    assert bench.is_simulated and bench.camera.backend == "sim" and bench.sim is not None
+    assert math.isinf(bench.amplifier.generator_load_ohm)
+
+
+def test_example_bench_loads_and_documents_every_field():
+    bench = load_bench(EXAMPLE)
+    assert not bench.is_simulated
+    text = EXAMPLE.read_text()
+    for section in ("generator", "amplifier", "pzt", "camera", "safety"):
+        model = type(getattr(bench, section))
+        for field in model.model_fields:
+            assert re.search(rf"^#?\s*{field}\s*=", text, re.M), f"{section}.{field} is not documented"
+    for resource in ("USB0::0x0957::0x0407", "GPIB0::", "::5025::SOCKET", "::inst0::INSTR"):
+        assert resource in text
+
+
+def test_low_impedance_amplifier_input_sets_that_load():
+    amp = AmplifierConfig(gain_v_per_v=10, max_output_v_peak=100, max_current_a_peak=1, input_impedance_ohm=50)
+    assert amp.generator_load_ohm == 50
+
+
+@pytest.mark.parametrize(("content", "message"), [
+    ("[generator\nresource = 1", "not valid TOML"),
+    ("name = 'x'\n[generator]\nresource = 'sim'\n", "amplifier: Field required"),
+    (EXAMPLE.read_text().replace("gain_v_per_v = 20.0", "gain_v_per_v = -1"), "amplifier.gain_v_per_v"),
+    (EXAMPLE.read_text().replace("max_pzt_volts = 100.0", "max_pzt_volts = 500.0"), "exceeds the amplifier"),
+    (EXAMPLE.read_text().replace('backend = "folder"', 'backend = "webcam"'), "camera.backend"),
+    (EXAMPLE.read_text() + "\n[extra]\nx = 1\n", "extra"),
+])
+def test_malformed_bench_files_give_one_line(tmp_path, content, message):
+    path = tmp_path / "bad.toml"
+    path.write_text(content)
+    with pytest.raises(ConfigError) as info:
+        load_bench(path)
+    text = str(info.value)
+    assert message in text and "\n" not in text
+
+
+def test_unknown_bench_name():
+    with pytest.raises(ConfigError, match="no bench named 'lab9'.*use one of sim"):
+        load_bench("lab9")
+
+
+def test_bench_model_is_frozen():
+    bench = load_bench("sim")
+    with pytest.raises(Exception):
+        bench.name = "other"  # type: ignore[misc]
+    assert isinstance(bench, BenchConfig)
