@@ -157,8 +157,7 @@ class Bench:
                 log.warning("closing the camera failed: %s", exc)
             self.camera = None
         if self.world is not None:
-            self.world.stop()
-            self.world = None
+            self.world.stop()  # kept, stopped, so callers can still inspect the simulated instruments
 
     def __enter__(self) -> Bench:
         return self.open()

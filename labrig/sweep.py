@@ -114,8 +114,11 @@ def make_bench(manifest: SessionManifest, realtime: bool) -> Bench:
 
 
 def run_session(session: Session, *, realtime: bool = False, reposition: Reposition = "auto",
-                hooks: RunnerHooks | None = None, command: str | None = None) -> Session:
-    """Open the session's bench and run every step its journal lacks; the output is off afterwards."""
+                hooks: RunnerHooks | None = None, command: str | None = None, bench: Bench | None = None) -> Session:
+    """Open the session's bench and run every step its journal lacks; the output is off afterwards.
+
+    `bench` (unopened) may be passed to keep a handle on it, e.g. to inspect the simulated instruments.
+    """
     manifest = session.manifest
     check_plan(manifest.bench, manifest.plan)
     manifest.invocations.append(Invocation(command=command or " ".join(sys.argv), started_utc=utc_now(),
@@ -124,7 +127,7 @@ def run_session(session: Session, *, realtime: bool = False, reposition: Reposit
     manifest.status_detail = None
     session.save_manifest(manifest)
     try:
-        bench = make_bench(manifest, realtime)
+        bench = bench or make_bench(manifest, realtime)
         bench.open()
     except BaseException as exc:
         session.set_status("failed", f"could not open the bench: {exc}")

@@ -9,7 +9,7 @@ from drivers.errors import DriverError
 from labrig.errors import LabrigError
 from labrig.units import parse_quantity
 
-console = Console()
+console = Console(soft_wrap=True)
 err_console = Console(stderr=True)
 
 #: Exceptions that mean "the user can fix this": printed as one line, exit code 2, no traceback.

@@ -41,11 +41,12 @@ def _register() -> None:
     if _registered:
         return
     _registered = True
-    from labrig.cli import bench_cmds, session_cmds, sweep_cmds
+    from labrig.cli import bench_cmds, session_cmds, sweep_cmds, track_cmds
 
     bench_cmds.register(app)
     sweep_cmds.register(app)
     session_cmds.register(app)
+    track_cmds.register(app)
 
 
 def run(argv: list[str] | None = None) -> int:

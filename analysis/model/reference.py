@@ -1,0 +1,343 @@
+"""Accurate event-driven integration of the dry-friction model with scipy (DOP853, located switching events).
+
+Coordinates follow the paper: stick integrates (theta - theta0, theta'), slip integrates the joint's deviations
+(x - R cos theta0, y - R sin theta0, x', y'), so 1e-9 m motions keep full precision. Slow (~0.5 s per
+experimental frequency) but the yardstick for the fast engine.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from analysis.errors import AnalysisError
+from analysis.model.contact import ContactModel
+from analysis.model.drive import Drive
+from analysis.model.equilibrium import equilibrium_deflection
+from analysis.model.params import RobotParams
+from analysis.model.regimes import Regime
+from analysis.model.resonances import resonances
+from analysis.model.result import Diagnostics, SimulationResult, SwitchEvent
+
+#: Relative tolerance of the reference; 1e-10 is ~1 % off at some experimental frequencies (research notes).
+REFERENCE_RTOL = 1e-12
+_MAX_SEGMENTS_PER_CYCLE = 400
+
+
+@dataclass
+class _Segment:
+    """One stretch of constant regime with its dense solution."""
+
+    t0: float
+    t1: float
+    regime: Regime
+    sigma: float
+    tip: float  # tip position during stick (unused in slip)
+    sol: object  # scipy OdeSolution, or None for a zero-length segment
+    state0: np.ndarray
+
+    def states(self, t: np.ndarray) -> np.ndarray:
+        if self.sol is None or t.size == 0:
+            return np.repeat(self.state0[:, None], t.size, axis=1)
+        return self.sol(t)
+
+
+class _Geometry:
+    """Maps between the stick and slip coordinates (all as deviations from the unloaded leg)."""
+
+    def __init__(self, p: RobotParams) -> None:
+        self.r = p.leg_length
+        self.c0 = math.cos(p.theta0)
+        self.s0 = math.sin(p.theta0)
+
+    def offsets(self, delta: np.ndarray | float) -> tuple[np.ndarray | float, np.ndarray | float]:
+        """(R cos theta - R cos theta0, R sin theta - R sin theta0) computed without cancellation."""
+        half = np.sin(np.asarray(delta) / 2.0)
+        cos_m1 = -2.0 * half * half
+        sin_d = np.sin(delta)
+        return self.r * (self.c0 * cos_m1 - self.s0 * sin_d), self.r * (self.s0 * cos_m1 + self.c0 * sin_d)
+
+    def delta_from_dy(self, dy: np.ndarray) -> np.ndarray:
+        """theta - theta0 from y - R sin theta0 (Newton on the exact relation; asin loses the small part)."""
+        return np.array([self.delta_of(float(v)) for v in np.atleast_1d(dy)]).reshape(np.shape(dy))
+
+    def delta_of(self, dy: float) -> float:
+        """Scalar `delta_from_dy`, the hot path of the slip right-hand side."""
+        target = dy / self.r
+        c0, s0 = self.c0, self.s0
+        delta = target / c0
+        for _ in range(12):
+            half = math.sin(0.5 * delta)
+            sin_d = math.sin(delta)
+            residual = c0 * sin_d - 2.0 * s0 * half * half - target
+            slope = c0 * math.cos(delta) - s0 * sin_d  # cos(theta0 + delta)
+            if slope <= 0.0:
+                return math.pi / 2 - math.asin(s0)  # past vertical: the breakdown event stops the run
+            step = residual / slope
+            delta -= step
+            if abs(step) <= 1e-17 + 1e-16 * abs(delta):
+                break
+        return delta
+
+
+def _check_theta(theta: float, t: float) -> None:
+    if not 0.0 < theta < math.pi / 2:
+        raise AnalysisError(
+            f"model breakdown at t = {t:.6g} s: leg angle {math.degrees(theta):.2f} deg left (0, 90) deg"
+            " (undamped slip resonance) — lower the drive amplitude, add damping or shorten the run"
+        )
+
+
+class ReferenceIntegrator:
+    """Event-driven integration of one run; `run()` returns a SimulationResult."""
+
+    def __init__(self, p: RobotParams, drive: Drive, duration: float, normal: str = "signed",
+                 rtol: float = REFERENCE_RTOL, sample_dt: float | None = None) -> None:
+        if not duration > 0.0:
+            raise AnalysisError(f"duration {duration!r} s is not positive — give a run length above 0")
+        self.p = p
+        self.drive = drive
+        self.duration = float(duration)
+        self.normal = normal
+        self.contact = ContactModel(p, drive, normal)
+        self.geometry = _Geometry(p)
+        self.rtol = rtol
+        res = resonances(p)
+        fastest = max(drive.omega, res.omega_yn_exact if math.isfinite(res.omega_yn_exact) else res.omega_y)
+        self.period = 2.0 * math.pi / drive.omega
+        self.max_step = min(self.period, 2.0 * math.pi / fastest) / 8.0
+        self.sample_dt = sample_dt or min(self.period, 2.0 * math.pi / fastest) / 64.0
+        delta_bar = equilibrium_deflection(p)
+        angle_scale = abs(delta_bar)
+        if drive.amplitude > 0.0:
+            angle_scale = min(angle_scale, drive.amplitude / p.leg_length)
+        angle_scale = max(angle_scale, 1e-300)
+        self.atol_stick = rtol * np.array([angle_scale, angle_scale * fastest])
+        length_scale = angle_scale * p.leg_length
+        self.atol_slip = rtol * np.array([length_scale, length_scale, length_scale * fastest,
+                                          length_scale * fastest])
+        self.delta_bar = delta_bar
+        self.max_segments = int(_MAX_SEGMENTS_PER_CYCLE * (self.duration / self.period + 1.0)) + 1000
+
+    # --- right-hand sides and event functions -------------------------------------------------
+    def _stick_rhs(self, t: float, u: np.ndarray) -> np.ndarray:
+        p = self.p
+        delta, theta_dot = u
+        theta = p.theta0 + delta
+        accel = (-self.contact.gravity(t) * math.cos(theta) / p.leg_length
+                 - self.contact.torque(delta, theta_dot) / (p.mass * p.leg_length**2))
+        return np.array([theta_dot, accel])
+
+    def _slip_kinematics(self, u: np.ndarray) -> tuple[float, float, float]:
+        delta = self.geometry.delta_of(float(u[1]))
+        theta = self.p.theta0 + delta
+        cos_t = math.cos(theta)
+        if cos_t <= 0.0:
+            cos_t = 1e-300
+        return delta, theta, u[3] / (self.p.leg_length * cos_t)
+
+    def _slip_rhs(self, t: float, u: np.ndarray, direction: int, sigma: float) -> np.ndarray:
+        delta, _theta, theta_dot = self._slip_kinematics(u)
+        f, normal = self.contact.slip_forces(delta, theta_dot, direction, sigma)
+        m = self.p.mass
+        return np.array([u[2], u[3], f / m, normal / m - self.contact.gravity(t)])
+
+    def _tip_velocity(self, u: np.ndarray) -> float:
+        _delta, theta, _ = self._slip_kinematics(u)
+        return u[2] + u[3] * math.tan(theta)
+
+    # --- maps ------------------------------------------------------------------------------
+    def _to_slip(self, tip: float, u: np.ndarray) -> np.ndarray:
+        delta, theta_dot = u
+        theta = self.p.theta0 + delta
+        dx, dy = self.geometry.offsets(delta)
+        r = self.p.leg_length
+        return np.array([tip + dx, dy, -r * math.sin(theta) * theta_dot, r * math.cos(theta) * theta_dot])
+
+    def _to_stick(self, u: np.ndarray) -> tuple[float, np.ndarray]:
+        delta, _theta, theta_dot = self._slip_kinematics(u)
+        dx, _dy = self.geometry.offsets(delta)
+        return float(u[0] - dx), np.array([delta, theta_dot])
+
+    # --- integration ----------------------------------------------------------------------------
+    def _solve(self, fun, t0: float, u0: np.ndarray, atol: np.ndarray, events: list, first_step: float):
+        return solve_ivp(fun, (t0, self.duration), u0, method="DOP853", rtol=self.rtol, atol=atol,
+                         max_step=self.max_step, first_step=first_step, events=events, dense_output=True)
+
+    def _stick_events(self) -> list:
+        def backward(t, u):
+            return self.contact.switch_margins(t, u[0], u[1])[0]
+
+        def forward(t, u):
+            return self.contact.switch_margins(t, u[0], u[1])[1]
+
+        def breakdown(t, u):
+            theta = self.p.theta0 + u[0]
+            return min(theta, math.pi / 2 - theta)
+
+        for event in (backward, forward, breakdown):
+            event.terminal = True
+            event.direction = -1
+        return [backward, forward, breakdown]
+
+    def _slip_events(self, direction: int, sigma: float) -> list:
+        def stops(t, u):
+            return self._tip_velocity(u)
+
+        def normal_flips(t, u):
+            delta, _theta, theta_dot = self._slip_kinematics(u)
+            return -sigma * self.contact.torque(delta, theta_dot)
+
+        def breakdown(t, u):
+            y = self.p.leg_length * self.geometry.s0 + u[1]
+            theta = math.asin(min(max(y / self.p.leg_length, -1.0), 1.0))
+            margin = min(theta, math.pi / 2 - theta)
+            if direction * sigma < 0:
+                margin = min(margin, math.cos(theta) - self.p.mu_k * math.sin(theta))
+            return margin
+
+        stops.terminal, stops.direction = True, -direction
+        normal_flips.terminal, normal_flips.direction = True, -1
+        breakdown.terminal, breakdown.direction = True, -1
+        events = [stops, breakdown]
+        if self.contact.use_abs:
+            events.append(normal_flips)
+        return events
+
+    def run(self) -> SimulationResult:
+        """Integrate from rest at static equilibrium (tip at x_l = 0) to `duration`."""
+        contact = self.contact
+        micro = 1e-7 * self.period
+        t = 0.0
+        stick_state = np.array([self.delta_bar, 0.0])
+        tip = 0.0
+        regime = contact.decide(t, *stick_state)
+        segments: list[_Segment] = []
+        events: list[SwitchEvent] = []
+        slip_state = self._to_slip(tip, stick_state) if regime != Regime.STICK else None
+        sigma = contact.slip_sigma(*stick_state) if contact.use_abs else 1.0
+        while t < self.duration:
+            if len(segments) > self.max_segments:
+                raise AnalysisError(
+                    f"more than {self.max_segments} stick/slip switches by t = {t:.6g} s (chattering)"
+                    " — check mu_s >= mu_k and the drive amplitude"
+                )
+            if regime == Regime.STICK:
+                sol = self._solve(self._stick_rhs, t, stick_state, self.atol_stick, self._stick_events(), micro)
+            else:
+                rhs = (lambda tt, uu, d=int(regime), sg=sigma: self._slip_rhs(tt, uu, d, sg))
+                sol = self._solve(rhs, t, slip_state, self.atol_slip, self._slip_events(int(regime), sigma), micro)
+            if sol.status < 0:
+                raise AnalysisError(f"the reference integrator failed at t = {t:.6g} s ({sol.message})"
+                                    " — shorten the run or report this parameter set")
+            t_end = float(sol.t[-1])
+            u_end = sol.y[:, -1].copy()
+            segments.append(_Segment(t, t_end, regime, sigma, tip, sol.sol, sol.y[:, 0].copy()))
+            if sol.status == 0:
+                break
+            fired = [i for i, times in enumerate(sol.t_events) if len(times)]
+            index = fired[0]
+            t = t_end
+            if regime == Regime.STICK:
+                stick_state = u_end
+                _check_theta(self.p.theta0 + stick_state[0], t)
+                if index == 2:
+                    continue
+                new = Regime.BACKWARD if index == 0 else Regime.FORWARD
+                sigma = contact.slip_sigma(*stick_state) if contact.use_abs else 1.0
+                slip_state = self._to_slip(tip, stick_state)
+            else:
+                delta, theta, theta_dot = self._slip_kinematics(u_end)
+                _check_theta(theta, t)
+                if index == 1:
+                    raise AnalysisError(
+                        f"model breakdown at t = {t:.6g} s: the slip normal force diverges"
+                        " — lower the drive amplitude or add damping"
+                    )
+                if index == 2:  # N changes sign under normal="abs": same regime, other friction branch
+                    sigma = -sigma
+                    slip_state = u_end
+                    continue
+                tip, stick_state = self._to_stick(u_end)
+                new = contact.decide(t, *stick_state, ended=regime)
+                if new != Regime.STICK:
+                    sigma = contact.slip_sigma(*stick_state) if contact.use_abs else 1.0
+                    slip_state = self._to_slip(tip, stick_state)
+            events.append(SwitchEvent(t, regime, new))
+            regime = new
+        return self._result(segments, events)
+
+    # --- sampling -----------------------------------------------------------------------------
+    def _segment_of(self, segments: list[_Segment], t: np.ndarray) -> np.ndarray:
+        starts = np.array([s.t0 for s in segments])
+        return np.clip(np.searchsorted(starts, t, side="right") - 1, 0, len(segments) - 1)
+
+    def _evaluate(self, segments: list[_Segment], t: np.ndarray, forces: bool = True) -> dict[str, np.ndarray]:
+        """Physical quantities at times `t` (any order) from the segments' dense output."""
+        p = self.p
+        names = ("x", "y", "theta", "x_l", "normal_force", "friction_force")
+        out = {name: np.zeros(t.size) for name in names}
+        regime = np.empty(t.size, dtype=np.int8)
+        which = self._segment_of(segments, t)
+        for k in np.unique(which):
+            seg = segments[k]
+            mask = which == k
+            tt = t[mask]
+            u = seg.states(tt)
+            if seg.regime == Regime.STICK:
+                delta, theta_dot = u
+                dx, dy = self.geometry.offsets(delta)
+                tip = np.full(tt.size, seg.tip)
+                body = tip + dx
+            else:
+                body, dy = u[0], u[1]
+                delta = np.asarray(self.geometry.delta_from_dy(dy))
+                theta_dot = u[3] / (p.leg_length * np.cos(p.theta0 + delta))
+                tip = body - self.geometry.offsets(delta)[0]
+            out["theta"][mask] = p.theta0 + delta
+            out["x_l"][mask] = tip
+            out["x"][mask] = body + p.leg_length * self.geometry.c0
+            out["y"][mask] = dy + p.leg_length * self.geometry.s0
+            regime[mask] = int(seg.regime)
+            if not forces:
+                continue
+            if seg.regime == Regime.STICK:
+                pairs = [self.contact.stick_forces(ti, di, wi) for ti, di, wi in zip(tt, delta, theta_dot)]
+            else:
+                pairs = [self.contact.slip_forces(di, wi, int(seg.regime), seg.sigma)
+                         for di, wi in zip(delta, theta_dot)]
+            pairs_arr = np.array(pairs, dtype=float).reshape(-1, 2)
+            out["friction_force"][mask] = pairs_arr[:, 0]
+            out["normal_force"][mask] = pairs_arr[:, 1]
+        out["regime"] = regime
+        return out
+
+    def _result(self, segments: list[_Segment], events: list[SwitchEvent]) -> SimulationResult:
+        grid = np.arange(0.0, self.duration, self.sample_dt)
+        starts = np.array([s.t0 for s in segments])
+        t = np.unique(np.concatenate([grid, starts, [self.duration]]))
+        sampled = self._evaluate(segments, t)
+        normal = sampled["normal_force"]
+        weights = np.diff(t)
+        negative = 0.5 * ((normal[:-1] < 0).astype(float) + (normal[1:] < 0).astype(float))
+        diagnostics = Diagnostics(
+            normal_force_min=float(normal.min()),
+            max_lift=float(np.max(sampled["y"] - self.p.leg_length * self.geometry.s0)),
+            negative_normal_fraction=float(np.sum(weights * negative) / self.duration),
+        )
+
+        def body_x(times: np.ndarray) -> np.ndarray:
+            return self._evaluate(segments, times, forces=False)["x"]
+
+        def tip_x(times: np.ndarray) -> np.ndarray:
+            return self._evaluate(segments, times, forces=False)["x_l"]
+
+        return SimulationResult(
+            params=self.p, drive=self.drive, normal=self.normal, duration=self.duration,
+            t=t, x=sampled["x"], y=sampled["y"], theta=sampled["theta"], x_l=sampled["x_l"],
+            regime=sampled["regime"], normal_force=normal, friction_force=sampled["friction_force"],
+            events=tuple(events), diagnostics=diagnostics, _body_x=body_x, _tip_x=tip_x,
+        )

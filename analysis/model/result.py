@@ -1,0 +1,105 @@
+"""What a simulation returns: sampled time series, switching events, diagnostics and exact mean speeds."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from analysis.errors import AnalysisError
+from analysis.model.drive import Drive
+from analysis.model.params import RobotParams
+from analysis.model.regimes import Regime
+
+
+@dataclass(frozen=True)
+class SwitchEvent:
+    """One change of regime at time `t`."""
+
+    t: float
+    before: Regime
+    after: Regime
+
+
+@dataclass(frozen=True)
+class Diagnostics:
+    """How physical the run stayed: N_min (N), max(y - R sin theta0) (m), fraction of time with N < 0."""
+
+    normal_force_min: float
+    max_lift: float
+    negative_normal_fraction: float
+
+
+@dataclass(frozen=True)
+class SimulationResult:
+    """Time series of one run (SI units) with exact body/tip positions available through `x_at`/`tip_x_at`."""
+
+    params: RobotParams
+    drive: Drive
+    normal: str
+    duration: float
+    t: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    theta: np.ndarray
+    x_l: np.ndarray
+    regime: np.ndarray
+    normal_force: np.ndarray
+    friction_force: np.ndarray
+    events: tuple[SwitchEvent, ...]
+    diagnostics: Diagnostics
+    _body_x: Callable[[np.ndarray], np.ndarray] = field(repr=False)
+    _tip_x: Callable[[np.ndarray], np.ndarray] = field(repr=False)
+
+    @property
+    def x_dot(self) -> np.ndarray:
+        """Body velocity sampled at `t` (finite differences of the samples, for plots)."""
+        return np.gradient(self.x, self.t)
+
+    @property
+    def y_dot(self) -> np.ndarray:
+        return np.gradient(self.y, self.t)
+
+    @property
+    def theta_dot(self) -> np.ndarray:
+        return np.gradient(self.theta, self.t)
+
+    @property
+    def first_slip_time(self) -> float | None:
+        """Time the tip first leaves stick (0.0 when it slips at once); None when it never slips."""
+        if self.regime.size and self.regime[0] != Regime.STICK:
+            return 0.0
+        for event in self.events:
+            if event.after != Regime.STICK:
+                return event.t
+        return None
+
+    def x_at(self, t: float | np.ndarray) -> np.ndarray:
+        """Body (joint) x at any time in [0, duration], from the integrator's dense output."""
+        return self._body_x(np.atleast_1d(np.asarray(t, dtype=float)))
+
+    def tip_x_at(self, t: float | np.ndarray) -> np.ndarray:
+        """Leg-tip x at any time in [0, duration]."""
+        return self._tip_x(np.atleast_1d(np.asarray(t, dtype=float)))
+
+    def _window(self, window: tuple[float, float] | None) -> tuple[float, float]:
+        t0, t1 = (self.duration / 2, self.duration) if window is None else window
+        if not 0.0 <= t0 < t1 <= self.duration * (1 + 1e-12):
+            raise AnalysisError(
+                f"speed window ({t0:g}, {t1:g}) s is not inside the run of {self.duration:g} s"
+                " — give (t0, t1) with 0 <= t0 < t1 <= duration"
+            )
+        return t0, min(t1, self.duration)
+
+    def mean_speed(self, window: tuple[float, float] | None = None) -> float:
+        """Mean body speed (m/s) over `window=(t0, t1)`; default the second half of the run (the paper's measure)."""
+        t0, t1 = self._window(window)
+        x0, x1 = self.x_at(np.array([t0, t1]))
+        return float((x1 - x0) / (t1 - t0))
+
+    def tip_mean_speed(self, window: tuple[float, float] | None = None) -> float:
+        """Mean leg-tip speed (m/s) over `window`; differs from the body speed by the leg's swing."""
+        t0, t1 = self._window(window)
+        x0, x1 = self.tip_x_at(np.array([t0, t1]))
+        return float((x1 - x0) / (t1 - t0))

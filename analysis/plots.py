@@ -1,0 +1,164 @@
+"""Figures of the report: speed against frequency (measured ± scatter, model curves, resonances, residuals)
+and per-step thumbnails of the tracked path. Figures are built with matplotlib's object API (no pyplot state)."""
+
+from __future__ import annotations
+
+import io
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.patches import Rectangle
+
+from analysis.compare import RegionSet, SpeedCurve, predicted_at
+
+#: How resonances are labelled on the plot (the keys are those of `Resonances.frequencies_hz()`).
+RESONANCE_LABELS = {"f_theta": r"$f_\theta$", "f_y": r"$f_y$", "f_yp": r"$f_{y+}$", "f_yn": r"$f_{y-}$"}
+QUALITY_COLOURS = {"ok": "#2ca02c", "warn": "#ff7f0e", "lost": "#d62728"}
+_KHZ = 1e-3
+
+
+@dataclass(frozen=True)
+class ModelCurve:
+    """A predicted speed curve; `kind` picks its line style (nominal solid, fitted dashed)."""
+
+    label: str
+    freq_hz: np.ndarray
+    speed_mm_s: np.ndarray
+    kind: Literal["nominal", "fitted"] = "nominal"
+
+
+@dataclass(frozen=True)
+class SpeedSeries:
+    """One session on the speed plot: its measurement, its model curves and its resonances (Hz)."""
+
+    label: str
+    measured: SpeedCurve | None
+    models: Sequence[ModelCurve] = ()
+    resonances_hz: Mapping[str, float] = field(default_factory=dict)
+    regions: RegionSet | None = None
+
+
+@dataclass(frozen=True)
+class PathThumb:
+    """One step's tracked dot path (mm), which frames were found, and the step's quality flags."""
+
+    label: str
+    x_mm: np.ndarray
+    y_mm: np.ndarray
+    found: np.ndarray
+    quality: Literal["ok", "warn", "lost"] = "ok"
+    flags: Sequence[str] = ()
+
+
+def speed_figure(series: Sequence[SpeedSeries], title: str | None = None) -> Figure:
+    """Speed against frequency, mean ± std over repeats with the model curves and resonances marked, and
+    below it the residual (measured − first model curve) of each series."""
+    fig = Figure(figsize=(11, 6.6), layout="constrained")
+    FigureCanvasAgg(fig)
+    top, bottom = fig.subplots(2, 1, sharex=True, height_ratios=[3, 1])
+    for index, item in enumerate(series):
+        colour = f"C{index}"
+        _draw_series(top, bottom, item, colour, index)
+    top.axhline(0.0, color="0.4", lw=0.8)
+    bottom.axhline(0.0, color="0.4", lw=0.8)
+    top.set_ylabel("speed (mm/s)")
+    bottom.set_ylabel("measured −\npredicted (mm/s)")
+    bottom.set_xlabel("drive frequency (kHz)")
+    top.grid(alpha=0.3)
+    bottom.grid(alpha=0.3)
+    top.legend(loc="upper right", fontsize=8, ncols=2 if len(series) > 1 else 1)
+    if title:
+        top.set_title(title)
+    return fig
+
+
+def _draw_series(top, bottom, item: SpeedSeries, colour: str, index: int) -> None:  # noqa: ANN001
+    measured = item.measured
+    if item.regions is not None:
+        for region, hatch in ((item.regions.forward, None), (item.regions.backward, "//")):
+            if region is not None:
+                top.axvspan(region.lo_hz * _KHZ, region.hi_hz * _KHZ, color=colour, alpha=0.07, hatch=hatch, lw=0)
+    for model in item.models:
+        style = "-" if model.kind == "nominal" else "--"
+        top.plot(model.freq_hz * _KHZ, model.speed_mm_s, style, color=colour, lw=1.2 if style == "-" else 1.6,
+                 alpha=0.55 if model.kind == "nominal" else 0.95, label=f"{item.label}: {model.label}")
+    if measured is not None:
+        spread = np.nan_to_num(measured.std_mm_s, nan=0.0)
+        top.errorbar(measured.freq_hz * _KHZ, measured.mean_mm_s, yerr=spread, fmt="o", ms=3.5, color=colour,
+                     ecolor=colour, elinewidth=0.9, capsize=2.5, label=f"{item.label}: measured (mean ± std)")
+        if item.models:
+            reference = item.models[0]
+            residual = measured.mean_mm_s - predicted_at(measured.freq_hz, reference.freq_hz, reference.speed_mm_s)
+            bottom.errorbar(measured.freq_hz * _KHZ, residual, yerr=spread, fmt="o", ms=2.5, color=colour,
+                            elinewidth=0.7, capsize=1.5)
+    for name, freq in item.resonances_hz.items():
+        if name not in RESONANCE_LABELS or not np.isfinite(freq):
+            continue
+        top.axvline(freq * _KHZ, color=colour, ls=":", lw=1.0)
+        bottom.axvline(freq * _KHZ, color=colour, ls=":", lw=0.8)
+        # Labels of several series are staggered so they do not print over each other.
+        height = 0.97 - 0.06 * index
+        top.text(freq * _KHZ, height, RESONANCE_LABELS[name], transform=top.get_xaxis_transform(), color=colour,
+                 ha="left", va="top", fontsize=9)
+
+
+def path_mosaic(thumbs: Sequence[PathThumb], columns: int = 13, title: str | None = None) -> Figure:
+    """Each step's path in its own cell (scaled to fit), framed by its quality colour, with its flags."""
+    rows = max(1, -(-len(thumbs) // columns))
+    fig = Figure(figsize=(columns * 0.95, rows * 0.95 + (0.35 if title else 0.0)), layout="constrained")
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    for i, thumb in enumerate(thumbs):
+        col, row = i % columns, i // columns
+        _draw_cell(ax, thumb, col, rows - 1 - row)
+    ax.set_xlim(0, columns)
+    ax.set_ylim(0, rows)
+    ax.set_aspect("equal")
+    ax.axis("off")
+    if title:
+        ax.set_title(title, fontsize=10)
+    return fig
+
+
+def _draw_cell(ax, thumb: PathThumb, col: int, row: int) -> None:  # noqa: ANN001
+    colour = QUALITY_COLOURS[thumb.quality]
+    ax.add_patch(Rectangle((col + 0.04, row + 0.04), 0.92, 0.92, fill=False, ec=colour, lw=1.6))
+    x, y = _fit_into_cell(np.asarray(thumb.x_mm, float), np.asarray(thumb.y_mm, float),
+                          np.asarray(thumb.found, bool))
+    if x.size:
+        ax.plot(col + 0.5 + x, row + 0.45 + y, color="0.15", lw=0.8)
+        start = np.flatnonzero(np.isfinite(x))
+        if start.size:
+            ax.plot(col + 0.5 + x[start[0]], row + 0.45 + y[start[0]], "o", ms=2.2, color="#1f77b4")
+    ax.text(col + 0.5, row + 0.9, thumb.label, ha="center", va="top", fontsize=6.5)
+    if thumb.flags:
+        ax.text(col + 0.5, row + 0.09, _short(thumb.flags), ha="center", va="bottom", fontsize=5, color=colour)
+
+
+def _fit_into_cell(x: np.ndarray, y: np.ndarray, found: np.ndarray, size: float = 0.6) -> tuple[np.ndarray, ...]:
+    """Path centred on its middle and scaled (same factor on both axes) to `size` cells; lost frames are gaps."""
+    if x.size == 0 or not found.any():
+        return np.empty(0), np.empty(0)
+    x = np.where(found, x, np.nan)
+    y = np.where(found, y, np.nan)
+    cx, cy = np.nanmean([np.nanmin(x), np.nanmax(x)]), np.nanmean([np.nanmin(y), np.nanmax(y)])
+    extent = max(np.nanmax(x) - np.nanmin(x), np.nanmax(y) - np.nanmin(y), 1e-9)
+    scale = size / extent
+    # Image y grows downwards; flip it so the thumbnail looks like the video.
+    return (x - cx) * scale, -(y - cy) * scale
+
+
+def _short(flags: Sequence[str], limit: int = 22) -> str:
+    text = ", ".join(flags)
+    return text if len(text) <= limit else text[: limit - 1] + "…"
+
+
+def figure_bytes(fig: Figure, fmt: Literal["png", "svg"], dpi: int = 100) -> bytes:
+    """The figure encoded as PNG or SVG (text as paths, so the SVG needs no fonts)."""
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format=fmt, dpi=dpi, metadata={"Date": None} if fmt == "svg" else None)
+    return buffer.getvalue()

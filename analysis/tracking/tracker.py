@@ -1,0 +1,325 @@
+"""Follow the painted dot frame by frame: acquire, predict, localise in a small window, re-acquire when lost.
+
+One `DotTracker` per video; feed it frames in order with `update(frame)`. After the first fix the work per
+frame is one small-window measurement (tens of microseconds); the full-frame search runs only to acquire the
+dot and when it is lost. A frame whose fix is doubtful is reported lost with a status, never guessed.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from analysis.tracking import blob
+from analysis.tracking.detect import find_candidates
+from analysis.tracking.options import TrackOptions
+
+# Per-frame status values.
+OK = "ok"
+REACQUIRED = "reacquired"
+NOT_FOUND = "not-found"
+LOW_QUALITY = "low-quality"
+AT_EDGE = "at-edge"
+FOUND_STATUSES = (OK, REACQUIRED)
+
+_SNR_FULL = 10.0  # contrast / noise at which the signal-to-noise part of the quality saturates
+_MIN_AREA = 3
+
+
+@dataclass(frozen=True)
+class Fix:
+    """The tracker's answer for one frame; x, y are NaN unless `found`."""
+
+    found: bool
+    x: float
+    y: float
+    quality: float
+    status: str
+
+
+@dataclass
+class _Reference:
+    """What the dot looked like when last seen well: drives thresholds, gates and window size."""
+
+    area: float
+    contrast: float
+    threshold: float
+    radius: float
+
+
+_LOST = Fix(False, math.nan, math.nan, 0.0, NOT_FOUND)
+
+
+class DotTracker:
+    """Stateful tracker of one dot; `update(frame)` returns a `Fix` for each frame in order."""
+
+    def __init__(self, options: TrackOptions | None = None) -> None:
+        self.options = options or TrackOptions()
+        self.sign = 1.0 if self.options.polarity == "bright" else -1.0
+        self.reference: _Reference | None = None
+        self.reacquisitions = 0
+        self._last: tuple[float, float] | None = None
+        self._velocity = (0.0, 0.0)
+        self._since_fix = 0
+        self._template: np.ndarray | None = None
+        self._anchor = (0.0, 0.0)
+        self._shape: tuple[int, int] | None = None
+
+    @property
+    def dot_radius_px(self) -> float | None:
+        """Radius of the dot as measured (from its area at the half-way threshold), once acquired."""
+        return self.reference.radius if self.reference else None
+
+    def update(self, frame: np.ndarray) -> Fix:
+        """Locate the dot in the next frame."""
+        if frame.ndim != 2:
+            raise ValueError("DotTracker needs 2-D grey frames")
+        self._shape = frame.shape
+        if self.reference is None:
+            fix = self._acquire(frame)
+        else:
+            fix = self._follow(frame) if self.options.method == "centroid" else self._follow_template(frame)
+            if not fix.found and fix.status != AT_EDGE:
+                again = self._reacquire(frame)
+                if again.found:
+                    fix = again
+                    self.reacquisitions += 1
+        self._advance(fix)
+        return fix
+
+    # -- state -------------------------------------------------------------------------------------------
+
+    def _advance(self, fix: Fix) -> None:
+        if not fix.found:
+            self._since_fix += 1
+            return
+        if self._last is not None and self._since_fix < 5:
+            gap = self._since_fix + 1
+            self._velocity = ((fix.x - self._last[0]) / gap, (fix.y - self._last[1]) / gap)
+        else:
+            self._velocity = (0.0, 0.0)
+        self._last = (fix.x, fix.y)
+        self._since_fix = 0
+
+    def _predicted(self) -> tuple[float, float]:
+        assert self._last is not None
+        steps = self._since_fix + 1
+        return self._last[0] + self._velocity[0] * steps, self._last[1] + self._velocity[1] * steps
+
+    def _half_window(self) -> int:
+        assert self.reference is not None
+        if self.options.search_px:
+            half = self.options.search_px // 2
+        else:
+            half = max(16, int(math.ceil(2.5 * self.reference.radius + 6)))
+        growth = min(1.0 + 0.5 * self._since_fix, 4.0)
+        return int(half * growth)
+
+    def _window(self, cx: float, cy: float, half: int) -> tuple[int, int, int, int]:
+        assert self._shape is not None
+        h, w = self._shape
+        x0, y0 = max(0, int(round(cx)) - half), max(0, int(round(cy)) - half)
+        x1, y1 = min(w, int(round(cx)) + half + 1), min(h, int(round(cy)) + half + 1)
+        return x0, y0, x1, y1
+
+    def _touches_frame(self, edges: int, window: tuple[int, int, int, int]) -> tuple[bool, bool]:
+        """(touches the frame border, touches an inner window border) for a blob's edge bits."""
+        assert self._shape is not None
+        h, w = self._shape
+        x0, y0, x1, y1 = window
+        at_frame = ((edges & blob.LEFT and x0 == 0) or (edges & blob.RIGHT and x1 == w)
+                    or (edges & blob.TOP and y0 == 0) or (edges & blob.BOTTOM and y1 == h))
+        inner = ((edges & blob.LEFT and x0 > 0) or (edges & blob.RIGHT and x1 < w)
+                 or (edges & blob.TOP and y0 > 0) or (edges & blob.BOTTOM and y1 < h))
+        return bool(at_frame), bool(inner)
+
+    # -- measuring ---------------------------------------------------------------------------------------
+
+    def _measure(self, frame: np.ndarray, cx: float, cy: float, half: int, threshold: float,
+                 ref_area: float, retry: bool = True) -> tuple[np.ndarray, tuple[int, int, int, int], str]:
+        """Measure the blob near (cx, cy); returns (result vector in frame coords, window, status)."""
+        distance_scale = max(4.0, self.reference.radius if self.reference else 8.0)
+        for _ in range(2 if retry else 1):
+            window = self._window(cx, cy, half)
+            x0, y0, x1, y1 = window
+            if x1 - x0 < 3 or y1 - y0 < 3:
+                return np.zeros(blob.RESULT_SIZE), window, NOT_FOUND
+            roi = frame[y0:y1, x0:x1]
+            result = blob.measure_blob(roi, self.sign, threshold, self.options.low_fraction, cx - x0, cy - y0,
+                                       ref_area, distance_scale, _MIN_AREA)
+            if result[blob.FOUND] == 0:
+                return result, window, NOT_FOUND
+            result[blob.X] += x0
+            result[blob.Y] += y0
+            at_frame, inner = self._touches_frame(int(result[blob.EDGES]), window)
+            if at_frame:
+                return result, window, AT_EDGE
+            if not inner:
+                return result, window, OK
+            cx, cy = result[blob.X], result[blob.Y]  # a poor prediction cut the blob: centre on it and retry
+        return result, window, NOT_FOUND
+
+    def _quality(self, result: np.ndarray) -> float:
+        """Quality in [0, 1]: signal-to-noise, and agreement of size and contrast with the reference."""
+        contrast = result[blob.PEAK] - result[blob.BACK]
+        if contrast <= 0:
+            return 0.0
+        noise = max(result[blob.NOISE], 1e-9 * abs(result[blob.PEAK]) + 1e-12)
+        quality = min(1.0, contrast / (_SNR_FULL * noise))
+        if self.reference is not None:
+            area, ref_area = result[blob.AREA], self.reference.area
+            quality *= min(area / ref_area, ref_area / area)
+            quality *= min(1.0, contrast / (0.5 * self.reference.contrast))
+        return float(quality)
+
+    def _accept(self, result: np.ndarray, status: str) -> Fix:
+        quality = self._quality(result)
+        if status != OK:
+            return Fix(False, math.nan, math.nan, quality, status)
+        if quality < self.options.min_quality:
+            return Fix(False, math.nan, math.nan, quality, LOW_QUALITY)
+        self._learn(result)
+        return Fix(True, float(result[blob.X]), float(result[blob.Y]), quality, OK)
+
+    def _learn(self, result: np.ndarray, first: bool = False) -> None:
+        """Follow slow changes of illumination and size; thresholds stay half-way between dot and surround."""
+        contrast = result[blob.PEAK] - result[blob.BACK]
+        threshold = result[blob.BACK] + 0.5 * contrast
+        area = result[blob.AREA]
+        if first or self.reference is None:
+            self.reference = _Reference(area, contrast, threshold, math.sqrt(area / math.pi))
+            return
+        ref = self.reference
+        ref.threshold = threshold
+        ref.area = 0.9 * ref.area + 0.1 * area
+        ref.contrast = 0.9 * ref.contrast + 0.1 * contrast
+        ref.radius = math.sqrt(ref.area / math.pi)
+
+    # -- acquiring ---------------------------------------------------------------------------------------
+
+    def _local_threshold(self, frame: np.ndarray, cx: float, cy: float, half: int) -> float:
+        x0, y0, x1, y1 = self._window(cx, cy, half)
+        signal = self.sign * frame[y0:y1, x0:x1].astype(np.float32)
+        return 0.5 * (float(np.median(signal)) + float(signal.max()))
+
+    def _try_acquire_at(self, frame: np.ndarray, cx: float, cy: float, half: int) -> Fix:
+        threshold = self._local_threshold(frame, cx, cy, half)
+        result, _, status = self._measure(frame, cx, cy, half, threshold, 0.0)
+        if status != OK:
+            return Fix(False, math.nan, math.nan, self._quality(result), status)
+        hint = self.options.dot_radius_px
+        if hint is not None and not (0.25 <= result[blob.AREA] / (math.pi * hint * hint) <= 4.0):
+            return Fix(False, math.nan, math.nan, 0.0, NOT_FOUND)
+        contrast = result[blob.PEAK] - result[blob.BACK]
+        refined, _, status = self._measure(frame, result[blob.X], result[blob.Y], half,
+                                           result[blob.BACK] + 0.5 * contrast, result[blob.AREA])
+        if status != OK:
+            return Fix(False, math.nan, math.nan, self._quality(refined), status)
+        quality = self._quality(refined)
+        if quality < self.options.min_quality:
+            return Fix(False, math.nan, math.nan, quality, LOW_QUALITY)
+        self._learn(refined, first=True)
+        if self.options.method == "template":
+            self._cut_template(frame, refined[blob.X], refined[blob.Y])
+        return Fix(True, float(refined[blob.X]), float(refined[blob.Y]), quality, OK)
+
+    def _acquire(self, frame: np.ndarray) -> Fix:
+        opts = self.options
+        if opts.seed is not None and self._last is None:
+            radius = opts.dot_radius_px or 8.0
+            return self._try_acquire_at(frame, opts.seed[0], opts.seed[1], max(24, int(3 * radius + 8)))
+        radius_cap = opts.dot_radius_px * 1.6 if opts.dot_radius_px else opts.max_dot_radius_px
+        candidates = find_candidates(frame, self.sign, radius_cap, opts.dot_radius_px, opts.roi)
+        best = _LOST
+        for candidate in candidates[:3]:
+            half = max(16, int(math.ceil(2.5 * math.sqrt(candidate.area / math.pi) + 8)))
+            fix = self._try_acquire_at(frame, candidate.x, candidate.y, half)
+            if fix.found:
+                return fix
+            if fix.status == AT_EDGE:
+                best = fix
+        return best
+
+    def _reacquire(self, frame: np.ndarray) -> Fix:
+        """Full-frame search for a blob that matches the reference in size and contrast."""
+        ref = self.reference
+        assert ref is not None
+        candidates = find_candidates(frame, self.sign, max(ref.radius * 2.0, 4.0), ref.radius, self.options.roi)
+        half = max(16, int(math.ceil(2.5 * ref.radius + 6)))
+        for candidate in candidates[:3]:
+            result, _, status = self._measure(frame, candidate.x, candidate.y, half, ref.threshold, ref.area)
+            if status != OK or not (0.5 <= result[blob.AREA] / ref.area <= 2.0):
+                continue
+            if result[blob.PEAK] - result[blob.BACK] < 0.5 * ref.contrast:
+                continue
+            if self.options.method == "template":
+                fix = self._match_template(frame, result[blob.X], result[blob.Y])
+            else:
+                fix = self._accept(result, OK)
+            if fix.found:
+                return Fix(True, fix.x, fix.y, fix.quality, REACQUIRED)
+        return _LOST
+
+    # -- following ---------------------------------------------------------------------------------------
+
+    def _follow(self, frame: np.ndarray) -> Fix:
+        ref = self.reference
+        assert ref is not None
+        px, py = self._predicted()
+        result, _, status = self._measure(frame, px, py, self._half_window(), ref.threshold, ref.area)
+        return self._accept(result, status)
+
+    def _cut_template(self, frame: np.ndarray, x: float, y: float) -> None:
+        assert self.reference is not None
+        half = max(4, int(math.ceil(1.8 * self.reference.radius)))
+        ix, iy = int(round(x)), int(round(y))
+        h, w = frame.shape
+        if ix - half < 0 or iy - half < 0 or ix + half + 1 > w or iy + half + 1 > h:
+            self._template = None
+            return
+        self._template = frame[iy - half:iy + half + 1, ix - half:ix + half + 1].astype(np.float32)
+        self._anchor = (x - (ix - half), y - (iy - half))
+
+    def _follow_template(self, frame: np.ndarray) -> Fix:
+        px, py = self._predicted()
+        return self._match_template(frame, px, py)
+
+    def _match_template(self, frame: np.ndarray, px: float, py: float) -> Fix:
+        """Normalised cross-correlation around (px, py) with a 3-point parabolic sub-pixel peak."""
+        if self._template is None or self.reference is None:
+            return _LOST
+        t_half = self._template.shape[0] // 2
+        half = t_half + max(8, int(math.ceil(1.5 * self.reference.radius + 4))) * (1 + min(self._since_fix, 3))
+        x0, y0, x1, y1 = self._window(px - self._anchor[0] + t_half, py - self._anchor[1] + t_half, half)
+        if x1 - x0 < self._template.shape[1] + 2 or y1 - y0 < self._template.shape[0] + 2:
+            return Fix(False, math.nan, math.nan, 0.0, AT_EDGE)
+        roi = frame[y0:y1, x0:x1].astype(np.float32)
+        if self.sign < 0:
+            roi = -roi
+        template = self._template if self.sign > 0 else -self._template
+        score = cv2.matchTemplate(roi, template, cv2.TM_CCOEFF_NORMED)
+        _, best, _, (mx, my) = cv2.minMaxLoc(score)
+        rows, cols = score.shape
+        quality = float(max(0.0, best))
+        if mx == 0 or my == 0 or mx == cols - 1 or my == rows - 1:
+            assert self._shape is not None
+            h, w = self._shape
+            at_frame = (mx == 0 and x0 == 0) or (my == 0 and y0 == 0) or (mx == cols - 1 and x1 == w) \
+                or (my == rows - 1 and y1 == h)
+            return Fix(False, math.nan, math.nan, quality, AT_EDGE if at_frame else NOT_FOUND)
+        if quality < max(self.options.min_quality, 0.5):
+            return Fix(False, math.nan, math.nan, quality, LOW_QUALITY)
+        dx = _parabola_peak(score[my, mx - 1], best, score[my, mx + 1])
+        dy = _parabola_peak(score[my - 1, mx], best, score[my + 1, mx])
+        return Fix(True, x0 + mx + dx + self._anchor[0], y0 + my + dy + self._anchor[1], quality, OK)
+
+
+def _parabola_peak(left: float, centre: float, right: float) -> float:
+    """Offset of the vertex of the parabola through three equally spaced samples, in (-0.5, 0.5)."""
+    denominator = left - 2.0 * centre + right
+    if denominator >= 0:
+        return 0.0
+    return float(np.clip(0.5 * (left - right) / denominator, -0.5, 0.5))

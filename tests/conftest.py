@@ -1,0 +1,118 @@
+"""Shared fixtures: a 33220A emulator on a loopback SCPI socket, and an expected-protocol fake resource."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+
+import pytest
+
+from drivers.agilent33220a import Agilent33220A
+from drivers.scpi import RetryPolicy, SCPIConnection
+from drivers.sim.emulator33220a import Emulator33220A
+from drivers.sim.scpi_server import SCPIServer
+
+#: Client timeout for tests through pyvisa: short so that fault tests stay fast.
+TEST_TIMEOUT_S = 0.3
+IDN_33220A = "Agilent Technologies,33220A,MY44012345,2.02-2.02-22-2"
+NO_ERROR = '+0,"No error"'
+
+
+@pytest.fixture
+def emulator() -> Emulator33220A:
+    """A fresh emulator with its default (realistic) timing."""
+    return Emulator33220A()
+
+
+@pytest.fixture
+def server(emulator: Emulator33220A) -> Iterator[SCPIServer]:
+    """The emulator served on an ephemeral loopback port, stopped after the test."""
+    with SCPIServer(emulator) as running:
+        yield running
+
+
+@pytest.fixture
+def generator(server: SCPIServer) -> Iterator[Agilent33220A]:
+    """A driver connected through real pyvisa + pyvisa-py to the emulator."""
+    gen = Agilent33220A.open(server.resource, timeout_s=TEST_TIMEOUT_S,
+                             retry=RetryPolicy(reconnects=1, query_retries=1, backoff_s=0.01))
+    yield gen
+    gen.close()
+
+
+class OnWrite:
+    """A reply slot meaning "the write itself fails with `error`" (e.g. a refused TCP connection)."""
+
+    def __init__(self, error: BaseException) -> None:
+        self.error = error
+
+
+Reply = str | BaseException | OnWrite | None
+
+
+class ProtocolResource:
+    """A fake VISA resource replaying (sent, reply) pairs, PyMeasure-style: each write must match the next
+    expected message exactly, in order.  A reply of None means no answer; an exception is raised by the
+    read that follows (e.g. a VISA timeout); `OnWrite(exc)` makes the write itself raise."""
+
+    def __init__(self, pairs: list[tuple[str, Reply]]) -> None:
+        self.pairs = list(pairs)
+        self.cursor = 0
+        self.pending: str | None = None
+        self.written: list[str] = []
+        self.closed = False
+
+    @staticmethod
+    def write_fails(error: BaseException) -> OnWrite:
+        """Reply slot: the write of this message raises `error`."""
+        return OnWrite(error)
+
+    def write(self, message: str) -> int:
+        assert self.pending is None, f"wrote {message!r} while the reply {self.pending!r} was still unread"
+        assert self.cursor < len(self.pairs), f"unexpected extra message {message!r}"
+        expected, reply = self.pairs[self.cursor]
+        assert message == expected, f"message {self.cursor}: sent {message!r}, expected {expected!r}"
+        self.written.append(message)
+        self.cursor += 1
+        if isinstance(reply, OnWrite):
+            raise reply.error
+        self.pending = reply
+        return len(message)
+
+    def read(self) -> str:
+        assert self.pending is not None, "read() with no reply pending (a query expected none)"
+        reply, self.pending = self.pending, None
+        if isinstance(reply, BaseException):
+            raise reply
+        return reply
+
+    def close(self) -> None:
+        self.closed = True
+
+    def assert_done(self) -> None:
+        assert self.pending is None, f"reply {self.pending!r} was never read"
+        remaining = self.pairs[self.cursor:]
+        assert not remaining, f"messages never sent: {remaining}"
+
+
+@pytest.fixture
+def fake_resource() -> type[ProtocolResource]:
+    """The ProtocolResource class, for tests that build their own SCPIConnection around it."""
+    return ProtocolResource
+
+
+@pytest.fixture
+def expected_protocol() -> Callable[..., object]:
+    """`with expected_protocol(pairs) as gen:` yields an Agilent33220A on a ProtocolResource whose first pair
+    must be the `*IDN?` probe; on exit every pair must have been used and every reply read."""
+
+    @contextmanager
+    def make(pairs: list[tuple[str, Reply]], max_vpp: float | None = None) -> Iterator[Agilent33220A]:
+        resource = ProtocolResource(pairs)
+        connection = SCPIConnection(lambda: resource, "fake", timeout_s=1.0, retry=RetryPolicy(backoff_s=0.0))
+        gen = Agilent33220A(connection, max_vpp=max_vpp)
+        gen.protocol = resource  # type: ignore[attr-defined]  # for assertions on what was written
+        yield gen
+        resource.assert_done()
+
+    return make

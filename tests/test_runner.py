@@ -1,0 +1,135 @@
+"""The sweep runner on the sim bench: end to end, and every way a run can stop, each leaving the output off
+and a session that `resume` completes with no step lost or duplicated."""
+
+from __future__ import annotations
+
+import errno
+import os
+
+import numpy as np
+import pytest
+
+from drivers.camera.base import CameraError
+from drivers.errors import DriverError
+from labrig.runner import DiskFull, RunnerHooks, Terminated
+from labrig.session.store import Session
+from labrig.worker import AnalysisCrashed
+from runner_helpers import (SHORT_PLAN, assert_complete_and_consistent, new_session, output_is_off, raise_in,
+                            run, sim_bench)
+
+
+def crash_analyzer(video, options, tracks_dir, step_id):
+    os._exit(3)  # the worker process dies as a segfaulting library would
+
+
+def test_end_to_end_short_sweep(tmp_path):
+    session = new_session(tmp_path)
+    bench = run(session)
+    assert output_is_off(bench)
+    speeds = assert_complete_and_consistent(session)
+    truth = {r.step_id: r.sim_true_speed_mm_s for r in session.steps()}
+    measured = speeds.set_index("step_id")["speed_mm_s"]
+    errors = np.array([measured[k] - truth[k] for k in truth])
+    assert np.all(np.abs(errors) < 0.05 + 0.01 * np.abs(list(truth.values()))), errors
+    assert (speeds["frames_found"] == speeds["frames"]).all()
+    log = bench.world.emulator.output_log
+    assert len(log) >= 2 * SHORT_PLAN.n_steps and log[-1][1] is False
+    for record in session.steps():
+        assert record.output_off_confirmed and record.readback_load_ohm == float("inf")
+        assert record.readback_freq_hz == pytest.approx(record.freq_hz)
+        assert record.readback_vpp == pytest.approx(2 * record.volts / 20.0)
+    manifest = session.manifest
+    assert "33220A" in manifest.instruments["generator"] and manifest.invocations[0].status == "complete"
+
+
+@pytest.mark.parametrize("phase", ["configure", "output_on", "settle", "record", "persist", "journaled"])
+def test_ctrl_c_in_every_phase_leaves_output_off_and_resumes(tmp_path, phase):
+    session = new_session(tmp_path)
+    bench = sim_bench(session)
+    with pytest.raises(KeyboardInterrupt):
+        run(session, RunnerHooks(phase=raise_in(phase, 2, KeyboardInterrupt())), bench=bench)
+    assert output_is_off(bench)
+    assert session.manifest.status == "interrupted"
+    resumed = run(Session.open(session.path))
+    assert output_is_off(resumed)
+    assert_complete_and_consistent(session)
+
+
+def test_sigterm_mid_record(tmp_path):
+    session = new_session(tmp_path)
+    bench = sim_bench(session)
+    with pytest.raises(Terminated):
+        run(session, RunnerHooks(phase=raise_in("record", 3, None)), bench=bench)
+    assert output_is_off(bench)
+    assert session.manifest.status == "interrupted" and session.manifest.status_detail == "SIGTERM"
+    run(session)
+    assert_complete_and_consistent(session)
+
+
+def test_recording_failure(tmp_path):
+    session = new_session(tmp_path)
+    bench = sim_bench(session)
+
+    def fail_camera(phase, step):
+        if phase == "settle" and step.index == 1 and step.run == 1:
+            bench.world.camera.fail_next("sensor readout error")
+
+    with pytest.raises(CameraError, match="sensor readout error"):
+        run(session, RunnerHooks(phase=fail_camera), bench=bench)
+    assert output_is_off(bench)
+    assert session.manifest.status == "failed" and len(session.steps()) == 1
+    run(session)
+    assert_complete_and_consistent(session)
+
+
+def test_connection_dropped_mid_sweep(tmp_path):
+    session = new_session(tmp_path)
+    bench = sim_bench(session)
+
+    def drop_soon(phase, step):
+        if phase == "configure" and step.index == 1:
+            bench.world.server.faults.drop_at_command = 3
+
+    with pytest.raises(DriverError):
+        run(session, RunnerHooks(phase=drop_soon), bench=bench)
+    assert output_is_off(bench)
+    assert session.manifest.status == "failed"
+    run(session)
+    assert_complete_and_consistent(session)
+
+
+def test_disk_full_while_journaling(tmp_path, monkeypatch):
+    import labrig.session.store as store
+
+    session = new_session(tmp_path)
+    real = store.append_line_durable
+    calls = {"n": 0}
+
+    def full_disk(path, line):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        real(path, line)
+
+    monkeypatch.setattr(store, "append_line_durable", full_disk)
+    bench = sim_bench(session)
+    with pytest.raises(DiskFull, match="disk .* is full"):
+        run(session, bench=bench)
+    assert output_is_off(bench)
+    assert len(session.steps()) == 2
+    monkeypatch.setattr(store, "append_line_durable", real)
+    run(session)
+    speeds = assert_complete_and_consistent(session)
+    assert len(speeds) == SHORT_PLAN.n_steps
+
+
+def test_analysis_worker_crash_switches_off(tmp_path):
+    session = new_session(tmp_path)
+    bench = sim_bench(session)
+    with pytest.raises(AnalysisCrashed):
+        run(session, RunnerHooks(analyzer=crash_analyzer), bench=bench)
+    assert output_is_off(bench)
+    assert session.manifest.status == "failed"
+    run(session)
+    assert_complete_and_consistent(session)
+

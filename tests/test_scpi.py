@@ -1,0 +1,203 @@
+"""The SCPI layer: typed replies, error-queue draining, the reconnect policy and error translation."""
+
+from __future__ import annotations
+
+import logging
+import socket
+
+import pytest
+from pyvisa import constants
+from pyvisa.errors import VisaIOError
+
+from drivers.errors import BadReply, ConnectionFailed, InstrumentTimeout, SCPIError, WrongInstrument
+from drivers.scpi import MAX_ERROR_READS, RetryPolicy, SCPIConnection, parse_error_entry
+
+IDN = "Agilent Technologies,33220A,MY44012345,2.02-2.02-22-2"
+NO_ERROR = '+0,"No error"'
+FAST = RetryPolicy(reconnects=1, query_retries=1, backoff_s=0.0)
+
+
+def timeout() -> VisaIOError:
+    return VisaIOError(constants.StatusCode.error_timeout)
+
+
+def connect(resources: list, name: str = "fake", retry: RetryPolicy = FAST) -> SCPIConnection:
+    """A connection whose opener hands out `resources` one per (re)connect."""
+    queue = list(resources)
+    connection = SCPIConnection(lambda: queue.pop(0), name, timeout_s=0.5, retry=retry)
+    connection.connect()
+    return connection
+
+
+# ----- typed replies -----------------------------------------------------------------------------
+
+@pytest.mark.parametrize("reply, value", [
+    ("+1.000000000000000E+04", 1e4), ("9.9E+37", 9.9e37), ("-2.5", -2.5), ("+0", 0.0), (".5", 0.5),
+])
+def test_query_float_parses_nr1_nr2_nr3(fake_resource, reply, value):
+    resource = fake_resource([("*IDN?", IDN), ("FREQ?", reply)])
+    assert connect([resource]).query_float("FREQ?") == value
+    resource.assert_done()
+
+
+@pytest.mark.parametrize("reply", ["", "nan", "inf", "1_000", "ten", "+1.0E+04;+2", "\xde\xad\xbe\xef"])
+def test_garbage_to_a_numeric_query_names_the_command_and_the_reply(fake_resource, reply):
+    resource = fake_resource([("*IDN?", IDN), ("FREQ?", reply)])
+    with pytest.raises(BadReply) as caught:
+        connect([resource]).query_float("FREQ?")
+    message = str(caught.value)
+    assert "'FREQ?'" in message and repr(reply) in message and "not a number" in message
+    assert "\n" not in message
+
+
+def test_query_int_and_bool(fake_resource):
+    resource = fake_resource([("*IDN?", IDN), ("*OPC?", "+1"), ("OUTP?", "0"), ("OUTP?", "ON"),
+                              ("OUTP?", "2")])
+    connection = connect([resource])
+    assert connection.query_int("*OPC?") == 1
+    assert connection.query_bool("OUTP?") is False
+    assert connection.query_bool("OUTP?") is True
+    with pytest.raises(BadReply, match="not 0 or 1"):
+        connection.query_bool("OUTP?")
+
+
+def test_parse_error_entry_keeps_commas_in_the_message():
+    assert parse_error_entry('-113,"Undefined header; keyword, bad"') == (-113, "Undefined header; keyword, bad")
+    assert parse_error_entry('+0,"No error"') == (0, "No error")
+    with pytest.raises(BadReply):
+        parse_error_entry("junk")
+
+
+# ----- error queue -------------------------------------------------------------------------------
+
+def test_a_setting_drains_the_whole_error_queue(fake_resource):
+    resource = fake_resource([
+        ("*IDN?", IDN), ("FOO 1", None),
+        ("SYST:ERR?", '-113,"Undefined header"'), ("SYST:ERR?", '-222,"Data out of range"'),
+        ("SYST:ERR?", NO_ERROR),
+    ])
+    with pytest.raises(SCPIError) as caught:
+        connect([resource]).write("FOO 1")
+    assert caught.value.errors == [(-113, "Undefined header"), (-222, "Data out of range")]
+    assert "-113" in str(caught.value) and "-222" in str(caught.value)
+    resource.assert_done()
+
+
+def test_an_error_queue_that_never_empties_is_read_a_bounded_number_of_times(fake_resource):
+    pairs = [("*IDN?", IDN), ("X", None)] + [("SYST:ERR?", '-350,"Queue overflow"')] * MAX_ERROR_READS
+    resource = fake_resource(pairs)
+    with pytest.raises(SCPIError) as caught:
+        connect([resource]).write("X")
+    assert len(caught.value.errors) == MAX_ERROR_READS
+    resource.assert_done()
+
+
+def test_unchecked_write_sends_only_the_command(fake_resource):
+    resource = fake_resource([("*IDN?", IDN), ("OUTP OFF", None)])
+    connect([resource]).write("OUTP OFF", check=False)
+    resource.assert_done()
+
+
+def test_every_exchange_is_logged_at_debug(fake_resource, caplog):
+    resource = fake_resource([("*IDN?", IDN), ("FREQ?", "+1.0E+03")])
+    with caplog.at_level(logging.DEBUG, logger="drivers.scpi"):
+        connect([resource], name="gen").query("FREQ?")
+    lines = [record.getMessage() for record in caplog.records if record.name == "drivers.scpi"]
+    assert lines == ["gen >> *IDN?", f"gen << {IDN}", "gen >> FREQ?", "gen << +1.0E+03"]
+
+
+# ----- reconnect policy --------------------------------------------------------------------------
+
+def test_a_query_is_retried_on_a_fresh_link_after_a_timeout(fake_resource):
+    first = fake_resource([("*IDN?", IDN), ("FREQ?", timeout())])
+    second = fake_resource([("*IDN?", IDN), ("SYST:ERR?", NO_ERROR), ("FREQ?", "+2.0E+03")])
+    connection = connect([first, second])
+    assert connection.query_float("FREQ?") == 2e3
+    assert first.closed
+    first.assert_done(), second.assert_done()
+
+
+def test_a_failed_setting_is_never_resent(fake_resource):
+    first = fake_resource([("*IDN?", IDN), ("FREQ 1000", None), ("SYST:ERR?", timeout())])
+    second = fake_resource([("*IDN?", IDN), ("SYST:ERR?", NO_ERROR)])
+    connection = connect([first, second])
+    with pytest.raises(InstrumentTimeout) as caught:
+        connection.write("FREQ 1000")
+    message = str(caught.value)
+    assert "may or may not have taken effect" in message and "re-read the instrument state" in message
+    assert (first.written + second.written).count("FREQ 1000") == 1
+    first.assert_done(), second.assert_done()
+    assert connection.connected  # re-opened, ready for the caller's read-back
+
+
+def test_a_dropped_write_becomes_connection_failed_after_reconnecting(fake_resource):
+    first = fake_resource([("*IDN?", IDN), ("OUTP ON", fake_resource.write_fails(ConnectionResetError(104, "reset")))])
+    second = fake_resource([("*IDN?", IDN), ("SYST:ERR?", NO_ERROR)])
+    with pytest.raises(ConnectionFailed, match="'OUTP ON' to fake may or may not"):
+        connect([first, second]).write("OUTP ON")
+
+
+def test_queries_give_up_after_the_retry_budget(fake_resource):
+    first = fake_resource([("*IDN?", IDN), ("FREQ?", timeout())])
+    second = fake_resource([("*IDN?", IDN), ("SYST:ERR?", NO_ERROR), ("FREQ?", timeout())])
+    third = fake_resource([("*IDN?", IDN), ("SYST:ERR?", NO_ERROR)])
+    with pytest.raises(InstrumentTimeout) as caught:
+        connect([first, second, third]).query("FREQ?")
+    assert "no reply to 'FREQ?' from fake within 0.5 s" in str(caught.value)
+    assert "raise the timeout" in str(caught.value)
+
+
+def test_a_link_that_cannot_be_reopened_raises_connection_failed(fake_resource):
+    first = fake_resource([("*IDN?", IDN), ("FREQ?", timeout())])
+    dead = fake_resource([("*IDN?", fake_resource.write_fails(ConnectionRefusedError(111, "Connection refused")))])
+    with pytest.raises(ConnectionFailed, match="could not reconnect"):
+        connect([first, dead]).query("FREQ?")
+
+
+def test_a_different_instrument_after_reconnect_is_refused(fake_resource):
+    first = fake_resource([("*IDN?", IDN), ("FREQ?", timeout())])
+    other = fake_resource([("*IDN?", "Agilent Technologies,33220A,MY99999999,2.02-2.02-22-2")])
+    with pytest.raises(WrongInstrument, match="after reconnecting"):
+        connect([first, other]).query("FREQ?")
+
+
+def test_retry_policy_is_bounded():
+    with pytest.raises(ValueError):
+        RetryPolicy(reconnects=50)
+
+
+# ----- opening through real pyvisa ---------------------------------------------------------------
+
+def _free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def test_a_refused_port_is_a_one_line_connection_failed():
+    resource = f"TCPIP0::127.0.0.1::{_free_port()}::SOCKET"
+    with pytest.raises(ConnectionFailed) as caught:
+        SCPIConnection.open(resource, timeout_s=0.3)
+    message = str(caught.value)
+    assert resource in message and "refused" in message.lower() and "port" in message
+    assert "\n" not in message
+
+
+def test_an_invalid_resource_string_names_the_fix():
+    with pytest.raises(ConnectionFailed, match="not a valid VISA resource string.*TCPIP0::"):
+        SCPIConnection.open("not-a-resource", timeout_s=0.3)
+
+
+def test_an_unknown_visa_backend_names_the_fix():
+    with pytest.raises(ConnectionFailed, match="backend '@nosuch' is not available"):
+        SCPIConnection.open("TCPIP0::127.0.0.1::5025::SOCKET", timeout_s=0.3, backend="@nosuch")
+
+
+def test_open_against_the_emulator_probes_identity(server):
+    connection = SCPIConnection.open(server.resource, timeout_s=0.3)
+    try:
+        assert connection.idn.startswith("Agilent Technologies,33220A,")
+        assert connection.query_float("FREQ?") == 1e3
+    finally:
+        connection.close()
+    connection.close()  # twice is harmless
