@@ -148,13 +148,19 @@ class _Problem:
             return np.full(self.freqs.size, np.nan)  # the model breaks down here: this kappa is not a candidate
 
     def chi2(self, log_kappa: float, log_amplitude: float) -> float:
-        residual = self.measured - self.speeds(log_kappa, log_amplitude)
-        value = float(np.sum(self.weights * residual**2))
-        return value if math.isfinite(value) else math.inf
+        """Weighted squared residuals; frequencies where the model broke down (NaN) count as average ones."""
+        terms = self.weights * (self.measured - self.speeds(log_kappa, log_amplitude)) ** 2
+        finite = np.isfinite(terms)
+        if finite.sum() < 0.5 * terms.size:
+            return math.inf
+        return float(np.sum(terms[finite]) * terms.size / finite.sum())
 
     def chi2_scaled(self, log_kappa: float, log_amplitude: float) -> tuple[float, float]:
         """chi² with the best linear speed scale (closed form), and that scale: locates the basin cheaply."""
         model = self.speeds(log_kappa, log_amplitude)
+        if np.isfinite(model).sum() < 0.5 * model.size:
+            return math.inf, 1.0
+        model = np.nan_to_num(model)
         denominator = float(np.sum(self.weights * model**2))
         if not math.isfinite(denominator) or denominator <= 0:
             return math.inf, 1.0

@@ -14,7 +14,7 @@ from typing import Callable, Literal
 
 from pydantic import BaseModel, ConfigDict
 
-from drivers.errors import BadReply, DriverError, LimitExceeded, ReadbackMismatch, WrongInstrument
+from drivers.errors import BadReply, LimitExceeded, ReadbackMismatch, WrongInstrument
 from drivers.scpi import RetryPolicy, SCPIConnection
 
 log = logging.getLogger("drivers.agilent33220a")
@@ -96,6 +96,18 @@ def max_level_v(load_ohm: float) -> float:
 
 def _display_factor(load_ohm: float) -> float:
     return 1.0 if math.isinf(load_ohm) else load_ohm / (load_ohm + SOURCE_IMPEDANCE_OHM)
+
+
+def _check_ceiling(vpp: float, offset_v: float, max_vpp: float | None) -> None:
+    """The bench ceiling: Vpp ≤ max_vpp and the peak |offset| + Vpp/2 ≤ max_vpp/2."""
+    if max_vpp is None:
+        return
+    if vpp > max_vpp or abs(offset_v) + vpp / 2 > max_vpp / 2 * (1 + 1e-12):
+        peak = f" (peak {abs(offset_v) + vpp / 2:g} V with the offset)" if offset_v else ""
+        raise LimitExceeded(
+            f"generator amplitude {vpp:g} Vpp{peak} exceeds the bench ceiling of {max_vpp:g} Vpp",
+            "lower the drive voltage or check the amplifier gain in the bench file; the output was not changed",
+        )
 
 
 def _fmt(value: float) -> str:
@@ -333,6 +345,22 @@ class Agilent33220A:
         self._cache["offset"] = value
         return value
 
+    @staticmethod
+    def validate_sine(freq_hz: float, vpp: float, offset_v: float = 0.0, *, load_ohm: float,
+                      max_vpp: float | None = None) -> None:
+        """Raise LimitExceeded unless the 33220A can output this sine into `load_ohm` within `max_vpp`.
+
+        Needs no instrument, so a whole sweep plan can be checked before anything is opened.
+        """
+        low, high = FUNCTIONS["SIN"][1]
+        Agilent33220A._check_range("frequency", freq_hz, low, high, "Hz", "for a sine")
+        if not math.isfinite(offset_v):
+            raise LimitExceeded(f"offset {offset_v} V is not a finite number", "give the offset in volts")
+        _check_ceiling(vpp, offset_v, max_vpp)
+        Agilent33220A._check_range("amplitude", vpp, *ANY_LOAD_AMPLITUDE_RANGE_VPP, "Vpp", "on a 33220A")
+        Agilent33220A._check_load(load_ohm)
+        Agilent33220A._check_amplitude(vpp, offset_v, load_ohm)
+
     def configure_sine(self, freq_hz: float, vpp: float, offset_v: float = 0.0) -> SineReadback:
         """Set a sine of `freq_hz`, `vpp` and `offset_v`; everything is checked before anything is set."""
         low, high = FUNCTIONS["SIN"][1]
@@ -341,8 +369,8 @@ class Agilent33220A:
             raise LimitExceeded(f"offset {offset_v} V is not a finite number", "give the offset in volts")
         self._check_ceiling(vpp, offset_v)
         self._check_range("amplitude", vpp, *ANY_LOAD_AMPLITUDE_RANGE_VPP, "Vpp", "on a 33220A")
-        load = self._cached("load", self.output_load)
-        self._check_amplitude(vpp, offset_v, load)
+        self.validate_sine(freq_hz, vpp, offset_v, load_ohm=self._cached("load", self.output_load),
+                           max_vpp=self.max_vpp)
         if self._cache.get("function") != "SIN":
             self.set_function("SIN")
         frequency = self.set_frequency(freq_hz)
@@ -469,15 +497,7 @@ class Agilent33220A:
             )
 
     def _check_ceiling(self, vpp: float, offset_v: float) -> None:
-        if self.max_vpp is None:
-            return
-        if vpp > self.max_vpp or abs(offset_v) + vpp / 2 > self.max_vpp / 2 * (1 + 1e-12):
-            peak = f" (peak {abs(offset_v) + vpp / 2:g} V with the offset)" if offset_v else ""
-            raise LimitExceeded(
-                f"generator amplitude {vpp:g} Vpp{peak} exceeds the bench ceiling of {self.max_vpp:g} Vpp",
-                "lower the drive voltage or check the amplifier gain in the bench file; the output was not "
-                "changed",
-            )
+        _check_ceiling(vpp, offset_v, self.max_vpp)
 
     def _check_readback(self, what: str, wanted: float, actual: float, unit: str,
                         tolerance: dict[str, float]) -> None:

@@ -273,6 +273,11 @@ class SCPIConnection:
                 f"{self.name} answered {command!r} with bytes that are not text",
                 "check that the resource is the right instrument and that nothing else talks to it",
             ) from None
+        except BaseException:
+            # Interrupted mid-exchange (e.g. Ctrl-C): a late reply could be read as the answer to the
+            # next query, so drop this link; the next call opens a fresh one.
+            self._close_resource()
+            raise
         reply = reply.rstrip("\r\n")
         log.debug("%s << %s", self.name, reply)
         return reply

@@ -63,10 +63,8 @@ def check_plan(config: BenchConfig, plan: SweepPlan) -> PlanCheck:
         amplifier.check_drive(float(freq), plan.volts, config.pzt.capacitance_f)
     vpp = amplifier.generator_vpp_for(plan.volts)
     ceiling = amplifier.generator_vpp_for(safety.max_pzt_volts)
-    Agilent33220A.validate_sine(float(freqs.min()), vpp, load_ohm=config.amplifier.generator_load_ohm,
-                                max_vpp=ceiling)
-    Agilent33220A.validate_sine(float(freqs.max()), vpp, load_ohm=config.amplifier.generator_load_ohm,
-                                max_vpp=ceiling)
+    for freq in (float(freqs.min()), float(freqs.max())):
+        Agilent33220A.validate_sine(freq, vpp, load_ohm=config.amplifier.generator_load_ohm, max_vpp=ceiling)
     current = 2 * np.pi * float(freqs.max()) * config.pzt.capacitance_f * plan.volts
     return PlanCheck(generator_vpp=vpp, vpp_ceiling=ceiling, max_current_a=current,
                      drive_on_per_step_s=plan.drive_on_per_step_s)
@@ -98,7 +96,7 @@ class Bench:
             if self.config.is_simulated:
                 resource = self._start_world()
             self.generator = Agilent33220A.open(resource, timeout_s=self.config.generator.timeout_s,
-                                                visa_backend=self.config.generator.visa_backend)
+                                                max_vpp=self.vpp_ceiling, backend=self.config.generator.visa_backend)
             self.generator.prepare_safe(self.config.amplifier.generator_load_ohm)
             if self._open_camera:
                 self.camera = self._make_camera()
@@ -185,8 +183,8 @@ class Bench:
         self.amplifier.check_drive(freq_hz, pzt_volts, self.config.pzt.capacitance_f)
         vpp = self.amplifier.generator_vpp_for(pzt_volts)
         gen = self._gen()
-        gen.configure_sine(freq_hz, vpp, max_vpp=self.vpp_ceiling)
-        return Readback(freq_hz=gen.frequency(), vpp=gen.amplitude(), load_ohm=gen.output_load())
+        readback = gen.configure_sine(freq_hz, vpp)
+        return Readback(freq_hz=readback.frequency_hz, vpp=readback.amplitude_vpp, load_ohm=gen.output_load())
 
     def output_on(self) -> None:
         self._gen().output_on()

@@ -241,6 +241,22 @@ def test_load_dependent_limits_are_checked_with_the_load_read_first(expected_pro
             gen.configure_sine(10e3, 10.0, 6.0)
 
 
+@pytest.mark.parametrize("args, kwargs, match", [
+    ((100e3, 7.5), dict(load_ohm=math.inf, max_vpp=8.0), None),
+    ((100e3, 7.5), dict(load_ohm=50.0), None),
+    ((100e3, 12.0), dict(load_ohm=50.0), "outside 0.01–10 Vpp into OUTP:LOAD 50 Ω"),
+    ((100e3, 7.5), dict(load_ohm=math.inf, max_vpp=5.0), "bench ceiling of 5 Vpp"),
+    ((25e6, 1.0), dict(load_ohm=math.inf), "frequency"),
+    ((10e3, 1.0), dict(load_ohm=0.1), "output load 0.1 Ω"),
+])
+def test_validate_sine_needs_no_instrument(args, kwargs, match):
+    if match is None:
+        Agilent33220A.validate_sine(*args, **kwargs)
+    else:
+        with pytest.raises(LimitExceeded, match=match):
+            Agilent33220A.validate_sine(*args, **kwargs)
+
+
 def test_frequency_limit_follows_the_function(expected_protocol):
     with expected_protocol(PROBE + [("FUNC?", "RAMP")]) as gen:
         with pytest.raises(LimitExceeded, match="for the RAMP function"):

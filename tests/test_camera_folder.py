@@ -36,7 +36,7 @@ def _cih_text(frames: int = N, width: int = W, height: int = H, fps: float = FPS
 
 def _cihx_text(frames: int = N, bit: int = 16) -> str:
     return (
-        "!!! This file can not be edited. !!!\nCIHX\n<?xml version=\"1.0\" encoding=\"utf-8\"?>\n"
+        '!!! This file can not be edited. !!!\nCIHX\n<?xml version="1.0" encoding="utf-8"?>\n'
         "<cih><fileInfo><date>2024/01/01</date></fileInfo>"
         f"<recordInfo><recordRate>{FPS:g}</recordRate><shutterSpeed>1000</shutterSpeed></recordInfo>"
         f"<frameInfo><totalFrame>{frames}</totalFrame><recordedFrame>{frames}</recordedFrame></frameInfo>"
@@ -181,7 +181,9 @@ def test_trigger_hook_runs_after_the_folder_is_noted(dirs: tuple[Path, Path], tm
 def test_copy_mode_leaves_the_original(dirs: tuple[Path, Path], tmp_path: Path) -> None:
     watch, videos = dirs
     data = _avi_bytes(tmp_path)
-    camera = FolderCamera(watch, settings=EXPECTED, adopt="copy", trigger=lambda _: (watch / "v.mkv").write_bytes(data), **FAST)
+    camera = FolderCamera(
+        watch, settings=EXPECTED, adopt="copy", trigger=lambda _: (watch / "v.mkv").write_bytes(data), **FAST
+    )
     with camera:
         rec = camera.record(DURATION_S, videos / "s6")
     assert (watch / "v.mkv").read_bytes() == data and rec.path == videos / "s6.mkv"
@@ -194,7 +196,9 @@ def test_timeout_names_the_folder_and_the_fix(dirs: tuple[Path, Path]) -> None:
     camera = FolderCamera(watch, settings=EXPECTED, timeout_s=0.2, stable_s=0.05, poll_s=0.02)
     with camera:
         started = time.monotonic()
-        with pytest.raises(CameraError, match=f"no new complete recording appeared in {watch} within 0.2 s.*camera software"):
+        with pytest.raises(
+            CameraError, match=f"no new complete recording appeared in {watch} within 0.2 s.*camera software"
+        ):
             camera.record(0.1, videos / "s7")
         assert 0.3 <= time.monotonic() - started < 1.5
     assert not videos.exists() or list(videos.iterdir()) == []
@@ -207,7 +211,9 @@ def test_incomplete_mraw_is_not_adopted(dirs: tuple[Path, Path]) -> None:
         (watch / "a.cih").write_text(_cih_text())
         (watch / "a.mraw").write_bytes(_mraw_bytes()[: W * H * 5])
 
-    with FolderCamera(watch, settings=EXPECTED, trigger=half_saved, timeout_s=0.3, stable_s=0.05, poll_s=0.02) as camera:
+    with FolderCamera(
+        watch, settings=EXPECTED, trigger=half_saved, timeout_s=0.3, stable_s=0.05, poll_s=0.02
+    ) as camera:
         with pytest.raises(CameraError, match=r"a.mraw is incomplete \(15360 of 36864 bytes\)"):
             camera.record(0.1, videos / "s8")
     assert sorted(p.name for p in watch.iterdir()) == ["a.cih", "a.mraw"]
@@ -250,7 +256,9 @@ def test_two_new_recordings_are_ambiguous(dirs: tuple[Path, Path], tmp_path: Pat
 def test_short_recording_warns(dirs: tuple[Path, Path], tmp_path: Path) -> None:
     watch, videos = dirs
     data = _avi_bytes(tmp_path, frames=3)
-    with FolderCamera(watch, settings=EXPECTED, trigger=lambda _: (watch / "v.avi").write_bytes(data), **FAST) as camera:
+    with FolderCamera(
+        watch, settings=EXPECTED, trigger=lambda _: (watch / "v.avi").write_bytes(data), **FAST
+    ) as camera:
         with pytest.warns(CameraWarning, match="covers 0.05 s of the 1 s"):
             rec = camera.record(1.0, videos / "s12")
     assert rec.frames == 3
@@ -305,3 +313,22 @@ def test_new_pair_saved_into_an_existing_folder_is_found_and_the_old_one_kept(di
         rec = camera.record(DURATION_S, videos / "s14")
     assert (videos / "s14.mraw").read_bytes() == new_raw and rec.path.name == "s14.cih"
     assert sorted(p.name for p in folder.iterdir()) == ["old.cih", "old.mraw"]
+
+
+def test_failed_adoption_puts_the_files_back(dirs: tuple[Path, Path], monkeypatch: pytest.MonkeyPatch) -> None:
+    watch, videos = dirs
+    raw = _mraw_bytes()
+
+    def save(_: str) -> None:
+        (watch / "a.mraw").write_bytes(raw)
+        (watch / "a.cih").write_text(_cih_text())
+
+    def disk_full(*_: object) -> None:
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr("drivers.camera.folder.write_timestamps_csv", disk_full)
+    with FolderCamera(watch, settings=EXPECTED, trigger=save, **FAST) as camera:
+        with pytest.raises(CameraError, match="cannot adopt .*No space left on device.*free disk space"):
+            camera.record(DURATION_S, videos / "s15")
+    assert (watch / "a.mraw").read_bytes() == raw and (watch / "a.cih").is_file()
+    assert list(videos.iterdir()) == []

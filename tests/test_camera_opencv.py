@@ -30,7 +30,9 @@ def source_video(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list[n
     return path, frames
 
 
-def test_file_source_is_read_back_and_recorded_losslessly(tmp_path: Path, source_video: tuple[Path, list[np.ndarray]]) -> None:
+def test_file_source_is_read_back_and_recorded_losslessly(
+    tmp_path: Path, source_video: tuple[Path, list[np.ndarray]]
+) -> None:
     path, frames = source_video
     with OpenCVCamera(str(path), SETTINGS) as camera:
         assert camera.settings == SETTINGS
@@ -71,7 +73,9 @@ def test_fps_close_to_the_request_warns_and_far_from_it_fails(source_video: tupl
         OpenCVCamera(str(source_video[0]), SETTINGS.model_copy(update={"fps": 30})).open()
 
 
-def test_source_that_runs_out_fails_and_leaves_no_file(tmp_path: Path, source_video: tuple[Path, list[np.ndarray]]) -> None:
+def test_source_that_runs_out_fails_and_leaves_no_file(
+    tmp_path: Path, source_video: tuple[Path, list[np.ndarray]]
+) -> None:
     with OpenCVCamera(str(source_video[0]), SETTINGS) as camera:
         with pytest.raises(CameraError, match="stopped delivering frames after 40 of 120"):
             camera.record(2.0, tmp_path / "long")
@@ -93,6 +97,7 @@ class FakeDevice:
         stall: threading.Event | None = None,
         delivered_size: tuple[int, int] | None = None,
         resize_after: int | None = None,
+        fail_with: Exception | None = None,
     ) -> None:
         self.props = {cv2.CAP_PROP_FRAME_WIDTH: size[0], cv2.CAP_PROP_FRAME_HEIGHT: size[1], cv2.CAP_PROP_FPS: fps}
         self.max_size = max_size
@@ -102,6 +107,7 @@ class FakeDevice:
         self.stall = stall
         self.delivered_size = delivered_size
         self.resize_after = resize_after
+        self.fail_with = fail_with
         self.set_calls: list[int] = []
         self.grabs = 0
         self.released = False
@@ -125,6 +131,8 @@ class FakeDevice:
         return float(self.props.get(prop_id, 0.0))
 
     def grab(self) -> bool:
+        if self.fail_with is not None and self.grabs >= 1:
+            raise self.fail_with
         if self.stall is not None and self.grabs >= 1:
             self.stall.wait()
         if self.frames_left is not None:
@@ -138,7 +146,10 @@ class FakeDevice:
     def retrieve(self) -> tuple[bool, np.ndarray]:
         if self.resize_after is not None and self.grabs > self.resize_after:
             return True, np.zeros((10, 10, 3), np.uint8)
-        w, h = self.delivered_size or (int(self.props[cv2.CAP_PROP_FRAME_WIDTH]), int(self.props[cv2.CAP_PROP_FRAME_HEIGHT]))
+        w, h = self.delivered_size or (
+            int(self.props[cv2.CAP_PROP_FRAME_WIDTH]),
+            int(self.props[cv2.CAP_PROP_FRAME_HEIGHT]),
+        )
         return True, np.full((h, w, 3), self.grabs % 256, np.uint8)
 
     def release(self) -> None:
@@ -216,6 +227,15 @@ def test_write_failure_mid_recording_stops_the_grabber_and_leaves_no_file(tmp_pa
         device.resize_after = None
         assert camera.record(0.1, tmp_path / "again").frames == 6
     assert sorted(p.name for p in tmp_path.iterdir()) == ["again.mkv", "again.mkv.timestamps.csv"]
+
+
+def test_backend_exception_while_grabbing_becomes_a_one_line_camera_error(tmp_path: Path) -> None:
+    failure = cv2.error("OpenCV(5.1.0) cap_v4l.cpp:1: error: (-2:Unspecified error)\n> select() timeout\n")
+    with _camera(FakeDevice(fail_with=failure)) as camera:
+        with pytest.raises(CameraError, match="failed while grabbing") as excinfo:
+            camera.record(0.1, tmp_path / "boom")
+    assert "\n" not in str(excinfo.value) and "select() timeout" in str(excinfo.value)
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_digit_string_source_means_a_device_index() -> None:

@@ -122,8 +122,10 @@ def test_renderer_of_the_wrong_size_is_a_camera_error(tmp_path: Path) -> None:
 
 def test_argument_and_state_errors(tmp_path: Path) -> None:
     camera = SimCamera(SMALL, LineMotion(), DiskRenderer())
-    with pytest.raises(CameraError, match="not open"):
+    with pytest.raises(CameraError, match="not open") as excinfo:
         camera.record(0.1, tmp_path / "x")
+    assert excinfo.value.fix == "call open() first or use it in a with-block"
+    assert str(excinfo.value) == f"{excinfo.value.problem} — {excinfo.value.fix}" and "\n" not in str(excinfo.value)
     with camera:
         for bad in (0, -1.0, float("nan"), float("inf")):
             with pytest.raises(CameraError, match="duration"):
@@ -151,6 +153,7 @@ def test_destination_folder_is_created(tmp_path: Path) -> None:
 
 
 # --- with the real scene renderer (drivers.sim.scene) -------------------------------------------------
+
 
 def test_real_scene_renderer_puts_the_dot_where_motion_says(tmp_path: Path) -> None:
     from drivers.sim.scene import SceneRenderer, SceneStyle

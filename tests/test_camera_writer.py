@@ -120,6 +120,15 @@ def test_path_helpers() -> None:
 def test_recording_rejects_bad_hash() -> None:
     with pytest.raises(ValueError):
         Recording(
-            path=Path("x.avi"), timestamps_path=Path("x.avi.timestamps.csv"), frames=1, fps=60, width=1, height=1,
-            format="MJPG", clock="virtual", started_at_s=0.0, timestamps_s=[0.0], sha256="not-a-hash",
+            path=Path("x.avi"),
+            timestamps_path=Path("x.avi.timestamps.csv"),
+            frames=1,
+            fps=60,
+            width=1,
+            height=1,
+            format="MJPG",
+            clock="virtual",
+            started_at_s=0.0,
+            timestamps_s=[0.0],
+            sha256="not-a-hash",
         )

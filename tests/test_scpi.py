@@ -161,6 +161,17 @@ def test_a_different_instrument_after_reconnect_is_refused(fake_resource):
         connect([first, other]).query("FREQ?")
 
 
+def test_an_interrupted_query_drops_the_link_so_no_late_reply_is_misread(fake_resource):
+    first = fake_resource([("*IDN?", IDN), ("FREQ?", KeyboardInterrupt())])
+    second = fake_resource([("*IDN?", IDN), ("OUTP?", "0")])
+    connection = connect([first, second])
+    with pytest.raises(KeyboardInterrupt):
+        connection.query("FREQ?")
+    assert not connection.connected and first.closed
+    assert connection.query_bool("OUTP?") is False  # asked on a fresh link
+    second.assert_done()
+
+
 def test_retry_policy_is_bounded():
     with pytest.raises(ValueError):
         RetryPolicy(reconnects=50)

@@ -28,8 +28,12 @@ class Candidate:
 
 
 def find_candidates(frame: np.ndarray, sign: float, max_radius_px: float, radius_px: float | None = None,
-                    roi: tuple[int, int, int, int] | None = None, limit: int = 5) -> list[Candidate]:
-    """Candidates for the dot in `frame` (or its `roi` x, y, w, h), best first; `sign` is +1 bright, -1 dark."""
+                    roi: tuple[int, int, int, int] | None = None, limit: int = 5,
+                    min_radius_px: float = 1.5) -> list[Candidate]:
+    """Candidates for the dot in `frame` (or its `roi` x, y, w, h), best first; `sign` is +1 bright, -1 dark.
+
+    With `radius_px` the area must be within 1/4..4 of the dot's; otherwise between the min and max radius.
+    """
     x_off, y_off = 0, 0
     if roi is not None:
         x, y, w, h = roi
@@ -37,42 +41,39 @@ def find_candidates(frame: np.ndarray, sign: float, max_radius_px: float, radius
         frame = frame[y_off:max(y_off, y + h), x_off:max(x_off, x + w)]
     if frame.size == 0 or min(frame.shape) < 3:
         return []
-    signal = frame.astype(np.float32)
-    if sign < 0:
-        signal = -signal
+    if frame.dtype not in (np.uint8, np.uint16):
+        frame = frame.astype(np.float32)
     scale = 2 if (radius_px or max_radius_px) >= 5 and min(frame.shape) >= 32 else 1
-    if scale == 2:
-        signal = cv2.pyrDown(signal)
+    image = cv2.pyrDown(frame) if scale == 2 else frame
     size = 2 * int(math.ceil(max_radius_px / scale)) + 1
-    opened = cv2.morphologyEx(signal, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_RECT, (size, size)))
-    tophat = signal - opened
-    sample = tophat[::3, ::3]
+    kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (size, size))
+    tophat = cv2.morphologyEx(image, cv2.MORPH_TOPHAT if sign > 0 else cv2.MORPH_BLACKHAT, kernel)
+    sample = tophat[::3, ::3].astype(np.float32)
     centre = float(np.median(sample))
     noise = 1.4826 * float(np.median(np.abs(sample - centre)))
     peak = float(tophat.max())
     level = max(centre + 6.0 * noise, 0.25 * peak)
     if peak <= level or peak <= 0:
         return []
-    binary = (tophat > level).astype(np.uint8)
+    binary = (tophat > level).view(np.uint8)
     count, labels, stats, centroids = cv2.connectedComponentsWithStats(binary, connectivity=8)
     if count <= 1:
         return []
-    mass = np.bincount(labels.ravel(), weights=tophat.ravel(), minlength=count)
     area_scale = scale * scale
-    min_area = math.pi * 1.5 ** 2 if radius_px is None else 0.25 * math.pi * radius_px ** 2
+    min_area = 0.6 * math.pi * min_radius_px ** 2 if radius_px is None else 0.25 * math.pi * radius_px ** 2
     max_area = math.pi * max_radius_px ** 2 * 2.5 if radius_px is None else 4.0 * math.pi * radius_px ** 2
+    areas = stats[:, cv2.CC_STAT_AREA] * area_scale
+    spans = np.maximum(stats[:, cv2.CC_STAT_WIDTH], stats[:, cv2.CC_STAT_HEIGHT]) * scale
+    fills = areas / (math.pi * (0.5 * spans) ** 2)
+    plausible = (areas >= min_area) & (areas <= max_area) & (spans <= 3.0 * max_radius_px) & (fills >= 0.3)
+    plausible[0] = False
     found: list[Candidate] = []
-    for label in range(1, count):
-        area = stats[label, cv2.CC_STAT_AREA] * area_scale
-        span = max(stats[label, cv2.CC_STAT_WIDTH], stats[label, cv2.CC_STAT_HEIGHT]) * scale
-        if not (min_area <= area <= max_area) or span > 3.0 * max_radius_px:
-            continue
-        fill = area / (math.pi * (0.5 * span) ** 2)
-        if fill < 0.3:
-            continue
+    for label in np.flatnonzero(plausible):
+        x, y, w, h = (int(v) for v in stats[label, :4])
+        inside = labels[y:y + h, x:x + w] == label
+        mass = float(tophat[y:y + h, x:x + w][inside].sum(dtype=np.float64))
         cx, cy = centroids[label]
-        found.append(Candidate(x=cx * scale + x_off, y=cy * scale + y_off, area=area,
-                               mass=float(mass[label]) * area_scale,
-                               contrast=float(mass[label]) / stats[label, cv2.CC_STAT_AREA]))
+        found.append(Candidate(x=float(cx) * scale + x_off, y=float(cy) * scale + y_off, area=float(areas[label]),
+                               mass=mass * area_scale, contrast=mass / float(stats[label, cv2.CC_STAT_AREA])))
     found.sort(key=lambda c: c.mass, reverse=True)
     return found[:limit]

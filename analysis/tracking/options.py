@@ -33,6 +33,7 @@ class TrackOptions(BaseModel):
     window: tuple[float, float] | None = Field(None, description="(t0, t1) s over which speed is fitted")
     polarity: Literal["bright", "dark"] = "bright"
     dot_radius_px: float | None = Field(None, gt=0.5, description="expected dot radius; None finds it")
+    min_dot_radius_px: float = Field(4.0, gt=0.5, description="smallest dot the automatic search accepts")
     max_dot_radius_px: float = Field(25.0, gt=1, description="largest dot the automatic search accepts")
     search_px: int | None = Field(None, ge=8, description="side of the search window; None sizes it from the dot")
     low_fraction: float = Field(0.15, gt=0, lt=0.5, description="weights start this far above the background")
@@ -74,6 +75,8 @@ class TrackOptions(BaseModel):
     def _one_scale(self) -> TrackOptions:
         if self.px_per_mm is not None and self.calibration is not None:
             raise ValueError("give px_per_mm or calibration, not both")
+        if self.min_dot_radius_px >= self.max_dot_radius_px:
+            raise ValueError("min_dot_radius_px must be below max_dot_radius_px")
         if self.camera_height_mm is not None and self.dot_height_mm >= self.camera_height_mm:
             raise ValueError("dot_height_mm must be below camera_height_mm")
         return self

@@ -38,7 +38,7 @@ def plot_overlay(video: str | Path | np.ndarray, track: pd.DataFrame, out_png: s
                   markeredgecolor="lime", markeredgewidth=2, zorder=4)
         axes.plot(found["x_px"].iloc[-1], found["y_px"].iloc[-1], "x", markersize=10, color="red",
                   markeredgewidth=2, zorder=4)
-        colorbar = figure.colorbar(points, ax=axes, fraction=0.02, pad=0.0)
+        colorbar = figure.colorbar(points, cax=axes.inset_axes((0.955, 0.55, 0.012, 0.4)))
         colorbar.set_label("t (s)", color="white")
         colorbar.ax.tick_params(colors="white")
     lost = int((~track["found"].astype(bool)).sum())

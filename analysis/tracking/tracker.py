@@ -211,7 +211,11 @@ class DotTracker:
         if status != OK:
             return Fix(False, math.nan, math.nan, self._quality(result), status)
         hint = self.options.dot_radius_px
-        if hint is not None and not (0.25 <= result[blob.AREA] / (math.pi * hint * hint) <= 4.0):
+        if hint is not None:
+            plausible = 0.25 <= result[blob.AREA] / (math.pi * hint * hint) <= 4.0
+        else:
+            plausible = result[blob.AREA] >= math.pi * self.options.min_dot_radius_px ** 2
+        if not plausible:
             return Fix(False, math.nan, math.nan, 0.0, NOT_FOUND)
         contrast = result[blob.PEAK] - result[blob.BACK]
         refined, _, status = self._measure(frame, result[blob.X], result[blob.Y], half,
@@ -232,7 +236,8 @@ class DotTracker:
             radius = opts.dot_radius_px or 8.0
             return self._try_acquire_at(frame, opts.seed[0], opts.seed[1], max(24, int(3 * radius + 8)))
         radius_cap = opts.dot_radius_px * 1.6 if opts.dot_radius_px else opts.max_dot_radius_px
-        candidates = find_candidates(frame, self.sign, radius_cap, opts.dot_radius_px, opts.roi)
+        candidates = find_candidates(frame, self.sign, radius_cap, opts.dot_radius_px, opts.roi,
+                                     min_radius_px=opts.min_dot_radius_px)
         best = _LOST
         for candidate in candidates[:3]:
             half = max(16, int(math.ceil(2.5 * math.sqrt(candidate.area / math.pi) + 8)))

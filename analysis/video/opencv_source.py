@@ -23,7 +23,8 @@ class OpenCVSource(VideoSource):
     """A container file opened with cv2.VideoCapture (FFmpeg backend)."""
 
     def __init__(self, path: Path, fps: float | None = None) -> None:
-        capture = cv2.VideoCapture(str(path), cv2.CAP_FFMPEG)
+        with _quiet_opencv():  # FFmpeg's own warning for a non-video says nothing the error below does not
+            capture = cv2.VideoCapture(str(path), cv2.CAP_FFMPEG)
         if not capture.isOpened():
             capture.release()
             raise VideoError(f"{path.name} is not a video OpenCV can open — give an AVI/MP4/MKV (MJPG, raw or "

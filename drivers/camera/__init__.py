@@ -30,8 +30,10 @@ def make_camera(kind: str, **kwargs: Any) -> Camera:
     try:
         cls = CAMERA_KINDS[kind]
     except KeyError:
-        raise CameraError(f"camera backend {kind!r} is unknown — use one of {', '.join(CAMERA_KINDS)}") from None
+        raise CameraError(f"camera backend {kind!r} is unknown", f"use one of {', '.join(CAMERA_KINDS)}") from None
     try:
         return cls(**kwargs)
     except TypeError as err:
-        raise CameraError(f"camera backend {kind!r} got wrong arguments ({err}) — check the camera section of the bench file") from None
+        raise CameraError(
+            f"camera backend {kind!r} got wrong arguments ({err})", "check the camera section of the bench file"
+        ) from None

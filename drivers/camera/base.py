@@ -133,16 +133,21 @@ class Camera(ABC):
         `CameraError` is raised and no file is left under a final name.
         """
         if not self._is_open:
-            raise CameraError(f"{self.describe()} is not open — call open() first or use it in a with-block")
+            raise CameraError(f"{self.describe()} is not open", "call open() first or use it in a with-block")
         if not (isinstance(duration_s, int | float) and math.isfinite(duration_s) and duration_s > 0):
-            raise CameraError(f"recording duration {duration_s!r} s is invalid — give a positive number of seconds")
+            raise CameraError(f"recording duration {duration_s!r} s is invalid", "give a positive number of seconds")
         dest_stem = Path(dest_stem)
         if not dest_stem.name:
-            raise CameraError(f"recording destination {str(dest_stem)!r} has no file name — give a path like videos/step_001")
+            raise CameraError(
+                f"recording destination {str(dest_stem)!r} has no file name", "give a path like videos/step_001"
+            )
         try:
             dest_stem.parent.mkdir(parents=True, exist_ok=True)
         except OSError as err:
-            raise CameraError(f"cannot create folder {dest_stem.parent} for recordings ({err.strerror}) — check the path and permissions") from err
+            raise CameraError(
+                f"cannot create folder {dest_stem.parent} for recordings ({err.strerror})",
+                "check the path and permissions",
+            ) from err
         return self._record(float(duration_s), dest_stem)
 
     @abstractmethod

@@ -18,6 +18,7 @@ A recording that fails the checks is left untouched in the watch folder.
 
 from __future__ import annotations
 
+import contextlib
 import fnmatch
 import os
 import shutil
@@ -85,7 +86,9 @@ def read_photron_header(path: Path) -> PhotronHeader:
             return _parse_cihx(text)
         return _parse_cih(text)
     except (KeyError, ValueError, ET.ParseError) as err:
-        raise CameraError(f"cannot read Photron header {path} ({err}) — re-save the recording from the camera software") from None
+        raise CameraError(
+            f"cannot read Photron header {path} ({err})", "re-save the recording from the camera software"
+        ) from None
 
 
 def _parse_cih(text: str) -> PhotronHeader:
@@ -182,9 +185,11 @@ class FolderCamera(Camera):
     ) -> None:
         super().__init__()
         if adopt not in ("move", "copy"):
-            raise CameraError(f"adopt mode {adopt!r} is unknown — use 'move' or 'copy'")
+            raise CameraError(f"adopt mode {adopt!r} is unknown", "use 'move' or 'copy'")
         if timeout_s <= 0 or stable_s < 0 or poll_s <= 0:
-            raise CameraError("folder camera timeout_s and poll_s must be positive and stable_s non-negative — fix the bench file")
+            raise CameraError(
+                "folder camera timeout_s and poll_s must be positive and stable_s non-negative", "fix the bench file"
+            )
         self.watch_dir = Path(watch_dir)
         self.timeout_s = float(timeout_s)
         self.stable_s = float(stable_s)
@@ -209,7 +214,7 @@ class FolderCamera(Camera):
 
     def _open(self) -> None:
         if not self.watch_dir.is_dir():
-            raise CameraError(f"watch folder {self.watch_dir} does not exist — create it or fix camera.watch_dir")
+            raise CameraError(f"watch folder {self.watch_dir} does not exist", "create it or fix camera.watch_dir")
 
     def _close(self) -> None:
         """Nothing to release."""
@@ -246,7 +251,9 @@ class FolderCamera(Camera):
         try:
             names = os.listdir(self.watch_dir)
         except OSError as err:
-            raise CameraError(f"cannot list watch folder {self.watch_dir} ({err.strerror}) — check it is mounted and readable") from err
+            raise CameraError(
+                f"cannot list watch folder {self.watch_dir} ({err.strerror})", "check it is mounted and readable"
+            ) from err
         return [
             self.watch_dir / name
             for name in names
@@ -269,7 +276,10 @@ class FolderCamera(Camera):
                 (stable if complete else waiting).append(c)
             if len(stable) > 1 and not waiting:
                 names = ", ".join(sorted(c.entry.name for c in stable))
-                raise CameraError(f"several new recordings appeared in {self.watch_dir} ({names}) — save exactly one recording per step")
+                raise CameraError(
+                    f"several new recordings appeared in {self.watch_dir} ({names})",
+                    "save exactly one recording per step",
+                )
             if len(stable) == 1 and not waiting:
                 return stable[0]
             if now >= deadline:
@@ -283,8 +293,9 @@ class FolderCamera(Camera):
         else:
             detail = ""
         return CameraError(
-            f"no new complete recording appeared in {self.watch_dir} within {self.timeout_s:g} s after the step{detail} "
-            "— record and save it into that folder in the camera software, or raise the hand-off timeout"
+            f"no new complete recording appeared in {self.watch_dir} "
+            f"within {self.timeout_s:g} s after the step{detail}",
+            "record and save it into that folder in the camera software, or raise the hand-off timeout",
         )
 
     def _matches(self, path: Path) -> bool:
@@ -353,8 +364,8 @@ class FolderCamera(Camera):
             header = read_photron_header(header_path)
             if mraw.stat().st_size != header.mraw_bytes:
                 raise CameraError(
-                    f"{mraw} holds {mraw.stat().st_size} bytes but its header describes {header.mraw_bytes} "
-                    "— re-save the recording from the camera software"
+                    f"{mraw} holds {mraw.stat().st_size} bytes but its header describes {header.mraw_bytes}",
+                    "re-save the recording from the camera software",
                 )
             return _Facts(header.frames, header.fps, header.width, header.height)
         if candidate.format == "video":
@@ -365,7 +376,7 @@ class FolderCamera(Camera):
         images = [f for f in candidate.files if f.suffix.lower() in IMAGE_SUFFIXES]
         shapes = {_image_shape(images[0]), _image_shape(images[-1])}
         if len(shapes) != 1:
-            raise CameraError(f"images in {candidate.entry} differ in size — save the sequence with one resolution")
+            raise CameraError(f"images in {candidate.entry} differ in size", "save the sequence with one resolution")
         height, width = shapes.pop()
         headers = [f for f in candidate.files if f.suffix.lower() in HEADER_SUFFIXES]
         fps = read_photron_header(headers[0]).fps if headers else self._settings.fps
@@ -376,12 +387,13 @@ class FolderCamera(Camera):
         if (facts.width, facts.height) != (want.width, want.height):
             raise CameraError(
                 f"new recording {candidate.entry.name} is {facts.width}x{facts.height}, not the expected "
-                f"{want.width}x{want.height} — set that resolution in the camera software or change camera width/height"
+                f"{want.width}x{want.height}",
+                "set that resolution in the camera software or change camera width/height",
             )
         if abs(facts.fps - want.fps) > self.fps_tolerance * want.fps:
             raise CameraError(
-                f"new recording {candidate.entry.name} is at {facts.fps:g} fps, not the expected {want.fps:g} — "
-                "set that frame rate in the camera software or change camera fps"
+                f"new recording {candidate.entry.name} is at {facts.fps:g} fps, not the expected {want.fps:g}",
+                "set that frame rate in the camera software or change camera fps",
             )
         recorded_s = facts.frames / facts.fps
         if recorded_s < 0.9 * duration_s:
@@ -423,9 +435,13 @@ class FolderCamera(Camera):
             write_timestamps_csv(sidecar, timestamps_s)
         except BaseException as err:
             self._roll_back(staged)
+            for source, final in moves[len(staged) :]:
+                if source.exists():  # the transfer that failed left at most a partial copy
+                    _remove_stale(partial_path(final))
             if isinstance(err, OSError):
                 raise CameraError(
-                    f"cannot adopt {candidate.entry} into {dest_stem.parent} ({err.strerror}) — check free disk space and permissions"
+                    f"cannot adopt {candidate.entry} into {dest_stem.parent} ({err.strerror})",
+                    "check free disk space and permissions",
                 ) from err
             raise
         try:
@@ -433,7 +449,9 @@ class FolderCamera(Camera):
                 os.replace(temp, final)
             fsync_path(dest_stem.parent)
         except OSError as err:
-            raise CameraError(f"cannot rename the adopted recording into {path} ({err.strerror}) — check the session folder") from err
+            raise CameraError(
+                f"cannot rename the adopted recording into {path} ({err.strerror})", "check the session folder"
+            ) from err
         if self.adopt == "move" and candidate.entry.is_dir() and candidate.format != "images":
             _remove_if_empty(candidate.entry)
         return Recording(
@@ -509,7 +527,7 @@ def _video_facts(path: Path) -> _Facts:
     capture = cv2.VideoCapture(str(path))
     try:
         if not capture.isOpened():
-            raise CameraError(f"cannot read the new video {path} — save it as AVI/MP4/MKV with a codec FFmpeg decodes")
+            raise CameraError(f"cannot read the new video {path}", "save it as AVI/MP4/MKV with a codec FFmpeg decodes")
         frames = int(capture.get(cv2.CAP_PROP_FRAME_COUNT))
         fps = float(capture.get(cv2.CAP_PROP_FPS))
         width = int(capture.get(cv2.CAP_PROP_FRAME_WIDTH))
@@ -517,14 +535,17 @@ def _video_facts(path: Path) -> _Facts:
     finally:
         capture.release()
     if frames <= 0 or fps <= 0 or width <= 0 or height <= 0:
-        raise CameraError(f"video {path} reports {frames} frames at {fps:g} fps, {width}x{height} — re-export it from the camera software")
+        raise CameraError(
+            f"video {path} reports {frames} frames at {fps:g} fps, {width}x{height}",
+            "re-export it from the camera software",
+        )
     return _Facts(frames, fps, width, height)
 
 
 def _image_shape(path: Path) -> tuple[int, int]:
     image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if image is None:
-        raise CameraError(f"cannot read image {path} — save the sequence as TIFF or PNG")
+        raise CameraError(f"cannot read image {path}", "save the sequence as TIFF or PNG")
     return int(image.shape[0]), int(image.shape[1])
 
 
@@ -541,7 +562,5 @@ def _remove_stale(temp: Path) -> None:
 
 
 def _remove_if_empty(folder: Path) -> None:
-    try:
+    with contextlib.suppress(OSError):  # other files remain: leave them to the operator
         folder.rmdir()
-    except OSError:
-        pass  # other files remain; leave them to the operator

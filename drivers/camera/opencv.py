@@ -72,7 +72,7 @@ class OpenCVCamera(Camera):
     ) -> None:
         super().__init__()
         if capture_fourcc is not None and len(capture_fourcc) != 4:
-            raise CameraError(f"capture fourcc {capture_fourcc!r} is not four characters — use e.g. 'MJPG' or 'YUYV'")
+            raise CameraError(f"capture fourcc {capture_fourcc!r} is not four characters", "use e.g. 'MJPG' or 'YUYV'")
         self.source: int | str = int(source) if isinstance(source, str) and source.isdigit() else source
         self._requested = settings
         self._actual: CameraSettings | None = None
@@ -102,14 +102,17 @@ class OpenCVCamera(Camera):
 
     def _open(self) -> None:
         if self._grabber is not None and self._grabber.is_alive():
-            raise CameraError(f"camera {self.source!r} is still stuck in an earlier grab — unplug and replug it, or restart")
+            raise CameraError(
+                f"camera {self.source!r} is still stuck in an earlier grab", "unplug and replug it, or restart"
+            )
         self._grabber = None
         capture = self._capture_factory(self.source, self._api_preference)
         if not capture.isOpened():
             capture.release()
             raise CameraError(
-                f"cannot open camera {self.source!r} — check it is plugged in and not used by another program, "
-                "and that the device index, path or URL is right"
+                f"cannot open camera {self.source!r}",
+                "check it is plugged in and not used by another program, "
+                "and that the device index, path or URL is right",
             )
         try:
             if not self.is_file:
@@ -151,8 +154,8 @@ class OpenCVCamera(Camera):
         fps = float(capture.get(cv2.CAP_PROP_FPS))
         if (width, height) != (want.width, want.height):
             raise CameraError(
-                f"camera {self.source!r} gives {width}x{height} frames, not the requested {want.width}x{want.height} "
-                "— set camera width/height to a size it supports (Linux: v4l2-ctl --list-formats-ext)"
+                f"camera {self.source!r} gives {width}x{height} frames, not the requested {want.width}x{want.height}",
+                "set camera width/height to a size it supports (Linux: v4l2-ctl --list-formats-ext)",
             )
         if not (math.isfinite(fps) and 0 < fps <= _MAX_REPORTED_FPS):
             warnings.warn(
@@ -165,8 +168,8 @@ class OpenCVCamera(Camera):
         mismatch = abs(fps - want.fps) / want.fps
         if mismatch > self._fps_tolerance:
             raise CameraError(
-                f"camera {self.source!r} runs at {fps:g} fps, not the requested {want.fps:g} — "
-                "set camera fps to a rate it supports"
+                f"camera {self.source!r} runs at {fps:g} fps, not the requested {want.fps:g}",
+                "set camera fps to a rate it supports",
             )
         if mismatch > 0:
             warnings.warn(
@@ -180,33 +183,36 @@ class OpenCVCamera(Camera):
         """Grab one frame (on a thread, bounded by `open_timeout_s`) and check its size against the read-back."""
         grabbed: list[np.ndarray | None] = []
         probe = threading.Thread(
-            target=lambda: grabbed.append(capture.retrieve()[1] if capture.grab() else None), name="opencv-probe", daemon=True
+            target=lambda: grabbed.append(capture.retrieve()[1] if capture.grab() else None),
+            name="opencv-probe",
+            daemon=True,
         )
         probe.start()
         probe.join(self._open_timeout_s)
         if probe.is_alive():
             self._grabber = probe  # still blocked inside the device: releasing it now could crash OpenCV
             raise CameraError(
-                f"camera {self.source!r} opened but delivered no frame within {self._open_timeout_s:g} s — check the "
-                "cable or stream and that no other program holds the camera"
+                f"camera {self.source!r} opened but delivered no frame within {self._open_timeout_s:g} s",
+                "check the cable or stream and that no other program holds the camera",
             )
         frame = grabbed[0] if grabbed else None
         if frame is None:
             raise CameraError(
-                f"camera {self.source!r} opened but delivers no frames — check the cable, the stream, "
-                "and that no other program holds the camera"
+                f"camera {self.source!r} opened but delivers no frames",
+                "check the cable, the stream, and that no other program holds the camera",
             )
         assert self._actual is not None
         if frame.shape[:2] != (self._actual.height, self._actual.width):
             raise CameraError(
                 f"camera {self.source!r} reports {self._actual.width}x{self._actual.height} but delivers "
-                f"{frame.shape[1]}x{frame.shape[0]} frames — set camera width/height to {frame.shape[1]}x{frame.shape[0]}"
+                f"{frame.shape[1]}x{frame.shape[0]} frames",
+                f"set camera width/height to {frame.shape[1]}x{frame.shape[0]}",
             )
 
     def _record(self, duration_s: float, dest_stem: Path) -> Recording:
         assert self._capture is not None and self._actual is not None
         if self._grabber is not None and self._grabber.is_alive():
-            raise CameraError(f"camera {self.source!r} is still stuck in a previous grab — close and reopen it")
+            raise CameraError(f"camera {self.source!r} is still stuck in a previous grab", "close and reopen it")
         n_frames = frame_count(duration_s, self._actual.fps)
         with VideoFileWriter(dest_stem, self._actual, clock="monotonic") as writer:
             times: list[float] = []
@@ -226,7 +232,10 @@ class OpenCVCamera(Camera):
         # Live devices queue frames while nobody reads; those are dropped so timestamps are of fresh frames.
         drain_s = None if self.is_file else 0.5 / self._actual.fps
         self._grabber = threading.Thread(
-            target=_grab_frames, args=(self._capture, n_frames, items, stop, drain_s), name="opencv-grabber", daemon=True
+            target=_grab_frames,
+            args=(self._capture, n_frames, items, stop, drain_s),
+            name="opencv-grabber",
+            daemon=True,
         )
         self._grabber.start()
         delivered = 0
@@ -237,10 +246,14 @@ class OpenCVCamera(Camera):
                 except queue.Empty:
                     raise CameraError(
                         f"camera {self.source!r} stopped delivering frames (none for {self._frame_timeout_s:g} s "
-                        f"after {delivered} of {n_frames}) — check the cable or stream, then reopen the camera"
+                        f"after {delivered} of {n_frames})",
+                        "check the cable or stream, then reopen the camera",
                     ) from None
                 if kind == "error":
-                    raise CameraError(f"camera {self.source!r} failed while grabbing ({payload}) — reopen the camera") from payload
+                    reason = " ".join(str(payload).split())  # cv2.error messages span several lines
+                    raise CameraError(
+                        f"camera {self.source!r} failed while grabbing ({reason})", "reopen the camera"
+                    ) from payload
                 if kind == "end":
                     raise self._stopped(delivered, n_frames)
                 yield payload, t_s
@@ -255,7 +268,7 @@ class OpenCVCamera(Camera):
     def _stopped(self, delivered: int, wanted: int) -> CameraError:
         hint = "the video file is shorter than the recording" if self.is_file else "check the cable or stream"
         return CameraError(
-            f"camera {self.source!r} stopped delivering frames after {delivered} of {wanted} — {hint}, then retry"
+            f"camera {self.source!r} stopped delivering frames after {delivered} of {wanted}", f"{hint}, then retry"
         )
 
     def _check_delivered_rate(self, times: list[float]) -> None:
@@ -265,8 +278,8 @@ class OpenCVCamera(Camera):
         measured = (len(times) - 1) / (times[-1] - times[0])
         if measured < self._min_rate_fraction * self._actual.fps:
             raise CameraError(
-                f"camera {self.source!r} delivered {measured:.1f} fps although it reports {self._actual.fps:g} — "
-                "lower the resolution, capture in MJPG, or add light (auto-exposure lengthens frames)"
+                f"camera {self.source!r} delivered {measured:.1f} fps although it reports {self._actual.fps:g}",
+                "lower the resolution, capture in MJPG, or add light (auto-exposure lengthens frames)",
             )
 
 

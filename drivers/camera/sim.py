@@ -49,7 +49,7 @@ class SimCamera(Camera):
     ) -> None:
         super().__init__()
         if clock not in ("virtual", "realtime"):
-            raise CameraError(f"sim camera clock {clock!r} is unknown — use 'virtual' or 'realtime'")
+            raise CameraError(f"sim camera clock {clock!r} is unknown", "use 'virtual' or 'realtime'")
         self._settings = settings
         self._motion = motion
         self._renderer = renderer if renderer is not None else _default_renderer(settings)
@@ -77,7 +77,7 @@ class SimCamera(Camera):
     def advance(self, dt_s: float) -> None:
         """Let `dt_s` seconds pass on the camera clock (a settle time): instant if virtual, a sleep if realtime."""
         if not (math.isfinite(dt_s) and dt_s >= 0):
-            raise CameraError(f"cannot advance the camera clock by {dt_s!r} s — give a non-negative number of seconds")
+            raise CameraError(f"cannot advance the camera clock by {dt_s!r} s", "give a non-negative number of seconds")
         if self.clock == "virtual":
             self._virtual_now_s += dt_s
         else:
@@ -140,7 +140,8 @@ class SimCamera(Camera):
         if poses.shape != (len(times_s), 3) or not np.all(np.isfinite(poses)):
             raise CameraError(
                 f"motion callback returned {poses.shape} (finite: {bool(np.all(np.isfinite(poses)))}) for "
-                f"{len(times_s)} times — it must return a finite N×3 array of x_px, y_px, heading_rad"
+                f"{len(times_s)} times",
+                "it must return a finite N×3 array of x_px, y_px, heading_rad",
             )
         return poses
 
@@ -160,8 +161,8 @@ def _check_renderer_size(renderer: FrameRenderer, settings: CameraSettings) -> N
     size = (getattr(style, "width", None), getattr(style, "height", None))
     if None not in size and size != (settings.width, settings.height):
         raise CameraError(
-            f"renderer draws {size[0]}x{size[1]} frames but the camera is {settings.width}x{settings.height} "
-            "— give the SceneStyle the camera's width and height"
+            f"renderer draws {size[0]}x{size[1]} frames but the camera is {settings.width}x{settings.height}",
+            "give the SceneStyle the camera's width and height",
         )
 
 
@@ -173,4 +174,4 @@ def _velocities(poses: np.ndarray, times_s: np.ndarray) -> np.ndarray:
 
 
 def _injected(reason: str | None) -> CameraError:
-    return CameraError(f"simulated camera fault: {reason} — injected by fail_next(); the next recording works again")
+    return CameraError(f"simulated camera fault: {reason}", "injected by fail_next(); the next recording works again")

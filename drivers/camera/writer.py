@@ -49,8 +49,8 @@ def ensure_not_taken(final: Path) -> None:
     """Refuse to replace an existing recording: raw data is never overwritten."""
     if final.exists():
         raise CameraError(
-            f"recording {final} already exists — recordings are never overwritten; "
-            "choose another destination name or move the old file away"
+            f"recording {final} already exists",
+            "recordings are never overwritten; choose another destination name or move the old file away",
         )
 
 
@@ -95,7 +95,9 @@ def write_timestamps_csv(path: Path, timestamps_s: Sequence[float] | np.ndarray)
         os.replace(temp, path)
     except OSError as err:
         temp.unlink(missing_ok=True)
-        raise CameraError(f"cannot write timestamps {path} ({err.strerror}) — check free disk space and permissions") from err
+        raise CameraError(
+            f"cannot write timestamps {path} ({err.strerror})", "check free disk space and permissions"
+        ) from err
 
 
 def read_timestamps_csv(path: Path) -> np.ndarray:
@@ -103,11 +105,13 @@ def read_timestamps_csv(path: Path) -> np.ndarray:
     with open(path, encoding="ascii") as handle:
         header = handle.readline().strip()
         if header != TIMESTAMPS_HEADER:
-            raise CameraError(f"{path} is not a timestamps sidecar (header {header!r}) — expected '{TIMESTAMPS_HEADER}'")
+            raise CameraError(
+                f"{path} is not a timestamps sidecar (header {header!r})", f"expected '{TIMESTAMPS_HEADER}'"
+            )
         rows = [line.split(",") for line in handle if line.strip()]
     frames = [int(frame) for frame, _ in rows]
     if frames != list(range(len(rows))):
-        raise CameraError(f"{path} has missing or unordered frame numbers — regenerate it from the recording")
+        raise CameraError(f"{path} has missing or unordered frame numbers", "regenerate it from the recording")
     return np.array([float(t) for _, t in rows], dtype=float)
 
 
@@ -137,12 +141,15 @@ class VideoFileWriter:
     def write(self, frame: np.ndarray, t_s: float) -> None:
         """Append one frame taken at camera-clock time `t_s`."""
         if self._finished:
-            raise CameraError(f"writer for {self.path} is already closed — start a new recording")
+            raise CameraError(f"writer for {self.path} is already closed", "start a new recording")
         is_color = self._check_frame(frame)
         if self._writer is None:
             self._open_writer(is_color)
         elif is_color != self._is_color:
-            raise CameraError(f"frame {self.frames_written} switched between gray and colour — the camera must deliver one pixel format")
+            raise CameraError(
+                f"frame {self.frames_written} switched between gray and colour",
+                "the camera must deliver one pixel format",
+            )
         assert self._writer is not None
         self._writer.write(np.ascontiguousarray(frame))
         self._times_s.append(float(t_s))
@@ -150,7 +157,7 @@ class VideoFileWriter:
     def commit(self) -> Recording:
         """Close the file, fsync it, write the sidecar, rename both into place and describe the result."""
         if self._writer is None:
-            raise CameraError(f"no frames were written to {self.path} — the camera delivered nothing")
+            raise CameraError(f"no frames were written to {self.path}", "check that the camera delivers frames")
         self._writer.release()
         self._writer = None
         self._finished = True
@@ -158,7 +165,10 @@ class VideoFileWriter:
         sidecar_written = False
         try:
             if not self._temp.is_file() or self._temp.stat().st_size == 0:
-                raise CameraError(f"video {self.path} came out empty — check free disk space and that FFmpeg supports {self.settings.codec}")
+                raise CameraError(
+                    f"video {self.path} came out empty",
+                    f"check free disk space and that FFmpeg supports {self.settings.codec}",
+                )
             fsync_path(self._temp)
             sha256 = sha256_file(self._temp)
             times = np.asarray(self._times_s)
@@ -174,7 +184,9 @@ class VideoFileWriter:
             if sidecar_written:
                 sidecar.unlink(missing_ok=True)
             if isinstance(err, OSError):
-                raise CameraError(f"cannot finish video {self.path} ({err.strerror}) — check free disk space and permissions") from err
+                raise CameraError(
+                    f"cannot finish video {self.path} ({err.strerror})", "check free disk space and permissions"
+                ) from err
             raise
         return Recording(
             path=self.path,
@@ -214,11 +226,12 @@ class VideoFileWriter:
         expected = (self.settings.height, self.settings.width)
         if not isinstance(frame, np.ndarray) or frame.dtype != np.uint8:
             kind = getattr(frame, "dtype", type(frame).__name__)
-            raise CameraError(f"frame of type {kind} cannot be written — frames must be uint8 arrays")
+            raise CameraError(f"frame of type {kind} cannot be written", "frames must be uint8 arrays")
         if frame.shape[:2] != expected or frame.ndim not in (2, 3) or (frame.ndim == 3 and frame.shape[2] != 3):
             raise CameraError(
-                f"frame of shape {frame.shape} does not match the camera's {self.settings.width}x{self.settings.height} "
-                "— make the frame source and the camera settings agree"
+                f"frame of shape {frame.shape} does not match the camera's "
+                f"{self.settings.width}x{self.settings.height}",
+                "make the frame source and the camera settings agree",
             )
         return frame.ndim == 3
 
@@ -231,8 +244,8 @@ class VideoFileWriter:
         if not writer.isOpened():
             self._temp.unlink(missing_ok=True)
             raise CameraError(
-                f"cannot open a {self.settings.codec} video writer for {self.path} — check the folder is writable "
-                "and that OpenCV was built with FFmpeg"
+                f"cannot open a {self.settings.codec} video writer for {self.path}",
+                "check the folder is writable and that OpenCV was built with FFmpeg",
             )
         self._writer = writer
         self._is_color = is_color

@@ -28,7 +28,7 @@ def bench_check(
         ids = opened.identities()
         table = Table(title=f"bench {config.name}", show_header=False)
         table.add_row("generator", ids.get("generator", "?"))
-        table.add_row("resource", opened.generator.resource if opened.generator else "?")
+        table.add_row("resource", opened.generator.connection.name if opened.generator else "?")
         table.add_row("amplifier", ids["amplifier"])
         table.add_row("camera", ids.get("camera", f"{config.camera.backend} (opened at run time)"))
         load = config.amplifier.generator_load_ohm

@@ -42,7 +42,8 @@ def _options(px_per_mm: float | None, fps: float | None, forward: str, seed: str
     except ValidationError as exc:
         first = exc.errors()[0]
         where = ".".join(str(p) for p in first["loc"]) or "options"
-        raise LabrigError(f"invalid {where}: {first['msg']}", "see `labrig track --help`") from None
+        message = str(first["msg"]).removeprefix("Value error, ")
+        raise LabrigError(f"invalid {where}: {message}", "see `labrig track --help`") from None
 
 
 def _one_line(summary: TrackSummary, out: Path) -> str:

@@ -1,0 +1,108 @@
+"""Benchmark: decode-only vs decode + track throughput on 1280x720 synthetic videos, plus tracking accuracy.
+
+Writes a >= 600-frame MJPG AVI and raw AVI of a robot moving with noise and motion blur into a temporary
+folder, then times (best of several interleaved runs, warm page cache):
+  decode only      — iterate `open_video` (the same reader the tracker uses)
+  decode + track   — `analyze_video` (reader, tracker, calibration, kinematics)
+and prints frames/s side by side with their ratio, the tracker's own cost per frame, and the RMS error
+against the sub-pixel ground truth. Run: `python bench/tracking.py [--frames 600] [--repeats 3]`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from analysis.tracking import DotTracker, TrackOptions, analyze_video
+from analysis.video import open_video
+from drivers.sim.scene import SceneRenderer, SceneStyle
+from drivers.sim.synthvideo import poses_from_speed, write_synthetic_video
+
+FPS = 60.0
+PX_PER_MM = 10.0
+STYLE = SceneStyle(noise_sigma=10.0, blur_px=6.0, defocus_px=1.0, glint=True, illumination_drift_per_s=0.1)
+
+
+SPEED_MM_S = 10.0  # 600 frames at 60 fps cross 1000 px of the field at 10 px/mm
+
+
+def benchmark_poses(frames: int) -> np.ndarray:
+    """A robot crossing the field at a steady speed, heading 10 degrees down the image."""
+    speed = SPEED_MM_S * 600 / frames
+    return poses_from_speed(speed, frames, FPS, PX_PER_MM, start_px=(140.0, 260.0), heading_rad=math.radians(10))
+
+
+def decode_only(path: Path) -> int:
+    """Read every frame through the reader; returns the count so the work cannot be skipped."""
+    count = 0
+    with open_video(path) as source:
+        for _, _, frame in source:
+            count += int(frame[0, 0] >= 0)
+    return count
+
+
+def timed(action, repeats: int) -> float:  # type: ignore[no-untyped-def]
+    """Best wall time of `repeats` runs."""
+    best = math.inf
+    for _ in range(repeats):
+        start = time.perf_counter()
+        action()
+        best = min(best, time.perf_counter() - start)
+    return best
+
+
+def tracker_cost_ms(frames: int) -> float:
+    """Median cost of DotTracker.update on frames already in memory (decode excluded)."""
+    renderer = SceneRenderer(STYLE)
+    poses = benchmark_poses(frames)
+    images = [renderer.render(x, y, h, i / FPS) for i, (x, y, h) in enumerate(poses[:200])]
+    tracker = DotTracker(TrackOptions(px_per_mm=PX_PER_MM))
+    costs = []
+    for image in images:
+        start = time.perf_counter()
+        tracker.update(image)
+        costs.append(time.perf_counter() - start)
+    return 1e3 * float(np.median(costs[1:]))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--frames", type=int, default=600)
+    parser.add_argument("--repeats", type=int, default=3)
+    args = parser.parse_args()
+    if args.frames < 600:
+        parser.error("the benchmark needs at least 600 frames")
+    poses = benchmark_poses(args.frames)
+    options = TrackOptions(px_per_mm=PX_PER_MM, forward=10.0)
+    print(f"{args.frames} frames 1280x720, noise {STYLE.noise_sigma:g}, blur {STYLE.blur_px:g} px, glint, drift; "
+          f"best of {args.repeats}")
+    print(f"{'video':10s} {'MB':>6s} {'decode fps':>11s} {'decode+track fps':>17s} {'ratio':>6s} "
+          f"{'found':>8s} {'RMS px':>7s} {'speed err %':>11s}")
+    with tempfile.TemporaryDirectory(prefix="labrig-bench-") as folder:
+        for codec in ("MJPG", "raw"):
+            path = write_synthetic_video(Path(folder) / f"bench_{codec}.avi", poses, FPS, STYLE, codec)
+            decode_only(path)  # warm the page cache and the kernel cache
+            analysis = analyze_video(path, options)
+            decode_s, track_s = math.inf, math.inf
+            for _ in range(args.repeats):  # interleave so background load hits both alike
+                decode_s = min(decode_s, timed(lambda: decode_only(path), 1))
+                track_s = min(track_s, timed(lambda: analyze_video(path, options), 1))
+            track = analysis.track
+            found = track["found"].to_numpy()
+            error = np.hypot(track["x_px"] - poses[:, 0], track["y_px"] - poses[:, 1])[found]
+            truth = SPEED_MM_S * 600 / args.frames
+            speed_error = 100 * (analysis.summary.speed_mm_s - truth) / truth
+            ratio = decode_s / track_s
+            print(f"{codec:10s} {path.stat().st_size / 1e6:6.0f} {args.frames / decode_s:11.0f} "
+                  f"{args.frames / track_s:17.0f} {ratio:6.2f} {found.sum():4d}/{len(found):<4d}"
+                  f"{math.sqrt(float(np.mean(error ** 2))):7.3f} {speed_error:11.3f}")
+    print(f"tracker alone (frames in memory): {tracker_cost_ms(args.frames):.3f} ms/frame median")
+
+
+if __name__ == "__main__":
+    main()
