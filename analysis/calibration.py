@@ -136,11 +136,14 @@ class Calibration(BaseModel):
         return (m[0, 0] * x + m[0, 1] * y + m[0, 2]) / w, (m[1, 0] * x + m[1, 1] * y + m[1, 2]) / w
 
     def px_per_mm_at(self, x_px: float, y_px: float) -> float:
-        """Local image scale at a point (geometric mean over directions, from the Jacobian)."""
-        step = 1.0
-        x0, y0 = self.to_mm(np.array([x_px, x_px + step, x_px]), np.array([y_px, y_px, y_px + step]))
-        jac = np.array([[x0[1] - x0[0], x0[2] - x0[0]], [y0[1] - y0[0], y0[2] - y0[0]]]) / step
-        return 1.0 / math.sqrt(abs(float(np.linalg.det(jac))))
+        """Local image scale at a point: 1 / sqrt(|det J|) of the px -> mm mapping there."""
+        m = np.asarray(self.homography)
+        w = m[2, 0] * x_px + m[2, 1] * y_px + m[2, 2]
+        u = (m[0, 0] * x_px + m[0, 1] * y_px + m[0, 2]) / w
+        v = (m[1, 0] * x_px + m[1, 1] * y_px + m[1, 2]) / w
+        j00, j01 = (m[0, 0] - u * m[2, 0]) / w, (m[0, 1] - u * m[2, 1]) / w
+        j10, j11 = (m[1, 0] - v * m[2, 0]) / w, (m[1, 1] - v * m[2, 1]) / w
+        return 1.0 / math.sqrt(abs(j00 * j11 - j01 * j10))
 
     def direction_to_mm(self, x_px: float, y_px: float, angle_deg: float) -> float:
         """The floor angle (deg) of an image direction `angle_deg` taken at image point (x_px, y_px)."""

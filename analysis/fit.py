@@ -199,7 +199,7 @@ def _refine_both(problem: _Problem, grid: np.ndarray, best: int, speed_scale: fl
 
     simplex = np.array([start, start + [step, 0.0], start + [0.0, 0.1]])
     found = minimize(objective, start, method="Nelder-Mead",
-                     options={"initial_simplex": simplex, "xatol": options.xtol, "fatol": 1e-6, "maxfev": 400})
+                     options={"initial_simplex": simplex, "xatol": 10 * options.xtol, "fatol": 0.01, "maxfev": 300})
     return np.asarray(found.x, dtype=float), float(found.fun)
 
 

@@ -19,6 +19,8 @@ from analysis.compare import RegionSet, SpeedCurve, predicted_at
 RESONANCE_LABELS = {"f_theta": r"$f_\theta$", "f_y": r"$f_y$", "f_yp": r"$f_{y+}$", "f_yn": r"$f_{y-}$"}
 QUALITY_COLOURS = {"ok": "#2ca02c", "warn": "#ff7f0e", "lost": "#d62728"}
 _KHZ = 1e-3
+#: Line styles of fitted curves (nominal curves are solid, resonance markers dotted).
+_FITTED_STYLES = ["--", "-.", (0, (6, 1.5, 1, 1.5, 1, 1.5))]
 
 
 @dataclass(frozen=True)
@@ -52,6 +54,7 @@ class PathThumb:
     found: np.ndarray
     quality: Literal["ok", "warn", "lost"] = "ok"
     flags: Sequence[str] = ()
+    note: str = ""  # e.g. the step's speed, printed under the path
 
 
 def speed_figure(series: Sequence[SpeedSeries], title: str | None = None) -> Figure:
@@ -82,10 +85,11 @@ def _draw_series(top, bottom, item: SpeedSeries, colour: str, index: int) -> Non
         for region, hatch in ((item.regions.forward, None), (item.regions.backward, "//")):
             if region is not None:
                 top.axvspan(region.lo_hz * _KHZ, region.hi_hz * _KHZ, color=colour, alpha=0.07, hatch=hatch, lw=0)
+    fitted_styles = iter(_FITTED_STYLES * (1 + len(item.models) // len(_FITTED_STYLES)))
     for model in item.models:
-        style = "-" if model.kind == "nominal" else "--"
-        top.plot(model.freq_hz * _KHZ, model.speed_mm_s, style, color=colour, lw=1.2 if style == "-" else 1.6,
-                 alpha=0.55 if model.kind == "nominal" else 0.95, label=f"{item.label}: {model.label}")
+        nominal = model.kind == "nominal"
+        top.plot(model.freq_hz * _KHZ, model.speed_mm_s, color=colour, ls="-" if nominal else next(fitted_styles),
+                 lw=1.1 if nominal else 1.5, alpha=0.5 if nominal else 0.95, label=f"{item.label}: {model.label}")
     if measured is not None:
         spread = np.nan_to_num(measured.std_mm_s, nan=0.0)
         top.errorbar(measured.freq_hz * _KHZ, measured.mean_mm_s, yerr=spread, fmt="o", ms=3.5, color=colour,
@@ -137,6 +141,8 @@ def _draw_cell(ax, thumb: PathThumb, col: int, row: int) -> None:  # noqa: ANN00
     ax.text(col + 0.5, row + 0.9, thumb.label, ha="center", va="top", fontsize=6.5)
     if thumb.flags:
         ax.text(col + 0.5, row + 0.09, _short(thumb.flags), ha="center", va="bottom", fontsize=5, color=colour)
+    elif thumb.note:
+        ax.text(col + 0.5, row + 0.09, thumb.note, ha="center", va="bottom", fontsize=5.5, color="0.35")
 
 
 def _fit_into_cell(x: np.ndarray, y: np.ndarray, found: np.ndarray, size: float = 0.6) -> tuple[np.ndarray, ...]:

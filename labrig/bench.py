@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -78,7 +79,7 @@ class Bench:
     """
 
     def __init__(self, config: BenchConfig, *, sim_robot=None, realtime: bool = False,
-                 open_camera: bool = True) -> None:
+                 open_camera: bool = True, operator_message=None) -> None:
         self.config = config
         self.amplifier = make_amplifier(config)
         self.vpp_ceiling = self.amplifier.generator_vpp_for(config.safety.max_pzt_volts)
@@ -86,6 +87,7 @@ class Bench:
         self._realtime = realtime
         self._open_camera = open_camera
         self.world = None
+        self.operator_message = operator_message or _print_to_operator
         self.generator: Agilent33220A | None = None
         self.camera: Camera | None = None
 
@@ -133,7 +135,8 @@ class Bench:
             return OpenCVCamera(cam.source, settings)
         from drivers.camera.folder import FolderCamera
 
-        return FolderCamera(Path(cam.watch_dir), timeout_s=cam.handoff_timeout_s)
+        return FolderCamera(Path(cam.watch_dir), timeout_s=cam.handoff_timeout_s, settings=settings,
+                            trigger=self.operator_message)
 
     def close(self) -> None:
         """Output off first, then release everything; never raises."""
@@ -218,6 +221,10 @@ class Bench:
         if self.generator is None:
             raise RuntimeError("bench is not open")
         return self.generator
+
+
+def _print_to_operator(message: str) -> None:
+    print(message, file=sys.stderr, flush=True)
 
 
 def _default_gap():

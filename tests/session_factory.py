@@ -30,13 +30,15 @@ _ids = itertools.count(1)
 
 
 def make_session(sessions_dir: Path, robot: str = "60deg", *, kappa_factor: float = 0.9, speed_gain: float = 0.9,
-                 scatter_rel: float = 0.05, scatter_abs_mm_s: float = 0.3, repeats: int = 3,
-                 start_hz: float = 10e3, stop_hz: float = 100e3, step_hz: float = 1e3, record_s: float = 1.0,
-                 lost: tuple[tuple[int, float], ...] = (), warned: tuple[tuple[int, float], ...] = (),
-                 seed: int = 0) -> Session:
-    """A complete session of `robot` whose simulated robot has kappa × `kappa_factor` and speed × `speed_gain`.
+                 freq_shift_hz: float = 0.0, scatter_rel: float = 0.05, scatter_abs_mm_s: float = 0.3,
+                 repeats: int = 3, start_hz: float = 10e3, stop_hz: float = 100e3, step_hz: float = 1e3,
+                 record_s: float = 1.0, lost: tuple[tuple[int, float], ...] = (),
+                 warned: tuple[tuple[int, float], ...] = (), record_steps: bool = True, seed: int = 0) -> Session:
+    """A complete session of `robot` whose simulated robot has kappa × `kappa_factor`, speed × `speed_gain`
+    and its features `freq_shift_hz` higher (as the sim bench's reality gap does).
 
-    `lost` and `warned` name (run, frequency) steps whose tracking lost the dot or raised a warning.
+    `lost` and `warned` name (run, frequency) steps whose tracking lost the dot or raised a warning;
+    `record_steps=False` leaves the session as a sweep that was created but never got a step.
     """
     profile = load_robot(robot)
     bench = load_bench("sim")
@@ -54,11 +56,14 @@ def make_session(sessions_dir: Path, robot: str = "60deg", *, kappa_factor: floa
     )
     session = Session.create(sessions_dir, manifest)
     session.write_predictions(predictions_table(profile, plan))
+    if not record_steps:
+        return session
 
     amplitude = profile.amplitude_for(plan.volts)
     true_params = profile.params.model_copy(update={"kappa": profile.params.kappa * kappa_factor})
     freqs = plan.frequencies()
-    true_mm_s = dict(zip(np.round(freqs, 3), sweep(true_params, freqs, amplitude) * 1e3 * speed_gain))
+    true_speeds = sweep(true_params, np.maximum(freqs - freq_shift_hz, 1.0), amplitude) * 1e3 * speed_gain
+    true_mm_s = dict(zip(np.round(freqs, 3), true_speeds))
     rng = np.random.default_rng(seed)
     clock = created
     for step in plan.steps():

@@ -11,7 +11,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 class Drive(BaseModel):
     """Sinusoidal surface (or on-board actuator) displacement; the paper's sweep uses sign=+1, its figures -1."""
 
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
     amplitude: float = Field(ge=0, description="displacement amplitude A in m")
     omega: float = Field(gt=0, description="angular frequency in rad/s")

@@ -23,7 +23,7 @@ STATUS_OK = 0
 STATUS_BREAKDOWN = 1  # theta left (0, pi/2) or the backward-slip normal force diverged
 STATUS_CHATTER = 2  # more switches than max_events (Zeno-like chattering)
 
-# Indices into the constants tuple C built by `engine_constants`.
+# Indices into the constants tuple C built by `run_constants`.
 _R, _KM, _ZM, _DB, _CB, _SB, _MUK, _MUS, _TOL, _G, _AW2, _OM, _PH, _ABS, _S0, _TB, _IR = range(17)
 
 # Tsitouras' 5(4) pair (FSAL: the 7th stage is the rhs at the step's end); only the 5th-order weights are used.
@@ -41,9 +41,12 @@ _STAGE_TIMES = (0.0, _C2, _C3, _C4, _C5, 1.0)  # fractions of the step where G i
 
 @jit(fastmath=_FAST)
 def _trig(phi, cb, sb):
-    """cos and sin of theta_bar + phi; a short series for the (usual) tiny phi avoids two libm calls."""
-    if abs(phi) < 0.02:
-        p2 = phi * phi
+    """cos and sin of theta_bar + phi; short series for the (usual) tiny phi avoid two libm calls."""
+    p2 = phi * phi
+    if p2 < 1e-6:  # |phi| < 1e-3 rad: dropped terms are below 1e-21
+        sp = phi * (1.0 - p2 * (1.0 / 6.0) + (p2 * p2) * (1.0 / 120.0))
+        cp = 1.0 - p2 * 0.5 + (p2 * p2) * (1.0 / 24.0)
+    elif p2 < 4e-4:  # |phi| < 0.02 rad
         sp = phi * (1.0 - p2 / 6.0 * (1.0 - p2 / 20.0 * (1.0 - p2 / 42.0 * (1.0 - p2 / 72.0))))
         cp = 1.0 - p2 / 2.0 * (1.0 - p2 / 12.0 * (1.0 - p2 / 30.0 * (1.0 - p2 / 56.0)))
     else:
@@ -403,27 +406,18 @@ def run_speed(C, duration, t_window, steps_per_cycle, max_events):
     return speed, n_min, lift_max, negative_time / duration, status, first_slip, n_events
 
 
-def engine_constants(mass: float, leg_length: float, theta0: float, kappa: float, mu_s: float, mu_k: float,
-                     g: float, damping: float, delta_bar: float, amplitude: float, omega: float,
-                     sign: int, phase: float, use_abs: bool) -> tuple[float, ...]:
-    """The constants tuple C of one run (see the index names at the top of the module)."""
+@jit(fastmath=_FAST)
+def run_constants(base, amplitude, omega, sign, phase):
+    """The constants tuple C of one run from `base_constants` and the drive (see the index names above)."""
+    aw = amplitude * omega * omega
+    return (base[0], base[1], base[2], base[3], base[4], base[5], base[6], base[7], 1e-9 * (base[8] + aw),
+            base[8], -sign * aw, omega, phase, base[9], base[10], base[11], base[12])
+
+
+def base_constants(mass: float, leg_length: float, theta0: float, kappa: float, mu_s: float, mu_k: float,
+                   g: float, damping: float, delta_bar: float, use_abs: bool) -> np.ndarray:
+    """Drive-independent constants of a robot; `delta_bar` is theta_bar - theta0 at static equilibrium."""
     theta_bar = theta0 + delta_bar
-    return (
-        leg_length,
-        kappa / (mass * leg_length),
-        damping / (mass * leg_length),
-        delta_bar,
-        math.cos(theta_bar),
-        math.sin(theta_bar),
-        mu_k,
-        mu_s,
-        1e-9 * (g + amplitude * omega**2),
-        g,
-        -sign * amplitude * omega**2,
-        omega,
-        phase,
-        1.0 if use_abs else 0.0,
-        math.sin(theta0),
-        theta_bar,
-        1.0 / leg_length,
-    )
+    return np.array([leg_length, kappa / (mass * leg_length), damping / (mass * leg_length), delta_bar,
+                     math.cos(theta_bar), math.sin(theta_bar), mu_k, mu_s, g, 1.0 if use_abs else 0.0,
+                     math.sin(theta0), theta_bar, 1.0 / leg_length])

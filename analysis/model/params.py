@@ -10,7 +10,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 class RobotParams(BaseModel):
     """Point mass on a massless rigid leg with a torsional spring at the joint, standing on a dry surface."""
 
-    model_config = ConfigDict(frozen=True, extra="forbid")
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
     mass: float = Field(gt=0, description="robot mass m in kg")
     leg_length: float = Field(gt=0, description="leg length R in m")

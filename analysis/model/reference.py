@@ -278,7 +278,8 @@ class ReferenceIntegrator:
     def _evaluate(self, segments: list[_Segment], t: np.ndarray, forces: bool = True) -> dict[str, np.ndarray]:
         """Physical quantities at times `t` (any order) from the segments' dense output."""
         p = self.p
-        names = ("x", "y", "theta", "x_l", "normal_force", "friction_force")
+        names = ("x", "y", "theta", "x_l", "x_dot", "y_dot", "theta_dot", "x_l_dot", "normal_force",
+                 "friction_force")
         out = {name: np.zeros(t.size) for name in names}
         regime = np.empty(t.size, dtype=np.int8)
         which = self._segment_of(segments, t)
@@ -292,15 +293,25 @@ class ReferenceIntegrator:
                 dx, dy = self.geometry.offsets(delta)
                 tip = np.full(tt.size, seg.tip)
                 body = tip + dx
+                theta = p.theta0 + delta
+                x_dot = -p.leg_length * np.sin(theta) * theta_dot
+                y_dot = p.leg_length * np.cos(theta) * theta_dot
+                tip_dot = np.zeros(tt.size)
             else:
-                body, dy = u[0], u[1]
+                body, dy, x_dot, y_dot = u
                 delta = np.asarray(self.geometry.delta_from_dy(dy))
-                theta_dot = u[3] / (p.leg_length * np.cos(p.theta0 + delta))
+                theta = p.theta0 + delta
+                theta_dot = y_dot / (p.leg_length * np.cos(theta))
                 tip = body - self.geometry.offsets(delta)[0]
+                tip_dot = x_dot + y_dot * np.tan(theta)
             out["theta"][mask] = p.theta0 + delta
             out["x_l"][mask] = tip
             out["x"][mask] = body + p.leg_length * self.geometry.c0
             out["y"][mask] = dy + p.leg_length * self.geometry.s0
+            out["x_dot"][mask] = x_dot
+            out["y_dot"][mask] = y_dot
+            out["theta_dot"][mask] = theta_dot
+            out["x_l_dot"][mask] = tip_dot
             regime[mask] = int(seg.regime)
             if not forces:
                 continue
@@ -338,6 +349,8 @@ class ReferenceIntegrator:
         return SimulationResult(
             params=self.p, drive=self.drive, normal=self.normal, duration=self.duration,
             t=t, x=sampled["x"], y=sampled["y"], theta=sampled["theta"], x_l=sampled["x_l"],
+            x_dot=sampled["x_dot"], y_dot=sampled["y_dot"], theta_dot=sampled["theta_dot"],
+            x_l_dot=sampled["x_l_dot"],
             regime=sampled["regime"], normal_force=normal, friction_force=sampled["friction_force"],
             events=tuple(events), diagnostics=diagnostics, _body_x=body_x, _tip_x=tip_x,
         )

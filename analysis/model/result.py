@@ -6,6 +6,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
+import pandas as pd
 
 from analysis.errors import AnalysisError
 from analysis.model.drive import Drive
@@ -33,7 +34,11 @@ class Diagnostics:
 
 @dataclass(frozen=True)
 class SimulationResult:
-    """Time series of one run (SI units) with exact body/tip positions available through `x_at`/`tip_x_at`."""
+    """Time series of one run (SI units) with exact body/tip positions available through `x_at`/`tip_x_at`.
+
+    Samples include every switching time; `regime` holds Regime values (0 stick, +1/-1 tip forward/backward)
+    and `normal_force`/`friction_force` the ground's force on the leg in N.
+    """
 
     params: RobotParams
     drive: Drive
@@ -44,6 +49,10 @@ class SimulationResult:
     y: np.ndarray
     theta: np.ndarray
     x_l: np.ndarray
+    x_dot: np.ndarray
+    y_dot: np.ndarray
+    theta_dot: np.ndarray
+    x_l_dot: np.ndarray
     regime: np.ndarray
     normal_force: np.ndarray
     friction_force: np.ndarray
@@ -51,19 +60,6 @@ class SimulationResult:
     diagnostics: Diagnostics
     _body_x: Callable[[np.ndarray], np.ndarray] = field(repr=False)
     _tip_x: Callable[[np.ndarray], np.ndarray] = field(repr=False)
-
-    @property
-    def x_dot(self) -> np.ndarray:
-        """Body velocity sampled at `t` (finite differences of the samples, for plots)."""
-        return np.gradient(self.x, self.t)
-
-    @property
-    def y_dot(self) -> np.ndarray:
-        return np.gradient(self.y, self.t)
-
-    @property
-    def theta_dot(self) -> np.ndarray:
-        return np.gradient(self.theta, self.t)
 
     @property
     def first_slip_time(self) -> float | None:
@@ -97,6 +93,15 @@ class SimulationResult:
         t0, t1 = self._window(window)
         x0, x1 = self.x_at(np.array([t0, t1]))
         return float((x1 - x0) / (t1 - t0))
+
+    def to_frame(self) -> pd.DataFrame:
+        """The time series as a table with unit-carrying column names."""
+        return pd.DataFrame({
+            "t_s": self.t, "x_m": self.x, "y_m": self.y, "theta_rad": self.theta, "x_l_m": self.x_l,
+            "x_dot_m_s": self.x_dot, "y_dot_m_s": self.y_dot, "theta_dot_rad_s": self.theta_dot,
+            "x_l_dot_m_s": self.x_l_dot, "regime": self.regime, "normal_force_n": self.normal_force,
+            "friction_force_n": self.friction_force,
+        })
 
     def tip_mean_speed(self, window: tuple[float, float] | None = None) -> float:
         """Mean leg-tip speed (m/s) over `window`; differs from the body speed by the leg's swing."""

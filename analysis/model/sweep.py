@@ -20,7 +20,7 @@ from analysis.errors import AnalysisError
 from analysis.model._jit import jit
 from analysis.model.drive import Drive
 from analysis.model.equilibrium import equilibrium_deflection
-from analysis.model.fast import STATUS_BREAKDOWN, STATUS_CHATTER, STATUS_OK, run_speed
+from analysis.model.fast import STATUS_BREAKDOWN, STATUS_CHATTER, STATUS_OK, base_constants, run_constants, run_speed
 from analysis.model.params import RobotParams
 from analysis.model.reference import ReferenceIntegrator
 from analysis.model.regimes import NORMAL_MODES
@@ -87,13 +87,9 @@ def _check_protocol(amplitude: float, duration: float, window: float, normal: st
 
 
 # --- fast engine ---------------------------------------------------------------------------------------------
-def _base_constants(p: RobotParams, normal: str) -> tuple[float, ...]:
-    """Frequency-independent part of the engine constants (completed per frequency in `_chunk_kernel`)."""
-    delta_bar = equilibrium_deflection(p)
-    theta_bar = p.theta0 + delta_bar
-    return (p.leg_length, p.kappa / (p.mass * p.leg_length), p.damping / (p.mass * p.leg_length), delta_bar,
-            math.cos(theta_bar), math.sin(theta_bar), p.mu_k, p.mu_s, p.g, 1.0 if normal == "abs" else 0.0,
-            math.sin(p.theta0), theta_bar, 1.0 / p.leg_length)
+def _base_constants(p: RobotParams, normal: str) -> np.ndarray:
+    return base_constants(p.mass, p.leg_length, p.theta0, p.kappa, p.mu_s, p.mu_k, p.g, p.damping,
+                          equilibrium_deflection(p), normal == "abs")
 
 
 def steps_per_cycle(p: RobotParams, omegas: np.ndarray, per_cycle: int = DEFAULT_STEPS_PER_CYCLE) -> np.ndarray:
@@ -108,9 +104,7 @@ def steps_per_cycle(p: RobotParams, omegas: np.ndarray, per_cycle: int = DEFAULT
 def _chunk_kernel(base, amplitude, sign, omegas, steps, duration, t_window, max_events, out):
     for i in numba.prange(omegas.size):
         omega = omegas[i]
-        aw = amplitude * omega * omega
-        C = (base[0], base[1], base[2], base[3], base[4], base[5], base[6], base[7],
-             1e-9 * (base[8] + aw), base[8], -sign * aw, omega, 0.0, base[9], base[10], base[11], base[12])
+        C = run_constants(base, amplitude, omega, sign, 0.0)
         max_ev = int(max_events * duration * omega / (2.0 * math.pi)) + 1000
         speed, n_min, lift, negative, status, first_slip, _switches = run_speed(
             C, duration, t_window, steps[i], max_ev)
@@ -130,7 +124,7 @@ def sweep_chunk(p: RobotParams, freqs_hz: np.ndarray, amplitude: float, duration
     """
     omegas = 2.0 * math.pi * np.asarray(freqs_hz, dtype=float)
     out = np.empty((omegas.size, 6))
-    base = np.array(_base_constants(p, normal))
+    base = _base_constants(p, normal)
     steps = steps_per_cycle(p, omegas, per_cycle)
     with numba.parallel_chunksize(4):
         _chunk_kernel(base, float(amplitude), float(sign), omegas, steps, float(duration),

@@ -123,6 +123,8 @@ def measure_blob(roi, sign, threshold, low_fraction, pred_x, pred_y, ref_area, d
     radius = math.sqrt(best_area / math.pi)
     r_in = 1.3 * radius + 2.0
     r_out = r_in + 4.0
+    r_in2 = r_in * r_in
+    r_out2 = r_out * r_out
     ring = np.empty(h * w)
     n_ring = 0
     y_lo = max(0, int(best_cy - r_out))
@@ -130,9 +132,10 @@ def measure_blob(roi, sign, threshold, low_fraction, pred_x, pred_y, ref_area, d
     x_lo = max(0, int(best_cx - r_out))
     x_hi = min(w, int(best_cx + r_out) + 2)
     for y in range(y_lo, y_hi):
+        dy2 = (y - best_cy) * (y - best_cy)
         for x in range(x_lo, x_hi):
-            d = math.hypot(x - best_cx, y - best_cy)
-            if r_in <= d <= r_out and labels[y, x] == 0:
+            d2 = (x - best_cx) * (x - best_cx) + dy2
+            if r_in2 <= d2 <= r_out2 and labels[y, x] == 0:
                 ring[n_ring] = sign * roi[y, x]
                 n_ring += 1
     if n_ring >= 8:
@@ -159,6 +162,7 @@ def measure_blob(roi, sign, threshold, low_fraction, pred_x, pred_y, ref_area, d
 
     low = back + low_fraction * contrast
     limit = 1.5 * radius + 3.0
+    limit2 = limit * limit
     seen = np.zeros((h, w), np.uint8)
     seen[best_py, best_px] = 1
     stack[0] = best_py * w + best_px
@@ -187,7 +191,7 @@ def measure_blob(roi, sign, threshold, low_fraction, pred_x, pred_y, ref_area, d
                 if nx < 0 or nx >= w or seen[ny, nx] != 0:
                     continue
                 seen[ny, nx] = 1
-                if sign * roi[ny, nx] > low and math.hypot(nx - best_cx, ny - best_cy) <= limit:
+                if sign * roi[ny, nx] > low and (nx - best_cx) ** 2 + (ny - best_cy) ** 2 <= limit2:
                     stack[top] = ny * w + nx
                     top += 1
     if mass <= 0:

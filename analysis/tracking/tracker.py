@@ -127,6 +127,8 @@ class DotTracker:
 
     def _touches_frame(self, edges: int, window: tuple[int, int, int, int]) -> tuple[bool, bool]:
         """(touches the frame border, touches an inner window border) for a blob's edge bits."""
+        if edges == 0:
+            return False, False
         assert self._shape is not None
         h, w = self._shape
         x0, y0, x1, y1 = window
@@ -141,7 +143,7 @@ class DotTracker:
     def _measure(self, frame: np.ndarray, cx: float, cy: float, half: int, threshold: float,
                  ref_area: float, retry: bool = True) -> tuple[np.ndarray, tuple[int, int, int, int], str]:
         """Measure the blob near (cx, cy); returns (result vector in frame coords, window, status)."""
-        distance_scale = max(4.0, self.reference.radius if self.reference else 8.0)
+        distance_scale = max(4.0, self.reference.radius) if self.reference else 8.0
         for _ in range(2 if retry else 1):
             window = self._window(cx, cy, half)
             x0, y0, x1, y1 = window

@@ -59,9 +59,11 @@ class OpenCVSource(VideoSource):
         if luma_capture is not None:
             self._capture.release()
             self._capture = luma_capture
+        pixel_format = (int(self._capture.get(cv2.CAP_PROP_CODEC_PIXEL_FORMAT)) & 0xFFFFFFFF).to_bytes(4, "little")
+        quiet = luma_capture is not None and pixel_format != b"Y800"  # only non-grey streams warn
         index = 1
         while True:
-            if luma_capture is not None:
+            if quiet:
                 with _quiet_opencv():  # FFmpeg warns that it returns the luma plane "as 8UC1"; that is intended
                     ok, frame = self._capture.read()
             else:

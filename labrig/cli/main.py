@@ -40,13 +40,15 @@ def _register() -> None:
     global _registered
     if _registered:
         return
-    _registered = True
     from labrig.cli import bench_cmds, session_cmds, sweep_cmds, track_cmds
 
     bench_cmds.register(app)
     sweep_cmds.register(app)
     session_cmds.register(app)
     track_cmds.register(app)
+    from labrig.cli import model_cmds; model_cmds.register(app)  # noqa: E702
+    from labrig.cli import report_cmds; report_cmds.register(app)  # noqa: E702
+    _registered = True
 
 
 def run(argv: list[str] | None = None) -> int:

@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 import re
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from matplotlib.figure import Figure
@@ -38,6 +38,13 @@ class _Figure:
     embed: str  # "svg" or "png"
     caption: str
     alt: str
+    _encoded: dict[str, bytes] = field(default_factory=dict, compare=False, repr=False)
+
+    def data(self, fmt_name: str) -> bytes:
+        """The figure as PNG or SVG, rendered once per format."""
+        if fmt_name not in self._encoded:
+            self._encoded[fmt_name] = figure_bytes(self.fig, fmt_name)
+        return self._encoded[fmt_name]
 
 
 def default_report_path(sessions: Sequence[Session]) -> Path:
@@ -240,10 +247,13 @@ def _model_table(view: SessionView) -> str:
         ("drive amplitude per volt (m/V)", fmt.sig(view.profile.amplitude_for(1.0))),
         (f"drive amplitude at {plan.volts:g} V (m)", fmt.sig(view.profile.amplitude_for(plan.volts))),
     ]
-    shown = {"params"}
-    extra = [(k, v) for k, v in view.manifest.robot.items() if k not in shown and not isinstance(v, dict)]
-    return key_values(pairs + [(f"profile: {k}", v) for k, v in extra],
-                      table_id=f"model-{_slug(view.session_id)}")
+    shown = set(type(params).model_fields) | {"drive_amplitude_per_volt", "provenance", "name"}
+    extra = [(f"profile: {k}", v) for k, v in view.manifest.robot.items() if k not in shown]
+    html = key_values(pairs + extra, table_id=f"model-{_slug(view.session_id)}")
+    if view.manifest.robot.get("provenance"):
+        html += (f"<details><summary>Where the profile's values come from</summary>"
+                 f'<p class="muted">{esc(view.manifest.robot["provenance"])}</p></details>')
+    return html
 
 
 def _provenance(view: SessionView) -> str:
@@ -294,14 +304,14 @@ def _residual(row: ComparisonRow) -> str:
 
 
 def _figure_html(item: _Figure) -> str:
-    return figure(figure_bytes(item.fig, item.embed), _MIME[item.embed], item.alt, item.caption, f"fig-{item.name}")
+    return figure(item.data(item.embed), _MIME[item.embed], item.alt, item.caption, f"fig-{item.name}")
 
 
 def _export(figures: Sequence[_Figure], folder: Path) -> None:
     folder.mkdir(parents=True, exist_ok=True)
     for item in figures:
         for fmt_name in ("png", "svg"):
-            write_bytes_atomic(folder / f"{item.name}.{fmt_name}", figure_bytes(item.fig, fmt_name))
+            write_bytes_atomic(folder / f"{item.name}.{fmt_name}", item.data(fmt_name))
 
 
 def _labels(views: Sequence[SessionView]) -> list[str]:

@@ -137,10 +137,12 @@ def _thumb(session: Session, step_id: str, freq_hz: float, summary: dict[str, An
     label = f"{freq_hz / 1e3:g} kHz"
     track = _read_track(session.path / "tracks" / f"{step_id}.csv")
     quality, flags = step_quality(summary, track is not None)
+    speed = (summary or {}).get("speed_mm_s")
+    note = f"{speed:+.1f} mm/s" if isinstance(speed, (int, float)) and math.isfinite(speed) else ""
     if track is None:
-        return PathThumb(label, np.empty(0), np.empty(0), np.empty(0, bool), quality, flags)
+        return PathThumb(label, np.empty(0), np.empty(0), np.empty(0, bool), quality, flags, note)
     return PathThumb(label, track["x_mm"].to_numpy(float), track["y_mm"].to_numpy(float),
-                     track["found"].to_numpy(bool), quality, flags)
+                     track["found"].to_numpy(bool), quality, flags, note)
 
 
 def step_quality(summary: dict[str, Any] | None, has_track: bool) -> tuple[str, list[str]]:
@@ -157,6 +159,7 @@ def step_quality(summary: dict[str, Any] | None, has_track: bool) -> tuple[str, 
         flags.append(f"dot found in {100 * found / frames:.0f} % of frames")
     if not has_track:
         flags.append("no track file")
+    flags = list(dict.fromkeys(flags))
     return ("warn" if flags else "ok"), flags
 
 

@@ -1,0 +1,37 @@
+"""The paper's dry-friction bristle-bot model in SI units: parameters, resonances, runs and speed sweeps.
+
+Public API (a contract for notebooks, the runner, the report and outside checks):
+
+- `RobotParams(mass, leg_length, theta0, kappa, mu_s, mu_k, g=9.8, damping=0.0)`
+- `resonances(p) -> Resonances` (omega_* in rad/s, f_* in Hz), `speed_bound(p, omega)`
+- `Drive(amplitude, omega, sign=+1, phase=0.0)`: eta(t) = sign * amplitude * cos(omega t + phase)
+- `simulate(p, drive, duration, normal="signed") -> SimulationResult` (reference integrator)
+- `sweep(p, freqs_hz, amplitude, duration=2e-3, window=1e-3, normal="signed") -> speeds in m/s`
+- `sweep_details(...) -> SweepResult` with per-frequency diagnostics
+"""
+
+from analysis.model.drive import Drive
+from analysis.model.params import RobotParams
+from analysis.model.regimes import REGIME_COLOURS, Regime
+from analysis.model.resonances import Resonances, resonances, speed_bound
+from analysis.model.result import Diagnostics, SimulationResult, SwitchEvent
+from analysis.model.simulate import simulate
+from analysis.model.sweep import DEFAULT_STEPS_PER_CYCLE, SweepResult, sweep, sweep_details
+
+__all__ = [
+    "DEFAULT_STEPS_PER_CYCLE",
+    "Diagnostics",
+    "Drive",
+    "REGIME_COLOURS",
+    "Regime",
+    "Resonances",
+    "RobotParams",
+    "SimulationResult",
+    "SweepResult",
+    "SwitchEvent",
+    "resonances",
+    "simulate",
+    "speed_bound",
+    "sweep",
+    "sweep_details",
+]

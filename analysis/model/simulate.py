@@ -1,0 +1,20 @@
+"""One run of the model with full time series, by the accurate event-driven reference integrator."""
+
+from __future__ import annotations
+
+from analysis.model.drive import Drive
+from analysis.model.params import RobotParams
+from analysis.model.reference import ReferenceIntegrator
+from analysis.model.result import SimulationResult
+
+
+def simulate(p: RobotParams, drive: Drive, duration: float, normal: str = "signed",
+             sample_dt: float | None = None) -> SimulationResult:
+    """Integrate from rest at static equilibrium (tip at x_l = 0) for `duration` seconds.
+
+    `normal="signed"` is the paper's literal friction law (N may go negative, contact stays bilateral);
+    `"abs"` uses |N| in both friction laws. `sample_dt` sets the spacing of the returned samples (default
+    1/64 of the fastest period); switching times are always included. Raises AnalysisError when the leg
+    angle leaves (0, pi/2).
+    """
+    return ReferenceIntegrator(p, drive, duration, normal, sample_dt=sample_dt).run()

@@ -1,0 +1,62 @@
+"""Runner overhead on a real-time sim sweep: wall time per step against its settle + record time.
+
+Usage: python bench/sweep_overhead.py [--steps 12] [--settle 0.5] [--record 1.0]
+Prints per-step wall time, the baseline (settle + record, measured in the same run as the sum of the planned
+times) and the overhead as a percentage; the target is at most 5 % per step.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+from labrig.bench_config import load_bench
+from labrig.plan import SweepPlan
+from labrig.robot import load_robot
+from labrig.runner import RunnerHooks
+from labrig.sweep import create_session, make_bench, predictions_table, run_session, tracking_options
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=12)
+    parser.add_argument("--settle", type=float, default=0.5)
+    parser.add_argument("--record", type=float, default=1.0)
+    args = parser.parse_args()
+
+    plan = SweepPlan(start_hz=30e3, stop_hz=30e3 + (args.steps - 1) * 1e3, step_hz=1e3, repeats=1,
+                     settle_s=args.settle, record_s=args.record)
+    profile = load_robot("60deg")
+    bench_config = load_bench("sim")
+    stamps: list[float] = []
+
+    def phase(name: str, step) -> None:
+        if name == "configure":
+            stamps.append(time.perf_counter())
+
+    with tempfile.TemporaryDirectory() as tmp:
+        session = create_session(Path(tmp), "60deg", profile, bench_config, plan, tracking_options(bench_config))
+        session.write_predictions(predictions_table(profile, plan))
+        bench = make_bench(session.manifest, realtime=True)
+        started = time.perf_counter()
+        run_session(session, hooks=RunnerHooks(phase=phase), bench=bench, command="bench/sweep_overhead.py")
+        total = time.perf_counter() - started
+        steps_done = len(session.steps())
+
+    per_step = [b - a for a, b in zip(stamps, stamps[1:])]
+    baseline = args.settle + args.record
+    median = statistics.median(per_step)
+    worst = max(per_step)
+    print(f"steps: {steps_done}, settle {args.settle:g} s + record {args.record:g} s = baseline {baseline:.3f} s/step")
+    print(f"wall per step (configure→configure): median {median:.3f} s, max {worst:.3f} s")
+    print(f"overhead per step: median {100 * (median / baseline - 1):.2f} %, worst {100 * (worst / baseline - 1):.2f} %"
+          f" (target <= 5 %)")
+    print(f"whole run incl. bench open, predictions drain and close: {total:.2f} s for "
+          f"{steps_done * baseline:.2f} s of planned drive time ({100 * (total / (steps_done * baseline) - 1):.1f} %)")
+
+
+if __name__ == "__main__":
+    main()

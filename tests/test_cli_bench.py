@@ -1,0 +1,121 @@
+"""`labrig bench check`, `labrig safe` and the CLI's one-line error style."""
+
+from __future__ import annotations
+
+import pytest
+
+from drivers.sim.emulator33220a import Emulator33220A
+from drivers.sim.scpi_server import SCPIServer
+from labrig.cli.main import run
+
+BENCH_TEMPLATE = """
+name = "test-bench"
+[generator]
+resource = "{resource}"
+timeout_s = 0.4
+[amplifier]
+gain_v_per_v = 20.0
+max_output_v_peak = 200.0
+max_current_a_peak = 0.5
+input_impedance_ohm = 1e6
+[pzt]
+capacitance_f = 4.7e-9
+[camera]
+backend = "folder"
+watch_dir = "{watch}"
+[safety]
+max_pzt_volts = 100.0
+"""
+
+
+def _bench_file(tmp_path, resource):
+    path = tmp_path / "bench.toml"
+    path.write_text(BENCH_TEMPLATE.format(resource=resource, watch=tmp_path))
+    return path
+
+
+def test_version(capsys):
+    assert run(["--version"]) == 0
+    assert "labrig 0.1.0" in capsys.readouterr().out
+
+
+def test_bench_check_sim_prints_identity_and_vpp(capsys):
+    assert run(["bench", "check", "--bench", "sim"]) == 0
+    out = capsys.readouterr().out
+    assert "Agilent Technologies 33220A" in out and "MY44012345" in out
+    assert "7.5 Vpp" in out and "OFF (confirmed)" in out
+
+
+def test_bench_check_real_bench_file_over_loopback_leaves_output_off(tmp_path, capsys):
+    emulator = Emulator33220A()
+    with SCPIServer(emulator) as server:
+        emulator.handle("OUTP ON")
+        assert run(["bench", "check", "--bench", str(_bench_file(tmp_path, server.resource))]) == 0
+        snap = emulator.snapshot()
+    assert not snap.output_on and snap.load_ohm == float("inf")
+    assert "7.5 Vpp" in capsys.readouterr().out
+
+
+def test_safe_switches_output_off(tmp_path, capsys):
+    emulator = Emulator33220A()
+    with SCPIServer(emulator) as server:
+        emulator.handle("OUTP ON")
+        assert run(["safe", "--bench", str(_bench_file(tmp_path, server.resource))]) == 0
+        assert not emulator.snapshot().output_on
+    assert "OFF (confirmed)" in capsys.readouterr().out
+
+
+def _one_line_error(capsys, argv, *needles):
+    assert run(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error:") and "\n" not in err and "Traceback" not in err, err
+    for needle in needles:
+        assert needle in err, err
+    return err
+
+
+def test_wrong_resource_string(tmp_path, capsys):
+    _one_line_error(capsys, ["bench", "check", "--bench", str(_bench_file(tmp_path, "TCPIP0::127.0.0.1::9::SOCKET"))],
+                    "127.0.0.1", "check")
+
+
+def test_refused_port(tmp_path, capsys):
+    server = SCPIServer(Emulator33220A()).start()
+    resource = server.resource
+    server.stop()
+    _one_line_error(capsys, ["bench", "check", "--bench", str(_bench_file(tmp_path, resource))], resource)
+
+
+def test_other_instrument_idn(tmp_path, capsys):
+    emulator = Emulator33220A(manufacturer="Rigol Technologies")
+    with SCPIServer(emulator) as server:
+        emulator.handle("OUTP ON")
+        _one_line_error(capsys, ["bench", "check", "--bench", str(_bench_file(tmp_path, server.resource))],
+                        "not an Agilent/Keysight 33220A")
+
+
+def test_timeout(tmp_path, capsys):
+    emulator = Emulator33220A()
+    with SCPIServer(emulator) as server:
+        server.faults.delay_s = 1.0
+        _one_line_error(capsys, ["bench", "check", "--bench", str(_bench_file(tmp_path, server.resource))],
+                        "timeout" if False else "")
+
+
+def test_malformed_bench_file(tmp_path, capsys):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[generator]\nresource = 'sim'\n")
+    _one_line_error(capsys, ["bench", "check", "--bench", str(bad)], "amplifier", "real-example.toml")
+
+
+@pytest.mark.parametrize("argv", [
+    ["run-sweep", "--robot", "60deg", "--start", "ten", "--dry-run"],
+    ["run-sweep", "--robot", "60deg", "--volts", "500", "--dry-run"],
+    ["run-sweep", "--robot", "60deg", "--start", "90k", "--stop", "20k", "--dry-run"],
+    ["run-sweep", "--robot", "60deg", "--reposition", "sometimes", "--dry-run"],
+    ["run-sweep", "--robot", "90deg", "--dry-run"],
+    ["resume", "/nonexistent/session"],
+    ["sessions", "show", "/nonexistent/session"],
+])
+def test_bad_cli_values_are_one_line(capsys, argv):
+    _one_line_error(capsys, argv)

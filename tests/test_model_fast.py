@@ -1,0 +1,71 @@
+"""The compiled sweep engine agrees with the event-driven reference integrator."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from analysis.model import RobotParams, simulate, sweep, sweep_details
+from analysis.model.drive import Drive
+
+ROBOT_60 = RobotParams(mass=0.27e-3, leg_length=2.7e-3, theta0=math.pi / 3, kappa=25.58, mu_s=0.36, mu_k=0.32)
+ROBOT_45 = ROBOT_60.model_copy(update={"theta0": math.pi / 4})
+FIGURE = RobotParams(mass=1.0, leg_length=1.0, theta0=math.pi / 3, kappa=100.0, mu_s=0.17, mu_k=0.15)
+
+
+def _reference(p: RobotParams, freqs: list[float], amplitude: float = 1e-8, normal: str = "signed") -> np.ndarray:
+    return sweep(p, freqs, amplitude, normal=normal, engine="reference")
+
+
+@pytest.mark.parametrize(("p", "freqs"), [(ROBOT_60, [20e3, 35.35e3, 80e3]), (ROBOT_45, [24.2e3])],
+                         ids=["60deg", "45deg"])
+def test_fast_engine_agrees_with_the_reference(p: RobotParams, freqs: list[float]) -> None:
+    reference = _reference(p, freqs)
+    fast = sweep(p, freqs, 1e-8)
+    assert np.all(np.abs(fast / reference - 1) < 1e-3)
+
+
+def test_diagnostics_agree_with_the_reference() -> None:
+    freqs = [35.35e3]
+    ref = sweep_details(ROBOT_60, freqs, 1e-8, engine="reference")
+    fast = sweep_details(ROBOT_60, freqs, 1e-8)
+    assert fast.normal_force_min[0] == pytest.approx(ref.normal_force_min[0], rel=0.02)
+    assert fast.max_lift[0] == pytest.approx(ref.max_lift[0], rel=0.01)
+    assert fast.negative_normal_fraction[0] == pytest.approx(ref.negative_normal_fraction[0], abs=0.02)
+    assert fast.first_slip_time[0] == ref.first_slip_time[0] == 0.0
+
+
+def test_more_steps_converge_to_the_reference() -> None:
+    freqs = [50e3]
+    reference = _reference(ROBOT_60, freqs)[0]
+    errors = [abs(sweep(ROBOT_60, freqs, 1e-8, steps_per_cycle=m)[0] / reference - 1) for m in (8, 16, 32)]
+    assert errors[0] > errors[1] > errors[2]
+    assert errors[2] < 1e-5
+
+
+@pytest.mark.parametrize("omega", [10.0, 30.0])
+def test_fast_engine_reproduces_the_papers_examples(omega: float) -> None:
+    """Drive -A cos(omega t) over 20 s, speed over the last 10 s, in both engines."""
+    freq = [omega / (2 * math.pi)]
+    fast = sweep_details(FIGURE, freq, 0.01, duration=20.0, window=10.0, sign=-1)
+    reference = simulate(FIGURE, Drive(0.01, omega, sign=-1), 20.0)
+    assert fast.speed[0] == pytest.approx(reference.mean_speed((10.0, 20.0)), rel=1e-4)
+    assert fast.first_slip_time[0] == pytest.approx(reference.first_slip_time, abs=1e-6)
+
+
+def test_fast_engine_with_damping_and_abs_normal_agrees() -> None:
+    damped = ROBOT_60.model_copy(update={"damping": 2e-6})
+    freqs = [40e3]
+    for p, normal in ((damped, "signed"), (ROBOT_60, "abs")):
+        reference = _reference(p, freqs, normal=normal)
+        fast = sweep(p, freqs, 1e-8, normal=normal, steps_per_cycle=32)
+        assert fast[0] == pytest.approx(reference[0], rel=1e-3)
+
+
+def test_breakdown_is_flagged_not_raised() -> None:
+    p = FIGURE.model_copy(update={"mu_s": 0.0, "mu_k": 0.11})
+    result = sweep_details(p, [18.0 / (2 * math.pi)], 0.0075, duration=20.0, window=10.0, sign=-1)
+    assert np.isnan(result.speed[0])
+    assert result.status[0] == 1
