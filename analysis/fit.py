@@ -65,7 +65,9 @@ class FitResult(BaseModel):
     freq_lo_hz: float
     freq_hi_hz: float
     evaluations: int = Field(description="model sweeps the fit computed")
-    profile: list[ProfilePoint] = Field(default_factory=list, description="chi² along the kappa grid")
+    at_search_edge: bool = Field(description="the best kappa lies at an end of the search range: widen it")
+    profile: list[ProfilePoint] = Field(default_factory=list, description=(
+        "chi² along the kappa grid (with the best linear speed scale when the amplitude is fitted)"))
 
     @property
     def chi2_reduced(self) -> float:
@@ -101,8 +103,7 @@ def fit_speed_curve(curve: SpeedCurve, nominal: RobotParams, amplitude_m: float,
     problem = _Problem(freqs, curve.mean_mm_s[usable], _weights(curve.sem_mm_s[usable]), nominal, amplitude_m,
                        predict)
     log_a0 = 0.0  # log-parameters are relative to the nominal kappa and amplitude
-    grid = np.linspace(math.log(options.kappa_span[0]), math.log(options.kappa_span[1]),
-                                options.grid_points)
+    grid = np.linspace(math.log(options.kappa_span[0]), math.log(options.kappa_span[1]), options.grid_points)
     fit_amplitude = "amplitude" in fitted
     profile = [problem.chi2_scaled(k, log_a0) if fit_amplitude else (problem.chi2(k, log_a0), 1.0) for k in grid]
     chi2s = np.array([c for c, _ in profile])
@@ -119,12 +120,13 @@ def fit_speed_curve(curve: SpeedCurve, nominal: RobotParams, amplitude_m: float,
     scale_sq = max(1.0, chi2_min / dof) if dof > 0 else 1.0
     errors = _errors(problem, log_k, log_a, fit_amplitude, scale_sq, options.rel_step)
     kappa, amplitude = nominal.kappa * math.exp(log_k), amplitude_m * math.exp(log_a)
+    step = grid[1] - grid[0]
     return FitResult(
         fitted=fitted, kappa=kappa, kappa_err=_abs_err(kappa, errors[0]), kappa_nominal=nominal.kappa,
         amplitude_m=amplitude, amplitude_err_m=_abs_err(amplitude, errors[1]) if fit_amplitude else None,
         amplitude_nominal_m=amplitude_m, chi2=float(chi2_min), dof=dof, error_scale=math.sqrt(scale_sq),
         n_points=int(freqs.size), freq_lo_hz=float(freqs[0]), freq_hi_hz=float(freqs[-1]),
-        evaluations=problem.evaluations,
+        evaluations=problem.evaluations, at_search_edge=not grid[0] + step / 2 < log_k < grid[-1] - step / 2,
         profile=[ProfilePoint(kappa=nominal.kappa * math.exp(k), chi2=float(c)) for k, c in zip(grid, chi2s)],
     )
 

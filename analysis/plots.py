@@ -63,9 +63,11 @@ def speed_figure(series: Sequence[SpeedSeries], title: str | None = None) -> Fig
     fig = Figure(figsize=(11, 6.6), layout="constrained")
     FigureCanvasAgg(fig)
     top, bottom = fig.subplots(2, 1, sharex=True, height_ratios=[3, 1])
+    lo, hi = _frequency_span(series)
     for index, item in enumerate(series):
-        colour = f"C{index}"
-        _draw_series(top, bottom, item, colour, index)
+        _draw_series(top, bottom, item, f"C{index}", index, (lo, hi))
+    pad = 0.02 * (hi - lo) if hi > lo else 1e3
+    top.set_xlim((lo - pad) * _KHZ, (hi + pad) * _KHZ)
     top.axhline(0.0, color="0.4", lw=0.8)
     bottom.axhline(0.0, color="0.4", lw=0.8)
     top.set_ylabel("speed (mm/s)")
@@ -79,7 +81,18 @@ def speed_figure(series: Sequence[SpeedSeries], title: str | None = None) -> Fig
     return fig
 
 
-def _draw_series(top, bottom, item: SpeedSeries, colour: str, index: int) -> None:  # noqa: ANN001
+def _frequency_span(series: Sequence[SpeedSeries]) -> tuple[float, float]:
+    """Lowest and highest frequency measured or modelled (resonances outside it are not marked)."""
+    freqs = [np.asarray(item.measured.freq_hz) for item in series if item.measured is not None]
+    freqs += [np.asarray(model.freq_hz) for item in series for model in item.models]
+    freqs = [f[np.isfinite(f)] for f in freqs if f.size]
+    if not freqs:
+        return 0.0, 1.0
+    return float(min(f.min() for f in freqs)), float(max(f.max() for f in freqs))
+
+
+def _draw_series(top, bottom, item: SpeedSeries, colour: str, index: int,  # noqa: ANN001
+                 span: tuple[float, float]) -> None:
     measured = item.measured
     if item.regions is not None:
         for region, hatch in ((item.regions.forward, None), (item.regions.backward, "//")):
@@ -100,7 +113,7 @@ def _draw_series(top, bottom, item: SpeedSeries, colour: str, index: int) -> Non
             bottom.errorbar(measured.freq_hz * _KHZ, residual, yerr=spread, fmt="o", ms=2.5, color=colour,
                             elinewidth=0.7, capsize=1.5)
     for name, freq in item.resonances_hz.items():
-        if name not in RESONANCE_LABELS or not np.isfinite(freq):
+        if name not in RESONANCE_LABELS or not np.isfinite(freq) or not span[0] <= freq <= span[1]:
             continue
         top.axvline(freq * _KHZ, color=colour, ls=":", lw=1.0)
         bottom.axvline(freq * _KHZ, color=colour, ls=":", lw=0.8)

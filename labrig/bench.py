@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import sys
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,6 +21,8 @@ from labrig.errors import ConfigError
 from labrig.plan import SweepPlan
 
 log = logging.getLogger(__name__)
+#: Pauses between attempts of `Bench.safe_off` (None ends the attempts): about 2 s in all.
+SAFE_OFF_RETRY_PAUSES_S = (0.25, 0.5, 1.0, None)
 
 
 @dataclass(frozen=True)
@@ -87,6 +90,7 @@ class Bench:
         self._realtime = realtime
         self._open_camera = open_camera
         self.world = None
+        self._safe_lock = threading.RLock()
         self.operator_message = operator_message or _print_to_operator
         self.generator: Agilent33220A | None = None
         self.camera: Camera | None = None
@@ -199,14 +203,22 @@ class Bench:
         return not gen.output_is_on()
 
     def safe_off(self) -> bool:
-        """Best-effort OFF on any connection state; returns whether OFF was confirmed. Never raises."""
+        """Best-effort OFF on any connection state, retried for a few seconds (a cable glitch heals);
+        returns whether OFF was confirmed. Never raises."""
         if self.generator is None:
             return False
-        try:
-            return bool(self.generator.safe_off())
-        except Exception as exc:  # noqa: BLE001 - safe_off is the last line of defence
-            log.error("safe_off failed: %s", exc)
-            return False
+        with self._safe_lock:
+            for pause in SAFE_OFF_RETRY_PAUSES_S:
+                try:
+                    if self.generator.safe_off():
+                        return True
+                except Exception as exc:  # noqa: BLE001 - safe_off is the last line of defence
+                    log.error("safe_off failed: %s", exc)
+                if pause is None:
+                    break
+                time.sleep(pause)
+        log.error("could not confirm the generator output is OFF — switch it off at the front panel")
+        return False
 
     def wait(self, seconds: float) -> None:
         """Let `seconds` pass: on the sim bench's virtual clock, or for real."""

@@ -126,8 +126,15 @@ def _parse_overrides(overrides: Iterable[str]) -> dict[str, Any]:
 
 
 def _describe(error: ValidationError) -> str:
-    """The first problem of a validation error, on one line."""
-    first = error.errors()[0]
+    """The main problem of a validation error, on one line: unknown fields, then missing ones, then the first."""
+    errors = error.errors()
+    unknown = [str(e["loc"][0]) for e in errors if e["type"] == "extra_forbidden" and e["loc"]]
+    if unknown:
+        return f"unknown field(s) {', '.join(unknown)}"
+    missing = [str(e["loc"][0]) for e in errors if e["type"] == "missing" and e["loc"]]
+    if missing:
+        return f"missing field(s) {', '.join(missing)}"
+    first = errors[0]
     where = ".".join(str(part) for part in first["loc"])
     message = " ".join(str(first["msg"]).split()).removeprefix("Value error, ")
     return f"{where}: {message}" if where else message

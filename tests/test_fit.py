@@ -47,6 +47,13 @@ def test_kappa_is_recovered_with_an_honest_uncertainty(factor: float) -> None:
     assert abs(result.kappa - factor * NOMINAL.kappa) < 4 * result.kappa_err
     assert result.fitted == ["kappa"] and result.amplitude_m == AMPLITUDE and result.amplitude_err_m is None
     assert result.dof == FREQS.size - 1 and len(result.profile) == FitOptions().grid_points
+    assert not result.at_search_edge
+
+
+def test_a_kappa_beyond_the_search_range_is_reported_at_its_edge() -> None:
+    curve = aggregate_repeats(measured(NOMINAL.kappa * 3.0))
+    result = fit_speed_curve(curve, NOMINAL, AMPLITUDE, predict=stand_in)
+    assert result.at_search_edge and result.kappa_ratio == pytest.approx(2.0, rel=0.07)
 
 
 def test_amplitude_is_fitted_when_asked() -> None:

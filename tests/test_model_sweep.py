@@ -63,20 +63,23 @@ def test_diagnostics_and_table(grid_60: SweepResult) -> None:
     assert set(frame["status"]) == {"ok"}
 
 
-def test_progress_reports_frequencies_done() -> None:
+def test_progress_reports_frequencies_done_chunk_by_chunk() -> None:
     seen: list[int] = []
     freqs = np.linspace(20e3, 30e3, 2100)
-    sweep(ROBOT_60, freqs, 1e-8, duration=2e-4, window=1e-4, progress=seen.append)
+    chunked = sweep(ROBOT_60, freqs, 1e-8, duration=2e-4, window=1e-4, progress=seen.append, processes=1)
     assert seen == sorted(seen) and seen[-1] == freqs.size and len(seen) >= 2
+    one_by_one = [sweep(ROBOT_60, [f], 1e-8, duration=2e-4, window=1e-4)[0] for f in freqs[::300]]
+    assert np.array_equal(chunked[::300], one_by_one)
 
 
-def test_chunks_and_processes_give_the_same_speeds() -> None:
+@pytest.mark.slow
+def test_worker_processes_give_the_same_speeds() -> None:
     freqs = np.array([15e3, 35e3, 61e3, 95e3])
-    threads = sweep(ROBOT_60, freqs, 1e-8, duration=5e-4, window=2e-4)
-    processes = sweep(ROBOT_60, freqs, 1e-8, duration=5e-4, window=2e-4, processes=2)
-    single = [sweep(ROBOT_60, [f], 1e-8, duration=5e-4, window=2e-4)[0] for f in freqs]
-    assert np.array_equal(threads, processes)
-    assert np.array_equal(threads, single)
+    seen: list[int] = []
+    here = sweep(ROBOT_60, freqs, 1e-8, duration=5e-4, window=2e-4, processes=1)
+    pooled = sweep(ROBOT_60, freqs, 1e-8, duration=5e-4, window=2e-4, processes=2, progress=seen.append)
+    assert np.array_equal(here, pooled)
+    assert sorted(seen) == seen and seen[-1] == freqs.size
 
 
 def test_window_changes_the_measure() -> None:
@@ -93,6 +96,8 @@ def test_window_changes_the_measure() -> None:
     (dict(window=3e-3), "window"),
     (dict(normal="both"), "normal-force mode"),
     (dict(engine="gpu"), "engine"),
+    (dict(processes=0), "processes"),
+    (dict(steps_per_cycle=2), "steps_per_cycle"),
 ])
 def test_bad_protocols_raise_one_line_errors(kwargs: dict, message: str) -> None:
     args = dict(freqs_hz=[30e3], amplitude=1e-8) | kwargs

@@ -14,6 +14,7 @@ import pytest
 from PIL import Image
 
 from labrig.cli.main import run
+from labrig.errors import SessionError
 from labrig.report import build_report, fit_session, load_fits
 from labrig.robot import load_robot
 from session_factory import make_session
@@ -223,6 +224,14 @@ def test_cli_report_and_fit(sessions: dict, tmp_path: Path, capsys: pytest.Captu
     assert out.is_file() and (tmp_path / "f" / f"{s45.name}-speed.svg").is_file()
     assert "fit-kappa-15k-45k" in [r[0] for r in ReportPage(out.read_text()).table("fits-")[1:]]
     (s45 / "analyses" / "fit-kappa-15k-45k" / "fit.json").unlink()
+
+
+def test_fit_refuses_to_write_into_another_kind_of_analysis(sessions: dict) -> None:
+    other = sessions["s45"].analysis_root("retracked")
+    (other / "tracks").mkdir(parents=True)
+    with pytest.raises(SessionError, match="already exists and is not a fit"):
+        fit_session(sessions["s45"], name="retracked")
+    assert not (other / "fit.json").exists()
 
 
 @pytest.mark.parametrize("argv, words", [

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import errno
 import os
+import threading
 
 import numpy as np
 import pytest
@@ -82,7 +83,7 @@ def test_recording_failure(tmp_path):
     assert_complete_and_consistent(session)
 
 
-def test_connection_dropped_mid_sweep(tmp_path):
+def test_a_dropped_query_is_survived(tmp_path):
     session = new_session(tmp_path)
     bench = sim_bench(session)
 
@@ -90,10 +91,29 @@ def test_connection_dropped_mid_sweep(tmp_path):
         if phase == "configure" and step.index == 1:
             bench.world.server.faults.drop_at_command = 3
 
+    run(session, RunnerHooks(phase=drop_soon), bench=bench)
+    assert output_is_off(bench) and bench.world.server.connections_accepted >= 2
+    assert_complete_and_consistent(session)
+
+
+def test_link_lost_with_the_output_on(tmp_path):
+    """The cable is pulled while the output is on: OUTP OFF cannot be sent by the step, the run fails, and
+    safe_off keeps trying until the link is back and the output is confirmed off."""
+    session = new_session(tmp_path)
+    bench = sim_bench(session)
+
+    def pull_cable(phase, step):
+        if phase == "record" and step.index == 1:
+            server = bench.world.server
+            server.faults.refuse = True
+            server.drop_connections()
+            threading.Timer(0.6, lambda: setattr(server.faults, "refuse", False)).start()
+            assert bench.world.emulator.snapshot().output_on
+
     with pytest.raises(DriverError):
-        run(session, RunnerHooks(phase=drop_soon), bench=bench)
+        run(session, RunnerHooks(phase=pull_cable), bench=bench)
     assert output_is_off(bench)
-    assert session.manifest.status == "failed"
+    assert session.manifest.status == "failed" and len(session.steps()) == 1
     run(session)
     assert_complete_and_consistent(session)
 

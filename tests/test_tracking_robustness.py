@@ -108,7 +108,9 @@ def test_truncated_video_gives_partial_results_with_a_warning(tmp_path: Path) ->
     path = write_synthetic_video(tmp_path / "cut.avi", poses, FPS, small_style(noise_sigma=3.0), "raw")
     data = path.read_bytes()
     path.write_bytes(data[: len(data) // 2])
-    result = analyze_video(path, TrackOptions(px_per_mm=10.0))
+    calls: list[tuple[int, int | None]] = []
+    result = analyze_video(path, TrackOptions(px_per_mm=10.0), progress=lambda done, total: calls.append((done, total)))
+    assert calls == [(i + 1, 40) for i in range(result.summary.frames)]
     assert 0 < result.summary.frames < 40 and result.summary.frames_found == result.summary.frames
     assert "good frames of 40" in result.summary.lost_reason
     assert any("truncated" in w for w in result.summary.warnings)
@@ -137,3 +139,10 @@ def test_forward_auto_takes_the_body_axis(tmp_path: Path) -> None:
     assert summary.forward_deg == pytest.approx(325.0, abs=1.0)
     assert summary.speed_mm_s == pytest.approx(15.0, rel=0.01)
     assert any("front from back" in w for w in summary.warnings)
+
+
+def test_fast_exit_without_an_edge_frame_is_still_called_leaving(tmp_path: Path) -> None:
+    poses = steady_poses(20, FPS, 600.0, 10.0, start_px=(1150.0, 300.0))  # 100 px per frame: no frame at the edge
+    path = write_synthetic_video(tmp_path / "dash.avi", poses, FPS, SceneStyle(noise_sigma=3.0), "raw")
+    summary = analyze_video(path, TrackOptions(px_per_mm=10.0)).summary
+    assert summary.frames_found == 2 and summary.lost_reason.startswith("dot left the frame at frame 2")

@@ -199,3 +199,11 @@ def test_unreadable_inputs_give_one_line_errors(tmp_path: Path) -> None:
         assert "\n" not in str(caught.value)
     with pytest.raises(VideoError, match="no frames"), open_video(no_frames) as source:
         list(source)
+
+
+def test_a_container_can_be_iterated_twice(tmp_path: Path) -> None:
+    path = write_synthetic_video(tmp_path / "clip.avi", POSES[:5], FPS, small_style(), "raw")
+    with open_video(path) as source:
+        first = [frame.copy() for _, _, frame in source]
+        second = [frame for _, _, frame in source]
+    assert len(first) == len(second) == 5 and all(np.array_equal(a, b) for a, b in zip(first, second))

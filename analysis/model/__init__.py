@@ -15,8 +15,8 @@ from analysis.model.params import RobotParams
 from analysis.model.regimes import REGIME_COLOURS, Regime
 from analysis.model.resonances import Resonances, resonances, speed_bound
 from analysis.model.result import Diagnostics, SimulationResult, SwitchEvent
-from analysis.model.simulate import simulate
-from analysis.model.sweep import DEFAULT_STEPS_PER_CYCLE, SweepResult, sweep, sweep_details
+from analysis.model.simulation import simulate
+from analysis.model.sweeps import DEFAULT_STEPS_PER_CYCLE, SweepResult, sweep, sweep_details
 
 __all__ = [
     "DEFAULT_STEPS_PER_CYCLE",

@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import math
 
-from scipy.optimize import brentq
-
 from analysis.errors import AnalysisError
 from analysis.model.params import RobotParams
 
@@ -37,6 +35,8 @@ def equilibrium_deflection(p: RobotParams, friction_sign: float = 0.0) -> float:
         delta -= step
         if abs(step) <= 1e-17 + 1e-15 * abs(delta):
             return delta
+    from scipy.optimize import brentq  # rare fallback (Newton failed); scipy is slow to import
+
     return brentq(residual, lowest, 0.0, xtol=1e-300, rtol=4 * 2.3e-16, maxiter=500)
 
 

@@ -4,14 +4,17 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pandas as pd
 
 from analysis.errors import AnalysisError
 from analysis.model.drive import Drive
 from analysis.model.params import RobotParams
 from analysis.model.regimes import Regime
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 
 @dataclass(frozen=True)
@@ -96,6 +99,7 @@ class SimulationResult:
 
     def to_frame(self) -> pd.DataFrame:
         """The time series as a table with unit-carrying column names."""
+        import pandas as pd
         return pd.DataFrame({
             "t_s": self.t, "x_m": self.x, "y_m": self.y, "theta_rad": self.theta, "x_l_m": self.x_l,
             "x_dot_m_s": self.x_dot, "y_dot_m_s": self.y_dot, "theta_dot_rad_s": self.theta_dot,

@@ -4,7 +4,7 @@
 component that best matches the prediction, estimate the local background from a ring around it, then take
 the grey-level-weighted centroid of the pixels above a low threshold (weights = level - threshold, so the
 surround contributes nothing and glints elsewhere in the window are ignored). One call per frame, no
-allocation beyond the window's label image, so it costs tens of microseconds.
+allocation beyond a few window-sized buffers, so it costs about 15 microseconds for a 53 x 53 window.
 """
 
 from __future__ import annotations

@@ -134,8 +134,9 @@ def analyze_video(path: str | Path, options: TrackOptions | None = None,
         warnings.append(decode_problem)
     forward_deg, forward_from, axis_warnings = _forward_axis(options, track, heading_frame, tracker, calibration)
     warnings += axis_warnings
+    frame_size = None if first_frame is None else (first_frame.shape[1], first_frame.shape[0])
     summary = _summarize(path, options, track, status, fps, timestamps_from, calibration, forward_deg,
-                         forward_from, tracker, decode_problem, warnings)
+                         forward_from, tracker, decode_problem, warnings, frame_size)
     return VideoAnalysis(track=track, summary=summary, status=status, first_frame=first_frame)
 
 
@@ -176,7 +177,17 @@ def _lost_warnings(status: list[str], reacquisitions: int) -> list[str]:
     return notes
 
 
-def _lost_reason(status: list[str], track: pd.DataFrame, decode_problem: str | None) -> str | None:
+def _near_border(track: pd.DataFrame, row: int, frame_size: tuple[int, int] | None, margin: float) -> bool:
+    if frame_size is None:
+        return False
+    width, height = frame_size
+    x, y = float(track["x_px"].iloc[row]), float(track["y_px"].iloc[row])
+    return min(x, y, width - 1 - x, height - 1 - y) < margin
+
+
+def _lost_reason(status: list[str], track: pd.DataFrame, decode_problem: str | None,
+                 frame_size: tuple[int, int] | None = None, dot_radius_px: float | None = None) -> str | None:
+    """One line on why frames are missing: no dot at all, the dot left the frame, decoding stopped, or counts."""
     n = len(status)
     found = track["found"].to_numpy()
     if not found.any():
@@ -185,7 +196,10 @@ def _lost_reason(status: list[str], track: pd.DataFrame, decode_problem: str | N
     lost = int((~found).sum())
     last_found = int(np.flatnonzero(found)[-1])
     tail = status[last_found + 1:]
-    if tail and all(s in (AT_EDGE, NOT_FOUND) for s in tail) and AT_EDGE in status[last_found + 1:last_found + 4]:
+    step = float(np.nanmedian(np.hypot(np.diff(track["x_px"]), np.diff(track["y_px"])))) if found.sum() > 1 else 0.0
+    margin = 3.0 * (dot_radius_px or 8.0) + 3.0 * (step if math.isfinite(step) else 0.0)
+    exited = AT_EDGE in status[last_found + 1:last_found + 4] or _near_border(track, last_found, frame_size, margin)
+    if tail and all(s in (AT_EDGE, NOT_FOUND) for s in tail) and exited:
         t = float(track["t_s"].iloc[last_found + 1])
         return f"dot left the frame at frame {int(track['frame'].iloc[last_found + 1])} (t = {t:.3f} s); " \
                f"{len(tail)} frames after it have no position"
@@ -200,7 +214,7 @@ def _lost_reason(status: list[str], track: pd.DataFrame, decode_problem: str | N
 def _summarize(path: Path, options: TrackOptions, track: pd.DataFrame, status: list[str], fps: float,
                timestamps_from: str, calibration: Calibration | None, forward_deg: float | None,
                forward_from: str, tracker: DotTracker, decode_problem: str | None,
-               warnings: list[str]) -> TrackSummary:
+               warnings: list[str], frame_size: tuple[int, int] | None) -> TrackSummary:
     frame, t = track["frame"].to_numpy(), track["t_s"].to_numpy()
     found = track["found"].to_numpy()
     px = mm = None
@@ -210,9 +224,10 @@ def _summarize(path: Path, options: TrackOptions, track: pd.DataFrame, status: l
             mm = kinematics.summarize_motion(frame, t, track["x_mm"], track["y_mm"], forward_deg, options.window,
                                              options.stationary_mm_s)
             image_forward = calibration.image_angle_deg(*_middle(track), forward_deg)
-        scale = calibration.px_per_mm_at(*_middle(track)) if calibration is not None else None
+        # Without a scale there is no mm/s threshold for "stationary"; only the 3 SE test applies.
+        stationary_px_s = options.stationary_mm_s * calibration.px_per_mm_at(*_middle(track)) if calibration else 0.0
         px = kinematics.summarize_motion(frame, t, track["x_px"], track["y_px"], image_forward, options.window,
-                                         options.stationary_mm_s * (scale or 10.0))
+                                         stationary_px_s)
     if calibration is None:
         warnings.append("no calibration: mm columns and mm/s figures are empty — give px_per_mm")
     if options.window is not None and px is not None and px.points < 3:
@@ -230,7 +245,8 @@ def _summarize(path: Path, options: TrackOptions, track: pd.DataFrame, status: l
         calibration=calibration.source if calibration else None,
         dot_radius_px=None if tracker.dot_radius_px is None else round(tracker.dot_radius_px, 3),
         reacquisitions=tracker.reacquisitions, window_s=options.window,
-        lost_reason=_lost_reason(status, track, decode_problem), warnings=warnings)
+        lost_reason=_lost_reason(status, track, decode_problem, frame_size, tracker.dot_radius_px),
+        warnings=warnings)
 
 
 def _middle(track: pd.DataFrame) -> tuple[float, float]:

@@ -50,6 +50,9 @@ class OpenCVSource(VideoSource):
     def _frames(self) -> Iterator[tuple[int, np.ndarray, float | None]]:
         if self._capture is None:
             raise VideoError(f"{self.path.name} is closed — open it again with open_video()")
+        if self.frames_read:  # iterated before: start again from the first frame
+            self._capture.release()
+            self._capture = cv2.VideoCapture(str(self.path), cv2.CAP_FFMPEG)
         ok, bgr = self._capture.read()
         if not ok:
             return

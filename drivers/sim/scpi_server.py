@@ -86,13 +86,18 @@ class SCPIServer:
         """Stop accepting, close every connection and wait briefly for the threads to end."""
         self._stopped.set()
         self._close_listener()
+        self.drop_connections()
+        for thread in self._threads:
+            thread.join(timeout=2.0)
+        self._threads.clear()
+
+    def drop_connections(self) -> int:
+        """Cut every open connection now, as a pulled cable does; returns how many were cut."""
         with self._lock:
             connections = list(self._connections)
         for conn in connections:
             _shutdown(conn)
-        for thread in self._threads:
-            thread.join(timeout=2.0)
-        self._threads.clear()
+        return len(connections)
 
     def __enter__(self) -> "SCPIServer":
         return self.start()

@@ -51,6 +51,9 @@ def fit(
                       fmt.khz(stored.nominal_resonances_hz.get(key), 3))
     table.add_row("χ² / dof", f"{result.chi2:.1f} / {result.dof}", "")
     console.print(table)
+    if result.at_search_edge:
+        console.print("[yellow]warning:[/] the best kappa lies at the edge of the searched range (0.5–2 × nominal); "
+                      "the measured curve may lack the resonances — check the report before trusting the fit")
     for row in stored.peaks:
         if row.quantity == "peak frequency" and row.measured is not None:
             console.print(f"{row.feature} peak: measured {fmt.khz(row.measured)} kHz, fitted model "

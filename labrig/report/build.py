@@ -69,7 +69,8 @@ def build_report(sessions: Sequence[Session | Path | str], out: Path | None = No
         comparison = _Figure("comparison-speed", speed_figure([v.series(labels[i]) for i, v in enumerate(views)],
                                                               title="Speed against frequency"),
                              "svg", "Speed against frequency of every session: mean ± std over repeats (points), "
-                                    "nominal model (solid), fitted model (dashed), resonances (dotted).",
+                                    "nominal model (solid), fitted models (dashed, where fitted), resonances "
+                                    "(dotted); below, measured − nominal model.",
                              "speed against frequency, all sessions")
         figures.append(comparison)
         body.append(_summary(views, labels))
@@ -125,11 +126,12 @@ def _summary(views: Sequence[SessionView], labels: Sequence[str]) -> str:
 
 def _session_section(view: SessionView, label: str) -> tuple[str, list[_Figure]]:
     sid = view.session_id
+    fitted = ", fitted models (dashed)" if view.fits else ""
     speed = _Figure(f"{_slug(sid)}-speed", speed_figure([view.series(label)], title=f"{label}: speed against "
                                                                                      "frequency"),
                     "svg", f"{label}: mean ± std over {view.manifest.plan.repeats} repeats (points with error "
-                           "bars), nominal model (solid), fitted model (dashed), resonances (dotted), measured "
-                           "forward/backward regions (shaded); below, measured − nominal.",
+                           f"bars), nominal model (solid){fitted}, resonances f_θ, f_y, f_y+, f_y− (dotted), "
+                           "measured forward/backward regions (shaded); below, measured − nominal model.",
                     f"speed against frequency, {label}")
     parts = [f'<section id="session-{esc(_slug(sid))}"><h2>{esc(label)} <span class="muted">({esc(sid)}, '
              f"status {esc(view.manifest.status)})</span></h2>", _figure_html(speed)]

@@ -98,7 +98,7 @@ def fit_session(session: Session | Path | str, params: Sequence[FitParam] = ("ka
     result = fit_speed_curve(curve, profile.params, amplitude, fit=params, options=options)
     fitted_params = result.params(profile.params)
     name = name or default_fit_name(result.fitted, freq_range)
-    root = session.analysis_root(name)
+    root = _fit_folder(session, name)
     table = _fitted_predictions(fitted_params, result.amplitude_m, manifest.plan.frequencies(), freq_range)
     fitted_regions = detect_regions(curve_from_model(*_plan_rows(table)))
     stored = StoredFit(
@@ -128,6 +128,16 @@ def load_fits(session: Session) -> list[tuple[StoredFit, pd.DataFrame]]:
             continue
         found.append((stored, table))
     return sorted(found, key=lambda item: item[0].created_utc)
+
+
+def _fit_folder(session: Session, name: str) -> Path:
+    """`analyses/<name>/`, refusing a folder that holds another kind of analysis (it would be mixed up)."""
+    root = session.analysis_root(name)
+    foreign = [p.name for p in root.iterdir() if p.name not in (FIT_FILE, FIT_PREDICTIONS)] if root.is_dir() else []
+    if foreign:
+        raise SessionError(f"analysis {name!r} already exists and is not a fit (it holds {foreign[0]})",
+                           "choose another --name for the fit")
+    return root
 
 
 def profile_range(session: Session) -> str:

@@ -1,7 +1,8 @@
 """Speed-versus-frequency sweeps with the paper's protocol: drive +A cos(omega t), speed over the last window.
 
-The fast engine runs compiled, in chunks, on numba's threads (or on worker processes); the reference engine
-runs the event-driven scipy integrator per frequency. Both return the same `SweepResult`.
+The fast engine runs compiled, in chunks, in this process (it releases the GIL) or on spawned worker processes
+for large sweeps; the reference engine runs the event-driven scipy integrator per frequency, optionally on
+worker processes too. Both return the same `SweepResult`.
 """
 
 from __future__ import annotations
@@ -9,12 +10,12 @@ from __future__ import annotations
 import math
 import os
 from collections.abc import Callable, Iterator, Sequence
-from concurrent.futures import ProcessPoolExecutor
+import multiprocessing
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
-import numba
 import numpy as np
-import pandas as pd
 
 from analysis.errors import AnalysisError
 from analysis.model._jit import jit
@@ -22,15 +23,19 @@ from analysis.model.drive import Drive
 from analysis.model.equilibrium import equilibrium_deflection
 from analysis.model.fast import STATUS_BREAKDOWN, STATUS_CHATTER, STATUS_OK, base_constants, run_constants, run_speed
 from analysis.model.params import RobotParams
-from analysis.model.reference import ReferenceIntegrator
 from analysis.model.regimes import NORMAL_MODES
 from analysis.model.resonances import resonances
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 #: Fast-engine steps per period of the fastest motion (drive or slip resonance). 16 gives a median relative
 #: error ~2e-5 against the reference on the paper's 1-kHz grid; 24 gives ~4e-6 at 1.5x the cost.
 DEFAULT_STEPS_PER_CYCLE = 16
 #: Frequencies per compiled call: small enough for a lively progress bar, large enough to amortise dispatch.
 CHUNK_SIZE = 1024
+#: From this many frequencies on, the fast engine uses worker processes by default (start-up ~2 s).
+POOL_THRESHOLD = 2000
 _MAX_EVENTS_PER_CYCLE = 200
 
 ENGINES = ("fast", "reference")
@@ -53,6 +58,7 @@ class SweepResult:
 
     def to_frame(self) -> pd.DataFrame:
         """Table with unit-carrying column names, as `labrig predict` writes it."""
+        import pandas as pd
         return pd.DataFrame({
             "freq_hz": self.freq_hz,
             "speed_mm_s": self.speed * 1e3,
@@ -100,9 +106,9 @@ def steps_per_cycle(p: RobotParams, omegas: np.ndarray, per_cycle: int = DEFAULT
     return np.maximum(per_cycle, np.ceil(per_cycle * fastest / omegas)).astype(np.int64)
 
 
-@jit(parallel=True)
+@jit(nogil=True)
 def _chunk_kernel(base, amplitude, sign, omegas, steps, duration, t_window, max_events, out):
-    for i in numba.prange(omegas.size):
+    for i in range(omegas.size):
         omega = omegas[i]
         C = run_constants(base, amplitude, omega, sign, 0.0)
         max_ev = int(max_events * duration * omega / (2.0 * math.pi)) + 1000
@@ -118,17 +124,16 @@ def _chunk_kernel(base, amplitude, sign, omegas, steps, duration, t_window, max_
 
 def sweep_chunk(p: RobotParams, freqs_hz: np.ndarray, amplitude: float, duration: float, window: float,
                 normal: str, per_cycle: int = DEFAULT_STEPS_PER_CYCLE, sign: int = 1) -> np.ndarray:
-    """Fast engine on one chunk; rows (speed, N_min / m, max lift, fraction N<0, status, first slip).
+    """Fast engine on one chunk, in this thread; rows (speed, N_min, max lift, fraction N<0, status, first slip).
 
-    Top-level and picklable, so chunks can be farmed out to worker processes.
+    Top-level and picklable, so chunks can be farmed out to worker processes. The compiled loop releases
+    the GIL, so threads may also run chunks side by side.
     """
     omegas = 2.0 * math.pi * np.asarray(freqs_hz, dtype=float)
     out = np.empty((omegas.size, 6))
-    base = _base_constants(p, normal)
     steps = steps_per_cycle(p, omegas, per_cycle)
-    with numba.parallel_chunksize(4):
-        _chunk_kernel(base, float(amplitude), float(sign), omegas, steps, float(duration),
-                      float(duration - window), float(_MAX_EVENTS_PER_CYCLE), out)
+    _chunk_kernel(_base_constants(p, normal), float(amplitude), float(sign), omegas, steps, float(duration),
+                  float(duration - window), float(_MAX_EVENTS_PER_CYCLE), out)
     out[:, 1] *= p.mass
     return out
 
@@ -140,21 +145,33 @@ def _balanced_chunks(n: int, size: int) -> Iterator[np.ndarray]:
         yield np.arange(k, n, count)
 
 
-def _single_thread_worker() -> None:
-    numba.set_num_threads(1)
+def _pool(processes: int) -> ProcessPoolExecutor:
+    # "spawn": a forked child of a process whose OpenMP/BLAS/OpenCV threads already ran can deadlock.
+    return ProcessPoolExecutor(processes, mp_context=multiprocessing.get_context("spawn"))
+
+
+def _resolve_processes(processes: int | None, count: int) -> int:
+    if processes is None:
+        return default_processes() if count >= POOL_THRESHOLD else 1
+    if processes < 1:
+        raise AnalysisError(f"processes={processes!r} must be at least 1 — use 1 to stay in this process")
+    return processes
 
 
 def _fast_sweep(p: RobotParams, freqs: np.ndarray, amplitude: float, duration: float, window: float,
                 normal: str, per_cycle: int, sign: int, progress: Progress | None,
-                processes: int | None) -> np.ndarray:
+                processes: int) -> np.ndarray:
     rows = np.empty((freqs.size, 6))
     chunks = list(_balanced_chunks(freqs.size, CHUNK_SIZE))
     done = 0
-    if processes and processes > 1:
-        with ProcessPoolExecutor(processes, initializer=_single_thread_worker) as pool:
-            futures = [(idx, pool.submit(sweep_chunk, p, freqs[idx], amplitude, duration, window, normal,
-                                         per_cycle, sign)) for idx in chunks]
-            for idx, future in futures:
+    if processes > 1 and freqs.size > 1:
+        if len(chunks) < processes:
+            chunks = list(_balanced_chunks(freqs.size, math.ceil(freqs.size / processes)))
+        with _pool(min(processes, len(chunks))) as pool:
+            futures = {pool.submit(sweep_chunk, p, freqs[idx], amplitude, duration, window, normal, per_cycle,
+                                   sign): idx for idx in chunks}
+            for future in as_completed(futures):
+                idx = futures[future]
                 rows[idx] = future.result()
                 done += idx.size
                 if progress:
@@ -172,6 +189,7 @@ def _fast_sweep(p: RobotParams, freqs: np.ndarray, amplitude: float, duration: f
 def reference_point(p: RobotParams, freq_hz: float, amplitude: float, duration: float, window: float,
                     normal: str, sign: int = 1) -> np.ndarray:
     """Reference integrator at one frequency; same row layout as `sweep_chunk`."""
+    from analysis.model.reference import ReferenceIntegrator
     try:
         run = ReferenceIntegrator(p, Drive.from_hz(amplitude, freq_hz, sign), duration, normal).run()
     except AnalysisError:
@@ -183,16 +201,16 @@ def reference_point(p: RobotParams, freq_hz: float, amplitude: float, duration: 
 
 
 def _reference_sweep(p: RobotParams, freqs: np.ndarray, amplitude: float, duration: float, window: float,
-                     normal: str, sign: int, progress: Progress | None, processes: int | None) -> np.ndarray:
+                     normal: str, sign: int, progress: Progress | None, processes: int) -> np.ndarray:
     rows = np.empty((freqs.size, 6))
-    if processes and processes > 1:
-        with ProcessPoolExecutor(processes) as pool:
-            futures = [pool.submit(reference_point, p, f, amplitude, duration, window, normal, sign)
-                       for f in freqs]
-            for i, future in enumerate(futures):
-                rows[i] = future.result()
+    if processes > 1 and freqs.size > 1:
+        with _pool(min(processes, freqs.size)) as pool:
+            futures = {pool.submit(reference_point, p, f, amplitude, duration, window, normal, sign): i
+                       for i, f in enumerate(freqs)}
+            for done, future in enumerate(as_completed(futures), start=1):
+                rows[futures[future]] = future.result()
                 if progress:
-                    progress(i + 1)
+                    progress(done)
         return rows
     for i, f in enumerate(freqs):
         rows[i] = reference_point(p, f, amplitude, duration, window, normal, sign)
@@ -208,19 +226,24 @@ def sweep_details(p: RobotParams, freqs_hz: Sequence[float] | np.ndarray, amplit
                   steps_per_cycle: int = DEFAULT_STEPS_PER_CYCLE, sign: int = 1) -> SweepResult:
     """Speed and diagnostics per frequency for the drive sign * A cos(2 pi f t), from rest at equilibrium.
 
-    `progress(n)` is called with the number of frequencies done; `processes > 1` spreads chunks over worker
-    processes (otherwise numba's threads are used, with no start-up cost).
+    `progress(n)` is called with the number of frequencies done. `processes`: None runs in this process below
+    POOL_THRESHOLD frequencies and on one worker per CPU above it; 1 always stays in this process; N > 1
+    spreads chunks over N spawned worker processes (about 2 s of start-up).
     """
     freqs = _frequencies(freqs_hz)
     _check_protocol(float(amplitude), float(duration), float(window), normal, engine)
     if sign not in (1, -1):
         raise AnalysisError(f"drive sign {sign!r} must be +1 or -1 — use +1 for the paper's +A cos(omega t)")
+    if int(steps_per_cycle) < 4:
+        raise AnalysisError(f"steps_per_cycle={steps_per_cycle!r} is too coarse — use at least 4 (default 16)")
     if engine == "fast":
+        workers = _resolve_processes(processes, freqs.size)
         rows = _fast_sweep(p, freqs, float(amplitude), float(duration), float(window), normal,
-                           int(steps_per_cycle), sign, progress, processes)
+                           int(steps_per_cycle), sign, progress, workers)
     else:
+        workers = 1 if processes is None else _resolve_processes(processes, freqs.size)
         rows = _reference_sweep(p, freqs, float(amplitude), float(duration), float(window), normal, sign,
-                                progress, processes)
+                                progress, workers)
     first = rows[:, 5].copy()
     first[first < 0.0] = math.nan
     return SweepResult(freq_hz=freqs, speed=rows[:, 0].copy(), normal_force_min=rows[:, 1].copy(),

@@ -1,0 +1,55 @@
+"""The report's figures: speed plot and path mosaic, built without pyplot and encoded as PNG and SVG."""
+
+from __future__ import annotations
+
+import io
+import xml.etree.ElementTree as ET
+
+import numpy as np
+import pandas as pd
+from PIL import Image
+
+from analysis.compare import aggregate_repeats, detect_regions
+from analysis.plots import ModelCurve, PathThumb, SpeedSeries, figure_bytes, path_mosaic, speed_figure
+
+FREQS = np.arange(20e3, 60e3 + 1, 1e3)
+
+
+def _series(label: str, peak_hz: float, fitted: bool = True) -> SpeedSeries:
+    true = 30.0 / (1 + ((FREQS - peak_hz) / 2e3) ** 2)
+    table = pd.DataFrame([{"run": r, "freq_hz": f, "speed_mm_s": v + 0.3 * r} for r in (1, 2, 3)
+                          for f, v in zip(FREQS, true)])
+    measured = aggregate_repeats(table)
+    models = [ModelCurve("nominal", FREQS, true)] + ([ModelCurve("fit", FREQS, 0.9 * true, "fitted")] if fitted else [])
+    return SpeedSeries(label, measured, models, {"f_y": peak_hz + 1e3, "f_yn": 90e3}, detect_regions(measured))
+
+
+def test_speed_figure_marks_resonances_inside_the_band_only() -> None:
+    fig = speed_figure([_series("a", 30e3), _series("b", 45e3, fitted=False)], title="t")
+    top, bottom = fig.axes
+    assert top.get_xlim()[0] < 20 and top.get_xlim()[1] > 60 and top.get_xlim()[1] < 62
+    labels = [t.get_text() for t in top.texts]
+    assert labels.count("$f_y$") == 2 and "$f_{y-}$" not in labels  # f_yn = 90 kHz lies outside 20–60 kHz
+    legend = sorted(t.get_text() for t in top.get_legend().get_texts())
+    assert legend == ["a: fit", "a: measured (mean ± std)", "a: nominal", "b: measured (mean ± std)", "b: nominal"]
+    assert len(bottom.containers) == 2  # one residual series per session
+
+
+def test_speed_figure_without_a_measurement() -> None:
+    fig = speed_figure([SpeedSeries("model only", None, [ModelCurve("nominal", FREQS, np.sin(FREQS / 5e3))])])
+    png = figure_bytes(fig, "png")
+    with Image.open(io.BytesIO(png)) as image:
+        assert image.size == (1100, 660)
+
+
+def test_path_mosaic_draws_every_step_and_its_quality() -> None:
+    t = np.linspace(0, 1, 60)
+    thumbs = [PathThumb(f"{k} kHz", 40 + 5 * t * k, 36 + 0.1 * np.sin(9 * t), np.ones(60, bool), note="+5 mm/s")
+              for k in range(1, 15)]
+    thumbs.append(PathThumb("lost", np.empty(0), np.empty(0), np.empty(0, bool), "lost", ["dot lost"]))
+    fig = path_mosaic(thumbs, columns=5, title="repeat 1")
+    ax = fig.axes[0]
+    assert len(ax.patches) == 15 and len(ax.lines) == 2 * 14  # a path and a start dot per tracked step
+    assert ax.patches[-1].get_edgecolor()[:3] == (0.8392156862745098, 0.15294117647058825, 0.1568627450980392)
+    root = ET.fromstring(figure_bytes(fig, "svg"))
+    assert root.tag.endswith("svg")
