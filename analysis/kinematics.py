@@ -14,7 +14,6 @@ from typing import Literal
 
 import numpy as np
 from pydantic import BaseModel
-from scipy.signal import savgol_filter
 
 AXIS_ANGLES_DEG = {"+x": 0.0, "+y": 90.0, "-x": 180.0, "-y": 270.0}
 
@@ -110,6 +109,8 @@ def path_length(x: np.ndarray, y: np.ndarray) -> float:
 
 def signed_velocity(t: np.ndarray, s: np.ndarray, window_s: float = 0.1, order: int = 3) -> np.ndarray:
     """Savitzky-Golay derivative of s(t) per run of consecutive finite samples; NaN where a run is too short."""
+    from scipy.signal import savgol_filter  # scipy.signal takes ~1 s to import; only pay it when used
+
     t, s = np.asarray(t, dtype=float), np.asarray(s, dtype=float)
     out = np.full(len(s), np.nan)
     finite = np.isfinite(s) & np.isfinite(t)

@@ -126,18 +126,20 @@ def _draw_series(top, bottom, item: SpeedSeries, colour: str, index: int,  # noq
 def path_mosaic(thumbs: Sequence[PathThumb], columns: int = 13, title: str | None = None) -> Figure:
     """Each step's path in its own cell (scaled to fit), framed by its quality colour, with its flags."""
     rows = max(1, -(-len(thumbs) // columns))
-    fig = Figure(figsize=(columns * 0.95, rows * 0.95 + (0.35 if title else 0.0)), layout="constrained")
+    cell_in, title_in = 0.95, 0.3 if title else 0.0
+    height = rows * cell_in + title_in
+    fig = Figure(figsize=(columns * cell_in, height))
     FigureCanvasAgg(fig)
-    ax = fig.add_subplot()
+    # Cells fill the figure exactly; a layout engine would measure every label and is slow for ~100 cells.
+    ax = fig.add_axes((0.0, 0.0, 1.0, rows * cell_in / height))
     for i, thumb in enumerate(thumbs):
         col, row = i % columns, i // columns
         _draw_cell(ax, thumb, col, rows - 1 - row)
     ax.set_xlim(0, columns)
     ax.set_ylim(0, rows)
-    ax.set_aspect("equal")
     ax.axis("off")
     if title:
-        ax.set_title(title, fontsize=10)
+        fig.text(0.5, 1.0 - 0.5 * title_in / height, title, ha="center", va="center", fontsize=10)
     return fig
 
 
@@ -176,7 +178,7 @@ def _short(flags: Sequence[str], limit: int = 22) -> str:
     return text if len(text) <= limit else text[: limit - 1] + "…"
 
 
-def figure_bytes(fig: Figure, fmt: Literal["png", "svg"], dpi: int = 100) -> bytes:
+def figure_bytes(fig: Figure, fmt: Literal["png", "svg"], dpi: int = 90) -> bytes:
     """The figure encoded as PNG or SVG (text as paths, so the SVG needs no fonts)."""
     buffer = io.BytesIO()
     fig.savefig(buffer, format=fmt, dpi=dpi, metadata={"Date": None} if fmt == "svg" else None)

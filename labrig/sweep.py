@@ -51,7 +51,7 @@ def estimate(bench: BenchConfig, plan: SweepPlan, sessions_dir: Path) -> DryRun:
     check = check_plan(bench, plan)
     cam = bench.camera
     frames = plan.record_s * cam.fps
-    bytes_per_frame = {"MJPG": 0.06, "FFV1": 0.5, "raw": 1.0}[cam.codec] * cam.width * cam.height
+    bytes_per_frame = {"MJPG": 0.12, "FFV1": 0.6, "raw": 1.0}[cam.codec] * cam.width * cam.height
     per_step_overhead_s = 0.15
     duration = plan.n_steps * (plan.settle_s + plan.record_s + per_step_overhead_s)
     disk = int(plan.n_steps * (frames * bytes_per_frame + frames * 120 + 4096))

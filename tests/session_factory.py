@@ -7,10 +7,15 @@ speed, and a tracking summary; the predictions are the nominal profile's. Nothin
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
+import os
+from collections.abc import Callable
 from datetime import datetime, timedelta, timezone
 from pathlib import Path
+from typing import ParamSpec, TypeVar
+from unittest import mock
 
 import numpy as np
 import pandas as pd
@@ -27,8 +32,22 @@ from labrig.sweep import predictions_table
 FPS = 60.0
 PX_PER_MM = 10.0
 _ids = itertools.count(1)
+P = ParamSpec("P")
+R = TypeVar("R")
 
 
+def _without_fsync(build: Callable[P, R]) -> Callable[P, R]:
+    """Skip fsync while building: durability is tested elsewhere, and ~1400 fsyncs make a session slow."""
+
+    @functools.wraps(build)
+    def wrapper(*args: P.args, **kwargs: P.kwargs) -> R:
+        with mock.patch.object(os, "fsync", lambda fd: None):
+            return build(*args, **kwargs)
+
+    return wrapper
+
+
+@_without_fsync
 def make_session(sessions_dir: Path, robot: str = "60deg", *, kappa_factor: float = 0.9, speed_gain: float = 0.9,
                  freq_shift_hz: float = 0.0, scatter_rel: float = 0.05, scatter_abs_mm_s: float = 0.3,
                  repeats: int = 3, start_hz: float = 10e3, stop_hz: float = 100e3, step_hz: float = 1e3,

@@ -99,7 +99,7 @@ def test_timeout(tmp_path, capsys):
     with SCPIServer(emulator) as server:
         server.faults.delay_s = 1.0
         _one_line_error(capsys, ["bench", "check", "--bench", str(_bench_file(tmp_path, server.resource))],
-                        "timeout" if False else "")
+                        "no reply", "within 0.4 s", "raise the timeout")
 
 
 def test_malformed_bench_file(tmp_path, capsys):

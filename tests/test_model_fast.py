@@ -15,15 +15,24 @@ ROBOT_45 = ROBOT_60.model_copy(update={"theta0": math.pi / 4})
 FIGURE = RobotParams(mass=1.0, leg_length=1.0, theta0=math.pi / 3, kappa=100.0, mu_s=0.17, mu_k=0.15)
 
 
-def _reference(p: RobotParams, freqs: list[float], amplitude: float = 1e-8, normal: str = "signed") -> np.ndarray:
-    return sweep(p, freqs, amplitude, normal=normal, engine="reference")
+def _reference(p: RobotParams, freqs: list[float], amplitude: float = 1e-8, normal: str = "signed",
+               duration: float = 2e-3) -> np.ndarray:
+    return sweep(p, freqs, amplitude, duration, duration / 2, normal=normal, engine="reference")
 
 
-@pytest.mark.parametrize(("p", "freqs"), [(ROBOT_60, [20e3, 35.35e3, 80e3]), (ROBOT_45, [24.2e3])],
+@pytest.mark.parametrize(("p", "freqs"), [(ROBOT_60, [35.35e3, 80e3]), (ROBOT_45, [24.2e3])],
                          ids=["60deg", "45deg"])
 def test_fast_engine_agrees_with_the_reference(p: RobotParams, freqs: list[float]) -> None:
+    """The paper's protocol at the forward and backward peaks."""
     reference = _reference(p, freqs)
     fast = sweep(p, freqs, 1e-8)
+    assert np.all(np.abs(fast / reference - 1) < 1e-3)
+
+
+def test_fast_engine_agrees_at_low_and_high_frequency() -> None:
+    freqs = [12e3, 97e3]
+    reference = _reference(ROBOT_60, freqs, duration=1e-3)
+    fast = sweep(ROBOT_60, freqs, 1e-8, 1e-3, 0.5e-3)
     assert np.all(np.abs(fast / reference - 1) < 1e-3)
 
 
@@ -39,8 +48,9 @@ def test_diagnostics_agree_with_the_reference() -> None:
 
 def test_more_steps_converge_to_the_reference() -> None:
     freqs = [50e3]
-    reference = _reference(ROBOT_60, freqs)[0]
-    errors = [abs(sweep(ROBOT_60, freqs, 1e-8, steps_per_cycle=m)[0] / reference - 1) for m in (8, 16, 32)]
+    reference = _reference(ROBOT_60, freqs, duration=1e-3)[0]
+    errors = [abs(sweep(ROBOT_60, freqs, 1e-8, 1e-3, 0.5e-3, steps_per_cycle=m)[0] / reference - 1)
+              for m in (8, 16, 32)]
     assert errors[0] > errors[1] > errors[2]
     assert errors[2] < 1e-5
 
@@ -59,8 +69,8 @@ def test_fast_engine_with_damping_and_abs_normal_agrees() -> None:
     damped = ROBOT_60.model_copy(update={"damping": 2e-6})
     freqs = [40e3]
     for p, normal in ((damped, "signed"), (ROBOT_60, "abs")):
-        reference = _reference(p, freqs, normal=normal)
-        fast = sweep(p, freqs, 1e-8, normal=normal, steps_per_cycle=32)
+        reference = _reference(p, freqs, normal=normal, duration=1e-3)
+        fast = sweep(p, freqs, 1e-8, 1e-3, 0.5e-3, normal=normal, steps_per_cycle=32)
         assert fast[0] == pytest.approx(reference[0], rel=1e-3)
 
 

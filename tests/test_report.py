@@ -185,7 +185,7 @@ def test_single_session_report(sessions: dict, tmp_path: Path) -> None:
 
 def test_report_of_45_and_60_deg_shows_the_forward_peak_moving_with_the_leg_angle(sessions: dict,
                                                                                    tmp_path: Path) -> None:
-    out = build_report([sessions["s45"], sessions["s60"]], out=tmp_path / "both.html", figures_dir=tmp_path / "figs")
+    out = build_report([sessions["s45"], sessions["s60"]], out=tmp_path / "both.html")
     page = ReportPage(out.read_text(encoding="utf-8"))
     summary = {row[0]: row for row in page.table("summary")[1:]}
     header = page.table("summary")[0]
@@ -197,12 +197,7 @@ def test_report_of_45_and_60_deg_shows_the_forward_peak_moving_with_the_leg_angl
     assert page.headings[0] == "labrig report: 45deg vs 60deg"
     assert sum(h.startswith("45deg") for h in page.headings) == 1 and sum(h.startswith("60deg") for h in page.headings) == 1
     assert [decode_image(i["src"])[0] for i in page.images].count("svg") == 3  # comparison + one per session
-    exported = sorted(p.name for p in (tmp_path / "figs").iterdir())
-    assert "comparison-speed.png" in exported and "comparison-speed.svg" in exported
-    assert len(exported) == 2 * len(page.images)
-    for path in (tmp_path / "figs").iterdir():
-        kind = "image/png" if path.suffix == ".png" else "image/svg+xml"
-        decode_image(f"data:{kind};base64," + base64.b64encode(path.read_bytes()).decode())
+    assert [img["alt"] for img in page.images][0] == "speed against frequency, all sessions"
 
 
 def test_report_of_a_session_without_any_step(tmp_path: Path) -> None:
@@ -221,8 +216,14 @@ def test_cli_report_and_fit(sessions: dict, tmp_path: Path, capsys: pytest.Captu
     assert (s45 / "analyses" / "fit-kappa-15k-45k" / "fit.json").is_file()
     out = tmp_path / "cli.html"
     assert run(["report", str(s45), "--out", str(out), "--figures", str(tmp_path / "f")]) == 0
-    assert out.is_file() and (tmp_path / "f" / f"{s45.name}-speed.svg").is_file()
-    assert "fit-kappa-15k-45k" in [r[0] for r in ReportPage(out.read_text()).table("fits-")[1:]]
+    page = ReportPage(out.read_text())
+    assert "fit-kappa-15k-45k" in [r[0] for r in page.table("fits-")[1:]]
+    exported = sorted(p.name for p in (tmp_path / "f").iterdir())
+    assert f"{s45.name}-speed.svg" in exported and f"{s45.name}-paths-r01.png" in exported
+    assert len(exported) == 2 * len(page.images)
+    for path in (tmp_path / "f").iterdir():
+        kind = "image/png" if path.suffix == ".png" else "image/svg+xml"
+        decode_image(f"data:{kind};base64," + base64.b64encode(path.read_bytes()).decode())
     (s45 / "analyses" / "fit-kappa-15k-45k" / "fit.json").unlink()
 
 

@@ -15,7 +15,7 @@ from labrig.report import build_report
 from session_factory import make_session
 from test_report import ReportPage, decode_image
 
-WIDTH, HEIGHT = 1280, 7000
+WIDTH, HEIGHT = 1280, 4500
 
 
 def _chromium() -> str:

@@ -39,7 +39,7 @@ def test_speed_figure_without_a_measurement() -> None:
     fig = speed_figure([SpeedSeries("model only", None, [ModelCurve("nominal", FREQS, np.sin(FREQS / 5e3))])])
     png = figure_bytes(fig, "png")
     with Image.open(io.BytesIO(png)) as image:
-        assert image.size == (1100, 660)
+        assert image.size == (990, 594)  # 11 × 6.6 in at 90 dpi
 
 
 def test_path_mosaic_draws_every_step_and_its_quality() -> None:

@@ -14,7 +14,8 @@ from drivers.sim.scene import SceneStyle
 from drivers.sim.synthvideo import rest_poses, reversal_poses, steady_poses, write_synthetic_video
 from video_fixtures import FPS, position_errors, render_frames, rms, small_style, write_photron
 
-FRAMES = 90
+FRAMES = 60
+REVERSAL_FRAMES = 90
 PX_PER_MM = 10.0
 HEADING_DEG = 30.0
 
@@ -33,7 +34,7 @@ VIDEOS = {
     "noisy_blur": (NOISY_BLUR, steady(30.0)),
     "hard": (HARD, steady(25.0, -60.0, start_px=(420.0, 600.0))),
     "rest": (NOISY_BLUR, rest_poses(FRAMES, 640.37, 360.81, math.radians(HEADING_DEG))),
-    "reversal": (SceneStyle(noise_sigma=6.0, blur_px=4.0), reversal_poses(FRAMES, FPS, 20.0, 0.75, PX_PER_MM,
+    "reversal": (SceneStyle(noise_sigma=6.0, blur_px=4.0), reversal_poses(REVERSAL_FRAMES, FPS, 20.0, 0.75, PX_PER_MM,
                                                                           heading_rad=math.radians(HEADING_DEG))),
 }
 
@@ -49,17 +50,29 @@ def options(**changes: object) -> TrackOptions:
     return TrackOptions(px_per_mm=PX_PER_MM, forward=HEADING_DEG, **changes)
 
 
-def test_clean_video_is_tracked_to_two_hundredths_of_a_pixel(videos) -> None:  # type: ignore[no-untyped-def]
-    path, poses = videos["clean"]
-    result = analyze_video(path, options())
+@pytest.fixture(scope="module")
+def analyzed(videos):  # type: ignore[no-untyped-def]
+    """analyze_video with the default options for a named video, computed once per module."""
+    cache = {}
+
+    def get(name: str):  # type: ignore[no-untyped-def]
+        if name not in cache:
+            cache[name] = analyze_video(videos[name][0], options())
+        return cache[name]
+    return get
+
+
+def test_clean_video_is_tracked_to_two_hundredths_of_a_pixel(videos, analyzed) -> None:  # type: ignore[no-untyped-def]
+    poses = videos["clean"][1]
+    result = analyzed("clean")
     assert result.summary.frames_found == FRAMES
     assert rms(position_errors(result.track, poses)) <= 0.02
 
 
 @pytest.mark.parametrize("method", ["centroid", "template"])
-def test_noise_and_blur_stay_under_a_tenth_of_a_pixel(videos, method: str) -> None:  # type: ignore[no-untyped-def]
+def test_noise_and_blur_stay_under_a_tenth_of_a_pixel(videos, analyzed, method: str) -> None:  # type: ignore[no-untyped-def]
     path, poses = videos["noisy_blur"]
-    result = analyze_video(path, options(method=method))
+    result = analyzed("noisy_blur") if method == "centroid" else analyze_video(path, options(method=method))
     assert result.summary.frames_found == FRAMES
     assert rms(position_errors(result.track, poses)) <= 0.1
     assert result.track["quality"].between(0, 1).all()
@@ -73,9 +86,9 @@ def test_drift_and_glint_lose_no_frames(videos) -> None:  # type: ignore[no-unty
     assert result.summary.speed_mm_s == pytest.approx(25.0, rel=0.005)
 
 
-def test_steady_speed_within_half_a_percent(videos) -> None:  # type: ignore[no-untyped-def]
+def test_steady_speed_within_half_a_percent(analyzed) -> None:  # type: ignore[no-untyped-def]
     for name, speed in (("clean", 20.0), ("noisy_blur", 30.0)):
-        summary = analyze_video(videos[name][0], options()).summary
+        summary = analyzed(name).summary
         assert summary.speed_mm_s == pytest.approx(speed, rel=0.005)
         assert summary.speed_se_mm_s < 0.05 * abs(summary.speed_mm_s - speed) + 0.05
         assert summary.direction == "forward"
@@ -83,21 +96,21 @@ def test_steady_speed_within_half_a_percent(videos) -> None:  # type: ignore[no-
         assert summary.path_length_mm == pytest.approx(speed * (FRAMES - 1) / FPS, rel=0.01)
 
 
-def test_spurious_speed_at_rest_is_below_half_a_mm_per_s(videos) -> None:  # type: ignore[no-untyped-def]
-    summary = analyze_video(videos["rest"][0], options()).summary
+def test_spurious_speed_at_rest_is_below_half_a_mm_per_s(analyzed) -> None:  # type: ignore[no-untyped-def]
+    summary = analyzed("rest").summary
     assert summary.frames_found == FRAMES
     assert abs(summary.speed_mm_s) <= 0.5
     assert summary.direction == "stationary"
     assert summary.paper_speed_mm_s > abs(summary.speed_mm_s)  # |dp|/dt is biased upward by jitter
 
 
-def test_reversal_has_the_right_sign(videos) -> None:  # type: ignore[no-untyped-def]
+def test_reversal_has_the_right_sign(videos, analyzed) -> None:  # type: ignore[no-untyped-def]
     path, poses = videos["reversal"]
     before = analyze_video(path, options(window=(0.0, 0.6))).summary
     after = analyze_video(path, options(window=(0.9, 1.5))).summary
     assert before.direction == "forward" and before.speed_mm_s == pytest.approx(20.0, rel=0.02)
     assert after.direction == "backward" and after.speed_mm_s == pytest.approx(-20.0, rel=0.02)
-    track = analyze_video(path, options()).track
+    track = analyzed("reversal").track
     velocity = signed_velocity(track["t_s"], along_axis(track["x_mm"], track["y_mm"], HEADING_DEG))
     truth = np.gradient(along_axis(poses[:, 0], poses[:, 1], HEADING_DEG) / PX_PER_MM) * FPS
     clear = np.isfinite(velocity) & (np.abs(truth) > 3.0)

@@ -4,8 +4,8 @@ It integrates the same model as the reference but in tip coordinates q = (x_l, p
 phi = theta - theta_bar, so stick is the sub-case x_l' = 0 and "the tip stops" is the zero of one state
 component. Steps are h = T_drive / M with M whole, so G(t) at every stage comes from a per-run table. Each
 step checks the event functions at its end; a sign change is bracketed on the step's cubic Hermite
-interpolant and then polished by secant iterations on true Runge-Kutta sub-steps from the step's start, so
-switching times carry the integrator's own accuracy. Only the mean speed and diagnostics are returned.
+interpolant and then polished on a true Runge-Kutta sub-step from the step's start, so switching times carry
+the integrator's own accuracy. Only the mean speed and diagnostics are returned, no time series.
 """
 
 from __future__ import annotations
@@ -222,34 +222,33 @@ def _bracket(kind, t, h, qa, ka, qb, kb, r, sig, from_zero, C):
             if side == -1:
                 fa *= 0.5
             side = -1
-        if b - a <= 1e-12:
+        if b - a <= 1e-9:  # `_polish` takes it from here
             break
     return b
 
 
 @jit(fastmath=_FAST)
 def _polish(kind, t, h, s, q, k1, qb, kb, r, sig, from_zero, C):
-    """Chord iterations on true sub-steps from t, from the interpolant's root s; returns (s, state at s).
+    """Refine the interpolant's root s with one true sub-step; returns (s, state at s).
 
-    The slope comes from the interpolant, so one or two sub-steps usually suffice.
+    The event function is evaluated on the sub-step's exact state at s, the root is corrected with the
+    interpolant's slope, and the state is carried to the corrected root with one Euler step: the correction
+    is ~1e-5 of a step, so the Euler error (its square) is far below the integrator's own.
     """
     ds = 1e-6
     lo = max(s - ds, 0.0)
     hi = min(s + ds, 1.0)
     slope = (_hermite_event(kind, hi, t, h, q, k1, qb, kb, r, sig, from_zero, C)
              - _hermite_event(kind, lo, t, h, q, k1, qb, kb, r, sig, from_zero, C)) / (hi - lo)
-    s1 = s
-    q1 = _substep(r, sig, t, s1 * h, q, k1, C)
+    q1 = _substep(r, sig, t, s * h, q, k1, C)
     if slope == 0.0:
-        return s1, q1
-    for _ in range(4):
-        f1 = _event_at(kind, t + s1 * h, q1, r, sig, from_zero, s1, C)
-        shift = -f1 / slope
-        if abs(shift) <= 1e-11 or not (0.0 < s1 + shift <= 1.0):
-            break
-        s1 += shift
-        q1 = _substep(r, sig, t, s1 * h, q, k1, C)
-    return s1, q1
+        return s, q1
+    shift = -_event_at(kind, t + s * h, q1, r, sig, from_zero, s, C) / slope
+    if not (0.0 < s + shift <= 1.0) or abs(shift) > 1e-3:
+        return s, q1
+    d = _rhs(r, sig, _gravity(t + s * h, C), q1, C)
+    dt = shift * h
+    return s + shift, (q1[0] + dt * d[0], q1[1] + dt * d[1], q1[2] + dt * d[2], q1[3] + dt * d[3])
 
 
 @jit(fastmath=_FAST)

@@ -6,9 +6,6 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.figure import Figure
-
 from analysis.video import open_video
 
 
@@ -23,6 +20,9 @@ def first_frame(video_path: str | Path, fps: float | None = None) -> np.ndarray:
 def plot_overlay(video: str | Path | np.ndarray, track: pd.DataFrame, out_png: str | Path,
                  title: str | None = None) -> Path:
     """Save a PNG of the path (coloured by time) on the first frame (`video` is a path or the frame itself)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg  # matplotlib is slow to import; only here
+    from matplotlib.figure import Figure
+
     frame = video if isinstance(video, np.ndarray) else first_frame(video)
     height, width = frame.shape[:2]
     figure = Figure(figsize=(width / 100.0, height / 100.0), dpi=100)

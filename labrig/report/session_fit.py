@@ -93,12 +93,12 @@ def fit_session(session: Session | Path | str, params: Sequence[FitParam] = ("ka
         if curve.freq_hz.size == 0:
             raise SessionError(f"no measured frequency lies in --range {lo / 1e3:g}k:{hi / 1e3:g}k",
                                f"choose a range within {profile_range(session)}")
+    name = name or default_fit_name(params, freq_range)
+    root = _fit_folder(session, name)
     volts = manifest.plan.volts
     amplitude = profile.amplitude_for(volts)
     result = fit_speed_curve(curve, profile.params, amplitude, fit=params, options=options)
     fitted_params = result.params(profile.params)
-    name = name or default_fit_name(result.fitted, freq_range)
-    root = _fit_folder(session, name)
     table = _fitted_predictions(fitted_params, result.amplitude_m, manifest.plan.frequencies(), freq_range)
     fitted_regions = detect_regions(curve_from_model(*_plan_rows(table)))
     stored = StoredFit(
