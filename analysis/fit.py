@@ -3,9 +3,9 @@
 Method (weighted least squares, documented in docs/report.md):
 - chi²(theta) = sum_i ((mean_i − v_i(theta)) / sem_i)² over the measured frequencies, with sem_i the effective
   standard error of the mean over repeats (`SpeedCurve.sem_mm_s`).
-- The search runs in log-parameters relative to the nominal values. A grid over kappa (resonances scale with sqrt(kappa), so the grid steps
-  are even in frequency) finds the basin; while the amplitude is also fitted, each grid point profiles a
-  linear speed scale in closed form. Bounded Brent (kappa alone) or Nelder–Mead (kappa and amplitude) then
+- The search runs in log-parameters relative to the nominal values. A grid over kappa (resonances scale
+  with sqrt(kappa), so the grid steps are even in frequency) finds the basin; while the amplitude is also
+  fitted, each grid point profiles a linear speed scale in closed form. Bounded Brent (kappa alone) or Nelder–Mead (kappa and amplitude) then
   refines inside the basin.
 - Uncertainty: the quadratic (Gauss–Newton) approximation of the profile likelihood, cov = s² (JᵀWJ)⁻¹ with
   J from central differences, where s² = max(1, chi²_min / dof) inflates the errors when the model does not

@@ -32,10 +32,13 @@ def main() -> None:
     profile = load_robot("60deg")
     bench_config = load_bench("sim")
     stamps: list[float] = []
+    phases: list[tuple[str, float]] = []
 
     def phase(name: str, step) -> None:
+        now = time.perf_counter()
+        phases.append((name, now))
         if name == "configure":
-            stamps.append(time.perf_counter())
+            stamps.append(now)
 
     with tempfile.TemporaryDirectory() as tmp:
         session = create_session(Path(tmp), "60deg", profile, bench_config, plan, tracking_options(bench_config))
@@ -47,6 +50,11 @@ def main() -> None:
         steps_done = len(session.steps())
 
     per_step = [b - a for a, b in zip(stamps, stamps[1:])]
+    spans: dict[str, list[float]] = {}
+    for (name, t0), (_, t1) in zip(phases, phases[1:]):
+        spans.setdefault(name, []).append(t1 - t0)
+    print("median time from each phase to the next: " + ", ".join(
+        f"{name} {1e3 * statistics.median(values):.0f} ms" for name, values in spans.items()))
     baseline = args.settle + args.record
     median = statistics.median(per_step)
     worst = max(per_step)

@@ -73,6 +73,7 @@ class SweepRunner:
         self.hooks = hooks or RunnerHooks()
         self._last_speed: float | None = None
         self._dot_x_px: float | None = None
+        self._predicted: dict[float, float] | None = None
         self._lock = threading.Lock()
 
     # ---- what is left to do -------------------------------------------------------------
@@ -205,18 +206,21 @@ class SweepRunner:
         reach = self._expected_travel_px(step)
         if width * EDGE_MARGIN < x - reach and x + reach < width * (1 - EDGE_MARGIN):
             return
-        if world is not None and self.reposition == "auto":
-            world.reposition()
-            return
-        self.hooks.prompt(f"The dot is near the frame edge (x = {x:.0f} px of {width}). Put the robot back in "
-                          "the middle of the field of view, then press Enter to continue... ")
-        self._dot_x_px = None
+        if self.reposition == "prompt" or world is None:
+            self.hooks.prompt(f"The dot is near the frame edge (x = {x:.0f} px of {width}). Put the robot back "
+                              "in the middle of the field of view, then press Enter to continue... ")
+            self._dot_x_px = None
+        if world is not None:
+            world.reposition()  # on the sim bench the "operator" always puts the robot back
 
     def _expected_travel_px(self, step: PlannedStep) -> float:
-        """How far the dot may move in this step: the fastest predicted speed, generously."""
-        fastest = max((abs(v) for v in self.session.predicted_by_frequency().values()), default=50.0)
+        """How far the dot may move in this step: twice the predicted speed plus a margin, or a generous guess."""
+        if self._predicted is None:
+            self._predicted = self.session.predicted_by_frequency()
+        predicted = self._predicted.get(round(step.freq_hz, 3))
+        speed = 2 * abs(predicted) + 2.0 if predicted is not None and predicted == predicted else 50.0
         seconds = self.plan.settle_s + self.plan.record_s
-        return 1.5 * fastest * seconds * self.bench.config.camera.px_per_mm
+        return speed * seconds * self.bench.config.camera.px_per_mm
 
     # ---- closing --------------------------------------------------------------------------
     def _finish_speeds(self) -> None:

@@ -195,7 +195,7 @@ def test_report_of_45_and_60_deg_shows_the_forward_peak_moving_with_the_leg_angl
     assert float(summary["45deg"][predicted]) + 5 < float(summary["60deg"][predicted])
     assert summary["45deg"][2] == "45.0" and summary["60deg"][2] == "60.0"
     assert page.headings[0] == "labrig report: 45deg vs 60deg"
-    assert sum(h.startswith("45deg") for h in page.headings) == 1 and sum(h.startswith("60deg") for h in page.headings) == 1
+    assert [h.split()[0] for h in page.headings if h.endswith("status complete)")] == ["45deg", "60deg"]
     assert [decode_image(i["src"])[0] for i in page.images].count("svg") == 3  # comparison + one per session
     assert [img["alt"] for img in page.images][0] == "speed against frequency, all sessions"
 
@@ -204,8 +204,8 @@ def test_report_of_a_session_without_any_step(tmp_path: Path) -> None:
     session = make_session(tmp_path, "60deg", record_steps=False, start_hz=20e3, stop_hz=50e3)
     page = ReportPage(build_report([session]).read_text(encoding="utf-8"))
     assert (session.path / "report.html").is_file()
-    rows = {(r[0], r[1]): r for r in page.table("regions-")[1:]}
-    assert rows[("forward", "peak frequency (kHz)")][2] == "—" and rows[("forward", "peak frequency (kHz)")][3] != "—"
+    peak = {(r[0], r[1]): r for r in page.table("regions-")[1:]}[("forward", "peak frequency (kHz)")]
+    assert peak[2] == "—" and peak[3] != "—"
     assert [decode_image(i["src"])[0] for i in page.images] == ["svg"]
 
 

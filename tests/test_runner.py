@@ -153,3 +153,17 @@ def test_analysis_worker_crash_switches_off(tmp_path):
     run(session)
     assert_complete_and_consistent(session)
 
+
+
+def test_robot_is_repositioned_before_it_walks_out_of_view(tmp_path):
+    from labrig.plan import SweepPlan
+
+    plan = SweepPlan(start_hz=35e3, stop_hz=35e3, repeats=3, settle_s=0.2, record_s=1.5)
+    session = new_session(tmp_path, plan)
+    bench = sim_bench(session)
+    prompts = []
+    run(session, RunnerHooks(prompt=prompts.append), bench=bench)
+    speeds = assert_complete_and_consistent(session)
+    assert bench.world.repositions >= 1 and not prompts
+    assert (speeds["frames_found"] == speeds["frames"]).all()
+    assert (speeds["speed_mm_s"] > 5).all()

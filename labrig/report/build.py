@@ -64,19 +64,16 @@ def build_report(sessions: Sequence[Session | Path | str], out: Path | None = No
     views = [load_view(s) for s in opened]
     labels = _labels(views)
     figures: list[_Figure] = []
-    body = [_header(views, labels)]
+    body = [_header(views, labels), _summary(views, labels)]
     if len(views) > 1:
-        comparison = _Figure("comparison-speed", speed_figure([v.series(labels[i]) for i, v in enumerate(views)],
+        comparison = _Figure("comparison-speed", speed_figure([v.series(label) for v, label in zip(views, labels)],
                                                               title="Speed against frequency"),
                              "svg", "Speed against frequency of every session: mean ± std over repeats (points), "
                                     "nominal model (solid), fitted models (dashed, where fitted), resonances "
                                     "(dotted); below, measured − nominal model.",
                              "speed against frequency, all sessions")
         figures.append(comparison)
-        body.append(_summary(views, labels))
         body.append(_figure_html(comparison))
-    else:
-        body.append(_summary(views, labels))
     for view, label in zip(views, labels):
         section, section_figures = _session_section(view, label)
         figures += section_figures
