@@ -65,7 +65,7 @@ class FitResult(BaseModel):
     freq_lo_hz: float
     freq_hi_hz: float
     evaluations: int = Field(description="model sweeps the fit computed")
-    at_search_edge: bool = Field(description="the best kappa lies at an end of the search range: widen it")
+    at_search_edge: bool = Field(False, description="the best kappa lies at an end of the search range")
     profile: list[ProfilePoint] = Field(default_factory=list, description=(
         "chi² along the kappa grid (with the best linear speed scale when the amplitude is fitted)"))
 

@@ -4,7 +4,8 @@ Writes a >= 600-frame MJPG AVI and raw AVI of a robot moving with noise and moti
 folder, then times (best of several interleaved runs, warm page cache):
   decode only      — iterate `open_video` (the same reader the tracker uses)
   decode + track   — `analyze_video` (reader, tracker, calibration, kinematics)
-and prints frames/s side by side with their ratio, the tracker's own cost per frame, and the RMS error
+and prints frames/s side by side with their ratio (wall time, and CPU time which other load disturbs less),
+the tracker's own cost per frame, and the RMS error
 against the sub-pixel ground truth. Run: `python bench/tracking.py [--frames 600] [--repeats 3]`.
 """
 
@@ -46,14 +47,11 @@ def decode_only(path: Path) -> int:
     return count
 
 
-def timed(action, repeats: int) -> float:  # type: ignore[no-untyped-def]
-    """Best wall time of `repeats` runs."""
-    best = math.inf
-    for _ in range(repeats):
-        start = time.perf_counter()
-        action()
-        best = min(best, time.perf_counter() - start)
-    return best
+def timed(action) -> tuple[float, float]:  # type: ignore[no-untyped-def]
+    """(wall, CPU) seconds of one run; CPU time is less disturbed by other work on a shared machine."""
+    wall, cpu = time.perf_counter(), time.process_time()
+    action()
+    return time.perf_counter() - wall, time.process_time() - cpu
 
 
 def tracker_cost_ms(frames: int) -> float:
@@ -81,17 +79,19 @@ def main() -> None:
     options = TrackOptions(px_per_mm=PX_PER_MM, forward=10.0)
     print(f"{args.frames} frames 1280x720, noise {STYLE.noise_sigma:g}, blur {STYLE.blur_px:g} px, glint, drift; "
           f"best of {args.repeats}")
-    print(f"{'video':10s} {'MB':>6s} {'decode fps':>11s} {'decode+track fps':>17s} {'ratio':>6s} "
+    print(f"{'video':10s} {'MB':>6s} {'decode fps':>11s} {'decode+track fps':>17s} {'ratio':>6s} {'CPU ratio':>9s} "
           f"{'found':>8s} {'RMS px':>7s} {'speed err %':>11s}")
     with tempfile.TemporaryDirectory(prefix="labrig-bench-") as folder:
         for codec in ("MJPG", "raw"):
             path = write_synthetic_video(Path(folder) / f"bench_{codec}.avi", poses, FPS, STYLE, codec)
             decode_only(path)  # warm the page cache and the kernel cache
             analysis = analyze_video(path, options)
-            decode_s, track_s = math.inf, math.inf
+            decode_runs, track_runs = [], []
             for _ in range(args.repeats):  # interleave so background load hits both alike
-                decode_s = min(decode_s, timed(lambda: decode_only(path), 1))
-                track_s = min(track_s, timed(lambda: analyze_video(path, options), 1))
+                decode_runs.append(timed(lambda: decode_only(path)))
+                track_runs.append(timed(lambda: analyze_video(path, options)))
+            decode_s, track_s = min(r[0] for r in decode_runs), min(r[0] for r in track_runs)
+            cpu_ratio = min(r[1] for r in decode_runs) / min(r[1] for r in track_runs)
             track = analysis.track
             found = track["found"].to_numpy()
             error = np.hypot(track["x_px"] - poses[:, 0], track["y_px"] - poses[:, 1])[found]
@@ -99,7 +99,7 @@ def main() -> None:
             speed_error = 100 * (analysis.summary.speed_mm_s - truth) / truth
             ratio = decode_s / track_s
             print(f"{codec:10s} {path.stat().st_size / 1e6:6.0f} {args.frames / decode_s:11.0f} "
-                  f"{args.frames / track_s:17.0f} {ratio:6.2f} {found.sum():4d}/{len(found):<4d}"
+                  f"{args.frames / track_s:17.0f} {ratio:6.2f} {cpu_ratio:9.2f} {found.sum():4d}/{len(found):<4d}"
                   f"{math.sqrt(float(np.mean(error ** 2))):7.3f} {speed_error:11.3f}")
     print(f"tracker alone (frames in memory): {tracker_cost_ms(args.frames):.3f} ms/frame median")
 

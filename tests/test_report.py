@@ -200,6 +200,15 @@ def test_report_of_45_and_60_deg_shows_the_forward_peak_moving_with_the_leg_angl
     assert [img["alt"] for img in page.images][0] == "speed against frequency, all sessions"
 
 
+def test_an_unreadable_fit_is_named_not_hidden(sessions: dict, tmp_path: Path) -> None:
+    damaged = sessions["s45"].analysis_root("fit-old")
+    damaged.mkdir(parents=True)
+    (damaged / "fit.json").write_text('{"name": "fit-old"}', encoding="utf-8")
+    text = build_report([sessions["s45"]], out=tmp_path / "r.html").read_text(encoding="utf-8")
+    assert "Not shown: fit(s) fit-old could not be read" in text
+    (damaged / "fit.json").unlink()
+
+
 def test_report_of_a_session_without_any_step(tmp_path: Path) -> None:
     session = make_session(tmp_path, "60deg", record_steps=False, start_hz=20e3, stop_hz=50e3)
     page = ReportPage(build_report([session]).read_text(encoding="utf-8"))

@@ -46,7 +46,7 @@ def measure_blob(roi, sign, threshold, low_fraction, pred_x, pred_y, ref_area, d
     h, w = roi.shape
     out = np.zeros(RESULT_SIZE)
     labels = np.zeros((h, w), np.int32)
-    stack = np.empty(h * w, np.int64)
+    stack = np.empty(h * w, np.int32)
     best_cost = np.inf
     best_label = 0
     best_cx = 0.0
@@ -125,12 +125,12 @@ def measure_blob(roi, sign, threshold, low_fraction, pred_x, pred_y, ref_area, d
     r_out = r_in + 4.0
     r_in2 = r_in * r_in
     r_out2 = r_out * r_out
-    ring = np.empty(h * w)
     n_ring = 0
     y_lo = max(0, int(best_cy - r_out))
     y_hi = min(h, int(best_cy + r_out) + 2)
     x_lo = max(0, int(best_cx - r_out))
     x_hi = min(w, int(best_cx + r_out) + 2)
+    ring = np.empty(max(1, (y_hi - y_lo) * (x_hi - x_lo)))
     for y in range(y_lo, y_hi):
         dy2 = (y - best_cy) * (y - best_cy)
         for x in range(x_lo, x_hi):
@@ -140,7 +140,7 @@ def measure_blob(roi, sign, threshold, low_fraction, pred_x, pred_y, ref_area, d
                 n_ring += 1
     if n_ring >= 8:
         back = np.median(ring[:n_ring])
-        noise = 1.4826 * np.median(np.abs(ring[:n_ring] - back))
+        noise = 1.2533 * np.mean(np.abs(ring[:n_ring] - back))  # mean absolute deviation, scaled to sigma
     else:
         back = 2.0 * threshold - best_peak
         noise = 0.0

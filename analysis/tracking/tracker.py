@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -29,8 +30,7 @@ _SNR_FULL = 10.0  # contrast / noise at which the signal-to-noise part of the qu
 _MIN_AREA = 3
 
 
-@dataclass(frozen=True)
-class Fix:
+class Fix(NamedTuple):
     """The tracker's answer for one frame; x, y are NaN unless `found`."""
 
     found: bool
@@ -141,17 +141,17 @@ class DotTracker:
     # -- measuring ---------------------------------------------------------------------------------------
 
     def _measure(self, frame: np.ndarray, cx: float, cy: float, half: int, threshold: float,
-                 ref_area: float, retry: bool = True) -> tuple[np.ndarray, tuple[int, int, int, int], str]:
-        """Measure the blob near (cx, cy); returns (result vector in frame coords, window, status)."""
+                 ref_area: float, retry: bool = True) -> tuple[list[float], tuple[int, int, int, int], str]:
+        """Measure the blob near (cx, cy); returns (result values in frame coords, window, status)."""
         distance_scale = max(4.0, self.reference.radius) if self.reference else 8.0
         for _ in range(2 if retry else 1):
             window = self._window(cx, cy, half)
             x0, y0, x1, y1 = window
             if x1 - x0 < 3 or y1 - y0 < 3:
-                return np.zeros(blob.RESULT_SIZE), window, NOT_FOUND
+                return [0.0] * blob.RESULT_SIZE, window, NOT_FOUND
             roi = frame[y0:y1, x0:x1]
             result = blob.measure_blob(roi, self.sign, threshold, self.options.low_fraction, cx - x0, cy - y0,
-                                       ref_area, distance_scale, _MIN_AREA)
+                                       ref_area, distance_scale, _MIN_AREA).tolist()  # Python floats are faster here
             if result[blob.FOUND] == 0:
                 return result, window, NOT_FOUND
             result[blob.X] += x0
@@ -164,7 +164,7 @@ class DotTracker:
             cx, cy = result[blob.X], result[blob.Y]  # a poor prediction cut the blob: centre on it and retry
         return result, window, NOT_FOUND
 
-    def _quality(self, result: np.ndarray) -> float:
+    def _quality(self, result: list[float]) -> float:
         """Quality in [0, 1]: signal-to-noise, and agreement of size and contrast with the reference."""
         contrast = result[blob.PEAK] - result[blob.BACK]
         if contrast <= 0:
@@ -175,18 +175,18 @@ class DotTracker:
             area, ref_area = result[blob.AREA], self.reference.area
             quality *= min(area / ref_area, ref_area / area)
             quality *= min(1.0, contrast / (0.5 * self.reference.contrast))
-        return float(quality)
+        return quality
 
-    def _accept(self, result: np.ndarray, status: str) -> Fix:
+    def _accept(self, result: list[float], status: str) -> Fix:
         quality = self._quality(result)
         if status != OK:
             return Fix(False, math.nan, math.nan, quality, status)
         if quality < self.options.min_quality:
             return Fix(False, math.nan, math.nan, quality, LOW_QUALITY)
         self._learn(result)
-        return Fix(True, float(result[blob.X]), float(result[blob.Y]), quality, OK)
+        return Fix(True, result[blob.X], result[blob.Y], quality, OK)
 
-    def _learn(self, result: np.ndarray, first: bool = False) -> None:
+    def _learn(self, result: list[float], first: bool = False) -> None:
         """Follow slow changes of illumination and size; thresholds stay half-way between dot and surround."""
         contrast = result[blob.PEAK] - result[blob.BACK]
         threshold = result[blob.BACK] + 0.5 * contrast

@@ -137,6 +137,9 @@ def _session_section(view: SessionView, label: str) -> tuple[str, list[_Figure]]
     parts.append("<h3>Whole-curve residuals</h3>" + _residuals_table(view))
     if view.fits:
         parts.append("<h3>Fitted model</h3>" + _fits_table(view))
+    if view.unreadable_fits:
+        parts.append(f'<p class="warn">Not shown: fit(s) {esc(", ".join(view.unreadable_fits))} could not be read '
+                     "(damaged, or from an incompatible labrig); run labrig fit again to replace them.</p>")
     parts.append("<h3>Resonances</h3>" + _resonance_table(view))
     paths_html, path_figures = _paths(view, label)
     parts.append(paths_html)
@@ -197,7 +200,8 @@ def _fits_table(view: SessionView) -> str:
                      (str(r.evaluations), "num"), s.created_utc.strftime("%Y-%m-%d %H:%M:%S UTC")])
     note = ('<p class="muted">Weighted least squares of the mean speeds (weights 1/standard error²). Errors are '
             "1σ from the Gauss–Newton covariance, scaled by √(χ²/dof) when the model misses the data by more "
-            "than their scatter (the “error scale”).</p>")
+            "than their scatter (the “error scale”). They are statistical: a model that is wrong in kind (a shifted or "
+            "damped resonance) biases the fit by more than they show.</p>")
     return table(["analysis", "fitted", "κ (N·m/rad)", "κ vs nominal", "amplitude per volt (pm/V)",
                   "range (kHz)", "χ² / dof", "error scale", "model sweeps", "created"], rows,
                  table_id=f"fits-{_slug(view.session_id)}") + note

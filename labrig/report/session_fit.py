@@ -117,14 +117,17 @@ def fit_session(session: Session | Path | str, params: Sequence[FitParam] = ("ka
     return stored
 
 
-def load_fits(session: Session) -> list[tuple[StoredFit, pd.DataFrame]]:
-    """Every stored fit of the session with its predictions, oldest first; unreadable ones are skipped."""
+def load_fits(session: Session, skipped: list[str] | None = None) -> list[tuple[StoredFit, pd.DataFrame]]:
+    """Every stored fit of the session with its predictions, oldest first; the names of unreadable ones
+    (damaged, or written by an incompatible labrig) are appended to `skipped`."""
     found = []
     for path in sorted((session.path / "analyses").glob(f"*/{FIT_FILE}")):
         try:
             stored = StoredFit.model_validate_json(path.read_text(encoding="utf-8"))
             table = pd.read_csv(path.parent / FIT_PREDICTIONS)
         except (OSError, ValueError):
+            if skipped is not None:
+                skipped.append(path.parent.name)
             continue
         found.append((stored, table))
     return sorted(found, key=lambda item: item[0].created_utc)

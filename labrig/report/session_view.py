@@ -56,6 +56,7 @@ class SessionView:
     residuals: CurveResiduals | None
     resonances_hz: dict[str, float]
     fits: list[FitView] = field(default_factory=list)
+    unreadable_fits: list[str] = field(default_factory=list)
     steps: list[StepView] = field(default_factory=list)
 
     @property
@@ -89,11 +90,13 @@ def load_view(session: Session) -> SessionView:
     measured_regions = detect_regions(curve) if curve is not None else None
     comparison = compare_regions(measured_regions or RegionSet(), predicted_regions)
     residuals = curve_residuals(curve, plan_freqs, plan_speeds) if curve is not None else None
+    unreadable: list[str] = []
+    fits = [_fit_view(stored, table, curve) for stored, table in load_fits(session, unreadable)]
     return SessionView(
         session=session, manifest=manifest, profile=profile, curve=curve, nominal=nominal,
         predicted_regions=predicted_regions, measured_regions=measured_regions, comparison=comparison,
         residuals=residuals, resonances_hz=resonances(profile.params).frequencies_hz(),
-        fits=[_fit_view(stored, table, curve) for stored, table in load_fits(session)],
+        fits=fits, unreadable_fits=unreadable,
         steps=_steps(session),
     )
 
