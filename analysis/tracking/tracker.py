@@ -274,9 +274,22 @@ class DotTracker:
 
     def _follow(self, frame: np.ndarray) -> Fix:
         ref = self.reference
-        assert ref is not None
-        px, py = self._predicted()
-        result, _, status = self._measure(frame, px, py, self._half_window(), ref.threshold, ref.area)
+        assert ref is not None and self._last is not None
+        steps = self._since_fix + 1
+        px = self._last[0] + self._velocity[0] * steps
+        py = self._last[1] + self._velocity[1] * steps
+        half = self._half_window()
+        h, w = frame.shape
+        ix, iy = int(round(px)), int(round(py))
+        x0, y0, x1, y1 = max(0, ix - half), max(0, iy - half), min(w, ix + half + 1), min(h, iy + half + 1)
+        if x1 - x0 >= 3 and y1 - y0 >= 3:  # the common case, kept free of helper calls: blob wholly inside
+            result = blob.measure_blob(frame[y0:y1, x0:x1], self.sign, ref.threshold, self.options.low_fraction,
+                                       px - x0, py - y0, ref.area, max(4.0, ref.radius), _MIN_AREA).tolist()
+            if result[blob.FOUND] and result[blob.EDGES] == 0:
+                result[blob.X] += x0
+                result[blob.Y] += y0
+                return self._accept(result, OK)
+        result, _, status = self._measure(frame, px, py, half, ref.threshold, ref.area)
         return self._accept(result, status)
 
     def _cut_template(self, frame: np.ndarray, x: float, y: float) -> None:

@@ -40,14 +40,10 @@ def _register() -> None:
     global _registered
     if _registered:
         return
-    from labrig.cli import bench_cmds, session_cmds, sweep_cmds, track_cmds
+    from labrig.cli import bench_cmds, model_cmds, report_cmds, session_cmds, sweep_cmds, track_cmds
 
-    bench_cmds.register(app)
-    sweep_cmds.register(app)
-    session_cmds.register(app)
-    track_cmds.register(app)
-    from labrig.cli import model_cmds; model_cmds.register(app)  # noqa: E702
-    from labrig.cli import report_cmds; report_cmds.register(app)  # noqa: E702
+    for module in (bench_cmds, sweep_cmds, session_cmds, track_cmds, model_cmds, report_cmds):
+        module.register(app)
     _registered = True
 
 

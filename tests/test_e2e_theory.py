@@ -1,0 +1,75 @@
+"""End to end through the real sim runner: `labrig fit` recovers the simulated robot's own kappa, and a report
+of a 45deg and a 60deg session shows the forward peak moving with the leg angle."""
+
+from __future__ import annotations
+
+import re
+from html.parser import HTMLParser
+
+import pytest
+
+from labrig.bench_config import load_bench
+from labrig.cli.main import run
+from labrig.plan import SweepPlan
+from labrig.robot import load_robot
+from labrig.session.store import Session
+from labrig.sweep import create_session, make_bench, predictions_table, run_session, tracking_options
+
+SIM_TOML = (load_bench.__globals__["resources"].files("labrig.benches") / "sim.toml").read_text()
+
+
+def _sim_session(tmp_path, robot, plan, kappa_factor=0.95, freq_shift_hz=200.0, name="bench.toml"):
+    text = SIM_TOML.replace("kappa_factor = 0.95", f"kappa_factor = {kappa_factor}").replace(
+        "freq_shift_hz = 200.0", f"freq_shift_hz = {freq_shift_hz}")
+    bench_file = tmp_path / name
+    bench_file.write_text(text)
+    bench = load_bench(bench_file)
+    profile = load_robot(robot)
+    session = create_session(tmp_path / "sessions", robot, profile, bench, plan, tracking_options(bench))
+    session.write_predictions(predictions_table(profile, plan))
+    run_session(session, bench=make_bench(session.manifest, False), command="test")
+    return session
+
+
+@pytest.mark.slow
+def test_fit_recovers_the_sim_robots_kappa(tmp_path, capsys):
+    plan = SweepPlan(start_hz=26e3, stop_hz=40e3, step_hz=0.5e3, repeats=2, settle_s=0.1, record_s=0.5)
+    session = _sim_session(tmp_path, "60deg", plan, kappa_factor=0.85, freq_shift_hz=0.0)
+    assert run(["fit", str(session.path), "--param", "kappa,amplitude", "--name", "fit-kappa"]) == 0
+    from labrig.report.session_fit import load_fits
+
+    fits = load_fits(session)
+    assert fits, "the fit was not stored"
+    fitted = fits[-1][0].result
+    true_kappa = 0.85 * load_robot("60deg").params.kappa
+    assert abs(fitted.kappa / true_kappa - 1) < 0.05, (fitted.kappa, true_kappa)
+    assert (session.path / "analyses" / "fit-kappa" / "fit.json").is_file()
+
+
+class _Tables(HTMLParser):
+    def __init__(self):
+        super().__init__()
+        self.text = []
+
+    def handle_data(self, data):
+        self.text.append(data)
+
+
+@pytest.mark.slow
+def test_report_of_45_and_60_degree_sessions_shows_the_peak_moving(tmp_path):
+    plan = SweepPlan(start_hz=18e3, stop_hz=40e3, step_hz=2e3, repeats=1, settle_s=0.1, record_s=0.4)
+    s60 = _sim_session(tmp_path, "60deg", plan, name="b60.toml")
+    import time
+
+    time.sleep(1.1)  # distinct session ids (one-second stamps)
+    s45 = _sim_session(tmp_path, "45deg", plan, name="b45.toml")
+    out = tmp_path / "report.html"
+    assert run(["report", str(s60.path), str(s45.path), "--out", str(out), "--figures", str(tmp_path / "fig")]) == 0
+    html = out.read_text()
+    assert html.count("<img") + html.count("<svg") >= 2 and "http://" not in html.replace("http://www.w3.org", "")
+    peaks = {}
+    for session in (s60, s45):
+        speeds = Session.open(session.path).speeds()
+        peaks[session.manifest.robot_name] = speeds.loc[speeds["speed_mm_s"].idxmax(), "freq_hz"]
+    assert peaks["45deg"] < peaks["60deg"] - 4e3, peaks
+    assert any((tmp_path / "fig").glob("*.png")) and any((tmp_path / "fig").glob("*.svg"))
