@@ -189,23 +189,32 @@ def _event_at(kind, t, q, r, sig, from_zero, s, C):
 
 @jit(fastmath=_FAST)
 def _hermite_event(kind, s, t, h, qa, ka, qb, kb, r, sig, from_zero, C):
-    """Event function on the step's cubic Hermite interpolant at fraction s."""
-    if kind == 2 and from_zero and s <= 0.0:
-        return r * h * ka[2]
-    q = (_hermite(s, h, qa[0], ka[0], qb[0], kb[0]), _hermite(s, h, qa[1], ka[1], qb[1], kb[1]),
-         _hermite(s, h, qa[2], ka[2], qb[2], kb[2]), _hermite(s, h, qa[3], ka[3], qb[3], kb[3]))
-    return _event_at(kind, t + s * h, q, r, sig, from_zero, max(s, 1e-300), C)
+    """Event function on the step's cubic Hermite interpolant at fraction s (only the components it needs)."""
+    if kind == 2:
+        if from_zero:
+            if s <= 0.0:
+                return r * h * ka[2]
+            return r * _hermite(s, h, qa[2], ka[2], qb[2], kb[2]) / s
+        return r * _hermite(s, h, qa[2], ka[2], qb[2], kb[2])
+    phi = _hermite(s, h, qa[1], ka[1], qb[1], kb[1])
+    w = _hermite(s, h, qa[3], ka[3], qb[3], kb[3])
+    if kind == 3:
+        return -sig * (C[_KM] * (phi + C[_DB]) + C[_ZM] * w)
+    backward, forward, _normal = _margins(_gravity(t + s * h, C), phi, w, C)
+    return backward if kind == 0 else forward
 
 
 @jit(fastmath=_FAST)
 def _bracket(kind, t, h, qa, ka, qb, kb, r, sig, from_zero, C):
-    """Fraction s in [0, 1] where event `kind` first turns non-positive on the interpolant (Illinois)."""
+    """(s, slope): where event `kind` first turns non-positive on the interpolant (Illinois), and its slope."""
     a = 0.0
     fa = _hermite_event(kind, 0.0, t, h, qa, ka, qb, kb, r, sig, from_zero, C)
     if fa <= 0.0:
-        return 0.0
+        return 0.0, 0.0
     b = 1.0
     fb = _hermite_event(kind, 1.0, t, h, qa, ka, qb, kb, r, sig, from_zero, C)
+    # Secant slope through the latest unweighted values on either side (Illinois halves the stale one).
+    ga, gb = fa, fb
     side = 0
     for it in range(120):
         x = (a * fb - b * fa) / (fb - fa) if it < 60 else 0.5 * (a + b)
@@ -213,35 +222,30 @@ def _bracket(kind, t, h, qa, ka, qb, kb, r, sig, from_zero, C):
             x = 0.5 * (a + b)
         fx = _hermite_event(kind, x, t, h, qa, ka, qb, kb, r, sig, from_zero, C)
         if fx > 0.0:
-            a, fa = x, fx
+            a, fa, ga = x, fx, fx
             if side == 1:
                 fb *= 0.5
             side = 1
         else:
-            b, fb = x, fx
+            b, fb, gb = x, fx, fx
             if side == -1:
                 fa *= 0.5
             side = -1
         if b - a <= 1e-9:  # `_polish` takes it from here
             break
-    return b
+    return b, (gb - ga) / (b - a)
 
 
 @jit(fastmath=_FAST)
-def _polish(kind, t, h, s, q, k1, qb, kb, r, sig, from_zero, C):
+def _polish(kind, t, h, s, slope, q, k1, r, sig, from_zero, C):
     """Refine the interpolant's root s with one true sub-step; returns (s, state at s).
 
     The event function is evaluated on the sub-step's exact state at s, the root is corrected with the
     interpolant's slope, and the state is carried to the corrected root with one Euler step: the correction
     is ~1e-5 of a step, so the Euler error (its square) is far below the integrator's own.
     """
-    ds = 1e-6
-    lo = max(s - ds, 0.0)
-    hi = min(s + ds, 1.0)
-    slope = (_hermite_event(kind, hi, t, h, q, k1, qb, kb, r, sig, from_zero, C)
-             - _hermite_event(kind, lo, t, h, q, k1, qb, kb, r, sig, from_zero, C)) / (hi - lo)
     q1 = _substep(r, sig, t, s * h, q, k1, C)
-    if slope == 0.0:
+    if not slope < 0.0:
         return s, q1
     shift = -_event_at(kind, t + s * h, q1, r, sig, from_zero, s, C) / slope
     if not (0.0 < s + shift <= 1.0) or abs(shift) > 1e-3:
@@ -345,13 +349,13 @@ def run_speed(C, duration, t_window, steps_per_cycle, max_events):
 
         # Locate the earliest event: bracket on the interpolant, then polish on true sub-steps.
         s_event = 2.0
+        slope = 0.0
         kind = -1
         for candidate in (kind_a, kind_b):
             if candidate >= 0:
-                s_c = _bracket(candidate, t, dt, q, k1, qb, kb, r, sig, from_zero, C)
+                s_c, slope_c = _bracket(candidate, t, dt, q, k1, qb, kb, r, sig, from_zero, C)
                 if s_c < s_event:
-                    s_event = s_c
-                    kind = candidate
+                    s_event, slope, kind = s_c, slope_c, candidate
         if s_event >= 1.0:
             te = tb
             qe = qb
@@ -359,7 +363,7 @@ def run_speed(C, duration, t_window, steps_per_cycle, max_events):
             te = t
             qe = q
         else:
-            s_event, qe = _polish(kind, t, dt, s_event, q, k1, qb, kb, r, sig, from_zero, C)
+            s_event, qe = _polish(kind, t, dt, s_event, slope, q, k1, r, sig, from_zero, C)
             te = t + s_event * dt if s_event < 1.0 else tb
         if t < t_window <= te:
             qw = qe if t_window == te else _substep(r, sig, t, t_window - t, q, k1, C)
