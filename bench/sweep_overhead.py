@@ -59,6 +59,7 @@ def main() -> None:
     median = statistics.median(per_step)
     worst = max(per_step)
     print(f"steps: {steps_done}, settle {args.settle:g} s + record {args.record:g} s = baseline {baseline:.3f} s/step")
+    print("per step (s): " + " ".join(f"{value:.3f}" for value in per_step))
     print(f"wall per step (configure→configure): median {median:.3f} s, max {worst:.3f} s")
     print(f"overhead per step: median {100 * (median / baseline - 1):.2f} %, worst {100 * (worst / baseline - 1):.2f} %"
           f" (target <= 5 %)")

@@ -91,6 +91,7 @@ class SweepRunner:
         worker = AnalysisWorker(self.tracking, analyzer=self.hooks.analyzer, on_done=self._analysed)
         try:
             with _sigterm_as_exception():
+                worker.warm_up()
                 for record in self.unanalysed():
                     worker.submit(record.step_id, self.session.path / record.video, self.session.path / "tracks")
                 todo = self.remaining()

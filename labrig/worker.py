@@ -25,7 +25,7 @@ def analyze_step(video: str, options: dict[str, Any], tracks_dir: str, step_id: 
     import json
 
     from analysis.errors import AnalysisError
-    from analysis.tracking import TrackOptions, analyze_video
+    from analysis.tracking import TrackOptions, analyze_video, format_track_csv
     from labrig.atomic import write_text_atomic
 
     out = Path(tracks_dir)
@@ -39,10 +39,15 @@ def analyze_step(video: str, options: dict[str, Any], tracks_dir: str, step_id: 
         summary = result.summary.model_dump(mode="json")
         found = result.track[result.track["found"].astype(bool)]
         summary["last_x_px"] = float(found["x_px"].iloc[-1]) if len(found) else None
-        write_text_atomic(out / f"{step_id}.csv", result.track.to_csv(index=False))
+        write_text_atomic(out / f"{step_id}.csv", format_track_csv(result.track))
     summary["video"] = Path(video).name
     write_text_atomic(out / f"{step_id}.json", json.dumps(summary, indent=2, default=str))
     return summary
+
+
+def warm_up() -> None:
+    """Import the tracker (and load its compiled kernels) so the first step's analysis starts at once."""
+    import analysis.tracking  # noqa: F401
 
 
 StepAnalyzer = Callable[[str, dict[str, Any], str, str], dict[str, Any]]
@@ -60,6 +65,11 @@ class AnalysisWorker:
         self._futures: dict[str, Future] = {}
         self._failure: BaseException | None = None
         self._lock = threading.Lock()
+
+    def warm_up(self) -> None:
+        """Start the worker process and import the tracker before recording begins, so the start-up does
+        not compete with the first step's recording."""
+        self._pool.submit(warm_up).result()
 
     def submit(self, step_id: str, video: Path, tracks_dir: Path) -> None:
         self.check()

@@ -70,13 +70,18 @@ class VideoAnalysis:
         return write_track_csv(self.track, path)
 
 
-def write_track_csv(track: pd.DataFrame, path: str | Path) -> Path:
-    """Write a trajectory with exactly TRACK_COLUMNS; found as 1/0 and lost positions as empty fields."""
-    path = Path(path)
+def format_track_csv(track: pd.DataFrame) -> str:
+    """A trajectory as CSV text with exactly TRACK_COLUMNS; found as 1/0 and lost positions as empty fields."""
     out = track[TRACK_COLUMNS].copy()
     out["found"] = out["found"].astype(int)
+    return out.to_csv(index=False, float_format="%.6f")
+
+
+def write_track_csv(track: pd.DataFrame, path: str | Path) -> Path:
+    """Write a trajectory CSV (see `format_track_csv`)."""
+    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    out.to_csv(path, index=False, float_format="%.6f")
+    path.write_text(format_track_csv(track), encoding="utf-8")
     return path
 
 

@@ -10,6 +10,7 @@ from typing import Any
 import pandas as pd
 from pydantic import ValidationError
 
+from analysis.tracking.pipeline import format_track_csv
 from labrig.atomic import append_line_durable, write_text_atomic
 from labrig.errors import SessionError
 from labrig.session.manifest import SessionManifest, Status, StepRecord, utc_now
@@ -146,7 +147,7 @@ class Session:
         """Store one step's trajectory and summary under `root/tracks/`, atomically."""
         tracks = root / "tracks"
         tracks.mkdir(parents=True, exist_ok=True)
-        write_text_atomic(tracks / f"{step_id}.csv", track.to_csv(index=False))
+        write_text_atomic(tracks / f"{step_id}.csv", format_track_csv(track))
         write_text_atomic(tracks / f"{step_id}.json", json.dumps(summary, indent=2, default=str))
 
     def step_summaries(self, root: Path) -> dict[str, dict[str, Any]]:
