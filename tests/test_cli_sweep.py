@@ -43,6 +43,9 @@ def test_sweep_then_sessions_then_analyze_reproduces_speeds(tmp_path, capsys):
     again = pd.read_csv(folder / "analyses" / "again" / "speeds.csv")
     pd.testing.assert_frame_equal(live, again)
 
+    assert run(["analyze", str(folder), "--name", "bad", "--px-per-mm", "-1"]) == 2
+    assert "tracking option px_per_mm" in capsys.readouterr().err
+    assert not (folder / "analyses" / "bad").exists()
     assert run(["analyze", str(folder), "--name", "again"]) == 2  # never overwritten
     assert "already exists" in capsys.readouterr().err
     assert run(["resume", str(folder)]) == 2

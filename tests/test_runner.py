@@ -167,3 +167,30 @@ def test_robot_is_repositioned_before_it_walks_out_of_view(tmp_path):
     assert bench.world.repositions >= 1 and not prompts
     assert (speeds["frames_found"] == speeds["frames"]).all()
     assert (speeds["speed_mm_s"] > 5).all()
+
+
+def test_drive_on_watchdog_switches_off_a_step_that_overruns(tmp_path):
+    import time
+
+    from labrig.bench_config import load_bench
+    from labrig.errors import LabrigError
+    from labrig.plan import SweepPlan
+    from labrig.robot import load_robot
+    from labrig.sweep import create_session, tracking_options
+
+    config = load_bench("sim").model_copy(update={"safety": load_bench("sim").safety.model_copy(
+        update={"max_drive_on_s": 0.5})})
+    plan = SweepPlan(start_hz=30e3, stop_hz=31e3, repeats=1, settle_s=0.1, record_s=0.3)
+    session = create_session(tmp_path, "60deg", load_robot("60deg"), config, plan, tracking_options(config))
+    bench = sim_bench(session)
+    seen = {}
+
+    def stall(phase, step):
+        if phase == "record" and step.index == 0:
+            time.sleep(0.8)  # a camera that hangs while the drive is on
+            seen["on_after_limit"] = bench.world.emulator.snapshot().output_on
+
+    with pytest.raises(LabrigError, match="max_drive_on_s"):
+        run(session, RunnerHooks(phase=stall), bench=bench)
+    assert seen["on_after_limit"] is False  # switched off by the watchdog, not by the step
+    assert output_is_off(bench) and session.manifest.status == "failed" and not session.steps()

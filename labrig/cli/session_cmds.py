@@ -10,12 +10,13 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 import typer
+from pydantic import ValidationError
 from rich.progress import Progress
 from rich.table import Table
 
 from labrig.atomic import write_text_atomic
 from labrig.cli.common import console
-from labrig.errors import SessionError
+from labrig.errors import ConfigError, SessionError
 from labrig.session.manifest import utc_now
 from labrig.session.store import MANIFEST, Session
 from labrig.worker import analyze_step
@@ -84,6 +85,8 @@ def analyze(
     px_per_mm: float | None = typer.Option(None, "--px-per-mm", help="override the bench calibration"),
     forward: str | None = typer.Option(None, "--forward", help="override the forward direction (+x, -x, +y, -y, degrees)"),
     fps: float | None = typer.Option(None, "--fps", help="override the frame rate of the videos"),
+    method: str | None = typer.Option(None, "--method", help="sub-pixel method: centroid or template"),
+    dot_radius: float | None = typer.Option(None, "--dot-radius", help="expected dot radius in px"),
     jobs: int = typer.Option(max(1, min(2, os.cpu_count() or 1)), "--jobs", help="parallel tracking processes"),
 ) -> None:
     """Re-track every recorded video into analyses/<name>/ — the raw data and the live analysis stay untouched."""
@@ -95,9 +98,14 @@ def analyze(
         raise SessionError(f"analysis {name!r} already exists in {session.path.name}",
                            "choose another --name; analyses are never overwritten")
     options = dict(manifest.tracking)
-    for key, value in (("px_per_mm", px_per_mm), ("forward", forward), ("fps", fps)):
+    if method is not None and method not in ("centroid", "template"):
+        raise SessionError(f"--method {method!r} is not known", "use centroid or template")
+    overrides = (("px_per_mm", px_per_mm), ("forward", forward), ("fps", fps), ("method", method),
+                 ("dot_radius_px", dot_radius))
+    for key, value in overrides:
         if value is not None:
             options[key] = value
+    _check_tracking(options)
     records = session.steps()
     if not records:
         raise SessionError(f"session {session.path.name} has no recorded steps", "record some with labrig resume")
@@ -115,6 +123,18 @@ def analyze(
     table = session.rebuild_speeds(root)
     found = table["speed_mm_s"].map(lambda v: isinstance(v, float) and math.isfinite(v)).sum()
     console.print(f"analysis [bold]{name}[/]: {found} of {len(records)} steps measured → {root / 'speeds.csv'}")
+
+
+def _check_tracking(options: dict) -> None:
+    """Validate tracking options here, so a bad value is one line and not a worker's traceback."""
+    from analysis.tracking import TrackOptions
+
+    try:
+        TrackOptions(**options)
+    except ValidationError as exc:
+        first = exc.errors()[0]
+        raise ConfigError(f"tracking option {'.'.join(map(str, first['loc']))}: {first['msg']}",
+                          "check the values given to labrig analyze") from None
 
 
 def _status(status: str) -> str:
