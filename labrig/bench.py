@@ -146,20 +146,11 @@ class Bench:
         """Output off first, then release everything; never raises."""
         self.safe_off()
         if self.generator is not None:
-            try:
-                self.generator.local()
-            except Exception as exc:  # noqa: BLE001 - leaving the safe state is what matters here
-                log.warning("could not return the generator to local control: %s", exc)
-            try:
-                self.generator.close()
-            except Exception as exc:  # noqa: BLE001
-                log.warning("closing the generator failed: %s", exc)
+            _quietly(self.generator.local, "returning the generator to local control")
+            _quietly(self.generator.close, "closing the generator")
             self.generator = None
         if self.camera is not None:
-            try:
-                self.camera.close()
-            except Exception as exc:  # noqa: BLE001
-                log.warning("closing the camera failed: %s", exc)
+            _quietly(self.camera.close, "closing the camera")
             self.camera = None
         if self.world is not None:
             self.world.stop()  # kept, stopped, so callers can still inspect the simulated instruments
@@ -233,6 +224,14 @@ class Bench:
         if self.generator is None:
             raise RuntimeError("bench is not open")
         return self.generator
+
+
+def _quietly(action, what: str) -> None:
+    """Run a release step that must not stop the others (the output is already off)."""
+    try:
+        action()
+    except Exception as exc:  # noqa: BLE001
+        log.warning("%s failed: %s", what, exc)
 
 
 def _print_to_operator(message: str) -> None:

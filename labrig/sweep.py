@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import logging
 import shutil
 import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
@@ -22,6 +25,7 @@ from labrig.runner import Reposition, RunnerHooks, SweepRunner
 from labrig.session.manifest import Invocation, SessionManifest, utc_now
 from labrig.session.store import Session
 
+PROTOCOL_LOG = "protocol.log"
 #: Spacing of the fine prediction grid stored beside the plan's own frequencies.
 FINE_GRID_HZ = 100.0
 #: Disk kept free beyond the estimate, so the OS and other programs are not starved.
@@ -126,20 +130,40 @@ def run_session(session: Session, *, realtime: bool = False, reposition: Reposit
     manifest.status = "running"
     manifest.status_detail = None
     session.save_manifest(manifest)
-    try:
-        bench = bench or make_bench(manifest, realtime)
-        bench.open()
-    except BaseException as exc:
-        session.set_status("failed", f"could not open the bench: {exc}")
-        raise
-    try:
-        manifest = session.manifest
-        manifest.instruments = bench.identities()
-        session.save_manifest(manifest)
-        SweepRunner(session, bench, manifest.plan, manifest.tracking, reposition=reposition, hooks=hooks).run()
-    finally:
-        bench.close()
+    with protocol_log(session.path / PROTOCOL_LOG):
+        try:
+            bench = bench or make_bench(manifest, realtime)
+            bench.open()
+        except BaseException as exc:
+            session.set_status("failed", f"could not open the bench: {exc}")
+            raise
+        try:
+            manifest = session.manifest
+            manifest.instruments = bench.identities()
+            session.save_manifest(manifest)
+            SweepRunner(session, bench, manifest.plan, manifest.tracking, reposition=reposition, hooks=hooks).run()
+        finally:
+            bench.close()
     return session
+
+
+@contextmanager
+def protocol_log(path: Path) -> Iterator[None]:
+    """Keep every instrument exchange (drivers, DEBUG) and the app's messages (INFO) in the session's log."""
+    handler = logging.FileHandler(path, encoding="utf-8")
+    handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+    loggers = [(logging.getLogger("drivers"), logging.DEBUG), (logging.getLogger("labrig"), logging.INFO)]
+    previous = [logger.level for logger, _ in loggers]
+    for logger, level in loggers:
+        logger.setLevel(level)
+        logger.addHandler(handler)
+    try:
+        yield
+    finally:
+        for (logger, _), level in zip(loggers, previous):
+            logger.removeHandler(handler)
+            logger.setLevel(level)
+        handler.close()
 
 
 def resumable(session: Session) -> Session:

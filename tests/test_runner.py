@@ -41,6 +41,8 @@ def test_end_to_end_short_sweep(tmp_path):
         assert record.readback_vpp == pytest.approx(2 * record.volts / 20.0)
     manifest = session.manifest
     assert "33220A" in manifest.instruments["generator"] and manifest.invocations[0].status == "complete"
+    protocol = (session.path / "protocol.log").read_text()
+    assert "*IDN?" in protocol and "OUTP:LOAD INF" in protocol and protocol.count("OUTP ON") >= SHORT_PLAN.n_steps
 
 
 @pytest.mark.parametrize("phase", ["configure", "output_on", "settle", "record", "persist", "journaled"])
