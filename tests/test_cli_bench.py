@@ -119,3 +119,14 @@ def test_malformed_bench_file(tmp_path, capsys):
 ])
 def test_bad_cli_values_are_one_line(capsys, argv):
     _one_line_error(capsys, argv)
+
+
+def test_plan_needing_more_current_than_the_amplifier_gives_is_refused(tmp_path, capsys):
+    from importlib.resources import files
+
+    bench = tmp_path / "big-pzt.toml"
+    sim = files("labrig.benches").joinpath("sim.toml").read_text()
+    bench.write_text(sim.replace("capacitance_f = 4.7e-9", "capacitance_f = 20e-9"))
+    err = _one_line_error(capsys, ["run-sweep", "--robot", "60deg", "--bench", str(bench), "--dry-run",
+                                   "--sessions-dir", str(tmp_path / "s")], "current")
+    assert "A" in err and not (tmp_path / "s").exists()

@@ -52,6 +52,8 @@ def run_sweep(
     dry = estimate(config, plan, sessions_dir)
     _print_plan(plan, config.name, profile.name, dry)
     if dry_run:
+        for run_number, line in _step_lines(plan):
+            console.print(f"      run {run_number}: {line}")
         console.print("[green]dry run: every limit checked for the whole plan; nothing was switched on[/]")
         return
     require_space(dry, sessions_dir)
@@ -87,6 +89,18 @@ def _plan(*, start: float, stop: float, step: float, volts: float, repeats: int,
         first = exc.errors()[0]
         where = ".".join(str(p) for p in first["loc"]) or "plan"
         raise ConfigError(f"plan option {where}: {first['msg']}", "check the values given to run-sweep") from None
+
+
+def _step_lines(plan: SweepPlan) -> list[tuple[int, str]]:
+    """Each repeat's frequency order in one line: a range when it is monotonic, else every frequency."""
+    lines = []
+    for run_number in range(1, plan.repeats + 1):
+        freqs = [s.freq_hz for s in plan.steps() if s.run == run_number]
+        if len(freqs) > 2 and (freqs == sorted(freqs) or freqs == sorted(freqs, reverse=True)):
+            lines.append((run_number, f"{format_hz(freqs[0])} → {format_hz(freqs[-1])} ({len(freqs)} steps)"))
+        else:
+            lines.append((run_number, ", ".join(f"{f / 1e3:g}" for f in freqs) + " kHz"))
+    return lines
 
 
 def _print_plan(plan: SweepPlan, bench_name: str, robot_name: str, dry) -> None:
