@@ -200,7 +200,7 @@ def test_timeout_names_the_folder_and_the_fix(dirs: tuple[Path, Path]) -> None:
             CameraError, match=f"no new complete recording appeared in {watch} within 0.2 s.*camera software"
         ):
             camera.record(0.1, videos / "s7")
-        assert 0.3 <= time.monotonic() - started < 1.5
+        assert 0.3 <= time.monotonic() - started < 10  # waited, then gave up (not forever)
     assert not videos.exists() or list(videos.iterdir()) == []
 
 

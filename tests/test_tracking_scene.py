@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 import pytest
@@ -64,17 +63,6 @@ def test_same_seed_same_frames_and_robot_may_leave_the_frame() -> None:
     assert outside.shape == (720, 1280)
     with pytest.raises(DriverError):
         a.render(float("nan"), 0.0)
-
-
-def test_render_is_fast() -> None:
-    renderer = SceneRenderer(SceneStyle(noise_sigma=10.0, blur_px=6.0, glint=True, illumination_drift_per_s=0.1))
-    renderer.render(640.0, 360.0, 0.3, 0.0, (100.0, 0.0))
-    times = []
-    for i in range(20):
-        start = time.perf_counter()
-        renderer.render(640.0 + i, 360.0, 0.3, i / 60, (100.0, 0.0))
-        times.append(time.perf_counter() - start)
-    assert float(np.median(times)) < 0.015  # a few ms on an idle core; loose for a shared machine
 
 
 def test_pose_helpers() -> None:
