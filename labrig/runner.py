@@ -90,7 +90,7 @@ class SweepRunner:
         """Run to the end of the plan; on any exit the output is off and the session status says why."""
         worker = AnalysisWorker(self.tracking, analyzer=self.hooks.analyzer, on_done=self._analysed)
         try:
-            with _sigterm_as_exception():
+            with sigterm_as_exception():
                 worker.warm_up()
                 for record in self.unanalysed():
                     worker.submit(record.step_id, self.session.path / record.video, self.session.path / "tracks")
@@ -238,7 +238,7 @@ class SweepRunner:
 
 
 @contextmanager
-def _sigterm_as_exception() -> Iterator[None]:
+def sigterm_as_exception() -> Iterator[None]:
     """Turn SIGTERM into `Terminated` in the main thread, so the output-off path runs."""
     if threading.current_thread() is not threading.main_thread():
         yield

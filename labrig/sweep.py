@@ -21,7 +21,7 @@ from labrig.errors import SessionError
 from labrig.plan import SweepPlan
 from labrig.provenance import collect
 from labrig.robot import RobotProfile
-from labrig.runner import Reposition, RunnerHooks, SweepRunner
+from labrig.runner import Reposition, RunnerHooks, SweepRunner, Terminated, sigterm_as_exception
 from labrig.session.manifest import Invocation, SessionManifest, utc_now
 from labrig.session.store import Session
 
@@ -130,10 +130,13 @@ def run_session(session: Session, *, realtime: bool = False, reposition: Reposit
     manifest.status = "running"
     manifest.status_detail = None
     session.save_manifest(manifest)
-    with protocol_log(session.path / PROTOCOL_LOG):
+    with protocol_log(session.path / PROTOCOL_LOG), sigterm_as_exception():
         try:
             bench = bench or make_bench(manifest, realtime)
             bench.open()
+        except (KeyboardInterrupt, Terminated):  # Bench.open has already switched off and released
+            session.set_status("interrupted", "while opening the bench")
+            raise
         except BaseException as exc:
             session.set_status("failed", f"could not open the bench: {exc}")
             raise
