@@ -21,6 +21,8 @@ from labrig.errors import ConfigError
 from labrig.plan import SweepPlan
 
 log = logging.getLogger(__name__)
+#: Time a step's drive-on may take beyond settle + record (switching, read-backs, closing the video file).
+DRIVE_ON_HEADROOM_S = 1.0
 #: Pauses between attempts of `Bench.safe_off` (None ends the attempts): about 2 s in all.
 SAFE_OFF_RETRY_PAUSES_S = (0.25, 0.5, 1.0, None)
 
@@ -57,9 +59,10 @@ def check_plan(config: BenchConfig, plan: SweepPlan) -> PlanCheck:
     if plan.volts > safety.max_pzt_volts:
         raise ConfigError(f"plan voltage {plan.volts:g} V exceeds safety.max_pzt_volts = {safety.max_pzt_volts:g} V",
                           "lower --volts, or raise the limit in the bench file if the PZT and amplifier allow it")
-    if plan.drive_on_per_step_s > safety.max_drive_on_s:
-        raise ConfigError(f"each step keeps the output on for {plan.drive_on_per_step_s:g} s (settle + record), more "
-                          f"than safety.max_drive_on_s = {safety.max_drive_on_s:g} s",
+    if plan.drive_on_per_step_s + DRIVE_ON_HEADROOM_S > safety.max_drive_on_s:
+        raise ConfigError(f"each step keeps the output on for {plan.drive_on_per_step_s:g} s (settle + record) plus "
+                          f"up to {DRIVE_ON_HEADROOM_S:g} s of switching and read-back, more than "
+                          f"safety.max_drive_on_s = {safety.max_drive_on_s:g} s",
                           "shorten --settle/--record or raise the limit in the bench file")
     amplifier = make_amplifier(config)
     freqs = plan.frequencies()
@@ -91,6 +94,7 @@ class Bench:
         self._open_camera = open_camera
         self.world = None
         self._safe_lock = threading.RLock()
+        self._off_confirmed = False
         self.operator_message = operator_message or _print_to_operator
         self.generator: Agilent33220A | None = None
         self.camera: Camera | None = None
@@ -185,23 +189,27 @@ class Bench:
         return Readback(freq_hz=readback.frequency_hz, vpp=readback.amplitude_vpp, load_ohm=gen.output_load())
 
     def output_on(self) -> None:
+        self._off_confirmed = False
         self._gen().output_on()
 
     def output_off(self) -> bool:
-        """Switch the output off and confirm it; raises if the generator cannot be reached."""
-        gen = self._gen()
-        gen.output_off()
-        return not gen.output_is_on()
+        """Switch the output off; True once read back OFF (the driver raises if it reads ON or cannot tell)."""
+        self._gen().output_off()
+        self._off_confirmed = True
+        return True
 
     def safe_off(self) -> bool:
         """Best-effort OFF on any connection state, retried for a few seconds (a cable glitch heals);
         returns whether OFF was confirmed. Never raises."""
         if self.generator is None:
             return False
+        if self._off_confirmed:
+            return True
         with self._safe_lock:
             for pause in SAFE_OFF_RETRY_PAUSES_S:
                 try:
                     if self.generator.safe_off():
+                        self._off_confirmed = True
                         return True
                 except Exception as exc:  # noqa: BLE001 - safe_off is the last line of defence
                     log.error("safe_off failed: %s", exc)
@@ -224,6 +232,23 @@ class Bench:
         if self.generator is None:
             raise RuntimeError("bench is not open")
         return self.generator
+
+
+def emergency_off(config: BenchConfig) -> bool:
+    """`OUTP OFF` on the wire before anything else — no identity check, no reset — then read it back.
+
+    For `labrig safe`: it must work on a unit whose link is half broken or that answers `*IDN?` wrongly.
+    """
+    from drivers.scpi import SCPIConnection, VisaOpener
+
+    gen = config.generator
+    connection = SCPIConnection(VisaOpener(gen.resource, gen.timeout_s, gen.visa_backend), gen.resource,
+                                timeout_s=gen.timeout_s)
+    try:
+        connection.send_urgent("OUTP OFF")
+        return not connection.query_bool("OUTP?")
+    finally:
+        connection.close()
 
 
 def _quietly(action, what: str) -> None:

@@ -13,7 +13,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Literal
 
 from drivers.camera.base import CameraError
@@ -45,7 +45,6 @@ class StepEvent:
     step: PlannedStep
     done: int
     total: int
-    last_speed_mm_s: float | None = None
 
 
 @dataclass
@@ -57,7 +56,6 @@ class RunnerHooks:
     prompt: Callable[[str], None] = lambda message: input(message)
     phase: Callable[[str, PlannedStep], None] = lambda phase, step: None
     analyzer: StepAnalyzer = analyze_step
-    extra: dict[str, Any] = field(default_factory=dict)
 
 
 class SweepRunner:
@@ -71,8 +69,9 @@ class SweepRunner:
         self.tracking = tracking
         self.reposition = reposition
         self.hooks = hooks or RunnerHooks()
-        self._last_speed: float | None = None
-        self._dot_x_px: float | None = None
+        self._order: dict[str, int] = {}  # step_id → position in this run, to age analysis results
+        self._dot_x_px: tuple[int, float] | None = None  # (position of the step it came from, x)
+        self._repositioned_at = -1
         self._predicted: dict[float, float] | None = None
         self._lock = threading.Lock()
 
@@ -97,13 +96,14 @@ class SweepRunner:
                 todo = self.remaining()
                 total = self.plan.n_steps
                 done = total - len(todo)
-                for step in todo:
+                for position, step in enumerate(todo):
                     worker.check()
-                    self._maybe_reposition(step)
-                    record = self._record_step(step)
+                    self._order[step.step_id] = position
+                    repositioned = self._maybe_reposition(step, position)
+                    record = self._record_step(step, repositioned)
                     worker.submit(step.step_id, self.session.path / record.video, self.session.path / "tracks")
                     done += 1
-                    self.hooks.on_step(StepEvent(step, done, total, self._last_speed))
+                    self.hooks.on_step(StepEvent(step, done, total))
                 self.bench.safe_off()
                 worker.drain()
             self.session.rebuild_speeds()
@@ -124,7 +124,7 @@ class SweepRunner:
             self.bench.safe_off()
             worker.close(wait=True)
 
-    def _record_step(self, step: PlannedStep) -> StepRecord:
+    def _record_step(self, step: PlannedStep, repositioned: bool) -> StepRecord:
         bench = self.bench
         phase = self.hooks.phase
         phase("configure", step)
@@ -153,6 +153,7 @@ class SweepRunner:
             output_off_confirmed=confirmed, video=self.session.relative(recording.path),
             video_sha256=recording.sha256, video_format=recording.format, frames=recording.frames,
             fps=recording.fps, sim_true_speed_mm_s=world.last_true_speed_mm_s if world else None,
+            repositioned_before=repositioned,
         )
         try:
             self.session.append_step(record)
@@ -188,31 +189,41 @@ class SweepRunner:
 
     # ---- analysis results and repositioning ---------------------------------------------------
     def _analysed(self, step_id: str, summary: dict[str, Any]) -> None:
-        with self._lock:
-            speed = summary.get("speed_mm_s")
-            self._last_speed = speed if isinstance(speed, (int, float)) else None
-            last_x = summary.get("last_x_px")
-            if isinstance(last_x, (int, float)):
-                self._dot_x_px = float(last_x)
+        last_x = summary.get("last_x_px")
+        position = self._order.get(step_id)
+        if isinstance(last_x, (int, float)) and position is not None:
+            with self._lock:
+                if position > self._repositioned_at and (self._dot_x_px is None or position > self._dot_x_px[0]):
+                    self._dot_x_px = (position, float(last_x))
         self.hooks.on_analysis(step_id, summary)
 
-    def _maybe_reposition(self, step: PlannedStep) -> None:
+    def _maybe_reposition(self, step: PlannedStep, position: int) -> bool:
+        """Put the robot back before a step that could carry the dot out of view; True if it was."""
         if self.reposition == "never":
-            return
+            return False
         width = self.bench.config.camera.width
         world = self.bench.world
-        x = world.dot_x_px() if world is not None else self._dot_x_px
-        if x is None:
-            return
-        reach = self._expected_travel_px(step)
+        if world is not None:
+            x, steps_ahead = world.dot_x_px(), 1
+        else:
+            with self._lock:
+                known = self._dot_x_px
+            if known is None:
+                return False
+            # the latest analysis may be a few steps old: budget the travel of every step since
+            x, steps_ahead = known[1], position - known[0]
+        reach = self._expected_travel_px(step) * max(1, steps_ahead)
         if width * EDGE_MARGIN < x - reach and x + reach < width * (1 - EDGE_MARGIN):
-            return
+            return False
         if self.reposition == "prompt" or world is None:
             self.hooks.prompt(f"The dot is near the frame edge (x = {x:.0f} px of {width}). Put the robot back "
                               "in the middle of the field of view, then press Enter to continue... ")
-            self._dot_x_px = None
         if world is not None:
             world.reposition()  # on the sim bench the "operator" always puts the robot back
+        with self._lock:
+            self._repositioned_at = position
+            self._dot_x_px = None
+        return True
 
     def _expected_travel_px(self, step: PlannedStep) -> float:
         """How far the dot may move in this step: twice the predicted speed plus a margin, or a generous guess."""

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import shutil
+from collections import Counter
 import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -123,30 +124,34 @@ def run_session(session: Session, *, realtime: bool = False, reposition: Reposit
 
     `bench` (unopened) may be passed to keep a handle on it, e.g. to inspect the simulated instruments.
     """
-    manifest = session.manifest
-    check_plan(manifest.bench, manifest.plan)
-    manifest.invocations.append(Invocation(command=command or " ".join(sys.argv), started_utc=utc_now(),
-                                           provenance=collect()))
-    manifest.status = "running"
-    manifest.status_detail = None
-    session.save_manifest(manifest)
-    with protocol_log(session.path / PROTOCOL_LOG), sigterm_as_exception():
-        try:
-            bench = bench or make_bench(manifest, realtime)
-            bench.open()
-        except (KeyboardInterrupt, Terminated):  # Bench.open has already switched off and released
-            session.set_status("interrupted", "while opening the bench")
-            raise
-        except BaseException as exc:
-            session.set_status("failed", f"could not open the bench: {exc}")
-            raise
-        try:
-            manifest = session.manifest
-            manifest.instruments = bench.identities()
-            session.save_manifest(manifest)
-            SweepRunner(session, bench, manifest.plan, manifest.tracking, reposition=reposition, hooks=hooks).run()
-        finally:
-            bench.close()
+    with session.exclusive():
+        manifest = session.manifest
+        check_plan(manifest.bench, manifest.plan)
+        manifest.invocations.append(Invocation(command=command or " ".join(sys.argv), started_utc=utc_now(),
+                                               provenance=collect()))
+        manifest.status = "running"
+        manifest.status_detail = None
+        session.save_manifest(manifest)
+        with protocol_log(session.path / PROTOCOL_LOG), sigterm_as_exception():
+            try:
+                bench = bench or make_bench(manifest, realtime)
+                bench.open()
+            except (KeyboardInterrupt, Terminated):  # Bench.open has already switched off and released
+                session.set_status("interrupted", "while opening the bench")
+                raise
+            except BaseException as exc:
+                session.set_status("failed", f"could not open the bench: {exc}")
+                raise
+            try:
+                if bench.world is not None:  # the sim robot remembers how often it was driven at each frequency
+                    bench.world.seed_visits(Counter(round(r.freq_hz, 3) for r in session.steps()))
+                manifest = session.manifest
+                manifest.instruments = bench.identities()
+                session.save_manifest(manifest)
+                SweepRunner(session, bench, manifest.plan, manifest.tracking, reposition=reposition,
+                            hooks=hooks).run()
+            finally:
+                bench.close()
     return session
 
 

@@ -79,6 +79,8 @@ class AnalysisWorker:
             self._futures[step_id] = future
 
     def _done(self, step_id: str, future: Future) -> None:
+        if future.cancelled():  # the run is being abandoned; the step is analysed on resume
+            return
         exc = future.exception()
         if exc is not None:
             with self._lock:
@@ -86,10 +88,6 @@ class AnalysisWorker:
             return
         if self._on_done is not None:
             self._on_done(step_id, future.result())
-
-    def pending(self) -> int:
-        with self._lock:
-            return sum(not f.done() for f in self._futures.values())
 
     def check(self) -> None:
         """Raise `AnalysisCrashed` if any analysis so far failed."""
@@ -106,7 +104,7 @@ class AnalysisWorker:
         for future in futures:
             try:
                 future.result()
-            except BaseException as exc:  # noqa: BLE001 - raised below as AnalysisCrashed
+            except Exception as exc:  # noqa: BLE001 - raised below as AnalysisCrashed; Ctrl-C passes through
                 with self._lock:
                     self._failure = self._failure or exc
         self.check()

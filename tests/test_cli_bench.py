@@ -130,3 +130,22 @@ def test_plan_needing_more_current_than_the_amplifier_gives_is_refused(tmp_path,
     err = _one_line_error(capsys, ["run-sweep", "--robot", "60deg", "--bench", str(bench), "--dry-run",
                                    "--sessions-dir", str(tmp_path / "s")], "current")
     assert "A" in err and not (tmp_path / "s").exists()
+
+
+def test_safe_switches_off_even_an_instrument_that_fails_identification(tmp_path, capsys):
+    emulator = Emulator33220A(manufacturer="Rigol Technologies")
+    with SCPIServer(emulator) as server:
+        emulator.handle("OUTP ON")
+        assert run(["safe", "--bench", str(_bench_file(tmp_path, server.resource))]) == 0
+        assert not emulator.snapshot().output_on
+    assert "OFF (confirmed)" in capsys.readouterr().out
+
+
+def test_real_bench_needs_the_gain_confirmed(tmp_path, capsys, monkeypatch):
+    import typer
+
+    monkeypatch.setattr(typer, "confirm", lambda *a, **k: False)
+    bench = _bench_file(tmp_path, "TCPIP0::127.0.0.1::9::SOCKET")
+    err = _one_line_error(capsys, ["run-sweep", "--robot", "60deg", "--bench", str(bench), "--sessions-dir",
+                                   str(tmp_path / "s")], "gain was not confirmed")
+    assert "gain_v_per_v" in err and not (tmp_path / "s").exists()

@@ -60,3 +60,19 @@ def test_analyze_with_other_calibration_scales_speeds(tmp_path, capsys):
     live = pd.read_csv(folder / "speeds.csv")["speed_mm_s"]
     half = pd.read_csv(folder / "analyses" / "half" / "speeds.csv")["speed_mm_s"]
     assert ((half - live / 2).abs() < 1e-6 + 1e-6 * live.abs()).all()
+
+
+def test_show_and_list_survive_bad_derived_tables(tmp_path, capsys):
+    sessions = tmp_path / "sessions"
+    assert run(["run-sweep", "--robot", "60deg", "--sessions-dir", str(sessions), *SHORT]) == 0
+    folder = next(sessions.iterdir())
+    speeds = pd.read_csv(folder / "speeds.csv")
+    speeds["speed_mm_s"] = float("nan")
+    speeds.to_csv(folder / "speeds.csv", index=False)
+    assert run(["sessions", "show", str(folder)]) == 0
+    assert "0 of 3 analysed steps have a speed" in capsys.readouterr().out
+    (folder / "speeds.csv").write_text("")
+    assert run(["sessions", "show", str(folder)]) == 2
+    assert "damaged" in capsys.readouterr().err
+    assert run(["sessions", "list", "--sessions-dir", str(sessions)]) == 0
+    assert "unreadable" in capsys.readouterr().out

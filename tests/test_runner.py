@@ -181,7 +181,7 @@ def test_drive_on_watchdog_switches_off_a_step_that_overruns(tmp_path):
     from labrig.sweep import create_session, tracking_options
 
     config = load_bench("sim").model_copy(update={"safety": load_bench("sim").safety.model_copy(
-        update={"max_drive_on_s": 0.5})})
+        update={"max_drive_on_s": 1.5})})
     plan = SweepPlan(start_hz=30e3, stop_hz=31e3, repeats=1, settle_s=0.1, record_s=0.3)
     session = create_session(tmp_path, "60deg", load_robot("60deg"), config, plan, tracking_options(config))
     bench = sim_bench(session)
@@ -189,10 +189,47 @@ def test_drive_on_watchdog_switches_off_a_step_that_overruns(tmp_path):
 
     def stall(phase, step):
         if phase == "record" and step.index == 0:
-            time.sleep(0.8)  # a camera that hangs while the drive is on
+            time.sleep(1.8)  # a camera that hangs while the drive is on
             seen["on_after_limit"] = bench.world.emulator.snapshot().output_on
 
     with pytest.raises(LabrigError, match="max_drive_on_s"):
         run(session, RunnerHooks(phase=stall), bench=bench)
     assert seen["on_after_limit"] is False  # switched off by the watchdog, not by the step
     assert output_is_off(bench) and session.manifest.status == "failed" and not session.steps()
+
+
+def slow_analyzer(video, options, tracks_dir, step_id):
+    import time
+
+    from labrig.worker import analyze_step
+
+    time.sleep(1.0)
+    return analyze_step(video, options, tracks_dir, step_id)
+
+
+def test_ctrl_c_while_waiting_for_the_last_analyses(tmp_path):
+    import _thread
+
+    session = new_session(tmp_path)
+    bench = sim_bench(session)
+
+    def on_step(event):
+        if event.done == event.total:
+            threading.Timer(0.3, _thread.interrupt_main).start()
+
+    with pytest.raises(KeyboardInterrupt):
+        run(session, RunnerHooks(on_step=on_step, analyzer=slow_analyzer), bench=bench)
+    assert output_is_off(bench)
+    assert session.manifest.status == "interrupted" and len(session.steps()) == SHORT_PLAN.n_steps
+    run(session)  # only the analyses are left to do
+    assert_complete_and_consistent(session)
+
+
+def test_one_process_at_a_time(tmp_path):
+    from labrig.errors import SessionError
+
+    session = new_session(tmp_path)
+    with session.exclusive():
+        with pytest.raises(SessionError, match="in use by another labrig process"):
+            run(session)
+    assert session.manifest.status == "running" and not session.steps()

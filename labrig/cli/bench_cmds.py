@@ -7,7 +7,7 @@ import math
 import typer
 from rich.table import Table
 
-from labrig.bench import Bench
+from labrig.bench import Bench, emergency_off
 from labrig.bench_config import load_bench
 from labrig.cli.common import console, volts
 
@@ -47,8 +47,11 @@ def bench_check(
 def safe(bench: str = typer.Option("sim", "--bench", help=BENCH_HELP)) -> None:
     """Switch every output off (for use from another terminal, or after a crash)."""
     config = load_bench(bench)
-    with Bench(config, open_camera=False) as opened:
-        confirmed = opened.safe_off()
+    if config.is_simulated:  # the sim bench's emulator lives only inside the process that started it
+        with Bench(config, open_camera=False) as opened:
+            confirmed = opened.safe_off()
+    else:
+        confirmed = emergency_off(config)
     console.print(f"generator output OFF{' (confirmed)' if confirmed else ' sent, NOT confirmed — check the unit'}")
 
 

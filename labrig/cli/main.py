@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import sys
 
 import typer
@@ -56,6 +57,13 @@ def run(argv: list[str] | None = None) -> int:
         return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
     except USER_ERRORS as exc:
         err_console.print(f"[bold red]error:[/] {escape(str(exc))}", highlight=False, soft_wrap=True)
+        return 2
+    except OSError as exc:
+        if exc.errno != errno.ENOSPC:
+            raise
+        err_console.print(f"[bold red]error:[/] the disk is full ({escape(str(exc.filename or exc))}) — free some "
+                          "space, then run labrig resume SESSION (recorded steps are kept)", highlight=False,
+                          soft_wrap=True)
         return 2
     return 0
 

@@ -38,11 +38,12 @@ def sessions_list(
         try:
             session = Session.open(folder)
             manifest = session.manifest
+            analysed = str(len(session.speeds()))
         except SessionError as exc:
             table.add_row(folder.name, "", "", f"[red]unreadable[/] ({exc.problem})", "", "")
             continue
         table.add_row(folder.name, manifest.robot_name, manifest.bench.name, _status(manifest.status),
-                      f"{len(session.steps())}/{manifest.plan.n_steps}", str(len(session.speeds())))
+                      f"{len(session.steps())}/{manifest.plan.n_steps}", analysed)
     console.print(table)
 
 
@@ -69,10 +70,10 @@ def sessions_show(session_path: Path = typer.Argument(..., help="a session folde
     info.add_row("analyses", ", ".join(analyses) or "none")
     console.print(info)
     speeds = session.speeds()
-    if len(speeds):
-        grouped = speeds.groupby("freq_hz").agg(mean=("speed_mm_s", "mean"), std=("speed_mm_s", "std"),
-                                                n=("speed_mm_s", "count"),
-                                                predicted=("predicted_speed_mm_s", "first"))
+    grouped = speeds.groupby("freq_hz")["speed_mm_s"].mean().dropna() if len(speeds) else speeds
+    console.print(f"measured: {speeds['speed_mm_s'].notna().sum()} of {len(speeds)} analysed steps have a speed")
+    if len(grouped):
+        grouped = grouped.to_frame("mean")
         fwd = grouped["mean"].idxmax()
         bwd = grouped["mean"].idxmin()
         console.print(f"fastest forward: {grouped.loc[fwd, 'mean']:+.2f} mm/s at {fwd / 1e3:g} kHz; "

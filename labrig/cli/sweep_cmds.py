@@ -9,7 +9,7 @@ import typer
 from pydantic import ValidationError
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-from labrig.bench_config import load_bench
+from labrig.bench_config import BenchConfig, load_bench
 from labrig.cli.common import console, hz, seconds, volts
 from labrig.errors import ConfigError
 from labrig.plan import SweepPlan
@@ -40,6 +40,7 @@ def run_sweep(
     dry_run: bool = typer.Option(False, "--dry-run", help="check and print the plan; switch nothing on"),
     sessions_dir: Path = typer.Option(Path("sessions"), "--sessions-dir", help="where session folders go"),
     overrides: list[str] = typer.Option([], "--set", help="override a robot profile field, e.g. kappa=20"),
+    yes: bool = typer.Option(False, "--yes", help="real bench: skip the confirmation of the amplifier's gain knob"),
 ) -> None:
     """Step the plan on the bench, film and track every step, and store speeds beside the model's predictions."""
     if reposition not in REPOSITION:
@@ -57,6 +58,7 @@ def run_sweep(
         console.print("[green]dry run: every limit checked for the whole plan; nothing was switched on[/]")
         return
     require_space(dry, sessions_dir)
+    _confirm_manual_settings(config, plan.volts, yes)
     with console.status("computing the model's predictions"):
         predictions = predictions_table(profile, plan)
     session = create_session(sessions_dir, robot, profile, config, plan, tracking_options(config))
@@ -69,6 +71,7 @@ def resume(
     session_path: Path = typer.Argument(..., help="the session folder to complete"),
     realtime: bool = typer.Option(False, "--realtime", help="sim bench: run on the wall clock"),
     reposition: str = typer.Option("auto", "--reposition", help="prompt, auto or never"),
+    yes: bool = typer.Option(False, "--yes", help="real bench: skip the confirmation of the amplifier's gain knob"),
 ) -> None:
     """Complete an interrupted session: only the steps its journal lacks are run; nothing is redone or lost."""
     if reposition not in REPOSITION:
@@ -77,6 +80,7 @@ def resume(
     manifest = session.manifest
     done = len(session.steps())
     console.print(f"resuming [bold]{session.path}[/]: {done} of {manifest.plan.n_steps} steps already recorded")
+    _confirm_manual_settings(manifest.bench, manifest.plan.volts, yes)
     _run(session, realtime=realtime, reposition=reposition)
 
 
@@ -89,6 +93,19 @@ def _plan(*, start: float, stop: float, step: float, volts: float, repeats: int,
         first = exc.errors()[0]
         where = ".".join(str(p) for p in first["loc"]) or "plan"
         raise ConfigError(f"plan option {where}: {first['msg']}", "check the values given to run-sweep") from None
+
+
+def _confirm_manual_settings(bench: BenchConfig, volts: float, yes: bool) -> None:
+    """The amplifier cannot be read remotely: the operator confirms its gain knob before anything is switched on."""
+    if bench.is_simulated or yes:
+        return
+    amp = bench.amplifier
+    console.print(f"[bold yellow]check the amplifier by hand[/]: it is ON, its gain knob is at "
+                  f"[bold]{amp.gain_v_per_v:g} V/V[/] (so {volts:g} V at the PZT needs "
+                  f"{2 * volts / amp.gain_v_per_v:.4g} Vpp from the generator), and the PZT is connected.")
+    if not typer.confirm("Is the gain set as stated?", default=False):
+        raise ConfigError("the amplifier's gain was not confirmed",
+                          "set the knob to the bench file's gain_v_per_v (or edit the file), then run again")
 
 
 def _step_lines(plan: SweepPlan) -> list[tuple[int, str]]:

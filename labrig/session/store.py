@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import fcntl
 import json
 import re
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -16,6 +19,7 @@ from labrig.errors import SessionError
 from labrig.session.manifest import SessionManifest, Status, StepRecord, utc_now
 
 MANIFEST = "session.json"
+LOCK = ".lock"
 JOURNAL = "steps.jsonl"
 SPEEDS = "speeds.csv"
 PREDICTIONS = "predictions.csv"
@@ -60,6 +64,20 @@ class Session:
                                "give a folder under sessions/ made by labrig run-sweep (see labrig sessions list)")
         session.manifest  # noqa: B018 - validates
         return session
+
+    @contextmanager
+    def exclusive(self) -> Iterator[None]:
+        """Hold the session's lock: one process records into a session at a time."""
+        with open(self.path / LOCK, "a+b") as handle:
+            try:
+                fcntl.flock(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                raise SessionError(f"session {self.path.name} is in use by another labrig process",
+                                   "wait for it to finish (labrig sessions show) before resuming") from None
+            try:
+                yield
+            finally:
+                fcntl.flock(handle.fileno(), fcntl.LOCK_UN)
 
     # ---- manifest ----------------------------------------------------------------------------
     @property
@@ -191,7 +209,7 @@ class Session:
         path = self.path / PREDICTIONS
         if not path.exists():
             return pd.DataFrame(columns=["freq_hz", "speed_mm_s", "grid"])
-        return pd.read_csv(path)
+        return _read_table(path, "predictions")
 
     def predicted_by_frequency(self) -> dict[float, float]:
         table = self.predictions()
@@ -203,4 +221,13 @@ class Session:
         path = self.analysis_root(name) / SPEEDS
         if not path.exists():
             return pd.DataFrame(columns=SPEED_COLUMNS + EXTRA_SPEED_COLUMNS)
+        return _read_table(path, "speeds")
+
+
+def _read_table(path: Path, what: str) -> pd.DataFrame:
+    """A derived CSV of the session; a damaged one is a one-line error (it can be rebuilt from the journal)."""
+    try:
         return pd.read_csv(path)
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError, OSError) as exc:
+        raise SessionError(f"{path} is damaged ({type(exc).__name__})",
+                           f"delete it; labrig resume or labrig analyze rebuilds the {what} table") from None

@@ -85,6 +85,11 @@ class SimWorld:
             poses = np.column_stack([x, np.full_like(x, self._y_px), np.zeros_like(x)])
         return poses
 
+    def seed_visits(self, visits: Counter[float]) -> None:
+        """Start from the drives an earlier process already made (on resume), so repeats keep their scatter."""
+        with self._lock:
+            self._visits = Counter(visits)
+
     # ---- the operator's hands -------------------------------------------------------------
     def dot_x_px(self) -> float:
         return self._x_px
