@@ -6,32 +6,11 @@ import pytest
 
 from drivers.sim.emulator33220a import Emulator33220A
 from drivers.sim.scpi_server import SCPIServer
+from bench_files import loopback_bench
 from labrig.cli.main import run
 
-BENCH_TEMPLATE = """
-name = "test-bench"
-[generator]
-resource = "{resource}"
-timeout_s = 0.4
-[amplifier]
-gain_v_per_v = 20.0
-max_output_v_peak = 200.0
-max_current_a_peak = 0.5
-input_impedance_ohm = 1e6
-[pzt]
-capacitance_f = 4.7e-9
-[camera]
-backend = "folder"
-watch_dir = "{watch}"
-[safety]
-max_pzt_volts = 100.0
-"""
-
-
 def _bench_file(tmp_path, resource):
-    path = tmp_path / "bench.toml"
-    path.write_text(BENCH_TEMPLATE.format(resource=resource, watch=tmp_path))
-    return path
+    return loopback_bench(tmp_path / "bench.toml", resource, tmp_path)
 
 
 def test_version(capsys):

@@ -12,6 +12,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from bench_files import loopback_bench
 from drivers.sim.emulator33220a import Emulator33220A
 from drivers.sim.scene import SceneStyle
 from drivers.sim.scpi_server import SCPIServer
@@ -21,31 +22,6 @@ from labrig.bench_config import load_bench
 from labrig.plan import SweepPlan
 from labrig.robot import load_robot
 from labrig.sweep import create_session, predictions_table, run_session, tracking_options
-
-BENCH = """
-name = "loopback-bench"
-[generator]
-resource = "{resource}"
-timeout_s = 0.5
-[amplifier]
-gain_v_per_v = 20.0
-max_output_v_peak = 200.0
-max_current_a_peak = 0.5
-input_impedance_ohm = 1e6
-[pzt]
-capacitance_f = 4.7e-9
-[camera]
-backend = "folder"
-fps = 60.0
-width = 640
-height = 360
-px_per_mm = 10.0
-watch_dir = "{watch}"
-handoff_timeout_s = 20.0
-[safety]
-max_pzt_volts = 100.0
-"""
-
 
 class VendorSoftware:
     """Records when asked: the robot walks at a speed set by the generator's real output state."""
@@ -72,9 +48,8 @@ def test_sweep_on_a_loopback_generator_with_a_folder_camera(tmp_path):
     watch.mkdir()
     emulator = Emulator33220A(attached_load_ohm=1e6)
     with SCPIServer(emulator) as server:
-        bench_file = tmp_path / "bench.toml"
-        bench_file.write_text(BENCH.format(resource=server.resource, watch=watch))
-        config = load_bench(bench_file)
+        config = load_bench(loopback_bench(tmp_path / "bench.toml", server.resource, watch, timeout_s=0.5,
+                                           width=640, height=360))
         plan = SweepPlan(start_hz=20e3, stop_hz=40e3, step_hz=10e3, repeats=1, settle_s=0.05, record_s=0.5)
         profile = load_robot("60deg")
         session = create_session(tmp_path / "sessions", "60deg", profile, config, plan, tracking_options(config))
