@@ -103,3 +103,27 @@ def test_no_dot_writes_the_trajectory_then_fails(labrig, tmp_path: Path, capsys)
     err = capsys.readouterr().err
     assert code == 2 and "no dot found" in err
     assert len(pd.read_csv(out)) == 10
+
+
+def test_calibration_from_two_points_and_height_correction(labrig, video: Path, tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
+    # 500 px between the marks = 25 mm → 20 px/mm: the 20 mm/s robot (at 10 px/mm) reads 10 mm/s
+    labrig(["track", str(video), "--scale-points", "100,50,600,50,25", "--json", "--out", str(tmp_path / "t.csv")])
+    assert json.loads(capsys.readouterr().out)["speed_mm_s"] == pytest.approx(10.0, rel=0.005)
+    # a dot 5 mm up, seen from 500 mm: everything it does is magnified by 500/495
+    labrig(["track", str(video), "--px-per-mm", "10", "--camera-height-mm", "500", "--dot-height-mm", "5",
+            "--json", "--out", str(tmp_path / "t.csv")])
+    assert json.loads(capsys.readouterr().out)["speed_mm_s"] == pytest.approx(20.0 * 495 / 500, rel=0.005)
+
+
+def test_checkerboard_calibration_from_an_image(labrig, video: Path, tmp_path: Path, capsys) -> None:  # type: ignore[no-untyped-def]
+    import cv2
+    from test_kinematics import checkerboard_image
+
+    image, _ = checkerboard_image()
+    board = tmp_path / "board.png"
+    cv2.imwrite(str(board), image)
+    code = labrig(["track", str(video), "--checkerboard", str(board), "--board", "7x5", "--square-mm", "10",
+                   "--json", "--out", str(tmp_path / "t.csv")])
+    assert code == 0 and json.loads(capsys.readouterr().out)["speed_mm_s"] is not None
+    assert labrig(["track", str(video), "--checkerboard", str(board), "--out", str(tmp_path / "t.csv")]) == 2
+    assert "--square-mm" in capsys.readouterr().err

@@ -9,6 +9,7 @@ from pathlib import Path
 import typer
 from pydantic import ValidationError
 
+from analysis.calibration import Calibration
 from analysis.errors import AnalysisError
 from analysis.tracking import TrackOptions, TrackSummary, analyze_video, plot_overlay, write_track_csv
 from labrig.cli.common import console, err_console
@@ -29,8 +30,31 @@ def _numbers(text: str | None, count: int, option: str, example: str) -> tuple[f
     return values
 
 
+def _calibration(scale_points: str | None, checkerboard: Path | None, board: str,
+                 square_mm: float | None) -> Calibration | None:
+    """A calibration from two image points a known distance apart, or from a checkerboard image."""
+    if scale_points is not None and checkerboard is not None:
+        raise LabrigError("--scale-points and --checkerboard both given", "calibrate with one of them")
+    if scale_points is not None:
+        x1, y1, x2, y2, distance = _numbers(scale_points, 5, "--scale-points", "100,400,600,400,50")
+        return Calibration.from_two_points((x1, y1), (x2, y2), distance)
+    if checkerboard is None:
+        return None
+    corners = _numbers(board.replace("x", ","), 2, "--board", "9x6")
+    if square_mm is None:
+        raise LabrigError("--checkerboard needs --square-mm", "give the size of one board square, e.g. --square-mm 5")
+    import cv2
+
+    image = cv2.imread(str(checkerboard), cv2.IMREAD_GRAYSCALE)
+    if image is None:
+        raise LabrigError(f"cannot read the checkerboard image {checkerboard}", "give a PNG/TIFF/JPEG of the board")
+    return Calibration.from_checkerboard(image, (int(corners[0]), int(corners[1])), square_mm)
+
+
 def _options(px_per_mm: float | None, fps: float | None, forward: str, seed: str | None, roi: str | None,
-             window: str | None, method: str, dot_radius: float | None, dark: bool) -> TrackOptions:
+             window: str | None, method: str, dot_radius: float | None, dark: bool,
+             calibration: Calibration | None = None, camera_height_mm: float | None = None,
+             dot_height_mm: float = 0.0) -> TrackOptions:
     seed_xy = _numbers(seed, 2, "--seed", "640,360")
     roi_box = _numbers(roi, 4, "--roi", "400,200,480,320")
     span = _numbers(window, 2, "--window", "0.5,2.5")
@@ -38,7 +62,8 @@ def _options(px_per_mm: float | None, fps: float | None, forward: str, seed: str
         return TrackOptions(px_per_mm=px_per_mm, fps=fps, forward=forward, seed=seed_xy,
                             roi=None if roi_box is None else tuple(int(round(v)) for v in roi_box),
                             window=span, method=method, dot_radius_px=dot_radius,
-                            polarity="dark" if dark else "bright")
+                            polarity="dark" if dark else "bright", calibration=calibration,
+                            camera_height_mm=camera_height_mm, dot_height_mm=dot_height_mm)
     except ValidationError as exc:
         first = exc.errors()[0]
         where = ".".join(str(p) for p in first["loc"]) or "options"
@@ -75,9 +100,20 @@ def track(
     method: str = typer.Option("centroid", "--method", help="centroid or template."),
     dot_radius: float | None = typer.Option(None, "--dot-radius", help="Expected dot radius in px."),
     dark: bool = typer.Option(False, "--dark", help="The dot is darker than the body."),
+    scale_points: str | None = typer.Option(None, "--scale-points",
+                                            help="X1,Y1,X2,Y2,MM: two image points MM apart on the floor."),
+    checkerboard: Path | None = typer.Option(None, "--checkerboard",
+                                             help="Image of a checkerboard on the floor (tilted camera)."),
+    board: str = typer.Option("9x6", "--board", help="Inner corners of the checkerboard, COLSxROWS."),
+    square_mm: float | None = typer.Option(None, "--square-mm", help="Checkerboard square size in mm."),
+    camera_height_mm: float | None = typer.Option(None, "--camera-height-mm",
+                                                  help="Lens above the floor, for the dot-height correction."),
+    dot_height_mm: float = typer.Option(0.0, "--dot-height-mm", help="Height of the dot above the floor."),
 ) -> None:
     """Track the painted dot; print the signed speed along the forward axis and write the trajectory CSV."""
-    options = _options(px_per_mm, fps, forward, seed, roi, window, method, dot_radius, dark)
+    calibration = _calibration(scale_points, checkerboard, board, square_mm)
+    options = _options(px_per_mm, fps, forward, seed, roi, window, method, dot_radius, dark, calibration,
+                       camera_height_mm, dot_height_mm)
     analysis = analyze_video(video, options)
     out = out or Path(f"{video.name}.track.csv")
     write_track_csv(analysis.track, out)
