@@ -157,10 +157,13 @@ def run_session(session: Session, *, realtime: bool = False, reposition: Reposit
 
 @contextmanager
 def protocol_log(path: Path) -> Iterator[None]:
-    """Keep every instrument exchange (drivers, DEBUG) and the app's messages (INFO) in the session's log."""
+    """Keep every instrument exchange (drivers, DEBUG), the app's messages (INFO) and Python warnings (such as
+    a camera's near-miss settings) in the session's log."""
     handler = logging.FileHandler(path, encoding="utf-8")
     handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
-    loggers = [(logging.getLogger("drivers"), logging.DEBUG), (logging.getLogger("labrig"), logging.INFO)]
+    loggers = [(logging.getLogger("drivers"), logging.DEBUG), (logging.getLogger("labrig"), logging.INFO),
+               (logging.getLogger("py.warnings"), logging.WARNING)]  # e.g. a camera's near-miss frame rate
+    logging.captureWarnings(True)
     previous = [logger.level for logger, _ in loggers]
     for logger, level in loggers:
         logger.setLevel(level)
@@ -171,6 +174,7 @@ def protocol_log(path: Path) -> Iterator[None]:
         for (logger, _), level in zip(loggers, previous):
             logger.removeHandler(handler)
             logger.setLevel(level)
+        logging.captureWarnings(False)
         handler.close()
 
 
