@@ -16,7 +16,7 @@ from drivers.agilent33220a import Agilent33220A
 from drivers.amplifier import KrohnHite7602M
 from drivers.camera.base import Camera, CameraSettings
 from drivers.errors import LimitExceeded
-from labrig.bench_config import BenchConfig
+from labrig.bench_config import BenchConfig, SimConfig
 from labrig.errors import ConfigError
 from labrig.plan import SweepPlan
 
@@ -125,7 +125,7 @@ class Bench:
 
             profile = load_robot("60deg")
             self._sim_robot = SimRobot(profile.params, profile.drive_amplitude_per_volt,
-                                       self.config.sim or _default_gap())
+                                       self.config.sim or SimConfig())
         self.world = SimWorld(self.config, self._sim_robot, realtime=self._realtime)
         return self.world.start()
 
@@ -262,8 +262,3 @@ def _quietly(action, what: str) -> None:
 def _print_to_operator(message: str) -> None:
     print(message, file=sys.stderr, flush=True)
 
-
-def _default_gap():
-    from labrig.bench_config import SimConfig
-
-    return SimConfig()

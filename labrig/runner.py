@@ -16,7 +16,6 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any, Literal
 
-from drivers.camera.base import CameraError
 from labrig.bench import Bench
 from labrig.errors import LabrigError
 from labrig.plan import PlannedStep, SweepPlan
@@ -265,4 +264,4 @@ def sigterm_as_exception() -> Iterator[None]:
         signal.signal(signal.SIGTERM, previous)
 
 
-__all__ = ["CameraError", "DiskFull", "RunnerHooks", "StepEvent", "SweepRunner", "Terminated"]
+__all__ = ["DiskFull", "RunnerHooks", "StepEvent", "SweepRunner", "Terminated"]

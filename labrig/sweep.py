@@ -17,7 +17,7 @@ import numpy as np
 import pandas as pd
 
 from labrig.bench import Bench, PlanCheck, check_plan
-from labrig.bench_config import BenchConfig
+from labrig.bench_config import BenchConfig, SimConfig
 from labrig.errors import SessionError
 from labrig.plan import SweepPlan
 from labrig.provenance import collect
@@ -110,7 +110,6 @@ def make_bench(manifest: SessionManifest, realtime: bool) -> Bench:
     """The bench of a session; on the sim bench the simulated robot is the session's robot with its gap."""
     sim_robot = None
     if manifest.bench.is_simulated:
-        from labrig.bench_config import SimConfig
         from labrig.sim.robot import SimRobot
 
         profile = RobotProfile.model_validate(manifest.robot)

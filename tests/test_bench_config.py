@@ -5,6 +5,7 @@ import re
 from pathlib import Path
 
 import pytest
+from pydantic import ValidationError
 
 from labrig.bench_config import AmplifierConfig, BenchConfig, load_bench
 from labrig.errors import ConfigError
@@ -59,6 +60,6 @@ def test_unknown_bench_name():
 
 def test_bench_model_is_frozen():
     bench = load_bench("sim")
-    with pytest.raises(Exception):
+    with pytest.raises(ValidationError):
         bench.name = "other"  # type: ignore[misc]
     assert isinstance(bench, BenchConfig)

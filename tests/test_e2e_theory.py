@@ -3,8 +3,7 @@ of a 45deg and a 60deg session shows the forward peak moving with the leg angle.
 
 from __future__ import annotations
 
-import re
-from html.parser import HTMLParser
+from importlib.resources import files
 
 import pytest
 
@@ -15,7 +14,7 @@ from labrig.robot import load_robot
 from labrig.session.store import Session
 from labrig.sweep import create_session, make_bench, predictions_table, run_session, tracking_options
 
-SIM_TOML = (load_bench.__globals__["resources"].files("labrig.benches") / "sim.toml").read_text()
+SIM_TOML = files("labrig.benches").joinpath("sim.toml").read_text()
 
 
 def _sim_session(tmp_path, robot, plan, kappa_factor=0.95, freq_shift_hz=200.0, name="bench.toml"):
@@ -44,15 +43,6 @@ def test_fit_recovers_the_sim_robots_kappa(tmp_path, capsys):
     true_kappa = 0.85 * load_robot("60deg").params.kappa
     assert abs(fitted.kappa / true_kappa - 1) < 0.05, (fitted.kappa, true_kappa)
     assert (session.path / "analyses" / "fit-kappa" / "fit.json").is_file()
-
-
-class _Tables(HTMLParser):
-    def __init__(self):
-        super().__init__()
-        self.text = []
-
-    def handle_data(self, data):
-        self.text.append(data)
 
 
 @pytest.mark.slow
