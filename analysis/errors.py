@@ -1,4 +1,4 @@
-"""Errors from analysis the user can act on (a bad video, a model outside its validity)."""
+"""Errors from labrig.analysis the user can act on (a bad video, a model outside its validity)."""
 
 
 class AnalysisError(Exception):

@@ -22,9 +22,9 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 from scipy.optimize import minimize, minimize_scalar
 
-from analysis.compare import SpeedCurve
-from analysis.errors import AnalysisError
-from analysis.model import RobotParams
+from labrig.analysis.compare import SpeedCurve
+from labrig.analysis.errors import AnalysisError
+from labrig.analysis.model import RobotParams
 
 FitParam = Literal["kappa", "amplitude"]
 #: A model speed curve: (params, drive amplitude in m, frequencies in Hz) -> speeds in mm/s.
@@ -83,8 +83,8 @@ class FitResult(BaseModel):
 
 
 def model_speeds_mm_s(params: RobotParams, amplitude_m: float, freq_hz: np.ndarray) -> np.ndarray:
-    """The default predictor: `analysis.model.sweep` with its default (paper) speed measure, in mm/s."""
-    from analysis.model import sweep
+    """The default predictor: `labrig.analysis.model.sweep` with its default (paper) speed measure, in mm/s."""
+    from labrig.analysis.model import sweep
 
     return np.asarray(sweep(params, np.asarray(freq_hz, dtype=float), amplitude_m), dtype=float) * 1e3
 

@@ -24,13 +24,13 @@ import time
 
 import numpy as np
 
-from analysis.model import sweep
-from analysis.model.sweeps import default_processes
+from labrig.analysis.model import sweep
+from labrig.analysis.model.sweeps import default_processes
 from labrig.robot import load_robot
 
 _COMPILE_SNIPPET = (
     "import time; t0 = time.perf_counter(); "
-    "from analysis.model import RobotParams, sweep; "
+    "from labrig.analysis.model import RobotParams, sweep; "
     "p = RobotParams(mass=2.7e-4, leg_length=2.7e-3, theta0=1.0, kappa=25.58, mu_s=0.36, mu_k=0.32); "
     "t1 = time.perf_counter(); sweep(p, [30e3], 1e-8, processes=1); "
     "print(time.perf_counter() - t1, t1 - t0)"

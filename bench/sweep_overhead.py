@@ -13,7 +13,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from labrig.bench_config import load_bench
+from labrig.bench_file import load_bench
 from labrig.plan import SweepPlan
 from labrig.robot import load_robot
 from labrig.runner import RunnerHooks

@@ -19,10 +19,10 @@ from pathlib import Path
 
 import numpy as np
 
-from analysis.tracking import DotTracker, TrackOptions, analyze_video
-from analysis.video import open_video
-from drivers.sim.scene import SceneRenderer, SceneStyle
-from drivers.sim.synthvideo import poses_from_speed, write_synthetic_video
+from labrig.analysis.tracking import DotTracker, TrackOptions, analyze_video
+from labrig.analysis.video import open_video
+from labrig.drivers.sim.scene import SceneRenderer, SceneStyle
+from labrig.drivers.sim.synthvideo import poses_from_speed, write_synthetic_video
 
 FPS = 60.0
 PX_PER_MM = 10.0

@@ -14,10 +14,10 @@ from typing import Callable, Literal
 
 from pydantic import BaseModel, ConfigDict
 
-from drivers.errors import BadReply, LimitExceeded, ReadbackMismatch, WrongInstrument
-from drivers.scpi import RetryPolicy, SCPIConnection
+from labrig.drivers.errors import BadReply, LimitExceeded, ReadbackMismatch, WrongInstrument
+from labrig.drivers.scpi import RetryPolicy, SCPIConnection
 
-log = logging.getLogger("drivers.agilent33220a")
+log = logging.getLogger("labrig.drivers.agilent33220a")
 
 MODEL = "33220A"
 MANUFACTURERS = ("agilent technologies", "keysight technologies")

@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 from abc import ABC, abstractmethod
 
-from drivers.errors import DriverError, LimitExceeded
+from labrig.drivers.errors import DriverError, LimitExceeded
 
 
 class Amplifier(ABC):

@@ -2,7 +2,7 @@
 
 Settings are never re-sent after a link failure (the instrument may already have executed them): the link
 is re-opened and the caller gets an error telling it to re-read the state.  Queries may be retried after a
-reconnect.  Every exchange is logged at DEBUG on the `drivers.scpi` logger (`>>` sent, `<<` received).
+reconnect.  Every exchange is logged at DEBUG on the `labrig.drivers.scpi` logger (`>>` sent, `<<` received).
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import pyvisa
 from pydantic import BaseModel, ConfigDict, Field
 from pyvisa import constants, errors as visa_errors, rname
 
-from drivers.errors import (
+from labrig.drivers.errors import (
     BadReply,
     ConnectionFailed,
     DriverError,
@@ -28,7 +28,7 @@ from drivers.errors import (
     WrongInstrument,
 )
 
-log = logging.getLogger("drivers.scpi")
+log = logging.getLogger("labrig.drivers.scpi")
 
 ERROR_QUERY = "SYST:ERR?"
 #: Reads of SYST:ERR? before giving up on an error queue that never empties (the queue holds 20).

@@ -12,7 +12,7 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from analysis.model import RobotParams
+from labrig.analysis.model import RobotParams
 from labrig.errors import ConfigError
 
 _PROFILE_DIR = "profiles"

@@ -16,7 +16,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any, Literal
 
-from labrig.bench import Bench
+from labrig.rig import Rig
 from labrig.errors import LabrigError
 from labrig.plan import PlannedStep, SweepPlan
 from labrig.session.manifest import StepRecord, utc_now
@@ -60,7 +60,7 @@ class RunnerHooks:
 class SweepRunner:
     """Runs the steps of `plan` that the session's journal does not hold yet."""
 
-    def __init__(self, session: Session, bench: Bench, plan: SweepPlan, tracking: dict[str, Any],
+    def __init__(self, session: Session, bench: Rig, plan: SweepPlan, tracking: dict[str, Any],
                  reposition: Reposition = "auto", hooks: RunnerHooks | None = None) -> None:
         self.session = session
         self.bench = bench

@@ -16,8 +16,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from labrig.bench import Bench, PlanCheck, check_plan
-from labrig.bench_config import BenchConfig, SimConfig
+from labrig.rig import Rig, PlanCheck, check_plan
+from labrig.bench_file import BenchConfig, SimConfig
 from labrig.errors import SessionError
 from labrig.plan import SweepPlan
 from labrig.provenance import collect
@@ -77,7 +77,7 @@ def require_space(dry: DryRun, sessions_dir: Path) -> None:
 
 def predictions_table(profile: RobotProfile, plan: SweepPlan, progress=None) -> pd.DataFrame:
     """The nominal model's speed at the plan's frequencies and on a fine grid over the same range."""
-    from analysis.model import sweep
+    from labrig.analysis.model import sweep
 
     amplitude = profile.amplitude_for(plan.volts)
     plan_freqs = plan.frequencies()
@@ -106,19 +106,19 @@ def create_session(sessions_dir: Path, robot_name: str, profile: RobotProfile, b
     return Session.create(sessions_dir, manifest)
 
 
-def make_bench(manifest: SessionManifest, realtime: bool) -> Bench:
+def make_bench(manifest: SessionManifest, realtime: bool) -> Rig:
     """The bench of a session; on the sim bench the simulated robot is the session's robot with its gap."""
     sim_robot = None
     if manifest.bench.is_simulated:
-        from labrig.sim.robot import SimRobot
+        from labrig.simworld.robot import SimRobot
 
         profile = RobotProfile.model_validate(manifest.robot)
         sim_robot = SimRobot(profile.params, profile.drive_amplitude_per_volt, manifest.bench.sim or SimConfig())
-    return Bench(manifest.bench, sim_robot=sim_robot, realtime=realtime)
+    return Rig(manifest.bench, sim_robot=sim_robot, realtime=realtime)
 
 
 def run_session(session: Session, *, realtime: bool = False, reposition: Reposition = "auto",
-                hooks: RunnerHooks | None = None, command: str | None = None, bench: Bench | None = None) -> Session:
+                hooks: RunnerHooks | None = None, command: str | None = None, bench: Rig | None = None) -> Session:
     """Open the session's bench and run every step its journal lacks; the output is off afterwards.
 
     `bench` (unopened) may be passed to keep a handle on it, e.g. to inspect the simulated instruments.
@@ -135,7 +135,7 @@ def run_session(session: Session, *, realtime: bool = False, reposition: Reposit
             try:
                 bench = bench or make_bench(manifest, realtime)
                 bench.open()
-            except (KeyboardInterrupt, Terminated):  # Bench.open has already switched off and released
+            except (KeyboardInterrupt, Terminated):  # Rig.open has already switched off and released
                 session.set_status("interrupted", "while opening the bench")
                 raise
             except BaseException as exc:
@@ -160,18 +160,22 @@ def protocol_log(path: Path) -> Iterator[None]:
     a camera's near-miss settings) in the session's log."""
     handler = logging.FileHandler(path, encoding="utf-8")
     handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
-    loggers = [(logging.getLogger("drivers"), logging.DEBUG), (logging.getLogger("labrig"), logging.INFO),
-               (logging.getLogger("py.warnings"), logging.WARNING)]  # e.g. a camera's near-miss frame rate
+    # labrig.drivers propagates into labrig's handler; only its level is raised, so no line is written twice.
+    levels = [(logging.getLogger("labrig.drivers"), logging.DEBUG), (logging.getLogger("labrig"), logging.INFO),
+              (logging.getLogger("py.warnings"), logging.WARNING)]  # e.g. a camera's near-miss frame rate
+    with_handler = [logging.getLogger("labrig"), logging.getLogger("py.warnings")]
     logging.captureWarnings(True)
-    previous = [logger.level for logger, _ in loggers]
-    for logger, level in loggers:
+    previous = [logger.level for logger, _ in levels]
+    for logger, level in levels:
         logger.setLevel(level)
+    for logger in with_handler:
         logger.addHandler(handler)
     try:
         yield
     finally:
-        for (logger, _), level in zip(loggers, previous):
+        for logger in with_handler:
             logger.removeHandler(handler)
+        for (logger, _), level in zip(levels, previous):
             logger.setLevel(level)
         logging.captureWarnings(False)
         handler.close()

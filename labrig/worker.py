@@ -24,8 +24,8 @@ def analyze_step(video: str, options: dict[str, Any], tracks_dir: str, step_id: 
     """
     import json
 
-    from analysis.errors import AnalysisError
-    from analysis.tracking import TrackOptions, analyze_video, format_track_csv
+    from labrig.analysis.errors import AnalysisError
+    from labrig.analysis.tracking import TrackOptions, analyze_video, format_track_csv
     from labrig.atomic import write_text_atomic
 
     out = Path(tracks_dir)
@@ -47,7 +47,7 @@ def analyze_step(video: str, options: dict[str, Any], tracks_dir: str, step_id: 
 
 def warm_up() -> None:
     """Import the tracker (and load its compiled kernels) so the first step's analysis starts at once."""
-    import analysis.tracking  # noqa: F401
+    import labrig.analysis.tracking  # noqa: F401
 
 
 StepAnalyzer = Callable[[str, dict[str, Any], str, str], dict[str, Any]]

@@ -7,10 +7,10 @@ from contextlib import contextmanager
 
 import pytest
 
-from drivers.agilent33220a import Agilent33220A
-from drivers.scpi import RetryPolicy, SCPIConnection
-from drivers.sim.emulator33220a import Emulator33220A
-from drivers.sim.scpi_server import SCPIServer
+from labrig.drivers.agilent33220a import Agilent33220A
+from labrig.drivers.scpi import RetryPolicy, SCPIConnection
+from labrig.drivers.sim.emulator33220a import Emulator33220A
+from labrig.drivers.sim.scpi_server import SCPIServer
 
 #: Client timeout for tests through pyvisa: short so that fault tests stay fast.
 TEST_TIMEOUT_S = 0.3

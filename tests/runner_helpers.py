@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from labrig.bench_config import load_bench
+from labrig.bench_file import load_bench
 from labrig.plan import SweepPlan
 from labrig.robot import load_robot
 from labrig.runner import RunnerHooks

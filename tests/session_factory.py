@@ -1,6 +1,6 @@
 """A realistic synthetic session, built through the Session API, for report and fit tests.
 
-The robot's true speeds come from `analysis.model.sweep` with a perturbed kappa and a speed gain, and each
+The robot's true speeds come from `labrig.analysis.model.sweep` with a perturbed kappa and a speed gain, and each
 repeat scatters around them; each step gets a journal line, a tracked path (CSV) whose slope is the step's
 speed, and a tracking summary; the predictions are the nominal profile's. Nothing runs a bench or a camera.
 """
@@ -20,8 +20,8 @@ from unittest import mock
 import numpy as np
 import pandas as pd
 
-from analysis.model import sweep
-from labrig.bench_config import load_bench
+from labrig.analysis.model import sweep
+from labrig.bench_file import load_bench
 from labrig.plan import SweepPlan
 from labrig.provenance import collect
 from labrig.robot import load_robot

@@ -6,9 +6,9 @@ import math
 
 import pytest
 
-from drivers.agilent33220a import Agilent33220A, GeneratorIdentity, amplitude_range_vpp, max_level_v
-from drivers.errors import BadReply, LimitExceeded, ReadbackMismatch, SCPIError, WrongInstrument
-from drivers.scpi import SCPIConnection
+from labrig.drivers.agilent33220a import Agilent33220A, GeneratorIdentity, amplitude_range_vpp, max_level_v
+from labrig.drivers.errors import BadReply, LimitExceeded, ReadbackMismatch, SCPIError, WrongInstrument
+from labrig.drivers.scpi import SCPIConnection
 
 IDN = "Agilent Technologies,33220A,MY44012345,2.02-2.02-22-2"
 NO_ERROR = '+0,"No error"'

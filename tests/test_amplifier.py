@@ -6,8 +6,8 @@ import math
 
 import pytest
 
-from drivers.amplifier import Amplifier, KrohnHite7602M
-from drivers.errors import DriverError, LimitExceeded
+from labrig.drivers.amplifier import Amplifier, KrohnHite7602M
+from labrig.drivers.errors import DriverError, LimitExceeded
 
 
 @pytest.fixture

@@ -7,10 +7,10 @@ from pathlib import Path
 import pytest
 from pydantic import ValidationError
 
-from labrig.bench_config import AmplifierConfig, BenchConfig, load_bench
+from labrig.bench_file import AmplifierConfig, BenchConfig, load_bench
 from labrig.errors import ConfigError
 
-EXAMPLE = Path(__file__).resolve().parents[1] / "labrig" / "benches" / "real-example.toml"
+EXAMPLE = Path(__file__).resolve().parents[1] / "labrig" / "bench_files" / "real-example.toml"
 
 
 def test_sim_bench_loads():

@@ -12,9 +12,9 @@ import cv2
 import numpy as np
 import pytest
 
-from drivers.camera import CameraError, CameraSettings, CameraWarning, FolderCamera
-from drivers.camera.folder import read_photron_header
-from drivers.camera.writer import read_timestamps_csv, sha256_file, sha256_listing
+from labrig.drivers.camera import CameraError, CameraSettings, CameraWarning, FolderCamera
+from labrig.drivers.camera.folder import read_photron_header
+from labrig.drivers.camera.writer import read_timestamps_csv, sha256_file, sha256_listing
 
 W, H, FPS, N = 64, 48, 60.0, 12
 EXPECTED = CameraSettings(fps=FPS, width=W, height=H, codec="raw")
@@ -326,7 +326,7 @@ def test_failed_adoption_puts_the_files_back(dirs: tuple[Path, Path], monkeypatc
     def disk_full(*_: object) -> None:
         raise OSError(28, "No space left on device")
 
-    monkeypatch.setattr("drivers.camera.folder.write_timestamps_csv", disk_full)
+    monkeypatch.setattr("labrig.drivers.camera.folder.write_timestamps_csv", disk_full)
     with FolderCamera(watch, settings=EXPECTED, trigger=save, **FAST) as camera:
         with pytest.raises(CameraError, match="cannot adopt .*No space left on device.*free disk space"):
             camera.record(DURATION_S, videos / "s15")

@@ -11,8 +11,8 @@ import cv2
 import numpy as np
 import pytest
 
-from drivers.camera import CameraError, CameraSettings, CameraWarning, OpenCVCamera
-from drivers.camera.writer import read_timestamps_csv, sha256_file
+from labrig.drivers.camera import CameraError, CameraSettings, CameraWarning, OpenCVCamera
+from labrig.drivers.camera.writer import read_timestamps_csv, sha256_file
 
 SETTINGS = CameraSettings(fps=60, width=320, height=240, codec="FFV1")
 

@@ -9,8 +9,8 @@ import cv2
 import numpy as np
 import pytest
 
-from drivers.camera import CameraError, CameraSettings, SimCamera
-from drivers.camera.writer import read_timestamps_csv, sha256_file
+from labrig.drivers.camera import CameraError, CameraSettings, SimCamera
+from labrig.drivers.camera.writer import read_timestamps_csv, sha256_file
 
 SMALL = CameraSettings(fps=60, width=320, height=240, codec="FFV1")
 
@@ -152,11 +152,11 @@ def test_destination_folder_is_created(tmp_path: Path) -> None:
     assert rec.path.is_file() and rec.timestamps_path.is_file()
 
 
-# --- with the real scene renderer (drivers.sim.scene) -------------------------------------------------
+# --- with the real scene renderer (labrig.drivers.sim.scene) -------------------------------------------------
 
 
 def test_real_scene_renderer_puts_the_dot_where_motion_says(tmp_path: Path) -> None:
-    from drivers.sim.scene import SceneRenderer, SceneStyle
+    from labrig.drivers.sim.scene import SceneRenderer, SceneStyle
 
     style = SceneStyle(width=320, height=240, background_texture=0, grid_mm=0, specks=0, noise_sigma=0)
     motion = LineMotion(speed_px_s=30.0)
@@ -181,7 +181,7 @@ def test_default_renderer_is_the_scene_at_the_camera_size(tmp_path: Path) -> Non
 
 
 def test_scene_of_another_size_is_refused_at_construction() -> None:
-    from drivers.sim.scene import SceneRenderer, SceneStyle
+    from labrig.drivers.sim.scene import SceneRenderer, SceneStyle
 
     with pytest.raises(CameraError, match="renderer draws 1280x720 frames but the camera is 320x240"):
         SimCamera(SMALL, LineMotion(), SceneRenderer(SceneStyle()))

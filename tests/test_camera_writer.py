@@ -9,8 +9,8 @@ import cv2
 import numpy as np
 import pytest
 
-from drivers.camera.base import CameraError, CameraSettings, Recording
-from drivers.camera.writer import (
+from labrig.drivers.camera.base import CameraError, CameraSettings, Recording
+from labrig.drivers.camera.writer import (
     VideoFileWriter,
     read_timestamps_csv,
     sha256_file,

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from drivers.sim.emulator33220a import Emulator33220A
-from drivers.sim.scpi_server import SCPIServer
+from labrig.drivers.sim.emulator33220a import Emulator33220A
+from labrig.drivers.sim.scpi_server import SCPIServer
 from bench_files import loopback_bench
 from labrig.cli.main import run
 
@@ -104,7 +104,7 @@ def test_plan_needing_more_current_than_the_amplifier_gives_is_refused(tmp_path,
     from importlib.resources import files
 
     bench = tmp_path / "big-pzt.toml"
-    sim = files("labrig.benches").joinpath("sim.toml").read_text()
+    sim = files("labrig.bench_files").joinpath("sim.toml").read_text()
     bench.write_text(sim.replace("capacitance_f = 4.7e-9", "capacitance_f = 20e-9"))
     err = _one_line_error(capsys, ["run-sweep", "--robot", "60deg", "--bench", str(bench), "--dry-run",
                                    "--sessions-dir", str(tmp_path / "s")], "current")

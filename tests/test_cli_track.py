@@ -10,7 +10,7 @@ import pandas as pd
 import pytest
 import typer
 
-from drivers.sim.synthvideo import rest_poses, steady_poses, write_synthetic_video
+from labrig.drivers.sim.synthvideo import rest_poses, steady_poses, write_synthetic_video
 from labrig.cli import main as cli_main
 from labrig.cli import track_cmds
 from video_fixtures import FPS, small_style

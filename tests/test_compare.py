@@ -8,9 +8,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from analysis.compare import (RegionOptions, aggregate_repeats, compare_regions, curve_from_model,
+from labrig.analysis.compare import (RegionOptions, aggregate_repeats, compare_regions, curve_from_model,
                               curve_residuals, detect_regions)
-from analysis.errors import AnalysisError
+from labrig.analysis.errors import AnalysisError
 
 FREQS = np.arange(10e3, 100e3 + 1, 1e3)
 

@@ -7,14 +7,14 @@ from importlib.resources import files
 
 import pytest
 
-from labrig.bench_config import load_bench
+from labrig.bench_file import load_bench
 from labrig.cli.main import run
 from labrig.plan import SweepPlan
 from labrig.robot import load_robot
 from labrig.session.store import Session
 from labrig.sweep import create_session, make_bench, predictions_table, run_session, tracking_options
 
-SIM_TOML = files("labrig.benches").joinpath("sim.toml").read_text()
+SIM_TOML = files("labrig.bench_files").joinpath("sim.toml").read_text()
 
 
 def _sim_session(tmp_path, robot, plan, kappa_factor=0.95, freq_shift_hz=200.0, name="bench.toml"):

@@ -8,7 +8,7 @@ import time
 import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
-from drivers.sim.emulator33220a import ERROR_QUEUE_DEPTH, Emulator33220A
+from labrig.drivers.sim.emulator33220a import ERROR_QUEUE_DEPTH, Emulator33220A
 
 ERR = "SYST:ERR?"
 NO_ERROR = '+0,"No error"'

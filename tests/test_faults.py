@@ -7,9 +7,9 @@ import time
 
 import pytest
 
-from drivers.agilent33220a import Agilent33220A
-from drivers.errors import BadReply, ConnectionFailed, DriverError, InstrumentTimeout
-from drivers.sim.scpi_server import Faults, SCPIServer
+from labrig.drivers.agilent33220a import Agilent33220A
+from labrig.drivers.errors import BadReply, ConnectionFailed, DriverError, InstrumentTimeout
+from labrig.drivers.sim.scpi_server import Faults, SCPIServer
 
 TIMEOUT_S = 0.3
 

@@ -8,10 +8,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from analysis.compare import aggregate_repeats
-from analysis.errors import AnalysisError
-from analysis.fit import FitOptions, fit_speed_curve
-from analysis.model import RobotParams
+from labrig.analysis.compare import aggregate_repeats
+from labrig.analysis.errors import AnalysisError
+from labrig.analysis.fit import FitOptions, fit_speed_curve
+from labrig.analysis.model import RobotParams
 
 FREQS = np.arange(10e3, 100e3 + 1, 1e3)
 NOMINAL = RobotParams(mass=0.27e-3, leg_length=2.7e-3, theta0=math.pi / 3, kappa=25.58, mu_s=0.36, mu_k=0.32)

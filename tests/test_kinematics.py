@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from analysis import kinematics as k
-from analysis.calibration import Calibration, CalibrationError
-from analysis.tracking import TrackOptions
-from analysis.tracking.heading import body_axis_deg
-from drivers.sim.scene import SceneRenderer, SceneStyle
+from labrig.analysis import kinematics as k
+from labrig.analysis.calibration import Calibration, CalibrationError
+from labrig.analysis.tracking import TrackOptions
+from labrig.analysis.tracking.heading import body_axis_deg
+from labrig.drivers.sim.scene import SceneRenderer, SceneStyle
 
 DT = 1 / 60
 

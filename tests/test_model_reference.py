@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from analysis.errors import AnalysisError
-from analysis.model import Drive, Regime, RobotParams, SimulationResult, simulate, speed_bound
+from labrig.analysis.errors import AnalysisError
+from labrig.analysis.model import Drive, Regime, RobotParams, SimulationResult, simulate, speed_bound
 
 FIGURE = RobotParams(mass=1.0, leg_length=1.0, theta0=math.pi / 3, kappa=100.0, mu_s=0.17, mu_k=0.15)
 ROBOT_60 = RobotParams(mass=0.27e-3, leg_length=2.7e-3, theta0=math.pi / 3, kappa=25.58, mu_s=0.36, mu_k=0.32)
@@ -113,7 +113,7 @@ def test_slip_between_the_equilibria_stays_bounded() -> None:
 
 
 def test_tolerances_converge() -> None:
-    from analysis.model.reference import ReferenceIntegrator
+    from labrig.analysis.model.reference import ReferenceIntegrator
 
     drive = Drive(0.01, 30.0, sign=-1)
     tight = ReferenceIntegrator(FIGURE, drive, 10.0, rtol=1e-12).run().mean_speed()

@@ -6,8 +6,8 @@ import math
 
 import pytest
 
-from analysis.model import RobotParams, resonances, speed_bound
-from analysis.model.equilibrium import equilibrium_deflection
+from labrig.analysis.model import RobotParams, resonances, speed_bound
+from labrig.analysis.model.equilibrium import equilibrium_deflection
 
 EXAMPLE = dict(mass=1.0, leg_length=1.0, theta0=math.pi / 3, kappa=100.0, mu_s=0.0, g=9.8)
 

@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from analysis.errors import AnalysisError
-from analysis.model import RobotParams, SweepResult, resonances, speed_bound, sweep, sweep_details
+from labrig.analysis.errors import AnalysisError
+from labrig.analysis.model import RobotParams, SweepResult, resonances, speed_bound, sweep, sweep_details
 
 ROBOT_60 = RobotParams(mass=0.27e-3, leg_length=2.7e-3, theta0=math.pi / 3, kappa=25.58, mu_s=0.36, mu_k=0.32)
 ROBOT_45 = ROBOT_60.model_copy(update={"theta0": math.pi / 4})

@@ -13,12 +13,12 @@ import pandas as pd
 import pytest
 
 from bench_files import loopback_bench
-from drivers.sim.emulator33220a import Emulator33220A
-from drivers.sim.scene import SceneStyle
-from drivers.sim.scpi_server import SCPIServer
-from drivers.sim.synthvideo import steady_poses, write_synthetic_video
-from labrig.bench import Bench
-from labrig.bench_config import load_bench
+from labrig.drivers.sim.emulator33220a import Emulator33220A
+from labrig.drivers.sim.scene import SceneStyle
+from labrig.drivers.sim.scpi_server import SCPIServer
+from labrig.drivers.sim.synthvideo import steady_poses, write_synthetic_video
+from labrig.rig import Rig
+from labrig.bench_file import load_bench
 from labrig.plan import SweepPlan
 from labrig.robot import load_robot
 from labrig.sweep import create_session, predictions_table, run_session, tracking_options
@@ -55,7 +55,7 @@ def test_sweep_on_a_loopback_generator_with_a_folder_camera(tmp_path):
         session = create_session(tmp_path / "sessions", "60deg", profile, config, plan, tracking_options(config))
         session.write_predictions(predictions_table(profile, plan))
         vendor = VendorSoftware(watch, emulator)
-        run_session(session, bench=Bench(config, operator_message=vendor), command="test")
+        run_session(session, bench=Rig(config, operator_message=vendor), command="test")
         assert not emulator.snapshot().output_on
     speeds = pd.read_csv(session.path / "speeds.csv")
     assert session.manifest.status == "complete" and len(speeds) == 3

@@ -9,8 +9,8 @@ import numpy as np
 import pandas as pd
 from PIL import Image
 
-from analysis.compare import aggregate_repeats, detect_regions
-from analysis.plots import ModelCurve, PathThumb, SpeedSeries, figure_bytes, path_mosaic, speed_figure
+from labrig.analysis.compare import aggregate_repeats, detect_regions
+from labrig.analysis.plots import ModelCurve, PathThumb, SpeedSeries, figure_bytes, path_mosaic, speed_figure
 
 FREQS = np.arange(20e3, 60e3 + 1, 1e3)
 

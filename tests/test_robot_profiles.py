@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from analysis.model import RobotParams
+from labrig.analysis.model import RobotParams
 from labrig.errors import LabrigError
 from labrig.robot import RobotProfile, builtin_profiles, load_robot
 

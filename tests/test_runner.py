@@ -10,8 +10,8 @@ import threading
 import numpy as np
 import pytest
 
-from drivers.camera.base import CameraError
-from drivers.errors import DriverError
+from labrig.drivers.camera.base import CameraError
+from labrig.drivers.errors import DriverError
 from labrig.runner import DiskFull, RunnerHooks, Terminated
 from labrig.session.store import Session
 from labrig.worker import AnalysisCrashed
@@ -174,7 +174,7 @@ def test_robot_is_repositioned_before_it_walks_out_of_view(tmp_path):
 def test_drive_on_watchdog_switches_off_a_step_that_overruns(tmp_path):
     import time
 
-    from labrig.bench_config import load_bench
+    from labrig.bench_file import load_bench
     from labrig.errors import LabrigError
     from labrig.plan import SweepPlan
     from labrig.robot import load_robot

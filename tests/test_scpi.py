@@ -9,8 +9,8 @@ import pytest
 from pyvisa import constants
 from pyvisa.errors import VisaIOError
 
-from drivers.errors import BadReply, ConnectionFailed, InstrumentTimeout, SCPIError, WrongInstrument
-from drivers.scpi import MAX_ERROR_READS, RetryPolicy, SCPIConnection, parse_error_entry
+from labrig.drivers.errors import BadReply, ConnectionFailed, InstrumentTimeout, SCPIError, WrongInstrument
+from labrig.drivers.scpi import MAX_ERROR_READS, RetryPolicy, SCPIConnection, parse_error_entry
 
 IDN = "Agilent Technologies,33220A,MY44012345,2.02-2.02-22-2"
 NO_ERROR = '+0,"No error"'
@@ -100,9 +100,9 @@ def test_unchecked_write_sends_only_the_command(fake_resource):
 
 def test_every_exchange_is_logged_at_debug(fake_resource, caplog):
     resource = fake_resource([("*IDN?", IDN), ("FREQ?", "+1.0E+03")])
-    with caplog.at_level(logging.DEBUG, logger="drivers.scpi"):
+    with caplog.at_level(logging.DEBUG, logger="labrig.drivers.scpi"):
         connect([resource], name="gen").query("FREQ?")
-    lines = [record.getMessage() for record in caplog.records if record.name == "drivers.scpi"]
+    lines = [record.getMessage() for record in caplog.records if record.name == "labrig.drivers.scpi"]
     assert lines == ["gen >> *IDN?", f"gen << {IDN}", "gen >> FREQ?", "gen << +1.0E+03"]
 
 

@@ -6,7 +6,7 @@ from datetime import datetime, timezone
 import pandas as pd
 import pytest
 
-from labrig.bench_config import load_bench
+from labrig.bench_file import load_bench
 from labrig.errors import SessionError
 from labrig.plan import SweepPlan
 from labrig.session import Session, SessionManifest, StepRecord

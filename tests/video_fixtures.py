@@ -7,8 +7,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from drivers.sim.scene import SceneRenderer, SceneStyle
-from drivers.sim.synthvideo import pose_velocities
+from labrig.drivers.sim.scene import SceneRenderer, SceneStyle
+from labrig.drivers.sim.synthvideo import pose_velocities
 
 FPS = 60.0
 

@@ -1,8 +1,8 @@
 """Measured against predicted: repeats aggregated per frequency, forward/backward regions and peaks, residuals."""
 
-from analysis.compare.aggregate import SpeedCurve, aggregate_repeats, curve_from_model
-from analysis.compare.regions import Gap, Region, RegionOptions, RegionSet, detect_regions
-from analysis.compare.residuals import (ComparisonRow, CurveResiduals, compare_regions, curve_residuals,
+from labrig.analysis.compare.aggregate import SpeedCurve, aggregate_repeats, curve_from_model
+from labrig.analysis.compare.regions import Gap, Region, RegionOptions, RegionSet, detect_regions
+from labrig.analysis.compare.residuals import (ComparisonRow, CurveResiduals, compare_regions, curve_residuals,
                                        predicted_at)
 
 __all__ = [

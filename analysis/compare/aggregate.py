@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 import pandas as pd
 
-from analysis.errors import AnalysisError
+from labrig.analysis.errors import AnalysisError
 
 _NEEDED = ("run", "freq_hz", "speed_mm_s")
 

@@ -15,7 +15,7 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from analysis.compare.aggregate import SpeedCurve
+from labrig.analysis.compare.aggregate import SpeedCurve
 
 Direction = Literal["forward", "backward"]
 

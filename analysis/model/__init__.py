@@ -10,13 +10,13 @@ Public API (a contract for notebooks, the runner, the report and outside checks)
 - `sweep_details(...) -> SweepResult` with per-frequency diagnostics
 """
 
-from analysis.model.drive import Drive
-from analysis.model.params import RobotParams
-from analysis.model.regimes import REGIME_COLOURS, Regime
-from analysis.model.resonances import Resonances, resonances, speed_bound
-from analysis.model.result import Diagnostics, SimulationResult, SwitchEvent
-from analysis.model.simulation import simulate
-from analysis.model.sweeps import DEFAULT_STEPS_PER_CYCLE, SweepResult, sweep, sweep_details
+from labrig.analysis.model.drive import Drive
+from labrig.analysis.model.params import RobotParams
+from labrig.analysis.model.regimes import REGIME_COLOURS, Regime
+from labrig.analysis.model.resonances import Resonances, resonances, speed_bound
+from labrig.analysis.model.result import Diagnostics, SimulationResult, SwitchEvent
+from labrig.analysis.model.simulation import simulate
+from labrig.analysis.model.sweeps import DEFAULT_STEPS_PER_CYCLE, SweepResult, sweep, sweep_details
 
 __all__ = [
     "DEFAULT_STEPS_PER_CYCLE",

@@ -9,10 +9,10 @@ from __future__ import annotations
 
 import math
 
-from analysis.errors import AnalysisError
-from analysis.model.drive import Drive
-from analysis.model.params import RobotParams
-from analysis.model.regimes import NORMAL_MODES, Regime
+from labrig.analysis.errors import AnalysisError
+from labrig.analysis.model.drive import Drive
+from labrig.analysis.model.params import RobotParams
+from labrig.analysis.model.regimes import NORMAL_MODES, Regime
 
 
 class ContactModel:

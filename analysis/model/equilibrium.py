@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import math
 
-from analysis.errors import AnalysisError
-from analysis.model.params import RobotParams
+from labrig.analysis.errors import AnalysisError
+from labrig.analysis.model.params import RobotParams
 
 
 def equilibrium_deflection(p: RobotParams, friction_sign: float = 0.0) -> float:

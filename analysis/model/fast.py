@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 
-from analysis.model._jit import jit
+from labrig.analysis.model._jit import jit
 
 # FMA contraction, reciprocal multiplies, no signed-zero care: ~1.5x faster, no loss of accuracy here.
 _FAST = {"contract", "arcp", "nsz"}

@@ -9,10 +9,10 @@ from matplotlib.collections import LineCollection
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
-from analysis.model.regimes import REGIME_COLOURS, Regime
-from analysis.model.resonances import Resonances
-from analysis.model.result import SimulationResult
-from analysis.model.sweeps import SweepResult
+from labrig.analysis.model.regimes import REGIME_COLOURS, Regime
+from labrig.analysis.model.resonances import Resonances
+from labrig.analysis.model.result import SimulationResult
+from labrig.analysis.model.sweeps import SweepResult
 
 _RESONANCE_LINES = (("f_theta", r"$f_\theta$", "tab:green"), ("f_y", r"$f_y$", "tab:purple"),
                     ("f_yp", r"$f_{y_p}$", "tab:blue"), ("f_yn", r"$f_{y_n}$", "tab:red"))

@@ -13,14 +13,14 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from analysis.errors import AnalysisError
-from analysis.model.contact import ContactModel
-from analysis.model.drive import Drive
-from analysis.model.equilibrium import equilibrium_deflection
-from analysis.model.params import RobotParams
-from analysis.model.regimes import Regime
-from analysis.model.resonances import resonances
-from analysis.model.result import Diagnostics, SimulationResult, SwitchEvent
+from labrig.analysis.errors import AnalysisError
+from labrig.analysis.model.contact import ContactModel
+from labrig.analysis.model.drive import Drive
+from labrig.analysis.model.equilibrium import equilibrium_deflection
+from labrig.analysis.model.params import RobotParams
+from labrig.analysis.model.regimes import Regime
+from labrig.analysis.model.resonances import resonances
+from labrig.analysis.model.result import Diagnostics, SimulationResult, SwitchEvent
 
 #: Relative tolerance of the reference; 1e-10 is ~1 % off at some experimental frequencies (research notes).
 REFERENCE_RTOL = 1e-12

@@ -5,8 +5,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, fields
 
-from analysis.model.equilibrium import theta_bar, theta_bar_slip
-from analysis.model.params import RobotParams
+from labrig.analysis.model.equilibrium import theta_bar, theta_bar_slip
+from labrig.analysis.model.params import RobotParams
 
 _TWO_PI = 2.0 * math.pi
 

@@ -8,10 +8,10 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from analysis.errors import AnalysisError
-from analysis.model.drive import Drive
-from analysis.model.params import RobotParams
-from analysis.model.regimes import Regime
+from labrig.analysis.errors import AnalysisError
+from labrig.analysis.model.drive import Drive
+from labrig.analysis.model.params import RobotParams
+from labrig.analysis.model.regimes import Regime
 
 if TYPE_CHECKING:
     import pandas as pd

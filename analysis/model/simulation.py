@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from analysis.model.drive import Drive
-from analysis.model.params import RobotParams
-from analysis.model.result import SimulationResult
+from labrig.analysis.model.drive import Drive
+from labrig.analysis.model.params import RobotParams
+from labrig.analysis.model.result import SimulationResult
 
 
 def simulate(p: RobotParams, drive: Drive, duration: float, normal: str = "signed",
@@ -16,6 +16,6 @@ def simulate(p: RobotParams, drive: Drive, duration: float, normal: str = "signe
     1/64 of the fastest period); switching times are always included. Raises AnalysisError when the leg
     angle leaves (0, pi/2).
     """
-    from analysis.model.reference import ReferenceIntegrator  # scipy.integrate is slow to import
+    from labrig.analysis.model.reference import ReferenceIntegrator  # scipy.integrate is slow to import
 
     return ReferenceIntegrator(p, drive, duration, normal, sample_dt=sample_dt).run()

@@ -17,14 +17,14 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from analysis.errors import AnalysisError
-from analysis.model._jit import jit
-from analysis.model.drive import Drive
-from analysis.model.equilibrium import equilibrium_deflection
-from analysis.model.fast import STATUS_BREAKDOWN, STATUS_CHATTER, STATUS_OK, base_constants, run_constants, run_speed
-from analysis.model.params import RobotParams
-from analysis.model.regimes import NORMAL_MODES
-from analysis.model.resonances import resonances
+from labrig.analysis.errors import AnalysisError
+from labrig.analysis.model._jit import jit
+from labrig.analysis.model.drive import Drive
+from labrig.analysis.model.equilibrium import equilibrium_deflection
+from labrig.analysis.model.fast import STATUS_BREAKDOWN, STATUS_CHATTER, STATUS_OK, base_constants, run_constants, run_speed
+from labrig.analysis.model.params import RobotParams
+from labrig.analysis.model.regimes import NORMAL_MODES
+from labrig.analysis.model.resonances import resonances
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -189,7 +189,7 @@ def _fast_sweep(p: RobotParams, freqs: np.ndarray, amplitude: float, duration: f
 def reference_point(p: RobotParams, freq_hz: float, amplitude: float, duration: float, window: float,
                     normal: str, sign: int = 1) -> np.ndarray:
     """Reference integrator at one frequency; same row layout as `sweep_chunk`."""
-    from analysis.model.reference import ReferenceIntegrator
+    from labrig.analysis.model.reference import ReferenceIntegrator
     try:
         run = ReferenceIntegrator(p, Drive.from_hz(amplitude, freq_hz, sign), duration, normal).run()
     except AnalysisError:

@@ -7,7 +7,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from analysis.calibration import Calibration
+from labrig.analysis.calibration import Calibration
 
 AXIS_NAMES = ("+x", "-x", "+y", "-y", "auto")
 

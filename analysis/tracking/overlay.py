@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from analysis.video import open_video
+from labrig.analysis.video import open_video
 
 
 def first_frame(video_path: str | Path, fps: float | None = None) -> np.ndarray:

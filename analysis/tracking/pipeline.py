@@ -17,12 +17,12 @@ import numpy as np
 import pandas as pd
 from pydantic import BaseModel
 
-from analysis import kinematics
-from analysis.calibration import Calibration
-from analysis.tracking.heading import body_axis_deg
-from analysis.tracking.options import TrackOptions
-from analysis.tracking.tracker import AT_EDGE, FOUND_STATUSES, NOT_FOUND, DotTracker
-from analysis.video import VideoError, open_video
+from labrig.analysis import kinematics
+from labrig.analysis.calibration import Calibration
+from labrig.analysis.tracking.heading import body_axis_deg
+from labrig.analysis.tracking.options import TrackOptions
+from labrig.analysis.tracking.tracker import AT_EDGE, FOUND_STATUSES, NOT_FOUND, DotTracker
+from labrig.analysis.video import VideoError, open_video
 
 TRACK_COLUMNS = ["frame", "t_s", "x_px", "y_px", "x_mm", "y_mm", "found", "quality"]
 

@@ -14,9 +14,9 @@ from typing import NamedTuple
 import cv2
 import numpy as np
 
-from analysis.tracking import blob
-from analysis.tracking.detect import find_candidates
-from analysis.tracking.options import TrackOptions
+from labrig.analysis.tracking import blob
+from labrig.analysis.tracking.detect import find_candidates
+from labrig.analysis.tracking.options import TrackOptions
 
 # Per-frame status values.
 OK = "ok"

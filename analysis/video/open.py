@@ -4,11 +4,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from analysis.video.errors import VideoError
-from analysis.video.opencv_source import OpenCVSource
-from analysis.video.photron_source import HEADER_SUFFIXES, PhotronSource
-from analysis.video.sequence_source import IMAGE_SUFFIXES, ImageSequenceSource
-from analysis.video.source import VideoSource
+from labrig.analysis.video.errors import VideoError
+from labrig.analysis.video.opencv_source import OpenCVSource
+from labrig.analysis.video.photron_source import HEADER_SUFFIXES, PhotronSource
+from labrig.analysis.video.sequence_source import IMAGE_SUFFIXES, ImageSequenceSource
+from labrig.analysis.video.source import VideoSource
 
 
 def open_video(path: str | Path, fps: float | None = None) -> VideoSource:

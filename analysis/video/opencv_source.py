@@ -13,8 +13,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from analysis.video.errors import VideoError
-from analysis.video.source import VideoSource
+from labrig.analysis.video.errors import VideoError
+from labrig.analysis.video.source import VideoSource
 
 _LUMA_TOLERANCE = 1.5  # mean |luma - BGR2GRAY| allowed for the fast path (full-range streams agree to ~0)
 

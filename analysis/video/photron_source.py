@@ -13,8 +13,8 @@ from typing import Any
 
 import numpy as np
 
-from analysis.video.errors import VideoError
-from analysis.video.source import VideoSource
+from labrig.analysis.video.errors import VideoError
+from labrig.analysis.video.source import VideoSource
 
 HEADER_SUFFIXES = (".cihx", ".cih")
 

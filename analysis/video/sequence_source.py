@@ -13,8 +13,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from analysis.video.errors import VideoError
-from analysis.video.source import VideoSource
+from labrig.analysis.video.errors import VideoError
+from labrig.analysis.video.source import VideoSource
 
 IMAGE_SUFFIXES = (".tif", ".tiff", ".png")
 
@@ -39,7 +39,7 @@ def header_fps(folder: Path) -> float | None:
     headers = sorted(folder.glob("*.cihx")) + sorted(folder.glob("*.cih"))
     if not headers:
         return None
-    from analysis.video.photron_source import read_cih  # pyMRAW imports numba; only pay that when needed
+    from labrig.analysis.video.photron_source import read_cih  # pyMRAW imports numba; only pay that when needed
 
     return float(read_cih(headers[0])["Record Rate(fps)"])
 

@@ -16,7 +16,7 @@ from types import TracebackType
 
 import numpy as np
 
-from analysis.video.errors import VideoError
+from labrig.analysis.video.errors import VideoError
 
 Frame = tuple[int, float, np.ndarray]
 

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 from typing import Any
 
-from drivers.camera.base import Camera, CameraError, CameraSettings, CameraWarning, Recording
-from drivers.camera.folder import FolderCamera
-from drivers.camera.opencv import OpenCVCamera
-from drivers.camera.sim import SimCamera
+from labrig.drivers.camera.base import Camera, CameraError, CameraSettings, CameraWarning, Recording
+from labrig.drivers.camera.folder import FolderCamera
+from labrig.drivers.camera.opencv import OpenCVCamera
+from labrig.drivers.camera.sim import SimCamera
 
 CAMERA_KINDS: dict[str, type[Camera]] = {"sim": SimCamera, "opencv": OpenCVCamera, "folder": FolderCamera}
 

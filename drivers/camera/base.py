@@ -10,7 +10,7 @@ from typing import Literal, Self
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from drivers.errors import DriverError
+from labrig.drivers.errors import DriverError
 
 Codec = Literal["MJPG", "FFV1", "raw"]
 RecordingFormat = Literal["MJPG", "FFV1", "raw", "mraw", "video", "images"]

@@ -32,7 +32,7 @@ from typing import Literal
 
 import cv2
 
-from drivers.camera.base import (
+from labrig.drivers.camera.base import (
     Camera,
     CameraError,
     CameraSettings,
@@ -40,7 +40,7 @@ from drivers.camera.base import (
     Recording,
     RecordingFormat,
 )
-from drivers.camera.writer import (
+from labrig.drivers.camera.writer import (
     ensure_not_taken,
     fsync_path,
     partial_path,

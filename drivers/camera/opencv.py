@@ -24,8 +24,8 @@ from typing import Any, Protocol
 import cv2
 import numpy as np
 
-from drivers.camera.base import Camera, CameraError, CameraSettings, CameraWarning, Recording, frame_count
-from drivers.camera.writer import VideoFileWriter
+from labrig.drivers.camera.base import Camera, CameraError, CameraSettings, CameraWarning, Recording, frame_count
+from labrig.drivers.camera.writer import VideoFileWriter
 
 
 class Capture(Protocol):

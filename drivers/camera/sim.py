@@ -1,7 +1,7 @@
 """A simulated camera: renders frames of a scene whose pose over time comes from a motion callback.
 
 It knows nothing of robots: whoever builds it passes `motion(times_s) -> N×3 (x_px, y_px, heading_rad)`
-and a renderer (normally `drivers.sim.scene.SceneRenderer`). The camera clock is continuous across
+and a renderer (normally `labrig.drivers.sim.scene.SceneRenderer`). The camera clock is continuous across
 recordings; `motion` is always called with strictly increasing frame times, each time once, so a
 stateful callback that integrates speed over time stays consistent.
 """
@@ -16,8 +16,8 @@ from typing import Literal, Protocol
 
 import numpy as np
 
-from drivers.camera.base import Camera, CameraError, CameraSettings, Recording, frame_count
-from drivers.camera.writer import VideoFileWriter
+from labrig.drivers.camera.base import Camera, CameraError, CameraSettings, Recording, frame_count
+from labrig.drivers.camera.writer import VideoFileWriter
 
 SimClock = Literal["virtual", "realtime"]
 MotionFn = Callable[[np.ndarray], np.ndarray]
@@ -37,7 +37,7 @@ class SimCamera(Camera):
     virtual (default): no waiting; the clock starts at 0, advances by each recording's frames and by
     `advance(dt)`. realtime: the clock is `time.monotonic()`, frames are paced to wall time and
     `advance(dt)` sleeps. `velocity_px_s` given to the renderer is (vx, vy) in px/s from the poses.
-    Without a renderer, `drivers.sim.scene.SceneRenderer` with the default style at the camera's size.
+    Without a renderer, `labrig.drivers.sim.scene.SceneRenderer` with the default style at the camera's size.
     """
 
     def __init__(
@@ -150,7 +150,7 @@ class SimCamera(Camera):
 
 
 def _default_renderer(settings: CameraSettings) -> FrameRenderer:
-    from drivers.sim.scene import SceneRenderer, SceneStyle  # heavy (scipy); only when no renderer is given
+    from labrig.drivers.sim.scene import SceneRenderer, SceneStyle  # heavy (scipy); only when no renderer is given
 
     return SceneRenderer(SceneStyle(width=settings.width, height=settings.height))
 

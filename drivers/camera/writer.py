@@ -17,7 +17,7 @@ from typing import Self
 import cv2
 import numpy as np
 
-from drivers.camera.base import CameraError, CameraSettings, ClockKind, Codec, Recording
+from labrig.drivers.camera.base import CameraError, CameraSettings, ClockKind, Codec, Recording
 
 SUFFIX_FOR_CODEC: dict[Codec, str] = {"MJPG": ".avi", "FFV1": ".mkv", "raw": ".avi"}
 FOURCC_FOR_CODEC: dict[Codec, int] = {

@@ -15,7 +15,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 from scipy.special import erfc
 
-from drivers.errors import DriverError
+from labrig.drivers.errors import DriverError
 
 
 class SceneStyle(BaseModel):

@@ -15,7 +15,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable, Protocol
 
-log = logging.getLogger("drivers.sim.scpi_server")
+log = logging.getLogger("labrig.drivers.sim.scpi_server")
 
 #: Reply sent instead of the real one when `Faults.garbage` is set: not ASCII, not a number, LF-terminated.
 GARBAGE_REPLY = b"\xde\xad\xbe\xef#?!\x00junk\n"

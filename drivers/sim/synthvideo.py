@@ -15,8 +15,8 @@ from typing import Literal
 import cv2
 import numpy as np
 
-from drivers.errors import DriverError
-from drivers.sim.scene import SceneRenderer, SceneStyle
+from labrig.drivers.errors import DriverError
+from labrig.drivers.sim.scene import SceneRenderer, SceneStyle
 
 Codec = Literal["MJPG", "FFV1", "raw", "png-seq", "tif-seq"]
 _FOURCC = {"MJPG": cv2.VideoWriter_fourcc(*"MJPG"), "FFV1": cv2.VideoWriter_fourcc(*"FFV1"), "raw": 0}

@@ -7,8 +7,8 @@ import math
 import typer
 from rich.table import Table
 
-from labrig.bench import Bench, emergency_off
-from labrig.bench_config import load_bench
+from labrig.rig import Rig, emergency_off
+from labrig.bench_file import load_bench
 from labrig.cli.common import console, volts
 
 bench_app = typer.Typer(help="Check a bench's instruments and limits.", no_args_is_help=True)
@@ -24,7 +24,7 @@ def bench_check(
     """Connect, print each instrument's identity, the limits and the generator Vpp for 75 V; outputs stay off."""
     config = load_bench(bench)
     target = volts(at, "--volts")
-    with Bench(config, open_camera=config.camera.backend == "sim") as opened:
+    with Rig(config, open_camera=config.camera.backend == "sim") as opened:
         ids = opened.identities()
         table = Table(title=f"bench {config.name}", show_header=False)
         table.add_row("generator", ids.get("generator", "?"))
@@ -48,7 +48,7 @@ def safe(bench: str = typer.Option("sim", "--bench", help=BENCH_HELP)) -> None:
     """Switch every output off (for use from another terminal, or after a crash)."""
     config = load_bench(bench)
     if config.is_simulated:  # the sim bench's emulator lives only inside the process that started it
-        with Bench(config, open_camera=False) as opened:
+        with Rig(config, open_camera=False) as opened:
             confirmed = opened.safe_off()
     else:
         confirmed = emergency_off(config)

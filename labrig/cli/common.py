@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from rich.console import Console
 
-from analysis.errors import AnalysisError
-from drivers.errors import DriverError
+from labrig.analysis.errors import AnalysisError
+from labrig.drivers.errors import DriverError
 from labrig.errors import LabrigError
 from labrig.units import parse_quantity
 

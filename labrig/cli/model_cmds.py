@@ -18,7 +18,7 @@ from labrig.errors import LabrigError
 from labrig.robot import RobotProfile, load_robot
 
 if TYPE_CHECKING:
-    from analysis.model import SweepResult
+    from labrig.analysis.model import SweepResult
 
 model_app = typer.Typer(help="Inspect the dry-friction model of a robot.", no_args_is_help=True)
 
@@ -58,7 +58,7 @@ def _write(path: Path, write) -> None:
 
 # --- model info ----------------------------------------------------------------------------------------------
 def _info_data(profile: RobotProfile) -> dict:
-    from analysis.model import resonances
+    from labrig.analysis.model import resonances
 
     res = resonances(profile.params)
     khz = {name: value / 1e3 for name, value in res.frequencies_hz().items()}
@@ -160,7 +160,7 @@ def predict(
     plot: Path | None = typer.Option(None, "--plot", help="Draw speed vs frequency to this PNG."),
 ) -> None:
     """Predict mean speed against drive frequency with the paper's protocol (drive +A cos(omega t), 2 ms runs)."""
-    from analysis.model import resonances, sweep_details
+    from labrig.analysis.model import resonances, sweep_details
 
     profile = _robot(robot, sets)
     normal = _normal(normal)
@@ -191,7 +191,7 @@ def predict(
         _write(out, lambda path: result.to_frame().to_csv(path, index=False))
         console.print(f"wrote {out}", highlight=False)
     if plot is not None:
-        from analysis.model.plots import plot_sweep
+        from labrig.analysis.model.plots import plot_sweep
 
         title = f"{profile.name}: {volts(drive_volts):g} V, A = {amplitude:.3g} m, normal={normal}"
         _write(plot, lambda path: plot_sweep(result, path, resonances(profile.params), title))
@@ -210,8 +210,8 @@ def simulate(
     plot: Path | None = typer.Option(None, "--plot", help="Draw time traces and phase portraits to this PNG."),
 ) -> None:
     """Run the accurate reference integrator at one frequency; report speed, switches and diagnostics."""
-    from analysis.model import Drive
-    from analysis.model import simulate as run_model
+    from labrig.analysis.model import Drive
+    from labrig.analysis.model import simulate as run_model
 
     profile = _robot(robot, sets)
     normal = _normal(normal)
@@ -242,7 +242,7 @@ def simulate(
         _write(out, lambda path: sim.to_frame().to_csv(path, index=False))
         console.print(f"wrote {out}", highlight=False)
     if plot is not None:
-        from analysis.model.plots import plot_phase_portraits
+        from labrig.analysis.model.plots import plot_phase_portraits
 
         title = f"{profile.name} at {freq_hz / 1e3:g} kHz, A = {amplitude:.3g} m, normal={normal}"
         _write(plot, lambda path: plot_phase_portraits(sim, path, title))

@@ -128,7 +128,7 @@ def analyze(
 
 def _check_tracking(options: dict) -> None:
     """Validate tracking options here, so a bad value is one line and not a worker's traceback."""
-    from analysis.tracking import TrackOptions
+    from labrig.analysis.tracking import TrackOptions
 
     try:
         TrackOptions(**options)

@@ -9,7 +9,7 @@ import typer
 from pydantic import ValidationError
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-from labrig.bench_config import BenchConfig, load_bench
+from labrig.bench_file import BenchConfig, load_bench
 from labrig.cli.common import console, hz, seconds, volts
 from labrig.errors import ConfigError
 from labrig.plan import SweepPlan

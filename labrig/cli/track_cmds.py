@@ -9,9 +9,9 @@ from pathlib import Path
 import typer
 from pydantic import ValidationError
 
-from analysis.calibration import Calibration
-from analysis.errors import AnalysisError
-from analysis.tracking import TrackOptions, TrackSummary, analyze_video, plot_overlay, write_track_csv
+from labrig.analysis.calibration import Calibration
+from labrig.analysis.errors import AnalysisError
+from labrig.analysis.tracking import TrackOptions, TrackSummary, analyze_video, plot_overlay, write_track_csv
 from labrig.cli.common import console, err_console
 from labrig.errors import LabrigError
 

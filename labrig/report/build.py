@@ -14,8 +14,8 @@ from pathlib import Path
 
 from matplotlib.figure import Figure
 
-from analysis.compare import ComparisonRow, CurveResiduals
-from analysis.plots import figure_bytes, path_mosaic, speed_figure
+from labrig.analysis.compare import ComparisonRow, CurveResiduals
+from labrig.analysis.plots import figure_bytes, path_mosaic, speed_figure
 from labrig import __version__
 from labrig.atomic import write_bytes_atomic, write_text_atomic
 from labrig.errors import SessionError

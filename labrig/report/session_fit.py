@@ -16,10 +16,10 @@ import numpy as np
 import pandas as pd
 from pydantic import BaseModel, Field
 
-from analysis.compare import ComparisonRow, aggregate_repeats, compare_regions, curve_from_model, detect_regions
-from analysis.errors import AnalysisError
-from analysis.fit import FitOptions, FitParam, FitResult, fit_speed_curve, model_speeds_mm_s
-from analysis.model import resonances
+from labrig.analysis.compare import ComparisonRow, aggregate_repeats, compare_regions, curve_from_model, detect_regions
+from labrig.analysis.errors import AnalysisError
+from labrig.analysis.fit import FitOptions, FitParam, FitResult, fit_speed_curve, model_speeds_mm_s
+from labrig.analysis.model import resonances
 from labrig.atomic import write_text_atomic
 from labrig.errors import SessionError
 from labrig.provenance import collect

@@ -10,10 +10,10 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from analysis.compare import (ComparisonRow, CurveResiduals, RegionSet, SpeedCurve, aggregate_repeats,
+from labrig.analysis.compare import (ComparisonRow, CurveResiduals, RegionSet, SpeedCurve, aggregate_repeats,
                               compare_regions, curve_from_model, curve_residuals, detect_regions)
-from analysis.model import resonances
-from analysis.plots import ModelCurve, PathThumb, SpeedSeries
+from labrig.analysis.model import resonances
+from labrig.analysis.plots import ModelCurve, PathThumb, SpeedSeries
 from labrig.report.session_fit import StoredFit, load_fits, session_profile
 from labrig.robot import RobotProfile
 from labrig.session.manifest import SessionManifest

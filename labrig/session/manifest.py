@@ -7,7 +7,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from labrig.bench_config import BenchConfig
+from labrig.bench_file import BenchConfig
 from labrig.plan import SweepPlan
 
 SCHEMA_VERSION = 1

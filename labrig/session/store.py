@@ -13,7 +13,7 @@ from typing import Any
 import pandas as pd
 from pydantic import ValidationError
 
-from analysis.tracking.pipeline import format_track_csv
+from labrig.analysis.tracking.pipeline import format_track_csv
 from labrig.atomic import append_line_durable, write_text_atomic
 from labrig.errors import SessionError
 from labrig.session.manifest import SessionManifest, Status, StepRecord, utc_now

@@ -1,4 +1,4 @@
-"""The simulated robot: how fast it walks at a drive, from analysis.model plus a configurable reality gap."""
+"""The simulated robot: how fast it walks at a drive, from labrig.analysis.model plus a configurable reality gap."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ from functools import lru_cache
 
 import numpy as np
 
-from analysis.model import RobotParams, sweep
-from labrig.bench_config import SimConfig
+from labrig.analysis.model import RobotParams, sweep
+from labrig.bench_file import SimConfig
 
 
 class SimRobot:

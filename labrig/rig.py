@@ -12,18 +12,18 @@ from types import TracebackType
 
 import numpy as np
 
-from drivers.agilent33220a import Agilent33220A
-from drivers.amplifier import KrohnHite7602M
-from drivers.camera.base import Camera, CameraSettings
-from drivers.errors import LimitExceeded
-from labrig.bench_config import BenchConfig, SimConfig
+from labrig.drivers.agilent33220a import Agilent33220A
+from labrig.drivers.amplifier import KrohnHite7602M
+from labrig.drivers.camera.base import Camera, CameraSettings
+from labrig.drivers.errors import LimitExceeded
+from labrig.bench_file import BenchConfig, SimConfig
 from labrig.errors import ConfigError
 from labrig.plan import SweepPlan
 
 log = logging.getLogger(__name__)
 #: Time a step's drive-on may take beyond settle + record (switching, read-backs, closing the video file).
 DRIVE_ON_HEADROOM_S = 1.0
-#: Pauses between attempts of `Bench.safe_off` (None ends the attempts): about 2 s in all.
+#: Pauses between attempts of `Rig.safe_off` (None ends the attempts): about 2 s in all.
 SAFE_OFF_RETRY_PAUSES_S = (0.25, 0.5, 1.0, None)
 
 
@@ -77,10 +77,10 @@ def check_plan(config: BenchConfig, plan: SweepPlan) -> PlanCheck:
                      drive_on_per_step_s=plan.drive_on_per_step_s)
 
 
-class Bench:
+class Rig:
     """Opens a bench's instruments (starting the simulated world for the `sim` bench) and keeps them safe.
 
-    Usage: `with Bench(config, robot=...) as bench:` — on leaving the block by any path the generator's
+    Usage: `with Rig(config, robot=...) as bench:` — on leaving the block by any path the generator's
     output is switched off (confirmed by read-back where the link allows) and the instruments are released.
     """
 
@@ -100,7 +100,7 @@ class Bench:
         self.camera: Camera | None = None
 
     # ---- lifecycle ------------------------------------------------------------------------
-    def open(self) -> Bench:
+    def open(self) -> Rig:
         try:
             resource = self.config.generator.resource
             if self.config.is_simulated:
@@ -117,10 +117,10 @@ class Bench:
         return self
 
     def _start_world(self) -> str:
-        from labrig.sim.world import SimWorld
+        from labrig.simworld.world import SimWorld
 
         if self._sim_robot is None:
-            from labrig.sim.robot import SimRobot
+            from labrig.simworld.robot import SimRobot
             from labrig.robot import load_robot
 
             profile = load_robot("60deg")
@@ -138,10 +138,10 @@ class Bench:
                                   "use a real camera backend (opencv or folder) on a real bench")
             return self.world.camera
         if cam.backend == "opencv":
-            from drivers.camera.opencv import OpenCVCamera
+            from labrig.drivers.camera.opencv import OpenCVCamera
 
             return OpenCVCamera(cam.source, settings)
-        from drivers.camera.folder import FolderCamera
+        from labrig.drivers.camera.folder import FolderCamera
 
         return FolderCamera(Path(cam.watch_dir), timeout_s=cam.handoff_timeout_s, settings=settings,
                             trigger=self.operator_message)
@@ -159,7 +159,7 @@ class Bench:
         if self.world is not None:
             self.world.stop()  # kept, stopped, so callers can still inspect the simulated instruments
 
-    def __enter__(self) -> Bench:
+    def __enter__(self) -> Rig:
         return self.open()
 
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
@@ -239,7 +239,7 @@ def emergency_off(config: BenchConfig) -> bool:
 
     For `labrig safe`: it must work on a unit whose link is half broken or that answers `*IDN?` wrongly.
     """
-    from drivers.scpi import SCPIConnection, VisaOpener
+    from labrig.drivers.scpi import SCPIConnection, VisaOpener
 
     gen = config.generator
     connection = SCPIConnection(VisaOpener(gen.resource, gen.timeout_s, gen.visa_backend), gen.resource,

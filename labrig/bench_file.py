@@ -12,7 +12,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from labrig.errors import ConfigError
 
-#: Built-in bench names, shipped in `labrig/benches/<name>.toml`.
+#: Built-in bench names, shipped in `labrig/bench_files/<name>.toml`.
 BUILTIN_BENCHES = ("sim",)
 SIM_RESOURCE = "sim"
 
@@ -145,13 +145,13 @@ def load_bench(name_or_path: str | Path) -> BenchConfig:
         where = ".".join(str(p) for p in first["loc"]) or "(top level)"
         raise ConfigError(
             f"bench file {origin}: {where}: {first['msg']}",
-            "see labrig/benches/real-example.toml for every field and its meaning",
+            "see labrig/bench_files/real-example.toml for every field and its meaning",
         ) from None
 
 
 def _read_bench_text(name_or_path: str) -> tuple[str, str]:
     if name_or_path in BUILTIN_BENCHES:
-        return resources.files("labrig.benches").joinpath(f"{name_or_path}.toml").read_text(), name_or_path
+        return resources.files("labrig.bench_files").joinpath(f"{name_or_path}.toml").read_text(), name_or_path
     path = Path(name_or_path)
     if not path.is_file():
         raise ConfigError(
