@@ -39,6 +39,19 @@ class SCPIError(DriverError):
         )
 
 
+class InstrumentError(SCPIError):
+    """The instrument refused a command (it queued an error and sent no reply): not a link problem."""
+
+    def __init__(self, command: str, errors: list[tuple[int, str]], who: str, resource: str = "") -> None:
+        super().__init__(command, errors, resource)
+        listed = "; ".join(f"{code} {text}" for code, text in self.errors)
+        self.problem = f"{who} refused {command!r}: {listed}"
+        self.args = (f"{self.problem} — {self.fix}",)
+
+    def __str__(self) -> str:
+        return self.args[0]
+
+
 def _fix_for(code: int) -> str:
     """Advice for the commonest SCPI error classes (-1xx command, -2xx execution, -3xx device)."""
     if code == -222:

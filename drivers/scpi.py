@@ -22,6 +22,7 @@ from labrig.drivers.errors import (
     BadReply,
     ConnectionFailed,
     DriverError,
+    InstrumentError,
     InstrumentTimeout,
     LinkError,
     SCPIError,
@@ -105,7 +106,10 @@ class VisaOpener:
             )
         except visa_errors.VisaIOError as exc:
             raise _LinkFailure("refused", _one_line(exc)) from None
-        except (OSError, ValueError) as exc:
+        except ValueError as exc:
+            _raise_if_missing_transport(self.resource, exc)
+            raise _LinkFailure("refused", _one_line(exc)) from None
+        except OSError as exc:
             raise _LinkFailure("refused", _one_line(exc)) from None
         if self.resource.upper().endswith("::SOCKET"):
             _disable_nagle(resource)
@@ -329,11 +333,32 @@ class SCPIConnection:
                 try:
                     return self._exchange(command, expect_reply=True)
                 except _LinkFailure as failure:
+                    if failure.kind == "timeout":
+                        self._raise_if_refused(command)
                     reopened = self._recover(during=command)
                     if not reopened or failures >= self.retry.query_retries:
                         raise self._query_error(failure, command) from None
                     failures += 1
                     log.warning("%s: re-sending query %r after %s", self.name, command, failure.kind)
+
+    def _raise_if_refused(self, command: str) -> None:
+        """After a query timed out: if the instrument queued an error for it, raise InstrumentError.
+
+        A unit that refuses a query (e.g. -113) sends no reply, which looks like a dead link; its error
+        queue tells the two apart.  Any trouble reading the queue leaves the timeout to the caller.
+        """
+        try:
+            queued = self._read_error_queue()
+        except (_LinkFailure, BadReply) as exc:
+            log.debug("%s: error queue unreadable after a timeout on %r: %s", self.name, command, exc)
+            return
+        if queued:
+            raise InstrumentError(command, queued, self._who(), self.name)
+
+    def _who(self) -> str:
+        """The model from `*IDN?` (e.g. 33220A), else the resource name."""
+        fields = (self.idn or "").split(",")
+        return fields[1].strip() if len(fields) >= 2 and fields[1].strip() else self.name
 
     def query_float(self, command: str) -> float:
         """Query an NR1/NR2/NR3 number, e.g. `+1.000000000000000E+04`."""
@@ -445,6 +470,22 @@ def _disable_nagle(resource: object) -> None:
         session.interface.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
     except Exception as exc:
         log.debug("could not set TCP_NODELAY: %s", exc)
+
+
+#: pyvisa-py's message for a transport whose Python package is missing -> the extra that installs it.
+_TRANSPORT_EXTRAS = (("PyUSB", "usb", "USB (USBTMC)", "and libusb, plus a udev rule for the device on Linux"),
+                     ("gpib", "gpib", "GPIB", "and linux-gpib or a vendor GPIB driver"))
+
+
+def _raise_if_missing_transport(resource: str, exc: ValueError) -> None:
+    """Turn pyvisa-py's 'Please install PyUSB …' into a one-line error naming labrig's extra."""
+    text = str(exc)
+    for marker, extra, what, more in _TRANSPORT_EXTRAS:
+        if "install" in text.lower() and marker.lower() in text.lower():
+            raise ConnectionFailed(
+                f"{resource} needs pyvisa-py's {what} support, which is not installed",
+                f"pip install -e '.[{extra}]' ({more}), or use the LAN resource TCPIP0::<ip>::5025::SOCKET",
+            ) from None
 
 
 def parse_error_entry(reply: str, source: str = "instrument") -> tuple[int, str]:

@@ -9,7 +9,14 @@ import pytest
 from pyvisa import constants
 from pyvisa.errors import VisaIOError
 
-from labrig.drivers.errors import BadReply, ConnectionFailed, InstrumentTimeout, SCPIError, WrongInstrument
+from labrig.drivers.errors import (
+    BadReply,
+    ConnectionFailed,
+    InstrumentError,
+    InstrumentTimeout,
+    SCPIError,
+    WrongInstrument,
+)
 from labrig.drivers.scpi import MAX_ERROR_READS, RetryPolicy, SCPIConnection, parse_error_entry
 
 IDN = "Agilent Technologies,33220A,MY44012345,2.02-2.02-22-2"
@@ -109,12 +116,52 @@ def test_every_exchange_is_logged_at_debug(fake_resource, caplog):
 # ----- reconnect policy --------------------------------------------------------------------------
 
 def test_a_query_is_retried_on_a_fresh_link_after_a_timeout(fake_resource):
-    first = fake_resource([("*IDN?", IDN), ("FREQ?", timeout())])
+    first = fake_resource([("*IDN?", IDN), ("FREQ?", timeout()), ("SYST:ERR?", timeout())])
     second = fake_resource([("*IDN?", IDN), ("SYST:ERR?", NO_ERROR), ("FREQ?", "+2.0E+03")])
     connection = connect([first, second])
     assert connection.query_float("FREQ?") == 2e3
     assert first.closed
     first.assert_done(), second.assert_done()
+
+
+def test_a_refused_query_is_an_instrument_error_not_a_timeout(fake_resource):
+    resource = fake_resource([("*IDN?", IDN), ("FOO?", timeout()),
+                              ("SYST:ERR?", '-113,"Undefined header"'), ("SYST:ERR?", NO_ERROR)])
+    connection = connect([resource])
+    with pytest.raises(InstrumentError) as caught:
+        connection.query("FOO?")
+    assert str(caught.value).startswith("33220A refused 'FOO?': -113 Undefined header — ")
+    assert caught.value.code == -113 and isinstance(caught.value, SCPIError)
+    assert connection.connected and not resource.closed  # the link is fine: no reconnect
+    resource.assert_done()
+
+
+def test_a_refused_query_against_the_emulator_is_reported_at_once(server):
+    connection = SCPIConnection.open(server.resource, timeout_s=0.3)
+    try:
+        accepted = server.connections_accepted
+        with pytest.raises(InstrumentError, match=r"33220A refused 'FUNC:BOGUS\?': -113 Undefined header"):
+            connection.query("FUNC:BOGUS?")
+        assert server.connections_accepted == accepted  # told apart from a dead link without reconnecting
+        assert connection.query_float("FREQ?") == 1e3
+    finally:
+        connection.close()
+
+
+@pytest.mark.parametrize("resource, extra", [("USB0::0x0957::0x0407::MY44012345::INSTR", "usb"),
+                                             ("GPIB0::10::INSTR", "gpib")])
+def test_a_missing_transport_package_names_the_extra(resource, extra, monkeypatch):
+    import pyvisa.highlevel
+
+    def refuse(*args, **kwargs):
+        raise ValueError("Please install PyUSB to use this resource type.\nNo module named 'usb'"
+                         if extra == "usb" else "Please install linux-gpib (Linux) or gpib-ctypes.\nNo module named 'gpib'")
+
+    monkeypatch.setattr(pyvisa.highlevel.ResourceManager, "open_resource", refuse)
+    with pytest.raises(ConnectionFailed) as caught:
+        SCPIConnection.open(resource, timeout_s=0.3)
+    message = str(caught.value)
+    assert f"pip install -e '.[{extra}]'" in message and resource in message and "\n" not in message
 
 
 def test_a_failed_setting_is_never_resent(fake_resource):
@@ -138,8 +185,8 @@ def test_a_dropped_write_becomes_connection_failed_after_reconnecting(fake_resou
 
 
 def test_queries_give_up_after_the_retry_budget(fake_resource):
-    first = fake_resource([("*IDN?", IDN), ("FREQ?", timeout())])
-    second = fake_resource([("*IDN?", IDN), ("SYST:ERR?", NO_ERROR), ("FREQ?", timeout())])
+    first = fake_resource([("*IDN?", IDN), ("FREQ?", timeout()), ("SYST:ERR?", timeout())])
+    second = fake_resource([("*IDN?", IDN), ("SYST:ERR?", NO_ERROR), ("FREQ?", timeout()), ("SYST:ERR?", timeout())])
     third = fake_resource([("*IDN?", IDN), ("SYST:ERR?", NO_ERROR)])
     with pytest.raises(InstrumentTimeout) as caught:
         connect([first, second, third]).query("FREQ?")
@@ -148,14 +195,14 @@ def test_queries_give_up_after_the_retry_budget(fake_resource):
 
 
 def test_a_link_that_cannot_be_reopened_raises_connection_failed(fake_resource):
-    first = fake_resource([("*IDN?", IDN), ("FREQ?", timeout())])
+    first = fake_resource([("*IDN?", IDN), ("FREQ?", timeout()), ("SYST:ERR?", timeout())])
     dead = fake_resource([("*IDN?", fake_resource.write_fails(ConnectionRefusedError(111, "Connection refused")))])
     with pytest.raises(ConnectionFailed, match="could not reconnect"):
         connect([first, dead]).query("FREQ?")
 
 
 def test_a_different_instrument_after_reconnect_is_refused(fake_resource):
-    first = fake_resource([("*IDN?", IDN), ("FREQ?", timeout())])
+    first = fake_resource([("*IDN?", IDN), ("FREQ?", timeout()), ("SYST:ERR?", timeout())])
     other = fake_resource([("*IDN?", "Agilent Technologies,33220A,MY99999999,2.02-2.02-22-2")])
     with pytest.raises(WrongInstrument, match="after reconnecting"):
         connect([first, other]).query("FREQ?")

@@ -3,6 +3,10 @@
 pyvisa-py reaches it as `TCPIP0::127.0.0.1::<port>::SOCKET`, so drivers under test use the same code path as
 with a real instrument on port 5025.  `faults` injects wire faults (delays, drops, junk, refused connects)
 without touching the instrument's behaviour: a command that arrives before a drop still executes.
+
+One client controls the instrument at a time: the first to send a message while no other live client holds
+control.  Others are read-only if the handler offers sessions (their settings are refused with -203 in their
+own error queue); a line longer than `MAX_LINE_BYTES` is discarded with -223.
 """
 
 from __future__ import annotations
@@ -19,6 +23,9 @@ log = logging.getLogger("labrig.drivers.sim.scpi_server")
 
 #: Reply sent instead of the real one when `Faults.garbage` is set: not ASCII, not a number, LF-terminated.
 GARBAGE_REPLY = b"\xde\xad\xbe\xef#?!\x00junk\n"
+#: Longest accepted message: room for DATA VOLATILE with 65 536 comma-separated points.
+MAX_LINE_BYTES = 1 << 20
+_RECV_BYTES = 65536
 
 
 class LineHandler(Protocol):
@@ -65,6 +72,7 @@ class SCPIServer:
         self._listener: socket.socket | None = None
         self._connections: set[socket.socket] = set()
         self._threads: list[threading.Thread] = []
+        self._controller: socket.socket | None = None
         self._stopped = threading.Event()
         self._messages_since_drop_armed = 0
         self.messages_received = 0
@@ -111,6 +119,13 @@ class SCPIServer:
         if self._port is None:
             raise RuntimeError("SCPIServer.port is known only after start()")
         return self._port
+
+    @property
+    def thread_count(self) -> int:
+        """Threads still tracked (finished connection threads are pruned)."""
+        with self._lock:
+            self._threads = [thread for thread in self._threads if thread.is_alive()]
+            return len(self._threads)
 
     @property
     def resource(self) -> str:
@@ -195,33 +210,77 @@ class SCPIServer:
                 self.connections_accepted += 1
             thread = threading.Thread(target=self._serve, args=(conn,), name="scpi-conn", daemon=True)
             thread.start()
-            self._threads.append(thread)
+            with self._lock:
+                self._threads = [alive for alive in self._threads if alive.is_alive()]
+                self._threads.append(thread)
 
     def _serve(self, conn: socket.socket) -> None:
-        buffer = b""
+        """Read LF-terminated messages in linear time; an over-long line is dropped up to its LF."""
+        buffer, scanned, discarding = bytearray(), 0, False
+        session: object | None = None
         try:
             while not self._stopped.is_set():
                 try:
-                    chunk = conn.recv(4096)
+                    chunk = conn.recv(_RECV_BYTES)
                 except OSError:
                     return
                 if not chunk:
                     return
                 buffer += chunk
-                while b"\n" in buffer:
-                    raw, buffer = buffer.split(b"\n", 1)
-                    if not self._serve_line(conn, raw.decode("latin-1")):
+                while (end := buffer.find(b"\n", scanned)) >= 0:
+                    raw = bytes(buffer[:end])
+                    del buffer[:end + 1]
+                    scanned = 0
+                    if discarding:
+                        discarding = False
+                        continue
+                    session = self._session(conn, session)
+                    if not self._serve_line(conn, session, raw.decode("latin-1")):
                         return
+                scanned = len(buffer)
+                if scanned > MAX_LINE_BYTES:
+                    session = self._session(conn, session)
+                    self._too_long(session)
+                    buffer.clear()
+                    scanned, discarding = 0, True
         finally:
             with self._lock:
                 self._connections.discard(conn)
+                if self._controller is conn:
+                    self._controller = None
             _shutdown(conn)
 
-    def _serve_line(self, conn: socket.socket, line: str) -> bool:
+    def _session(self, conn: socket.socket, session: object | None) -> object:
+        """The handler session for this connection's next message: controller if nobody live holds control."""
+        with self._lock:
+            holder = self._controller
+            if holder is not None and holder is not conn and not _alive(holder):
+                holder = self._controller = None
+            if holder is None:
+                self._controller = holder = conn
+        controller = holder is conn
+        make = getattr(self.emulator, "session", None)
+        if make is None:
+            return self.emulator
+        if controller:
+            return make(controller=True)
+        if session is None or getattr(session, "controller", False):
+            session = make(controller=False)
+            log.info("a second client connected while another controls the instrument: read-only")
+        return session
+
+    def _too_long(self, session: object) -> None:
+        log.warning("discarding a message longer than %d bytes", MAX_LINE_BYTES)
+        queue = getattr(self.emulator, "queue_error_in", None)
+        if queue is not None and hasattr(session, "errors"):
+            with self.emulator.lock:  # type: ignore[attr-defined]
+                queue(session, -223)
+
+    def _serve_line(self, conn: socket.socket, session: object, line: str) -> bool:
         """Execute one message and send its reply; False when the connection must close."""
         drop = self._should_drop()
         try:
-            reply = self.emulator.handle(line.rstrip("\r"))
+            reply = session.handle(line.rstrip("\r"))  # type: ignore[attr-defined]
         except Exception:  # a broken emulator must not take the server down
             log.exception("emulator raised on %r", line)
             reply = None
@@ -231,14 +290,39 @@ class SCPIServer:
         if reply is None:
             return True
         faults = self._faults
-        if faults.delay_s > 0:
-            time.sleep(faults.delay_s)
+        if faults.delay_s > 0 and not _wait_unless_hung_up(conn, faults.delay_s):
+            return False
         payload = GARBAGE_REPLY if faults.garbage else reply.encode("latin-1", "replace") + b"\n"
         try:
             conn.sendall(payload)
         except OSError:
             return False
         return True
+
+
+def _alive(sock: socket.socket) -> bool:
+    """False once the peer has closed `sock` (peeked without consuming data)."""
+    try:
+        return sock.recv(1, socket.MSG_PEEK | socket.MSG_DONTWAIT) != b""
+    except BlockingIOError:
+        return True
+    except OSError:
+        return False
+
+
+def _wait_unless_hung_up(conn: socket.socket, seconds: float) -> bool:
+    """Sleep `seconds`, but return False as soon as the client closes the connection."""
+    deadline = time.monotonic() + seconds
+    while (remaining := deadline - time.monotonic()) > 0:
+        try:
+            readable, _, _ = select.select([conn], [], [], min(remaining, 0.02))
+        except (OSError, ValueError):
+            return False  # closed under us (server stopping or the link cut)
+        if readable and not _alive(conn):
+            return False
+        if readable:
+            time.sleep(min(remaining, 0.02))  # pipelined data: keep waiting
+    return True
 
 
 def _shutdown(sock: socket.socket) -> None:
