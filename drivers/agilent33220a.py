@@ -14,6 +14,7 @@ from typing import Callable, Literal
 
 from pydantic import BaseModel, ConfigDict
 
+from labrig.drivers.controls import Control, in_range, keywords, on_off, parse_bool, parse_count, parse_word
 from labrig.drivers.errors import BadReply, LimitExceeded, ReadbackMismatch, WrongInstrument
 from labrig.drivers.scpi import RetryPolicy, SCPIConnection
 
@@ -42,6 +43,21 @@ FUNCTIONS: dict[str, tuple[str, tuple[float, float]]] = {
     "USER": ("USER", (1e-6, 6e6)),
 }
 AMPLITUDE_UNITS = ("VPP", "VRMS", "DBM")
+
+MAX_BURST_CYCLES = 50_000
+BURST_PERIOD_RANGE_S = (1e-6, 500.0)
+MAX_TRIGGER_DELAY_S = 85.0
+
+#: What each kind of setting can change on the unit: its cached read-backs are dropped before it is sent.
+AFFECTS: dict[str, tuple[str, ...]] = {
+    "function": ("function", "offset"),  # a function change can adjust the offset (-221)
+    "frequency": (),
+    "unit": ("unit", "amplitude"),
+    "amplitude": ("amplitude",),
+    "offset": ("offset",),
+    "load": ("load", "amplitude", "offset"),  # displayed levels rescale with the load
+    "output": ("output",),
+}
 
 # Read-back tolerances: 1 µHz frequency resolution, 4-digit amplitude and offset.
 FREQUENCY_TOLERANCE = dict(rel_tol=1e-12, abs_tol=1.01e-6)
@@ -110,6 +126,42 @@ def _check_ceiling(vpp: float, offset_v: float, max_vpp: float | None) -> None:
         )
 
 
+class Readbacks:
+    """Values last read back from the unit; every setting drops what it can change (`AFFECTS`)."""
+
+    def __init__(self) -> None:
+        self._values: dict[str, object] = {}
+
+    def get(self, key: str, read: Callable[[], object]) -> float | str:
+        """The cached value of `key`, reading it from the unit first if unknown."""
+        if key not in self._values:
+            read()
+        return self._values[key]  # type: ignore[return-value]
+
+    def peek(self, key: str) -> object | None:
+        return self._values.get(key)
+
+    def store(self, key: str, value: object) -> None:
+        self._values[key] = value
+
+    def forget(self, setting: str, *also: str) -> None:
+        for key in (*AFFECTS.get(setting, (setting,)), *also):
+            self._values.pop(key, None)
+
+    def clear(self) -> None:
+        self._values.clear()
+
+
+def _check_sine_alone(freq_hz: float, vpp: float, offset_v: float, max_vpp: float | None) -> None:
+    """The sine checks that need no load: frequency range, finite offset, bench ceiling, any-load Vpp range."""
+    low, high = FUNCTIONS["SIN"][1]
+    Agilent33220A._check_range("frequency", freq_hz, low, high, "Hz", "for a sine")
+    if not math.isfinite(offset_v):
+        raise LimitExceeded(f"offset {offset_v} V is not a finite number", "give the offset in volts")
+    _check_ceiling(vpp, offset_v, max_vpp)
+    Agilent33220A._check_range("amplitude", vpp, *ANY_LOAD_AMPLITUDE_RANGE_VPP, "Vpp", "on a 33220A")
+
+
 def _fmt(value: float) -> str:
     """A number as sent on the wire: enough digits for 1 µHz at 20 MHz, no trailing noise."""
     return format(value, ".15g")
@@ -129,7 +181,7 @@ class Agilent33220A:
         self._conn = connection
         self.max_vpp = max_vpp
         self.expected_load_ohm: float | None = None
-        self._cache: dict[str, object] = {}
+        self._readbacks = Readbacks()
         idn = connection.idn if connection.idn is not None else connection.connect()
         self._identity = GeneratorIdentity.parse(idn)
         manufacturer = self._identity.manufacturer.lower()
@@ -183,7 +235,7 @@ class Agilent33220A:
 
     def reset(self) -> None:
         """`*RST`: factory state (sine, 1 kHz, 100 mVpp, output off); the error queue survives it."""
-        self._cache.clear()
+        self._readbacks.clear()
         self._conn.write("*RST")
 
     def clear(self) -> None:
@@ -226,12 +278,12 @@ class Agilent33220A:
             except Exception as exc:
                 log.warning("safe_off on %s: OUTP OFF sent but not confirmed: %s", self._conn.name, exc)
                 continue
-            self._cache["output"] = on
+            self._readbacks.store("output", on)
             if not on:
                 self._discard_errors()
                 return True
             log.error("%s still reports its output ON after OUTP OFF (attempt %d)", self._conn.name, attempt)
-        self._cache.clear()
+        self._readbacks.clear()
         return False
 
     def _discard_errors(self) -> None:
@@ -248,8 +300,7 @@ class Agilent33220A:
     def set_function(self, name: str) -> None:
         """Set the waveform (SIN, SQU, RAMP, PULS, NOIS, DC, USER, short or long form)."""
         short = self._function_name(name)
-        self._cache.pop("function", None)
-        self._conn.write(f"FUNC {short}")
+        self._set("function", f"FUNC {short}")
         actual = self.function()
         if actual != short:
             raise ReadbackMismatch(
@@ -260,15 +311,15 @@ class Agilent33220A:
     def function(self) -> str:
         """The present waveform, short form (`FUNC?`)."""
         actual = self._conn.query("FUNC?").strip().upper()
-        self._cache["function"] = actual
+        self._readbacks.store("function", actual)
         return actual
 
     def set_frequency(self, hz: float) -> float:
         """Set the frequency in Hz after checking the function's range; returns the value read back."""
-        function = self._cached("function", self.function)
+        function = self._readbacks.get("function", self.function)
         low, high = FUNCTIONS.get(function, FUNCTIONS["SIN"])[1]
         self._check_range("frequency", hz, low, high, "Hz", f"for the {function} function")
-        self._conn.write(f"FREQ {_fmt(hz)}")
+        self._set("frequency", f"FREQ {_fmt(hz)}")
         actual = self.frequency()
         self._check_readback("frequency", hz, actual, "Hz", FREQUENCY_TOLERANCE)
         return actual
@@ -285,11 +336,10 @@ class Agilent33220A:
         if unit not in AMPLITUDE_UNITS:
             raise LimitExceeded(f"amplitude unit {unit!r} is not one of {', '.join(AMPLITUDE_UNITS)}",
                                 "use VPP")
-        if unit == "DBM" and math.isinf(self._cached("load", self.output_load)):
+        if unit == "DBM" and math.isinf(self._readbacks.get("load", self.output_load)):
             raise LimitExceeded("the dBm unit needs a finite OUTP:LOAD, but the load is INF",
                                 "use VPP, or set a finite output load first")
-        self._cache.pop("unit", None)
-        self._conn.write(f"VOLT:UNIT {unit}")
+        self._set("unit", f"VOLT:UNIT {unit}")
         actual = self.amplitude_unit()
         if actual != unit:
             raise ReadbackMismatch(f"amplitude unit read back as {actual} after setting {unit}",
@@ -298,20 +348,19 @@ class Agilent33220A:
     def amplitude_unit(self) -> str:
         """The present amplitude unit (`VOLT:UNIT?`)."""
         unit = self._conn.query("VOLT:UNIT?").strip().upper()
-        self._cache["unit"] = unit
+        self._readbacks.store("unit", unit)
         return unit
 
     def set_amplitude(self, vpp: float) -> float:
         """Set the amplitude in Vpp (as displayed for the load setting); returns the value read back."""
         self._check_ceiling(vpp, 0.0)
         self._check_range("amplitude", vpp, *ANY_LOAD_AMPLITUDE_RANGE_VPP, "Vpp", "on a 33220A")
-        load = self._cached("load", self.output_load)
-        offset = self._cached("offset", self.offset)
+        load = self._readbacks.get("load", self.output_load)
+        offset = self._readbacks.get("offset", self.offset)
         self._check_amplitude(vpp, offset, load)
         self._check_ceiling(vpp, offset)
         self._ensure_vpp_unit()
-        self._cache.pop("amplitude", None)
-        self._conn.write(f"VOLT {_fmt(vpp)}")
+        self._set("amplitude", f"VOLT {_fmt(vpp)}")
         actual = self.amplitude()
         self._check_readback("amplitude", vpp, actual, "Vpp", LEVEL_TOLERANCE)
         return actual
@@ -319,22 +368,21 @@ class Agilent33220A:
     def amplitude(self) -> float:
         """The present amplitude in the present unit (Vpp after `prepare_safe`) (`VOLT?`)."""
         value = self._conn.query_float("VOLT?")
-        if self._cache.get("unit") == "VPP":
-            self._cache["amplitude"] = value
+        if self._readbacks.peek("unit") == "VPP":
+            self._readbacks.store("amplitude", value)
         return value
 
     def set_offset(self, volts: float) -> float:
         """Set the DC offset in V (as displayed for the load setting); returns the value read back."""
         if not math.isfinite(volts):
             raise LimitExceeded(f"offset {volts} V is not a finite number", "give the offset in volts")
-        load = self._cached("load", self.output_load)
+        load = self._readbacks.get("load", self.output_load)
         if volts != 0.0:  # |0| + Vpp/2 <= Vmax holds for every amplitude the unit accepts
             self._ensure_vpp_unit()
-            vpp = self._cached("amplitude", self.amplitude)
+            vpp = self._readbacks.get("amplitude", self.amplitude)
             self._check_amplitude(vpp, volts, load)
             self._check_ceiling(vpp, volts)
-        self._cache.pop("offset", None)
-        self._conn.write(f"VOLT:OFFS {_fmt(volts)}")
+        self._set("offset", f"VOLT:OFFS {_fmt(volts)}")
         actual = self.offset()
         self._check_readback("offset", volts, actual, "V", LEVEL_TOLERANCE)
         return actual
@@ -342,7 +390,7 @@ class Agilent33220A:
     def offset(self) -> float:
         """The present DC offset in V (`VOLT:OFFS?`)."""
         value = self._conn.query_float("VOLT:OFFS?")
-        self._cache["offset"] = value
+        self._readbacks.store("offset", value)
         return value
 
     @staticmethod
@@ -352,29 +400,19 @@ class Agilent33220A:
 
         Needs no instrument, so a whole sweep plan can be checked before anything is opened.
         """
-        low, high = FUNCTIONS["SIN"][1]
-        Agilent33220A._check_range("frequency", freq_hz, low, high, "Hz", "for a sine")
-        if not math.isfinite(offset_v):
-            raise LimitExceeded(f"offset {offset_v} V is not a finite number", "give the offset in volts")
-        _check_ceiling(vpp, offset_v, max_vpp)
-        Agilent33220A._check_range("amplitude", vpp, *ANY_LOAD_AMPLITUDE_RANGE_VPP, "Vpp", "on a 33220A")
+        _check_sine_alone(freq_hz, vpp, offset_v, max_vpp)
         Agilent33220A._check_load(load_ohm)
         Agilent33220A._check_amplitude(vpp, offset_v, load_ohm)
 
     def configure_sine(self, freq_hz: float, vpp: float, offset_v: float = 0.0) -> SineReadback:
         """Set a sine of `freq_hz`, `vpp` and `offset_v`; everything is checked before anything is set."""
-        low, high = FUNCTIONS["SIN"][1]
-        self._check_range("frequency", freq_hz, low, high, "Hz", "for a sine")
-        if not math.isfinite(offset_v):
-            raise LimitExceeded(f"offset {offset_v} V is not a finite number", "give the offset in volts")
-        self._check_ceiling(vpp, offset_v)
-        self._check_range("amplitude", vpp, *ANY_LOAD_AMPLITUDE_RANGE_VPP, "Vpp", "on a 33220A")
-        self.validate_sine(freq_hz, vpp, offset_v, load_ohm=self._cached("load", self.output_load),
-                           max_vpp=self.max_vpp)
-        if self._cache.get("function") != "SIN":
+        _check_sine_alone(freq_hz, vpp, offset_v, self.max_vpp)  # before the load is even read
+        load = self._readbacks.get("load", self.output_load)
+        self.validate_sine(freq_hz, vpp, offset_v, load_ohm=load, max_vpp=self.max_vpp)
+        if self._readbacks.peek("function") != "SIN":
             self.set_function("SIN")
         frequency = self.set_frequency(freq_hz)
-        present_offset = self._cached("offset", self.offset)
+        present_offset = self._readbacks.get("offset", self.offset)
         # Order the two so that the intermediate state is legal too (else the unit would clip it).
         if abs(offset_v) < abs(present_offset):
             offset = self.set_offset(offset_v)
@@ -389,11 +427,8 @@ class Agilent33220A:
     def set_output_load(self, ohms: float) -> float:
         """Tell the unit the load it drives (1 Ω–10 kΩ or math.inf) and verify it with `OUTP:LOAD?`."""
         self._check_load(ohms)
-        for key in ("load", "amplitude", "offset"):  # displayed levels rescale with the load
-            self._cache.pop(key, None)
-        if math.isinf(ohms) and self._cache.get("unit") == "DBM":
-            self._cache.pop("unit", None)
-        self._conn.write("OUTP:LOAD INF" if math.isinf(ohms) else f"OUTP:LOAD {_fmt(ohms)}")
+        dbm_dropped = ("unit",) if math.isinf(ohms) and self._readbacks.peek("unit") == "DBM" else ()
+        self._set("load", "OUTP:LOAD INF" if math.isinf(ohms) else f"OUTP:LOAD {_fmt(ohms)}", *dbm_dropped)
         actual = self.output_load()
         same = math.isinf(actual) if math.isinf(ohms) else math.isclose(actual, ohms, **LOAD_TOLERANCE)
         if not same:
@@ -407,20 +442,20 @@ class Agilent33220A:
         """The `OUTP:LOAD` setting in Ω, math.inf for INF (the unit answers 9.9E+37)."""
         value = self._conn.query_float("OUTP:LOAD?")
         load = math.inf if value >= INF_THRESHOLD else value
-        self._cache["load"] = load
+        self._readbacks.store("load", load)
         return load
 
     def output_on(self) -> None:
         """Switch the output on after re-reading the load, amplitude and offset against the limits."""
         self._preflight()
-        self._conn.write("OUTP ON")
+        self._set("output", "OUTP ON")
         if not self.output_is_on():
             raise ReadbackMismatch("the output still reads OFF after OUTP ON",
                                    "check the instrument's front panel and error queue")
 
     def output_off(self) -> None:
         """Switch the output off and confirm it; raises on failure (use `safe_off()` in cleanup paths)."""
-        self._conn.write("OUTP OFF")
+        self._set("output", "OUTP OFF")
         if self.output_is_on():
             raise ReadbackMismatch("the output still reads ON after OUTP OFF",
                                    "switch the generator off at the front panel now")
@@ -428,8 +463,88 @@ class Agilent33220A:
     def output_is_on(self) -> bool:
         """True if the output relay is closed (`OUTP?`)."""
         on = self._conn.query_bool("OUTP?")
-        self._cache["output"] = on
+        self._readbacks.store("output", on)
         return on
+
+    # ----- drive–camera synchronisation: Sync output, bursts and triggers --------------------------
+
+    sync_output = Control("OUTP:SYNC?", "OUTP:SYNC %s", "Front-panel Sync connector on/off (bool).",
+                          on_off("the Sync output"), parse_bool)
+    trigger_output = Control("OUTP:TRIG?", "OUTP:TRIG %s", "Rear-panel trigger out on/off (bool).",
+                             on_off("the trigger output"), parse_bool)
+    burst_enabled = Control("BURS:STAT?", "BURS:STAT %s", "Burst mode on/off (bool).",
+                            on_off("the burst state"), parse_bool)
+    burst_mode = Control("BURS:MODE?", "BURS:MODE %s", "TRIG (N cycles per trigger) or GAT (while Trig In is active).",
+                         keywords("burst mode", ("TRIG", "TRIGGERED"), ("GAT", "GATED")), parse_word)
+    burst_cycles = Control("BURS:NCYC?", "BURS:NCYC %s", "Cycles per burst, 1–50 000 or math.inf.",
+                           in_range("burst count", 1, MAX_BURST_CYCLES, integer=True, allow_inf=True), parse_count)
+    burst_period_s = Control("BURS:INT:PER?", "BURS:INT:PER %s", "Period of internally triggered bursts (s).",
+                             in_range("burst period", *BURST_PERIOD_RANGE_S, " s"), float)
+    burst_phase_deg = Control("BURS:PHAS?", "BURS:PHAS %s", "Start phase of each burst in degrees (UNIT:ANGL DEG).",
+                              in_range("burst phase", -360.0, 360.0, "°"), float)
+    gate_polarity = Control("BURS:GATE:POL?", "BURS:GATE:POL %s", "NORM (gate true-high) or INV (true-low).",
+                            keywords("gate polarity", ("NORM", "NORMAL"), ("INV", "INVERTED")), parse_word)
+    trigger_source = Control("TRIG:SOUR?", "TRIG:SOUR %s", "IMM (internal), EXT (rear Trig In) or BUS (*TRG).",
+                             keywords("trigger source", ("IMM", "IMMEDIATE"), ("EXT", "EXTERNAL"), ("BUS", "BUS")),
+                             parse_word)
+    trigger_slope = Control("TRIG:SLOP?", "TRIG:SLOP %s", "Edge of Trig In that triggers: POS or NEG.",
+                            keywords("trigger slope", ("POS", "POSITIVE"), ("NEG", "NEGATIVE")), parse_word)
+    trigger_delay_s = Control("TRIG:DEL?", "TRIG:DEL %s", "Delay from trigger to burst start, 0–85 s.",
+                              in_range("trigger delay", 0.0, MAX_TRIGGER_DELAY_S, " s"), float)
+
+    def configure_burst(self, cycles: float = 1, *, mode: str = "TRIG", trigger: str = "BUS",
+                        period_s: float | None = None, phase_deg: float = 0.0, delay_s: float = 0.0,
+                        sync: bool = True) -> None:
+        """Set up an N-cycle (`mode="TRIG"`) or gated (`"GAT"`) burst of the present sine and enable it.
+
+        Every value is validated before anything is sent; the configuration ends with `*OPC?`, so the
+        unit has taken all of it when this returns.  With `trigger="BUS"` call `trigger()` for each burst.
+        """
+        plan = self._burst_plan(cycles, mode, trigger, period_s, phase_deg, delay_s, sync)
+        self._conn.write("UNIT:ANGL DEG")
+        for control, text in plan:
+            self._set(control.key, control.set_cmd % text)
+        self._set(Agilent33220A.burst_enabled.key, "BURS:STAT ON")
+        self.wait_complete()
+
+    def _burst_plan(self, cycles: float, mode: str, trigger: str, period_s: float | None, phase_deg: float,
+                    delay_s: float, sync: bool) -> list[tuple[Control, str]]:
+        """The (control, wire text) pairs of a burst set-up, all checked; LimitExceeded if any is wrong."""
+        cls = Agilent33220A
+        plan = [(cls.trigger_source, cls.trigger_source.check(trigger)), (cls.burst_mode, cls.burst_mode.check(mode)),
+                (cls.burst_cycles, cls.burst_cycles.check(cycles)), (cls.burst_phase_deg, cls.burst_phase_deg.check(phase_deg)),
+                (cls.trigger_delay_s, cls.trigger_delay_s.check(delay_s)), (cls.sync_output, cls.sync_output.check(sync))]
+        source, shape = plan[0][1], plan[1][1]
+        if shape == "TRIG" and source == "IMM":
+            if period_s is None:
+                raise LimitExceeded("an internally triggered burst needs period_s",
+                                    "give the burst period, or use trigger='BUS' or 'EXT'; nothing was sent")
+            if math.isinf(float(cycles)):
+                raise LimitExceeded("an endless burst (cycles=math.inf) cannot be triggered internally",
+                                    "use trigger='BUS' or 'EXT'; nothing was sent")
+            plan.append((cls.burst_period_s, cls.burst_period_s.check(period_s)))
+            minimum = float(cycles) / self.frequency() + 200e-9
+            if period_s < minimum:
+                raise LimitExceeded(f"burst period {period_s:g} s is shorter than {cycles:g} cycles need "
+                                    f"({minimum:g} s at the present frequency)",
+                                    "lengthen the period or send fewer cycles; nothing was sent")
+        return plan
+
+    def burst_off(self) -> None:
+        """Back to continuous output (`BURS:STAT OFF`), synchronised with `*OPC?`."""
+        self._set(Agilent33220A.burst_enabled.key, "BURS:STAT OFF")
+        self.wait_complete()
+
+    def trigger(self) -> None:
+        """`*TRG`: start one burst (trigger source BUS); SCPIError -211 if the unit ignored it."""
+        self._conn.write("*TRG")
+
+    def wait_complete(self) -> None:
+        """`*OPC?`: returns once the unit has finished every pending operation (e.g. a burst under way)."""
+        reply = self._conn.query_int("*OPC?")
+        if reply != 1:
+            raise BadReply(f"the unit answered {reply} to '*OPC?' instead of 1",
+                           "check that the resource is the right instrument, then retry")
 
     def _preflight(self) -> None:
         """Fresh read-backs before OUTP ON: the load must be as prepared, the levels within every ceiling."""
@@ -448,13 +563,20 @@ class Agilent33220A:
 
     # ----- checks and cache ------------------------------------------------------------------------
 
-    def _cached(self, key: str, read: Callable[[], object]) -> float | str:
-        if key not in self._cache:
-            read()
-        return self._cache[key]  # type: ignore[return-value]
+    def _set(self, key: str, command: str, *also: str) -> None:
+        """Send a checked setting after dropping the read-backs it can change; on failure drop them all."""
+        self._readbacks.forget(key, *also)
+        try:
+            self._conn.write(command)
+        except BaseException:
+            self._readbacks.clear()  # the unit may or may not have taken it
+            raise
+
+    def _query(self, command: str) -> str:
+        return self._conn.query(command)
 
     def _ensure_vpp_unit(self) -> None:
-        if self._cached("unit", self.amplitude_unit) != "VPP":
+        if self._readbacks.get("unit", self.amplitude_unit) != "VPP":
             self.set_amplitude_unit("VPP")
 
     @staticmethod
@@ -502,7 +624,7 @@ class Agilent33220A:
     def _check_readback(self, what: str, wanted: float, actual: float, unit: str,
                         tolerance: dict[str, float]) -> None:
         if not math.isclose(actual, wanted, **tolerance):
-            self._cache.clear()
+            self._readbacks.clear()
             raise ReadbackMismatch(
                 f"{what} read back as {actual:g} {unit} after setting {wanted:g} {unit}",
                 "the instrument adjusted the value; check its limits for the present settings",

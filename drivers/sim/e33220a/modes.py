@@ -18,7 +18,9 @@ from labrig.drivers.sim.e33220a.parsing import (
     TIME,
     CommandError,
     boolean,
+    limit_word,
     nr3,
+    number,
 )
 from labrig.drivers.sim.e33220a.spec import (
     Handler,
@@ -102,17 +104,25 @@ def _sweep_limits(inst: Core) -> tuple[float, float]:
 
 
 def _center_span(inst: Core, center: float | None = None, span: float | None = None) -> None:
+    """Set start/stop from a new center or span; one -222 if the result had to be clipped."""
     sweep = inst.state.sweep
     center = (sweep.start_hz + sweep.stop_hz) / 2 if center is None else center
     span = sweep.stop_hz - sweep.start_hz if span is None else span
     low, high = _sweep_limits(inst)
-    sweep.start_hz = inst.clip(center - span / 2, low, high)
-    sweep.stop_hz = inst.clip(center + span / 2, low, high)
+    start, stop = center - span / 2, center + span / 2
+    if not (low <= start <= high and low <= stop <= high):
+        inst.queue_error(-222)
+    sweep.start_hz, sweep.stop_hz = min(max(start, low), high), min(max(stop, low), high)
+
+
+def _raw_frequency(inst: Core, text: str, low: float, high: float, default: float) -> float:
+    word = limit_word(text)
+    return {"MIN": low, "MAX": high, "DEF": default}[word] if word else number(text, FREQUENCY)
 
 
 def set_center(inst: Core, params: list[str]) -> None:
     low, high = _sweep_limits(inst)
-    _center_span(inst, center=numeric_value(inst, single(params), FREQUENCY, low, high, 550.0))
+    _center_span(inst, center=_raw_frequency(inst, single(params), low, high, 550.0))
 
 
 def get_center(inst: Core, params: list[str]) -> str:
@@ -123,7 +133,7 @@ def get_center(inst: Core, params: list[str]) -> str:
 
 def set_span(inst: Core, params: list[str]) -> None:
     low, high = _sweep_limits(inst)
-    _center_span(inst, span=numeric_value(inst, single(params), FREQUENCY, -(high - low), high - low, 900.0))
+    _center_span(inst, span=_raw_frequency(inst, single(params), -(high - low), high - low, 900.0))
 
 
 def get_span(inst: Core, params: list[str]) -> str:
