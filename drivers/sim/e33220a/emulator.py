@@ -165,6 +165,16 @@ class Emulator33220A(Core):
                 return False
             return trigger.fire(self, "EXT")
 
+    def front_panel_reset(self) -> None:
+        """An operator at the front panel recalls the factory state (as *RST) and takes the unit local."""
+        with self.lock:
+            self.set_output(False)
+            self.state = type(self.state)()
+            self.remote_state = "LOC"
+            self.recorder.event(self.clock(), "reset", "front panel")
+            trigger.update_regime(self)
+            self._changed_at = max(self._changed_at, self.clock())
+
     def set_gate(self, high: bool) -> None:
         """The level on Trig In, which a gated burst follows."""
         with self.lock:

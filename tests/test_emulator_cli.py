@@ -1,0 +1,82 @@
+"""`labrig emulate 33220a`: serves until Ctrl-C, prints its resource string, arms faults, refuses bad options."""
+
+from __future__ import annotations
+
+import _thread
+import socket
+import threading
+import time
+
+import pytest
+import pyvisa
+
+from labrig.cli.emulate_cmds import parse_faults
+from labrig.cli.main import run
+
+
+def _free_port() -> int:
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def _client(port: int, seen: dict) -> None:
+    """Talk to the served emulator with plain pyvisa, then press Ctrl-C (interrupt the main thread)."""
+    resource = f"TCPIP0::127.0.0.1::{port}::SOCKET"
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            try:
+                with socket.create_connection(("127.0.0.1", port), timeout=1):
+                    break
+            except OSError:
+                time.sleep(0.05)
+        manager = pyvisa.ResourceManager("@py")
+        gen = manager.open_resource(resource, read_termination="\n", write_termination="\n", timeout=3000)
+        seen["idn"] = gen.query("*IDN?")
+        started = time.monotonic()
+        seen["freq"] = gen.query("FREQ?")
+        seen["delay"] = time.monotonic() - started
+        gen.close()
+        manager.close()
+    finally:
+        _thread.interrupt_main()
+
+
+def test_emulate_serves_until_ctrl_c_and_prints_the_resource(capsys):
+    port, seen = _free_port(), {}
+    thread = threading.Thread(target=_client, args=(port, seen), daemon=True)
+    thread.start()
+    code = run(["emulate", "33220a", "--port", str(port), "--fault", "delay=0.2"])
+    thread.join(timeout=10)
+    out = capsys.readouterr().out
+    assert code == 0
+    assert f"TCPIP0::127.0.0.1::{port}::SOCKET" in out and "simulated" in out and "emulator stopped" in out
+    assert seen["idn"].startswith("Agilent Technologies,33220A,")
+    assert seen["freq"] == "+1.000000000000000E+03" and seen["delay"] >= 0.2  # the armed delay fault
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--fault", "bogus"], "unknown fault 'bogus'"),
+    (["--fault", "delay=soon"], "needs a number"),
+    (["--fault", "drop=0"], "out of range"),
+    (["--fault", "garbage=1"], "takes no value"),
+])
+def test_bad_fault_options_are_one_line_errors(argv, message, capsys):
+    assert run(["emulate", "33220a", "--port", "0", *argv]) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") <= 3 and "Traceback" not in err
+
+
+def test_a_port_in_use_is_a_one_line_error(capsys):
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        assert run(["emulate", "33220a", "--port", str(port)]) == 2
+    assert "cannot listen on 127.0.0.1" in capsys.readouterr().err
+
+
+def test_fault_plan_parsing():
+    plan = parse_faults(["delay=0.5", "drop=3", "garbage", "vanish=2", "reset=1"])
+    assert (plan.delay, plan.drop, plan.garbage, plan.vanish, plan.reset) == (0.5, 3, True, 2.0, 1.0)
