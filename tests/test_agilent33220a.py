@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import time
 
 import pytest
 
@@ -309,3 +310,90 @@ def test_context_manager_leaves_output_off(server, emulator):
         gen.output_on()
         assert emulator.snapshot().output_on
     assert emulator.snapshot().output_on is False
+
+
+# ----- drive–camera synchronisation: Sync output, bursts, triggers -------------------------------
+
+def test_configure_burst_transcript_is_checked_and_ends_with_opc(expected_protocol):
+    pairs = PROBE + [
+        *setting("UNIT:ANGL DEG"), *setting("TRIG:SOUR BUS"), *setting("BURS:MODE TRIG"),
+        *setting("BURS:NCYC 200"), *setting("BURS:PHAS 0"), *setting("TRIG:DEL 0"), *setting("OUTP:SYNC ON"),
+        *setting("BURS:STAT ON"), ("*OPC?", "1"),
+        *setting("*TRG"),
+    ]
+    with expected_protocol(pairs) as gen:
+        gen.configure_burst(200, trigger="bus")
+        gen.trigger()
+
+
+def test_internal_bursts_need_a_period_that_fits_the_cycles(expected_protocol):
+    with expected_protocol(PROBE) as gen:
+        with pytest.raises(LimitExceeded, match="needs period_s"):
+            gen.configure_burst(10, trigger="IMM")
+        with pytest.raises(LimitExceeded, match="cannot be triggered internally"):
+            gen.configure_burst(math.inf, trigger="IMM", period_s=1.0)
+    with expected_protocol(PROBE + [("FREQ?", "+1.000000000000000E+03")]) as gen:
+        with pytest.raises(LimitExceeded, match="shorter than 100 cycles need"):
+            gen.configure_burst(100, trigger="IMM", period_s=0.05)
+        assert gen.protocol.written == ["*IDN?", "FREQ?"]  # a query, no setting
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(cycles=0), "burst count 0"), (dict(cycles=2.5), "not a whole number"),
+    (dict(cycles=60000), "outside 1–50000"), (dict(mode="ONCE"), "burst mode 'ONCE'"),
+    (dict(trigger="TIMER"), "trigger source 'TIMER'"), (dict(phase_deg=400), "burst phase 400"),
+    (dict(delay_s=-1), "trigger delay -1"), (dict(sync="yes"), "True or False"),
+])
+def test_burst_values_are_validated_before_anything_is_sent(expected_protocol, kwargs, match):
+    with expected_protocol(PROBE) as gen:
+        with pytest.raises(LimitExceeded, match=match):
+            gen.configure_burst(**kwargs)
+        assert gen.protocol.written == ["*IDN?"]
+
+
+def test_controls_read_and_write(expected_protocol):
+    pairs = PROBE + [*setting("OUTP:SYNC OFF"), ("OUTP:SYNC?", "0"), ("BURS:NCYC?", "9.9E+37"),
+                     *setting("TRIG:SOUR EXT"), ("TRIG:SOUR?", "EXT"), ("BURS:MODE?", "junk!")]
+    with expected_protocol(pairs) as gen:
+        gen.sync_output = False
+        assert gen.sync_output is False
+        assert gen.burst_cycles == math.inf
+        gen.trigger_source = "external"
+        assert gen.trigger_source == "EXT"
+        with pytest.raises(BadReply, match="not a valid burst_mode"):
+            gen.burst_mode
+
+
+def test_n_cycle_bus_burst_against_the_emulator(generator, emulator):
+    generator.prepare_safe(math.inf)
+    generator.configure_sine(10e3, 1.0)
+    generator.configure_burst(500, trigger="BUS")  # 50 ms per trigger
+    generator.output_on()
+    generator.trigger()
+    generator.wait_complete()  # *OPC? returns once the burst is over
+    kinds = [event.kind for event in emulator.timeline]
+    assert kinds[-4:] == ["output_on", "trigger", "burst_start", "burst_end"]
+    start, end = emulator.timeline[-2].t, emulator.timeline[-1].t
+    assert end - start == pytest.approx(0.05)
+    assert emulator.carrying(start, end) == pytest.approx(1.0)
+    generator.burst_off()
+    assert emulator.snapshot().mode == "CONT"
+    assert generator.safe_off() is True
+
+
+def test_a_trigger_the_unit_ignores_is_an_scpi_error(generator):
+    generator.prepare_safe(math.inf)  # *RST: trigger source IMM
+    with pytest.raises(SCPIError) as caught:
+        generator.trigger()
+    assert caught.value.code == -211
+
+
+def test_gated_burst_against_the_emulator(generator, emulator):
+    generator.prepare_safe(math.inf)
+    generator.configure_burst(mode="GAT", trigger="EXT")
+    generator.output_on()
+    emulator.set_gate(True)
+    emulator.set_gate(False)
+    time.sleep(0.01)  # the cycle under way (1 ms at the default 1 kHz) is completed
+    assert [e.kind for e in emulator.timeline][-2:] == ["burst_start", "burst_end"]
+    assert generator.safe_off() is True
