@@ -511,9 +511,9 @@ class Agilent33220A:
                     delay_s: float, sync: bool) -> list[tuple[Control, str]]:
         """The (control, wire text) pairs of a burst set-up, all checked; LimitExceeded if any is wrong."""
         cls = Agilent33220A
-        plan = [(cls.trigger_source, cls.trigger_source.check(trigger)), (cls.burst_mode, cls.burst_mode.check(mode)),
-                (cls.burst_cycles, cls.burst_cycles.check(cycles)), (cls.burst_phase_deg, cls.burst_phase_deg.check(phase_deg)),
-                (cls.trigger_delay_s, cls.trigger_delay_s.check(delay_s)), (cls.sync_output, cls.sync_output.check(sync))]
+        wanted = ((cls.trigger_source, trigger), (cls.burst_mode, mode), (cls.burst_cycles, cycles),
+                  (cls.burst_phase_deg, phase_deg), (cls.trigger_delay_s, delay_s), (cls.sync_output, sync))
+        plan = [(control, control.check(value)) for control, value in wanted]
         source, shape = plan[0][1], plan[1][1]
         if shape == "TRIG" and source == "IMM":
             if period_s is None:

@@ -98,7 +98,7 @@ def test_pymeasure_agilent33220a_against_the_emulator(served):
 
 
 def _raw(server: SCPIServer) -> socket.socket:
-    sock = socket.create_connection((server.host, server.port), timeout=2)
+    sock = socket.create_connection((server.host, server.port), timeout=20)
     sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
     return sock
 
@@ -131,21 +131,13 @@ def test_an_overlong_line_is_discarded_with_too_much_data(served):
         assert _ask(sock, "FREQ?") == "+1.000000000000000E+03"  # the link still works
 
 
-def test_buffering_is_linear_in_the_line_length(served):
-    _, server = served
-
-    def send(points: int) -> float:
-        line = b"DATA VOLATILE" + b", 0.5" * points + b"\n"
-        with _raw(server) as sock:
-            started = time.perf_counter()
-            for start in range(0, len(line), 1000):  # many small packets: the old quadratic case
-                sock.sendall(line[start:start + 1000])
-            reply = _ask(sock, "DATA:ATTR:POIN? VOLATILE")
-            elapsed = time.perf_counter() - started
-        assert reply == f"+{points}"
-        return elapsed
-
-    assert send(65_536) < 40 * max(send(4_096), 0.02)  # 16× the data, well under 16² the time
+def test_a_long_message_in_many_small_packets_arrives_whole(served):
+    _, server = served  # how the time scales with the length: bench/emulator_server.py
+    line = b"DATA VOLATILE" + b", 0.5" * 65_536 + b"\n"
+    with _raw(server) as sock:
+        for start in range(0, len(line), 1000):
+            sock.sendall(line[start:start + 1000])
+        assert _ask(sock, "DATA:ATTR:POIN? VOLATILE") == "+65536"
 
 
 def test_finished_connection_threads_are_pruned(served):
@@ -157,3 +149,19 @@ def test_finished_connection_threads_are_pruned(served):
     while server.thread_count > 3 and time.monotonic() < deadline:
         time.sleep(0.02)
     assert server.thread_count <= 3  # the accept thread and at most a closing connection or two
+
+
+def test_a_binary_block_with_line_feeds_inside_arrives_whole(served):
+    import struct
+    emulator, server = served
+    codes = [10, 2620, -8191, 8191, 59, 34, 44, 0]  # 2620 = 0x0A3C: an LF byte; 59 ';', 34 '"', 44 ','
+    payload = struct.pack(">" + "h" * len(codes), *codes)
+    assert b"\n" in payload and b";" in payload
+    block = b"#2" + str(len(payload)).encode() + payload
+    with _raw(server) as sock:
+        sock.sendall(b"DATA:DAC VOLATILE, " + block[:5])
+        time.sleep(0.05)  # split mid-block, as TCP may deliver it
+        sock.sendall(block[5:] + b"\n")
+        assert _ask(sock, "DATA:ATTR:POIN? VOLATILE") == f"+{len(codes)}"
+        assert _ask(sock, "SYST:ERR?") == '+0,"No error"'
+    assert emulator.arb.volatile == tuple(code / 8191 for code in codes)

@@ -101,7 +101,8 @@ SUMMARY = [
     ("TRIG:SOUR BUS", "*TRG", "*TRG 1", -108), ("", "*TRG;*CLS", "*TRG", -211),
     # State storage
     ("", "*SAV 1", "*SAV 7", -222), ("*SAV 2", "*RCL 2", "*RCL 3", 810),
-    ("", "MEM:STAT:NAME 1,BENCH_A", "MEM:STAT:NAME 9,BENCH_A", -222), ("", "MEM:STAT:NAME? 1", "MEM:STAT:NAME? 9", -222),
+    ("", "MEM:STAT:NAME 1,BENCH_A", "MEM:STAT:NAME 9,BENCH_A", -222),
+    ("", "MEM:STAT:NAME? 1", "MEM:STAT:NAME? 9", -222),
     ("*SAV 3", "MEM:STAT:DEL 3", "MEM:STAT:DEL 4", 810),
     ("", "MEM:STAT:REC:AUTO ON", "MEM:STAT:REC:AUTO 7", -224), ("", "MEM:STAT:REC:AUTO?", "MEM:STAT:REC:AUTO? 1", -108),
     ("", "MEM:STAT:VAL? 1", "MEM:STAT:VAL? 1.5", -222), ("", "MEM:NST?", "MEM:NST? 1", -108),

@@ -227,7 +227,10 @@ class SCPIServer:
                 if not chunk:
                     return
                 buffer += chunk
-                while (end := buffer.find(b"\n", scanned)) >= 0:
+                while True:
+                    end, resume = _message_end(buffer, scanned)
+                    if end < 0:
+                        break
                     raw = bytes(buffer[:end])
                     del buffer[:end + 1]
                     scanned = 0
@@ -237,8 +240,8 @@ class SCPIServer:
                     session = self._session(conn, session)
                     if not self._serve_line(conn, session, raw.decode("latin-1")):
                         return
-                scanned = len(buffer)
-                if scanned > MAX_LINE_BYTES:
+                scanned = resume
+                if len(buffer) > MAX_LINE_BYTES:
                     session = self._session(conn, session)
                     self._too_long(session)
                     buffer.clear()
@@ -298,6 +301,30 @@ class SCPIServer:
         except OSError:
             return False
         return True
+
+
+def _message_end(buffer: bytearray, start: int) -> tuple[int, int]:
+    """(index of the LF ending the message, searching from `start`; where to resume if there is none yet).
+
+    Definite-length binary blocks (`#<n><length><bytes>`, whose bytes may contain LF) are skipped whole;
+    resuming at an unfinished block keeps the scan linear in the message length.
+    """
+    position = start
+    while True:
+        end = buffer.find(b"\n", position)
+        block = buffer.find(b"#", position, end if end >= 0 else len(buffer))
+        if block < 0:
+            return end, len(buffer)
+        header = bytes(buffer[block + 1:block + 2])
+        length = bytes(buffer[block + 2:block + 2 + int(header)]) if header.isdigit() else b""
+        if header.isdigit() and header != b"0" and len(length) < int(header):
+            return -1, block  # the block header itself is not complete yet
+        if not (header.isdigit() and header != b"0" and length.isdigit()):
+            position = block + 1
+            continue
+        position = block + 2 + int(header) + int(length)
+        if position > len(buffer):
+            return -1, block
 
 
 def _alive(sock: socket.socket) -> bool:

@@ -134,19 +134,44 @@ def boolean(text: str) -> bool:
     raise CommandError(-224)
 
 
-def split_commands(line: str) -> list[str]:
-    """Split a message on `;` outside double-quoted strings."""
-    parts, current, quoted = [], [], False
-    for ch in line:
+def block_end(text: str, start: int) -> int | None:
+    """If a definite-length block `#<n><length><bytes>` starts at `start`, the index just after it."""
+    if start + 2 > len(text) or text[start] != "#" or not text[start + 1].isdigit() or text[start + 1] == "0":
+        return None
+    digits = int(text[start + 1])
+    length_text = text[start + 2:start + 2 + digits]
+    if len(length_text) != digits or not length_text.isdigit():
+        return None
+    return min(len(text), start + 2 + digits + int(length_text))
+
+
+def _split(text: str, separator: str) -> list[str]:
+    """Split on `separator` outside double-quoted strings and binary blocks."""
+    if '"' not in text and "#" not in text:
+        return text.split(separator)  # the common case, in C
+    parts, current, quoted, i = [], [], False, 0
+    while i < len(text):
+        ch = text[i]
+        end = None if quoted else block_end(text, i)
+        if end is not None:
+            current.append(text[i:end])
+            i = end
+            continue
         if ch == '"':
             quoted = not quoted
-        if ch == ";" and not quoted:
+        if ch == separator and not quoted:
             parts.append("".join(current))
             current = []
         else:
             current.append(ch)
+        i += 1
     parts.append("".join(current))
     return parts
+
+
+def split_commands(line: str) -> list[str]:
+    """Split a message on `;` outside double-quoted strings and binary blocks."""
+    return _split(line, ";")
 
 
 def split_header(command: str) -> tuple[str, list[str]]:
@@ -157,17 +182,7 @@ def split_header(command: str) -> tuple[str, list[str]]:
     header = pieces[0]
     if len(pieces) == 1:
         return header, []
-    params, current, quoted = [], [], False
-    for ch in pieces[1]:
-        if ch == '"':
-            quoted = not quoted
-        if ch == "," and not quoted:
-            params.append("".join(current).strip())
-            current = []
-        else:
-            current.append(ch)
-    params.append("".join(current).strip())
-    return header, params
+    return header, [param.strip() for param in _split(pieces[1], ",")]
 
 
 def string_param(text: str) -> str:
