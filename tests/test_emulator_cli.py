@@ -80,3 +80,21 @@ def test_a_port_in_use_is_a_one_line_error(capsys):
 def test_fault_plan_parsing():
     plan = parse_faults(["delay=0.5", "drop=3", "garbage", "vanish=2", "reset=1"])
     assert (plan.delay, plan.drop, plan.garbage, plan.vanish, plan.reset) == (0.5, 3, True, 2.0, 1.0)
+
+
+def test_timed_faults_vanish_and_front_panel_reset():
+    from labrig.cli.emulate_cmds import _arm
+    from labrig.drivers.sim.e33220a import Emulator33220A
+    from labrig.drivers.sim.scpi_server import SCPIServer
+
+    emulator = Emulator33220A(command_delay_s=0.0)
+    with SCPIServer(emulator) as server:
+        emulator.handle("SYST:COMM:RLST REM;:OUTP ON")
+        timers = _arm(server, emulator, parse_faults(["vanish=0.05", "reset=0.05"]))
+        for timer in timers:
+            timer.join(timeout=10)
+        with pytest.raises(OSError):
+            socket.create_connection((server.host, server.port), timeout=1).close()
+        snap = emulator.snapshot()
+        assert not snap.output_on and snap.remote_state == "LOC"
+        assert [e.detail for e in emulator.timeline if e.kind == "reset"] == ["front panel"]

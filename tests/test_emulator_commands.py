@@ -8,6 +8,7 @@ that the rows reach every handler of the emulator's tree, so a new command canno
 from __future__ import annotations
 
 import pytest
+from hypothesis import HealthCheck, given, settings, strategies as st
 
 from labrig.drivers.sim.e33220a import Emulator33220A
 from labrig.drivers.sim.e33220a.common import COMMON
@@ -204,3 +205,22 @@ def test_the_tree_is_well_formed():
     assert check_tree(ROOT) > 120
     with pytest.raises(ValueError, match="not callable"):
         check_tree(Node("", children=(Node("FREQ", set="_set_frequency"),)))  # type: ignore[arg-type]
+
+
+_COMMANDS = sorted({part for row in SUMMARY for text in row[:3] if text for part in text.split(";")})
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(st.sampled_from(_COMMANDS), min_size=1, max_size=12))
+def test_random_command_sequences_never_crash_and_keep_the_limits(commands):
+    emu = fresh()
+    for chunk in (commands[i:i + 3] for i in range(0, len(commands), 3)):
+        reply = emu.handle(";".join(chunk))
+        assert reply is None or isinstance(reply, str)
+    assert len(emu.error_queue()) <= 20
+    snap = emu.snapshot()
+    assert 1e-6 <= snap.frequency_hz <= 20e6
+    peak = abs(snap.offset_v) + (snap.amplitude_vpp / 2 if snap.function != "DC" else 0.0)
+    vmax = 10.0 if snap.load_ohm == float("inf") else 10.0 * snap.load_ohm / (snap.load_ohm + 50)
+    assert peak <= vmax * (1 + 1e-9)
+    assert 0.0 <= emu.carrying(0.0, emu.clock() + 1.0) <= 1.0
