@@ -119,6 +119,8 @@ def test_a_second_client_is_read_only_while_the_first_controls(served):
         assert _ask(second, "SYST:ERR?") == '-203,"Command protected"'
         assert not emulator.snapshot().output_on
         assert _ask(first, "SYST:ERR?") == '+0,"No error"'  # the controller's queue is its own
+        _ask(first, "OUTP ON;:OUTP?")
+        assert _ask(second, "OUTP OFF;:OUTP?") == "0"  # an emergency stop from anywhere is obeyed
     with _raw(server) as third:  # the controller left: the next client takes over
         assert _ask(third, "OUTP ON;:OUTP?") == "1"
 

@@ -9,6 +9,7 @@ import pytest
 
 from labrig.drivers.agilent33220a import Agilent33220A
 from labrig.drivers.errors import BadReply, ConnectionFailed, DriverError, InstrumentTimeout
+from labrig.drivers.sim.emulator33220a import Emulator33220A
 from labrig.drivers.sim.scpi_server import Faults, SCPIServer
 
 TIMEOUT_S = 0.3
@@ -125,3 +126,23 @@ def test_server_serves_any_line_handler():
         assert srv.resource == f"TCPIP0::127.0.0.1::{srv.port}::SOCKET"
         with pytest.raises(DriverError, match="not a manufacturer,model,serial,firmware"):
             Agilent33220A.open(srv.resource, timeout_s=TIMEOUT_S)
+
+
+def test_labrig_safe_from_another_terminal_switches_off_while_a_client_holds_the_generator(tmp_path, capsys):
+    import socket
+
+    from bench_files import loopback_bench
+    from labrig.cli.main import run
+
+    emulator = Emulator33220A()
+    with SCPIServer(emulator) as server:
+        holder = socket.create_connection((server.host, server.port), timeout=20)
+        holder.sendall(b"OUTP ON;:OUTP?\n")
+        assert holder.recv(16).strip() == b"1"  # this client now controls the generator
+        try:
+            bench = loopback_bench(tmp_path / "bench.toml", server.resource, tmp_path)
+            assert run(["safe", "--bench", str(bench)]) == 0
+            assert not emulator.snapshot().output_on  # OUTP OFF is obeyed from a read-only client
+        finally:
+            holder.close()
+    assert "OFF (confirmed)" in capsys.readouterr().out

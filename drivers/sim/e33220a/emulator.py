@@ -1,7 +1,7 @@
 """The emulator: executes SCPI messages on the core, and tells the simulated world what the output does.
 
 `handle(line)` runs one message for the controlling client; `session(controller=False)` gives a
-read-only client (its settings are refused with -203, it has its own error queue); `write`/`read`
+read-only client (its settings, except `OUTP OFF`, are refused with -203; it has its own error queue); `write`/`read`
 model a bus where the controller decides when to read, which is where -410 and -420 arise.
 """
 
@@ -19,7 +19,19 @@ from labrig.drivers.sim.e33220a.core import SOURCE_IMPEDANCE_OHM, Core, ErrorQue
 from labrig.drivers.sim.e33220a.parsing import MAX_MNEMONIC, MNEMONIC, CommandError, split_commands, split_header, upper
 from labrig.drivers.sim.e33220a.spec import Node, resolve
 from labrig.drivers.sim.e33220a.timeline import TimelineEvent
+from labrig.drivers.sim.e33220a.output import set_output
+from labrig.drivers.sim.e33220a.parsing import boolean
 from labrig.drivers.sim.e33220a.tree import ROOT
+
+
+def _switches_off(handler: object, params: list[str]) -> bool:
+    """`OUTP OFF` is allowed from any client: an emergency stop from another terminal must always work."""
+    if handler is not set_output or len(params) != 1:
+        return False
+    try:
+        return boolean(params[0]) is False
+    except CommandError:
+        return False
 
 
 @dataclass(frozen=True)
@@ -253,7 +265,7 @@ class Emulator33220A(Core):
         handler = leaf.get if query else leaf.set
         if handler is None:
             raise CommandError(-113)
-        if not query and not controller:
+        if not query and not controller and not _switches_off(handler, params):
             raise CommandError(-203)
         self._pause(self.command_delay_s)
         reply = handler(self, params)
