@@ -32,10 +32,10 @@ def _apply(inst: Core, function: str, params: list[str]) -> None:
     """Common APPLy sequence (User's Guide): trigger source IMM, modulation/sweep/burst off, autorange on."""
     _precheck(params)
     state = inst.state
-    source.set_function(inst, [function])
     state.trigger.source = "IMM"
     state.source.mode = "CONT"
     state.source.range_auto = True
+    source.set_function(inst, [function])
     if params and function not in ("NOIS", "DC"):
         source.set_frequency(inst, params[:1])
     if len(params) >= 3:

@@ -36,12 +36,7 @@ from labrig.drivers.sim.e33220a.spec import (
 
 INTERNAL_SHAPES = ("SINusoid", "SQUare", "RAMP", "NRAMp", "TRIangle", "NOISe", "USER")
 SOURCES = ("INTernal", "EXTernal")
-#: Mode -> carrier functions it accepts.
-CARRIERS = {
-    "AM": ("SIN", "SQU", "RAMP", "USER"), "FM": ("SIN", "SQU", "RAMP", "USER"),
-    "PM": ("SIN", "SQU", "RAMP", "USER"), "FSK": ("SIN", "SQU", "RAMP", "USER"), "PWM": ("PULS",),
-    "SWEEP": ("SIN", "SQU", "RAMP", "USER"), "BURST": ("SIN", "SQU", "RAMP", "PULS", "USER", "NOIS"),
-}
+CARRIERS = source.CARRIERS
 MAX_BURST_CYCLES = 50_000
 BURST_PERIOD_RANGE_S = (1e-6, 500.0)
 

@@ -48,6 +48,12 @@ _SHORT_LIMITS = {"SIN": FUNCTIONS["SINusoid"], "SQU": FUNCTIONS["SQUare"], "RAMP
                  "USER": FUNCTIONS["USER"]}
 #: Vpp / Vrms per function (noise, DC and arbitrary treated as sine: see docs/instruments.md).
 CREST_FACTOR = {"SIN": 2 * math.sqrt(2), "SQU": 2.0, "RAMP": 2 * math.sqrt(3), "PULS": 2.0}
+#: Mode -> carrier functions it accepts (noise bursts only gated: see modes.mode_switch).
+CARRIERS = {
+    "AM": ("SIN", "SQU", "RAMP", "USER"), "FM": ("SIN", "SQU", "RAMP", "USER"),
+    "PM": ("SIN", "SQU", "RAMP", "USER"), "FSK": ("SIN", "SQU", "RAMP", "USER"), "PWM": ("PULS",),
+    "SWEEP": ("SIN", "SQU", "RAMP", "USER"), "BURST": ("SIN", "SQU", "RAMP", "PULS", "USER", "NOIS"),
+}
 MIN_PULSE_WIDTH_S = 20e-9
 EDGE_RANGE_S = (5e-9, 100e-9)
 
@@ -107,11 +113,9 @@ def displayed_vpp(inst: Core) -> float:
 def set_function(inst: Core, params: list[str]) -> None:
     source = inst.state.source
     function = keyword(single(params), FUNCTION_KEYWORDS)
-    if function in ("PULS", "NOIS", "DC") and inst.state.source.mode not in ("CONT", "BURST", "PWM"):
-        inst.state.source.mode = "CONT"  # modulation and sweep are not available for this function
-        inst.queue_error(-221)
-    if inst.state.source.mode == "PWM" and function != "PULS":
-        inst.state.source.mode = "CONT"
+    triggered_noise = function == "NOIS" and source.mode == "BURST" and inst.state.burst.mode != "GAT"
+    if source.mode != "CONT" and (function not in CARRIERS[source.mode] or triggered_noise):
+        source.mode = "CONT"  # the active modulation, sweep or burst is not available for this function
         inst.queue_error(-221)
     source.function = function
     low, high = frequency_limits(inst)
