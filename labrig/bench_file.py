@@ -6,7 +6,7 @@ import math
 import tomllib
 from importlib import resources
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
@@ -52,19 +52,26 @@ class PZTConfig(_Strict):
     capacitance_f: float = Field(gt=0, lt=1e-3)
 
 
-class CameraConfig(_Strict):
-    """Which camera records each step, its settings and the image calibration."""
+StartOn = Literal["time", "sync"]
+#: Fields each camera backend adds to the common ones; a key of another backend is a migration error.
+_BACKEND_ONLY_FIELDS: dict[str, tuple[str, ...]] = {}
 
-    backend: Literal["sim", "opencv", "folder"] = "sim"
+
+class _CameraCommon(_Strict):
+    """What every camera backend has: the recording settings, the image calibration and when recording starts.
+
+    `start_on = "time"` starts each recording after the settle time on the host's clock; `"sync"` arms the
+    camera before the drive is switched on and starts it on the generator's trigger (see docs/camera.md).
+    """
+
     fps: float = Field(60.0, gt=0, le=1e6)
     width: int = Field(1280, gt=0, le=16384)
     height: int = Field(720, gt=0, le=16384)
     codec: Literal["MJPG", "FFV1", "raw"] = "MJPG"
     px_per_mm: float = Field(10.0, gt=0)
     forward: str = Field("+x", description="robot's forward direction in the image: +x, -x, +y, -y or degrees")
-    source: int | str | None = Field(None, description="opencv: device index or stream URL")
-    watch_dir: Path | None = Field(None, description="folder: where the vendor software saves recordings")
-    handoff_timeout_s: float = Field(120.0, gt=0)
+    start_on: StartOn = Field("time", description="start each recording after the settle time, or on the "
+                                                  "generator's trigger")
 
     @field_validator("forward")
     @classmethod
@@ -77,13 +84,82 @@ class CameraConfig(_Strict):
             raise ValueError("forward must be +x, -x, +y, -y or an angle in degrees") from None
         return value
 
-    @model_validator(mode="after")
-    def _backend_fields(self) -> CameraConfig:
-        if self.backend == "opencv" and self.source is None:
-            raise ValueError("camera.source is required for the opencv backend (device index or URL)")
-        if self.backend == "folder" and self.watch_dir is None:
-            raise ValueError("camera.watch_dir is required for the folder backend")
-        return self
+    @model_validator(mode="before")
+    @classmethod
+    def _other_backends_fields(cls, data: object) -> object:
+        """Drop another backend's unset keys (old flat manifests hold them as null); refuse set ones."""
+        if not isinstance(data, dict):
+            return data
+        own = cls.model_fields
+        backend = data.get("backend", "sim")
+        cleaned = dict(data)
+        for other, names in _BACKEND_ONLY_FIELDS.items():
+            for name in names:
+                if name in own or name not in cleaned:
+                    continue
+                if cleaned[name] is None or (name, cleaned[name]) == ("handoff_timeout_s", 120.0):
+                    del cleaned[name]
+                else:
+                    raise ValueError(f"camera.{name} belongs to the {other} backend, not {backend!r}: "
+                                     f"remove it, or set camera.backend = {other!r}")
+        return cleaned
+
+
+class SimCameraConfig(_CameraCommon):
+    """The simulated camera of the sim bench (renders the simulated robot)."""
+
+    backend: Literal["sim"] = "sim"
+
+
+class OpenCVCameraConfig(_CameraCommon):
+    """A UVC/USB camera, stream URL or video file read through OpenCV."""
+
+    backend: Literal["opencv"]
+    source: int | str = Field(description="opencv: device index or stream URL")
+
+
+class FolderCameraConfig(_CameraCommon):
+    """Vendor software (Photron FASTCAM Viewer and the like) that saves each recording into a folder."""
+
+    backend: Literal["folder"]
+    watch_dir: Path = Field(description="folder: where the vendor software saves recordings")
+    handoff_timeout_s: float = Field(120.0, gt=0)
+
+
+class BaslerCameraConfig(_CameraCommon):
+    """A Basler camera through pylon (pypylon; `pip install -e '.[basler]'`), set and read back via GenICam."""
+
+    backend: Literal["basler"]
+    serial: str | None = Field(None, description="basler: the camera's serial number; none = the only one found")
+    exposure_us: float = Field(2000.0, gt=0, le=1e7, description="basler: exposure time in µs")
+    pixel_format: Literal["Mono8", "Mono12"] = "Mono8"
+    offset_x: int = Field(0, ge=0, le=16384, description="basler: ROI offset from the sensor's left edge, px")
+    offset_y: int = Field(0, ge=0, le=16384, description="basler: ROI offset from the sensor's top edge, px")
+    trigger_line: str = Field("Line1", pattern=r"^Line[1-4]$",
+                              description="basler: input line wired to the generator's Trig Out (start_on = sync)")
+
+
+_BACKEND_ONLY_FIELDS.update({
+    "opencv": ("source",), "folder": ("watch_dir", "handoff_timeout_s"),
+    "basler": ("serial", "exposure_us", "pixel_format", "offset_x", "offset_y", "trigger_line"),
+})
+#: The camera backends a bench file may name, each with its config model.
+CAMERA_CONFIGS: dict[str, type[_CameraCommon]] = {
+    "sim": SimCameraConfig, "opencv": OpenCVCameraConfig, "folder": FolderCameraConfig,
+    "basler": BaslerCameraConfig,
+}
+CameraConfig = Annotated[SimCameraConfig | OpenCVCameraConfig | FolderCameraConfig | BaslerCameraConfig,
+                         Field(discriminator="backend")]
+
+
+def _camera_backend(data: object) -> object:
+    """`backend` defaults to sim (as before the split); an unknown one is named in one line."""
+    if not isinstance(data, dict):
+        return data
+    backend = data.get("backend", "sim")
+    if backend not in CAMERA_CONFIGS:
+        raise ValueError(f"camera.backend {backend!r} is unknown; use one of {', '.join(CAMERA_CONFIGS)}")
+    return {**data, "backend": backend}
 
 
 class SafetyConfig(_Strict):
@@ -113,9 +189,14 @@ class BenchConfig(_Strict):
     generator: GeneratorConfig
     amplifier: AmplifierConfig
     pzt: PZTConfig
-    camera: CameraConfig = CameraConfig()
+    camera: CameraConfig = SimCameraConfig()
     safety: SafetyConfig
     sim: SimConfig | None = None
+
+    @field_validator("camera", mode="before")
+    @classmethod
+    def _camera(cls, data: object) -> object:
+        return _camera_backend(data)
 
     @property
     def is_simulated(self) -> bool:

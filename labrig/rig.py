@@ -14,11 +14,12 @@ import numpy as np
 
 from labrig.drivers.agilent33220a import Agilent33220A
 from labrig.drivers.amplifier import KrohnHite7602M
-from labrig.drivers.camera.base import Camera, CameraSettings
+from labrig.drivers.camera.base import Camera, Recording
 from labrig.drivers.errors import LimitExceeded
 from labrig.bench_file import BenchConfig, SimConfig
 from labrig.errors import ConfigError
 from labrig.plan import SweepPlan
+from labrig.surroundings import Lab, Surroundings
 
 log = logging.getLogger(__name__)
 #: Time a step's drive-on may take beyond settle + record (switching, read-backs, closing the video file).
@@ -93,6 +94,7 @@ class Rig:
         self._realtime = realtime
         self._open_camera = open_camera
         self.world = None
+        self.surroundings: Surroundings = Lab()
         self._safe_lock = threading.RLock()
         self._off_confirmed = False
         self.operator_message = operator_message or _print_to_operator
@@ -105,6 +107,7 @@ class Rig:
             resource = self.config.generator.resource
             if self.config.is_simulated:
                 resource = self._start_world()
+                self.surroundings = self.world
             self.generator = Agilent33220A.open(resource, timeout_s=self.config.generator.timeout_s,
                                                 max_vpp=self.vpp_ceiling, backend=self.config.generator.visa_backend)
             self.generator.prepare_safe(self.config.amplifier.generator_load_ohm)
@@ -130,21 +133,9 @@ class Rig:
         return self.world.start()
 
     def _make_camera(self) -> Camera:
-        cam = self.config.camera
-        settings = CameraSettings(fps=cam.fps, width=cam.width, height=cam.height, codec=cam.codec)
-        if cam.backend == "sim":
-            if self.world is None:
-                raise ConfigError("camera.backend = 'sim' needs the simulated generator (generator.resource = 'sim')",
-                                  "use a real camera backend (opencv or folder) on a real bench")
-            return self.world.camera
-        if cam.backend == "opencv":
-            from labrig.drivers.camera.opencv import OpenCVCamera
+        from labrig.cameras import CameraContext, make_camera
 
-            return OpenCVCamera(cam.source, settings)
-        from labrig.drivers.camera.folder import FolderCamera
-
-        return FolderCamera(Path(cam.watch_dir), timeout_s=cam.handoff_timeout_s, settings=settings,
-                            trigger=self.operator_message)
+        return make_camera(self.config.camera, CameraContext(self.world, self.operator_message))
 
     def close(self) -> None:
         """Output off first, then release everything; never raises."""
@@ -220,13 +211,39 @@ class Rig:
         return False
 
     def wait(self, seconds: float) -> None:
-        """Let `seconds` pass: on the sim bench's virtual clock, or for real."""
-        if seconds <= 0:
-            return
-        if self.world is not None:
-            self.world.camera.advance(seconds)
-        else:
-            time.sleep(seconds)
+        """Let `seconds` pass on the bench's clock (the sim bench's own, or the wall clock)."""
+        if seconds > 0:
+            self.surroundings.wait(seconds)
+
+    # ---- recording (camera.start_on: "time" or "sync") ---------------------------------------
+    def arm_recording(self, record_s: float, dest_stem: Path, settle_s: float) -> None:
+        """Before the drive goes on: arm the camera; for `sync`, also set the generator to start on a trigger."""
+        start = self.config.camera.start_on
+        if start == "sync":
+            from labrig.sync_drive import prepare_sync
+
+            prepare_sync(self._gen())
+        self._camera().arm(record_s, dest_stem, start=start, delay_s=settle_s if start == "sync" else 0.0)
+
+    def settle_and_record(self, settle_s: float, on_phase=lambda phase: None) -> Recording:
+        """With the output on: let the drive settle, then record (sync: trigger first; the camera starts itself)."""
+        camera = self._camera()
+        if self.config.camera.start_on == "sync":
+            from labrig.sync_drive import fire_trigger
+
+            fire_trigger(self._gen())
+            camera.trigger(self.surroundings.trigger_time_s())
+        on_phase("settle")
+        self.wait(settle_s)
+        on_phase("record")
+        if self.config.camera.start_on == "time":
+            camera.trigger()
+        return camera.finish()
+
+    def _camera(self) -> Camera:
+        if self.camera is None:
+            raise RuntimeError("bench camera is not open")
+        return self.camera
 
     def _gen(self) -> Agilent33220A:
         if self.generator is None:

@@ -132,18 +132,15 @@ class SweepRunner:
         phase("output_on", step)
         on_at = utc_now()
         t_on = time.monotonic()
+        bench.arm_recording(self.plan.record_s, stem, self.plan.settle_s)
         with self._drive_watchdog():
             bench.output_on()
             try:
-                phase("settle", step)
-                bench.wait(self.plan.settle_s)
-                phase("record", step)
-                recording = bench.camera.record(self.plan.record_s, stem)
+                recording = bench.settle_and_record(self.plan.settle_s, lambda name: phase(name, step))
             finally:
                 confirmed = bench.output_off()
         off_at = utc_now()
         phase("persist", step)
-        world = bench.world
         record = StepRecord(
             step_id=step.step_id, run=step.run, index=step.index, freq_hz=step.freq_hz, volts=step.volts,
             attempt=int(stem.name.rsplit(".a", 1)[1]), generator_vpp=bench.amplifier.generator_vpp_for(step.volts),
@@ -151,8 +148,8 @@ class SweepRunner:
             output_on_utc=on_at, output_off_utc=off_at, drive_on_s=time.monotonic() - t_on,
             output_off_confirmed=confirmed, video=self.session.relative(recording.path),
             video_sha256=recording.sha256, video_format=recording.format, frames=recording.frames,
-            fps=recording.fps, sim_true_speed_mm_s=world.last_true_speed_mm_s if world else None,
-            repositioned_before=repositioned,
+            fps=recording.fps, sim_true_speed_mm_s=bench.surroundings.true_speed_mm_s(),
+            repositioned_before=repositioned, camera_start_on=bench.config.camera.start_on,
         )
         try:
             self.session.append_step(record)
@@ -201,9 +198,10 @@ class SweepRunner:
         if self.reposition == "never":
             return False
         width = self.bench.config.camera.width
-        world = self.bench.world
-        if world is not None:
-            x, steps_ahead = world.dot_x_px(), 1
+        surroundings = self.bench.surroundings
+        seen = surroundings.dot_x_px()
+        if seen is not None:
+            x, steps_ahead = seen, 1
         else:
             with self._lock:
                 known = self._dot_x_px
@@ -214,11 +212,9 @@ class SweepRunner:
         reach = self._expected_travel_px(step) * max(1, steps_ahead)
         if width * EDGE_MARGIN < x - reach and x + reach < width * (1 - EDGE_MARGIN):
             return False
-        if self.reposition == "prompt" or world is None:
-            self.hooks.prompt(f"The dot is near the frame edge (x = {x:.0f} px of {width}). Put the robot back "
-                              "in the middle of the field of view, then press Enter to continue... ")
-        if world is not None:
-            world.reposition()  # on the sim bench the "operator" always puts the robot back
+        surroundings.put_back(self.hooks.prompt, f"The dot is near the frame edge (x = {x:.0f} px of {width}). "
+                              "Put the robot back in the middle of the field of view, then press Enter to "
+                              "continue... ", always_ask=self.reposition == "prompt")
         with self._lock:
             self._repositioned_at = position
             self._dot_x_px = None

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import logging
 import shutil
-from collections import Counter
 import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -18,6 +17,7 @@ import pandas as pd
 
 from labrig.rig import Rig, PlanCheck, check_plan
 from labrig.bench_file import BenchConfig, SimConfig
+from labrig.cameras import bytes_per_frame as camera_bytes_per_frame
 from labrig.errors import SessionError
 from labrig.plan import SweepPlan
 from labrig.provenance import collect
@@ -54,9 +54,8 @@ def tracking_options(bench: BenchConfig, extra: dict[str, Any] | None = None) ->
 def estimate(bench: BenchConfig, plan: SweepPlan, sessions_dir: Path) -> DryRun:
     """Check the plan against every limit and estimate its wall time and disk use, switching nothing on."""
     check = check_plan(bench, plan)
-    cam = bench.camera
-    frames = plan.record_s * cam.fps
-    bytes_per_frame = {"MJPG": 0.12, "FFV1": 0.6, "raw": 1.0}[cam.codec] * cam.width * cam.height
+    frames = plan.record_s * bench.camera.fps
+    bytes_per_frame = camera_bytes_per_frame(bench.camera)
     per_step_overhead_s = 0.15
     duration = plan.n_steps * (plan.settle_s + plan.record_s + per_step_overhead_s)
     disk = int(plan.n_steps * (frames * bytes_per_frame + frames * 120 + 4096))
@@ -142,8 +141,7 @@ def run_session(session: Session, *, realtime: bool = False, reposition: Reposit
                 session.set_status("failed", f"could not open the bench: {exc}")
                 raise
             try:
-                if bench.world is not None:  # the sim robot remembers how often it was driven at each frequency
-                    bench.world.seed_visits(Counter(round(r.freq_hz, 3) for r in session.steps()))
+                bench.surroundings.resume(r.freq_hz for r in session.steps())
                 manifest = session.manifest
                 manifest.instruments = bench.identities()
                 session.save_manifest(manifest)

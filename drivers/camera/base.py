@@ -1,12 +1,21 @@
-"""The one camera interface every backend (sim, opencv, folder) implements, and what a recording is."""
+"""The one camera interface every backend (sim, opencv, folder, basler) implements, and what a recording is.
+
+A recording is armed (destination and length fixed, the camera made ready, e.g. waiting for a hardware
+trigger), triggered (started now, or told when the generator's trigger arrived) and finished (frames
+collected and committed). `record()` does all three for a recording started on the host's clock.
+"""
 
 from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
-from typing import Literal, Self
+from typing import ClassVar, Literal, Self
+
+import numpy as np
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -14,7 +23,12 @@ from labrig.drivers.errors import DriverError
 
 Codec = Literal["MJPG", "FFV1", "raw"]
 RecordingFormat = Literal["MJPG", "FFV1", "raw", "mraw", "video", "images"]
-ClockKind = Literal["virtual", "monotonic", "nominal"]
+ClockKind = Literal["virtual", "monotonic", "nominal", "camera"]
+StartMode = Literal["time", "sync"]
+#: Called with (frame index, frame, camera-clock time in s) for every frame a recording keeps.
+FrameCallback = Callable[[int, np.ndarray, float], None]
+#: Bytes per pixel each codec takes on disk, as measured on rendered scenes (the dry-run estimate uses it).
+BYTES_PER_PIXEL: dict[str, float] = {"MJPG": 0.12, "FFV1": 0.6, "raw": 1.0}
 
 
 class CameraError(DriverError):
@@ -46,7 +60,8 @@ class Recording(BaseModel):
 
     `path` is the video file, the .cih/.cihx header beside its .mraw, or an image-sequence folder.
     `timestamps_s` are relative to the first frame (so the first is 0); `started_at_s` is the first
-    frame's time on the camera's own clock (`clock` says which). `sha256` is the file's SHA-256; for a
+    frame's time on the camera's own clock (`clock` says which; "camera": the camera's timestamp ticks,
+    "nominal": frame counter / fps). `sha256` is the file's SHA-256; for a
     header + .mraw pair or an image folder it is `writer.sha256_listing` of the files, named relative
     to the folder holding the pair, or to the image folder.
     """
@@ -64,11 +79,27 @@ class Recording(BaseModel):
     started_at_s: float
     timestamps_s: list[float]
     sha256: str = Field(pattern=r"^[0-9a-f]{64}$")
+    dropped_frames: int = Field(0, ge=0, description="frames the camera's counter says were lost")
 
     @property
     def duration_s(self) -> float:
         """Span covered by the frames: last timestamp plus one nominal frame period."""
         return self.timestamps_s[-1] + 1.0 / self.fps
+
+
+@dataclass(frozen=True)
+class ArmedRecording:
+    """A recording made ready but not finished: where it goes, how long, and how it is started.
+
+    `delay_s` is how long after the trigger the first frame is taken (sync: the settle time).
+    `triggered_at_s` is set by `Camera.trigger` to the trigger's time on the camera clock, if known.
+    """
+
+    duration_s: float
+    dest_stem: Path
+    start: StartMode
+    delay_s: float = 0.0
+    triggered_at_s: float | None = None
 
 
 def frame_count(duration_s: float, fps: float) -> int:
@@ -80,11 +111,39 @@ class Camera(ABC):
     """A camera the bench opens once, records from once per step, and closes.
 
     Subclasses implement `_open`, `_close`, `_record`, `settings` and `describe`; this base checks
-    the arguments and the open state so every backend fails the same way.
+    the arguments and the open state so every backend fails the same way. A backend that can start on
+    the generator's trigger sets `supports_sync` and overrides `_arm`/`_trigger`/`_finish`; the others
+    record the whole armed recording in `_finish`. Frame callbacks see every frame a recording keeps.
     """
+
+    supports_sync: ClassVar[bool] = False
 
     def __init__(self) -> None:
         self._is_open = False
+        self._armed: ArmedRecording | None = None
+        self._frame_callbacks: list[FrameCallback] = []
+
+    @classmethod
+    def bytes_per_frame(cls, settings: CameraSettings) -> float:
+        """Disk bytes one recorded frame takes (the dry-run estimate); backends with other formats override it."""
+        return BYTES_PER_PIXEL[settings.codec] * settings.width * settings.height
+
+    def add_frame_callback(self, callback: FrameCallback) -> None:
+        """Call `callback(index, frame, t_s)` for every frame recorded from now on (e.g. a live view)."""
+        self._frame_callbacks.append(callback)
+
+    def remove_frame_callback(self, callback: FrameCallback) -> None:
+        self._frame_callbacks.remove(callback)
+
+    def _emit_frame(self, index: int, frame: np.ndarray, t_s: float) -> None:
+        for callback in self._frame_callbacks:
+            callback(index, frame, t_s)
+
+    def details(self) -> dict[str, str]:
+        """Model, serial and the settings the camera runs with, for `labrig bench check`."""
+        s = self.settings
+        return {"model": type(self).__name__, "serial": "n/a",
+                "settings": f"{s.width}x{s.height} @ {s.fps:g} fps, {s.codec}"}
 
     @property
     def is_open(self) -> bool:
@@ -101,6 +160,7 @@ class Camera(ABC):
         """Release the camera; safe to call more than once."""
         if self._is_open:
             try:
+                self.disarm()
                 self._close()
             finally:
                 self._is_open = False
@@ -132,6 +192,52 @@ class Camera(ABC):
         The files appear under their final names only once complete and fsynced; on failure a
         `CameraError` is raised and no file is left under a final name.
         """
+        self.arm(duration_s, dest_stem)
+        self.trigger()
+        return self.finish()
+
+    def arm(self, duration_s: float, dest_stem: Path, *, start: StartMode = "time", delay_s: float = 0.0) -> None:
+        """Make a recording ready: `start="sync"` waits for the generator's trigger, then `delay_s`.
+
+        An earlier armed recording that was never finished is dropped first.
+        """
+        if start == "sync" and not self.supports_sync:
+            raise CameraError(f"{self.describe()} cannot start on the generator's trigger",
+                              "set camera.start_on = 'time' for this backend")
+        if not (math.isfinite(delay_s) and delay_s >= 0):
+            raise CameraError(f"trigger delay {delay_s!r} s is invalid", "give a non-negative number of seconds")
+        dest_stem = self._checked(duration_s, dest_stem)
+        self.disarm()
+        armed = ArmedRecording(float(duration_s), dest_stem, start, float(delay_s))
+        self._arm(armed)
+        self._armed = armed
+
+    def trigger(self, at_s: float | None = None) -> None:
+        """Start the armed recording: now (`time`), or note that the trigger arrived at camera time `at_s`."""
+        armed = self._require_armed()
+        self._armed = ArmedRecording(armed.duration_s, armed.dest_stem, armed.start, armed.delay_s, at_s)
+        self._trigger(self._armed)
+
+    def finish(self) -> Recording:
+        """Collect the armed recording's frames and commit its files; the camera is disarmed either way."""
+        armed = self._require_armed()
+        try:
+            return self._finish(armed)
+        finally:
+            self._armed = None
+
+    def disarm(self) -> None:
+        """Drop an armed recording that will not be finished (an error between arm and finish)."""
+        if self._armed is not None:
+            armed, self._armed = self._armed, None
+            self._disarm(armed)
+
+    def _require_armed(self) -> ArmedRecording:
+        if self._armed is None:
+            raise CameraError(f"{self.describe()} has no armed recording", "call arm() first")
+        return self._armed
+
+    def _checked(self, duration_s: float, dest_stem: Path) -> Path:
         if not self._is_open:
             raise CameraError(f"{self.describe()} is not open", "call open() first or use it in a with-block")
         if not (isinstance(duration_s, int | float) and math.isfinite(duration_s) and duration_s > 0):
@@ -148,7 +254,20 @@ class Camera(ABC):
                 f"cannot create folder {dest_stem.parent} for recordings ({err.strerror})",
                 "check the path and permissions",
             ) from err
-        return self._record(float(duration_s), dest_stem)
+        return dest_stem
+
+    def _arm(self, armed: ArmedRecording) -> None:
+        """Backend-specific preparation before the drive goes on; most backends need none."""
+
+    def _trigger(self, armed: ArmedRecording) -> None:
+        """Backend-specific start; backends that record in `_finish` need none."""
+
+    def _finish(self, armed: ArmedRecording) -> Recording:
+        """Record the armed recording whole (the default for backends without a separate trigger)."""
+        return self._record(armed.duration_s, armed.dest_stem)
+
+    def _disarm(self, armed: ArmedRecording) -> None:
+        """Backend-specific release of an armed recording."""
 
     @abstractmethod
     def _open(self) -> None:

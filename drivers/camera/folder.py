@@ -41,6 +41,7 @@ from labrig.drivers.camera.base import (
     RecordingFormat,
 )
 from labrig.drivers.camera.writer import (
+    IMAGE_FOLDER_SUFFIX,
     ensure_not_taken,
     fsync_path,
     partial_path,
@@ -55,7 +56,6 @@ HEADER_SUFFIXES = (".cih", ".cihx")
 VIDEO_SUFFIXES = (".avi", ".mp4", ".mkv", ".mov")
 IMAGE_SUFFIXES = (".tif", ".tiff", ".png")
 DEFAULT_PATTERNS: tuple[str, ...] = tuple(f"*{s}" for s in HEADER_SUFFIXES + VIDEO_SUFFIXES + IMAGE_SUFFIXES)
-IMAGE_FOLDER_SUFFIX = ".frames"
 _IGNORED_ENDINGS = (".partial", ".tmp", ".part", ".crdownload")
 
 AdoptMode = Literal["move", "copy"]
@@ -195,7 +195,7 @@ class FolderCamera(Camera):
         self.stable_s = float(stable_s)
         self.patterns = tuple(p.lower() for p in patterns)
         self.adopt: AdoptMode = adopt
-        self.trigger: TriggerHook | None = trigger
+        self.trigger_hook: TriggerHook | None = trigger
         self.poll_s = float(poll_s)
         self.fps_tolerance = fps_tolerance
         self._settings = settings or CameraSettings(codec="raw")
@@ -225,8 +225,8 @@ class FolderCamera(Camera):
             f"start recording now: {duration_s:g} s at {self._settings.fps:g} fps, "
             f"{self._settings.width}x{self._settings.height}, and save it into {self.watch_dir}"
         )
-        if self.trigger is not None:
-            self.trigger(prompt)
+        if self.trigger_hook is not None:
+            self.trigger_hook(prompt)
         started_at_s = time.monotonic()
         candidate = self._wait_for_new(before, deadline=started_at_s + duration_s + self.timeout_s)
         facts = self._read_facts(candidate)

@@ -214,7 +214,7 @@ class OpenCVCamera(Camera):
         if self._grabber is not None and self._grabber.is_alive():
             raise CameraError(f"camera {self.source!r} is still stuck in a previous grab", "close and reopen it")
         n_frames = frame_count(duration_s, self._actual.fps)
-        with VideoFileWriter(dest_stem, self._actual, clock="monotonic") as writer:
+        with VideoFileWriter(dest_stem, self._actual, clock="monotonic", on_frame=self._emit_frame) as writer:
             times: list[float] = []
             with closing(self._frames(n_frames)) as frames:  # stops the grabber even if writing fails
                 for frame, t_s in frames:

@@ -16,7 +16,7 @@ from typing import Literal, Protocol
 
 import numpy as np
 
-from labrig.drivers.camera.base import Camera, CameraError, CameraSettings, Recording, frame_count
+from labrig.drivers.camera.base import ArmedRecording, Camera, CameraError, CameraSettings, Recording, frame_count
 from labrig.drivers.camera.writer import VideoFileWriter
 
 SimClock = Literal["virtual", "realtime"]
@@ -38,7 +38,11 @@ class SimCamera(Camera):
     `advance(dt)`. realtime: the clock is `time.monotonic()`, frames are paced to wall time and
     `advance(dt)` sleeps. `velocity_px_s` given to the renderer is (vx, vy) in px/s from the poses.
     Without a renderer, `labrig.drivers.sim.scene.SceneRenderer` with the default style at the camera's size.
+    Armed with `start="sync"`, the first frame is taken `delay_s` after the trigger time given to `trigger()`
+    (the generator's trigger on the shared clock), as a camera on a hardware trigger line would.
     """
+
+    supports_sync = True
 
     def __init__(
         self,
@@ -57,6 +61,11 @@ class SimCamera(Camera):
         self.clock: SimClock = clock
         self._virtual_now_s = 0.0
         self._pending_fault: str | None = None
+
+    @property
+    def renderer(self) -> FrameRenderer:
+        """What draws the frames (also used to feed another camera, e.g. a pylon emulation)."""
+        return self._renderer
 
     @property
     def settings(self) -> CameraSettings:
@@ -93,23 +102,34 @@ class SimCamera(Camera):
     def _close(self) -> None:
         """Nothing to release."""
 
-    def _record(self, duration_s: float, dest_stem: Path) -> Recording:
+    def _finish(self, armed: ArmedRecording) -> Recording:
+        if armed.start == "time":
+            return self._record(armed.duration_s, armed.dest_stem)
+        if armed.triggered_at_s is None:
+            raise CameraError(f"{self.describe()} was armed for the generator's trigger but none arrived",
+                              "check that the generator is in triggered burst mode and was triggered")
+        return self._record(armed.duration_s, armed.dest_stem, start_s=armed.triggered_at_s + armed.delay_s)
+
+    def _record(self, duration_s: float, dest_stem: Path, start_s: float | None = None) -> Recording:
+        """Render the frames from `start_s` on the camera clock (default: now)."""
         n_frames = frame_count(duration_s, self._settings.fps)
         fault, self._pending_fault = self._pending_fault, None
         fail_at = n_frames // 2 if fault is not None else None
-        writer = VideoFileWriter(dest_stem, self._settings, clock="virtual" if self.clock == "virtual" else "monotonic")
+        writer = VideoFileWriter(dest_stem, self._settings, clock="virtual" if self.clock == "virtual" else "monotonic",
+                                 on_frame=self._emit_frame)
         with writer:
             if self.clock == "virtual":
-                self._render_virtual(writer, n_frames, fail_at, fault)
+                self._render_virtual(writer, n_frames, fail_at, fault, start_s)
             else:
-                self._render_realtime(writer, n_frames, fail_at, fault)
+                self._render_realtime(writer, n_frames, fail_at, fault, start_s)
             return writer.commit()
 
-    def _render_virtual(self, writer: VideoFileWriter, n_frames: int, fail_at: int | None, fault: str | None) -> None:
-        start_s = self._virtual_now_s
+    def _render_virtual(self, writer: VideoFileWriter, n_frames: int, fail_at: int | None, fault: str | None,
+                        start_s: float | None) -> None:
+        start_s = self._virtual_now_s if start_s is None else start_s
         times = start_s + np.arange(n_frames) / self._settings.fps
         # The clock moves on even if rendering fails: the time was spent.
-        self._virtual_now_s = start_s + n_frames / self._settings.fps
+        self._virtual_now_s = max(self._virtual_now_s, start_s + n_frames / self._settings.fps)
         poses = self._poses(times)
         velocities = _velocities(poses, times)
         for i, t_s in enumerate(times):
@@ -118,9 +138,10 @@ class SimCamera(Camera):
             x, y, heading = poses[i]
             writer.write(self._render(x, y, heading, float(t_s), velocities[i]), float(t_s))
 
-    def _render_realtime(self, writer: VideoFileWriter, n_frames: int, fail_at: int | None, fault: str | None) -> None:
+    def _render_realtime(self, writer: VideoFileWriter, n_frames: int, fail_at: int | None, fault: str | None,
+                         start_s: float | None) -> None:
         period_s = 1.0 / self._settings.fps
-        start_s = time.monotonic()
+        start_s = time.monotonic() if start_s is None else start_s
         previous: tuple[float, np.ndarray] | None = None
         for i in range(n_frames):
             if i == fail_at:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import shutil
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from types import TracebackType
@@ -17,7 +18,7 @@ from typing import Self
 import cv2
 import numpy as np
 
-from labrig.drivers.camera.base import CameraError, CameraSettings, ClockKind, Codec, Recording
+from labrig.drivers.camera.base import CameraError, CameraSettings, ClockKind, Codec, FrameCallback, Recording
 
 SUFFIX_FOR_CODEC: dict[Codec, str] = {"MJPG": ".avi", "FFV1": ".mkv", "raw": ".avi"}
 FOURCC_FOR_CODEC: dict[Codec, int] = {
@@ -85,19 +86,44 @@ def sha256_listing(files: Mapping[str, Path]) -> str:
 
 def write_timestamps_csv(path: Path, timestamps_s: Sequence[float] | np.ndarray) -> None:
     """Write the `frame,t_s` sidecar atomically (temp name, fsync, rename)."""
-    temp = partial_path(path)
     lines = [TIMESTAMPS_HEADER] + [f"{i},{float(t):.9f}" for i, t in enumerate(timestamps_s)]
+    write_text_atomically(path, "\n".join(lines) + "\n", "timestamps")
+
+
+def write_text_atomically(path: Path, text: str, what: str) -> None:
+    """Write a small text sidecar under a temporary name, fsync it, and rename it into place."""
+    temp = partial_path(path)
     try:
         with open(temp, "w", encoding="ascii", newline="\n") as handle:
-            handle.write("\n".join(lines) + "\n")
+            handle.write(text)
             handle.flush()
             os.fsync(handle.fileno())
         os.replace(temp, path)
     except OSError as err:
         temp.unlink(missing_ok=True)
         raise CameraError(
-            f"cannot write timestamps {path} ({err.strerror})", "check free disk space and permissions"
+            f"cannot write {what} {path} ({err.strerror})", "check free disk space and permissions"
         ) from err
+
+
+class _Sidecars:
+    """Extra per-frame tables a backend stores beside the recording (e.g. frame counters), placed with it."""
+
+    path: Path
+    _extra: list[tuple[str, str]]
+
+    def add_sidecar(self, suffix: str, text: str) -> None:
+        """Store `text` as `<recording path><suffix>` when the recording is committed."""
+        self._extra.append((suffix, text))
+
+    def _place_sidecars(self, times_s: np.ndarray) -> list[Path]:
+        """Write the timestamps sidecar and the extra ones; returns what was written (to undo on failure)."""
+        written = [timestamps_path_for(self.path)]
+        write_timestamps_csv(written[0], times_s)
+        for suffix, text in self._extra:
+            written.append(with_suffix_appended(self.path, suffix))
+            write_text_atomically(written[-1], text, f"{suffix} sidecar")
+        return written
 
 
 def read_timestamps_csv(path: Path) -> np.ndarray:
@@ -115,15 +141,18 @@ def read_timestamps_csv(path: Path) -> np.ndarray:
     return np.array([float(t) for _, t in rows], dtype=float)
 
 
-class VideoFileWriter:
+class VideoFileWriter(_Sidecars):
     """Writes frames (uint8 gray HxW or BGR HxWx3) with their camera-clock times to one video file.
 
     Use as a context manager: `commit()` finalises and returns the Recording; leaving the block
     without committing (an exception) deletes the temporary file.
     """
 
-    def __init__(self, dest_stem: Path, settings: CameraSettings, clock: ClockKind) -> None:
+    def __init__(self, dest_stem: Path, settings: CameraSettings, clock: ClockKind,
+                 on_frame: FrameCallback | None = None) -> None:
         self.settings = settings
+        self._on_frame = on_frame
+        self._extra = []
         self.clock: ClockKind = clock
         self.path = with_suffix_appended(Path(dest_stem), SUFFIX_FOR_CODEC[settings.codec])
         self._temp = partial_path(self.path)
@@ -153,6 +182,8 @@ class VideoFileWriter:
         assert self._writer is not None
         self._writer.write(np.ascontiguousarray(frame))
         self._times_s.append(float(t_s))
+        if self._on_frame is not None:
+            self._on_frame(len(self._times_s) - 1, frame, float(t_s))
 
     def commit(self) -> Recording:
         """Close the file, fsync it, write the sidecar, rename both into place and describe the result."""
@@ -162,7 +193,7 @@ class VideoFileWriter:
         self._writer = None
         self._finished = True
         sidecar = timestamps_path_for(self.path)
-        sidecar_written = False
+        sidecars: list[Path] = []
         try:
             if not self._temp.is_file() or self._temp.stat().st_size == 0:
                 raise CameraError(
@@ -174,15 +205,14 @@ class VideoFileWriter:
             times = np.asarray(self._times_s)
             relative = times - times[0]
             ensure_not_taken(self.path)
-            write_timestamps_csv(sidecar, relative)
-            sidecar_written = True
+            sidecars = self._place_sidecars(relative)
             os.replace(self._temp, self.path)
-            sidecar_written = False  # the sidecar now belongs to a placed video
+            sidecars = []  # the sidecars now belong to a placed video
             fsync_path(self.path.parent)
         except BaseException as err:
             self._temp.unlink(missing_ok=True)
-            if sidecar_written:
-                sidecar.unlink(missing_ok=True)
+            for written in sidecars:
+                written.unlink(missing_ok=True)
             if isinstance(err, OSError):
                 raise CameraError(
                     f"cannot finish video {self.path} ({err.strerror})", "check free disk space and permissions"
@@ -249,3 +279,79 @@ class VideoFileWriter:
             )
         self._writer = writer
         self._is_color = is_color
+
+
+IMAGE_FOLDER_SUFFIX = ".frames"
+
+
+class ImageSequenceWriter(_Sidecars):
+    """Writes gray frames (uint8, or uint16 for 10-16 bit data the video codecs cannot hold) as numbered PNGs.
+
+    The frames go into a hidden folder that is renamed to `<stem>.frames` on `commit()`, after its files,
+    the folder and the sidecars are fsynced; leaving the block without committing deletes the folder.
+    """
+
+    def __init__(self, dest_stem: Path, settings: CameraSettings, clock: ClockKind) -> None:
+        self.settings = settings
+        self.clock: ClockKind = clock
+        self.path = with_suffix_appended(Path(dest_stem), IMAGE_FOLDER_SUFFIX)
+        ensure_not_taken(self.path)
+        self._temp = self.path.parent / f".{self.path.name}.partial"
+        shutil.rmtree(self._temp, ignore_errors=True)  # left by a crash: never a final name
+        self._temp.mkdir(parents=True)
+        self._times_s: list[float] = []
+        self._extra = []
+        self._finished = False
+
+    def write(self, frame: np.ndarray, t_s: float) -> None:
+        """Append one frame taken at camera-clock time `t_s`."""
+        expected = (self.settings.height, self.settings.width)
+        if not isinstance(frame, np.ndarray) or frame.dtype not in (np.uint8, np.uint16) or frame.shape != expected:
+            raise CameraError(f"frame {getattr(frame, 'shape', '?')} {getattr(frame, 'dtype', type(frame))} "
+                              f"is not a {self.settings.width}x{self.settings.height} uint8/uint16 gray frame",
+                              "make the frame source and the camera settings agree")
+        name = self._temp / f"frame_{len(self._times_s):06d}.png"
+        if not cv2.imwrite(str(name), frame, [cv2.IMWRITE_PNG_COMPRESSION, 1]):
+            raise CameraError(f"cannot write frame {name}", "check free disk space and permissions")
+        self._times_s.append(float(t_s))
+
+    def commit(self) -> Recording:
+        """Fsync the frames, write the sidecars, rename the folder into place and describe the result."""
+        if not self._times_s:
+            raise CameraError(f"no frames were written to {self.path}", "check that the camera delivers frames")
+        self._finished = True
+        files = {p.name: p for p in sorted(self._temp.iterdir())}
+        sidecars: list[Path] = []
+        try:
+            for file in files.values():
+                fsync_path(file)
+            fsync_path(self._temp)
+            sha256 = sha256_listing(files)
+            times = np.asarray(self._times_s)
+            relative = times - times[0]
+            ensure_not_taken(self.path)
+            sidecars = self._place_sidecars(relative)
+            os.replace(self._temp, self.path)
+            sidecars = []
+            fsync_path(self.path.parent)
+        except BaseException as err:
+            shutil.rmtree(self._temp, ignore_errors=True)
+            for written in sidecars:
+                written.unlink(missing_ok=True)
+            if isinstance(err, OSError):
+                raise CameraError(f"cannot finish frames {self.path} ({err.strerror})",
+                                  "check free disk space and permissions") from err
+            raise
+        return Recording(path=self.path, timestamps_path=timestamps_path_for(self.path), frames=len(times),
+                         fps=self.settings.fps, width=self.settings.width, height=self.settings.height,
+                         format="images", clock=self.clock, started_at_s=float(times[0]),
+                         timestamps_s=relative.tolist(), sha256=sha256)
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        if exc_type is not None or not self._finished:
+            self._finished = True
+            shutil.rmtree(self._temp, ignore_errors=True)

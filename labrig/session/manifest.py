@@ -88,3 +88,5 @@ class StepRecord(BaseModel):
     fps: float
     sim_true_speed_mm_s: float | None = Field(None, description="sim bench only: the simulated robot's speed")
     repositioned_before: bool = False
+    camera_start_on: Literal["time", "sync"] | None = Field(
+        None, description="how the recording was started: after the settle time, or on the generator's trigger")

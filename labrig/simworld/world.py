@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import threading
 from collections import Counter
+from collections.abc import Callable, Iterable
 
 import numpy as np
 
@@ -23,10 +24,14 @@ class SimWorld:
     """Generator emulator, robot and camera sharing one clock; the robot moves only while the output drives it.
 
     The robot's speed is read from the emulator's physical state (output on, sine, frequency and the real
-    terminal voltage into the amplifier), never from what the runner meant to set.
+    terminal voltage into the amplifier), never from what the runner meant to set; where the emulator says
+    which fraction of a time span the output really carries the drive (bursts), the robot moves only then.
+    It implements `labrig.surroundings.Surroundings`. A camera backend other than `sim` (a pylon emulation
+    fed with this world's frames) runs in real time, so the world's clock is then real time too.
     """
 
     def __init__(self, bench: BenchConfig, robot: SimRobot, realtime: bool = False) -> None:
+        realtime = realtime or bench.camera.backend != "sim"
         self.bench = bench
         self.robot = robot
         cam = bench.camera
@@ -77,13 +82,28 @@ class SimWorld:
             speed = self.drive_speed_mm_s()
             self.last_true_speed_mm_s = speed
             px_s = speed * self.bench.camera.px_per_mm
-            moving_since = max(self._t_last, snap.changed_at) if speed else np.inf
-            elapsed = np.clip(np.asarray(times_s, dtype=float) - moving_since, 0.0, None)
-            x = self._x_px + px_s * elapsed
+            x = self._x_px + px_s * self._driven_time(np.asarray(times_s, dtype=float), snap.changed_at, speed)
             self._x_px = float(x[-1])
             self._t_last = float(times_s[-1])
             poses = np.column_stack([x, np.full_like(x, self._y_px), np.zeros_like(x)])
         return poses
+
+    def _driven_time(self, times_s: np.ndarray, on_since: float, speed: float) -> np.ndarray:
+        """Seconds the output carried the drive between the last pose and each of `times_s`."""
+        if not speed:
+            return np.zeros_like(times_s)
+        carrying: Callable[[float, float], float] | None = getattr(self.emulator, "carrying", None)
+        if carrying is None:  # an emulator without burst timing: driven from the last switch-on
+            return np.clip(times_s - max(self._t_last, on_since), 0.0, None)
+        edges = np.concatenate([[self._t_last], times_s])
+        spans = [carrying(float(a), float(b)) * (b - a) if b > a else 0.0 for a, b in zip(edges[:-1], edges[1:])]
+        return np.cumsum(spans)
+
+    def render(self, times_s: np.ndarray) -> list[np.ndarray]:
+        """Frames of the robot at `times_s` (strictly after any earlier call), for a camera fed by this world."""
+        poses = self._motion(np.asarray(times_s, dtype=float))
+        renderer = self.camera.renderer
+        return [renderer.render(float(x), float(y), float(h), float(t)) for (x, y, h), t in zip(poses, times_s)]
 
     def seed_visits(self, visits: Counter[float]) -> None:
         """Start from the drives an earlier process already made (on resume), so repeats keep their scatter."""
@@ -93,6 +113,27 @@ class SimWorld:
     # ---- the operator's hands -------------------------------------------------------------
     def dot_x_px(self) -> float:
         return self._x_px
+
+    def wait(self, seconds: float) -> None:
+        self.camera.advance(seconds)
+
+    def put_back(self, ask: Callable[[str], None], message: str, always_ask: bool) -> None:
+        """The sim bench's "operator" always puts the robot back; with `always_ask` it also asks the real one."""
+        if always_ask:
+            ask(message)
+        self.reposition()
+
+    def true_speed_mm_s(self) -> float | None:
+        return self.last_true_speed_mm_s
+
+    def trigger_time_s(self) -> float | None:
+        """Time of the emulator's last trigger on the shared clock (None before the first, or without a timeline)."""
+        timeline = getattr(self.emulator, "timeline", None) or []
+        times = [event.t for event in timeline if event.kind == "trigger"]
+        return times[-1] if times else None
+
+    def resume(self, earlier_freqs_hz: Iterable[float]) -> None:
+        self.seed_visits(Counter(round(f, 3) for f in earlier_freqs_hz))
 
     def reposition(self) -> None:
         """Pick the robot up and put it back at the start (the sim bench does this itself)."""
