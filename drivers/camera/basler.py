@@ -243,6 +243,13 @@ class BaslerCamera(Camera):
             self._stop_grabbing()
         return self._write(frames, armed.dest_stem)
 
+    def _record(self, duration_s: float, dest_stem: Path) -> Recording:
+        """One recording started now: the three phases back to back."""
+        armed = ArmedRecording(duration_s, dest_stem, "time")
+        self._arm(armed)
+        self._trigger(armed)
+        return self._finish(armed)
+
     def _disarm(self, armed: ArmedRecording) -> None:
         self._stop_grabbing()
 
