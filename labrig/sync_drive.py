@@ -11,8 +11,9 @@ from __future__ import annotations
 
 from labrig.drivers.agilent33220a import Agilent33220A
 
-#: Triggered burst, infinite cycles, BUS trigger, rear Trig Out on; APPLy/FUNC reset burst, so sent every step.
-SYNC_SETUP = ("BURS:MODE TRIG", "BURS:NCYC INF", "TRIG:SOUR BUS", "OUTP:TRIG ON", "BURS:STAT ON")
+#: BUS trigger first (an infinite count with the default IMMediate trigger is a settings conflict), triggered
+#: burst, infinite cycles, rear Trig Out on. APPLy resets burst mode, so this is sent every step.
+SYNC_SETUP = ("TRIG:SOUR BUS", "BURS:MODE TRIG", "BURS:NCYC INF", "OUTP:TRIG ON", "BURS:STAT ON")
 
 
 def prepare_sync(generator: Agilent33220A) -> None:

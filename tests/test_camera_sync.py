@@ -6,6 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from labrig.bench_file import load_bench
@@ -100,6 +101,9 @@ def test_sync_recording_starts_after_the_drive_is_on_and_stops_before_it_goes_of
         assert first - drive_on == pytest.approx(plan.settle_s)
         assert emulator.carrying(first, end) == pytest.approx(1.0)
         assert step.camera_start_on == "sync"
-    speeds = {r.step_id: r.sim_true_speed_mm_s for r in session.steps()}
-    assert any(abs(v) > 1.0 for v in speeds.values())  # the robot really walked while the camera filmed
+    truth = {r.step_id: r.sim_true_speed_mm_s for r in session.steps()}
+    assert any(abs(v) > 1.0 for v in truth.values())  # the robot really walked while the camera filmed
+    measured = pd.read_csv(session.path / "speeds.csv").set_index("step_id")["speed_mm_s"]
+    for step_id, speed in truth.items():  # it walked only while the burst carried the drive, the whole recording
+        assert measured[step_id] == pytest.approx(speed, rel=0.01, abs=0.05)
     assert session.manifest.bench.camera.start_on == "sync"
