@@ -189,7 +189,9 @@ class BaslerCamera(Camera):
         if not math.isclose(exposure, want.exposure_us, rel_tol=_REL_TOLERANCE):
             raise CameraError(f"Basler camera reads back an exposure of {exposure:g} µs, not {want.exposure_us:g}",
                               "set camera.exposure_us within the camera's range")
-        if not math.isclose(fps, want.fps, rel_tol=_REL_TOLERANCE) or resulting < want.fps * (1 - _REL_TOLERANCE):
+        too_long = exposure > 1e6 / want.fps  # no camera exposes longer than a frame period at that rate
+        if too_long or not math.isclose(fps, want.fps, rel_tol=_REL_TOLERANCE) or \
+                resulting < want.fps * (1 - _REL_TOLERANCE):
             raise CameraError(f"Basler camera runs at {min(fps, resulting):g} fps, not the requested {want.fps:g}",
                               "shorten camera.exposure_us, shrink the ROI, or lower camera.fps")
         return want.model_copy(update={"exposure_us": float(exposure), "fps": float(fps)})
