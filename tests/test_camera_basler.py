@@ -108,10 +108,7 @@ def test_a_counter_gap_is_a_dropped_frame_reported_and_visible_in_the_timestamps
 
 @pytest.mark.slow
 def test_sim_sweep_filmed_by_the_emulated_basler_matches_the_sim_robot(tmp_path: Path) -> None:
-    text = (Path(__file__).resolve().parents[1] / "labrig" / "bench_files" / "sim.toml").read_text()
-    bench_file = tmp_path / "basler-sim.toml"
-    bench_file.write_text(text.replace('backend = "sim"', 'backend = "basler"\nexposure_us = 1000.0'))
-    bench = load_bench(bench_file)
+    bench = load_bench(_basler_sim_bench(tmp_path))
     plan = SweepPlan(start_hz=30e3, stop_hz=40e3, step_hz=5e3, repeats=1, settle_s=0.2, record_s=0.5)
     profile = load_robot("60deg")
     session = create_session(tmp_path, "60deg", profile, bench, plan, tracking_options(bench))
@@ -127,3 +124,21 @@ def test_sim_sweep_filmed_by_the_emulated_basler_matches_the_sim_robot(tmp_path:
         assert speeds.loc[record.step_id, "speed_mm_s"] == pytest.approx(truth, rel=0.01, abs=0.05)
         assert (session.path / record.video).with_name(Path(record.video).name + ".frames.csv").is_file()
     assert max(abs(r.sim_true_speed_mm_s) for r in session.steps()) > 5.0
+
+
+def _basler_sim_bench(tmp_path: Path) -> Path:
+    text = (Path(__file__).resolve().parents[1] / "labrig" / "bench_files" / "sim.toml").read_text()
+    bench_file = tmp_path / "basler-sim.toml"
+    bench_file.write_text(text.replace('backend = "sim"', 'backend = "basler"\nexposure_us = 1000.0\n'
+                                                          f'serial = "{EMULATED_SERIAL}"'))
+    return bench_file
+
+
+def test_bench_check_lists_the_cameras_model_serial_and_settings(tmp_path: Path, capsys) -> None:
+    from labrig.cli.main import run
+
+    assert run(["bench", "check", "--bench", str(_basler_sim_bench(tmp_path))]) == 0
+    out = " ".join(capsys.readouterr().out.split())
+    for row in ("camera model │ Emulation", f"camera serial │ {EMULATED_SERIAL}", "exposure 1000 µs", "Mono8",
+                "1280x720 at offset (0, 0), 60 fps", "OFF (confirmed)"):
+        assert row in out, row

@@ -14,6 +14,9 @@ from labrig.cli.common import console, volts
 bench_app = typer.Typer(help="Check a bench's instruments and limits.", no_args_is_help=True)
 
 BENCH_HELP = "built-in bench name (sim) or a bench TOML file"
+#: Backends whose camera `bench check` opens to read its identity and settings back (the others wait for a
+#: person or software on the other side: a folder hand-off, or a device another program may be using).
+CAMERAS_OPENED_BY_CHECK = ("sim", "basler")
 
 
 @bench_app.command("check")
@@ -24,13 +27,15 @@ def bench_check(
     """Connect, print each instrument's identity, the limits and the generator Vpp for 75 V; outputs stay off."""
     config = load_bench(bench)
     target = volts(at, "--volts")
-    with Rig(config, open_camera=config.camera.backend == "sim") as opened:
+    with Rig(config, open_camera=config.camera.backend in CAMERAS_OPENED_BY_CHECK) as opened:
         ids = opened.identities()
         table = Table(title=f"bench {config.name}", show_header=False)
         table.add_row("generator", ids.get("generator", "?"))
         table.add_row("resource", opened.generator.connection.name if opened.generator else "?")
         table.add_row("amplifier", ids["amplifier"])
         table.add_row("camera", ids.get("camera", f"{config.camera.backend} (opened at run time)"))
+        for key, value in camera_details(opened).items():
+            table.add_row(f"camera {key}", value)
         load = config.amplifier.generator_load_ohm
         table.add_row("generator load", "INF (high-Z)" if math.isinf(load) else f"{load:g} Ω")
         table.add_row("safety", f"≤ {config.safety.max_pzt_volts:g} V at the PZT, "
@@ -42,6 +47,15 @@ def bench_check(
         off = opened.safe_off()
         table.add_row("output", "OFF (confirmed)" if off else "OFF sent, not confirmed")
         console.print(table)
+
+
+def camera_details(opened: Rig) -> dict[str, str]:
+    """Model, serial and settings: read back from the opened camera, else the settings it would be given."""
+    if opened.camera is not None:
+        return opened.camera.details()
+    cam = opened.config.camera
+    return {"model": f"{cam.backend} backend (not opened by bench check)", "serial": "?",
+            "settings": ", ".join(f"{k} = {v}" for k, v in cam.model_dump(exclude={"backend"}).items())}
 
 
 def safe(bench: str = typer.Option("sim", "--bench", help=BENCH_HELP)) -> None:
