@@ -63,3 +63,46 @@ def test_bench_model_is_frozen():
     with pytest.raises(ValidationError):
         bench.name = "other"  # type: ignore[misc]
     assert isinstance(bench, BenchConfig)
+
+
+def _with_camera(camera_toml: str) -> str:
+    start = EXAMPLE.read_text().index("[camera]")
+    end = EXAMPLE.read_text().index("[safety]")
+    return EXAMPLE.read_text()[:start] + camera_toml + "\n" + EXAMPLE.read_text()[end:]
+
+
+def test_each_camera_backend_has_its_own_config_model(tmp_path):
+    path = tmp_path / "b.toml"
+    path.write_text(_with_camera('[camera]\nbackend = "basler"\nserial = "40012345"\npixel_format = "Mono12"\n'
+                                 'start_on = "sync"\n'))
+    camera = load_bench(path).camera
+    assert type(camera).__name__ == "BaslerCameraConfig" and camera.serial == "40012345"
+    assert camera.pixel_format == "Mono12" and camera.start_on == "sync" and camera.trigger_line == "Line1"
+    path.write_text(_with_camera('[camera]\nbackend = "opencv"\nsource = 0\n'))
+    assert type(load_bench(path).camera).__name__ == "OpenCVCameraConfig"
+    path.write_text(_with_camera("[camera]\nfps = 30.0\n"))  # no backend: the simulated camera, as before
+    assert load_bench(path).camera.backend == "sim"
+
+
+@pytest.mark.parametrize(("camera_toml", "message"), [
+    ('[camera]\nbackend = "opencv"\nsource = 0\nwatch_dir = "/data"\n',
+     "camera.watch_dir belongs to the folder backend, not 'opencv': remove it, or set camera.backend = 'folder'"),
+    ('[camera]\nbackend = "folder"\nwatch_dir = "/data"\nserial = "1"\n', "camera.serial belongs to the basler"),
+    ('[camera]\nbackend = "opencv"\n', "camera.opencv.source: Field required"),
+    ('[camera]\nbackend = "basler"\npixel_format = "Mono10"\n', "camera.basler.pixel_format"),
+    ('[camera]\nbackend = "sim"\nstart_on = "gate"\n', "camera.sim.start_on"),
+])
+def test_a_field_of_another_backend_is_a_one_line_migration_error(tmp_path, camera_toml, message):
+    path = tmp_path / "b.toml"
+    path.write_text(_with_camera(camera_toml))
+    with pytest.raises(ConfigError) as info:
+        load_bench(path)
+    assert message in str(info.value) and "\n" not in str(info.value)
+
+
+def test_a_manifest_written_with_the_flat_camera_model_still_loads():
+    data = load_bench("sim").model_dump(mode="json")
+    data["camera"].update({"source": None, "watch_dir": None, "handoff_timeout_s": 120.0})
+    data["camera"].pop("start_on")
+    bench = BenchConfig.model_validate(data)
+    assert bench.camera.backend == "sim" and bench.camera.start_on == "time"
