@@ -29,20 +29,22 @@ class CameraContext:
     operator_message: Callable[[str], None]
 
 
+def settings_of(config: CameraConfig) -> CameraSettings:
+    """The recording settings every backend shares."""
+    return CameraSettings(fps=config.fps, width=config.width, height=config.height, codec=config.codec)
+
+
 @dataclass(frozen=True)
 class CameraBackend:
     """One backend: where its driver class lives (imported only when used) and how to build it from config."""
 
     driver: str  # "module:Class"
     build: Callable[[CameraConfig, CameraContext], Camera]
+    settings: Callable[[CameraConfig], CameraSettings] = settings_of
 
     def driver_class(self) -> type[Camera]:
         module, name = self.driver.split(":")
         return getattr(import_module(module), name)
-
-
-def settings_of(config: CameraConfig) -> CameraSettings:
-    return CameraSettings(fps=config.fps, width=config.width, height=config.height, codec=config.codec)
 
 
 def _sim(config: CameraConfig, context: CameraContext) -> Camera:
@@ -68,13 +70,21 @@ def _folder(config: CameraConfig, context: CameraContext) -> Camera:
                         trigger=context.operator_message)
 
 
+def _basler_settings(config: CameraConfig) -> CameraSettings:
+    from labrig.drivers.camera.basler import BaslerSettings
+
+    assert isinstance(config, BaslerCameraConfig)
+    return BaslerSettings(fps=config.fps, width=config.width, height=config.height, codec=config.codec,
+                          exposure_us=config.exposure_us, pixel_format=config.pixel_format,
+                          offset_x=config.offset_x, offset_y=config.offset_y, trigger_line=config.trigger_line)
+
+
 def _basler(config: CameraConfig, context: CameraContext) -> Camera:
     from labrig.drivers.camera.basler import BaslerCamera, BaslerSettings
 
     assert isinstance(config, BaslerCameraConfig)
-    settings = BaslerSettings(fps=config.fps, width=config.width, height=config.height, codec=config.codec,
-                              exposure_us=config.exposure_us, pixel_format=config.pixel_format,
-                              offset_x=config.offset_x, offset_y=config.offset_y, trigger_line=config.trigger_line)
+    settings = _basler_settings(config)
+    assert isinstance(settings, BaslerSettings)
     # On the sim bench the (emulated) camera is shown the simulated robot's frames.
     feed = context.world.render if context.world is not None else None
     return BaslerCamera(config.serial, settings, image_feed=feed)
@@ -84,7 +94,7 @@ CAMERA_BACKENDS: dict[str, CameraBackend] = {
     "sim": CameraBackend("labrig.drivers.camera.sim:SimCamera", _sim),
     "opencv": CameraBackend("labrig.drivers.camera.opencv:OpenCVCamera", _opencv),
     "folder": CameraBackend("labrig.drivers.camera.folder:FolderCamera", _folder),
-    "basler": CameraBackend("labrig.drivers.camera.basler:BaslerCamera", _basler),
+    "basler": CameraBackend("labrig.drivers.camera.basler:BaslerCamera", _basler, _basler_settings),
 }
 
 
@@ -95,4 +105,5 @@ def make_camera(config: CameraConfig, context: CameraContext) -> Camera:
 
 def bytes_per_frame(config: CameraConfig) -> float:
     """Disk bytes per recorded frame for the dry-run estimate, as the backend's driver says."""
-    return CAMERA_BACKENDS[config.backend].driver_class().bytes_per_frame(settings_of(config))
+    backend = CAMERA_BACKENDS[config.backend]
+    return backend.driver_class().bytes_per_frame(backend.settings(config))
