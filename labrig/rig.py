@@ -6,6 +6,7 @@ import logging
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
@@ -225,7 +226,7 @@ class Rig:
             prepare_sync(self._gen())
         self._camera().arm(record_s, dest_stem, start=start, delay_s=settle_s if start == "sync" else 0.0)
 
-    def settle_and_record(self, settle_s: float, on_phase=lambda phase: None) -> Recording:
+    def settle_and_record(self, settle_s: float, on_phase: Callable[[str], None] = lambda phase: None) -> Recording:
         """With the output on: let the drive settle, then record (sync: trigger first; the camera starts itself)."""
         camera = self._camera()
         if self.config.camera.start_on == "sync":

@@ -107,3 +107,18 @@ def test_sync_recording_starts_after_the_drive_is_on_and_stops_before_it_goes_of
     for step_id, speed in truth.items():  # it walked only while the burst carried the drive, the whole recording
         assert measured[step_id] == pytest.approx(speed, rel=0.01, abs=0.05)
     assert session.manifest.bench.camera.start_on == "sync"
+
+
+def test_a_failing_frame_callback_is_dropped_and_the_recording_kept(tmp_path: Path) -> None:
+    from labrig.drivers.camera.base import CameraWarning
+
+    def broken(index: int, frame: np.ndarray, t_s: float) -> None:
+        raise ValueError("viewer closed")
+
+    kept: list[int] = []
+    with SimCamera(SETTINGS, motion=_still) as camera:
+        camera.add_frame_callback(broken)
+        camera.add_frame_callback(lambda index, frame, t_s: kept.append(index))
+        with pytest.warns(CameraWarning, match="'broken' failed"):
+            recording = camera.record(0.1, tmp_path / "step")
+    assert recording.frames == 5 and kept == list(range(5))

@@ -8,6 +8,7 @@ collected and committed). `record()` does all three for a recording started on t
 from __future__ import annotations
 
 import math
+import warnings
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -136,8 +137,14 @@ class Camera(ABC):
         self._frame_callbacks.remove(callback)
 
     def _emit_frame(self, index: int, frame: np.ndarray, t_s: float) -> None:
-        for callback in self._frame_callbacks:
-            callback(index, frame, t_s)
+        """Show the frame to every subscriber; one that raises is dropped with a warning, the recording goes on."""
+        for callback in list(self._frame_callbacks):
+            try:
+                callback(index, frame, t_s)
+            except Exception as err:  # noqa: BLE001 - a viewer's bug must not cost the recording
+                self._frame_callbacks.remove(callback)
+                warnings.warn(f"frame callback {getattr(callback, '__name__', callback)!r} failed ({err}); "
+                              "it gets no more frames", CameraWarning, stacklevel=2)
 
     def details(self) -> dict[str, str]:
         """Model, serial and the settings the camera runs with, for `labrig bench check`."""
