@@ -288,15 +288,10 @@ class BaslerCamera(Camera):
         if dropped:
             warnings.warn(f"{self.describe()} dropped {dropped} frame(s) in {dest_stem.name} (frame counter gaps); "
                           "the timestamps show where", CameraWarning, stacklevel=3)
-        if settings.pixel_format == "Mono12":
-            writer: VideoFileWriter | ImageSequenceWriter = ImageSequenceWriter(dest_stem, settings, clock=clock)
-        else:
-            writer = VideoFileWriter(dest_stem, settings, clock=clock, on_frame=self._emit_frame)
-        with writer:
-            for index, (frame, t_s) in enumerate(zip(frames, times)):
+        kind = ImageSequenceWriter if settings.pixel_format == "Mono12" else VideoFileWriter
+        with kind(dest_stem, settings, clock=clock, on_frame=self._emit_frame) as writer:
+            for frame, t_s in zip(frames, times):
                 writer.write(frame.image, t_s)
-                if isinstance(writer, ImageSequenceWriter):
-                    self._emit_frame(index, frame.image, t_s)
             writer.add_sidecar(".frames.csv", _counter_table(frames, times))
             return writer.commit().model_copy(update={"dropped_frames": dropped})
 

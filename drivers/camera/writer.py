@@ -291,9 +291,11 @@ class ImageSequenceWriter(_Sidecars):
     the folder and the sidecars are fsynced; leaving the block without committing deletes the folder.
     """
 
-    def __init__(self, dest_stem: Path, settings: CameraSettings, clock: ClockKind) -> None:
+    def __init__(self, dest_stem: Path, settings: CameraSettings, clock: ClockKind,
+                 on_frame: FrameCallback | None = None) -> None:
         self.settings = settings
         self.clock: ClockKind = clock
+        self._on_frame = on_frame
         self.path = with_suffix_appended(Path(dest_stem), IMAGE_FOLDER_SUFFIX)
         ensure_not_taken(self.path)
         self._temp = self.path.parent / f".{self.path.name}.partial"
@@ -314,6 +316,8 @@ class ImageSequenceWriter(_Sidecars):
         if not cv2.imwrite(str(name), frame, [cv2.IMWRITE_PNG_COMPRESSION, 1]):
             raise CameraError(f"cannot write frame {name}", "check free disk space and permissions")
         self._times_s.append(float(t_s))
+        if self._on_frame is not None:
+            self._on_frame(len(self._times_s) - 1, frame, float(t_s))
 
     def commit(self) -> Recording:
         """Fsync the frames, write the sidecars, rename the folder into place and describe the result."""
