@@ -11,6 +11,7 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from labrig.errors import ConfigError
+from labrig.validation import one_line
 
 #: Built-in bench names, shipped in `labrig/bench_files/<name>.toml`.
 BUILTIN_BENCHES = ("sim",)
@@ -141,10 +142,8 @@ def load_bench(name_or_path: str | Path) -> BenchConfig:
     try:
         return BenchConfig.model_validate(data)
     except ValidationError as exc:
-        first = exc.errors()[0]
-        where = ".".join(str(p) for p in first["loc"]) or "(top level)"
         raise ConfigError(
-            f"bench file {origin}: {where}: {first['msg']}",
+            f"bench file {origin}: {one_line(exc)}",
             "see labrig/bench_files/real-example.toml for every field and its meaning",
         ) from None
 
@@ -153,6 +152,9 @@ def _read_bench_text(name_or_path: str) -> tuple[str, str]:
     if name_or_path in BUILTIN_BENCHES:
         return resources.files("labrig.bench_files").joinpath(f"{name_or_path}.toml").read_text(), name_or_path
     path = Path(name_or_path)
+    if not path.is_file() and (path.suffix.lower() == ".toml" or "/" in name_or_path):
+        raise ConfigError(f"no such file: bench file {name_or_path!r}",
+                          f"check the path, or use a built-in bench ({', '.join(BUILTIN_BENCHES)})")
     if not path.is_file():
         raise ConfigError(
             f"no bench named {name_or_path!r}",

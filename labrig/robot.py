@@ -14,6 +14,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from labrig.analysis.model import RobotParams
 from labrig.errors import ConfigError
+from labrig.validation import one_line
 
 _PROFILE_DIR = "profiles"
 _ANGLE = re.compile(r"\s*([+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?)\s*(deg|°|rad)?\s*")
@@ -67,7 +68,7 @@ class RobotProfile(BaseModel):
         try:
             RobotParams(**{name: getattr(self, name) for name in _PARAM_FIELDS})
         except ValidationError as exc:
-            raise ValueError(_describe(exc)) from None
+            raise ValueError(one_line(exc)) from None
         return self
 
     @property
@@ -101,6 +102,9 @@ def _read_source(name_or_path: str) -> tuple[str, str]:
             raise ConfigError(f"cannot read robot profile {str(path)!r} ({exc})",
                               "check the file's permissions and encoding") from None
     known = ", ".join(builtin_profiles())
+    if path.suffix.lower() == ".toml" or "/" in name_or_path:
+        raise ConfigError(f"unknown robot profile {str(path)!r}: no such file",
+                          f"check the path, or use a built-in profile ({known})")
     raise ConfigError(f"unknown robot profile {name_or_path!r}", f"use one of {known} or a path to a .toml file")
 
 
@@ -125,21 +129,6 @@ def _parse_overrides(overrides: Iterable[str]) -> dict[str, Any]:
     return parsed
 
 
-def _describe(error: ValidationError) -> str:
-    """The main problem of a validation error, on one line: unknown fields, then missing ones, then the first."""
-    errors = error.errors()
-    unknown = [str(e["loc"][0]) for e in errors if e["type"] == "extra_forbidden" and e["loc"]]
-    if unknown:
-        return f"unknown field(s) {', '.join(unknown)}"
-    missing = [str(e["loc"][0]) for e in errors if e["type"] == "missing" and e["loc"]]
-    if missing:
-        return f"missing field(s) {', '.join(missing)}"
-    first = errors[0]
-    where = ".".join(str(part) for part in first["loc"])
-    message = " ".join(str(first["msg"]).split()).removeprefix("Value error, ")
-    return f"{where}: {message}" if where else message
-
-
 def load_robot(name_or_path: str, overrides: Iterable[str] = ()) -> RobotProfile:
     """Load a built-in profile (`60deg`, `45deg`) or a TOML file, then apply `key=value` overrides."""
     text, default_name = _read_source(name_or_path)
@@ -153,5 +142,5 @@ def load_robot(name_or_path: str, overrides: Iterable[str] = ()) -> RobotProfile
     try:
         return RobotProfile(**data)
     except ValidationError as exc:
-        raise ConfigError(f"robot profile {name_or_path!r} is invalid ({_describe(exc)})",
+        raise ConfigError(f"robot profile {name_or_path!r} is invalid ({one_line(exc)})",
                           "fix that field in the file or with --set key=value") from None

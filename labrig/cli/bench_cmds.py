@@ -7,8 +7,6 @@ import math
 import typer
 from rich.table import Table
 
-from labrig.rig import Rig, emergency_off
-from labrig.bench_file import load_bench
 from labrig.cli.common import console, volts
 
 bench_app = typer.Typer(help="Check a bench's instruments and limits.", no_args_is_help=True)
@@ -21,9 +19,19 @@ def bench_check(
     bench: str = typer.Option("sim", "--bench", help=BENCH_HELP),
     at: str = typer.Option("75", "--volts", help="PZT peak voltage to size the generator amplitude for"),
 ) -> None:
-    """Connect, print each instrument's identity, the limits and the generator Vpp for 75 V; outputs stay off."""
+    """Connect, print each instrument's identity, the limits and the generator Vpp for 75 V; outputs stay off.
+
+    Exits 2, before connecting, if --volts is above a limit that run-sweep checks (safety, amplifier, generator).
+    """
+    from labrig.bench_file import load_bench
+    from labrig.drive_limits import check_pzt_volts
+    from labrig.plan import SweepPlan
+    from labrig.rig import Rig, check_plan
+
     config = load_bench(bench)
     target = volts(at, "--volts")
+    check_pzt_volts(config, target)
+    check_plan(config, SweepPlan(volts=target, repeats=1))  # amplifier current over the default sweep
     with Rig(config, open_camera=config.camera.backend == "sim") as opened:
         ids = opened.identities()
         table = Table(title=f"bench {config.name}", show_header=False)
@@ -46,6 +54,9 @@ def bench_check(
 
 def safe(bench: str = typer.Option("sim", "--bench", help=BENCH_HELP)) -> None:
     """Switch every output off (for use from another terminal, or after a crash)."""
+    from labrig.bench_file import load_bench
+    from labrig.rig import Rig, emergency_off
+
     config = load_bench(bench)
     if config.is_simulated:  # the sim bench's emulator lives only inside the process that started it
         with Rig(config, open_camera=False) as opened:

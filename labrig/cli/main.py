@@ -17,6 +17,7 @@ app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    rich_markup_mode=None,  # plain click help: "[default: …]" shown as written, flags without a type
 )
 
 
@@ -48,11 +49,26 @@ def _register() -> None:
     _registered = True
 
 
+def _name_arguments(command) -> None:  # noqa: ANN001 - a click command of any kind
+    """Show positional arguments the usual way, SESSION, [SESSION], VIDEO... (typer prints `{session}`)."""
+    for param in command.params:
+        if param.param_type_name != "argument":
+            continue
+        name = (param.metavar or param.name.upper()).removesuffix("...")
+        usage = (name if param.required else f"[{name}]") + ("..." if param.nargs != 1 else "")
+        param.metavar = name
+        param.get_usage_pieces = lambda ctx, usage=usage: [usage]
+    for sub in getattr(command, "commands", {}).values():
+        _name_arguments(sub)
+
+
 def run(argv: list[str] | None = None) -> int:
     """Run the CLI with `argv` and return its exit code; user errors print one line and give 2."""
     _register()
+    command = typer.main.get_command(app)
+    _name_arguments(command)
     try:
-        app(args=argv, prog_name="labrig")  # standalone: usage errors print themselves and exit 2
+        command(args=argv, prog_name="labrig")  # standalone: usage errors print themselves and exit 2
     except SystemExit as exc:
         return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
     except USER_ERRORS as exc:

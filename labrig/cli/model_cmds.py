@@ -8,16 +8,17 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-import numpy as np
 import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 from labrig.cli.common import console, hz, seconds, volts
 from labrig.errors import LabrigError
-from labrig.robot import RobotProfile, load_robot
 
-if TYPE_CHECKING:
+if TYPE_CHECKING:  # heavy imports wait until a command runs, so --help starts fast
+    import numpy as np
+
+    from labrig.robot import RobotProfile
     from labrig.analysis.model import SweepResult
 
 model_app = typer.Typer(help="Inspect the dry-friction model of a robot.", no_args_is_help=True)
@@ -28,6 +29,8 @@ _NORMALS = ("signed", "abs")
 
 
 def _robot(name: str, sets: list[str]) -> RobotProfile:
+    from labrig.robot import load_robot
+
     return load_robot(name, sets)
 
 
@@ -116,11 +119,15 @@ def _grid(start: float, stop: float, step: float) -> np.ndarray:
     count = int(math.floor((stop - start) / step + 1e-9)) + 1
     if count > 2_000_000:
         raise LabrigError(f"{count} frequencies is too many", "use a coarser --step or a narrower range")
+    import numpy as np
+
     return start + step * np.arange(count)
 
 
 def _summary(result: SweepResult) -> list[str]:
     """Forward peak and backward band of a sweep, in words."""
+    import numpy as np
+
     khz = result.freq_hz / 1e3
     speed = result.speed * 1e3
     lines = []

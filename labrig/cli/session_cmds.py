@@ -14,6 +14,7 @@ from pydantic import ValidationError
 from rich.progress import Progress
 from rich.table import Table
 
+from labrig.validation import one_line
 from labrig.atomic import write_text_atomic
 from labrig.cli.common import console
 from labrig.errors import ConfigError, SessionError
@@ -133,8 +134,7 @@ def _check_tracking(options: dict) -> None:
     try:
         TrackOptions(**options)
     except ValidationError as exc:
-        first = exc.errors()[0]
-        raise ConfigError(f"tracking option {'.'.join(map(str, first['loc']))}: {first['msg']}",
+        raise ConfigError(f"tracking option {one_line(exc)}",
                           "check the values given to labrig analyze") from None
 
 

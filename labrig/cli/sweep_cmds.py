@@ -9,6 +9,7 @@ import typer
 from pydantic import ValidationError
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
+from labrig.validation import one_line
 from labrig.bench_file import BenchConfig, load_bench
 from labrig.cli.common import console, hz, seconds, volts
 from labrig.errors import ConfigError
@@ -21,6 +22,10 @@ from labrig.sweep import (create_session, estimate, predictions_table, require_s
 from labrig.units import format_hz
 
 REPOSITION = ("prompt", "auto", "never")
+#: The CLI option behind each plan field, so a bad value is reported under the name the user typed.
+PLAN_OPTIONS = {"start_hz": "--start", "stop_hz": "--stop", "step_hz": "--step", "volts": "--volts",
+                "repeats": "--repeats", "order": "--order", "settle_s": "--settle", "record_s": "--record",
+                "seed": "--seed"}
 
 
 def run_sweep(
@@ -90,9 +95,7 @@ def _plan(*, start: float, stop: float, step: float, volts: float, repeats: int,
         return SweepPlan(start_hz=start, stop_hz=stop, step_hz=step, volts=volts, repeats=repeats, order=order,
                          settle_s=settle, record_s=record, seed=seed)
     except ValidationError as exc:
-        first = exc.errors()[0]
-        where = ".".join(str(p) for p in first["loc"]) or "plan"
-        raise ConfigError(f"plan option {where}: {first['msg']}", "check the values given to run-sweep") from None
+        raise ConfigError(one_line(exc, PLAN_OPTIONS), "check the values given to run-sweep") from None
 
 
 def _confirm_manual_settings(bench: BenchConfig, volts: float, yes: bool) -> None:

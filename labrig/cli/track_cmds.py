@@ -5,15 +5,19 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
 from pydantic import ValidationError
 
-from labrig.analysis.calibration import Calibration
+from labrig.validation import one_line
 from labrig.analysis.errors import AnalysisError
-from labrig.analysis.tracking import TrackOptions, TrackSummary, analyze_video, plot_overlay, write_track_csv
 from labrig.cli.common import console, err_console
 from labrig.errors import LabrigError
+
+if TYPE_CHECKING:  # the tracker (cv2, numba) loads when a video is tracked, so --help starts fast
+    from labrig.analysis.calibration import Calibration
+    from labrig.analysis.tracking import TrackOptions, TrackSummary
 
 
 def _numbers(text: str | None, count: int, option: str, example: str) -> tuple[float, ...] | None:
@@ -33,6 +37,8 @@ def _numbers(text: str | None, count: int, option: str, example: str) -> tuple[f
 def _calibration(scale_points: str | None, checkerboard: Path | None, board: str,
                  square_mm: float | None) -> Calibration | None:
     """A calibration from two image points a known distance apart, or from a checkerboard image."""
+    from labrig.analysis.calibration import Calibration
+
     if scale_points is not None and checkerboard is not None:
         raise LabrigError("--scale-points and --checkerboard both given", "calibrate with one of them")
     if scale_points is not None:
@@ -58,6 +64,8 @@ def _options(px_per_mm: float | None, fps: float | None, forward: str, seed: str
     seed_xy = _numbers(seed, 2, "--seed", "640,360")
     roi_box = _numbers(roi, 4, "--roi", "400,200,480,320")
     span = _numbers(window, 2, "--window", "0.5,2.5")
+    from labrig.analysis.tracking import TrackOptions
+
     try:
         return TrackOptions(px_per_mm=px_per_mm, fps=fps, forward=forward, seed=seed_xy,
                             roi=None if roi_box is None else tuple(int(round(v)) for v in roi_box),
@@ -65,10 +73,7 @@ def _options(px_per_mm: float | None, fps: float | None, forward: str, seed: str
                             polarity="dark" if dark else "bright", calibration=calibration,
                             camera_height_mm=camera_height_mm, dot_height_mm=dot_height_mm)
     except ValidationError as exc:
-        first = exc.errors()[0]
-        where = ".".join(str(p) for p in first["loc"]) or "options"
-        message = str(first["msg"]).removeprefix("Value error, ")
-        raise LabrigError(f"invalid {where}: {message}", "see `labrig track --help`") from None
+        raise LabrigError(f"invalid {one_line(exc)}", "see `labrig track --help`") from None
 
 
 def _one_line(summary: TrackSummary, out: Path) -> str:
@@ -111,6 +116,8 @@ def track(
     dot_height_mm: float = typer.Option(0.0, "--dot-height-mm", help="Height of the dot above the floor."),
 ) -> None:
     """Track the painted dot; print the signed speed along the forward axis and write the trajectory CSV."""
+    from labrig.analysis.tracking import analyze_video, plot_overlay, write_track_csv
+
     calibration = _calibration(scale_points, checkerboard, board, square_mm)
     options = _options(px_per_mm, fps, forward, seed, roi, window, method, dot_radius, dark, calibration,
                        camera_height_mm, dot_height_mm)
