@@ -20,6 +20,7 @@ from labrig.rig import Rig
 from labrig.errors import LabrigError
 from labrig.plan import PlannedStep, SweepPlan
 from labrig.session.manifest import StepRecord, utc_now
+from labrig.session.derived import refresh_derived
 from labrig.session.store import Session
 from labrig.worker import AnalysisWorker, StepAnalyzer, analyze_step
 
@@ -194,6 +195,7 @@ class SweepRunner:
             with self._lock:
                 if position > self._repositioned_at and (self._dot_x_px is None or position > self._dot_x_px[0]):
                     self._dot_x_px = (position, float(last_x))
+        refresh_derived(self.session)  # speeds.csv current after every analysed step
         self.hooks.on_analysis(step_id, summary)
 
     def _maybe_reposition(self, step: PlannedStep, position: int) -> bool:

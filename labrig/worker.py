@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 import multiprocessing
 import threading
 from concurrent.futures import Future, ProcessPoolExecutor
@@ -22,27 +21,11 @@ def analyze_step(video: str, options: dict[str, Any], tracks_dir: str, step_id: 
     A video the tracker cannot use (unreadable, no dot) gives a summary with NaN speed and the reason,
     not an exception: the step stays recorded and can be re-analysed later.
     """
-    import json
+    from labrig.reanalysis import track_video, write_tracked
 
-    from labrig.analysis.errors import AnalysisError
-    from labrig.analysis.tracking import TrackOptions, analyze_video, format_track_csv
-    from labrig.atomic import write_text_atomic
-
-    out = Path(tracks_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    try:
-        result = analyze_video(Path(video), TrackOptions(**options))
-    except AnalysisError as exc:
-        summary = {"speed_mm_s": math.nan, "speed_se_mm_s": math.nan, "paper_speed_mm_s": math.nan,
-                   "frames": 0, "frames_found": 0, "direction": None, "lost_reason": str(exc), "warnings": []}
-    else:
-        summary = result.summary.model_dump(mode="json")
-        found = result.track[result.track["found"].astype(bool)]
-        summary["last_x_px"] = float(found["x_px"].iloc[-1]) if len(found) else None
-        write_text_atomic(out / f"{step_id}.csv", format_track_csv(result.track))
-    summary["video"] = Path(video).name
-    write_text_atomic(out / f"{step_id}.json", json.dumps(summary, indent=2, default=str))
-    return summary
+    step = track_video(video, options, step_id)
+    write_tracked(Path(tracks_dir), step)
+    return step.summary
 
 
 def warm_up() -> None:

@@ -2,12 +2,18 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+from typing import TYPE_CHECKING
+
 from rich.console import Console
 
 from labrig.analysis.errors import AnalysisError
 from labrig.drivers.errors import DriverError
 from labrig.errors import LabrigError
 from labrig.units import parse_quantity
+
+if TYPE_CHECKING:
+    from labrig.session.store import Session
 
 console = Console(soft_wrap=True)
 err_console = Console(stderr=True)
@@ -29,3 +35,20 @@ def seconds(text: str, name: str = "time") -> float:
 def volts(text: str, name: str = "voltage") -> float:
     """Parse a CLI voltage such as `75` or `75V` into volts."""
     return parse_quantity(text, "V", name)
+
+
+SESSION_HELP = "a session: its folder, its id (see labrig sessions list) or latest"
+SESSIONS_DIR_HELP = "where session folders are (session ids are looked up here)"
+
+
+def open_session(ref: str | Path | None, sessions_dir: Path = Path("sessions")) -> Session:
+    """The session a command names by folder, id or `latest`, opened and checked for damage."""
+    from labrig.session.find import resolve_session
+    from labrig.session.store import Session
+
+    return Session.open(resolve_session(ref, sessions_dir))
+
+
+def plural(count: int, noun: str) -> str:
+    """`1 repeat`, `3 repeats`."""
+    return f"{count} {noun}{'' if count == 1 else 's'}"

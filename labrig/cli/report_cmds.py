@@ -7,28 +7,30 @@ from pathlib import Path
 import typer
 from rich.table import Table
 
-from labrig.cli.common import console, hz
+from labrig.cli.common import SESSION_HELP, console, hz
 from labrig.errors import LabrigError
-from labrig.report import build_report, fit_session
-from labrig.report import format as fmt
 
 FIT_PARAMS = ("kappa", "amplitude")
 
 
 def report(
-    sessions: list[Path] = typer.Argument(..., help="one or more session folders (several are compared)"),
+    sessions: list[str] = typer.Argument(..., metavar="SESSION...",
+                                         help="one or more sessions (several are compared): " + SESSION_HELP),
     out: Path | None = typer.Option(None, "--out", "-o",
                                     help="HTML file to write [default: SESSION/report.html for one session, "
                                          "./report.html for several]"),
     figures: Path | None = typer.Option(None, "--figures", help="also save every figure as PNG and SVG here"),
 ) -> None:
     """Write a self-contained HTML report: measured speed against the model, regions, peaks, fits, provenance."""
-    path = build_report(sessions, out=out, figures_dir=figures)
+    from labrig.report import build_report
+    from labrig.session.find import resolve_session
+
+    path = build_report([resolve_session(ref) for ref in sessions], out=out, figures_dir=figures)
     console.print(f"report written to {path}" + (f"; figures in {figures}" if figures else ""))
 
 
 def fit(
-    session: Path = typer.Argument(..., help="a session folder"),
+    session: str = typer.Argument(..., metavar="SESSION", help=SESSION_HELP),
     param: list[str] = typer.Option(["kappa"], "--param",
                                     help="what to fit: kappa (always), amplitude (drive amplitude per volt); "
                                          "repeat the option or write kappa,amplitude"),
@@ -37,7 +39,12 @@ def fit(
     name: str | None = typer.Option(None, "--name", help="analysis name [default: fit-<params>[-<range>]]"),
 ) -> None:
     """Fit the effective kappa (and amplitude per volt) to the measured speeds; stored under analyses/<name>/."""
+    from labrig.report import fit_session
+    from labrig.report import format as fmt
+    from labrig.session.find import resolve_session
+
     params = parse_params(param)
+    session = resolve_session(session)
     stored = fit_session(session, params=params, freq_range=parse_range(range_) if range_ else None, name=name)
     result = stored.result
     table = Table("", "fitted", "nominal", title=f"{stored.session_id}: {stored.name}")

@@ -1,36 +1,31 @@
-"""`labrig sessions list|show` and `labrig analyze`: look at sessions and re-analyse their videos offline."""
+"""`labrig sessions list|show|check` and `labrig analyze`: look at sessions, mend them, re-analyse their videos."""
 
 from __future__ import annotations
 
-import json
-import math
-import multiprocessing
 import os
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 import typer
 from pydantic import ValidationError
-from rich.progress import Progress
 from rich.table import Table
 
+from labrig.cli.common import SESSION_HELP, SESSIONS_DIR_HELP, console, open_session, plural
+from labrig.errors import ConfigError
 from labrig.validation import one_line
-from labrig.atomic import write_text_atomic
-from labrig.cli.common import console
-from labrig.errors import ConfigError, SessionError
-from labrig.session.manifest import utc_now
-from labrig.session.store import MANIFEST, Session
-from labrig.worker import analyze_step
 
 sessions_app = typer.Typer(help="List and inspect sessions.", no_args_is_help=True)
 
 
 @sessions_app.command("list")
 def sessions_list(
-    sessions_dir: Path = typer.Option(Path("sessions"), "--sessions-dir", help="where session folders are"),
+    sessions_dir: Path = typer.Option(Path("sessions"), "--sessions-dir", help=SESSIONS_DIR_HELP),
 ) -> None:
     """One line per session: id, robot, bench, status, steps recorded of planned."""
-    folders = sorted(p.parent for p in sessions_dir.glob(f"*/{MANIFEST}")) if sessions_dir.is_dir() else []
+    from labrig.errors import SessionError
+    from labrig.session.find import session_folders
+    from labrig.session.store import Session
+
+    folders = session_folders(sessions_dir)
     if not folders:
         console.print(f"no sessions under {sessions_dir}")
         return
@@ -49,9 +44,12 @@ def sessions_list(
 
 
 @sessions_app.command("show")
-def sessions_show(session_path: Path = typer.Argument(..., help="a session folder")) -> None:
-    """Summarise one session: provenance, instruments, plan, progress and the measured speeds."""
-    session = Session.open(session_path)
+def sessions_show(
+    session_ref: str = typer.Argument("latest", metavar="SESSION", help=SESSION_HELP),
+    sessions_dir: Path = typer.Option(Path("sessions"), "--sessions-dir", help=SESSIONS_DIR_HELP),
+) -> None:
+    """Summarise one session (the latest by default): provenance, instruments, plan, progress, measured speeds."""
+    session = open_session(session_ref, sessions_dir)
     manifest = session.manifest
     plan = manifest.plan
     info = Table(show_header=False, title=session.path.name)
@@ -61,7 +59,7 @@ def sessions_show(session_path: Path = typer.Argument(..., help="a session folde
     for name, ident in manifest.instruments.items():
         info.add_row(name, ident)
     info.add_row("plan", f"{plan.start_hz / 1e3:g}–{plan.stop_hz / 1e3:g} kHz step {plan.step_hz / 1e3:g} kHz, "
-                         f"{plan.volts:g} V, {plan.repeats} repeat(s), {plan.order}")
+                         f"{plan.volts:g} V, {plural(plan.repeats, 'repeat')}, {plan.order}")
     info.add_row("steps", f"{len(session.steps())} of {plan.n_steps} recorded")
     if manifest.invocations:
         prov = manifest.invocations[0].provenance
@@ -72,7 +70,8 @@ def sessions_show(session_path: Path = typer.Argument(..., help="a session folde
     console.print(info)
     speeds = session.speeds()
     grouped = speeds.groupby("freq_hz")["speed_mm_s"].mean().dropna() if len(speeds) else speeds
-    console.print(f"measured: {speeds['speed_mm_s'].notna().sum()} of {len(speeds)} analysed steps have a speed")
+    console.print(f"measured: {speeds['speed_mm_s'].notna().sum()} of {plural(len(speeds), 'analysed step')} "
+                  "have a speed")
     if len(grouped):
         grouped = grouped.to_frame("mean")
         fwd = grouped["mean"].idxmax()
@@ -82,7 +81,7 @@ def sessions_show(session_path: Path = typer.Argument(..., help="a session folde
 
 
 def analyze(
-    session_path: Path = typer.Argument(..., help="a session folder"),
+    session_ref: str = typer.Argument(..., metavar="SESSION", help=SESSION_HELP),
     name: str | None = typer.Option(None, "--name", help="analysis name (folder under analyses/); default: a timestamp"),
     px_per_mm: float | None = typer.Option(None, "--px-per-mm", help="override the bench calibration"),
     forward: str | None = typer.Option(None, "--forward", help="override the forward direction (+x, -x, +y, -y, degrees)"),
@@ -90,41 +89,61 @@ def analyze(
     method: str | None = typer.Option(None, "--method", help="sub-pixel method: centroid or template"),
     dot_radius: float | None = typer.Option(None, "--dot-radius", help="expected dot radius in px"),
     jobs: int = typer.Option(max(1, min(2, os.cpu_count() or 1)), "--jobs", help="parallel tracking processes"),
+    sessions_dir: Path = typer.Option(Path("sessions"), "--sessions-dir", help=SESSIONS_DIR_HELP),
 ) -> None:
     """Re-track every recorded video into analyses/<name>/ — the raw data and the live analysis stay untouched."""
-    session = Session.open(session_path)
-    manifest = session.manifest
-    name = name or "reanalysis-" + utc_now().strftime("%Y%m%dT%H%M%SZ")
-    root = session.analysis_root(name)
-    if root.exists():
-        raise SessionError(f"analysis {name!r} already exists in {session.path.name}",
-                           "choose another --name; analyses are never overwritten")
-    options = dict(manifest.tracking)
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    from rich.progress import Progress
+
+    from labrig.reanalysis import reanalyze
+
+    session = open_session(session_ref, sessions_dir)
+    options = dict(session.manifest.tracking)
     if method is not None and method not in ("centroid", "template"):
-        raise SessionError(f"--method {method!r} is not known", "use centroid or template")
+        raise ConfigError(f"--method {method!r} is not known", "use centroid or template")
     overrides = (("px_per_mm", px_per_mm), ("forward", forward), ("fps", fps), ("method", method),
                  ("dot_radius_px", dot_radius))
     for key, value in overrides:
         if value is not None:
             options[key] = value
     _check_tracking(options)
-    records = session.steps()
-    if not records:
-        raise SessionError(f"session {session.path.name} has no recorded steps", "record some with labrig resume")
-    (root / "tracks").mkdir(parents=True)
-    write_text_atomic(root / "analysis.json", json.dumps(
-        {"name": name, "created_utc": utc_now().isoformat(), "tracking": options, "steps": len(records)}, indent=2))
+    total = len(session.steps())
     context = multiprocessing.get_context("spawn")
     with Progress(console=console) as progress, ProcessPoolExecutor(max_workers=max(1, jobs), mp_context=context) as pool:
-        task = progress.add_task(f"analysing {len(records)} videos", total=len(records))
-        futures = [pool.submit(analyze_step, str(session.path / r.video), options, str(root / "tracks"), r.step_id)
-                   for r in records]
-        for future in as_completed(futures):
-            future.result()
-            progress.advance(task)
-    table = session.rebuild_speeds(root)
-    found = table["speed_mm_s"].map(lambda v: isinstance(v, float) and math.isfinite(v)).sum()
-    console.print(f"analysis [bold]{name}[/]: {found} of {len(records)} steps measured → {root / 'speeds.csv'}")
+        task = progress.add_task(f"analysing {plural(total, 'video')}", total=total)
+        done = reanalyze(session, options, name=name, executor=pool, on_done=lambda _: progress.advance(task))
+    console.print(f"analysis [bold]{done.name}[/]: {done.measured} of {plural(done.steps, 'step')} measured → "
+                  f"{done.root / 'speeds.csv'}")
+
+
+@sessions_app.command("check")
+def sessions_check(
+    session_ref: str = typer.Argument("latest", metavar="SESSION", help=SESSION_HELP),
+    repair: bool = typer.Option(False, "--repair", help="mend what can be mended (raw data is never deleted)"),
+    sessions_dir: Path = typer.Option(Path("sessions"), "--sessions-dir", help=SESSIONS_DIR_HELP),
+) -> None:
+    """Verify journal, manifest, videos, tracks and derived tables; --repair rebuilds and quarantines."""
+    from labrig.errors import SessionError
+    from labrig.session.check import check_session
+    from labrig.session.find import resolve_session
+
+    folder = resolve_session(session_ref, sessions_dir)
+    findings = check_session(folder, repair=repair)
+    if not findings:
+        console.print(f"[green]session {folder.name} is intact[/]: journal, manifest, videos, tracks and "
+                      "derived tables agree")
+        return
+    for item in findings:
+        action = (f"[green]repaired[/]: {item.repair}" if item.repaired else
+                  f"--repair: {item.repair}" if item.repair else "[red]cannot be repaired here[/]")
+        console.print(f"{item.where}: {item.problem} — {action}", highlight=False)
+    left = [f for f in findings if not f.repaired]
+    if left:
+        hint = (f"run labrig sessions check {folder} --repair" if any(f.repair for f in left)
+                else "the raw data listed cannot be recreated; re-record those steps or restore them")
+        raise SessionError(f"session {folder.name}: {plural(len(left), 'problem')} left", hint)
 
 
 def _check_tracking(options: dict) -> None:

@@ -3,23 +3,24 @@
 from __future__ import annotations
 
 import math
+import os
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
 from pydantic import ValidationError
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-from labrig.validation import one_line
-from labrig.bench_file import BenchConfig, load_bench
-from labrig.cli.common import console, hz, seconds, volts
+from labrig.cli.common import SESSION_HELP, SESSIONS_DIR_HELP, console, hz, open_session, plural, seconds, volts
 from labrig.errors import ConfigError
-from labrig.plan import SweepPlan
-from labrig.robot import load_robot
-from labrig.runner import RunnerHooks, StepEvent, Terminated
-from labrig.session.store import Session
-from labrig.sweep import (create_session, estimate, predictions_table, require_space, resumable, run_session,
-                          tracking_options)
 from labrig.units import format_hz
+from labrig.validation import one_line
+
+if TYPE_CHECKING:  # the bench, model and session modules load when a command runs, so --help starts fast
+    from labrig.bench_file import BenchConfig
+    from labrig.plan import SweepPlan
+    from labrig.runner import StepEvent
+    from labrig.session.store import Session
 
 REPOSITION = ("prompt", "auto", "never")
 #: The CLI option behind each plan field, so a bad value is reported under the name the user typed.
@@ -48,6 +49,11 @@ def run_sweep(
     yes: bool = typer.Option(False, "--yes", help="real bench: skip the confirmation of the amplifier's gain knob"),
 ) -> None:
     """Step the plan on the bench, film and track every step, and store speeds beside the model's predictions."""
+    from labrig.bench_file import load_bench
+    from labrig.drive_limits import check_pzt_volts
+    from labrig.robot import load_robot
+    from labrig.sweep import create_session, estimate, predictions_table, require_space, tracking_options
+
     if reposition not in REPOSITION:
         raise ConfigError(f"--reposition {reposition!r} is not known", f"use one of {', '.join(REPOSITION)}")
     profile = load_robot(robot, overrides)
@@ -55,6 +61,8 @@ def run_sweep(
     plan = _plan(start=hz(start, "--start"), stop=hz(stop, "--stop"), step=hz(step, "--step"),
                  volts=volts(at, "--volts"), repeats=repeats, order=order, settle=seconds(settle, "--settle"),
                  record=seconds(record, "--record"), seed=seed)
+    check_pzt_volts(config, plan.volts)
+    _check_sessions_dir(sessions_dir)
     dry = estimate(config, plan, sessions_dir)
     _print_plan(plan, config.name, profile.name, dry)
     if dry_run:
@@ -73,29 +81,47 @@ def run_sweep(
 
 
 def resume(
-    session_path: Path = typer.Argument(..., help="the session folder to complete"),
+    session_ref: str = typer.Argument(..., metavar="SESSION", help=SESSION_HELP),
     realtime: bool = typer.Option(False, "--realtime", help="sim bench: run on the wall clock"),
     reposition: str = typer.Option("auto", "--reposition", help="prompt, auto or never"),
     yes: bool = typer.Option(False, "--yes", help="real bench: skip the confirmation of the amplifier's gain knob"),
+    sessions_dir: Path = typer.Option(Path("sessions"), "--sessions-dir", help=SESSIONS_DIR_HELP),
 ) -> None:
     """Complete an interrupted session: only the steps its journal lacks are run; nothing is redone or lost."""
+    from labrig.sweep import resumable
+
     if reposition not in REPOSITION:
         raise ConfigError(f"--reposition {reposition!r} is not known", f"use one of {', '.join(REPOSITION)}")
-    session = resumable(Session.open(session_path))
+    session = resumable(open_session(session_ref, sessions_dir))
+    with session.exclusive():  # refuse a session in use before any prompt or progress bar
+        pass
     manifest = session.manifest
     done = len(session.steps())
-    console.print(f"resuming [bold]{session.path}[/]: {done} of {manifest.plan.n_steps} steps already recorded")
+    console.print(f"resuming [bold]{session.path}[/]: {done} of {plural(manifest.plan.n_steps, 'step')} already "
+                  "recorded")
     _confirm_manual_settings(manifest.bench, manifest.plan.volts, yes)
     _run(session, realtime=realtime, reposition=reposition)
 
 
 def _plan(*, start: float, stop: float, step: float, volts: float, repeats: int, order: str, settle: float,
           record: float, seed: int) -> SweepPlan:
+    from labrig.plan import SweepPlan
+
     try:
         return SweepPlan(start_hz=start, stop_hz=stop, step_hz=step, volts=volts, repeats=repeats, order=order,
                          settle_s=settle, record_s=record, seed=seed)
     except ValidationError as exc:
         raise ConfigError(one_line(exc, PLAN_OPTIONS), "check the values given to run-sweep") from None
+
+
+def _check_sessions_dir(sessions_dir: Path) -> None:
+    """A sessions folder that cannot be created or written is named as such (not as a lack of free space)."""
+    probe = sessions_dir
+    while not probe.exists() and probe != probe.parent:
+        probe = probe.parent
+    if not probe.is_dir() or not os.access(probe, os.W_OK | os.X_OK):
+        raise ConfigError(f"--sessions-dir {sessions_dir}: {probe} is not a writable folder",
+                          "pass a folder you can write to, e.g. --sessions-dir ~/sessions")
 
 
 def _confirm_manual_settings(bench: BenchConfig, volts: float, yes: bool) -> None:
@@ -117,7 +143,7 @@ def _step_lines(plan: SweepPlan) -> list[tuple[int, str]]:
     for run_number in range(1, plan.repeats + 1):
         freqs = [s.freq_hz for s in plan.steps() if s.run == run_number]
         if len(freqs) > 2 and (freqs == sorted(freqs) or freqs == sorted(freqs, reverse=True)):
-            lines.append((run_number, f"{format_hz(freqs[0])} → {format_hz(freqs[-1])} ({len(freqs)} steps)"))
+            lines.append((run_number, f"{format_hz(freqs[0])} → {format_hz(freqs[-1])} ({plural(len(freqs), 'step')})"))
         else:
             lines.append((run_number, ", ".join(f"{f / 1e3:g}" for f in freqs) + " kHz"))
     return lines
@@ -126,16 +152,19 @@ def _step_lines(plan: SweepPlan) -> list[tuple[int, str]]:
 def _print_plan(plan: SweepPlan, bench_name: str, robot_name: str, dry) -> None:
     console.print(
         f"plan: {robot_name} on bench {bench_name}: {format_hz(plan.start_hz)} → {format_hz(plan.stop_hz)} in "
-        f"{format_hz(plan.step_hz)} steps ({plan.n_frequencies} frequencies) × {plan.repeats} repeat(s), "
+        f"{format_hz(plan.step_hz)} steps ({plan.n_frequencies} frequencies) × {plural(plan.repeats, 'repeat')}, "
         f"{plan.order}, {plan.volts:g} V at the PZT (generator {dry.check.generator_vpp:.4g} Vpp, ceiling "
         f"{dry.check.vpp_ceiling:.4g} Vpp), settle {plan.settle_s:g} s + record {plan.record_s:g} s per step")
     console.print(
-        f"      {dry.n_steps} steps, about {dry.duration_s / 60:.1f} min on a real bench, about "
+        f"      {plural(dry.n_steps, 'step')}, about {dry.duration_s / 60:.1f} min on a real bench, about "
         f"{dry.disk_bytes / 2**20:.0f} MiB of video ({dry.free_bytes / 2**30:.1f} GiB free), peak PZT current "
         f"{dry.check.max_current_a * 1e3:.0f} mA")
 
 
 def _run(session: Session, *, realtime: bool, reposition: str) -> None:
+    from labrig.runner import RunnerHooks, Terminated
+    from labrig.sweep import run_session
+
     manifest = session.manifest
     columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
                TextColumn("{task.fields[freq]}"), TextColumn("last {task.fields[speed]}"),
@@ -169,7 +198,7 @@ def _run(session: Session, *, realtime: bool, reposition: str) -> None:
                           f"[/]: output switched off; finish with: labrig resume {session.path}")
             raise typer.Exit(130) from None
     speeds = session.speeds()
-    console.print(f"[green]complete[/]: {len(session.steps())} steps recorded, {len(speeds)} analysed → "
+    console.print(f"[green]complete[/]: {plural(len(session.steps()), 'step')} recorded, {len(speeds)} analysed → "
                   f"{session.path / 'speeds.csv'}")
 
 

@@ -80,13 +80,17 @@ def build_report(sessions: Sequence[Session | Path | str], out: Path | None = No
         body.append(section)
     title = "labrig report: " + " vs ".join(labels)
     out = Path(out) if out is not None else default_report_path(opened)
+    if out.is_dir():  # --out FOLDER: the report goes inside it
+        out = out / REPORT_FILE
     html = page(title, "\n".join(body))
     try:
         write_text_atomic(out, html)
         if figures_dir is not None:
             _export(figures, Path(figures_dir))
     except OSError as exc:
-        raise SessionError(f"cannot write the report ({exc.strerror}: {exc.filename})",
+        in_figures = figures_dir is not None and str(exc.filename or "").startswith(str(figures_dir))
+        where = figures_dir if in_figures else out
+        raise SessionError(f"cannot write the report to {where} ({exc.strerror})",
                            "pass a writable --out / --figures path") from None
     return out
 

@@ -8,17 +8,16 @@ import re
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import pandas as pd
 from pydantic import ValidationError
 
-from labrig.analysis.tracking.pipeline import format_track_csv
 from labrig.atomic import append_line_durable, write_text_atomic
 from labrig.errors import SessionError
 from labrig.session.manifest import SessionManifest, Status, StepRecord, utc_now
 
 MANIFEST = "session.json"
+MANIFEST_COPY = "session.json.bak"  # a truncated session.json is restored from it (labrig sessions check)
 LOCK = ".lock"
 JOURNAL = "steps.jsonl"
 SPEEDS = "speeds.csv"
@@ -26,6 +25,9 @@ PREDICTIONS = "predictions.csv"
 SPEED_COLUMNS = ["run", "freq_hz", "volts", "speed_mm_s", "speed_se_mm_s", "frames", "frames_found",
                  "predicted_speed_mm_s"]
 EXTRA_SPEED_COLUMNS = ["step_id", "paper_speed_mm_s", "direction", "lost_reason"]
+if TYPE_CHECKING:  # pandas and the tracker load only when a table is read or written, so the CLI starts fast
+    import pandas as pd
+
 _ANALYSIS_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
 
 
@@ -62,7 +64,9 @@ class Session:
         if not (session.path / MANIFEST).is_file():
             raise SessionError(f"{session.path} is not a labrig session (no {MANIFEST})",
                                "give a folder under sessions/ made by labrig run-sweep (see labrig sessions list)")
-        session.manifest  # noqa: B018 - validates
+        from labrig.session.check import require_intact
+
+        require_intact(session)  # validates the manifest; damage points at `labrig sessions check`
         return session
 
     @contextmanager
@@ -85,12 +89,17 @@ class Session:
         try:
             return SessionManifest.model_validate_json((self.path / MANIFEST).read_text(encoding="utf-8"))
         except (ValidationError, ValueError) as exc:
+            fix = (f"run labrig sessions check {self.path} --repair to restore it from {MANIFEST_COPY}"
+                   if (self.path / MANIFEST_COPY).exists() else
+                   f"restore it from your own backup (there is no {MANIFEST_COPY})")
             raise SessionError(f"{self.path / MANIFEST} is damaged ({str(exc).splitlines()[0]})",
-                               "restore it from a backup; the raw videos and steps.jsonl are untouched") from None
+                               fix + "; the raw videos and steps.jsonl are untouched") from None
 
     def save_manifest(self, manifest: SessionManifest) -> None:
         manifest.updated_utc = utc_now()
-        write_text_atomic(self.path / MANIFEST, manifest.model_dump_json(indent=2))
+        text = manifest.model_dump_json(indent=2)
+        write_text_atomic(self.path / MANIFEST, text)
+        write_text_atomic(self.path / MANIFEST_COPY, text)
 
     def set_status(self, status: Status, detail: str | None = None) -> SessionManifest:
         """Record the session's status (and close the current invocation with it)."""
@@ -163,6 +172,8 @@ class Session:
 
     def write_step_analysis(self, root: Path, step_id: str, track: pd.DataFrame, summary: dict[str, Any]) -> None:
         """Store one step's trajectory and summary under `root/tracks/`, atomically."""
+        from labrig.analysis.tracking.pipeline import format_track_csv
+
         tracks = root / "tracks"
         tracks.mkdir(parents=True, exist_ok=True)
         write_text_atomic(tracks / f"{step_id}.csv", format_track_csv(track))
@@ -180,6 +191,8 @@ class Session:
 
     def rebuild_speeds(self, root: Path | None = None) -> pd.DataFrame:
         """Derive `speeds.csv` under `root` from the journal, the per-step summaries and the predictions."""
+        import pandas as pd
+
         root = self.path if root is None else root
         summaries = self.step_summaries(root)
         predicted = self.predicted_by_frequency()
@@ -206,6 +219,8 @@ class Session:
         write_text_atomic(self.path / PREDICTIONS, table.to_csv(index=False))
 
     def predictions(self) -> pd.DataFrame:
+        import pandas as pd
+
         path = self.path / PREDICTIONS
         if not path.exists():
             return pd.DataFrame(columns=["freq_hz", "speed_mm_s", "grid"])
@@ -218,6 +233,8 @@ class Session:
 
     def speeds(self, name: str | None = None) -> pd.DataFrame:
         """The measured speeds of the live analysis, or of the named re-analysis."""
+        import pandas as pd
+
         path = self.analysis_root(name) / SPEEDS
         if not path.exists():
             return pd.DataFrame(columns=SPEED_COLUMNS + EXTRA_SPEED_COLUMNS)
@@ -226,8 +243,10 @@ class Session:
 
 def _read_table(path: Path, what: str) -> pd.DataFrame:
     """A derived CSV of the session; a damaged one is a one-line error (it can be rebuilt from the journal)."""
+    import pandas as pd
+
     try:
         return pd.read_csv(path)
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError, OSError) as exc:
         raise SessionError(f"{path} is damaged ({type(exc).__name__})",
-                           f"delete it; labrig resume or labrig analyze rebuilds the {what} table") from None
+                           f"run labrig sessions check {path.parent} --repair to rebuild the {what} table") from None
