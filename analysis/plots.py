@@ -4,13 +4,15 @@ and per-step thumbnails of the tracked path. Figures are built with matplotlib's
 from __future__ import annotations
 
 import io
-from collections.abc import Mapping, Sequence
+import itertools
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
 from matplotlib.patches import Rectangle
 
 from labrig.analysis.compare import RegionSet, SpeedCurve, predicted_at
@@ -64,8 +66,10 @@ def speed_figure(series: Sequence[SpeedSeries], title: str | None = None) -> Fig
     FigureCanvasAgg(fig)
     top, bottom = fig.subplots(2, 1, sharex=True, height_ratios=[3, 1])
     lo, hi = _frequency_span(series)
+    # Fitted curves take colours after the sessions' own, so no two curves on one plot share a colour.
+    fit_colours = iter(f"C{i}" for i in itertools.count(len(series)))
     for index, item in enumerate(series):
-        _draw_series(top, bottom, item, f"C{index}", index, (lo, hi))
+        _draw_series(top, bottom, item, f"C{index}", index, (lo, hi), fit_colours)
     pad = 0.02 * (hi - lo) if hi > lo else 1e3
     top.set_xlim((lo - pad) * _KHZ, (hi + pad) * _KHZ)
     top.axhline(0.0, color="0.4", lw=0.8)
@@ -92,7 +96,7 @@ def _frequency_span(series: Sequence[SpeedSeries]) -> tuple[float, float]:
 
 
 def _draw_series(top, bottom, item: SpeedSeries, colour: str, index: int,  # noqa: ANN001
-                 span: tuple[float, float]) -> None:
+                 span: tuple[float, float], fit_colours: Iterator[str]) -> None:
     measured = item.measured
     if item.regions is not None:
         for region, hatch in ((item.regions.forward, None), (item.regions.backward, "//")):
@@ -101,12 +105,13 @@ def _draw_series(top, bottom, item: SpeedSeries, colour: str, index: int,  # noq
     fitted_styles = iter(_FITTED_STYLES * (1 + len(item.models) // len(_FITTED_STYLES)))
     for model in item.models:
         nominal = model.kind == "nominal"
-        top.plot(model.freq_hz * _KHZ, model.speed_mm_s, color=colour, ls="-" if nominal else next(fitted_styles),
-                 lw=1.1 if nominal else 1.5, alpha=0.5 if nominal else 0.95, label=f"{item.label}: {model.label}")
+        top.plot(model.freq_hz * _KHZ, model.speed_mm_s, color=colour if nominal else next(fit_colours),
+                 ls="-" if nominal else next(fitted_styles), lw=1.1 if nominal else 1.6,
+                 alpha=0.5 if nominal else 0.95, label=f"{item.label}: {model.label}")
     if measured is not None:
-        spread = np.nan_to_num(measured.std_mm_s, nan=0.0)
+        spread = measured.bars_mm_s
         top.errorbar(measured.freq_hz * _KHZ, measured.mean_mm_s, yerr=spread, fmt="o", ms=3.5, color=colour,
-                     ecolor=colour, elinewidth=0.9, capsize=2.5, label=f"{item.label}: measured (mean ± std)")
+                     ecolor=colour, elinewidth=0.9, capsize=2.5, label=f"{item.label}: {measured_label(measured)}")
         if item.models:
             reference = item.models[0]
             residual = measured.mean_mm_s - predicted_at(measured.freq_hz, reference.freq_hz, reference.speed_mm_s)
@@ -123,57 +128,91 @@ def _draw_series(top, bottom, item: SpeedSeries, colour: str, index: int,  # noq
                  ha="left", va="top", fontsize=9)
 
 
-def path_mosaic(thumbs: Sequence[PathThumb], columns: int = 13, title: str | None = None) -> Figure:
-    """Each step's path in its own cell (scaled to fit), framed by its quality colour, with its flags."""
+def measured_label(curve: SpeedCurve) -> str:
+    """Legend text of measured points, saying what their error bars are."""
+    if curve.repeats >= 2:
+        return f"measured (mean ± std between {curve.repeats} repeats)"
+    return "measured (1 repeat; bars: tracking-only SE, not the run-to-run scatter)"
+
+
+def path_mosaic(thumbs: Sequence[PathThumb], columns: int = 10, title: str | None = None) -> Figure:
+    """Each step's path in its own cell, all drawn to one scale (so a slow step looks slow) with a scale bar,
+    framed by the step's quality colour, with its frequency and speed or flags."""
     rows = max(1, -(-len(thumbs) // columns))
-    cell_in, title_in = 0.95, 0.3 if title else 0.0
-    height = rows * cell_in + title_in
+    cell_in, title_in, bar_in = 1.25, 0.35 if title else 0.0, 0.35
+    height = rows * cell_in + title_in + bar_in
     fig = Figure(figsize=(columns * cell_in, height))
     FigureCanvasAgg(fig)
     # Cells fill the figure exactly; a layout engine would measure every label and is slow for ~100 cells.
-    ax = fig.add_axes((0.0, 0.0, 1.0, rows * cell_in / height))
+    ax = fig.add_axes((0.0, bar_in / height, 1.0, rows * cell_in / height))
+    extent_mm = max((_extent(t) for t in thumbs), default=0.0)
+    scale = _CELL_PATH / extent_mm if extent_mm > 0 else 0.0  # cells per mm, common to every cell
     for i, thumb in enumerate(thumbs):
         col, row = i % columns, i // columns
-        _draw_cell(ax, thumb, col, rows - 1 - row)
+        _draw_cell(ax, thumb, col, rows - 1 - row, scale)
     ax.set_xlim(0, columns)
     ax.set_ylim(0, rows)
     ax.axis("off")
+    _scale_bar(fig, scale, columns, bar_in / height)
     if title:
-        fig.text(0.5, 1.0 - 0.5 * title_in / height, title, ha="center", va="center", fontsize=10)
+        fig.text(0.5, 1.0 - 0.5 * title_in / height, title, ha="center", va="center", fontsize=12)
     return fig
 
 
-def _draw_cell(ax, thumb: PathThumb, col: int, row: int) -> None:  # noqa: ANN001
+#: Share of a cell the longest path of a mosaic spans.
+_CELL_PATH = 0.7
+
+
+def _extent(thumb: PathThumb) -> float:
+    found = np.asarray(thumb.found, bool)
+    if not found.any():
+        return 0.0
+    x, y = np.asarray(thumb.x_mm, float)[found], np.asarray(thumb.y_mm, float)[found]
+    return float(max(np.nanmax(x) - np.nanmin(x), np.nanmax(y) - np.nanmin(y)))
+
+
+def _scale_bar(fig: Figure, scale: float, columns: int, strip: float) -> None:
+    """A bar of a round length in mm at the bottom left, drawn to the cells' common scale."""
+    if scale <= 0:
+        return
+    target = 0.6 / scale  # mm that span about 0.6 cell
+    length = max(v * 10.0**e for e in range(-3, 4) for v in (1, 2, 5) if v * 10.0**e <= target) \
+        if target >= 1e-3 else target
+    width = length * scale / columns  # figure fraction
+    y = 0.5 * strip
+    fig.add_artist(Line2D([0.01, 0.01 + width], [y, y], color="0.1", lw=3, transform=fig.transFigure))
+    fig.text(0.02 + width, y, f"{length:g} mm (same scale in every cell)", ha="left", va="center", fontsize=10)
+
+
+def _draw_cell(ax, thumb: PathThumb, col: int, row: int, scale: float) -> None:  # noqa: ANN001
     colour = QUALITY_COLOURS[thumb.quality]
     ax.add_patch(Rectangle((col + 0.04, row + 0.04), 0.92, 0.92, fill=False, ec=colour, lw=1.6))
     x, y = _fit_into_cell(np.asarray(thumb.x_mm, float), np.asarray(thumb.y_mm, float),
-                          np.asarray(thumb.found, bool))
+                          np.asarray(thumb.found, bool), scale)
     if x.size:
-        ax.plot(col + 0.5 + x, row + 0.45 + y, color="0.15", lw=0.8)
+        ax.plot(col + 0.5 + x, row + 0.47 + y, color="0.15", lw=1.0)
         start = np.flatnonzero(np.isfinite(x))
         if start.size:
-            ax.plot(col + 0.5 + x[start[0]], row + 0.45 + y[start[0]], "o", ms=2.2, color="#1f77b4")
-    ax.text(col + 0.5, row + 0.9, thumb.label, ha="center", va="top", fontsize=6.5)
+            ax.plot(col + 0.5 + x[start[0]], row + 0.47 + y[start[0]], "o", ms=3, color="#1f77b4")
+    ax.text(col + 0.5, row + 0.9, thumb.label, ha="center", va="top", fontsize=9)
     if thumb.flags:
-        ax.text(col + 0.5, row + 0.09, _short(thumb.flags), ha="center", va="bottom", fontsize=5, color=colour)
+        ax.text(col + 0.5, row + 0.08, _short(thumb.flags), ha="center", va="bottom", fontsize=7.5, color=colour)
     elif thumb.note:
-        ax.text(col + 0.5, row + 0.09, thumb.note, ha="center", va="bottom", fontsize=5.5, color="0.35")
+        ax.text(col + 0.5, row + 0.08, thumb.note, ha="center", va="bottom", fontsize=8.5, color="0.25")
 
 
-def _fit_into_cell(x: np.ndarray, y: np.ndarray, found: np.ndarray, size: float = 0.6) -> tuple[np.ndarray, ...]:
-    """Path centred on its middle and scaled (same factor on both axes) to `size` cells; lost frames are gaps."""
+def _fit_into_cell(x: np.ndarray, y: np.ndarray, found: np.ndarray, scale: float) -> tuple[np.ndarray, ...]:
+    """Path centred on its middle and scaled by `scale` cells per mm; lost frames are gaps."""
     if x.size == 0 or not found.any():
         return np.empty(0), np.empty(0)
     x = np.where(found, x, np.nan)
     y = np.where(found, y, np.nan)
     cx, cy = np.nanmean([np.nanmin(x), np.nanmax(x)]), np.nanmean([np.nanmin(y), np.nanmax(y)])
-    extent = max(np.nanmax(x) - np.nanmin(x), np.nanmax(y) - np.nanmin(y), 1e-9)
-    scale = size / extent
     # Image y grows downwards; flip it so the thumbnail looks like the video.
     return (x - cx) * scale, -(y - cy) * scale
 
 
-def _short(flags: Sequence[str], limit: int = 22) -> str:
+def _short(flags: Sequence[str], limit: int = 26) -> str:
     text = ", ".join(flags)
     return text if len(text) <= limit else text[: limit - 1] + "…"
 

@@ -34,3 +34,8 @@ def parse_quantity(text: str | float | int, unit: str, name: str = "value") -> f
 def format_hz(freq_hz: float) -> str:
     """Human form of a frequency, in kHz with enough digits for 1 Hz steps."""
     return f"{freq_hz / 1e3:g} kHz"
+
+
+def plural(count: int, noun: str) -> str:
+    """`1 repeat`, `3 repeats`."""
+    return f"{count} {noun}{'' if count == 1 else 's'}"

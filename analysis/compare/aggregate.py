@@ -20,6 +20,11 @@ class SpeedCurve:
     `sem_mm_s` is the standard error used for significance and fit weights: the scatter between repeats,
     floored by the median scatter of the sweep and by the tracking error, divided by sqrt(repeats), so that
     three lucky repeats that happen to agree cannot make one point look infinitely precise.
+
+    With one repeat there is no scatter between repeats: `tracking_se_mm_s` (how well the dot was followed, far
+    below the real run-to-run scatter) is all that is known per point, and `sem_mm_s` is floored by the
+    point-to-point scatter of the curve itself so that significance tests do not take noise for a band.
+    `error_kind` says which: "std between repeats" or "tracking-only".
     """
 
     freq_hz: np.ndarray
@@ -28,6 +33,31 @@ class SpeedCurve:
     sem_mm_s: np.ndarray
     n: np.ndarray
     samples: np.ndarray  # (repeats, frequencies), NaN where a step has no speed
+    tracking_se_mm_s: np.ndarray | None = None  # RMS of the per-step tracking standard errors
+
+    @property
+    def repeats(self) -> int:
+        return int(self.samples.shape[0])
+
+    @property
+    def error_kind(self) -> str:
+        """What the curve's error bars are: the scatter between repeats, or only the tracking error."""
+        return "std between repeats" if self.repeats >= 2 else "tracking-only"
+
+    @property
+    def sem_kind(self) -> str:
+        """What `sem_mm_s` (the ± of peak speeds, the significance tests' unit) is."""
+        if self.repeats >= 2:
+            return f"standard error between {self.repeats} repeats"
+        return "standard error from the curve's point-to-point scatter (1 repeat, no repeat scatter known)"
+
+    @property
+    def bars_mm_s(self) -> np.ndarray:
+        """Error bars to draw: std between repeats, or (one repeat) the tracking-only standard error."""
+        if self.repeats >= 2:
+            return np.nan_to_num(self.std_mm_s, nan=0.0)
+        tracking = self.tracking_se_mm_s if self.tracking_se_mm_s is not None else np.zeros(self.freq_hz.size)
+        return np.nan_to_num(tracking, nan=0.0)
 
     def select(self, lo_hz: float | None = None, hi_hz: float | None = None) -> SpeedCurve:
         """The part of the curve with lo_hz <= f <= hi_hz (either bound may be open)."""
@@ -36,8 +66,9 @@ class SpeedCurve:
             keep &= self.freq_hz >= lo_hz - 1e-9
         if hi_hz is not None:
             keep &= self.freq_hz <= hi_hz + 1e-9
+        tracking = None if self.tracking_se_mm_s is None else self.tracking_se_mm_s[keep]
         return SpeedCurve(self.freq_hz[keep], self.mean_mm_s[keep], self.std_mm_s[keep], self.sem_mm_s[keep],
-                          self.n[keep], self.samples[:, keep])
+                          self.n[keep], self.samples[:, keep], tracking)
 
     @property
     def valid(self) -> np.ndarray:
@@ -67,7 +98,21 @@ def aggregate_repeats(speeds: pd.DataFrame) -> SpeedCurve:
         mean = np.nanmean(samples, axis=0)
         std = np.where(n >= 2, np.nanstd(samples, axis=0, ddof=1), np.nan)
     tracking = _tracking_error(table, freqs)
-    return SpeedCurve(freqs, mean, std, _effective_sem(std, n, tracking), n, samples)
+    sem = _effective_sem(std, n, tracking)
+    if samples.shape[0] < 2:
+        sem = np.where(n > 0, np.fmax(sem, point_scatter(mean)), np.nan)
+    return SpeedCurve(freqs, mean, std, sem, n, samples, tracking)
+
+
+def point_scatter(values: np.ndarray) -> float:
+    """Robust scatter of a single curve about its smooth trend: the median absolute second difference,
+    scaled to one point's standard deviation for white noise (a second difference of white noise has
+    variance 6 sigma^2; 1.4826 turns a median absolute deviation into a sigma)."""
+    finite = np.asarray(values, float)[np.isfinite(values)]
+    if finite.size < 3:
+        return 0.0
+    second = np.diff(finite, 2)
+    return float(1.4826 * np.median(np.abs(second)) / np.sqrt(6.0))
 
 
 def curve_from_model(freq_hz: np.ndarray, speed_mm_s: np.ndarray) -> SpeedCurve:

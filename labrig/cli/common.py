@@ -10,7 +10,7 @@ from rich.console import Console
 from labrig.analysis.errors import AnalysisError
 from labrig.drivers.errors import DriverError
 from labrig.errors import LabrigError
-from labrig.units import parse_quantity
+from labrig.units import parse_quantity, plural  # noqa: F401 - plural is shared by the commands
 
 if TYPE_CHECKING:
     from labrig.session.store import Session
@@ -47,8 +47,3 @@ def open_session(ref: str | Path | None, sessions_dir: Path = Path("sessions")) 
     from labrig.session.store import Session
 
     return Session.open(resolve_session(ref, sessions_dir))
-
-
-def plural(count: int, noun: str) -> str:
-    """`1 repeat`, `3 repeats`."""
-    return f"{count} {noun}{'' if count == 1 else 's'}"

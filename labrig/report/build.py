@@ -15,15 +15,17 @@ from pathlib import Path
 from matplotlib.figure import Figure
 
 from labrig.analysis.compare import ComparisonRow, CurveResiduals
-from labrig.analysis.plots import figure_bytes, path_mosaic, speed_figure
+from labrig.analysis.plots import figure_bytes, measured_label, path_mosaic, speed_figure
 from labrig import __version__
 from labrig.atomic import write_bytes_atomic, write_text_atomic
 from labrig.errors import SessionError
 from labrig.report import format as fmt
 from labrig.report.html import esc, figure, key_values, page, table
+from labrig.report.session_fit import StoredFit
 from labrig.report.session_view import SessionView, load_view
 from labrig.session.manifest import utc_now
 from labrig.session.store import Session
+from labrig.units import plural
 
 REPORT_FILE = "report.html"
 _MIME = {"svg": "image/svg+xml", "png": "image/png"}
@@ -68,7 +70,8 @@ def build_report(sessions: Sequence[Session | Path | str], out: Path | None = No
     if len(views) > 1:
         comparison = _Figure("comparison-speed", speed_figure([v.series(label) for v, label in zip(views, labels)],
                                                               title="Speed against frequency"),
-                             "svg", "Speed against frequency of every session: mean ± std over repeats (points), "
+                             "svg", "Speed against frequency of every session: mean with error bars as the legend "
+                                    "states (std between repeats, or tracking-only SE for one repeat), "
                                     "nominal model (solid), fitted models (dashed, where fitted), resonances "
                                     "(dotted); below, measured − nominal model.",
                              "speed against frequency, all sessions")
@@ -108,31 +111,45 @@ def _summary(views: Sequence[SessionView], labels: Sequence[str]) -> str:
     rows = []
     for view, label in zip(views, labels):
         meas, pred = view.measured_regions, view.predicted_regions
-        fit = view.fits[-1].stored.result if view.fits else None
         rows.append([
             label, view.session_id, (f"{math.degrees(view.profile.params.theta0):.1f}", "num"),
-            (fmt.sig(view.profile.params.kappa), "num"),
-            (fmt.with_error(fit.kappa, fit.kappa_err, 3) if fit else "—", "num"),
+            (fmt.sig(view.profile.params.kappa), "num"), (_summary_kappa(view), "num"),
             (f"{len(view.steps)} / {view.steps_planned}", "num"),
             (fmt.khz(meas.forward.peak_hz if meas and meas.forward else None), "num"),
             (fmt.khz(pred.forward.peak_hz if pred.forward else None), "num"),
             (fmt.khz(meas.backward.peak_hz if meas and meas.backward else None), "num"),
             (fmt.khz(pred.backward.peak_hz if pred.backward else None), "num"),
         ])
-    headers = ["robot", "session", "θ0 (°)", "κ nominal (N·m/rad)", "κ fitted (N·m/rad)", "steps",
+    headers = ["robot", "session", "θ0 (°)", "κ nominal (N·m/rad)", "κ fitted (N·m/rad, ± 1σ; which fit)", "steps",
                "forward peak measured (kHz)", "forward peak predicted (kHz)", "backward peak measured (kHz)",
                "backward peak predicted (kHz)"]
-    return "<h2>Summary</h2>" + table(headers, rows, table_id="summary")
+    note = ('<p class="muted">κ fitted: the newest whole-range fit of the session (else its newest fit), named '
+            "in brackets with its frequency range; every fit is listed under “Fitted model”.</p>")
+    return "<h2>Summary</h2>" + table(headers, rows, table_id="summary") + note
+
+
+def _summary_kappa(view: SessionView) -> str:
+    """The κ shown in the summary, saying which fit it is: the newest over the whole plan, else the newest."""
+    if not view.fits:
+        return "—"
+    plan = view.manifest.plan
+    whole = [f for f in view.fits if f.stored.result.freq_lo_hz <= plan.start_hz + 1e-6
+             and f.stored.result.freq_hi_hz >= plan.stop_hz - 1e-6]
+    chosen = (whole or view.fits)[-1].stored
+    r = chosen.result
+    return (f"{fmt.with_error(r.kappa, r.kappa_err, 3)} ({chosen.name}, "
+            f"{fmt.khz(r.freq_lo_hz, 0)}–{fmt.khz(r.freq_hi_hz, 0)} kHz)")
 
 
 def _session_section(view: SessionView, label: str) -> tuple[str, list[_Figure]]:
     sid = view.session_id
-    fitted = ", fitted models (dashed)" if view.fits else ""
+    fitted = ", fitted models (dashed, own colours; legend gives each fit's range)" if view.fits else ""
+    points = measured_label(view.curve) if view.curve is not None else "no measured speed yet"
     speed = _Figure(f"{_slug(sid)}-speed", speed_figure([view.series(label)], title=f"{label}: speed against "
                                                                                      "frequency"),
-                    "svg", f"{label}: mean ± std over {view.manifest.plan.repeats} repeats (points with error "
-                           f"bars), nominal model (solid){fitted}, resonances f_θ, f_y, f_y+, f_y− (dotted), "
-                           "measured forward/backward regions (shaded); below, measured − nominal model.",
+                    "svg", f"{label}: {points} (points with error bars), nominal model (solid){fitted}, "
+                           "resonances f_θ, f_y, f_y+, f_y− (dotted), measured forward/backward regions (shaded); "
+                           "below, measured − nominal model.",
                     f"speed against frequency, {label}")
     parts = [f'<section id="session-{esc(_slug(sid))}"><h2>{esc(label)} <span class="muted">({esc(sid)}, '
              f"status {esc(view.manifest.status)})</span></h2>", _figure_html(speed)]
@@ -165,16 +182,43 @@ def _regions_table(view: SessionView) -> str:
         cells = [row.feature, row.quantity + (" (kHz)" if row.unit == "Hz" else f" ({row.unit})"),
                  (_value(row.measured, row.unit, row.measured_err), "num"), (_value(row.predicted, row.unit), "num"),
                  (_residual(row), "num")]
-        for by_key in fit_rows:
+        for fit, by_key in zip(view.fits, fit_rows):
             other = by_key.get((row.feature, row.quantity))
+            if not _inside_fit(view, row, fit.stored):
+                cells += [("outside the fit's range", "muted"), ("—", "num")]
+                continue
             cells += [(_value(other.predicted if other else None, row.unit), "num"),
                       (_residual(other) if other else "—", "num")]
         rows.append(cells)
-    note = ('<p class="muted">Regions: frequencies whose mean speed is significant against the scatter between '
-            "repeats (|mean| &gt; 3 standard errors and &gt; 0.5 mm/s) and reaches 15 % of the direction's peak; "
-            "bounds are the first and last such frequency. Peak-frequency uncertainty: spread over bootstrap "
-            "resamples of the repeats. Residual = measured − predicted.</p>")
-    return table(headers, rows, table_id=f"regions-{_slug(view.session_id)}") + note
+    return table(headers, rows, table_id=f"regions-{_slug(view.session_id)}") + _regions_note(view)
+
+
+def _regions_note(view: SessionView) -> str:
+    """What the ± of the measured column are and how regions are found, for this session's repeats."""
+    if view.curve is None:
+        return '<p class="muted">No measured speed yet.</p>'
+    if view.curve.repeats >= 2:
+        basis = (f"against the scatter between {view.curve.repeats} repeats (|mean| &gt; 3 standard errors and "
+                 "&gt; 0.5 mm/s)")
+        peak = "Peak-frequency ± : spread over bootstrap resamples of the repeats."
+    else:
+        basis = ("against the point-to-point scatter of the single repeat (|speed| &gt; 3 × that scatter and "
+                 "&gt; 0.5 mm/s): with one repeat the run-to-run scatter is unknown, and the tracking error alone "
+                 "would let noise pass as a band")
+        peak = "Peak frequency: no ± (one repeat cannot be resampled)."
+    return (f'<p class="muted">Measured ±: {esc(view.curve.sem_kind)}. Regions: frequencies whose mean speed is '
+            f"significant {basis} and reaches 15 % of the direction's peak; bounds are the first and last such "
+            f"frequency. {peak} Residual = measured − predicted. A range-limited fit is compared only on "
+            "features inside its range.</p>")
+
+
+def _inside_fit(view: SessionView, row: ComparisonRow, fit: StoredFit) -> bool:
+    """Whether the measured feature of `row` lies inside the frequency range `fit` was fitted over."""
+    lo, hi = fit.result.freq_lo_hz - 1e-6, fit.result.freq_hi_hz + 1e-6
+    if row.unit == "Hz":
+        return row.measured is None or lo <= row.measured <= hi
+    region = view.measured_regions.region(row.feature) if view.measured_regions else None
+    return region is None or lo <= region.peak_hz <= hi
 
 
 def _residuals_table(view: SessionView) -> str:
@@ -222,8 +266,8 @@ def _resonance_table(view: SessionView) -> str:
 def _paths(view: SessionView, label: str) -> tuple[str, list[_Figure]]:
     figures = []
     html = ["<h3>Tracked paths</h3>",
-            '<p class="muted">Each cell is one step\'s tracked dot path (scaled to fit; dot = first frame), framed '
-            "green (ok), orange (warnings) or red (lost), with its flags.</p>"]
+            '<p class="muted">Each cell is one step\'s tracked dot path, all cells to one scale (see the bar; dot = '
+            "first frame), framed green (ok), orange (warnings) or red (lost), with its speed or flags.</p>"]
     for run in sorted({s.run for s in view.steps}):
         thumbs = [s.thumb for s in view.steps if s.run == run]
         fig = _Figure(f"{_slug(view.session_id)}-paths-r{run:02d}", path_mosaic(thumbs, title=f"repeat {run}"),
@@ -271,7 +315,7 @@ def _provenance(view: SessionView) -> str:
         ("status detail", m.status_detail), ("created", m.created_utc.isoformat()),
         ("updated", m.updated_utc.isoformat()), ("bench", f"{m.bench.name}: {m.bench.description}"),
         ("plan", f"{plan.start_hz / 1e3:g}–{plan.stop_hz / 1e3:g} kHz in {plan.step_hz / 1e3:g} kHz steps, "
-                 f"{plan.volts:g} V, {plan.repeats} repeats, {plan.order}, settle {plan.settle_s:g} s, "
+                 f"{plan.volts:g} V, {plural(plan.repeats, 'repeat')}, {plan.order}, settle {plan.settle_s:g} s, "
                  f"record {plan.record_s:g} s"),
         ("camera", f"{m.bench.camera.backend}, {m.bench.camera.fps:g} fps, {m.bench.camera.width}×"
                    f"{m.bench.camera.height}, {m.bench.camera.px_per_mm:g} px/mm, forward {m.bench.camera.forward}"),

@@ -22,10 +22,15 @@ def signed(value: float | None, digits: int = 2) -> str:
 
 
 def with_error(value: float | None, error: float | None, digits: int = 2) -> str:
-    """'value ± error', or just the value when there is no error."""
+    """'value ± error', or just the value when there is no error; an error too small for `digits` is shown as
+    '± <0.01' (never '± 0.00', which would claim an exact value)."""
     if _missing(value):
         return "—"
-    return f"{value:.{digits}f}" if _missing(error) or error == 0 else f"{value:.{digits}f} ± {error:.{digits}f}"
+    if _missing(error) or error == 0:
+        return f"{value:.{digits}f}"
+    if abs(error) < 0.5 * 10.0**-digits:
+        return f"{value:.{digits}f} ± <{10.0**-digits:.{digits}f}"
+    return f"{value:.{digits}f} ± {error:.{digits}f}"
 
 
 def sig(value: float | None, digits: int = 4) -> str:

@@ -119,8 +119,9 @@ def _fit_view(stored: StoredFit, table: pd.DataFrame, measured: SpeedCurve | Non
     plan = table[table["grid"] == "plan"].sort_values("freq_hz")
     fine = table[table["grid"] == "fine"].sort_values("freq_hz")
     fine = plan if fine.empty else fine
-    curve = ModelCurve(stored.label, fine["freq_hz"].to_numpy(float), fine["speed_mm_s"].to_numpy(float),
-                       kind="fitted")
+    r = stored.result
+    label = f"{stored.name}: {stored.label}, fitted {r.freq_lo_hz / 1e3:g}–{r.freq_hi_hz / 1e3:g} kHz"
+    curve = ModelCurve(label, fine["freq_hz"].to_numpy(float), fine["speed_mm_s"].to_numpy(float), kind="fitted")
     plan_f, plan_v = plan["freq_hz"].to_numpy(float), plan["speed_mm_s"].to_numpy(float)
     residuals = None
     if measured is not None and plan_f.size:
