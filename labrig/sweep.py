@@ -13,13 +13,13 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import pandas as pd
 
 from labrig.rig import Rig, PlanCheck, check_plan
 from labrig.bench_file import BenchConfig, SimConfig
 from labrig.errors import SessionError
 from labrig.plan import SweepPlan
+from labrig.predictions import prediction_table
 from labrig.provenance import collect
 from labrig.robot import RobotProfile
 from labrig.runner import Reposition, RunnerHooks, SweepRunner, Terminated, sigterm_as_exception
@@ -27,8 +27,6 @@ from labrig.session.manifest import Invocation, SessionManifest, utc_now
 from labrig.session.store import Session
 
 PROTOCOL_LOG = "protocol.log"
-#: Spacing of the fine prediction grid stored beside the plan's own frequencies.
-FINE_GRID_HZ = 100.0
 #: Disk kept free beyond the estimate, so the OS and other programs are not starved.
 DISK_RESERVE_BYTES = 200 * 2**20
 
@@ -76,18 +74,12 @@ def require_space(dry: DryRun, sessions_dir: Path) -> None:
 
 
 def predictions_table(profile: RobotProfile, plan: SweepPlan, progress=None) -> pd.DataFrame:
-    """The nominal model's speed at the plan's frequencies and on a fine grid over the same range."""
+    """The nominal model's speed at the plan's frequencies and on the fine grid over the same range."""
     from labrig.analysis.model import sweep
 
     amplitude = profile.amplitude_for(plan.volts)
-    plan_freqs = plan.frequencies()
-    fine = np.arange(plan.start_hz, plan.stop_hz + FINE_GRID_HZ / 2, FINE_GRID_HZ)
-    speeds = sweep(profile.params, np.concatenate([plan_freqs, fine]), amplitude, progress=progress) * 1e3
-    return pd.DataFrame({
-        "freq_hz": np.concatenate([plan_freqs, fine]),
-        "speed_mm_s": speeds,
-        "grid": ["plan"] * len(plan_freqs) + ["fine"] * len(fine),
-    })
+    return prediction_table(lambda freqs: sweep(profile.params, freqs, amplitude, progress=progress) * 1e3,
+                            plan.frequencies())
 
 
 def session_id_for(robot_name: str, now: datetime | None = None) -> str:

@@ -22,6 +22,7 @@ from labrig.analysis.fit import FitOptions, FitParam, FitResult, fit_speed_curve
 from labrig.analysis.model import resonances
 from labrig.atomic import write_text_atomic
 from labrig.errors import SessionError
+from labrig.predictions import prediction_table
 from labrig.provenance import collect
 from labrig.robot import RobotProfile
 from labrig.session.manifest import Provenance, utc_now
@@ -30,8 +31,6 @@ from labrig.session.store import Session
 FIT_FILE = "fit.json"
 FIT_PREDICTIONS = "predictions.csv"
 FIT_PREFIX = "fit-"
-#: Spacing of the fine grid of the fitted curve (the plan's own frequencies are stored too).
-FINE_GRID_HZ = 250.0
 
 
 class StoredFit(BaseModel):
@@ -150,17 +149,12 @@ def profile_range(session: Session) -> str:
 
 def _fitted_predictions(params, amplitude_m: float, plan_freqs: np.ndarray,  # noqa: ANN001
                         freq_range: tuple[float, float] | None) -> pd.DataFrame:
-    """The fitted model on the plan's frequencies and on a fine grid, over the fitted range."""
-    lo, hi = (plan_freqs[0], plan_freqs[-1]) if freq_range is None else freq_range
-    plan = plan_freqs[(plan_freqs >= lo - 1e-9) & (plan_freqs <= hi + 1e-9)]
-    fine = np.arange(lo, hi + FINE_GRID_HZ / 2, FINE_GRID_HZ)
-    freqs = np.concatenate([plan, fine])
+    """The fitted model on the plan's frequencies and on the fine grid, over the fitted range."""
+    lo, hi = (None, None) if freq_range is None else freq_range
     try:
-        speeds = model_speeds_mm_s(params, amplitude_m, freqs)
+        return prediction_table(lambda freqs: model_speeds_mm_s(params, amplitude_m, freqs), plan_freqs, lo, hi)
     except AnalysisError as exc:
         raise AnalysisError(f"the fitted model breaks down ({exc}) — fit over a narrower --range") from None
-    return pd.DataFrame({"freq_hz": freqs, "speed_mm_s": speeds,
-                         "grid": ["plan"] * plan.size + ["fine"] * fine.size})
 
 
 def _plan_rows(table: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
