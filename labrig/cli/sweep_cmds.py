@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-import os
+import tempfile
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -119,9 +119,12 @@ def _check_sessions_dir(sessions_dir: Path) -> None:
     probe = sessions_dir
     while not probe.exists() and probe != probe.parent:
         probe = probe.parent
-    if not probe.is_dir() or not os.access(probe, os.W_OK | os.X_OK):
+    try:
+        with tempfile.TemporaryFile(dir=probe):  # os.access says yes to root even on /proc
+            pass
+    except OSError:
         raise ConfigError(f"--sessions-dir {sessions_dir}: {probe} is not a writable folder",
-                          "pass a folder you can write to, e.g. --sessions-dir ~/sessions")
+                          "pass a folder you can write to, e.g. --sessions-dir ~/sessions") from None
 
 
 def _confirm_manual_settings(bench: BenchConfig, volts: float, yes: bool) -> None:
