@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 from collections.abc import Mapping
+from typing import TYPE_CHECKING
 
-from pydantic import ValidationError
+if TYPE_CHECKING:  # no pydantic import at start-up: the CLI's help must come fast
+    from pydantic import ValidationError
 
 
 def _where(loc: tuple, names: Mapping[str, str]) -> str:

@@ -233,3 +233,22 @@ def test_reanalysis_is_byte_identical_whatever_the_executor(copy):
     assert _tree(serial.root) == _tree(threaded.root)
     assert (_tree(copy / "tracks") == {k.removeprefix("tracks/"): v for k, v in _tree(serial.root).items()
                                        if k.startswith("tracks/")})  # the live analysis wrote the same files
+
+
+# ---- item 6: fast start (timings are measured by bench/cli_startup.py, not asserted here) ------------------------
+
+@pytest.mark.parametrize("code", ["from labrig.cli.main import _register\n_register()",
+                                  "import labrig.session.store", "import labrig.session.find"])
+def test_help_and_the_session_store_load_no_heavy_library(code):
+    import subprocess
+    import sys
+
+    probe = f"import sys\n{code}\nprint(sorted(m for m in ('cv2', 'numba', 'pandas', 'matplotlib', 'scipy') " \
+            "if m in sys.modules))"
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"
+
+
+def test_version_is_answered_without_loading_the_commands(capsys):
+    assert run(["--version"]) == 0
+    assert capsys.readouterr().out.startswith("labrig ")

@@ -148,3 +148,29 @@ def test_a_region_holds_its_peak_and_its_bounds_are_ordered(centre: float, width
     assert found.lo_hz <= found.peak_hz <= found.hi_hz
     assert abs(found.peak_hz - centre) <= max(2e3, width)
     assert np.sign(found.peak_mm_s) == np.sign(height)
+
+
+def test_one_repeat_says_its_errors_are_tracking_only() -> None:
+    curve = aggregate_repeats(_speeds(_true_curve(FREQS), repeats=1, seed=3).assign(speed_se_mm_s=5e-4))
+    assert curve.repeats == 1 and curve.error_kind == "tracking-only"
+    assert np.allclose(curve.bars_mm_s, 5e-4)  # the bars drawn are the tracking error, and are labelled so
+    assert "1 repeat" in curve.sem_kind and "point-to-point" in curve.sem_kind
+    assert np.all(curve.sem_mm_s > 0.1)  # significance is judged against the curve's own scatter, not 5e-4
+    three = aggregate_repeats(_speeds(_true_curve(FREQS), repeats=3, seed=3))
+    assert three.error_kind == "std between repeats" and "between 3 repeats" in three.sem_kind
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_one_repeat_of_noise_is_not_called_a_band(seed: int) -> None:
+    """With one repeat the tracking error (5e-4 mm/s) is ~1000x below the real scatter; noise of 1 mm/s must
+    not pass as a region (it did when the 3-SE test used the tracking error)."""
+    noise = _speeds(np.zeros(FREQS.size), repeats=1, rel=0.0, absolute=1.0, seed=seed).assign(speed_se_mm_s=5e-4)
+    regions = detect_regions(aggregate_repeats(noise))
+    assert regions.forward is None and regions.backward is None
+
+
+def test_one_repeat_still_finds_real_bands() -> None:
+    regions = detect_regions(aggregate_repeats(_speeds(_true_curve(FREQS), repeats=1, seed=4)
+                                               .assign(speed_se_mm_s=5e-4)))
+    assert regions.forward.peak_hz == pytest.approx(35e3, abs=1e3)
+    assert regions.backward.peak_hz == pytest.approx(76e3, abs=1e3)

@@ -258,3 +258,25 @@ def test_cli_user_errors_are_one_line(sessions: dict, tmp_path: Path, capsys: py
     assert run(args) == 2
     err = capsys.readouterr().err.strip()
     assert words in err and "Traceback" not in err and len(err.splitlines()) == 1
+
+
+def test_one_repeat_report_says_what_its_errors_are_and_never_shows_pm_zero(tmp_path: Path) -> None:
+    session = make_session(tmp_path / "one", "60deg", kappa_factor=KAPPA_FACTOR, repeats=1, seed=4)
+    fit_session(session, ["kappa"], command="labrig fit (test)")
+    fit_session(session, ["kappa"], freq_range=(20e3, 50e3), command="labrig fit --range (test)")
+    html = build_report([session]).read_text()
+    assert "± 0.00" not in html and "± 0.000" not in html
+    page = ReportPage(html)
+    assert "1 repeat; bars: tracking-only SE" in html
+    assert "point-to-point scatter (1 repeat" in html  # what the measured ± of the regions table are
+    summary = page.tables["summary"]
+    kappa_cell = summary[1][summary[0].index("κ fitted (N·m/rad, ± 1σ; which fit)")]
+    assert "(fit-kappa, 10–100 kHz)" in kappa_cell  # the whole-range fit, named, not the newest (ranged) one
+    regions = page.tables[f"regions-{session.manifest.session_id}"]
+    backward_peak = next(r for r in regions if r[0] == "backward" and r[1].startswith("peak frequency"))
+    assert backward_peak[-2] == "outside the fit's range"  # 76 kHz is not compared with the 20–50 kHz fit
+    from labrig.report.session_view import load_view
+
+    labels = [fit.curve.label for fit in load_view(session).fits]  # the plot legend's text for each fit
+    assert any(label.endswith("fitted 20–50 kHz") for label in labels)
+    assert any(label.endswith("fitted 10–100 kHz") for label in labels)

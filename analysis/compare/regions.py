@@ -2,6 +2,8 @@
 
 A frequency counts as moving in a direction when its mean speed is significant against the scatter between
 repeats (|mean| > sigma · sem and above an absolute floor) and reaches a fraction of that direction's peak.
+With one repeat the scatter is the curve's own point-to-point scatter and sigma is raised so that noise alone
+passes anywhere on the curve with 1 % probability only.
 A region is the run of such frequencies around the direction's peak, bridging holes of up to `max_hole`
 frequencies (a lost step or one noisy dip) but never a frequency moving the other way. The peak frequency's
 uncertainty is the spread of the peak over bootstrap resamples of whole repeats.
@@ -10,6 +12,7 @@ uncertainty is the spread of the peak over bootstrap resamples of whole repeats.
 from __future__ import annotations
 
 import warnings
+from statistics import NormalDist
 from typing import Literal
 
 import numpy as np
@@ -29,6 +32,8 @@ class RegionOptions(BaseModel):
     abs_floor_mm_s: float = Field(0.5, ge=0, description="... and this absolute speed")
     rel_floor: float = Field(0.15, ge=0, lt=1, description="... and this fraction of its direction's peak")
     max_hole: int = Field(1, ge=0, description="longest run of non-moving points bridged inside a region")
+    single_repeat_false_band: float = Field(0.01, gt=0, lt=1, description="one repeat: chance that pure noise "
+                                            "passes as a band anywhere on the curve (sets the sigma used)")
     bootstrap: int = Field(200, ge=0, description="bootstrap resamples of the repeats for the peak's spread")
     seed: int = 0
 
@@ -76,6 +81,11 @@ class RegionSet(BaseModel):
 def detect_regions(curve: SpeedCurve, options: RegionOptions | None = None) -> RegionSet:
     """Find the forward and backward regions of `curve` and the gap between them."""
     options = options or RegionOptions()
+    if curve.repeats < 2 and np.any(curve.sem_mm_s > 0):
+        # One repeat: the scatter comes from the curve itself, so guard every point at once: a threshold that
+        # pure noise exceeds anywhere on the curve with probability `single_repeat_false_band` only.
+        tail = options.single_repeat_false_band / (2 * max(1, int(np.sum(curve.valid))))
+        options = options.model_copy(update={"sigma": max(options.sigma, NormalDist().inv_cdf(1 - tail))})
     labels = _classify(curve.mean_mm_s, curve.sem_mm_s, options)
     regions: dict[str, Region | None] = {}
     spans: dict[str, tuple[int, int]] = {}

@@ -64,6 +64,9 @@ def _name_arguments(command) -> None:  # noqa: ANN001 - a click command of any k
 
 def run(argv: list[str] | None = None) -> int:
     """Run the CLI with `argv` and return its exit code; user errors print one line and give 2."""
+    if (sys.argv[1:] if argv is None else argv) == ["--version"]:  # answered before any command module loads
+        typer.echo(f"labrig {__version__}")
+        return 0
     _register()
     command = typer.main.get_command(app)
     _name_arguments(command)

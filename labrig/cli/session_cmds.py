@@ -6,7 +6,6 @@ import os
 from pathlib import Path
 
 import typer
-from pydantic import ValidationError
 from rich.table import Table
 
 from labrig.cli.common import SESSION_HELP, SESSIONS_DIR_HELP, console, open_session, plural
@@ -148,6 +147,8 @@ def sessions_check(
 
 def _check_tracking(options: dict) -> None:
     """Validate tracking options here, so a bad value is one line and not a worker's traceback."""
+    from pydantic import ValidationError
+
     from labrig.analysis.tracking import TrackOptions
 
     try:

@@ -8,7 +8,6 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import typer
-from pydantic import ValidationError
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from labrig.cli.common import SESSION_HELP, SESSIONS_DIR_HELP, console, hz, open_session, plural, seconds, volts
@@ -105,6 +104,8 @@ def resume(
 
 def _plan(*, start: float, stop: float, step: float, volts: float, repeats: int, order: str, settle: float,
           record: float, seed: int) -> SweepPlan:
+    from pydantic import ValidationError
+
     from labrig.plan import SweepPlan
 
     try:

@@ -8,7 +8,6 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import typer
-from pydantic import ValidationError
 
 from labrig.validation import one_line
 from labrig.analysis.errors import AnalysisError
@@ -64,6 +63,8 @@ def _options(px_per_mm: float | None, fps: float | None, forward: str, seed: str
     seed_xy = _numbers(seed, 2, "--seed", "640,360")
     roi_box = _numbers(roi, 4, "--roi", "400,200,480,320")
     span = _numbers(window, 2, "--window", "0.5,2.5")
+    from pydantic import ValidationError
+
     from labrig.analysis.tracking import TrackOptions
 
     try:

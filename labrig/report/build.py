@@ -202,9 +202,9 @@ def _regions_note(view: SessionView) -> str:
                  "&gt; 0.5 mm/s)")
         peak = "Peak-frequency ± : spread over bootstrap resamples of the repeats."
     else:
-        basis = ("against the point-to-point scatter of the single repeat (|speed| &gt; 3 × that scatter and "
-                 "&gt; 0.5 mm/s): with one repeat the run-to-run scatter is unknown, and the tracking error alone "
-                 "would let noise pass as a band")
+        basis = ("against the point-to-point scatter of the single repeat, at a threshold pure noise passes "
+                 "anywhere on the curve with 1 % probability (and &gt; 0.5 mm/s): with one repeat the run-to-run "
+                 "scatter is unknown, and the tracking error alone would let noise pass as a band")
         peak = "Peak frequency: no ± (one repeat cannot be resampled)."
     return (f'<p class="muted">Measured ±: {esc(view.curve.sem_kind)}. Regions: frequencies whose mean speed is '
             f"significant {basis} and reaches 15 % of the direction's peak; bounds are the first and last such "
