@@ -252,3 +252,18 @@ def test_help_and_the_session_store_load_no_heavy_library(code):
 def test_version_is_answered_without_loading_the_commands(capsys):
     assert run(["--version"]) == 0
     assert capsys.readouterr().out.startswith("labrig ")
+
+
+def test_usb_bench_without_pyusb_is_one_line_naming_pyusb(tmp_path, capsys):
+    import importlib.util
+
+    if importlib.util.find_spec("usb") is not None:
+        pytest.skip("pyusb is installed here")
+    example = Path(__file__).parents[1] / "labrig" / "bench_files" / "real-example.toml"
+    bench = tmp_path / "usb.toml"
+    lines = [('resource = "USB0::0x0957::0x0407::MY44012345::INSTR"' if line.startswith("resource =") else line)
+             for line in example.read_text().splitlines()]
+    bench.write_text("\n".join(lines) + "\n")
+    assert run(["bench", "check", "--bench", str(bench)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "pyusb" in err.lower() and "Traceback" not in err

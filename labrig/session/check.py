@@ -150,7 +150,8 @@ def _check_manifest(folder: Path, repair: bool) -> list[Finding]:
     finding = Finding(MANIFEST, f"damaged ({problem})", f"restored from {MANIFEST_COPY}")
     if repair:
         damaged = folder / f"{MANIFEST}.damaged-{utc_now().strftime('%Y%m%dT%H%M%SZ')}"
-        (folder / MANIFEST).replace(damaged) if (folder / MANIFEST).exists() else None
+        if (folder / MANIFEST).exists():
+            (folder / MANIFEST).replace(damaged)
         write_text_atomic(folder / MANIFEST, copy.read_text(encoding="utf-8"))
         finding.repaired = True
         finding.repair += f" (the damaged file kept as {damaged.name})"
@@ -201,15 +202,16 @@ def _quarantine(session: Session, lines: list[BadLine]) -> None:
 def _check_raw_and_tracks(session: Session) -> list[Finding]:
     findings = []
     summaries = session.step_summaries(session.path)
+    running = session.manifest.status == "running"  # the newest steps may still be in the analysis worker
     for record in session.steps():
         video = session.path / record.video
         if not video.exists():
             findings.append(Finding(record.video, "missing (raw video of a recorded step)", None))
         elif _sha256(video) != record.video_sha256:
             findings.append(Finding(record.video, "does not match the checksum in the journal", None))
-        if record.step_id not in summaries:
-            findings.append(Finding(f"tracks/{record.step_id}.json", "missing or unreadable",
-                                    None if video.exists() else None))
+        if record.step_id not in summaries and not running:
+            findings.append(Finding(f"tracks/{record.step_id}.json", "missing or unreadable (step not analysed; "
+                                    "labrig analyze SESSION re-tracks every video into a new analysis)"))
     return findings
 
 
