@@ -280,3 +280,12 @@ def test_one_repeat_report_says_what_its_errors_are_and_never_shows_pm_zero(tmp_
     labels = [fit.curve.label for fit in load_view(session).fits]  # the plot legend's text for each fit
     assert any(label.endswith("fitted 20–50 kHz") for label in labels)
     assert any(label.endswith("fitted 10–100 kHz") for label in labels)
+
+
+def test_an_error_below_the_printed_precision_is_never_shown_as_zero() -> None:
+    from labrig.report import format as fmt
+
+    assert fmt.with_error(23.01, 5e-4) == "23.01 ± <0.01"
+    assert fmt.with_error(23.01, 0.5) == "23.01 ± 0.50"
+    assert fmt.with_error(24.515, 0.0004, 3) == "24.515 ± <0.001"
+    assert fmt.with_error(23.01, None) == fmt.with_error(23.01, 0.0) == "23.01"

@@ -12,7 +12,7 @@ from labrig.cli.common import SESSION_HELP, SESSIONS_DIR_HELP, console, open_ses
 from labrig.errors import ConfigError
 from labrig.validation import one_line
 
-sessions_app = typer.Typer(help="List and inspect sessions.", no_args_is_help=True)
+sessions_app = typer.Typer(help="List, inspect and check sessions.", no_args_is_help=True)
 
 
 @sessions_app.command("list")
