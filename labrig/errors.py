@@ -18,3 +18,7 @@ class ConfigError(LabrigError):
 
 class SessionError(LabrigError):
     """A session folder that is missing, incomplete or not resumable as asked."""
+
+
+class UnsafePath(SessionError):
+    """A name read from a session (or given by a user) that would leave the session or follow a link."""

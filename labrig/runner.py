@@ -91,7 +91,7 @@ class SweepRunner:
             with sigterm_as_exception():
                 worker.warm_up()
                 for record in self.unanalysed():
-                    worker.submit(record.step_id, self.session.path / record.video, self.session.path / "tracks")
+                    worker.submit(record.step_id, self.session.video_path(record), self.session.tracks_dir())
                 todo = self.remaining()
                 total = self.plan.n_steps
                 done = total - len(todo)
@@ -100,7 +100,7 @@ class SweepRunner:
                     self._order[step.step_id] = position
                     repositioned = self._maybe_reposition(step, position)
                     record = self._record_step(step, repositioned)
-                    worker.submit(step.step_id, self.session.path / record.video, self.session.path / "tracks")
+                    worker.submit(step.step_id, self.session.video_path(record), self.session.tracks_dir())
                     done += 1
                     self.hooks.on_step(StepEvent(step, done, total))
                 self.bench.safe_off()

@@ -9,7 +9,6 @@ import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
-from datetime import datetime
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +22,8 @@ from labrig.plan import SweepPlan
 from labrig.provenance import collect
 from labrig.robot import RobotProfile
 from labrig.runner import Reposition, RunnerHooks, SweepRunner, Terminated, sigterm_as_exception
+from labrig.atomic import open_append_text
+from labrig.session.ids import new_session_id
 from labrig.session.manifest import Invocation, SessionManifest, utc_now
 from labrig.session.store import Session
 
@@ -90,17 +91,11 @@ def predictions_table(profile: RobotProfile, plan: SweepPlan, progress=None) -> 
     })
 
 
-def session_id_for(robot_name: str, now: datetime | None = None) -> str:
-    stamp = (now or utc_now()).strftime("%Y%m%dT%H%M%SZ")
-    label = Path(robot_name).stem if robot_name.endswith(".toml") else robot_name
-    return f"{stamp}_{label}"
-
-
 def create_session(sessions_dir: Path, robot_name: str, profile: RobotProfile, bench: BenchConfig,
                    plan: SweepPlan, tracking: dict[str, Any]) -> Session:
     now = utc_now()
     manifest = SessionManifest(
-        session_id=session_id_for(robot_name, now), created_utc=now, updated_utc=now, robot_name=robot_name,
+        session_id=new_session_id(profile.name, now), created_utc=now, updated_utc=now, robot_name=robot_name,
         robot=profile.model_dump(mode="json"), bench=bench, plan=plan, tracking=tracking,
     )
     return Session.create(sessions_dir, manifest)
@@ -158,7 +153,7 @@ def run_session(session: Session, *, realtime: bool = False, reposition: Reposit
 def protocol_log(path: Path) -> Iterator[None]:
     """Keep every instrument exchange (drivers, DEBUG), the app's messages (INFO) and Python warnings (such as
     a camera's near-miss settings) in the session's log."""
-    handler = logging.FileHandler(path, encoding="utf-8")
+    handler = logging.StreamHandler(open_append_text(path))  # never through a link planted in the session
     handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
     # labrig.drivers propagates into labrig's handler; only its level is raised, so no line is written twice.
     levels = [(logging.getLogger("labrig.drivers"), logging.DEBUG), (logging.getLogger("labrig"), logging.INFO),
@@ -179,6 +174,7 @@ def protocol_log(path: Path) -> Iterator[None]:
             logger.setLevel(level)
         logging.captureWarnings(False)
         handler.close()
+        handler.stream.close()
 
 
 def resumable(session: Session) -> Session:

@@ -27,9 +27,11 @@ def analyze_step(video: str, options: dict[str, Any], tracks_dir: str, step_id: 
     from labrig.analysis.errors import AnalysisError
     from labrig.analysis.tracking import TrackOptions, analyze_video, format_track_csv
     from labrig.atomic import write_text_atomic
+    from labrig.session.paths import step_file
 
     out = Path(tracks_dir)
     out.mkdir(parents=True, exist_ok=True)
+    json_path = step_file(out.parent, out.name, step_id, ".json", source="the analysis job")
     try:
         result = analyze_video(Path(video), TrackOptions(**options))
     except AnalysisError as exc:
@@ -39,9 +41,10 @@ def analyze_step(video: str, options: dict[str, Any], tracks_dir: str, step_id: 
         summary = result.summary.model_dump(mode="json")
         found = result.track[result.track["found"].astype(bool)]
         summary["last_x_px"] = float(found["x_px"].iloc[-1]) if len(found) else None
-        write_text_atomic(out / f"{step_id}.csv", format_track_csv(result.track))
+        write_text_atomic(step_file(out.parent, out.name, step_id, ".csv", source="the analysis job"),
+                          format_track_csv(result.track))
     summary["video"] = Path(video).name
-    write_text_atomic(out / f"{step_id}.json", json.dumps(summary, indent=2, default=str))
+    write_text_atomic(json_path, json.dumps(summary, indent=2, default=str))
     return summary
 
 

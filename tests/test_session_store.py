@@ -19,7 +19,8 @@ def _manifest(session_id="20260101T000000Z_60deg"):
                            plan=SweepPlan(start_hz=10e3, stop_hz=12e3, repeats=1))
 
 
-def _record(step_id="r01_0010000Hz", freq=10e3, video="videos/r01_0010000Hz.a1.avi"):
+def _record(step_id="r01_0010000Hz", freq=10e3, video=None):
+    video = video or f"videos/{step_id}.a1.avi"
     now = datetime.now(timezone.utc)
     return StepRecord(step_id=step_id, run=1, index=0, freq_hz=freq, volts=75, generator_vpp=7.5,
                       readback_freq_hz=freq, readback_vpp=7.5, readback_load_ohm=float("inf"), output_on_utc=now,

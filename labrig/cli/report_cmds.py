@@ -11,6 +11,7 @@ from labrig.cli.common import console, hz
 from labrig.errors import LabrigError
 from labrig.report import build_report, fit_session
 from labrig.report import format as fmt
+from labrig.session.store import Session
 
 FIT_PARAMS = ("kappa", "amplitude")
 
@@ -38,7 +39,10 @@ def fit(
 ) -> None:
     """Fit the effective kappa (and amplitude per volt) to the measured speeds; stored under analyses/<name>/."""
     params = parse_params(param)
-    stored = fit_session(session, params=params, freq_range=parse_range(range_) if range_ else None, name=name)
+    freq_range = parse_range(range_) if range_ else None
+    opened = Session.open(session)
+    with opened.exclusive(doing="fitting"):
+        stored = fit_session(opened, params=params, freq_range=freq_range, name=name)
     result = stored.result
     table = Table("", "fitted", "nominal", title=f"{stored.session_id}: {stored.name}")
     table.add_row("κ (N·m/rad)", fmt.with_error(result.kappa, result.kappa_err, 3),

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import typer
 from pydantic import ValidationError
+from rich.markup import escape
 from rich.progress import Progress
 from rich.table import Table
 
@@ -18,7 +19,7 @@ from labrig.atomic import write_text_atomic
 from labrig.cli.common import console
 from labrig.errors import ConfigError, SessionError
 from labrig.session.manifest import utc_now
-from labrig.session.store import MANIFEST, Session
+from labrig.session.store import Session, list_sessions
 from labrig.worker import analyze_step
 
 sessions_app = typer.Typer(help="List and inspect sessions.", no_args_is_help=True)
@@ -29,21 +30,24 @@ def sessions_list(
     sessions_dir: Path = typer.Option(Path("sessions"), "--sessions-dir", help="where session folders are"),
 ) -> None:
     """One line per session: id, robot, bench, status, steps recorded of planned."""
-    folders = sorted(p.parent for p in sessions_dir.glob(f"*/{MANIFEST}")) if sessions_dir.is_dir() else []
-    if not folders:
+    listed = list_sessions(sessions_dir)
+    if not listed:
         console.print(f"no sessions under {sessions_dir}")
         return
     table = Table("session", "robot", "bench", "status", "steps", "analysed")
-    for folder in folders:
+    for item in listed:
+        folder, session = item.folder, item.session
         try:
-            session = Session.open(folder)
+            if session is None:
+                raise SessionError(item.problem or "unreadable")
             manifest = session.manifest
             analysed = str(len(session.speeds()))
+            steps = f"{len(session.steps())}/{manifest.plan.n_steps}"
         except SessionError as exc:
-            table.add_row(folder.name, "", "", f"[red]unreadable[/] ({exc.problem})", "", "")
+            table.add_row(escape(folder.name), "", "", f"[red]unreadable[/] ({escape(exc.problem)})", "", "")
             continue
-        table.add_row(folder.name, manifest.robot_name, manifest.bench.name, _status(manifest.status),
-                      f"{len(session.steps())}/{manifest.plan.n_steps}", analysed)
+        table.add_row(escape(folder.name), escape(manifest.robot_name), escape(manifest.bench.name),
+                      _status(manifest.status), steps, analysed)
     console.print(table)
 
 
@@ -53,21 +57,24 @@ def sessions_show(session_path: Path = typer.Argument(..., help="a session folde
     session = Session.open(session_path)
     manifest = session.manifest
     plan = manifest.plan
-    info = Table(show_header=False, title=session.path.name)
-    info.add_row("status", _status(manifest.status) + (f" ({manifest.status_detail})" if manifest.status_detail else ""))
-    info.add_row("robot", manifest.robot_name)
-    info.add_row("bench", f"{manifest.bench.name} ({'simulated' if manifest.bench.is_simulated else 'real'})")
+    info = Table(show_header=False, title=escape(session.path.name))  # the session's texts are shown, not styled
+    detail = f" ({escape(manifest.status_detail)})" if manifest.status_detail else ""
+    info.add_row("status", _status(manifest.status) + detail)
+    info.add_row("robot", escape(manifest.robot_name))
+    info.add_row("bench", f"{escape(manifest.bench.name)} ({'simulated' if manifest.bench.is_simulated else 'real'})")
     for name, ident in manifest.instruments.items():
-        info.add_row(name, ident)
+        info.add_row(escape(name), escape(ident))
     info.add_row("plan", f"{plan.start_hz / 1e3:g}–{plan.stop_hz / 1e3:g} kHz step {plan.step_hz / 1e3:g} kHz, "
                          f"{plan.volts:g} V, {plan.repeats} repeat(s), {plan.order}")
     info.add_row("steps", f"{len(session.steps())} of {plan.n_steps} recorded")
     if manifest.invocations:
         prov = manifest.invocations[0].provenance
-        info.add_row("labrig", f"{prov.labrig_version} (git {prov.git_commit or 'n/a'}) on {prov.host}, "
-                               f"Python {prov.python}")
-    analyses = sorted(p.name for p in (session.path / "analyses").iterdir()) if (session.path / "analyses").is_dir() else []
-    info.add_row("analyses", ", ".join(analyses) or "none")
+        info.add_row("labrig", escape(f"{prov.labrig_version} (git {prov.git_commit or 'n/a'}) on {prov.host}, "
+                                      f"Python {prov.python}"))
+    analyses_dir = session.path / "analyses"
+    is_real = analyses_dir.is_dir() and not analyses_dir.is_symlink()
+    analyses = sorted(p.name for p in analyses_dir.iterdir()) if is_real else []
+    info.add_row("analyses", escape(", ".join(analyses)) or "none")
     console.print(info)
     speeds = session.speeds()
     grouped = speeds.groupby("freq_hz")["speed_mm_s"].mean().dropna() if len(speeds) else speeds
@@ -92,6 +99,13 @@ def analyze(
 ) -> None:
     """Re-track every recorded video into analyses/<name>/ — the raw data and the live analysis stay untouched."""
     session = Session.open(session_path)
+    with session.exclusive(doing="analysing"):
+        _analyze(session, name, px_per_mm, forward, fps, method, dot_radius, jobs)
+
+
+def _analyze(session: Session, name: str | None, px_per_mm: float | None, forward: str | None, fps: float | None,
+             method: str | None, dot_radius: float | None, jobs: int) -> None:
+    """`labrig analyze` with the session's lock held."""
     manifest = session.manifest
     name = name or "reanalysis-" + utc_now().strftime("%Y%m%dT%H%M%SZ")
     root = session.analysis_root(name)
@@ -110,14 +124,15 @@ def analyze(
     records = session.steps()
     if not records:
         raise SessionError(f"session {session.path.name} has no recorded steps", "record some with labrig resume")
-    (root / "tracks").mkdir(parents=True)
+    videos = [session.video_path(r) for r in records]  # every journal path checked before anything is written
+    tracks = session.tracks_dir(root)
     write_text_atomic(root / "analysis.json", json.dumps(
         {"name": name, "created_utc": utc_now().isoformat(), "tracking": options, "steps": len(records)}, indent=2))
     context = multiprocessing.get_context("spawn")
     with Progress(console=console) as progress, ProcessPoolExecutor(max_workers=max(1, jobs), mp_context=context) as pool:
         task = progress.add_task(f"analysing {len(records)} videos", total=len(records))
-        futures = [pool.submit(analyze_step, str(session.path / r.video), options, str(root / "tracks"), r.step_id)
-                   for r in records]
+        futures = [pool.submit(analyze_step, str(video), options, str(tracks), r.step_id)
+                   for r, video in zip(records, videos)]
         for future in as_completed(futures):
             future.result()
             progress.advance(task)

@@ -324,4 +324,4 @@ def _labels(views: Sequence[SessionView]) -> list[str]:
 
 
 def _slug(text: str) -> str:
-    return re.sub(r"[^A-Za-z0-9._-]+", "-", text).strip("-") or "session"
+    return re.sub(r"[^A-Za-z0-9._-]+", "-", text).strip("-.") or "session"  # no leading dot: no hidden files

@@ -7,6 +7,7 @@ live `speeds.csv` are never touched; fitting again under the same name replaces 
 
 from __future__ import annotations
 
+import io
 import sys
 from collections.abc import Sequence
 from datetime import datetime
@@ -20,7 +21,7 @@ from labrig.analysis.compare import ComparisonRow, aggregate_repeats, compare_re
 from labrig.analysis.errors import AnalysisError
 from labrig.analysis.fit import FitOptions, FitParam, FitResult, fit_speed_curve, model_speeds_mm_s
 from labrig.analysis.model import resonances
-from labrig.atomic import write_text_atomic
+from labrig.atomic import read_bytes_nofollow, write_text_atomic
 from labrig.errors import SessionError
 from labrig.provenance import collect
 from labrig.robot import RobotProfile
@@ -123,9 +124,10 @@ def load_fits(session: Session, skipped: list[str] | None = None) -> list[tuple[
     found = []
     for path in sorted((session.path / "analyses").glob(f"*/{FIT_FILE}")):
         try:
-            stored = StoredFit.model_validate_json(path.read_text(encoding="utf-8"))
-            table = pd.read_csv(path.parent / FIT_PREDICTIONS)
-        except (OSError, ValueError):
+            root = session.analysis_root(path.parent.name)  # a link or an odd name is skipped like damage
+            stored = StoredFit.model_validate_json(read_bytes_nofollow(root / FIT_FILE))
+            table = pd.read_csv(io.BytesIO(read_bytes_nofollow(root / FIT_PREDICTIONS)))
+        except (OSError, ValueError, SessionError):
             if skipped is not None:
                 skipped.append(path.parent.name)
             continue

@@ -3,6 +3,7 @@ regions and residuals, stored fits, resonances, per-step path thumbnails with th
 
 from __future__ import annotations
 
+import io
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -138,7 +139,7 @@ def _steps(session: Session) -> list[StepView]:
 
 def _thumb(session: Session, step_id: str, freq_hz: float, summary: dict[str, Any] | None) -> PathThumb:
     label = f"{freq_hz / 1e3:g} kHz"
-    track = _read_track(session.path / "tracks" / f"{step_id}.csv")
+    track = _read_track(session.read_track(session.path, step_id))
     quality, flags = step_quality(summary, track is not None)
     speed = (summary or {}).get("speed_mm_s")
     note = f"{speed:+.1f} mm/s" if isinstance(speed, (int, float)) and math.isfinite(speed) else ""
@@ -166,9 +167,11 @@ def step_quality(summary: dict[str, Any] | None, has_track: bool) -> tuple[str, 
     return ("warn" if flags else "ok"), flags
 
 
-def _read_track(path) -> pd.DataFrame | None:  # noqa: ANN001
+def _read_track(data: bytes | None) -> pd.DataFrame | None:
+    if data is None:
+        return None
     try:
-        track = pd.read_csv(path)
+        track = pd.read_csv(io.BytesIO(data))
     except (OSError, ValueError):
         return None
     if not {"x_mm", "y_mm", "found"} <= set(track.columns):

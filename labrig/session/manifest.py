@@ -5,10 +5,12 @@ from __future__ import annotations
 from datetime import datetime, timezone
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic_core import PydanticCustomError
 
 from labrig.bench_file import BenchConfig
 from labrig.plan import SweepPlan
+from labrig.session import paths
 
 SCHEMA_VERSION = 1
 Status = Literal["running", "complete", "interrupted", "failed"]
@@ -61,6 +63,13 @@ class SessionManifest(BaseModel):
     instruments: dict[str, str] = Field(default_factory=dict, description="identity of each instrument")
     invocations: list[Invocation] = Field(default_factory=list)
 
+    @field_validator("session_id")
+    @classmethod
+    def _plain_id(cls, value: str) -> str:
+        if not paths.SESSION_ID.fullmatch(value):
+            raise PydanticCustomError(paths.UNSAFE_ERROR, "'{value}' is not a plain folder name", {"value": value})
+        return value
+
 
 class StepRecord(BaseModel):
     """One journal line: a recorded step, written (fsynced) before the next step begins."""
@@ -88,3 +97,20 @@ class StepRecord(BaseModel):
     fps: float
     sim_true_speed_mm_s: float | None = Field(None, description="sim bench only: the simulated robot's speed")
     repositioned_before: bool = False
+
+    @field_validator("step_id")
+    @classmethod
+    def _step_id(cls, value: str) -> str:
+        if not paths.STEP_ID.fullmatch(value):
+            raise PydanticCustomError(paths.UNSAFE_ERROR, "'{value}' is not a step id such as r01_0010000Hz",
+                                      {"value": value})
+        return value
+
+    @model_validator(mode="after")
+    def _video_of_this_step(self) -> StepRecord:
+        """The video is this step's file under videos/: a journal line can name nothing else on disk."""
+        match = paths.VIDEO.fullmatch(self.video)
+        if match is None or match["step_id"] != self.step_id:
+            raise PydanticCustomError(paths.UNSAFE_ERROR, "'{video}' is not a file of step {step} under videos/",
+                                      {"video": self.video, "step": self.step_id})
+        return self

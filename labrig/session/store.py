@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import fcntl
+import io
 import json
-import re
+import os
 from collections.abc import Iterator
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -14,8 +16,9 @@ import pandas as pd
 from pydantic import ValidationError
 
 from labrig.analysis.tracking.pipeline import format_track_csv
-from labrig.atomic import append_line_durable, write_text_atomic
-from labrig.errors import SessionError
+from labrig.atomic import append_line_durable, open_nofollow, read_bytes_nofollow, write_text_atomic
+from labrig.errors import SessionError, UnsafePath
+from labrig.session import paths
 from labrig.session.manifest import SessionManifest, Status, StepRecord, utc_now
 
 MANIFEST = "session.json"
@@ -26,7 +29,8 @@ PREDICTIONS = "predictions.csv"
 SPEED_COLUMNS = ["run", "freq_hz", "volts", "speed_mm_s", "speed_se_mm_s", "frames", "frames_found",
                  "predicted_speed_mm_s"]
 EXTRA_SPEED_COLUMNS = ["step_id", "paper_speed_mm_s", "direction", "lost_reason"]
-_ANALYSIS_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
+#: Attempts at a free session id (`<id>`, `<id>-2`, ...) when sweeps start in the same second.
+MAX_ID_ATTEMPTS = 100
 
 
 class Session:
@@ -38,27 +42,50 @@ class Session:
     # ---- creation and opening -------------------------------------------------------------
     @classmethod
     def create(cls, sessions_dir: Path, manifest: SessionManifest) -> Session:
-        """Make the folder `<sessions_dir>/<session_id>` with its layout and first manifest."""
-        path = Path(sessions_dir) / manifest.session_id
+        """Make the folder `<sessions_dir>/<session_id>` with its layout and first manifest.
+
+        The folder sits directly under `sessions_dir`; if the id is taken (two sweeps started in the same
+        second) the next free `<id>-2`, `<id>-3`, ... is used and written into the manifest.
+        """
+        sessions_dir = Path(sessions_dir)
         try:
-            path.mkdir(parents=True, exist_ok=False)
-        except FileExistsError:
-            raise SessionError(f"session folder {path} already exists",
-                               "wait a second and retry, or pass another --sessions-dir") from None
+            sessions_dir.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
-            raise SessionError(f"cannot create session folder {path} ({exc.strerror})",
+            raise SessionError(f"cannot create the sessions folder {sessions_dir} ({exc.strerror})",
                                "pass a writable --sessions-dir") from None
+        path, manifest = cls._claim_folder(sessions_dir, manifest)
         for sub in ("videos", "tracks", "analyses"):
             (path / sub).mkdir()
         session = cls(path)
         session.save_manifest(manifest)
-        (path / JOURNAL).touch()
+        os.close(open_nofollow(path / JOURNAL, os.O_WRONLY | os.O_CREAT | os.O_APPEND))
         return session
+
+    @staticmethod
+    def _claim_folder(sessions_dir: Path, manifest: SessionManifest) -> tuple[Path, SessionManifest]:
+        """Create the first free `<id>[-n]` folder (mkdir is atomic, so concurrent sweeps never share one)."""
+        base = manifest.session_id
+        for attempt in range(1, MAX_ID_ATTEMPTS + 1):
+            session_id = base if attempt == 1 else f"{base}-{attempt}"
+            path = paths.child(sessions_dir, session_id, what="session id", pattern=paths.SESSION_ID)
+            try:
+                path.mkdir()
+            except FileExistsError:
+                continue
+            except OSError as exc:
+                raise SessionError(f"cannot create session folder {path} ({exc.strerror})",
+                                   "pass a writable --sessions-dir") from None
+            return path, manifest if attempt == 1 else manifest.model_copy(update={"session_id": session_id})
+        raise SessionError(f"{MAX_ID_ATTEMPTS} session folders named {base}[-n] already exist in {sessions_dir}",
+                           "wait a second and retry, or pass another --sessions-dir")
 
     @classmethod
     def open(cls, path: Path | str) -> Session:
         """Open an existing session folder, checking that its manifest is readable."""
         session = cls(Path(path))
+        if (session.path / MANIFEST).is_symlink():
+            raise UnsafePath(f"{session.path / MANIFEST} is a symbolic link",
+                             "labrig never follows links inside a session; replace it by the real file")
         if not (session.path / MANIFEST).is_file():
             raise SessionError(f"{session.path} is not a labrig session (no {MANIFEST})",
                                "give a folder under sessions/ made by labrig run-sweep (see labrig sessions list)")
@@ -66,14 +93,14 @@ class Session:
         return session
 
     @contextmanager
-    def exclusive(self) -> Iterator[None]:
-        """Hold the session's lock: one process records into a session at a time."""
-        with open(self.path / LOCK, "a+b") as handle:
+    def exclusive(self, doing: str = "resuming") -> Iterator[None]:
+        """Hold the session's lock: one process records into (or analyses) a session at a time."""
+        with os.fdopen(open_nofollow(self.path / LOCK, os.O_RDWR | os.O_CREAT), "r+b") as handle:
             try:
                 fcntl.flock(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
             except BlockingIOError:
                 raise SessionError(f"session {self.path.name} is in use by another labrig process",
-                                   "wait for it to finish (labrig sessions show) before resuming") from None
+                                   f"wait for it to finish (labrig sessions show) before {doing}") from None
             try:
                 yield
             finally:
@@ -83,7 +110,12 @@ class Session:
     @property
     def manifest(self) -> SessionManifest:
         try:
-            return SessionManifest.model_validate_json((self.path / MANIFEST).read_text(encoding="utf-8"))
+            data = read_bytes_nofollow(self.path / MANIFEST)
+        except OSError as exc:
+            raise SessionError(f"cannot read {self.path / MANIFEST} ({exc.strerror})",
+                               "check the file's permissions (ls -l) and that the folder is a labrig session") from None
+        try:
+            return SessionManifest.model_validate_json(data)
         except (ValidationError, ValueError) as exc:
             raise SessionError(f"{self.path / MANIFEST} is damaged ({str(exc).splitlines()[0]})",
                                "restore it from a backup; the raw videos and steps.jsonl are untouched") from None
@@ -112,15 +144,23 @@ class Session:
 
     def steps(self) -> list[StepRecord]:
         """Every complete journal line; a line cut short by a crash is skipped (its step is redone)."""
-        if not self.journal_path.exists():
+        path = self.journal_path
+        if not path.exists() and not path.is_symlink():
             return []
+        try:
+            text = read_bytes_nofollow(path).decode("utf-8", errors="replace")
+        except OSError as exc:
+            raise SessionError(f"cannot read {path} ({exc.strerror})", "check the file's permissions (ls -l)") from None
         records: dict[str, StepRecord] = {}
-        for line in self.journal_path.read_text(encoding="utf-8", errors="replace").splitlines():
+        for number, line in enumerate(text.splitlines(), start=1):
             if not line.strip():
                 continue
             try:
                 record = StepRecord.model_validate_json(line)
-            except (ValidationError, ValueError):
+            except ValidationError as exc:
+                _raise_if_unsafe(exc, f"{path} line {number}")
+                continue
+            except ValueError:
                 continue
             records.setdefault(record.step_id, record)
         return list(records.values())
@@ -134,7 +174,7 @@ class Session:
         """Terminate a line left unfinished by a crash so the next record starts on its own line."""
         path = self.journal_path
         if path.exists() and path.stat().st_size:
-            with open(path, "rb+") as handle:
+            with os.fdopen(open_nofollow(path, os.O_RDWR), "rb+") as handle:
                 handle.seek(-1, 2)
                 if handle.read(1) != b"\n":
                     handle.write(b"\n")
@@ -142,41 +182,70 @@ class Session:
     # ---- raw files ---------------------------------------------------------------------------
     def video_stem(self, step_id: str) -> Path:
         """Where the next attempt of a step records: a fresh name, so no earlier file is overwritten."""
-        videos = self.path / "videos"
+        paths.matching(paths.STEP_ID, step_id, source="the plan", field="step_id", expected="a step id")
+        videos = paths.real_folder(self.path / "videos", source=self.path.name)
         attempt = 1
         while any(videos.glob(f"{step_id}.a{attempt}*")):
             attempt += 1
         return videos / f"{step_id}.a{attempt}"
 
     def relative(self, path: Path) -> str:
-        return Path(path).resolve().relative_to(self.path.resolve()).as_posix()
+        """`path` relative to the session folder; a recording that landed elsewhere is a SessionError."""
+        try:
+            return Path(path).resolve().relative_to(self.path.resolve()).as_posix()
+        except ValueError:
+            raise UnsafePath(f"{path} is not inside the session folder {self.path}",
+                             "check that videos/ in the session is a real folder, not a link") from None
+
+    def video_path(self, record: StepRecord) -> Path:
+        """The video a journal line names, checked to be that step's file under videos/ (no link followed)."""
+        return paths.video_file(self.path, record.video, record.step_id, source=str(self.journal_path))
+
+    def tracks_dir(self, root: Path | None = None) -> Path:
+        """`root/tracks/` (the live analysis's by default), a real folder inside the session."""
+        root = self.path if root is None else root
+        return paths.real_folder(root / "tracks", source=self.path.name)
 
     # ---- analyses ----------------------------------------------------------------------------
     def analysis_root(self, name: str | None = None) -> Path:
         """The live analysis lives in the session folder; named re-analyses under `analyses/<name>/`."""
         if name is None:
             return self.path
-        if not _ANALYSIS_NAME.fullmatch(name):
-            raise SessionError(f"analysis name {name!r} is not usable as a folder name",
-                               "use letters, digits, '.', '_' or '-' (at most 64 characters)")
-        return self.path / "analyses" / name
+        analyses = paths.real_folder(self.path / "analyses", source=self.path.name)
+        return paths.child(analyses, name, what="analysis name")
 
     def write_step_analysis(self, root: Path, step_id: str, track: pd.DataFrame, summary: dict[str, Any]) -> None:
         """Store one step's trajectory and summary under `root/tracks/`, atomically."""
-        tracks = root / "tracks"
-        tracks.mkdir(parents=True, exist_ok=True)
-        write_text_atomic(tracks / f"{step_id}.csv", format_track_csv(track))
-        write_text_atomic(tracks / f"{step_id}.json", json.dumps(summary, indent=2, default=str))
+        tracks = self.tracks_dir(root)
+        source = "the step to store"
+        write_text_atomic(paths.step_file(tracks.parent, "tracks", step_id, ".csv", source=source),
+                          format_track_csv(track))
+        write_text_atomic(paths.step_file(tracks.parent, "tracks", step_id, ".json", source=source),
+                          json.dumps(summary, indent=2, default=str))
 
     def step_summaries(self, root: Path) -> dict[str, dict[str, Any]]:
         """Per-step tracking summaries found under `root/tracks/`."""
         out: dict[str, dict[str, Any]] = {}
-        for file in sorted((root / "tracks").glob("*.json")):
-            try:
-                out[file.stem] = json.loads(file.read_text(encoding="utf-8"))
-            except (OSError, ValueError):
+        tracks = root / "tracks"
+        if tracks.is_symlink():
+            raise UnsafePath(f"{tracks} is a symbolic link", "labrig never follows links inside a session")
+        for file in sorted(tracks.glob("*.json")):
+            if not paths.STEP_ID.fullmatch(file.stem):
                 continue
+            try:
+                summary = json.loads(read_bytes_nofollow(file))
+            except (OSError, ValueError, UnsafePath):
+                continue  # unreadable or a link: the step counts as not analysed
+            if isinstance(summary, dict):
+                out[file.stem] = summary
         return out
+
+    def read_track(self, root: Path, step_id: str) -> bytes | None:
+        """A step's trajectory CSV under `root/tracks/` as bytes, or None when missing or unreadable."""
+        try:
+            return read_bytes_nofollow(paths.step_file(root, "tracks", step_id, ".csv", source="the journal"))
+        except (OSError, UnsafePath):
+            return None
 
     def rebuild_speeds(self, root: Path | None = None) -> pd.DataFrame:
         """Derive `speeds.csv` under `root` from the journal, the per-step summaries and the predictions."""
@@ -207,7 +276,7 @@ class Session:
 
     def predictions(self) -> pd.DataFrame:
         path = self.path / PREDICTIONS
-        if not path.exists():
+        if not path.exists() and not path.is_symlink():
             return pd.DataFrame(columns=["freq_hz", "speed_mm_s", "grid"])
         return _read_table(path, "predictions")
 
@@ -219,7 +288,7 @@ class Session:
     def speeds(self, name: str | None = None) -> pd.DataFrame:
         """The measured speeds of the live analysis, or of the named re-analysis."""
         path = self.analysis_root(name) / SPEEDS
-        if not path.exists():
+        if not path.exists() and not path.is_symlink():
             return pd.DataFrame(columns=SPEED_COLUMNS + EXTRA_SPEED_COLUMNS)
         return _read_table(path, "speeds")
 
@@ -227,7 +296,52 @@ class Session:
 def _read_table(path: Path, what: str) -> pd.DataFrame:
     """A derived CSV of the session; a damaged one is a one-line error (it can be rebuilt from the journal)."""
     try:
-        return pd.read_csv(path)
+        return pd.read_csv(io.BytesIO(read_bytes_nofollow(path)))
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError, OSError) as exc:
         raise SessionError(f"{path} is damaged ({type(exc).__name__})",
                            f"delete it; labrig resume or labrig analyze rebuilds the {what} table") from None
+
+
+def _raise_if_unsafe(exc: ValidationError, where: str) -> None:
+    """A journal line whose names would leave the session is an error, not a line to skip silently."""
+    for error in exc.errors():
+        if error["type"] == paths.UNSAFE_ERROR:
+            field = ".".join(str(p) for p in error["loc"]) or "video"
+            raise UnsafePath(f"{where}: field {field}: {error['msg']}",
+                             "the journal was edited or made elsewhere; remove that line (labrig sessions check)")
+
+
+@dataclass(frozen=True)
+class Listed:
+    """One folder found by `list_sessions`: the open session, or why it could not be read."""
+
+    folder: Path
+    session: Session | None
+    problem: str | None = None
+
+
+def list_sessions(sessions_dir: Path) -> list[Listed]:
+    """Every folder directly under `sessions_dir` holding a manifest, sorted; an unreadable one (damaged,
+    no permission, a link) is listed with its problem instead of stopping the listing."""
+    sessions_dir = Path(sessions_dir)
+    try:
+        folders = sorted(p for p in sessions_dir.iterdir() if _has_manifest(p))
+    except OSError:
+        return []
+    listed = []
+    for folder in folders:
+        try:
+            listed.append(Listed(folder, Session.open(folder)))
+        except SessionError as exc:
+            listed.append(Listed(folder, None, exc.problem))
+        except OSError as exc:
+            listed.append(Listed(folder, None, f"cannot read it ({exc.strerror})"))
+    return listed
+
+
+def _has_manifest(folder: Path) -> bool:
+    """True if `folder` holds a `session.json` (or cannot be looked into, so it is listed as unreadable)."""
+    try:
+        return folder.is_dir() and ((folder / MANIFEST).exists() or (folder / MANIFEST).is_symlink())
+    except PermissionError:
+        return True
