@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 from importlib import resources
 from pathlib import Path
@@ -15,6 +16,10 @@ from labrig.errors import ConfigError
 #: Built-in bench names, shipped in `labrig/bench_files/<name>.toml`.
 BUILTIN_BENCHES = ("sim",)
 SIM_RESOURCE = "sim"
+#: What a bench file (or a session's copy of it) may name as `visa_backend`: `@py`, `@ivi`, `@sim`, ...
+#: `scheme:` at the start of a camera source (two letters at least, so a Windows drive letter `C:` stays a path).
+URL_SCHEME = re.compile(r"[A-Za-z][A-Za-z0-9+.-]+:")
+VISA_BACKEND = re.compile(r"@[a-z][a-z0-9_]{0,31}")
 
 
 class _Strict(BaseModel):
@@ -26,8 +31,17 @@ class GeneratorConfig(_Strict):
 
     model: Literal["agilent-33220a"] = "agilent-33220a"
     resource: str = Field(description="VISA resource string, or 'sim' to start the 33220A emulator")
-    visa_backend: str = Field("@py", description="pyvisa backend: '@py' (pyvisa-py) or '' for NI-VISA/Keysight")
+    visa_backend: str = Field("@py", description="pyvisa backend: '@py' (pyvisa-py), '@ivi' or '' for NI-VISA/Keysight")
     timeout_s: float = Field(2.0, gt=0, le=60)
+
+    @field_validator("visa_backend")
+    @classmethod
+    def _backend_name(cls, value: str) -> str:
+        """A file names a backend, never a library: pyvisa would load a path with ctypes (running its code)."""
+        if value and not VISA_BACKEND.fullmatch(value):
+            raise ValueError(f"{value!r} is not a VISA backend name ('@py', '@ivi', '@sim' or ''); a VISA library "
+                             "path is given on the command line with --visa-library PATH, never in a file")
+        return value
 
 
 class AmplifierConfig(_Strict):
@@ -62,7 +76,7 @@ class CameraConfig(_Strict):
     codec: Literal["MJPG", "FFV1", "raw"] = "MJPG"
     px_per_mm: float = Field(10.0, gt=0)
     forward: str = Field("+x", description="robot's forward direction in the image: +x, -x, +y, -y or degrees")
-    source: int | str | None = Field(None, description="opencv: device index or stream URL")
+    source: int | str | None = Field(None, description="opencv: device index, device path or local video file")
     watch_dir: Path | None = Field(None, description="folder: where the vendor software saves recordings")
     handoff_timeout_s: float = Field(120.0, gt=0)
 
@@ -77,10 +91,21 @@ class CameraConfig(_Strict):
             raise ValueError("forward must be +x, -x, +y, -y or an angle in degrees") from None
         return value
 
+    @field_validator("source")
+    @classmethod
+    def _local_source(cls, value: int | str | None) -> int | str | None:
+        """Only local devices and files: FFmpeg would open any URL (network, pipe:, concat:) named here."""
+        if isinstance(value, int) and value < 0:
+            raise ValueError("camera.source must be a device index ≥ 0, a device path or a local video file")
+        if isinstance(value, str) and (URL_SCHEME.match(value) or any(c in value for c in "!|\x00")):
+            raise ValueError(f"camera.source {value!r} is a URL or a pipeline; give a device index (0), a device "
+                             "path (/dev/video0) or a local video file")
+        return value
+
     @model_validator(mode="after")
     def _backend_fields(self) -> CameraConfig:
         if self.backend == "opencv" and self.source is None:
-            raise ValueError("camera.source is required for the opencv backend (device index or URL)")
+            raise ValueError("camera.source is required for the opencv backend (device index, device path or video file)")
         if self.backend == "folder" and self.watch_dir is None:
             raise ValueError("camera.watch_dir is required for the folder backend")
         return self

@@ -85,8 +85,10 @@ class Rig:
     """
 
     def __init__(self, config: BenchConfig, *, sim_robot=None, realtime: bool = False,
-                 open_camera: bool = True, operator_message=None) -> None:
+                 open_camera: bool = True, operator_message=None, visa_library: str | None = None) -> None:
         self.config = config
+        #: An explicit VISA library path (the --visa-library option) overrides the file's backend name.
+        self.visa_backend = visa_library or config.generator.visa_backend
         self.amplifier = make_amplifier(config)
         self.vpp_ceiling = self.amplifier.generator_vpp_for(config.safety.max_pzt_volts)
         self._sim_robot = sim_robot
@@ -106,7 +108,7 @@ class Rig:
             if self.config.is_simulated:
                 resource = self._start_world()
             self.generator = Agilent33220A.open(resource, timeout_s=self.config.generator.timeout_s,
-                                                max_vpp=self.vpp_ceiling, backend=self.config.generator.visa_backend)
+                                                max_vpp=self.vpp_ceiling, backend=self.visa_backend)
             self.generator.prepare_safe(self.config.amplifier.generator_load_ohm)
             if self._open_camera:
                 self.camera = self._make_camera()
@@ -234,7 +236,7 @@ class Rig:
         return self.generator
 
 
-def emergency_off(config: BenchConfig) -> bool:
+def emergency_off(config: BenchConfig, visa_library: str | None = None) -> bool:
     """`OUTP OFF` on the wire before anything else — no identity check, no reset — then read it back.
 
     For `labrig safe`: it must work on a unit whose link is half broken or that answers `*IDN?` wrongly.
@@ -242,7 +244,7 @@ def emergency_off(config: BenchConfig) -> bool:
     from labrig.drivers.scpi import SCPIConnection, VisaOpener
 
     gen = config.generator
-    connection = SCPIConnection(VisaOpener(gen.resource, gen.timeout_s, gen.visa_backend), gen.resource,
+    connection = SCPIConnection(VisaOpener(gen.resource, gen.timeout_s, visa_library or gen.visa_backend), gen.resource,
                                 timeout_s=gen.timeout_s)
     try:
         connection.send_urgent("OUTP OFF")

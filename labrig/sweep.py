@@ -101,7 +101,7 @@ def create_session(sessions_dir: Path, robot_name: str, profile: RobotProfile, b
     return Session.create(sessions_dir, manifest)
 
 
-def make_bench(manifest: SessionManifest, realtime: bool) -> Rig:
+def make_bench(manifest: SessionManifest, realtime: bool, visa_library: str | None = None) -> Rig:
     """The bench of a session; on the sim bench the simulated robot is the session's robot with its gap."""
     sim_robot = None
     if manifest.bench.is_simulated:
@@ -109,11 +109,12 @@ def make_bench(manifest: SessionManifest, realtime: bool) -> Rig:
 
         profile = RobotProfile.model_validate(manifest.robot)
         sim_robot = SimRobot(profile.params, profile.drive_amplitude_per_volt, manifest.bench.sim or SimConfig())
-    return Rig(manifest.bench, sim_robot=sim_robot, realtime=realtime)
+    return Rig(manifest.bench, sim_robot=sim_robot, realtime=realtime, visa_library=visa_library)
 
 
 def run_session(session: Session, *, realtime: bool = False, reposition: Reposition = "auto",
-                hooks: RunnerHooks | None = None, command: str | None = None, bench: Rig | None = None) -> Session:
+                hooks: RunnerHooks | None = None, command: str | None = None, bench: Rig | None = None,
+                visa_library: str | None = None) -> Session:
     """Open the session's bench and run every step its journal lacks; the output is off afterwards.
 
     `bench` (unopened) may be passed to keep a handle on it, e.g. to inspect the simulated instruments.
@@ -128,7 +129,7 @@ def run_session(session: Session, *, realtime: bool = False, reposition: Reposit
         session.save_manifest(manifest)
         with protocol_log(session.path / PROTOCOL_LOG), sigterm_as_exception():
             try:
-                bench = bench or make_bench(manifest, realtime)
+                bench = bench or make_bench(manifest, realtime, visa_library)
                 bench.open()
             except (KeyboardInterrupt, Terminated):  # Rig.open has already switched off and released
                 session.set_status("interrupted", "while opening the bench")

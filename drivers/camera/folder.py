@@ -316,6 +316,7 @@ class FolderCamera(Camera):
             else:
                 candidate = self._classify_file(entry)
             if candidate is not None:
+                _refuse_links(candidate)
                 found.append(candidate)
         return found
 
@@ -422,10 +423,9 @@ class FolderCamera(Camera):
         sidecar = timestamps_path_for(path)
         timestamps_s = [i / facts.fps for i in range(facts.frames)]
         staged: list[tuple[Path, Path, Path]] = []  # (source, temp, final)
+        temps = [partial_path(final) for _, final in moves]  # random names: nothing can be planted there
         try:
-            for source, final in moves:
-                temp = partial_path(final)
-                _remove_stale(temp)
+            for (source, final), temp in zip(moves, temps):
                 self._transfer(source, temp)
                 staged.append((source, temp, final))
             for _, temp, _ in staged:
@@ -435,9 +435,9 @@ class FolderCamera(Camera):
             write_timestamps_csv(sidecar, timestamps_s)
         except BaseException as err:
             self._roll_back(staged)
-            for source, final in moves[len(staged) :]:
+            for (source, _), temp in list(zip(moves, temps))[len(staged) :]:
                 if source.exists():  # the transfer that failed left at most a partial copy
-                    _remove_stale(partial_path(final))
+                    _remove_stale(temp)
             if isinstance(err, OSError):
                 raise CameraError(
                     f"cannot adopt {candidate.entry} into {dest_stem.parent} ({err.strerror})",
@@ -549,12 +549,23 @@ def _image_shape(path: Path) -> tuple[int, int]:
     return int(image.shape[0]), int(image.shape[1])
 
 
+def _refuse_links(candidate: _Candidate) -> None:
+    """A recording is adopted only as real files: a link would carry a file from elsewhere into the session."""
+    inner = list(candidate.entry.rglob("*")) if candidate.entry.is_dir() and not candidate.entry.is_symlink() else []
+    for path in [candidate.entry, *candidate.files, *inner]:
+        if path.is_symlink():
+            raise CameraError(
+                f"the new recording {path} in the watch folder is a symbolic link",
+                "save the recording itself into the watch folder; labrig does not adopt links",
+            )
+
+
 def _files_under(path: Path) -> list[Path]:
     return sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
 
 
 def _remove_stale(temp: Path) -> None:
-    """Delete a hidden partial left by an earlier crash, so a move does not land inside it."""
+    """Delete the hidden partial copy a failed transfer left behind."""
     if temp.is_dir():
         shutil.rmtree(temp)
     else:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import secrets
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from types import TracebackType
@@ -36,8 +37,9 @@ def with_suffix_appended(stem: Path, suffix: str) -> Path:
 
 
 def partial_path(final: Path) -> Path:
-    """Hidden temporary name beside `final`, keeping its suffix so FFmpeg picks the same container."""
-    return final.parent / f".{final.name}.partial{final.suffix}"
+    """A fresh, unpredictable hidden name beside `final` (so no link can be planted there in advance),
+    keeping its suffix so FFmpeg picks the same container."""
+    return final.parent / f".{final.name}.{secrets.token_hex(8)}.partial{final.suffix}"
 
 
 def timestamps_path_for(recording_path: Path) -> Path:
@@ -88,7 +90,7 @@ def write_timestamps_csv(path: Path, timestamps_s: Sequence[float] | np.ndarray)
     temp = partial_path(path)
     lines = [TIMESTAMPS_HEADER] + [f"{i},{float(t):.9f}" for i, t in enumerate(timestamps_s)]
     try:
-        with open(temp, "w", encoding="ascii", newline="\n") as handle:
+        with open(temp, "x", encoding="ascii", newline="\n") as handle:  # exclusive: never through a link
             handle.write("\n".join(lines) + "\n")
             handle.flush()
             os.fsync(handle.fileno())

@@ -9,7 +9,9 @@ from rich.table import Table
 
 from labrig.rig import Rig, emergency_off
 from labrig.bench_file import load_bench
-from labrig.cli.common import console, volts
+from pathlib import Path
+
+from labrig.cli.common import VISA_LIBRARY_HELP, console, visa_library, volts
 
 bench_app = typer.Typer(help="Check a bench's instruments and limits.", no_args_is_help=True)
 
@@ -20,11 +22,12 @@ BENCH_HELP = "built-in bench name (sim) or a bench TOML file"
 def bench_check(
     bench: str = typer.Option("sim", "--bench", help=BENCH_HELP),
     at: str = typer.Option("75", "--volts", help="PZT peak voltage to size the generator amplitude for"),
+    library: Path | None = typer.Option(None, "--visa-library", help=VISA_LIBRARY_HELP),
 ) -> None:
     """Connect, print each instrument's identity, the limits and the generator Vpp for 75 V; outputs stay off."""
     config = load_bench(bench)
     target = volts(at, "--volts")
-    with Rig(config, open_camera=config.camera.backend == "sim") as opened:
+    with Rig(config, open_camera=config.camera.backend == "sim", visa_library=visa_library(library)) as opened:
         ids = opened.identities()
         table = Table(title=f"bench {config.name}", show_header=False)
         table.add_row("generator", ids.get("generator", "?"))
@@ -44,14 +47,15 @@ def bench_check(
         console.print(table)
 
 
-def safe(bench: str = typer.Option("sim", "--bench", help=BENCH_HELP)) -> None:
+def safe(bench: str = typer.Option("sim", "--bench", help=BENCH_HELP),
+         library: Path | None = typer.Option(None, "--visa-library", help=VISA_LIBRARY_HELP)) -> None:
     """Switch every output off (for use from another terminal, or after a crash)."""
     config = load_bench(bench)
     if config.is_simulated:  # the sim bench's emulator lives only inside the process that started it
-        with Rig(config, open_camera=False) as opened:
+        with Rig(config, open_camera=False, visa_library=visa_library(library)) as opened:
             confirmed = opened.safe_off()
     else:
-        confirmed = emergency_off(config)
+        confirmed = emergency_off(config, visa_library(library))
     console.print(f"generator output OFF{' (confirmed)' if confirmed else ' sent, NOT confirmed — check the unit'}")
 
 

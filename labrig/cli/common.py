@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from rich.console import Console
 
 from labrig.analysis.errors import AnalysisError
 from labrig.drivers.errors import DriverError
-from labrig.errors import LabrigError
+from labrig.errors import ConfigError, LabrigError
 from labrig.units import parse_quantity
 
 console = Console(soft_wrap=True)
@@ -14,6 +16,19 @@ err_console = Console(stderr=True)
 
 #: Exceptions that mean "the user can fix this": printed as one line, exit code 2, no traceback.
 USER_ERRORS: tuple[type[Exception], ...] = (LabrigError, DriverError, AnalysisError)
+
+
+VISA_LIBRARY_HELP = ("a VISA library file for pyvisa (e.g. a vendor's libvisa.so); only given here, never in a "
+                     "bench file or session")
+
+
+def visa_library(path: Path | None) -> str | None:
+    """The `--visa-library PATH` option: an existing file, passed to pyvisa as its backend; None if not given."""
+    if path is None:
+        return None
+    if not path.is_file():
+        raise ConfigError(f"--visa-library {path}: no such file", "give the path of the VISA library file")
+    return str(path.resolve())
 
 
 def hz(text: str, name: str = "frequency") -> float:

@@ -10,7 +10,7 @@ from pydantic import ValidationError
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from labrig.bench_file import BenchConfig, load_bench
-from labrig.cli.common import console, hz, seconds, volts
+from labrig.cli.common import VISA_LIBRARY_HELP, console, hz, seconds, visa_library, volts
 from labrig.errors import ConfigError
 from labrig.plan import SweepPlan
 from labrig.robot import load_robot
@@ -41,12 +41,14 @@ def run_sweep(
     sessions_dir: Path = typer.Option(Path("sessions"), "--sessions-dir", help="where session folders go"),
     overrides: list[str] = typer.Option([], "--set", help="override a robot profile field, e.g. kappa=20"),
     yes: bool = typer.Option(False, "--yes", help="real bench: skip the confirmation of the amplifier's gain knob"),
+    library: Path | None = typer.Option(None, "--visa-library", help=VISA_LIBRARY_HELP),
 ) -> None:
     """Step the plan on the bench, film and track every step, and store speeds beside the model's predictions."""
     if reposition not in REPOSITION:
         raise ConfigError(f"--reposition {reposition!r} is not known", f"use one of {', '.join(REPOSITION)}")
     profile = load_robot(robot, overrides)
     config = load_bench(bench)
+    library_path = visa_library(library)
     plan = _plan(start=hz(start, "--start"), stop=hz(stop, "--stop"), step=hz(step, "--step"),
                  volts=volts(at, "--volts"), repeats=repeats, order=order, settle=seconds(settle, "--settle"),
                  record=seconds(record, "--record"), seed=seed)
@@ -64,7 +66,7 @@ def run_sweep(
     session = create_session(sessions_dir, robot, profile, config, plan, tracking_options(config))
     session.write_predictions(predictions)
     console.print(f"session [bold]{session.path}[/]")
-    _run(session, realtime=realtime, reposition=reposition)
+    _run(session, realtime=realtime, reposition=reposition, visa_library=library_path)
 
 
 def resume(
@@ -72,16 +74,18 @@ def resume(
     realtime: bool = typer.Option(False, "--realtime", help="sim bench: run on the wall clock"),
     reposition: str = typer.Option("auto", "--reposition", help="prompt, auto or never"),
     yes: bool = typer.Option(False, "--yes", help="real bench: skip the confirmation of the amplifier's gain knob"),
+    library: Path | None = typer.Option(None, "--visa-library", help=VISA_LIBRARY_HELP),
 ) -> None:
     """Complete an interrupted session: only the steps its journal lacks are run; nothing is redone or lost."""
     if reposition not in REPOSITION:
         raise ConfigError(f"--reposition {reposition!r} is not known", f"use one of {', '.join(REPOSITION)}")
+    library_path = visa_library(library)
     session = resumable(Session.open(session_path))
     manifest = session.manifest
     done = len(session.steps())
     console.print(f"resuming [bold]{session.path}[/]: {done} of {manifest.plan.n_steps} steps already recorded")
     _confirm_manual_settings(manifest.bench, manifest.plan.volts, yes)
-    _run(session, realtime=realtime, reposition=reposition)
+    _run(session, realtime=realtime, reposition=reposition, visa_library=library_path)
 
 
 def _plan(*, start: float, stop: float, step: float, volts: float, repeats: int, order: str, settle: float,
@@ -132,7 +136,7 @@ def _print_plan(plan: SweepPlan, bench_name: str, robot_name: str, dry) -> None:
         f"{dry.check.max_current_a * 1e3:.0f} mA")
 
 
-def _run(session: Session, *, realtime: bool, reposition: str) -> None:
+def _run(session: Session, *, realtime: bool, reposition: str, visa_library: str | None = None) -> None:
     manifest = session.manifest
     columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
                TextColumn("{task.fields[freq]}"), TextColumn("last {task.fields[speed]}"),
@@ -159,7 +163,7 @@ def _run(session: Session, *, realtime: bool, reposition: str) -> None:
 
         hooks = RunnerHooks(on_step=on_step, on_analysis=on_analysis, prompt=prompt)
         try:
-            run_session(session, realtime=realtime, reposition=reposition, hooks=hooks)
+            run_session(session, realtime=realtime, reposition=reposition, hooks=hooks, visa_library=visa_library)
         except (KeyboardInterrupt, Terminated) as exc:
             progress.stop()
             console.print(f"[yellow]interrupted ({'Ctrl-C' if isinstance(exc, KeyboardInterrupt) else 'SIGTERM'})"
