@@ -11,7 +11,8 @@ from pydantic import ValidationError
 
 from labrig.analysis.calibration import Calibration
 from labrig.analysis.errors import AnalysisError
-from labrig.analysis.tracking import TrackOptions, TrackSummary, analyze_video, plot_overlay, write_track_csv
+from labrig.analysis.tracking import TrackOptions, TrackSummary, analyze_video, format_track_csv, plot_overlay
+from labrig.atomic import write_text_atomic
 from labrig.cli.common import console, err_console
 from labrig.errors import LabrigError
 
@@ -116,7 +117,7 @@ def track(
                        camera_height_mm, dot_height_mm)
     analysis = analyze_video(video, options)
     out = out or Path(f"{video.name}.track.csv")
-    write_track_csv(analysis.track, out)
+    write_text_atomic(out, format_track_csv(analysis.track))  # never a half-written CSV, never through a link
     if overlay is not None:
         source = analysis.first_frame if analysis.first_frame is not None else video
         plot_overlay(source, analysis.track, overlay)

@@ -89,8 +89,26 @@ class Session:
         if not (session.path / MANIFEST).is_file():
             raise SessionError(f"{session.path} is not a labrig session (no {MANIFEST})",
                                "give a folder under sessions/ made by labrig run-sweep (see labrig sessions list)")
+        session.refuse_links()
         session.manifest  # noqa: B018 - validates
         return session
+
+    def refuse_links(self) -> None:
+        """Raise `UnsafePath` if the session's files or its videos/, tracks/ or analyses/ hold a symbolic link:
+        labrig writes and reads those, and must never do so through a link planted in a session from elsewhere."""
+        for folder in (self.path, *(self.path / sub for sub in ("videos", "tracks", "analyses"))):
+            if folder != self.path and not folder.is_dir():
+                continue
+            try:
+                entries = list(os.scandir(folder))
+            except OSError as exc:
+                raise SessionError(f"cannot read the folder {folder} ({exc.strerror})",
+                                   "check its permissions (ls -ld)") from None
+            for entry in entries:
+                if entry.is_symlink():
+                    raise UnsafePath(f"{entry.path} in session {self.path.name} is a symbolic link",
+                                     "labrig never follows links inside a session; replace it by the real file "
+                                     "or folder")
 
     @contextmanager
     def exclusive(self, doing: str = "resuming") -> Iterator[None]:
@@ -116,7 +134,13 @@ class Session:
                                "check the file's permissions (ls -l) and that the folder is a labrig session") from None
         try:
             return SessionManifest.model_validate_json(data)
-        except (ValidationError, ValueError) as exc:
+        except ValidationError as exc:
+            first = exc.errors()[0]
+            where = ".".join(str(p) for p in first["loc"])
+            detail = f"field {where}: {first['msg']}" if where else first["msg"]
+            raise SessionError(f"{self.path / MANIFEST} is damaged ({detail})",
+                               "restore it from a backup; the raw videos and steps.jsonl are untouched") from None
+        except ValueError as exc:
             raise SessionError(f"{self.path / MANIFEST} is damaged ({str(exc).splitlines()[0]})",
                                "restore it from a backup; the raw videos and steps.jsonl are untouched") from None
 
