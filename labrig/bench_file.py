@@ -105,7 +105,7 @@ class CameraConfig(_Strict):
     @model_validator(mode="after")
     def _backend_fields(self) -> CameraConfig:
         if self.backend == "opencv" and self.source is None:
-            raise ValueError("camera.source is required for the opencv backend (device index, device path or video file)")
+            raise ValueError("camera.source is required for the opencv backend (device index, path or video file)")
         if self.backend == "folder" and self.watch_dir is None:
             raise ValueError("camera.watch_dir is required for the folder backend")
         return self

@@ -25,6 +25,7 @@ from labrig.bench_file import load_bench
 from labrig.plan import SweepPlan
 from labrig.provenance import collect
 from labrig.robot import load_robot
+from labrig.session.ids import new_session_id
 from labrig.session.manifest import Invocation, SessionManifest, StepRecord
 from labrig.session.store import Session
 from labrig.sweep import predictions_table
@@ -65,7 +66,7 @@ def make_session(sessions_dir: Path, robot: str = "60deg", *, kappa_factor: floa
                      record_s=record_s)
     created = datetime(2025, 1, 1, tzinfo=timezone.utc) + timedelta(minutes=next(_ids))
     manifest = SessionManifest(
-        session_id=f"{created:%Y%m%dT%H%M%SZ}_{robot}", created_utc=created, updated_utc=created, robot_name=robot,
+        session_id=new_session_id(profile.name, created), created_utc=created, updated_utc=created, robot_name=robot,
         robot=profile.model_dump(mode="json"), bench=bench, plan=plan,
         tracking={"px_per_mm": PX_PER_MM, "forward": "+x"},
         instruments={"generator": "Agilent Technologies,33220A,SIM00001,2.07-2.06-22-2",

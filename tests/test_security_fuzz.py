@@ -13,7 +13,7 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
-from hypothesis import HealthCheck, given, settings, strategies as st
+from hypothesis import HealthCheck, event, given, settings, strategies as st
 
 import labrig.cli.session_cmds
 import labrig.sweep
@@ -71,6 +71,7 @@ def _run_all(folder: Path, root: Path, capsys) -> None:
         code = run(argv)
         err = capsys.readouterr().err.strip()
         assert code in (0, 2), (argv, code, err)
+        event(f"{argv[0]} exit {code}" + (" (unsafe name)" if "field" in err and "line" in err else ""))
         assert "Traceback" not in err
         lines = [line for line in err.splitlines() if line.strip()]
         if code == 2:
@@ -93,8 +94,8 @@ def journal_lines(draw) -> str:
 
 @FUZZ
 @given(lines=st.lists(journal_lines(), min_size=1, max_size=3))
-def test_random_journal_lines_give_one_line_errors_and_write_nothing_outside(recorded, tmp_path_factory, capsys,  # noqa: F811
-                                                                              cheap_commands, lines):
+def test_random_journal_lines_one_line_errors_nothing_outside(recorded, tmp_path_factory, capsys,  # noqa: F811
+                                                              cheap_commands, lines):
     root = tmp_path_factory.mktemp("fuzz-journal")
     folder = _copy(recorded, root)
     journal = folder / "steps.jsonl"
@@ -127,8 +128,8 @@ def manifest_edits(draw) -> list[tuple[list[str], object]]:
 
 @FUZZ
 @given(edits=manifest_edits())
-def test_random_manifests_give_one_line_errors_and_write_nothing_outside(recorded, tmp_path_factory, capsys,  # noqa: F811
-                                                                         cheap_commands, edits):
+def test_random_manifests_one_line_errors_nothing_outside(recorded, tmp_path_factory, capsys,  # noqa: F811
+                                                         cheap_commands, edits):
     root = tmp_path_factory.mktemp("fuzz-manifest")
     folder = _copy(recorded, root)
     manifest = json.loads((folder / "session.json").read_text())

@@ -99,3 +99,24 @@ def test_status_closes_the_invocation(tmp_path):
     session = Session.create(tmp_path, _manifest())
     manifest = session.set_status("interrupted", "Ctrl-C")
     assert manifest.status == "interrupted" and manifest.status_detail == "Ctrl-C"
+
+
+def test_ids_and_names_are_plain_folder_names(tmp_path):
+    with pytest.raises(ValueError, match="session_id"):
+        _manifest(session_id="../escape")
+    from labrig.session.ids import new_session_id
+
+    now = datetime(2026, 1, 2, 3, 4, 5, tzinfo=timezone.utc)
+    assert new_session_id("../../.my 60°/x", now) == "20260102T030405Z_my-60-x"
+    assert new_session_id("...", now) == "20260102T030405Z_robot"
+
+
+def test_a_hostile_journal_line_is_an_error_naming_line_and_field(tmp_path):
+    session = Session.create(tmp_path, _manifest())
+    session.append_step(_record())
+    line = json.loads(_record().model_dump_json())
+    line["step_id"] = "/tmp/evil"
+    with open(session.journal_path, "a") as handle:
+        handle.write(json.dumps(line) + "\n" + "not json at all\n")
+    with pytest.raises(SessionError, match=r"steps.jsonl line 2: field step_id: '/tmp/evil' is not a step id"):
+        session.steps()
