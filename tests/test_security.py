@@ -240,7 +240,8 @@ def test_concurrent_creation_never_shares_a_folder(tmp_path, monkeypatch):
 # ---- item 4: links inside a session are never followed -----------------------------------------------------
 
 @pytest.mark.parametrize("entry", ["steps.jsonl", "protocol.log", ".lock", "speeds.csv", "analyses", "videos",
-                                   "tracks", "session.json", "videos/r01_0030000Hz.a1.avi"])
+                                   "tracks", "session.json", "videos/r01_0030000Hz.a1.avi",
+                                   "tracks/r01_0030000Hz.json", "report.html"])
 def test_links_inside_a_session_are_refused(session_copy, tmp_path, capsys, entry):
     outside = tmp_path / "outside"
     target = outside / "target"
@@ -256,7 +257,7 @@ def test_links_inside_a_session_are_refused(session_copy, tmp_path, capsys, entr
     original.symlink_to(target)
     before = _tree(tmp_path, skip=session_copy)
     for argv in (["resume", str(session_copy)], ["analyze", str(session_copy), "--name", "x"],
-                 ["fit", str(session_copy)], ["sessions", "show", str(session_copy)]):
+                 ["fit", str(session_copy)], ["sessions", "show", str(session_copy)], ["report", str(session_copy)]):
         assert run(argv) == 2, argv
         _one_line_error(capsys, "symbolic link")
     assert run(["sessions", "list", "--sessions-dir", str(session_copy.parent)]) == 0

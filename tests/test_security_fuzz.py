@@ -67,7 +67,7 @@ def _copy(recorded: Path, root: Path) -> Path:  # noqa: F811
 def _run_all(folder: Path, root: Path, capsys) -> None:
     before = _tree(root, skip=folder)
     for argv in (["sessions", "show", str(folder)], ["analyze", str(folder), "--name", "fuzz"],
-                 ["resume", str(folder)]):
+                 ["resume", str(folder), "--yes"]):  # --yes: a manifest turned "real bench" asks no question
         code = run(argv)
         err = capsys.readouterr().err.strip()
         assert code in (0, 2), (argv, code, err)
@@ -136,7 +136,9 @@ def test_random_manifests_one_line_errors_nothing_outside(recorded, tmp_path_fac
     for place, value in edits:
         target = manifest
         for key in place[:-1]:
-            target = target[key] if isinstance(target.get(key), dict) else target.setdefault(key, {})
+            if not isinstance(target.get(key), dict):
+                target[key] = {}
+            target = target[key]
         target[place[-1]] = value
     (folder / "session.json").write_text(json.dumps(manifest))
     capsys.readouterr()

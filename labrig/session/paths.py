@@ -11,13 +11,14 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
-from labrig.atomic import open_nofollow, read_bytes_nofollow
 from labrig.errors import UnsafePath
 
 #: A step id as `labrig.plan.step_id` makes it: repeat number and frequency to the millihertz.
 STEP_ID = re.compile(r"r\d{2,4}_\d{7,10}Hz(?:\d{3})?")
 #: A recorded video as the cameras name it: `videos/<step id>[.a<attempt>]<one or more suffixes>`.
-VIDEO = re.compile(r"videos/(?P<step_id>r\d{2,4}_\d{7,10}Hz(?:\d{3})?)(?:\.[A-Za-z0-9]{1,12}){1,4}")
+VIDEO = re.compile(rf"videos/(?P<step_id>{STEP_ID.pattern})(?:\.[A-Za-z0-9]{{1,12}}){{1,4}}")
+#: What to do about a journal line that breaks these rules.
+JOURNAL_FIX = "the journal was edited or made elsewhere; remove that line or restore it from the session's origin"
 #: The pydantic error type of a name that fails these rules inside a model (see `manifest.StepRecord`).
 UNSAFE_ERROR = "unsafe_path"
 #: A folder or file name a user picks (analysis names): no leading dot, no separators.
@@ -77,15 +78,15 @@ def video_file(session_root: Path, video: str, step_id: str, *, source: str) -> 
     match = VIDEO.fullmatch(video) if isinstance(video, str) else None
     if match is None or match["step_id"] != step_id:
         raise UnsafePath(f"{source}: video {video!r} is not a video of step {step_id!r} under videos/",
-                         "the journal was edited or made elsewhere; run labrig sessions check on it")
+                         JOURNAL_FIX)
     return inside(session_root, video, source=source, field="video")
 
 
-def child(parent: Path, name: str, *, what: str, pattern: re.Pattern[str] = NAME) -> Path:
+def child(parent: Path, name: str, *, what: str, pattern: re.Pattern[str] = NAME, longest: int = 64) -> Path:
     """`parent/name` for a name given by a user (analysis name, session id): one plain part, no link."""
     if not isinstance(name, str) or not pattern.fullmatch(name):
         raise UnsafePath(f"{what} {name!r} is not usable as a folder name",
-                         "use letters, digits, '.', '_' or '-', starting with a letter or digit (at most 64)")
+                         f"use letters, digits, '.', '_' or '-', starting with a letter or digit (at most {longest})")
     path = Path(parent) / name
     if path.is_symlink():
         raise UnsafePath(f"{what} {name!r}: {path} is a symbolic link", "labrig never follows links there")
@@ -101,5 +102,5 @@ def real_folder(path: Path, *, source: str) -> Path:
     return path
 
 
-__all__ = ["NAME", "SESSION_ID", "STEP_ID", "UNSAFE_ERROR", "VIDEO", "UnsafePath", "child", "inside", "matching",
-           "open_nofollow", "read_bytes_nofollow", "real_folder", "relative_parts", "step_file", "video_file"]
+__all__ = ["JOURNAL_FIX", "NAME", "SESSION_ID", "STEP_ID", "UNSAFE_ERROR", "VIDEO", "UnsafePath", "child", "inside",
+           "matching", "real_folder", "relative_parts", "step_file", "video_file"]

@@ -67,7 +67,7 @@ class Session:
         base = manifest.session_id
         for attempt in range(1, MAX_ID_ATTEMPTS + 1):
             session_id = base if attempt == 1 else f"{base}-{attempt}"
-            path = paths.child(sessions_dir, session_id, what="session id", pattern=paths.SESSION_ID)
+            path = paths.child(sessions_dir, session_id, what="session id", pattern=paths.SESSION_ID, longest=128)
             try:
                 path.mkdir()
             except FileExistsError:
@@ -83,10 +83,15 @@ class Session:
     def open(cls, path: Path | str) -> Session:
         """Open an existing session folder, checking that its manifest is readable."""
         session = cls(Path(path))
-        if (session.path / MANIFEST).is_symlink():
+        try:
+            is_link, is_file = (session.path / MANIFEST).is_symlink(), (session.path / MANIFEST).is_file()
+        except OSError as exc:
+            raise SessionError(f"cannot read the folder {session.path} ({exc.strerror})",
+                               "check its permissions (ls -ld)") from None
+        if is_link:
             raise UnsafePath(f"{session.path / MANIFEST} is a symbolic link",
                              "labrig never follows links inside a session; replace it by the real file")
-        if not (session.path / MANIFEST).is_file():
+        if not is_file:
             raise SessionError(f"{session.path} is not a labrig session (no {MANIFEST})",
                                "give a folder under sessions/ made by labrig run-sweep (see labrig sessions list)")
         session.refuse_links()
@@ -332,7 +337,7 @@ def _raise_if_unsafe(exc: ValidationError, where: str) -> None:
         if error["type"] == paths.UNSAFE_ERROR:
             field = ".".join(str(p) for p in error["loc"]) or "video"
             raise UnsafePath(f"{where}: field {field}: {error['msg']}",
-                             "the journal was edited or made elsewhere; remove that line (labrig sessions check)")
+                             paths.JOURNAL_FIX)
 
 
 @dataclass(frozen=True)
