@@ -16,9 +16,9 @@ from labrig.errors import ConfigError
 #: Built-in bench names, shipped in `labrig/bench_files/<name>.toml`.
 BUILTIN_BENCHES = ("sim",)
 SIM_RESOURCE = "sim"
-#: What a bench file (or a session's copy of it) may name as `visa_backend`: `@py`, `@ivi`, `@sim`, ...
 #: `scheme:` at the start of a camera source (two letters at least, so a Windows drive letter `C:` stays a path).
 URL_SCHEME = re.compile(r"[A-Za-z][A-Za-z0-9+.-]+:")
+#: What a bench file (or a session's copy of it) may name as `visa_backend`: `@py`, `@ivi`, `@sim`, ...
 VISA_BACKEND = re.compile(r"@[a-z][a-z0-9_]{0,31}")
 
 
@@ -31,7 +31,7 @@ class GeneratorConfig(_Strict):
 
     model: Literal["agilent-33220a"] = "agilent-33220a"
     resource: str = Field(description="VISA resource string, or 'sim' to start the 33220A emulator")
-    visa_backend: str = Field("@py", description="pyvisa backend: '@py' (pyvisa-py), '@ivi' or '' for NI-VISA/Keysight")
+    visa_backend: str = Field("@py", description="pyvisa backend: '@py' (pyvisa-py), '@ivi' or '' (NI-VISA/Keysight)")
     timeout_s: float = Field(2.0, gt=0, le=60)
 
     @field_validator("visa_backend")

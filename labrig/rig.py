@@ -244,8 +244,8 @@ def emergency_off(config: BenchConfig, visa_library: str | None = None) -> bool:
     from labrig.drivers.scpi import SCPIConnection, VisaOpener
 
     gen = config.generator
-    connection = SCPIConnection(VisaOpener(gen.resource, gen.timeout_s, visa_library or gen.visa_backend), gen.resource,
-                                timeout_s=gen.timeout_s)
+    opener = VisaOpener(gen.resource, gen.timeout_s, visa_library or gen.visa_backend)
+    connection = SCPIConnection(opener, gen.resource, timeout_s=gen.timeout_s)
     try:
         connection.send_urgent("OUTP OFF")
         return not connection.query_bool("OUTP?")

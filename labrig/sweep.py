@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from labrig.atomic import open_append_text
 from labrig.rig import Rig, PlanCheck, check_plan
 from labrig.bench_file import BenchConfig, SimConfig
 from labrig.errors import SessionError
@@ -22,7 +23,6 @@ from labrig.plan import SweepPlan
 from labrig.provenance import collect
 from labrig.robot import RobotProfile
 from labrig.runner import Reposition, RunnerHooks, SweepRunner, Terminated, sigterm_as_exception
-from labrig.atomic import open_append_text
 from labrig.session.ids import new_session_id
 from labrig.session.manifest import Invocation, SessionManifest, utc_now
 from labrig.session.store import Session
