@@ -51,11 +51,15 @@ def track_video(video: str, options: dict[str, Any], step_id: str) -> TrackedSte
 
 
 def write_tracked(tracks_dir: Path, step: TrackedStep) -> None:
-    """The one writer: `tracks/<step_id>.csv` (if tracked) and `.json`, each atomically."""
+    """The one writer: `tracks/<step_id>.csv` (if tracked) and `.json`, each atomically, at confined paths."""
+    from labrig.session.paths import step_file
+
     tracks_dir.mkdir(parents=True, exist_ok=True)
+    root, folder = tracks_dir.parent, tracks_dir.name
     if step.track_csv is not None:
-        write_text_atomic(tracks_dir / f"{step.step_id}.csv", step.track_csv)
-    write_text_atomic(tracks_dir / f"{step.step_id}.json", json.dumps(step.summary, indent=2, default=str))
+        write_text_atomic(step_file(root, folder, step.step_id, ".csv", source="the analysis job"), step.track_csv)
+    write_text_atomic(step_file(root, folder, step.step_id, ".json", source="the analysis job"),
+                      json.dumps(step.summary, indent=2, default=str))
 
 
 @dataclass(frozen=True)
@@ -90,7 +94,8 @@ def reanalyze(session: Session, options: dict[str, Any], name: str | None = None
     written by this process alone. `on_done(step_id)` is called after each result is stored (progress).
     """
     name, root = start_reanalysis(session, name, options)
-    calls = [(str(session.path / r.video), options, r.step_id) for r in session.steps()]
+    # every journal path is checked (confined to the session) before anything is written
+    calls = [(str(session.video_path(r)), options, r.step_id) for r in session.steps()]
     if executor is None:
         results: Iterator[TrackedStep] = (track_video(*call) for call in calls)
     else:

@@ -8,12 +8,12 @@ import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
-from datetime import datetime
 from pathlib import Path
 from typing import Any
 
 import pandas as pd
 
+from labrig.atomic import open_append_text
 from labrig.rig import Rig, PlanCheck, check_plan
 from labrig.bench_file import BenchConfig, SimConfig
 from labrig.cameras import bytes_per_frame as camera_bytes_per_frame
@@ -23,6 +23,7 @@ from labrig.predictions import prediction_table
 from labrig.provenance import collect
 from labrig.robot import RobotProfile
 from labrig.runner import Reposition, RunnerHooks, SweepRunner, Terminated, sigterm_as_exception
+from labrig.session.ids import new_session_id
 from labrig.session.manifest import Invocation, SessionManifest, utc_now
 from labrig.session.store import Session
 
@@ -81,23 +82,17 @@ def predictions_table(profile: RobotProfile, plan: SweepPlan, progress=None) -> 
                             plan.frequencies())
 
 
-def session_id_for(robot_name: str, now: datetime | None = None) -> str:
-    stamp = (now or utc_now()).strftime("%Y%m%dT%H%M%SZ")
-    label = Path(robot_name).stem if robot_name.endswith(".toml") else robot_name
-    return f"{stamp}_{label}"
-
-
 def create_session(sessions_dir: Path, robot_name: str, profile: RobotProfile, bench: BenchConfig,
                    plan: SweepPlan, tracking: dict[str, Any]) -> Session:
     now = utc_now()
     manifest = SessionManifest(
-        session_id=session_id_for(robot_name, now), created_utc=now, updated_utc=now, robot_name=robot_name,
+        session_id=new_session_id(profile.name, now), created_utc=now, updated_utc=now, robot_name=robot_name,
         robot=profile.model_dump(mode="json"), bench=bench, plan=plan, tracking=tracking,
     )
     return Session.create(sessions_dir, manifest)
 
 
-def make_bench(manifest: SessionManifest, realtime: bool) -> Rig:
+def make_bench(manifest: SessionManifest, realtime: bool, visa_library: str | None = None) -> Rig:
     """The bench of a session; on the sim bench the simulated robot is the session's robot with its gap."""
     sim_robot = None
     if manifest.bench.is_simulated:
@@ -105,11 +100,12 @@ def make_bench(manifest: SessionManifest, realtime: bool) -> Rig:
 
         profile = RobotProfile.model_validate(manifest.robot)
         sim_robot = SimRobot(profile.params, profile.drive_amplitude_per_volt, manifest.bench.sim or SimConfig())
-    return Rig(manifest.bench, sim_robot=sim_robot, realtime=realtime)
+    return Rig(manifest.bench, sim_robot=sim_robot, realtime=realtime, visa_library=visa_library)
 
 
 def run_session(session: Session, *, realtime: bool = False, reposition: Reposition = "auto",
-                hooks: RunnerHooks | None = None, command: str | None = None, bench: Rig | None = None) -> Session:
+                hooks: RunnerHooks | None = None, command: str | None = None, bench: Rig | None = None,
+                visa_library: str | None = None) -> Session:
     """Open the session's bench and run every step its journal lacks; the output is off afterwards.
 
     `bench` (unopened) may be passed to keep a handle on it, e.g. to inspect the simulated instruments.
@@ -124,7 +120,7 @@ def run_session(session: Session, *, realtime: bool = False, reposition: Reposit
         session.save_manifest(manifest)
         with protocol_log(session.path / PROTOCOL_LOG), sigterm_as_exception():
             try:
-                bench = bench or make_bench(manifest, realtime)
+                bench = bench or make_bench(manifest, realtime, visa_library)
                 bench.open()
             except (KeyboardInterrupt, Terminated):  # Rig.open has already switched off and released
                 session.set_status("interrupted", "while opening the bench")
@@ -148,7 +144,7 @@ def run_session(session: Session, *, realtime: bool = False, reposition: Reposit
 def protocol_log(path: Path) -> Iterator[None]:
     """Keep every instrument exchange (drivers, DEBUG), the app's messages (INFO) and Python warnings (such as
     a camera's near-miss settings) in the session's log."""
-    handler = logging.FileHandler(path, encoding="utf-8")
+    handler = logging.StreamHandler(open_append_text(path))  # never through a link planted in the session
     handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
     # labrig.drivers propagates into labrig's handler; only its level is raised, so no line is written twice.
     levels = [(logging.getLogger("labrig.drivers"), logging.DEBUG), (logging.getLogger("labrig"), logging.INFO),
@@ -169,6 +165,7 @@ def protocol_log(path: Path) -> Iterator[None]:
             logger.setLevel(level)
         logging.captureWarnings(False)
         handler.close()
+        handler.stream.close()
 
 
 def resumable(session: Session) -> Session:

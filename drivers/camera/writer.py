@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import secrets
 import shutil
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -37,8 +38,9 @@ def with_suffix_appended(stem: Path, suffix: str) -> Path:
 
 
 def partial_path(final: Path) -> Path:
-    """Hidden temporary name beside `final`, keeping its suffix so FFmpeg picks the same container."""
-    return final.parent / f".{final.name}.partial{final.suffix}"
+    """A fresh, unpredictable hidden name beside `final` (so no link can be planted there in advance),
+    keeping its suffix so FFmpeg picks the same container."""
+    return final.parent / f".{final.name}.{secrets.token_hex(8)}.partial{final.suffix}"
 
 
 def timestamps_path_for(recording_path: Path) -> Path:
@@ -94,7 +96,7 @@ def write_text_atomically(path: Path, text: str, what: str) -> None:
     """Write a small text sidecar under a temporary name, fsync it, and rename it into place."""
     temp = partial_path(path)
     try:
-        with open(temp, "w", encoding="ascii", newline="\n") as handle:
+        with open(temp, "x", encoding="ascii", newline="\n") as handle:  # exclusive: never through a link
             handle.write(text)
             handle.flush()
             os.fsync(handle.fileno())

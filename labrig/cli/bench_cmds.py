@@ -3,11 +3,16 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
 from rich.table import Table
 
-from labrig.cli.common import console, volts
+from labrig.cli.common import VISA_LIBRARY_HELP, console, visa_library, volts
+
+if TYPE_CHECKING:
+    from labrig.rig import Rig
 
 bench_app = typer.Typer(help="Check a bench's instruments and limits.", no_args_is_help=True)
 
@@ -21,6 +26,7 @@ CAMERAS_OPENED_BY_CHECK = ("sim", "basler")
 def bench_check(
     bench: str = typer.Option("sim", "--bench", help=BENCH_HELP),
     at: str = typer.Option("75", "--volts", help="PZT peak voltage to size the generator amplitude for"),
+    library: Path | None = typer.Option(None, "--visa-library", help=VISA_LIBRARY_HELP),
 ) -> None:
     """Connect, print each instrument's identity, the limits and the generator Vpp for 75 V; outputs stay off.
 
@@ -35,7 +41,8 @@ def bench_check(
     target = volts(at, "--volts")
     check_pzt_volts(config, target)
     check_plan(config, SweepPlan(volts=target, repeats=1))  # amplifier current over the default sweep
-    with Rig(config, open_camera=config.camera.backend in CAMERAS_OPENED_BY_CHECK) as opened:
+    with Rig(config, open_camera=config.camera.backend in CAMERAS_OPENED_BY_CHECK,
+             visa_library=visa_library(library)) as opened:
         ids = opened.identities()
         table = Table(title=f"bench {config.name}", show_header=False)
         table.add_row("generator", ids.get("generator", "?"))
@@ -66,17 +73,18 @@ def camera_details(opened: Rig) -> dict[str, str]:
             "settings": ", ".join(f"{k} = {v}" for k, v in cam.model_dump(exclude={"backend"}).items())}
 
 
-def safe(bench: str = typer.Option("sim", "--bench", help=BENCH_HELP)) -> None:
+def safe(bench: str = typer.Option("sim", "--bench", help=BENCH_HELP),
+         library: Path | None = typer.Option(None, "--visa-library", help=VISA_LIBRARY_HELP)) -> None:
     """Switch every output off (for use from another terminal, or after a crash)."""
     from labrig.bench_file import load_bench
     from labrig.rig import Rig, emergency_off
 
     config = load_bench(bench)
     if config.is_simulated:  # the sim bench's emulator lives only inside the process that started it
-        with Rig(config, open_camera=False) as opened:
+        with Rig(config, open_camera=False, visa_library=visa_library(library)) as opened:
             confirmed = opened.safe_off()
     else:
-        confirmed = emergency_off(config)
+        confirmed = emergency_off(config, visa_library(library))
     console.print(f"generator output OFF{' (confirmed)' if confirmed else ' sent, NOT confirmed — check the unit'}")
 
 

@@ -42,10 +42,13 @@ def fit(
     from labrig.report import fit_session
     from labrig.report import format as fmt
     from labrig.session.find import resolve_session
+    from labrig.session.store import Session
 
     params = parse_params(param)
-    session = resolve_session(session)
-    stored = fit_session(session, params=params, freq_range=parse_range(range_) if range_ else None, name=name)
+    freq_range = parse_range(range_) if range_ else None
+    opened = Session.open(resolve_session(session))
+    with opened.exclusive(doing="fitting"):
+        stored = fit_session(opened, params=params, freq_range=freq_range, name=name)
     result = stored.result
     table = Table("", "fitted", "nominal", title=f"{stored.session_id}: {stored.name}")
     table.add_row("κ (N·m/rad)", fmt.with_error(result.kappa, result.kappa_err, 3),

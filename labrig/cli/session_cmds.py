@@ -6,6 +6,7 @@ import os
 from pathlib import Path
 
 import typer
+from rich.markup import escape
 from rich.table import Table
 
 from labrig.cli.common import SESSION_HELP, SESSIONS_DIR_HELP, console, open_session, plural
@@ -21,24 +22,26 @@ def sessions_list(
 ) -> None:
     """One line per session: id, robot, bench, status, steps recorded of planned."""
     from labrig.errors import SessionError
-    from labrig.session.find import session_folders
-    from labrig.session.store import Session
+    from labrig.session.store import list_sessions
 
-    folders = session_folders(sessions_dir)
-    if not folders:
+    listed = list_sessions(sessions_dir)
+    if not listed:
         console.print(f"no sessions under {sessions_dir}")
         return
     table = Table("session", "robot", "bench", "status", "steps", "analysed")
-    for folder in folders:
+    for item in listed:
+        folder, session = item.folder, item.session
         try:
-            session = Session.open(folder)
+            if session is None:
+                raise SessionError(item.problem or "unreadable")
             manifest = session.manifest
             analysed = str(len(session.speeds()))
+            steps = f"{len(session.steps())}/{manifest.plan.n_steps}"
         except SessionError as exc:
-            table.add_row(folder.name, "", "", f"[red]unreadable[/] ({exc.problem})", "", "")
+            table.add_row(escape(folder.name), "", "", f"[red]unreadable[/] ({escape(exc.problem)})", "", "")
             continue
-        table.add_row(folder.name, manifest.robot_name, manifest.bench.name, _status(manifest.status),
-                      f"{len(session.steps())}/{manifest.plan.n_steps}", analysed)
+        table.add_row(escape(folder.name), escape(manifest.robot_name), escape(manifest.bench.name),
+                      _status(manifest.status), steps, analysed)
     console.print(table)
 
 
@@ -51,21 +54,24 @@ def sessions_show(
     session = open_session(session_ref, sessions_dir)
     manifest = session.manifest
     plan = manifest.plan
-    info = Table(show_header=False, title=session.path.name)
-    info.add_row("status", _status(manifest.status) + (f" ({manifest.status_detail})" if manifest.status_detail else ""))
-    info.add_row("robot", manifest.robot_name)
-    info.add_row("bench", f"{manifest.bench.name} ({'simulated' if manifest.bench.is_simulated else 'real'})")
+    info = Table(show_header=False, title=escape(session.path.name))  # the session's texts are shown, not styled
+    detail = f" ({escape(manifest.status_detail)})" if manifest.status_detail else ""
+    info.add_row("status", _status(manifest.status) + detail)
+    info.add_row("robot", escape(manifest.robot_name))
+    info.add_row("bench", f"{escape(manifest.bench.name)} ({'simulated' if manifest.bench.is_simulated else 'real'})")
     for name, ident in manifest.instruments.items():
-        info.add_row(name, ident)
+        info.add_row(escape(name), escape(ident))
     info.add_row("plan", f"{plan.start_hz / 1e3:g}–{plan.stop_hz / 1e3:g} kHz step {plan.step_hz / 1e3:g} kHz, "
                          f"{plan.volts:g} V, {plural(plan.repeats, 'repeat')}, {plan.order}")
     info.add_row("steps", f"{len(session.steps())} of {plan.n_steps} recorded")
     if manifest.invocations:
         prov = manifest.invocations[0].provenance
-        info.add_row("labrig", f"{prov.labrig_version} (git {prov.git_commit or 'n/a'}) on {prov.host}, "
-                               f"Python {prov.python}")
-    analyses = sorted(p.name for p in (session.path / "analyses").iterdir()) if (session.path / "analyses").is_dir() else []
-    info.add_row("analyses", ", ".join(analyses) or "none")
+        info.add_row("labrig", escape(f"{prov.labrig_version} (git {prov.git_commit or 'n/a'}) on {prov.host}, "
+                                      f"Python {prov.python}"))
+    analyses_dir = session.path / "analyses"
+    is_real = analyses_dir.is_dir() and not analyses_dir.is_symlink()
+    analyses = sorted(p.name for p in analyses_dir.iterdir()) if is_real else []
+    info.add_row("analyses", escape(", ".join(analyses)) or "none")
     console.print(info)
     speeds = session.speeds()
     grouped = speeds.groupby("freq_hz")["speed_mm_s"].mean().dropna() if len(speeds) else speeds
@@ -112,7 +118,8 @@ def analyze(
     context = multiprocessing.get_context("spawn")
     with Progress(console=console) as progress, ProcessPoolExecutor(max_workers=max(1, jobs), mp_context=context) as pool:
         task = progress.add_task(f"analysing {plural(total, 'video')}", total=total)
-        done = reanalyze(session, options, name=name, executor=pool, on_done=lambda _: progress.advance(task))
+        with session.exclusive(doing="analysing"):
+            done = reanalyze(session, options, name=name, executor=pool, on_done=lambda _: progress.advance(task))
     console.print(f"analysis [bold]{done.name}[/]: {done.measured} of {plural(done.steps, 'step')} measured → "
                   f"{done.root / 'speeds.csv'}")
 

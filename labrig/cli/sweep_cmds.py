@@ -10,7 +10,8 @@ from typing import TYPE_CHECKING
 import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-from labrig.cli.common import SESSION_HELP, SESSIONS_DIR_HELP, console, hz, open_session, plural, seconds, volts
+from labrig.cli.common import (SESSION_HELP, SESSIONS_DIR_HELP, VISA_LIBRARY_HELP, console, hz, open_session, plural,
+                                 seconds, visa_library, volts)
 from labrig.errors import ConfigError
 from labrig.units import format_hz
 from labrig.validation import one_line
@@ -46,6 +47,7 @@ def run_sweep(
     sessions_dir: Path = typer.Option(Path("sessions"), "--sessions-dir", help="where session folders go"),
     overrides: list[str] = typer.Option([], "--set", help="override a robot profile field, e.g. kappa=20"),
     yes: bool = typer.Option(False, "--yes", help="real bench: skip the confirmation of the amplifier's gain knob"),
+    library: Path | None = typer.Option(None, "--visa-library", help=VISA_LIBRARY_HELP),
 ) -> None:
     """Step the plan on the bench, film and track every step, and store speeds beside the model's predictions."""
     from labrig.bench_file import load_bench
@@ -57,6 +59,7 @@ def run_sweep(
         raise ConfigError(f"--reposition {reposition!r} is not known", f"use one of {', '.join(REPOSITION)}")
     profile = load_robot(robot, overrides)
     config = load_bench(bench)
+    library_path = visa_library(library)
     plan = _plan(start=hz(start, "--start"), stop=hz(stop, "--stop"), step=hz(step, "--step"),
                  volts=volts(at, "--volts"), repeats=repeats, order=order, settle=seconds(settle, "--settle"),
                  record=seconds(record, "--record"), seed=seed)
@@ -76,7 +79,7 @@ def run_sweep(
     session = create_session(sessions_dir, robot, profile, config, plan, tracking_options(config))
     session.write_predictions(predictions)
     console.print(f"session [bold]{session.path}[/]")
-    _run(session, realtime=realtime, reposition=reposition)
+    _run(session, realtime=realtime, reposition=reposition, visa_library=library_path)
 
 
 def resume(
@@ -85,12 +88,14 @@ def resume(
     reposition: str = typer.Option("auto", "--reposition", help="prompt, auto or never"),
     yes: bool = typer.Option(False, "--yes", help="real bench: skip the confirmation of the amplifier's gain knob"),
     sessions_dir: Path = typer.Option(Path("sessions"), "--sessions-dir", help=SESSIONS_DIR_HELP),
+    library: Path | None = typer.Option(None, "--visa-library", help=VISA_LIBRARY_HELP),
 ) -> None:
     """Complete an interrupted session: only the steps its journal lacks are run; nothing is redone or lost."""
     from labrig.sweep import resumable
 
     if reposition not in REPOSITION:
         raise ConfigError(f"--reposition {reposition!r} is not known", f"use one of {', '.join(REPOSITION)}")
+    library_path = visa_library(library)
     session = resumable(open_session(session_ref, sessions_dir))
     with session.exclusive():  # refuse a session in use before any prompt or progress bar
         pass
@@ -99,7 +104,7 @@ def resume(
     console.print(f"resuming [bold]{session.path}[/]: {done} of {plural(manifest.plan.n_steps, 'step')} already "
                   "recorded")
     _confirm_manual_settings(manifest.bench, manifest.plan.volts, yes)
-    _run(session, realtime=realtime, reposition=reposition)
+    _run(session, realtime=realtime, reposition=reposition, visa_library=library_path)
 
 
 def _plan(*, start: float, stop: float, step: float, volts: float, repeats: int, order: str, settle: float,
@@ -165,7 +170,7 @@ def _print_plan(plan: SweepPlan, bench_name: str, robot_name: str, dry) -> None:
         f"{dry.check.max_current_a * 1e3:.0f} mA")
 
 
-def _run(session: Session, *, realtime: bool, reposition: str) -> None:
+def _run(session: Session, *, realtime: bool, reposition: str, visa_library: str | None = None) -> None:
     from labrig.runner import RunnerHooks, Terminated
     from labrig.sweep import run_session
 
@@ -195,7 +200,7 @@ def _run(session: Session, *, realtime: bool, reposition: str) -> None:
 
         hooks = RunnerHooks(on_step=on_step, on_analysis=on_analysis, prompt=prompt)
         try:
-            run_session(session, realtime=realtime, reposition=reposition, hooks=hooks)
+            run_session(session, realtime=realtime, reposition=reposition, hooks=hooks, visa_library=visa_library)
         except (KeyboardInterrupt, Terminated) as exc:
             progress.stop()
             console.print(f"[yellow]interrupted ({'Ctrl-C' if isinstance(exc, KeyboardInterrupt) else 'SIGTERM'})"

@@ -117,14 +117,15 @@ def track(
     dot_height_mm: float = typer.Option(0.0, "--dot-height-mm", help="Height of the dot above the floor."),
 ) -> None:
     """Track the painted dot; print the signed speed along the forward axis and write the trajectory CSV."""
-    from labrig.analysis.tracking import analyze_video, plot_overlay, write_track_csv
+    from labrig.analysis.tracking import analyze_video, format_track_csv, plot_overlay
+    from labrig.atomic import write_text_atomic
 
     calibration = _calibration(scale_points, checkerboard, board, square_mm)
     options = _options(px_per_mm, fps, forward, seed, roi, window, method, dot_radius, dark, calibration,
                        camera_height_mm, dot_height_mm)
     analysis = analyze_video(video, options)
     out = out or Path(f"{video.name}.track.csv")
-    write_track_csv(analysis.track, out)
+    write_text_atomic(out, format_track_csv(analysis.track))  # never a half-written CSV, never through a link
     if overlay is not None:
         source = analysis.first_frame if analysis.first_frame is not None else video
         plot_overlay(source, analysis.track, overlay)
