@@ -483,7 +483,7 @@ def _raise_if_missing_transport(resource: str, exc: ValueError) -> None:
     for marker, extra, what, more in _TRANSPORT_EXTRAS:
         if "install" in text.lower() and marker.lower() in text.lower():
             raise ConnectionFailed(
-                f"{resource} needs pyvisa-py's {what} support, which is not installed",
+                f"{resource} needs pyvisa-py's {what} support ({marker}), which is not installed",
                 f"pip install -e '.[{extra}]' ({more}), or use the LAN resource TCPIP0::<ip>::5025::SOCKET",
             ) from None
 
