@@ -8,6 +8,9 @@ Public API (a contract for notebooks, the runner, the report and outside checks)
 - `simulate(p, drive, duration, normal="signed") -> SimulationResult` (reference integrator)
 - `sweep(p, freqs_hz, amplitude, duration=2e-3, window=1e-3, normal="signed") -> speeds in m/s`
 - `sweep_details(...) -> SweepResult` with per-frequency diagnostics
+- `steady_state(p, drive, *, max_duration=0.1, normal="signed") -> SteadyState` (long run, settled or not)
+- `steady_sweep(p, freqs_hz, amplitude, *, max_duration=0.1, ...) -> SteadySweep`
+All sweeps take `executor=` (any concurrent.futures.Executor); normal is "signed", "abs" or "unilateral".
 """
 
 from labrig.analysis.model.drive import Drive
@@ -16,7 +19,8 @@ from labrig.analysis.model.regimes import REGIME_COLOURS, Regime
 from labrig.analysis.model.resonances import Resonances, resonances, speed_bound
 from labrig.analysis.model.result import Diagnostics, SimulationResult, SwitchEvent
 from labrig.analysis.model.simulation import simulate
-from labrig.analysis.model.sweeps import DEFAULT_STEPS_PER_CYCLE, SweepResult, sweep, sweep_details
+from labrig.analysis.model.steady import SteadyState, steady_state
+from labrig.analysis.model.sweeps import DEFAULT_STEPS_PER_CYCLE, SteadySweep, SweepResult, steady_sweep, sweep, sweep_details
 
 __all__ = [
     "DEFAULT_STEPS_PER_CYCLE",
@@ -27,11 +31,15 @@ __all__ = [
     "Resonances",
     "RobotParams",
     "SimulationResult",
+    "SteadyState",
+    "SteadySweep",
     "SweepResult",
     "SwitchEvent",
     "resonances",
     "simulate",
     "speed_bound",
+    "steady_state",
+    "steady_sweep",
     "sweep",
     "sweep_details",
 ]

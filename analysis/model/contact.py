@@ -20,10 +20,12 @@ class ContactModel:
 
     def __init__(self, p: RobotParams, drive: Drive, normal: str) -> None:
         if normal not in NORMAL_MODES:
-            raise AnalysisError(f"unknown normal-force mode {normal!r} — use 'signed' or 'abs'")
+            raise AnalysisError(f"unknown normal-force mode {normal!r} — use 'signed', 'abs' or 'unilateral'")
         self.p = p
         self.drive = drive
+        self.normal = normal
         self.use_abs = normal == "abs"
+        self.unilateral = normal == "unilateral"
         self.drive_accel = -drive.sign * drive.amplitude * drive.omega**2
         #: Force margin guarding stick -> slip against grazing (1e-9 of the largest normal load).
         self.tol_force = 1e-9 * p.mass * (p.g + drive.amplitude * drive.omega**2)

@@ -3,9 +3,12 @@
 It integrates the same model as the reference but in tip coordinates q = (x_l, phi, x_l', phi') with
 phi = theta - theta_bar, so stick is the sub-case x_l' = 0 and "the tip stops" is the zero of one state
 component. Steps are h = T_drive / M with M whole, so G(t) at every stage comes from a per-run table. Each
-step checks the event functions at its end; a sign change is bracketed on the step's cubic Hermite
-interpolant and then polished on a true Runge-Kutta sub-step from the step's start, so switching times carry
-the integrator's own accuracy. Only the mean speed and diagnostics are returned, no time series.
+step checks the contact law's event functions at its end and at its midpoint (on the step's cubic Hermite
+interpolant, so a brief excursion inside a step is not missed); a sign change is bracketed on the interpolant
+and then polished on a true Runge-Kutta sub-step from the step's start, so switching times carry the
+integrator's own accuracy. What a regime integrates and what an event does is the contact law's business
+(`fast_laws`); the unilateral law's flight phase is exact (`fast_flight`). Only the mean speed, the body x at
+each drive period and diagnostics are returned, no time series.
 """
 
 from __future__ import annotations
@@ -15,6 +18,28 @@ import math
 import numpy as np
 
 from labrig.analysis.model._jit import jit
+from labrig.analysis.model.fast_flight import _A_EVENTS, _A_FIRST, _A_FLIGHT, _A_LIFT, _A_NEG, _A_NMIN, _A_XW, flight
+from labrig.analysis.model.fast_laws import (
+    _CB,
+    _OM,
+    _R,
+    _S0,
+    _SB,
+    _TB,
+    EV_NONE,
+    EV_TIP_STOPS,
+    FLIGHT,
+    STICK,
+    after_event,
+    body_x,
+    decide,
+    event_of,
+    gravity,
+    rhs,
+    rhs_ext,
+    slip_sign,
+    watched,
+)
 
 # FMA contraction, reciprocal multiplies, no signed-zero care: ~1.5x faster, no loss of accuracy here.
 _FAST = {"contract", "arcp", "nsz"}
@@ -22,9 +47,6 @@ _FAST = {"contract", "arcp", "nsz"}
 STATUS_OK = 0
 STATUS_BREAKDOWN = 1  # theta left (0, pi/2) or the backward-slip normal force diverged
 STATUS_CHATTER = 2  # more switches than max_events (Zeno-like chattering)
-
-# Indices into the constants tuple C built by `run_constants`.
-_R, _KM, _ZM, _DB, _CB, _SB, _MUK, _MUS, _TOL, _G, _AW2, _OM, _PH, _ABS, _S0, _TB, _IR = range(17)
 
 # Tsitouras' 5(4) pair (FSAL: the 7th stage is the rhs at the step's end); only the 5th-order weights are used.
 _C2, _C3, _C4, _C5 = 0.161, 0.327, 0.9, 0.9800255409045097
@@ -40,102 +62,6 @@ _STAGE_TIMES = (0.0, _C2, _C3, _C4, _C5, 1.0)  # fractions of the step where G i
 
 
 @jit(fastmath=_FAST)
-def _trig(phi, cb, sb):
-    """cos and sin of theta_bar + phi; short series for the (usual) tiny phi avoid two libm calls."""
-    p2 = phi * phi
-    if p2 < 1e-6:  # |phi| < 1e-3 rad: dropped terms are below 1e-21
-        sp = phi * (1.0 - p2 * (1.0 / 6.0) + (p2 * p2) * (1.0 / 120.0))
-        cp = 1.0 - p2 * 0.5 + (p2 * p2) * (1.0 / 24.0)
-    elif p2 < 4e-4:  # |phi| < 0.02 rad
-        sp = phi * (1.0 - p2 / 6.0 * (1.0 - p2 / 20.0 * (1.0 - p2 / 42.0 * (1.0 - p2 / 72.0))))
-        cp = 1.0 - p2 / 2.0 * (1.0 - p2 / 12.0 * (1.0 - p2 / 30.0 * (1.0 - p2 / 56.0)))
-    else:
-        sp = math.sin(phi)
-        cp = math.cos(phi)
-    return cb * cp - sb * sp, sb * cp + cb * sp
-
-
-@jit(fastmath=_FAST)
-def _gravity(t, C):
-    return C[_G] + C[_AW2] * math.cos(C[_OM] * t + C[_PH])
-
-
-@jit(fastmath=_FAST)
-def _rhs(r, sig, G, q, C):
-    """Time derivative of q in regime r (0 stick, +-1 tip sliding forward/backward); sig is sign(N) for "abs"."""
-    vl, phi, w = q[2], q[1], q[3]
-    c, s = _trig(phi, C[_CB], C[_SB])
-    torque = C[_KM] * (phi + C[_DB]) + C[_ZM] * w  # tau / (m R)
-    if r == 0:
-        return 0.0, w, 0.0, -(G * c + torque) * C[_IR]
-    mu = C[_MUK] * r * sig
-    denominator = c + mu * s
-    inv = 1.0 / (c * denominator)
-    normal = -torque * c * inv  # N / m
-    inv_c = denominator * inv
-    rw2 = C[_R] * w * w
-    f_stick = c * (G * s - rw2) + s * torque  # friction that would hold the tip, / m
-    return vl, w, (-mu * normal - f_stick) * inv_c * inv_c, (normal - G + s * rw2) * inv_c * C[_IR]
-
-
-@jit(fastmath=_FAST)
-def _stick_margins(c, s, torque, load, C):
-    """Stick -> slip event functions (backward, forward) and the stick normal force / m.
-
-    Slip in a direction starts when its margin reaches zero: the static limit is exceeded and the slip
-    equations would move the tip that way (the second term; it only matters for N < 0 or mu_s < mu_k).
-    """
-    f = c * load + s * torque
-    normal = s * load - c * torque
-    if C[_ABS] > 0.5:
-        bearing = abs(normal)
-        sig = -1.0 if torque > 0.0 else 1.0
-    else:
-        bearing = normal
-        sig = 1.0
-    backward = C[_MUS] * bearing - f
-    forward = C[_MUS] * bearing + f
-    if backward <= -C[_TOL] or forward <= -C[_TOL]:
-        mu = C[_MUK] * sig
-        backward = max(backward, -mu * torque / (c - mu * s) - f)
-        forward = max(forward, f - mu * torque / (c + mu * s))
-    return backward + C[_TOL], forward + C[_TOL], normal
-
-
-@jit(fastmath=_FAST)
-def _margins(G, phi, w, C):
-    """`_stick_margins` at a state."""
-    c, s = _trig(phi, C[_CB], C[_SB])
-    torque = C[_KM] * (phi + C[_DB]) + C[_ZM] * w
-    return _stick_margins(c, s, torque, G * s - C[_R] * w * w, C)
-
-
-@jit(fastmath=_FAST)
-def _rhs_ext(r, sig, G, q, C):
-    """rhs at a step's end plus what the step check needs, sharing one trig evaluation.
-
-    Returns (derivative, N / m, sin theta, event a, event b, slip denominator); events are the stick
-    margins (backward, forward) or, in slip, r x_l' and -sig tau (the latter only meaningful for "abs").
-    """
-    vl, phi, w = q[2], q[1], q[3]
-    c, s = _trig(phi, C[_CB], C[_SB])
-    torque = C[_KM] * (phi + C[_DB]) + C[_ZM] * w
-    rw2 = C[_R] * w * w
-    load = G * s - rw2
-    if r == 0:
-        backward, forward, normal = _stick_margins(c, s, torque, load, C)
-        return (0.0, w, 0.0, -(G * c + torque) * C[_IR]), normal, s, backward, forward, 1.0
-    mu = C[_MUK] * r * sig
-    denominator = c + mu * s
-    inv = 1.0 / (c * denominator)
-    normal = -torque * c * inv
-    inv_c = denominator * inv
-    f_stick = c * load + s * torque
-    k = (vl, w, (-mu * normal - f_stick) * inv_c * inv_c, (normal - G + s * rw2) * inv_c * C[_IR])
-    return k, normal, s, r * vl, -sig * torque, denominator
-
-
-@jit(fastmath=_FAST)
 def _axpy(q, h, a1, k1, a2, k2, a3, k3, a4, k4, a5, k5, a6, k6):
     """q + h * sum(a_i k_i) for 4-tuples."""
     return (q[0] + h * (a1 * k1[0] + a2 * k2[0] + a3 * k3[0] + a4 * k4[0] + a5 * k5[0] + a6 * k6[0]),
@@ -148,19 +74,19 @@ def _axpy(q, h, a1, k1, a2, k2, a3, k3, a4, k4, a5, k5, a6, k6):
 def _step(r, sig, h, G2, G3, G4, G5, G6, q, k1, C):
     """One Tsit5 step of size h from q (rhs k1); G2..G6 are G at the stage times; returns the new state."""
     z = (0.0, 0.0, 0.0, 0.0)
-    k2 = _rhs(r, sig, G2, _axpy(q, h, _A21, k1, 0.0, z, 0.0, z, 0.0, z, 0.0, z, 0.0, z), C)
-    k3 = _rhs(r, sig, G3, _axpy(q, h, _A31, k1, _A32, k2, 0.0, z, 0.0, z, 0.0, z, 0.0, z), C)
-    k4 = _rhs(r, sig, G4, _axpy(q, h, _A41, k1, _A42, k2, _A43, k3, 0.0, z, 0.0, z, 0.0, z), C)
-    k5 = _rhs(r, sig, G5, _axpy(q, h, _A51, k1, _A52, k2, _A53, k3, _A54, k4, 0.0, z, 0.0, z), C)
-    k6 = _rhs(r, sig, G6, _axpy(q, h, _A61, k1, _A62, k2, _A63, k3, _A64, k4, _A65, k5, 0.0, z), C)
+    k2 = rhs(r, sig, G2, _axpy(q, h, _A21, k1, 0.0, z, 0.0, z, 0.0, z, 0.0, z, 0.0, z), C)
+    k3 = rhs(r, sig, G3, _axpy(q, h, _A31, k1, _A32, k2, 0.0, z, 0.0, z, 0.0, z, 0.0, z), C)
+    k4 = rhs(r, sig, G4, _axpy(q, h, _A41, k1, _A42, k2, _A43, k3, 0.0, z, 0.0, z, 0.0, z), C)
+    k5 = rhs(r, sig, G5, _axpy(q, h, _A51, k1, _A52, k2, _A53, k3, _A54, k4, 0.0, z, 0.0, z), C)
+    k6 = rhs(r, sig, G6, _axpy(q, h, _A61, k1, _A62, k2, _A63, k3, _A64, k4, _A65, k5, 0.0, z), C)
     return _axpy(q, h, _B1, k1, _B2, k2, _B3, k3, _B4, k4, _B5, k5, _B6, k6)
 
 
 @jit(fastmath=_FAST)
 def _substep(r, sig, t, h, q, k1, C):
     """A step of arbitrary size h from t (G from the drive directly, not the table)."""
-    return _step(r, sig, h, _gravity(t + _C2 * h, C), _gravity(t + _C3 * h, C), _gravity(t + _C4 * h, C),
-                 _gravity(t + _C5 * h, C), _gravity(t + h, C), q, k1, C)
+    return _step(r, sig, h, gravity(t + _C2 * h, C), gravity(t + _C3 * h, C), gravity(t + _C4 * h, C),
+                 gravity(t + _C5 * h, C), gravity(t + h, C), q, k1, C)
 
 
 @jit(fastmath=_FAST)
@@ -171,37 +97,29 @@ def _hermite(s, h, ya, da, yb, db):
             + (3.0 * s2 - 2.0 * s3) * yb + (s3 - s2) * h * db)
 
 
+
 @jit(fastmath=_FAST)
 def _event_at(kind, t, q, r, sig, from_zero, s, C):
     """Event function `kind` at state q (time t, fraction s of the step); positive means "no switch yet".
 
-    kind 0/1: stick backward/forward margin; 2: tip velocity times r; 3: -sig tau (sign of N, "abs" only).
     With `from_zero` the tip velocity started the step at an exact zero, which is divided out (by s) so the
     root found is the return to zero, not the start.
     """
-    if kind == 2:
-        return r * q[2] / s if from_zero else r * q[2]
-    if kind == 3:
-        return -sig * (C[_KM] * (q[1] + C[_DB]) + C[_ZM] * q[3])
-    backward, forward, _normal = _margins(_gravity(t, C), q[1], q[3], C)
-    return backward if kind == 0 else forward
+    value = event_of(kind, gravity(t, C), q[2], q[1], q[3], r, sig, C)
+    return value / s if from_zero and kind == EV_TIP_STOPS else value
 
 
 @jit(fastmath=_FAST)
 def _hermite_event(kind, s, t, h, qa, ka, qb, kb, r, sig, from_zero, C):
     """Event function on the step's cubic Hermite interpolant at fraction s (only the components it needs)."""
-    if kind == 2:
-        if from_zero:
-            if s <= 0.0:
-                return r * h * ka[2]
-            return r * _hermite(s, h, qa[2], ka[2], qb[2], kb[2]) / s
-        return r * _hermite(s, h, qa[2], ka[2], qb[2], kb[2])
+    if kind == EV_TIP_STOPS and from_zero:
+        if s <= 0.0:
+            return r * h * ka[2]
+        return r * _hermite(s, h, qa[2], ka[2], qb[2], kb[2]) / s
+    vl = _hermite(s, h, qa[2], ka[2], qb[2], kb[2])
     phi = _hermite(s, h, qa[1], ka[1], qb[1], kb[1])
     w = _hermite(s, h, qa[3], ka[3], qb[3], kb[3])
-    if kind == 3:
-        return -sig * (C[_KM] * (phi + C[_DB]) + C[_ZM] * w)
-    backward, forward, _normal = _margins(_gravity(t + s * h, C), phi, w, C)
-    return backward if kind == 0 else forward
+    return event_of(kind, gravity(t + s * h, C), vl, phi, w, r, sig, C)
 
 
 @jit(fastmath=_FAST)
@@ -250,164 +168,174 @@ def _polish(kind, t, h, s, slope, q, k1, r, sig, from_zero, C):
     shift = -_event_at(kind, t + s * h, q1, r, sig, from_zero, s, C) / slope
     if not (0.0 < s + shift <= 1.0) or abs(shift) > 1e-3:
         return s, q1
-    d = _rhs(r, sig, _gravity(t + s * h, C), q1, C)
+    d = rhs(r, sig, gravity(t + s * h, C), q1, C)
     dt = shift * h
     return s + shift, (q1[0] + dt * d[0], q1[1] + dt * d[1], q1[2] + dt * d[2], q1[3] + dt * d[3])
 
 
-@jit(fastmath=_FAST)
-def _decide(G, phi, w, ended, C):
-    """Regime from rest (tip velocity zero) at this state; `ended` is the slip that just stopped."""
-    backward, forward, _normal = _margins(G, phi, w, C)
-    if backward > 0.0 and forward > 0.0:
-        return 0
-    choice = -1 if backward <= forward else 1
-    return 0 if choice == ended else choice
-
 
 @jit(fastmath=_FAST)
-def _abs_sign(phi, w, C):
-    return -1.0 if C[_KM] * (phi + C[_DB]) + C[_ZM] * w > 0.0 else 1.0
+def _start(C):
+    """State, regime, sig, "tip from rest" and rhs at t = 0: rest at static equilibrium, tip at x_l = 0."""
+    q = (0.0, 0.0, 0.0, 0.0)
+    G0 = gravity(0.0, C)
+    r = decide(G0, 0.0, 0.0, 2, C)
+    sig = slip_sign(0.0, 0.0, C)
+    return q, r, sig, r != STICK, rhs(r, sig, G0, q, C)
 
 
 @jit(fastmath=_FAST)
-def run_speed(C, duration, t_window, steps_per_cycle, max_events):
-    """Integrate one drive frequency from rest at equilibrium (tip at 0) and measure the body's mean speed.
-
-    Returns (mean body speed over [t_window, duration] in m/s, min N / m, max(y - R sin theta0) in m,
-    fraction of time with N < 0, status, first slip time in s (-1 if none), number of switches).
-    """
-    R = C[_R]
-    M = steps_per_cycle
-    h = 2.0 * math.pi / C[_OM] / M
-    n_steps = int(math.ceil(duration / h - 1e-9))
+def _gravity_table(h, M, C):
+    """G at the five non-trivial stage times of each of the M steps of a drive period."""
     table = np.empty((M, 5))
     for j in range(M):
         for i in range(5):
-            table[j, i] = _gravity((j + _STAGE_TIMES[i + 1]) * h, C)
-    use_abs = C[_ABS] > 0.5
+            table[j, i] = gravity((j + _STAGE_TIMES[i + 1]) * h, C)
+    return table
 
-    t = 0.0
-    q = (0.0, 0.0, 0.0, 0.0)
-    G0 = _gravity(0.0, C)
-    r = _decide(G0, 0.0, 0.0, 2, C)
-    sig = _abs_sign(0.0, 0.0, C) if use_abs else 1.0
-    first_slip = 0.0 if r != 0 else -1.0
-    from_zero = r != 0
-    k1 = _rhs(r, sig, G0, q, C)
 
-    x_window = R * C[_CB] if t_window <= 0.0 else math.nan
-    n_min = math.inf
-    lift_max = R * (C[_SB] - C[_S0])
-    negative_time = 0.0
-    n_events = 0
+@jit(fastmath=_FAST)
+def _fired(r, ea, eb, ec, t, dt, q, k1, qb, kb, sig, C):
+    """The watched events of regime r that fired in the step: value <= 0 at its end or at its midpoint."""
+    kinds = watched(r, C)
+    a, b, c = EV_NONE, EV_NONE, EV_NONE
+    if kinds[0] != EV_NONE and (ea <= 0.0 or _hermite_event(kinds[0], 0.5, t, dt, q, k1, qb, kb, r, sig,
+                                                           False, C) <= 0.0):
+        a = kinds[0]
+    if kinds[1] != EV_NONE and (eb <= 0.0 or _hermite_event(kinds[1], 0.5, t, dt, q, k1, qb, kb, r, sig,
+                                                           False, C) <= 0.0):
+        b = kinds[1]
+    if kinds[2] != EV_NONE and ec <= 0.0:
+        c = kinds[2]
+    return a, b, c
+
+
+@jit(fastmath=_FAST)
+def _locate(fired, t, dt, q, k1, qb, kb, r, sig, from_zero, C):
+    """(time, state, kind) of the earliest fired event: bracketed on the interpolant, polished on sub-steps."""
+    s_event = 2.0
+    slope = 0.0
+    kind = EV_NONE
+    for candidate in fired:
+        if candidate != EV_NONE:
+            s_c, slope_c = _bracket(candidate, t, dt, q, k1, qb, kb, r, sig, from_zero, C)
+            if s_c < s_event:
+                s_event, slope, kind = s_c, slope_c, candidate
+    if s_event >= 1.0:
+        return t + dt, qb, kind
+    if s_event <= 0.0:
+        return t, q, kind
+    s_event, qe = _polish(kind, t, dt, s_event, slope, q, k1, r, sig, from_zero, C)
+    return (t + s_event * dt if s_event < 1.0 else t + dt), qe, kind
+
+
+@jit(fastmath=_FAST)
+def _record(acc, normal, sin_theta, dt, C):
+    """Diagnostics over a stretch of contact of length dt ending with N / m = normal."""
+    acc[_A_NMIN] = min(acc[_A_NMIN], normal)
+    if normal < 0.0:
+        acc[_A_NEG] += dt
+    acc[_A_LIFT] = max(acc[_A_LIFT], C[_R] * (sin_theta - C[_S0]))
+
+
+@jit(fastmath=_FAST)
+def _at_grid(n, M, q, x_periods, C):
+    """Store the body x when step n ends a drive period."""
+    if n % M == 0 and n // M < x_periods.size:
+        x_periods[n // M] = body_x(q, C)
+
+
+@jit(fastmath=_FAST)
+def _grid_index(t, h):
+    """Index of the grid step that contains t (t == n h starts step n)."""
+    n = int(t / h)
+    if (n + 1) * h <= t:
+        n += 1
+    return n
+
+
+@jit(fastmath=_FAST)
+def run_speed(C, duration, t_window, steps_per_cycle, max_events, x_periods):
+    """Integrate one drive frequency from rest at equilibrium (tip at 0) and measure the body's mean speed.
+
+    Fills x_periods[k] with the body x at t = k T (as many as it holds and the run reaches). Returns (mean
+    body speed over [t_window, duration] in m/s, min N / m, max(y - R sin theta0) in m, fraction of time with
+    N < 0, status, first slip time in s (-1 if none), number of switches, time reached in s, flight fraction).
+    """
+    M = steps_per_cycle
+    period = 2.0 * math.pi / C[_OM]
+    h = period / M
+    n_steps = int(math.ceil(duration / h - 1e-9))
+    table = _gravity_table(h, M, C)
+    q, r, sig, from_zero, k1 = _start(C)
+    acc = np.zeros(7)
+    acc[_A_XW] = body_x(q, C) if t_window <= 0.0 else math.nan
+    acc[_A_NMIN] = math.inf
+    acc[_A_LIFT] = C[_R] * (C[_SB] - C[_S0])
+    acc[_A_FIRST] = 0.0 if r != STICK else -1.0
+    x_periods[0] = body_x(q, C)
     status = STATUS_OK
+    t = 0.0
     n = 0
-    j = 0  # n modulo M: index of the step within the drive cycle
     while n < n_steps:
         last = n + 1 >= n_steps
         tb = duration if last else (n + 1) * h
         dt = tb - t
         if t == n * h and not last:
+            j = n % M
             Gb = table[j, 4]
             qb = _step(r, sig, dt, table[j, 0], table[j, 1], table[j, 2], table[j, 3], Gb, q, k1, C)
         else:
-            Gb = _gravity(tb, C)
+            Gb = gravity(tb, C)
             qb = _substep(r, sig, t, dt, q, k1, C)
-        kb, normal_b, sin_b, event_a, event_b, denominator = _rhs_ext(r, sig, Gb, qb, C)
+        kb, normal_b, sin_b, ea, eb, ec, denominator = rhs_ext(r, sig, Gb, qb, C)
         if denominator <= 0.0:
             status = STATUS_BREAKDOWN
             break
-        kind_a = -1
-        kind_b = -1
-        if event_a <= 0.0:
-            kind_a = 0 if r == 0 else 2
-        if event_b <= 0.0 and (r == 0 or use_abs):
-            kind_b = 1 if r == 0 else 3
-
-        if kind_a < 0 and kind_b < 0:
+        fired = _fired(r, ea, eb, ec, t, dt, q, k1, qb, kb, sig, C)
+        if fired[0] == EV_NONE and fired[1] == EV_NONE and fired[2] == EV_NONE:
             if t < t_window <= tb:
-                qw = _substep(r, sig, t, t_window - t, q, k1, C)
-                x_window = qw[0] + R * _trig(qw[1], C[_CB], C[_SB])[0]
-            q = qb
-            k1 = kb
-            from_zero = False
-            t = tb
+                acc[_A_XW] = body_x(_substep(r, sig, t, t_window - t, q, k1, C), C)
+            _record(acc, normal_b, sin_b, dt, C)
+            q, k1, from_zero, t = qb, kb, False, tb
             n += 1
-            j += 1
-            if j == M:
-                j = 0
-            theta = C[_TB] + q[1]
-            if not (0.0 < theta < 0.5 * math.pi):
+            _at_grid(n, M, q, x_periods, C)
+            if not (0.0 < C[_TB] + q[1] < 0.5 * math.pi):
                 status = STATUS_BREAKDOWN
                 break
-            n_min = min(n_min, normal_b)
-            if normal_b < 0.0:
-                negative_time += dt
-            lift_max = max(lift_max, R * (sin_b - C[_S0]))
             continue
-
-        # Locate the earliest event: bracket on the interpolant, then polish on true sub-steps.
-        s_event = 2.0
-        slope = 0.0
-        kind = -1
-        for candidate in (kind_a, kind_b):
-            if candidate >= 0:
-                s_c, slope_c = _bracket(candidate, t, dt, q, k1, qb, kb, r, sig, from_zero, C)
-                if s_c < s_event:
-                    s_event, slope, kind = s_c, slope_c, candidate
-        if s_event >= 1.0:
-            te = tb
-            qe = qb
-        elif s_event <= 0.0:
-            te = t
-            qe = q
-        else:
-            s_event, qe = _polish(kind, t, dt, s_event, slope, q, k1, r, sig, from_zero, C)
-            te = t + s_event * dt if s_event < 1.0 else tb
+        te, qe, kind = _locate(fired, t, dt, q, k1, qb, kb, r, sig, from_zero, C)
         if t < t_window <= te:
-            qw = qe if t_window == te else _substep(r, sig, t, t_window - t, q, k1, C)
-            x_window = qw[0] + R * _trig(qw[1], C[_CB], C[_SB])[0]
-        Ge = _gravity(te, C)
-        _k, normal_e, sin_e, _a, _b, _d = _rhs_ext(r, sig, Ge, qe, C)
-        n_min = min(n_min, normal_e)
-        if normal_e < 0.0:
-            negative_time += te - t
-        lift_max = max(lift_max, R * (sin_e - C[_S0]))
+            acc[_A_XW] = body_x(qe if t_window == te else _substep(r, sig, t, t_window - t, q, k1, C), C)
+        Ge = gravity(te, C)
+        _k, normal_e, sin_e, _a, _b, _c, _d = rhs_ext(r, sig, Ge, qe, C)
+        _record(acc, normal_e, sin_e, te - t, C)
         t = te
-        n_events += 1
-        if n_events > max_events:
+        acc[_A_EVENTS] += 1
+        if acc[_A_EVENTS] > max_events:
             status = STATUS_CHATTER
             break
-        if kind == 3:  # N changed sign under "abs": same slip, other friction branch
-            sig = -sig
-            q = qe
-            from_zero = False
-        else:
-            if kind == 2:
-                new = _decide(Ge, qe[1], qe[3], r, C)
-            else:
-                new = -1 if kind == 0 else 1
-            if new != 0 and first_slip < 0.0:
-                first_slip = t
-            q = (qe[0], qe[1], 0.0, qe[3])
-            from_zero = new != 0
-            if use_abs and new != 0:
-                sig = _abs_sign(q[1], q[3], C)
-            r = new
-        k1 = _rhs(r, sig, Ge, q, C)
+        r, sig, q, from_zero = after_event(kind, r, sig, Ge, qe, C)
+        if r != STICK and r != FLIGHT and acc[_A_FIRST] < 0.0:
+            acc[_A_FIRST] = t
+        if r == FLIGHT:
+            t, q, r, sig, from_zero = flight(t, q, duration, h, period, t_window, acc, x_periods, C)
+            if t >= duration:
+                break
+            n = _grid_index(t, h)
+            k1 = rhs(r, sig, gravity(t, C), q, C)
+            continue
+        k1 = rhs(r, sig, Ge, q, C)
         if t >= tb:
             n += 1
-            j += 1
-            if j == M:
-                j = 0
-
+            _at_grid(n, M, q, x_periods, C)
+    flown = acc[_A_FLIGHT] / duration
     if status != STATUS_OK:
-        return math.nan, n_min, lift_max, negative_time / duration, status, first_slip, n_events
-    x_end = q[0] + R * _trig(q[1], C[_CB], C[_SB])[0]
-    speed = (x_end - x_window) / (duration - t_window)
-    return speed, n_min, lift_max, negative_time / duration, status, first_slip, n_events
-
+        return (math.nan, acc[_A_NMIN], acc[_A_LIFT], acc[_A_NEG] / duration, status, acc[_A_FIRST],
+                int(acc[_A_EVENTS]), t, flown)
+    speed = (body_x(q, C) - acc[_A_XW]) / (duration - t_window)
+    return (speed, acc[_A_NMIN], acc[_A_LIFT], acc[_A_NEG] / duration, status, acc[_A_FIRST],
+            int(acc[_A_EVENTS]), t, flown)
 
 @jit(fastmath=_FAST)
 def run_constants(base, amplitude, omega, sign, phase):
@@ -418,9 +346,9 @@ def run_constants(base, amplitude, omega, sign, phase):
 
 
 def base_constants(mass: float, leg_length: float, theta0: float, kappa: float, mu_s: float, mu_k: float,
-                   g: float, damping: float, delta_bar: float, use_abs: bool) -> np.ndarray:
+                   g: float, damping: float, delta_bar: float, law: int) -> np.ndarray:
     """Drive-independent constants of a robot; `delta_bar` is theta_bar - theta0 at static equilibrium."""
     theta_bar = theta0 + delta_bar
     return np.array([leg_length, kappa / (mass * leg_length), damping / (mass * leg_length), delta_bar,
-                     math.cos(theta_bar), math.sin(theta_bar), mu_k, mu_s, g, 1.0 if use_abs else 0.0,
+                     math.cos(theta_bar), math.sin(theta_bar), mu_k, mu_s, g, float(law),
                      math.sin(theta0), theta_bar, 1.0 / leg_length])

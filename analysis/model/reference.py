@@ -83,12 +83,19 @@ class _Geometry:
         return delta
 
 
+class ModelBreakdown(AnalysisError):
+    """The model itself fails at time `t` (leg angle leaves (0, 90) deg, or the slip normal force diverges)."""
+
+    def __init__(self, t: float, reason: str) -> None:
+        super().__init__(f"model breakdown at t = {t:.6g} s: {reason} — lower the drive amplitude, add damping "
+                         "or shorten the run")
+        self.t = t
+        self.reason = reason
+
+
 def _check_theta(theta: float, t: float) -> None:
     if not 0.0 < theta < math.pi / 2:
-        raise AnalysisError(
-            f"model breakdown at t = {t:.6g} s: leg angle {math.degrees(theta):.2f} deg left (0, 90) deg"
-            " (undamped slip resonance) — lower the drive amplitude, add damping or shorten the run"
-        )
+        raise ModelBreakdown(t, f"leg angle {math.degrees(theta):.2f} deg left (0, 90) deg (undamped slip resonance)")
 
 
 class ReferenceIntegrator:
@@ -253,10 +260,7 @@ class ReferenceIntegrator:
                 delta, theta, theta_dot = self._slip_kinematics(u_end)
                 _check_theta(theta, t)
                 if index == 1:
-                    raise AnalysisError(
-                        f"model breakdown at t = {t:.6g} s: the slip normal force diverges"
-                        " — lower the drive amplitude or add damping"
-                    )
+                    raise ModelBreakdown(t, "the slip normal force diverges")
                 if index == 2:  # N changes sign under normal="abs": same regime, other friction branch
                     sigma = -sigma
                     slip_state = u_end

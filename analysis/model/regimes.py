@@ -16,4 +16,4 @@ class Regime(IntEnum):
 #: Colours of the paper's phase portraits: black stick, blue tip forward, red tip backward.
 REGIME_COLOURS: dict[Regime, str] = {Regime.STICK: "black", Regime.FORWARD: "blue", Regime.BACKWARD: "red"}
 
-NORMAL_MODES = ("signed", "abs")
+NORMAL_MODES = ("signed", "abs", "unilateral")

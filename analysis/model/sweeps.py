@@ -8,11 +8,12 @@ worker processes too. Both return the same `SweepResult`.
 from __future__ import annotations
 
 import math
-import os
-from collections.abc import Callable, Iterator, Sequence
 import multiprocessing
-from concurrent.futures import ProcessPoolExecutor, as_completed
+import os
+from collections.abc import Callable, Sequence
+from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
+from functools import partial
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -21,7 +22,9 @@ from labrig.analysis.errors import AnalysisError
 from labrig.analysis.model._jit import jit
 from labrig.analysis.model.drive import Drive
 from labrig.analysis.model.equilibrium import equilibrium_deflection
-from labrig.analysis.model.fast import STATUS_BREAKDOWN, STATUS_CHATTER, STATUS_OK, base_constants, run_constants, run_speed
+from labrig.analysis.model.fast import (STATUS_BREAKDOWN, STATUS_CHATTER, STATUS_OK, base_constants, run_constants,
+                                        run_speed)
+from labrig.analysis.model.fast_laws import LAW_CODES
 from labrig.analysis.model.params import RobotParams
 from labrig.analysis.model.regimes import NORMAL_MODES
 from labrig.analysis.model.resonances import resonances
@@ -29,9 +32,13 @@ from labrig.analysis.model.resonances import resonances
 if TYPE_CHECKING:
     import pandas as pd
 
-#: Fast-engine steps per period of the fastest motion (drive or slip resonance). 16 gives a median relative
-#: error ~2e-5 against the reference on the paper's 1-kHz grid; 24 gives ~4e-6 at 1.5x the cost.
-DEFAULT_STEPS_PER_CYCLE = 16
+#: Fast-engine steps per period of the fastest motion (drive or slip resonance). 64 keeps every converged
+#: point of the paper's 1-kHz grid within 1e-3 of the reference (bench/model_sweep.py prints the figures).
+DEFAULT_STEPS_PER_CYCLE = 64
+#: Relative change between the default and twice the resolution above which a point is "grazing": a
+#: trajectory whose switching sequence depends on rounding (the reference's value moves with its tolerance).
+GRAZING_RTOL = 1e-4
+STATUS_GRAZING = 3
 #: Frequencies per compiled call: small enough for a lively progress bar, large enough to amortise dispatch.
 CHUNK_SIZE = 1024
 #: From this many frequencies on, the fast engine uses worker processes by default (start-up ~2 s).
@@ -39,7 +46,7 @@ POOL_THRESHOLD = 2000
 _MAX_EVENTS_PER_CYCLE = 200
 
 ENGINES = ("fast", "reference")
-STATUS_TEXT = {STATUS_OK: "ok", STATUS_BREAKDOWN: "breakdown", STATUS_CHATTER: "chatter"}
+STATUS_TEXT = {STATUS_OK: "ok", STATUS_BREAKDOWN: "breakdown", STATUS_CHATTER: "chatter", STATUS_GRAZING: "grazing"}
 
 Progress = Callable[[int], None]
 
@@ -54,7 +61,7 @@ class SweepResult:
     max_lift: np.ndarray  # max(y - R sin theta0), m
     negative_normal_fraction: np.ndarray
     first_slip_time: np.ndarray  # s, NaN when the tip never slipped
-    status: np.ndarray  # 0 ok, 1 breakdown (theta left (0, pi/2)), 2 chattering
+    status: np.ndarray  # 0 ok, 1 breakdown (theta left (0, pi/2)), 2 chattering, 3 grazing (if checked)
 
     def to_frame(self) -> pd.DataFrame:
         """Table with unit-carrying column names, as `labrig predict` writes it."""
@@ -87,7 +94,7 @@ def _check_protocol(amplitude: float, duration: float, window: float, normal: st
         raise AnalysisError(f"speed window {window!r} s must lie in (0, duration = {duration:g} s]"
                             " — shorten the window or lengthen the run")
     if normal not in NORMAL_MODES:
-        raise AnalysisError(f"unknown normal-force mode {normal!r} — use 'signed' or 'abs'")
+        raise AnalysisError(f"unknown normal-force mode {normal!r} — use 'signed', 'abs' or 'unilateral'")
     if engine not in ENGINES:
         raise AnalysisError(f"unknown engine {engine!r} — use 'fast' or 'reference'")
 
@@ -95,7 +102,7 @@ def _check_protocol(amplitude: float, duration: float, window: float, normal: st
 # --- fast engine ---------------------------------------------------------------------------------------------
 def _base_constants(p: RobotParams, normal: str) -> np.ndarray:
     return base_constants(p.mass, p.leg_length, p.theta0, p.kappa, p.mu_s, p.mu_k, p.g, p.damping,
-                          equilibrium_deflection(p), normal == "abs")
+                          equilibrium_deflection(p), LAW_CODES[normal])
 
 
 def steps_per_cycle(p: RobotParams, omegas: np.ndarray, per_cycle: int = DEFAULT_STEPS_PER_CYCLE) -> np.ndarray:
@@ -112,8 +119,8 @@ def _chunk_kernel(base, amplitude, sign, omegas, steps, duration, t_window, max_
         omega = omegas[i]
         C = run_constants(base, amplitude, omega, sign, 0.0)
         max_ev = int(max_events * duration * omega / (2.0 * math.pi)) + 1000
-        speed, n_min, lift, negative, status, first_slip, _switches = run_speed(
-            C, duration, t_window, steps[i], max_ev)
+        speed, n_min, lift, negative, status, first_slip, _switches, _t, _flight = run_speed(
+            C, duration, t_window, steps[i], max_ev, np.empty(1))
         out[i, 0] = speed
         out[i, 1] = n_min
         out[i, 2] = lift
@@ -135,14 +142,48 @@ def sweep_chunk(p: RobotParams, freqs_hz: np.ndarray, amplitude: float, duration
     _chunk_kernel(_base_constants(p, normal), float(amplitude), float(sign), omegas, steps, float(duration),
                   float(duration - window), float(_MAX_EVENTS_PER_CYCLE), out)
     out[:, 1] *= p.mass
+    out[out[:, 4] != STATUS_OK, 1:4] = np.nan  # a broken run's force and lift extremes mean nothing
     return out
 
 
-def _balanced_chunks(n: int, size: int) -> Iterator[np.ndarray]:
-    """Index chunks of about `size`, each spanning the whole range so chunks cost about the same."""
+def periods_run(p: RobotParams, drive: Drive, duration: float, normal: str,
+                per_cycle: int = DEFAULT_STEPS_PER_CYCLE) -> tuple[np.ndarray, float, int]:
+    """Fast engine for one drive: (body x at every drive period (NaN where not reached), time reached, status)."""
+    _check_protocol(drive.amplitude, duration, duration, normal, "fast")
+    omega = np.array([drive.omega])
+    steps = int(steps_per_cycle(p, omega, per_cycle)[0])
+    C = run_constants(_base_constants(p, normal), drive.amplitude, drive.omega, float(drive.sign), drive.phase)
+    x = np.full(int(math.floor(duration / drive.period * (1 + 1e-12))) + 1, np.nan)
+    max_ev = int(_MAX_EVENTS_PER_CYCLE * duration / drive.period) + 1000
+    result = run_speed(C, float(duration), 0.0, steps, max_ev, x)
+    return x, float(result[7]), int(result[4])
+
+
+def steady_chunk(p: RobotParams, freqs_hz: np.ndarray, amplitude: float, max_duration: float, normal: str,
+                 per_cycle: int = DEFAULT_STEPS_PER_CYCLE, sign: int = 1) -> np.ndarray:
+    """Steady states of one chunk; rows (speed m/s, status index in STEADY_STATUSES, settled_at, breakdown_at).
+
+    Top-level and picklable like `sweep_chunk`.
+    """
+    from labrig.analysis.model.steady import STEADY_STATUSES, _from_run
+
+    out = np.empty((len(freqs_hz), 4))
+    for i, f in enumerate(np.asarray(freqs_hz, dtype=float)):
+        drive = Drive.from_hz(amplitude, f, sign)
+        x, reached, status = periods_run(p, drive, max_duration, normal, per_cycle)
+        state = _from_run(x, reached, status, drive.period, max_duration)
+        out[i] = (state.speed, STEADY_STATUSES.index(state.status), state.settled_at,
+                  math.nan if state.breakdown_at is None else state.breakdown_at)
+    return out
+
+
+def _balanced_chunks(n: int, size: int) -> list[np.ndarray]:
+    """Index chunks of about `size`, each spanning the whole range so chunks cost about the same.
+
+    Depends only on n and size, so every executor gets the same chunks (and the same bits back).
+    """
     count = max(1, math.ceil(n / size))
-    for k in range(count):
-        yield np.arange(k, n, count)
+    return [np.arange(k, n, count) for k in range(count)]
 
 
 def _pool(processes: int) -> ProcessPoolExecutor:
@@ -158,31 +199,40 @@ def _resolve_processes(processes: int | None, count: int) -> int:
     return processes
 
 
-def _fast_sweep(p: RobotParams, freqs: np.ndarray, amplitude: float, duration: float, window: float,
-                normal: str, per_cycle: int, sign: int, progress: Progress | None,
-                processes: int) -> np.ndarray:
-    rows = np.empty((freqs.size, 6))
-    chunks = list(_balanced_chunks(freqs.size, CHUNK_SIZE))
-    done = 0
-    if processes > 1 and freqs.size > 1:
-        if len(chunks) < processes:
-            chunks = list(_balanced_chunks(freqs.size, math.ceil(freqs.size / processes)))
+def run_chunks(work: Callable[[np.ndarray], np.ndarray], items: np.ndarray, width: int, chunk: int,
+               executor: Executor | None, processes: int, progress: Progress | None) -> np.ndarray:
+    """Rows of `work(items[idx])` over deterministic chunks, on `executor`, a local pool or this process.
+
+    `work` must be picklable (a partial of a top-level function) for process pools and Dask clients.
+    """
+    rows = np.empty((items.size, width))
+    chunks = _balanced_chunks(items.size, chunk)
+    if executor is None and processes > 1 and len(chunks) > 1:
         with _pool(min(processes, len(chunks))) as pool:
-            futures = {pool.submit(sweep_chunk, p, freqs[idx], amplitude, duration, window, normal, per_cycle,
-                                   sign): idx for idx in chunks}
-            for future in as_completed(futures):
-                idx = futures[future]
-                rows[idx] = future.result()
-                done += idx.size
-                if progress:
-                    progress(done)
+            return run_chunks(work, items, width, chunk, pool, 1, progress)
+    done = 0
+    if executor is None:
+        for idx in chunks:
+            rows[idx] = work(items[idx])
+            done += idx.size
+            if progress:
+                progress(done)
         return rows
-    for idx in chunks:
-        rows[idx] = sweep_chunk(p, freqs[idx], amplitude, duration, window, normal, per_cycle, sign)
+    futures = {executor.submit(work, items[idx]): idx for idx in chunks}
+    for future in as_completed(futures):
+        idx = futures[future]
+        rows[idx] = future.result()
         done += idx.size
         if progress:
             progress(done)
     return rows
+
+
+def _chunk_for(count: int, processes: int, executor: Executor | None, size: int) -> int:
+    """Chunk size: CHUNK_SIZE, or small enough that every local worker gets a chunk."""
+    if executor is None and processes > 1:
+        return max(1, min(size, math.ceil(count / processes)))
+    return size
 
 
 # --- reference engine ----------------------------------------------------------------------------------------
@@ -200,50 +250,57 @@ def reference_point(p: RobotParams, freq_hz: float, amplitude: float, duration: 
                      d.negative_normal_fraction, STATUS_OK, -1.0 if first is None else first])
 
 
-def _reference_sweep(p: RobotParams, freqs: np.ndarray, amplitude: float, duration: float, window: float,
-                     normal: str, sign: int, progress: Progress | None, processes: int) -> np.ndarray:
-    rows = np.empty((freqs.size, 6))
-    if processes > 1 and freqs.size > 1:
-        with _pool(min(processes, freqs.size)) as pool:
-            futures = {pool.submit(reference_point, p, f, amplitude, duration, window, normal, sign): i
-                       for i, f in enumerate(freqs)}
-            for done, future in enumerate(as_completed(futures), start=1):
-                rows[futures[future]] = future.result()
-                if progress:
-                    progress(done)
-        return rows
-    for i, f in enumerate(freqs):
-        rows[i] = reference_point(p, f, amplitude, duration, window, normal, sign)
-        if progress:
-            progress(i + 1)
-    return rows
+def reference_chunk(p: RobotParams, freqs_hz: np.ndarray, amplitude: float, duration: float, window: float,
+                    normal: str, sign: int = 1) -> np.ndarray:
+    """`reference_point` over a chunk of frequencies (top-level and picklable)."""
+    return np.array([reference_point(p, f, amplitude, duration, window, normal, sign) for f in freqs_hz])
 
 
 # --- public API ----------------------------------------------------------------------------------------------
+def _check_common(freqs_hz, amplitude: float, sign: int, per_cycle: int) -> np.ndarray:
+    freqs = _frequencies(freqs_hz)
+    if not (math.isfinite(amplitude) and amplitude >= 0.0):
+        raise AnalysisError(f"drive amplitude {amplitude!r} m is not a non-negative number — give A >= 0 in metres")
+    if sign not in (1, -1):
+        raise AnalysisError(f"drive sign {sign!r} must be +1 or -1 — use +1 for the paper's +A cos(omega t)")
+    if int(per_cycle) < 4:
+        raise AnalysisError(f"steps_per_cycle={per_cycle!r} is too coarse — use at least 4 (default "
+                            f"{DEFAULT_STEPS_PER_CYCLE})")
+    return freqs
+
+
 def sweep_details(p: RobotParams, freqs_hz: Sequence[float] | np.ndarray, amplitude: float,
                   duration: float = 2e-3, window: float = 1e-3, normal: str = "signed", *,
                   progress: Progress | None = None, engine: str = "fast", processes: int | None = None,
-                  steps_per_cycle: int = DEFAULT_STEPS_PER_CYCLE, sign: int = 1) -> SweepResult:
+                  steps_per_cycle: int = DEFAULT_STEPS_PER_CYCLE, sign: int = 1,
+                  executor: Executor | None = None, check_grazing: bool = False) -> SweepResult:
     """Speed and diagnostics per frequency for the drive sign * A cos(2 pi f t), from rest at equilibrium.
 
-    `progress(n)` is called with the number of frequencies done. `processes`: None runs in this process below
-    POOL_THRESHOLD frequencies and on one worker per CPU above it; 1 always stays in this process; N > 1
-    spreads chunks over N spawned worker processes (about 2 s of start-up).
+    `progress(n)` is called with the number of frequencies done. `executor` (any concurrent.futures
+    Executor, e.g. a Dask client's) runs the chunks; without one, `processes`: None runs in this process
+    below POOL_THRESHOLD frequencies and on one spawned worker per CPU above it; 1 always stays in this
+    process; N > 1 uses N spawned workers (about 2 s of start-up). Results are bit-identical either way.
+    `check_grazing` (fast engine) reruns at twice the resolution and marks points whose speed moves by more
+    than GRAZING_RTOL "grazing" (status 3), keeping the finer value: about 3x the cost.
     """
-    freqs = _frequencies(freqs_hz)
+    freqs = _check_common(freqs_hz, float(amplitude), sign, steps_per_cycle)
     _check_protocol(float(amplitude), float(duration), float(window), normal, engine)
-    if sign not in (1, -1):
-        raise AnalysisError(f"drive sign {sign!r} must be +1 or -1 — use +1 for the paper's +A cos(omega t)")
-    if int(steps_per_cycle) < 4:
-        raise AnalysisError(f"steps_per_cycle={steps_per_cycle!r} is too coarse — use at least 4 (default 16)")
     if engine == "fast":
         workers = _resolve_processes(processes, freqs.size)
-        rows = _fast_sweep(p, freqs, float(amplitude), float(duration), float(window), normal,
-                           int(steps_per_cycle), sign, progress, workers)
+        work = partial(sweep_chunk, p, amplitude=float(amplitude), duration=float(duration), window=float(window),
+                       normal=normal, per_cycle=int(steps_per_cycle), sign=sign)
+        size = CHUNK_SIZE
     else:
         workers = 1 if processes is None else _resolve_processes(processes, freqs.size)
-        rows = _reference_sweep(p, freqs, float(amplitude), float(duration), float(window), normal, sign,
-                                progress, workers)
+        work = partial(reference_chunk, p, amplitude=float(amplitude), duration=float(duration),
+                       window=float(window), normal=normal, sign=sign)
+        size = 1
+    rows = run_chunks(work, freqs, 6, _chunk_for(freqs.size, workers, executor, size), executor, workers,
+                      progress)
+    if check_grazing and engine == "fast":
+        rows = _mark_grazing(rows, run_chunks(partial(work, per_cycle=2 * int(steps_per_cycle)), freqs, 6,
+                                              _chunk_for(freqs.size, workers, executor, size), executor, workers,
+                                              None))
     first = rows[:, 5].copy()
     first[first < 0.0] = math.nan
     return SweepResult(freq_hz=freqs, speed=rows[:, 0].copy(), normal_force_min=rows[:, 1].copy(),
@@ -251,16 +308,62 @@ def sweep_details(p: RobotParams, freqs_hz: Sequence[float] | np.ndarray, amplit
                        first_slip_time=first, status=rows[:, 4].astype(np.int8))
 
 
+def _mark_grazing(rows: np.ndarray, finer: np.ndarray) -> np.ndarray:
+    """The finer rows, with status GRAZING where the speed moved by more than GRAZING_RTOL between them."""
+    moved = np.abs(finer[:, 0] - rows[:, 0]) > GRAZING_RTOL * np.abs(finer[:, 0]) + 1e-12
+    out = finer.copy()
+    out[moved & (finer[:, 4] == STATUS_OK), 4] = STATUS_GRAZING
+    return out
+
+
 def sweep(p: RobotParams, freqs_hz: Sequence[float] | np.ndarray, amplitude: float, duration: float = 2e-3,
           window: float = 1e-3, normal: str = "signed", *, progress: Progress | None = None,
           engine: str = "fast", processes: int | None = None,
-          steps_per_cycle: int = DEFAULT_STEPS_PER_CYCLE) -> np.ndarray:
+          steps_per_cycle: int = DEFAULT_STEPS_PER_CYCLE, executor: Executor | None = None) -> np.ndarray:
     """Mean body speed (m/s) per frequency (Hz) over the last `window` of a `duration` run, drive +A cos(omega t).
 
-    This is the paper's protocol (2 ms runs, speed over the last 1 ms). NaN marks a model breakdown.
+    This is the paper's protocol (2 ms runs, speed over the last 1 ms): a transient from rest, not the steady
+    state (see `steady_state`). NaN marks a model breakdown.
     """
     return sweep_details(p, freqs_hz, amplitude, duration, window, normal, progress=progress, engine=engine,
-                         processes=processes, steps_per_cycle=steps_per_cycle).speed
+                         processes=processes, steps_per_cycle=steps_per_cycle, executor=executor).speed
+
+
+@dataclass(frozen=True)
+class SteadySweep:
+    """Steady-state speed per frequency (m/s, NaN unless status is "steady"); see `analysis.model.steady`."""
+
+    freq_hz: np.ndarray
+    speed: np.ndarray
+    status: np.ndarray  # strings from STEADY_STATUSES
+    settled_at: np.ndarray  # s, NaN unless steady
+    breakdown_at: np.ndarray  # s, NaN unless broken down
+    max_duration: float
+
+    def to_frame(self) -> pd.DataFrame:
+        """Table with unit-carrying column names, as `labrig predict --steady` writes it."""
+        import pandas as pd
+        return pd.DataFrame({"freq_hz": self.freq_hz, "speed_mm_s": self.speed * 1e3, "status": self.status,
+                             "settled_at_ms": self.settled_at * 1e3, "breakdown_at_ms": self.breakdown_at * 1e3})
+
+
+def steady_sweep(p: RobotParams, freqs_hz: Sequence[float] | np.ndarray, amplitude: float, *,
+                 max_duration: float = 0.1, normal: str = "signed", progress: Progress | None = None,
+                 processes: int | None = None, steps_per_cycle: int = DEFAULT_STEPS_PER_CYCLE, sign: int = 1,
+                 executor: Executor | None = None) -> SteadySweep:
+    """`steady_state` at every frequency (fast engine), chunked like `sweep_details`."""
+    from labrig.analysis.model.steady import STEADY_STATUSES, _check
+
+    freqs = _check_common(freqs_hz, float(amplitude), sign, steps_per_cycle)
+    _check_protocol(float(amplitude), float(max_duration), float(max_duration), normal, "fast")
+    for f in (freqs.min(), freqs.max()):
+        _check(float(max_duration), Drive.from_hz(float(amplitude), float(f)))
+    workers = _resolve_processes(processes, int(freqs.size * max_duration / 2e-3))
+    work = partial(steady_chunk, p, amplitude=float(amplitude), max_duration=float(max_duration), normal=normal,
+                   per_cycle=int(steps_per_cycle), sign=sign)
+    rows = run_chunks(work, freqs, 4, _chunk_for(freqs.size, workers, executor, 16), executor, workers, progress)
+    status = np.array([STEADY_STATUSES[int(k)] for k in rows[:, 1]], dtype=object)
+    return SteadySweep(freqs, rows[:, 0].copy(), status, rows[:, 2].copy(), rows[:, 3].copy(), float(max_duration))
 
 
 def default_processes() -> int:

@@ -6,7 +6,6 @@ import json
 import math
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 import typer
@@ -17,14 +16,13 @@ from labrig.cli.common import console, hz, seconds, volts
 from labrig.errors import LabrigError
 from labrig.robot import RobotProfile, load_robot
 
-if TYPE_CHECKING:
-    from labrig.analysis.model import SweepResult
 
 model_app = typer.Typer(help="Inspect the dry-friction model of a robot.", no_args_is_help=True)
 
 _ROBOT_HELP = "Built-in robot profile (60deg, 45deg) or a path to a robot TOML file."
 _SET_HELP = "Override a profile field, e.g. --set kappa=0.1 or --set theta0=50deg (repeatable)."
-_NORMALS = ("signed", "abs")
+_NORMALS = ("signed", "abs", "unilateral")
+_NORMAL_HELP = "signed (paper: bilateral contact), abs (|N| in friction) or unilateral (the tip may lift off)."
 
 
 def _robot(name: str, sets: list[str]) -> RobotProfile:
@@ -33,7 +31,8 @@ def _robot(name: str, sets: list[str]) -> RobotProfile:
 
 def _normal(value: str) -> str:
     if value not in _NORMALS:
-        raise LabrigError(f"unknown --normal {value!r}", "use signed (the paper's law) or abs (|N| friction)")
+        raise LabrigError(f"unknown --normal {value!r}",
+                          "use signed (the paper's law), abs (|N| friction) or unilateral (lift-off)")
     return value
 
 
@@ -119,14 +118,14 @@ def _grid(start: float, stop: float, step: float) -> np.ndarray:
     return start + step * np.arange(count)
 
 
-def _summary(result: SweepResult) -> list[str]:
+def _summary(freq_hz: np.ndarray, speed_m_s: np.ndarray, bad: str) -> list[str]:
     """Forward peak and backward band of a sweep, in words."""
-    khz = result.freq_hz / 1e3
-    speed = result.speed * 1e3
+    khz = freq_hz / 1e3
+    speed = speed_m_s * 1e3
     lines = []
     finite = np.isfinite(speed)
     if not finite.any():
-        return ["no frequency gave a valid speed (model breakdown everywhere)"]
+        return ["no frequency gave a valid speed" + (f" ({bad})" if bad else "")]
     fwd = int(np.nanargmax(np.where(finite, speed, np.nan)))
     bwd = int(np.nanargmin(np.where(finite, speed, np.nan)))
     if speed[fwd] > 0:
@@ -139,10 +138,34 @@ def _summary(result: SweepResult) -> list[str]:
         while hi < speed.size - 1 and strong[hi + 1]:
             hi += 1
         lines.append(f"backward band: {khz[lo]:g}-{khz[hi]:g} kHz, strongest {speed[bwd]:.3f} mm/s at {khz[bwd]:g} kHz")
-    broken = int(np.sum(result.status != 0))
-    if broken:
-        lines.append(f"{broken} frequencies broke the model (speed NaN, see the status column)")
+    if bad:
+        lines.append(bad)
     return lines
+
+
+#: Grids up to this size are rerun at twice the resolution to mark grazing frequencies.
+GRAZING_CHECK_MAX = 20_000
+
+
+def _progress_bar() -> Progress:
+    return Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                    console=console, transient=True)
+
+
+def _print_rows(frame, steady: bool) -> None:  # noqa: ANN001
+    """One row per frequency with its status (a breakdown shows NaN, never a number)."""
+    if steady:
+        table = Table("kHz", "steady mm/s", "status", "settled (ms)", "breakdown (ms)", box=None)
+        for row in frame.itertuples(index=False):
+            table.add_row(f"{row.freq_hz / 1e3:g}", f"{row.speed_mm_s:.4f}", row.status,
+                          f"{row.settled_at_ms:.3g}", f"{row.breakdown_at_ms:.3g}")
+    else:
+        table = Table("kHz", "mm/s (2-ms transient)", "status", "N_min (N)", "max lift (m)", "N<0", box=None)
+        for row in frame.itertuples(index=False):
+            table.add_row(f"{row.freq_hz / 1e3:g}", f"{row.speed_mm_s:.4f}", row.status,
+                          f"{row.normal_force_min_n:.3g}", f"{row.max_lift_m:.3g}",
+                          f"{row.negative_normal_fraction:.2f}")
+    console.print(table)
 
 
 def predict(
@@ -152,92 +175,149 @@ def predict(
     stop: str = typer.Option("100k", "--stop", help="Last frequency, e.g. 100k."),
     step: str = typer.Option("1k", "--step", help="Frequency step, e.g. 1k."),
     drive_volts: str = typer.Option("75", "--volts", help="Peak drive voltage at the PZT."),
-    normal: str = typer.Option("signed", "--normal", help="signed (paper) or abs (|N| in friction)."),
+    normal: str = typer.Option("signed", "--normal", help=_NORMAL_HELP),
     duration: str = typer.Option("2ms", "--duration", help="Run length per frequency (paper: 2ms)."),
     window: str = typer.Option("1ms", "--window", help="Speed measured over the run's last window (paper: 1ms)."),
     engine: str = typer.Option("fast", "--engine", help="fast (compiled) or reference (scipy, ~0.7 s/point)."),
-    out: Path | None = typer.Option(None, "--out", help="Write freq_hz,speed_mm_s and diagnostics to this CSV."),
+    steady: bool = typer.Option(False, "--steady", help="Run each frequency up to --max-duration and report the "
+                                "steady-state speed with a status (steady, breakdown, unsettled)."),
+    max_duration: str = typer.Option("100ms", "--max-duration", help="Longest run per frequency with --steady."),
+    out: Path | None = typer.Option(None, "--out", help="Write freq_hz,speed_mm_s,status and diagnostics to this CSV."),
     plot: Path | None = typer.Option(None, "--plot", help="Draw speed vs frequency to this PNG."),
 ) -> None:
-    """Predict mean speed against drive frequency with the paper's protocol (drive +A cos(omega t), 2 ms runs)."""
-    from labrig.analysis.model import resonances, sweep_details
+    """Predict mean speed against drive frequency: the paper's 2-ms transient (default) or the steady state."""
+    from labrig.analysis.model import resonances, steady_sweep, sweep_details
 
     profile = _robot(robot, sets)
     normal = _normal(normal)
     if engine not in ("fast", "reference"):
         raise LabrigError(f"unknown --engine {engine!r}", "use fast or reference")
+    if steady and engine != "fast":
+        raise LabrigError("--steady runs on the fast engine only", "drop --engine reference")
     freqs = _grid(hz(start, "--start"), hz(stop, "--stop"), hz(step, "--step"))
     amplitude = profile.amplitude_for(volts(drive_volts, "--volts"))
     run_s, window_s = seconds(duration, "--duration"), seconds(window, "--window")
+    long_s = seconds(max_duration, "--max-duration")
     out, plot = _output(out, ".csv"), _output(plot, ".png")
     began = time.perf_counter()
-    with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-                  TimeElapsedColumn(), console=console, transient=True) as bar:
-        task = bar.add_task(f"sweeping {profile.name}", total=freqs.size)
-        result = sweep_details(profile.params, freqs, amplitude, run_s, window_s, normal, engine=engine,
-                               progress=lambda done: bar.update(task, completed=done))
+    with _progress_bar() as bar:
+        task = bar.add_task(f"{'steady states' if steady else 'sweeping'} {profile.name}", total=freqs.size)
+        tick = lambda done: bar.update(task, completed=done)  # noqa: E731
+        if steady:
+            result = steady_sweep(profile.params, freqs, amplitude, max_duration=long_s, normal=normal, progress=tick)
+        else:
+            result = sweep_details(profile.params, freqs, amplitude, run_s, window_s, normal, engine=engine,
+                                   progress=tick, check_grazing=freqs.size <= GRAZING_CHECK_MAX)
     elapsed = time.perf_counter() - began
+    what = (f"steady state within {long_s * 1e3:g} ms" if steady
+            else f"the paper's transient: {run_s * 1e3:g}-ms runs from rest, speed over the last {window_s * 1e3:g} ms")
     console.print(f"robot {profile.name}: {freqs.size} frequencies {freqs[0] / 1e3:g}-{freqs[-1] / 1e3:g} kHz, "
-                  f"A = {amplitude:.3g} m, normal={normal}, {elapsed:.2f} s", highlight=False)
-    for line in _summary(result):
+                  f"A = {amplitude:.3g} m, normal={normal}, {what}, {elapsed:.2f} s", highlight=False)
+    for line in _summary(result.freq_hz, result.speed, _bad_count(result, steady)):
         console.print("  " + line, highlight=False)
+    frame = result.to_frame()
     if out is None and freqs.size <= 200:
-        table = Table("kHz", "mm/s", "N_min (N)", "max lift (m)", "N<0", box=None)
-        for row in result.to_frame().itertuples(index=False):
-            table.add_row(f"{row.freq_hz / 1e3:g}", f"{row.speed_mm_s:.4f}", f"{row.normal_force_min_n:.3g}",
-                          f"{row.max_lift_m:.3g}", f"{row.negative_normal_fraction:.2f}")
-        console.print(table)
+        _print_rows(frame, steady)
     if out is not None:
-        _write(out, lambda path: result.to_frame().to_csv(path, index=False))
+        _write(out, lambda path: frame.to_csv(path, index=False))
         console.print(f"wrote {out}", highlight=False)
     if plot is not None:
         from labrig.analysis.model.plots import plot_sweep
 
-        title = f"{profile.name}: {volts(drive_volts):g} V, A = {amplitude:.3g} m, normal={normal}"
+        title = f"{profile.name}: {volts(drive_volts):g} V, A = {amplitude:.3g} m, normal={normal}, {what}"
         _write(plot, lambda path: plot_sweep(result, path, resonances(profile.params), title))
         console.print(f"wrote {plot}", highlight=False)
 
 
+def _bad_count(result, steady: bool) -> str:  # noqa: ANN001
+    """A line about frequencies without a valid speed, or ''."""
+    if steady:
+        counts = {k: int(np.sum(result.status == k)) for k in ("breakdown", "unsettled")}
+        parts = [f"{n} {k}" for k, n in counts.items() if n]
+        return f"no steady speed at {' and '.join(parts)} frequencies (speed NaN, see the status column)" if parts else ""
+    broken = int(np.sum((result.status == 1) | (result.status == 2)))
+    grazing = int(np.sum(result.status == 3))
+    lines = []
+    if broken:
+        lines.append(f"{broken} frequencies broke the model (speed NaN, see the status column)")
+    if grazing:
+        lines.append(f"{grazing} grazing frequencies: the speed depends on rounding there (status grazing)")
+    return "; ".join(lines)
+
+
 # --- simulate ------------------------------------------------------------------------------------------------
+def _check_run(freq_hz: float, freq: str, run_s: float, duration: str) -> None:
+    if freq_hz <= 0:
+        raise LabrigError(f"--freq {freq} is not positive", "give a drive frequency above 0, e.g. 35k")
+    if run_s <= 0:
+        raise LabrigError(f"--duration {duration} is not positive", "give a run length above 0, e.g. 2ms")
+    if run_s * freq_hz > 1e5:
+        raise LabrigError(f"--freq {freq} with --duration {duration} is {run_s * freq_hz:.3g} drive cycles",
+                          "simulate at most 1e5 cycles: lower --freq (the paper sweeps 10k-100k) or shorten --duration")
+
+
+def _steady_note(profile: RobotProfile, amplitude: float, freq_hz: float, normal: str, speed: float) -> str | None:
+    """A warning when the run's speed is not the steady one (fast engine, 100 ms), or None."""
+    from labrig.analysis.model import Drive, steady_state
+
+    state = steady_state(profile.params, Drive.from_hz(amplitude, freq_hz), normal=normal)
+    if state.status == "breakdown":
+        return (f"not steady: run longer, the model breaks down at {state.breakdown_at * 1e3:.4g} ms "
+                "(undamped slip resonance; add damping with --set damping=...)")
+    if state.status == "unsettled":
+        return "not steady: the per-period speed does not settle within 100 ms"
+    if abs(speed - state.speed) > 0.02 * abs(state.speed) + 1e-6:
+        return (f"not steady: this window is a transient; the steady speed is {state.speed * 1e3:.4f} mm/s, "
+                f"settled after {state.settled_at * 1e3:.3g} ms (labrig predict --steady)")
+    return None
+
+
 def simulate(
     freq: str = typer.Option(..., "--freq", help="Drive frequency, e.g. 35k."),
     robot: str = typer.Option("60deg", "--robot", help=_ROBOT_HELP),
     sets: list[str] = typer.Option([], "--set", help=_SET_HELP),
     duration: str = typer.Option("2ms", "--duration", help="Run length, e.g. 2ms."),
     drive_volts: str = typer.Option("75", "--volts", help="Peak drive voltage at the PZT."),
-    normal: str = typer.Option("signed", "--normal", help="signed (paper) or abs (|N| in friction)."),
+    normal: str = typer.Option("signed", "--normal", help=_NORMAL_HELP),
     out: Path | None = typer.Option(None, "--out", help="Write the time series to this CSV."),
     plot: Path | None = typer.Option(None, "--plot", help="Draw time traces and phase portraits to this PNG."),
 ) -> None:
     """Run the accurate reference integrator at one frequency; report speed, switches and diagnostics."""
     from labrig.analysis.model import Drive
     from labrig.analysis.model import simulate as run_model
+    from labrig.analysis.model.reference import ModelBreakdown
 
     profile = _robot(robot, sets)
     normal = _normal(normal)
     freq_hz = hz(freq, "--freq")
-    if freq_hz <= 0:
-        raise LabrigError(f"--freq {freq} is not positive", "give a drive frequency above 0, e.g. 35k")
     run_s = seconds(duration, "--duration")
-    if run_s <= 0 or run_s * freq_hz > 1e5:
-        raise LabrigError(f"--duration {duration} is out of range", "give a positive run of at most 1e5 drive cycles")
+    _check_run(freq_hz, freq, run_s, duration)
     amplitude = profile.amplitude_for(volts(drive_volts, "--volts"))
     out, plot = _output(out, ".csv"), _output(plot, ".png")
     began = time.perf_counter()
-    with console.status(f"integrating {profile.name} at {freq_hz / 1e3:g} kHz"):
-        sim = run_model(profile.params, Drive.from_hz(amplitude, freq_hz), run_s, normal)
+    head = f"robot {profile.name} at {freq_hz / 1e3:g} kHz, A = {amplitude:.3g} m, {run_s * 1e3:g} ms, normal={normal}"
+    try:
+        with console.status(f"integrating {profile.name} at {freq_hz / 1e3:g} kHz"):
+            sim = run_model(profile.params, Drive.from_hz(amplitude, freq_hz), run_s, normal)
+    except ModelBreakdown as exc:
+        console.print(f"{head}\n  status: breakdown at {exc.t * 1e3:.4g} ms ({exc.reason}); mean speed: NaN\n"
+                      "  shorten --duration, lower --volts or add damping (--set damping=...)", highlight=False)
+        return
     d = sim.diagnostics
     first = sim.first_slip_time
+    speed = sim.mean_speed()
     console.print(
-        f"robot {profile.name} at {freq_hz / 1e3:g} kHz, A = {amplitude:.3g} m, {run_s * 1e3:g} ms "
-        f"({time.perf_counter() - began:.2f} s)\n"
-        f"  mean speed over the last half: {sim.mean_speed() * 1e3:.4f} mm/s (tip: {sim.tip_mean_speed() * 1e3:.4f})\n"
+        f"{head} ({time.perf_counter() - began:.2f} s)\n"
+        f"  mean speed over the last half: {speed * 1e3:.4f} mm/s (tip: {sim.tip_mean_speed() * 1e3:.4f})\n"
         f"  switches: {len(sim.events)}, first slip at "
         + ("never" if first is None else f"{first * 1e3:.4g} ms") + "\n"
         f"  N_min = {d.normal_force_min:.4g} N (mg = {profile.mass * profile.g:.3g} N), "
         f"N < 0 for {d.negative_normal_fraction:.1%} of the time, max(y - R sin theta0) = {d.max_lift:.3g} m",
         highlight=False,
     )
+    note = _steady_note(profile, amplitude, freq_hz, normal, speed)
+    if note:
+        console.print(f"[yellow]warning:[/] {note}", highlight=False)
     if out is not None:
         _write(out, lambda path: sim.to_frame().to_csv(path, index=False))
         console.print(f"wrote {out}", highlight=False)
