@@ -1,51 +1,80 @@
-"""Effective kappa (and optionally drive amplitude) of the model that best matches a measured speed curve.
+"""Model parameters (any of kappa, amplitude, damping, mu_k, mu_s) that best match a measured speed curve.
 
-Method (weighted least squares, documented in docs/report.md):
-- chi²(theta) = sum_i ((mean_i − v_i(theta)) / sem_i)² over the measured frequencies, with sem_i the effective
-  standard error of the mean over repeats (`SpeedCurve.sem_mm_s`).
-- The search runs in log-parameters relative to the nominal values. A grid over kappa (resonances scale
-  with sqrt(kappa), so the grid steps are even in frequency) finds the basin; while the amplitude is also
-  fitted, each grid point profiles a linear speed scale in closed form. Bounded Brent (kappa alone) or Nelder–Mead (kappa and amplitude) then
-  refines inside the basin.
-- Uncertainty: the quadratic (Gauss–Newton) approximation of the profile likelihood, cov = s² (JᵀWJ)⁻¹ with
-  J from central differences, where s² = max(1, chi²_min / dof) inflates the errors when the model does not
-  describe the data to within their scatter. The 1-sigma interval is the Δchi² = s² contour.
+Method (weighted least squares, documented in docs/model.md "Fits"):
+- residuals r_i(theta) = sqrt(w_i) (mean_i - v_i(theta)) over the measured frequencies. With >= 2 repeats
+  w_i = 1/sem_i² (`SpeedCurve.sem_mm_s`, from the scatter between repeats); with 1 repeat every point weighs
+  the same (the tracking error is no measure of the scatter).
+- Parameters are searched as log(kappa / nominal), log(amplitude / nominal), damping in units of 1 % of
+  critical damping of the stick mode, and mu_k, mu_s as they are. When kappa is fitted, a grid over kappa (even
+  in resonance frequency) first finds the basin, profiling a linear speed scale when the amplitude is fitted
+  too; scipy's bounded trust-region least squares then refines every fitted parameter together.
+- Uncertainty, stated in `FitResult.uncertainty`:
+  - "bootstrap over repeats" (>= 2 repeats): whole repeats are resampled with replacement, the mean curve
+    rebuilt and the fit re-solved to first order (one Gauss-Newton step from the optimum with the optimum's
+    Jacobian); the covariance of those solutions times n/(n-1) (the bootstrap's small-sample bias), inflated
+    by s² = max(1, chi²/dof) when the model misses the data by more than their scatter.
+  - "residual scatter" (1 repeat): cov = s² (JᵀJ)⁻¹ with s² = chi²/dof of the unit-weight residuals.
+  - "unknown": no degrees of freedom left.
+- A parameter the data cannot determine (its 1-sigma error exceeds half its search range, or the Jacobian has
+  no independent column for it) is reported as undetermined, without an error bar.
 """
 
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Callable, Sequence
 from typing import Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
-from scipy.optimize import minimize, minimize_scalar
+from scipy.optimize import least_squares
 
 from labrig.analysis.compare import SpeedCurve
 from labrig.analysis.errors import AnalysisError
 from labrig.analysis.model import RobotParams
 
-FitParam = Literal["kappa", "amplitude"]
+FitParam = Literal["kappa", "amplitude", "damping", "mu_k", "mu_s"]
+FIT_PARAMS: tuple[str, ...] = ("kappa", "amplitude", "damping", "mu_k", "mu_s")
+Uncertainty = Literal["bootstrap over repeats", "residual scatter", "unknown"]
 #: A model speed curve: (params, drive amplitude in m, frequencies in Hz) -> speeds in mm/s.
 Predictor = Callable[[RobotParams, float, np.ndarray], np.ndarray]
+#: Refinements started from the best basin-search points (distinct basins of a multi-parameter fit).
+REFINED_STARTS = 3
+#: A parameter whose 1-sigma error exceeds this fraction of its search range is undetermined.
+UNDETERMINED_FRACTION = 0.5
 
 
 class FitOptions(BaseModel):
-    """Search range and resolution of the fit."""
+    """Search ranges and resolution of the fit."""
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
     kappa_span: tuple[float, float] = Field((0.5, 2.0), description="kappa searched within nominal × this range")
     amplitude_span: tuple[float, float] = Field((0.2, 5.0), description="amplitude within nominal × this range")
+    damping_max: float = Field(50.0, gt=0, description="damping up to this many % of critical (stick mode)")
+    mu_range: tuple[float, float] = Field((0.02, 1.2), description="mu_k and mu_s searched within this range")
     grid_points: int = Field(25, ge=5, le=400, description="kappa grid points that locate the basin")
-    rel_step: float = Field(0.01, gt=0, lt=0.2, description="relative step of the finite-difference Jacobian")
-    xtol: float = Field(1e-4, gt=0, description="convergence in log-parameter")
+    rel_step: float = Field(0.01, gt=0, lt=0.2, description="finite-difference step (in search units)")
+    xtol: float = Field(1e-4, gt=0, description="convergence in search units")
+    bootstrap: int = Field(400, ge=20, le=100_000, description="bootstrap resamples of the repeats")
+    seed: int = Field(0, description="seed of the bootstrap")
 
 
 class ProfilePoint(BaseModel):
     kappa: float
     chi2: float
+
+
+class ParamEstimate(BaseModel):
+    """One fitted parameter: value, 1-sigma error (None when undetermined or unknown), nominal value."""
+
+    name: str
+    value: float
+    err: float | None
+    nominal: float
+    determined: bool
+    unit: str
 
 
 class FitResult(BaseModel):
@@ -58,6 +87,11 @@ class FitResult(BaseModel):
     amplitude_m: float
     amplitude_err_m: float | None
     amplitude_nominal_m: float
+    estimates: list[ParamEstimate] = Field(default_factory=list)
+    correlation: list[list[float]] = Field(default_factory=list, description="between the fitted parameters")
+    uncertainty: Uncertainty = "residual scatter"
+    repeats: int = 1
+    curve: Literal["transient", "steady"] = "transient"
     chi2: float
     dof: int
     error_scale: float = Field(description="sqrt(s²): factor applied to the statistical errors")
@@ -77,9 +111,22 @@ class FitResult(BaseModel):
     def kappa_ratio(self) -> float:
         return self.kappa / self.kappa_nominal
 
+    @property
+    def uncertainty_note(self) -> str:
+        """What the ± means, in words."""
+        if self.uncertainty == "bootstrap over repeats":
+            return f"1 sigma, bootstrap over {self.repeats} repeats"
+        if self.uncertainty == "residual scatter":
+            return f"1 sigma from the residual scatter; {self.repeats} repeat (no scatter between repeats)"
+        return "uncertainty unknown (no degrees of freedom left)"
+
+    def estimate(self, name: str) -> ParamEstimate | None:
+        return next((e for e in self.estimates if e.name == name), None)
+
     def params(self, nominal: RobotParams) -> RobotParams:
-        """`nominal` with the fitted kappa."""
-        return nominal.model_copy(update={"kappa": self.kappa})
+        """`nominal` with every fitted model parameter (the amplitude is a drive, not a robot parameter)."""
+        update = {e.name: e.value for e in self.estimates if e.name != "amplitude"}
+        return nominal.model_copy(update=update or {"kappa": self.kappa})
 
 
 def model_speeds_mm_s(params: RobotParams, amplitude_m: float, freq_hz: np.ndarray) -> np.ndarray:
@@ -89,77 +136,90 @@ def model_speeds_mm_s(params: RobotParams, amplitude_m: float, freq_hz: np.ndarr
     return np.asarray(sweep(params, np.asarray(freq_hz, dtype=float), amplitude_m), dtype=float) * 1e3
 
 
-def fit_speed_curve(curve: SpeedCurve, nominal: RobotParams, amplitude_m: float,
-                    fit: Sequence[FitParam] = ("kappa",), options: FitOptions | None = None,
-                    predict: Predictor = model_speeds_mm_s) -> FitResult:
-    """Fit kappa (and the amplitude if asked) of `nominal` to `curve`; see the module docstring for the method."""
-    options = options or FitOptions()
-    fitted = _check_params(fit)
-    usable = np.isfinite(curve.mean_mm_s)
-    freqs = curve.freq_hz[usable]
-    if freqs.size < len(fitted) + 2:
-        raise AnalysisError(f"only {freqs.size} frequencies with a measured speed — widen --range or measure more "
-                            "steps before fitting")
-    problem = _Problem(freqs, curve.mean_mm_s[usable], _weights(curve.sem_mm_s[usable]), nominal, amplitude_m,
-                       predict)
-    log_a0 = 0.0  # log-parameters are relative to the nominal kappa and amplitude
-    grid = np.linspace(math.log(options.kappa_span[0]), math.log(options.kappa_span[1]), options.grid_points)
-    fit_amplitude = "amplitude" in fitted
-    profile = [problem.chi2_scaled(k, log_a0) if fit_amplitude else (problem.chi2(k, log_a0), 1.0) for k in grid]
-    chi2s = np.array([c for c, _ in profile])
-    if not np.isfinite(chi2s).any():
-        raise AnalysisError("the model gives no finite speed anywhere in the kappa search range — check the "
-                            "robot profile or narrow --range")
-    best = int(np.nanargmin(chi2s))
-    if fit_amplitude:
-        theta, chi2_min = _refine_both(problem, grid, best, profile[best][1], log_a0, options)
-    else:
-        theta, chi2_min = _refine_kappa(problem, grid, best, log_a0, options)
-    log_k, log_a = theta[0], (theta[1] if fit_amplitude else log_a0)
-    dof = freqs.size - len(fitted)
-    scale_sq = max(1.0, chi2_min / dof) if dof > 0 else 1.0
-    errors = _errors(problem, log_k, log_a, fit_amplitude, scale_sq, options.rel_step)
-    kappa, amplitude = nominal.kappa * math.exp(log_k), amplitude_m * math.exp(log_a)
-    step = grid[1] - grid[0]
-    return FitResult(
-        fitted=fitted, kappa=kappa, kappa_err=_abs_err(kappa, errors[0]), kappa_nominal=nominal.kappa,
-        amplitude_m=amplitude, amplitude_err_m=_abs_err(amplitude, errors[1]) if fit_amplitude else None,
-        amplitude_nominal_m=amplitude_m, chi2=float(chi2_min), dof=dof, error_scale=math.sqrt(scale_sq),
-        n_points=int(freqs.size), freq_lo_hz=float(freqs[0]), freq_hi_hz=float(freqs[-1]),
-        evaluations=problem.evaluations, at_search_edge=not grid[0] + step / 2 < log_k < grid[-1] - step / 2,
-        profile=[ProfilePoint(kappa=nominal.kappa * math.exp(k), chi2=float(c)) for k, c in zip(grid, chi2s)],
-    )
+def steady_speeds_mm_s(params: RobotParams, amplitude_m: float, freq_hz: np.ndarray,
+                       max_duration: float = 0.03) -> np.ndarray:
+    """Steady-state predictor (NaN where the model breaks down or does not settle within max_duration)."""
+    from labrig.analysis.model import steady_sweep
+
+    result = steady_sweep(params, np.asarray(freq_hz, dtype=float), amplitude_m, max_duration=max_duration)
+    return np.asarray(result.speed, dtype=float) * 1e3
+
+
+class _Space:
+    """Maps the search vector z to model parameters and back; units chosen so that steps of ~0.01 are small."""
+
+    def __init__(self, names: list[str], nominal: RobotParams, amplitude_m: float, options: FitOptions) -> None:
+        self.names, self.nominal, self.amplitude_m = names, nominal, amplitude_m
+        # 1 % of critical damping of the stick mode: 2 * 0.01 * sqrt(kappa m R²)
+        self.damping_unit = 0.02 * math.sqrt(nominal.kappa * nominal.mass * nominal.leg_length**2)
+        mu_hi = min(options.mu_range[1], 0.999 / math.tan(nominal.theta0))
+        bounds = {"kappa": tuple(math.log(v) for v in options.kappa_span),
+                  "amplitude": tuple(math.log(v) for v in options.amplitude_span),
+                  "damping": (0.0, options.damping_max), "mu_k": (options.mu_range[0], mu_hi),
+                  "mu_s": options.mu_range}
+        self.lower = np.array([bounds[n][0] for n in names], dtype=float)
+        self.upper = np.array([bounds[n][1] for n in names], dtype=float)
+
+    def start(self) -> np.ndarray:
+        values = {"kappa": 0.0, "amplitude": 0.0, "damping": self.nominal.damping / self.damping_unit,
+                  "mu_k": self.nominal.mu_k, "mu_s": self.nominal.mu_s}
+        return np.clip([values[n] for n in self.names], self.lower, self.upper)
+
+    def values(self, z: np.ndarray) -> dict[str, float]:
+        out = {}
+        for name, v in zip(self.names, z):
+            if name == "kappa":
+                out[name] = self.nominal.kappa * math.exp(v)
+            elif name == "amplitude":
+                out[name] = self.amplitude_m * math.exp(v)
+            elif name == "damping":
+                out[name] = max(v, 0.0) * self.damping_unit
+            else:
+                out[name] = float(v)
+        return out
+
+    def errors(self, z: np.ndarray, sigma: np.ndarray) -> list[float]:
+        """1-sigma errors in physical units from those in search units (first order)."""
+        values = self.values(z)
+        scale = {"kappa": values.get("kappa", 0.0), "amplitude": values.get("amplitude", 0.0),
+                 "damping": self.damping_unit, "mu_k": 1.0, "mu_s": 1.0}
+        return [float(s * scale[n]) for n, s in zip(self.names, sigma)]
 
 
 class _Problem:
-    """The measured curve and the model at log(kappa/nominal), log(amplitude/nominal); counts the sweeps."""
+    """The measured curve and the model at a search vector; counts the sweeps."""
 
-    def __init__(self, freqs: np.ndarray, measured: np.ndarray, weights: np.ndarray, nominal: RobotParams,
-                 amplitude_m: float, predict: Predictor) -> None:
-        self.freqs, self.measured, self.weights = freqs, measured, weights
-        self.nominal, self.amplitude_m, self.predict = nominal, amplitude_m, predict
+    def __init__(self, freqs: np.ndarray, measured: np.ndarray, weights: np.ndarray, space: _Space,
+                 predict: Predictor) -> None:
+        self.freqs, self.measured, self.weights, self.space, self.predict = freqs, measured, weights, space, predict
         self.evaluations = 0
 
-    def speeds(self, log_kappa: float, log_amplitude: float) -> np.ndarray:
+    def speeds(self, z: np.ndarray) -> np.ndarray:
         self.evaluations += 1
-        params = self.nominal.model_copy(update={"kappa": self.nominal.kappa * math.exp(log_kappa)})
+        values = self.space.values(np.asarray(z, dtype=float))
+        amplitude = values.pop("amplitude", self.space.amplitude_m)
         try:
-            return np.asarray(self.predict(params, self.amplitude_m * math.exp(log_amplitude), self.freqs),
-                              dtype=float)
-        except AnalysisError:
-            return np.full(self.freqs.size, np.nan)  # the model breaks down here: this kappa is not a candidate
+            params = self.space.nominal.model_copy(update=values)
+            RobotParams.model_validate(params.model_dump())
+            return np.asarray(self.predict(params, amplitude, self.freqs), dtype=float)
+        except (AnalysisError, ValueError):
+            return np.full(self.freqs.size, np.nan)  # the model breaks down here: not a candidate
 
-    def chi2(self, log_kappa: float, log_amplitude: float) -> float:
-        """Weighted squared residuals; frequencies where the model broke down (NaN) count as average ones."""
-        terms = self.weights * (self.measured - self.speeds(log_kappa, log_amplitude)) ** 2
-        finite = np.isfinite(terms)
-        if finite.sum() < 0.5 * terms.size:
-            return math.inf
-        return float(np.sum(terms[finite]) * terms.size / finite.sum())
+    def residuals(self, z: np.ndarray) -> np.ndarray:
+        """Weighted residuals; where the model broke down (NaN) they count as an average residual."""
+        r = np.sqrt(self.weights) * (self.measured - self.speeds(z))
+        finite = np.isfinite(r)
+        if finite.sum() < 0.5 * r.size:
+            return np.full(r.size, 1e6)
+        r[~finite] = math.sqrt(float(np.mean(r[finite] ** 2)))
+        return r
 
-    def chi2_scaled(self, log_kappa: float, log_amplitude: float) -> tuple[float, float]:
+    def chi2(self, z: np.ndarray) -> float:
+        return float(np.sum(self.residuals(z) ** 2))
+
+    def chi2_scaled(self, z: np.ndarray) -> tuple[float, float]:
         """chi² with the best linear speed scale (closed form), and that scale: locates the basin cheaply."""
-        model = self.speeds(log_kappa, log_amplitude)
+        model = self.speeds(z)
         if np.isfinite(model).sum() < 0.5 * model.size:
             return math.inf, 1.0
         model = np.nan_to_num(model)
@@ -170,63 +230,214 @@ class _Problem:
         return float(np.sum(self.weights * (self.measured - scale * model) ** 2)), scale
 
 
-def _refine_kappa(problem: _Problem, grid: np.ndarray, best: int, log_a: float,
-                  options: FitOptions) -> tuple[np.ndarray, float]:
-    """Bounded Brent between the best grid point's neighbours."""
-    lo, hi = grid[max(best - 1, 0)], grid[min(best + 1, grid.size - 1)]
-    found = minimize_scalar(lambda k: problem.chi2(k, log_a), bounds=(lo, hi), method="bounded",
-                            options={"xatol": options.xtol})
-    return np.array([found.x]), float(found.fun)
+def fit_speed_curve(curve: SpeedCurve, nominal: RobotParams, amplitude_m: float,
+                    fit: Sequence[str] = ("kappa",), options: FitOptions | None = None,
+                    predict: Predictor = model_speeds_mm_s, curve_kind: str = "transient") -> FitResult:
+    """Fit the named parameters of `nominal` (and the drive amplitude) to `curve`; see the module docstring."""
+    options = options or FitOptions()
+    names = _check_params(fit)
+    usable = np.isfinite(curve.mean_mm_s)
+    freqs = curve.freq_hz[usable]
+    if freqs.size < len(names) + 2:
+        raise AnalysisError(f"only {freqs.size} frequencies with a measured speed — widen --range or measure more "
+                            "steps before fitting")
+    repeats = int(curve.samples.shape[0]) if curve.samples.ndim == 2 else 1
+    weights = _weights(curve.sem_mm_s[usable]) if repeats >= 2 else np.ones(freqs.size)
+    space = _Space(names, nominal, amplitude_m, options)
+    problem = _Problem(freqs, curve.mean_mm_s[usable], weights, space, predict)
+    starts, profile = _basin(problem, options)
+    found = None
+    for start in starts[: 1 if len(names) == 1 else REFINED_STARTS]:
+        trial = least_squares(problem.residuals, start, bounds=(space.lower, space.upper), method="trf",
+                              diff_step=options.rel_step, xtol=options.xtol, max_nfev=40 * len(names) + 40)
+        if found is None or trial.cost < found.cost:
+            found = trial
+    z = np.asarray(found.x, dtype=float)
+    chi2_min = float(np.sum(found.fun**2))
+    dof = freqs.size - len(names)
+    jac = np.asarray(found.jac, dtype=float)
+    kind, cov, scale_sq = _covariance(problem, curve.samples[:, usable], jac, z, chi2_min, dof, repeats, options)
+    at_edge = False
+    if "kappa" in names:
+        k = names.index("kappa")
+        step = (space.upper[k] - space.lower[k]) / (options.grid_points - 1)
+        at_edge = not space.lower[k] + step / 2 < z[k] < space.upper[k] - step / 2
+    return _result(problem, z, names, kind, cov, _null_directions(jac), chi2_min, dof, scale_sq, repeats,
+                   profile, at_edge, curve_kind)
 
 
-def _refine_both(problem: _Problem, grid: np.ndarray, best: int, speed_scale: float, log_a0: float,
-                 options: FitOptions) -> tuple[np.ndarray, float]:
-    """Nelder–Mead over (log kappa, log amplitude), started where the speed scale says the amplitude lies."""
-    log_k = grid[best]
-    # Speed is not linear in amplitude; measure its local power law to turn the speed scale into an amplitude.
-    base = problem.speeds(log_k, log_a0)
-    raised = problem.speeds(log_k, log_a0 + 0.1)
-    weights = problem.weights * np.isfinite(base) * np.isfinite(raised)
-    ratio = np.sum(weights * np.nan_to_num(raised * base)) / max(np.sum(weights * np.nan_to_num(base**2)), 1e-300)
-    power = math.log(ratio) / 0.1 if ratio > 0 else 1.0
-    power = min(max(power, 0.5), 4.0)
-    lo_a, hi_a = log_a0 + math.log(options.amplitude_span[0]), log_a0 + math.log(options.amplitude_span[1])
-    start = np.array([log_k, min(max(log_a0 + math.log(speed_scale) / power, lo_a), hi_a)])
-    step = grid[1] - grid[0]
-
-    def objective(theta: np.ndarray) -> float:
-        if not (grid[0] <= theta[0] <= grid[-1] and lo_a <= theta[1] <= hi_a):
-            return math.inf
-        return problem.chi2(theta[0], theta[1])
-
-    simplex = np.array([start, start + [step, 0.0], start + [0.0, 0.1]])
-    found = minimize(objective, start, method="Nelder-Mead",
-                     options={"initial_simplex": simplex, "xatol": 10 * options.xtol, "fatol": 0.01, "maxfev": 300})
-    return np.asarray(found.x, dtype=float), float(found.fun)
+#: Damping values (in % of critical) the basin search tries when damping is fitted.
+DAMPING_STARTS = (0.0, 1.0, 3.0, 10.0)
 
 
-def _errors(problem: _Problem, log_k: float, log_a: float, fit_amplitude: bool, scale_sq: float,
-            rel_step: float) -> list[float | None]:
-    """1-sigma errors in log-parameters from the Gauss–Newton covariance s² (JᵀWJ)⁻¹."""
-    h = math.log1p(rel_step)
-    columns = [(problem.speeds(log_k + h, log_a) - problem.speeds(log_k - h, log_a)) / (2 * h)]
-    if fit_amplitude:
-        columns.append((problem.speeds(log_k, log_a + h) - problem.speeds(log_k, log_a - h)) / (2 * h))
-    jac = np.column_stack(columns)
-    finite = np.all(np.isfinite(jac), axis=1)
-    jac, weights = jac[finite], problem.weights[finite]
-    information = jac.T @ (weights[:, None] * jac)
-    try:
-        covariance = scale_sq * np.linalg.inv(information)
-    except np.linalg.LinAlgError:
-        return [None, None]
-    diagonal = np.diag(covariance)
-    out: list[float | None] = [math.sqrt(v) if v > 0 and math.isfinite(v) else None for v in diagonal]
-    return out + [None] * (2 - len(out))
+def _basin(problem: _Problem, options: FitOptions) -> tuple[list[np.ndarray], list[ProfilePoint]]:
+    """Starts of the refinement, best first: a kappa grid (times a few damping values when damping is fitted)."""
+    space = problem.space
+    start = space.start()
+    damping_starts = [0.0]
+    if "damping" in space.names:
+        i = space.names.index("damping")
+        damping_starts = [float(np.clip(d, space.lower[i], space.upper[i])) for d in DAMPING_STARTS]
+    if "kappa" not in space.names:
+        starts = []
+        for d in damping_starts:
+            z = start.copy()
+            if "damping" in space.names:
+                z[space.names.index("damping")] = d
+            starts.append((problem.chi2(z), z))
+        return [z for _c, z in sorted(starts, key=lambda item: item[0])], []
+    k = space.names.index("kappa")
+    grid = np.linspace(space.lower[k], space.upper[k], options.grid_points)
+    with_amplitude = "amplitude" in space.names
+    candidates, profile = [], []
+    for d in damping_starts:
+        chi2s = []
+        for value in grid:
+            z = start.copy()
+            z[k] = value
+            if "damping" in space.names:
+                z[space.names.index("damping")] = d
+            c, sc = problem.chi2_scaled(z) if with_amplitude else (problem.chi2(z), 1.0)
+            if with_amplitude:
+                a = space.names.index("amplitude")
+                # speed grows about as amplitude² near the paper's drive: turn the speed scale into an amplitude
+                z[a] = float(np.clip(0.5 * math.log(sc), space.lower[a], space.upper[a]))
+            chi2s.append(c)
+            candidates.append((c, z))
+        if not profile:
+            profile = [ProfilePoint(kappa=space.nominal.kappa * math.exp(v), chi2=float(c)) for v, c in zip(grid, chi2s)]
+    finite = [(c, z) for c, z in candidates if math.isfinite(c)]
+    if not finite:
+        raise AnalysisError("the model gives no finite speed anywhere in the kappa search range — check the "
+                            "robot profile or narrow --range")
+    return [z for _c, z in sorted(finite, key=lambda item: item[0])], profile
 
 
-def _abs_err(value: float, log_err: float | None) -> float | None:
-    return None if log_err is None else value * log_err
+def _covariance(problem: _Problem, samples: np.ndarray, jac: np.ndarray, z: np.ndarray, chi2_min: float, dof: int,
+                repeats: int, options: FitOptions) -> tuple[Uncertainty, np.ndarray | None, float]:
+    """(kind, covariance in search units or None, s²) as the module docstring describes."""
+    pinv = _pseudo_inverse(jac)
+    if pinv is None or dof <= 0:
+        return "unknown", None, 1.0
+    surface = _surface_covariance(problem, z, np.sqrt(np.clip(np.diag(pinv @ pinv.T), 0, None)))
+    if repeats < 2:
+        scale_sq = chi2_min / dof
+        return "residual scatter", scale_sq * surface, scale_sq
+    rng = np.random.default_rng(options.seed)
+    mean = np.nanmean(samples, axis=0)
+    shifts = []
+    for _ in range(options.bootstrap):
+        rows = samples[rng.integers(0, repeats, size=repeats)]
+        with warnings.catch_warnings():  # a frequency whose drawn repeats were all lost keeps the mean
+            warnings.simplefilter("ignore", category=RuntimeWarning)
+            resampled = np.where(np.isfinite(rows).any(axis=0), np.nanmean(rows, axis=0), mean)
+        shifts.append(pinv @ np.nan_to_num(np.sqrt(problem.weights) * (resampled - mean)))
+    scale_sq = max(1.0, chi2_min / dof)
+    n = jac.shape[1]
+    boot = np.cov(np.array(shifts), rowvar=False).reshape(n, n) * repeats / (repeats - 1)
+    # per parameter the larger of the bootstrap and the chi² surface's error, with the surface's correlations
+    sd = np.sqrt(np.maximum(np.clip(np.diag(boot), 0, None), np.clip(np.diag(surface), 0, None)))
+    corr = np.asarray(_correlation(surface))
+    return "bootstrap over repeats", scale_sq * corr * np.outer(sd, sd), scale_sq
+
+
+def _surface_covariance(problem: _Problem, z: np.ndarray, sigma: np.ndarray) -> np.ndarray:
+    """2 H⁻¹ of a quadratic fitted to chi² on a design of +-2 sigma steps (pairs included) around z.
+
+    The model's chi² is rough on small scales (switching sequences change), so its local Jacobian overstates
+    the precision; the surface over +-2 sigma sees the bowl the data really constrain. Falls back to the
+    Jacobian's (JᵀWJ)⁻¹ when the surface is not a bowl.
+    """
+    n = z.size
+    space = problem.space
+    local = np.diag(sigma**2)
+    if not np.all(np.isfinite(sigma)) or np.any(sigma <= 0):
+        return local
+    units = [np.eye(n)[i] * sign for i in range(n) for sign in (1, -1)]
+    units += [np.eye(n)[i] * si + np.eye(n)[j] * sj for i in range(n) for j in range(i + 1, n)
+              for si in (1, -1) for sj in (1, -1)]
+    points = [z] + [np.clip(z + 2.0 * sigma * u, space.lower, space.upper) for u in units]
+    chi2 = np.array([problem.chi2(pt) for pt in points])
+    deltas = (np.array(points) - z) / sigma
+    pairs = [(i, j) for i in range(n) for j in range(i, n)]
+    features = np.column_stack([np.ones(len(points)), deltas] + [deltas[:, i] * deltas[:, j] for i, j in pairs])
+    coef = np.linalg.lstsq(features, chi2, rcond=None)[0]
+    hessian = np.zeros((n, n))
+    for (i, j), c in zip(pairs, coef[1 + n:]):
+        hessian[i, j] = hessian[j, i] = 2.0 * c if i == j else c
+    eigen = np.linalg.eigvalsh(hessian)
+    if not np.all(np.isfinite(eigen)) or eigen.min() <= 0:
+        return local
+    return 2.0 * np.linalg.inv(hessian) * np.outer(sigma, sigma)
+
+
+#: Singular values of J below this fraction of the largest mark directions the data do not constrain.
+_SINGULAR = 1e-8
+
+
+def _pseudo_inverse(jac: np.ndarray) -> np.ndarray | None:
+    """(JᵀJ)⁻¹Jᵀ on the directions the data constrain (see `_null_directions` for the others)."""
+    if not np.all(np.isfinite(jac)):
+        return None
+    u, s, vt = np.linalg.svd(jac, full_matrices=False)
+    if s.size == 0 or s[0] <= 0:
+        return None
+    inv = np.where(s > _SINGULAR * s[0], 1.0 / np.where(s > 0, s, 1.0), 0.0)
+    return (vt.T * inv) @ u.T
+
+
+def _null_directions(jac: np.ndarray) -> np.ndarray:
+    """Per parameter: True when it loads on a direction of parameter space the data do not constrain."""
+    n = jac.shape[1]
+    if not np.all(np.isfinite(jac)):
+        return np.ones(n, dtype=bool)
+    _u, s, vt = np.linalg.svd(jac, full_matrices=True)
+    s_full = np.zeros(n)
+    s_full[: s.size] = s
+    weak = s_full <= _SINGULAR * max(s_full[0], 1e-300)
+    return np.any(np.abs(vt[weak]) > 0.1, axis=0) if weak.any() else np.zeros(n, dtype=bool)
+
+
+def _result(problem: _Problem, z: np.ndarray, names: list[str], kind: Uncertainty, cov: np.ndarray | None,
+            unconstrained: np.ndarray, chi2_min: float, dof: int, scale_sq: float, repeats: int,
+            profile: list[ProfilePoint], at_edge: bool, curve_kind: str) -> FitResult:
+    space = problem.space
+    values = space.values(z)
+    n = len(names)
+    sigma = np.sqrt(np.clip(np.diag(cov), 0, None)) if cov is not None else np.full(n, np.nan)
+    errors = space.errors(z, sigma)
+    spans = space.upper - space.lower
+    estimates = []
+    for i, name in enumerate(names):
+        determined = bool(not unconstrained[i] and (kind == "unknown" or (
+            np.isfinite(sigma[i]) and sigma[i] <= UNDETERMINED_FRACTION * spans[i])))
+        err = errors[i] if determined and kind != "unknown" else None
+        nominal = {"kappa": space.nominal.kappa, "amplitude": space.amplitude_m, "damping": space.nominal.damping,
+                   "mu_k": space.nominal.mu_k, "mu_s": space.nominal.mu_s}[name]
+        unit = {"kappa": "N·m/rad", "amplitude": "m", "damping": "N·m·s/rad"}.get(name, "")
+        estimates.append(ParamEstimate(name=name, value=values[name], err=err, nominal=nominal,
+                                       determined=determined, unit=unit))
+    correlation = _correlation(cov) if cov is not None else []
+    get = {e.name: e for e in estimates}
+    return FitResult(
+        fitted=names, kappa=values.get("kappa", space.nominal.kappa),
+        kappa_err=get["kappa"].err if "kappa" in get else None, kappa_nominal=space.nominal.kappa,
+        amplitude_m=values.get("amplitude", space.amplitude_m),
+        amplitude_err_m=get["amplitude"].err if "amplitude" in get else None, amplitude_nominal_m=space.amplitude_m,
+        estimates=estimates, correlation=correlation, uncertainty=kind, repeats=repeats, curve=curve_kind,
+        chi2=chi2_min, dof=dof, error_scale=math.sqrt(scale_sq), n_points=int(problem.freqs.size),
+        freq_lo_hz=float(problem.freqs[0]), freq_hi_hz=float(problem.freqs[-1]), evaluations=problem.evaluations,
+        at_search_edge=at_edge, profile=profile,
+    )
+
+
+def _correlation(cov: np.ndarray) -> list[list[float]]:
+    sd = np.sqrt(np.clip(np.diag(cov), 0, None))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = cov / np.outer(sd, sd)
+    corr = np.where(np.isfinite(corr), np.clip(corr, -1.0, 1.0), 0.0)
+    np.fill_diagonal(corr, 1.0)
+    return [[float(v) for v in row] for row in corr]
 
 
 def _weights(sem: np.ndarray) -> np.ndarray:
@@ -241,8 +452,7 @@ def _weights(sem: np.ndarray) -> np.ndarray:
 
 def _check_params(fit: Sequence[str]) -> list[FitParam]:
     names = list(dict.fromkeys(fit))
-    unknown = [n for n in names if n not in ("kappa", "amplitude")]
-    if unknown or "kappa" not in names:
-        raise AnalysisError(f"cannot fit {', '.join(unknown) or 'without kappa'} — fit 'kappa', or 'kappa' "
-                            "and 'amplitude'")
-    return names  # type: ignore[return-value]
+    unknown = [n for n in names if n not in FIT_PARAMS]
+    if unknown or not names:
+        raise AnalysisError(f"cannot fit {', '.join(unknown) or 'nothing'} — fit any of {', '.join(FIT_PARAMS)}")
+    return sorted(names, key=FIT_PARAMS.index)  # type: ignore[return-value]

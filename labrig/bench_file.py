@@ -97,6 +97,9 @@ class SimConfig(_Strict):
     """The simulated robot's reality gap, so that data and theory differ as they do in a lab."""
 
     kappa_factor: float = Field(0.95, gt=0, description="the sim robot's kappa relative to the profile's")
+    damping: float | None = Field(None, ge=0, description="the sim robot's joint damping in N·m·s/rad "
+                                                         "[default: the profile's]")
+    mu_k_factor: float = Field(1.0, gt=0, description="the sim robot's mu_k relative to the profile's")
     freq_shift_hz: float = Field(200.0, description="the sim robot's features sit this much higher")
     speed_gain: float = Field(0.9, gt=0, description="measured speed relative to the model's")
     scatter_rel: float = Field(0.05, ge=0, description="relative speed scatter between repeats (1 sigma)")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import typer
@@ -12,7 +13,7 @@ from labrig.errors import LabrigError
 from labrig.report import build_report, fit_session
 from labrig.report import format as fmt
 
-FIT_PARAMS = ("kappa", "amplitude")
+FIT_PARAMS = ("kappa", "amplitude", "damping", "mu_k", "mu_s")
 
 
 def report(
@@ -30,27 +31,27 @@ def report(
 def fit(
     session: Path = typer.Argument(..., help="a session folder"),
     param: list[str] = typer.Option(["kappa"], "--param",
-                                    help="what to fit: kappa (always), amplitude (drive amplitude per volt); "
-                                         "repeat the option or write kappa,amplitude"),
+                                    help="what to fit: any of kappa, amplitude (drive amplitude per volt), damping, "
+                                         "mu_k, mu_s; repeat the option or write kappa,damping"),
     range_: str | None = typer.Option(None, "--range", metavar="LO:HI",
                                       help="fit only frequencies in LO..HI, e.g. 20k:50k [default: all]"),
     name: str | None = typer.Option(None, "--name", help="analysis name [default: fit-<params>[-<range>]]"),
+    steady: bool = typer.Option(False, "--steady", help="fit the model's steady-state curve instead of the "
+                                "paper's 2-ms transient"),
 ) -> None:
-    """Fit the effective kappa (and amplitude per volt) to the measured speeds; stored under analyses/<name>/."""
+    """Fit model parameters to the measured speeds, with uncertainties; stored under analyses/<name>/."""
     params = parse_params(param)
-    stored = fit_session(session, params=params, freq_range=parse_range(range_) if range_ else None, name=name)
+    stored = fit_session(session, params=params, freq_range=parse_range(range_) if range_ else None, name=name,
+                         steady=steady)
     result = stored.result
-    table = Table("", "fitted", "nominal", title=f"{stored.session_id}: {stored.name}")
-    table.add_row("κ (N·m/rad)", fmt.with_error(result.kappa, result.kappa_err, 3),
-                  f"{result.kappa_nominal:.4g} ({fmt.percent(result.kappa_ratio - 1)})")
-    amp = (fmt.with_error(stored.amplitude_per_volt_m * 1e12, (stored.amplitude_per_volt_err_m or 0) * 1e12, 3)
-           if "amplitude" in result.fitted else "fixed")
-    table.add_row("amplitude per volt (pm/V)", amp, f"{stored.nominal_amplitude_per_volt_m * 1e12:.4g}")
-    for key in ("f_y", "f_yp", "f_yn"):
-        table.add_row(f"{key} (kHz)", fmt.khz(stored.resonances_hz.get(key), 3),
-                      fmt.khz(stored.nominal_resonances_hz.get(key), 3))
-    table.add_row("χ² / dof", f"{result.chi2:.1f} / {result.dof}", "")
-    console.print(table)
+    console.print(_fit_table(stored))
+    console.print(f"± is {result.uncertainty_note}", highlight=False)
+    _print_quality(result)
+    if len(result.fitted) > 1 and result.correlation:
+        corr = Table("", *result.fitted, title="correlation of the fitted parameters", box=None)
+        for label, row in zip(result.fitted, result.correlation):
+            corr.add_row(label, *(f"{v:+.2f}" for v in row))
+        console.print(corr)
     if result.at_search_edge:
         console.print("[yellow]warning:[/] the best kappa lies at the edge of the searched range (0.5–2 × nominal); "
                       "the measured curve may lack the resonances — check the report before trusting the fit")
@@ -61,13 +62,63 @@ def fit(
     console.print(f"stored in {Path(session) / 'analyses' / stored.name}; labrig report {session} shows it")
 
 
+def _fit_table(stored) -> Table:  # noqa: ANN001
+    """Fitted against nominal, one row per parameter (undetermined ones say so) and the resonances."""
+    result = stored.result
+    curve = "steady state" if result.curve == "steady" else "paper's 2-ms transient"
+    table = Table("", "fitted", "nominal", title=f"{stored.session_id}: {stored.name} ({curve})")
+    for e in result.estimates:
+        if e.name == "amplitude":
+            scale, label = 1e12 / stored.volts, "amplitude per volt (pm/V)"
+        else:
+            scale, label = 1.0, {"kappa": "κ (N·m/rad)", "damping": "ζ (N·m·s/rad)"}.get(e.name, e.name)
+        value = ("undetermined by these data" if not e.determined
+                 else _pm(e.value * scale, e.err * scale if e.err is not None else None))
+        nominal = f"{e.nominal * scale:.4g}"
+        if e.name == "kappa":
+            nominal += f" ({fmt.percent(e.value / e.nominal - 1)})"
+        table.add_row(label, value, nominal)
+    if "amplitude" not in result.fitted:
+        table.add_row("amplitude per volt (pm/V)", "fixed", f"{stored.nominal_amplitude_per_volt_m * 1e12:.4g}")
+    for key in ("f_y", "f_yp", "f_yn"):
+        table.add_row(f"{key} (kHz)", fmt.khz(stored.resonances_hz.get(key), 3),
+                      fmt.khz(stored.nominal_resonances_hz.get(key), 3))
+    return table
+
+
+def _pm(value: float, error: float | None) -> str:
+    """'value ± error' to the error's second significant digit ('value (± unknown)' without one)."""
+    if error is None or not math.isfinite(error) or error <= 0:
+        return f"{value:.4g} (± unknown)"
+    if value != 0 and not 1e-3 <= abs(value) < 1e5:
+        return f"{value:.3e} ± {error:.2g}"
+    decimals = max(0, 1 - math.floor(math.log10(error)))
+    return f"{value:.{decimals}f} ± {error:.{decimals}f}"
+
+
+def _print_quality(result) -> None:  # noqa: ANN001
+    """χ²/dof with what it means for the errors."""
+    if result.uncertainty == "residual scatter":
+        meaning = ("unit weights (1 repeat): the errors are scaled by the residual scatter, "
+                   f"{math.sqrt(result.chi2_reduced):.3g} mm/s per point" if result.dof > 0 else "no dof")
+        console.print(f"χ² / dof = {result.chi2:.4g} / {result.dof} ({meaning})", highlight=False)
+        return
+    line = f"χ² / dof = {result.chi2:.1f} / {result.dof} (weights 1/SE² from the scatter between repeats)"
+    if result.dof > 0 and result.chi2_reduced > 2:
+        line += (f"; the model misses the data by {math.sqrt(result.chi2_reduced):.3g}x their scatter, "
+                 "so the errors are inflated by that factor")
+    console.print(line, highlight=False)
+
+
 def parse_params(values: list[str]) -> list[str]:
     """`--param kappa --param amplitude` or `--param kappa,amplitude` → ['kappa', 'amplitude']."""
     names = [part.strip().lower() for value in values for part in value.split(",") if part.strip()]
     unknown = [n for n in names if n not in FIT_PARAMS]
     if unknown:
-        raise LabrigError(f"cannot fit {', '.join(unknown)}", "use --param kappa, optionally with --param amplitude")
-    return ["kappa"] + [n for n in dict.fromkeys(names) if n != "kappa"]
+        raise LabrigError(f"cannot fit {', '.join(unknown)}", f"use --param with any of {', '.join(FIT_PARAMS)}")
+    if not names:
+        raise LabrigError("--param names nothing to fit", f"use --param with any of {', '.join(FIT_PARAMS)}")
+    return sorted(dict.fromkeys(names), key=FIT_PARAMS.index)
 
 
 def parse_range(text: str) -> tuple[float, float]:

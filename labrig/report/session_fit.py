@@ -18,7 +18,7 @@ from pydantic import BaseModel, Field
 
 from labrig.analysis.compare import ComparisonRow, aggregate_repeats, compare_regions, curve_from_model, detect_regions
 from labrig.analysis.errors import AnalysisError
-from labrig.analysis.fit import FitOptions, FitParam, FitResult, fit_speed_curve, model_speeds_mm_s
+from labrig.analysis.fit import FitOptions, FitParam, FitResult, fit_speed_curve, model_speeds_mm_s, steady_speeds_mm_s
 from labrig.analysis.model import resonances
 from labrig.atomic import write_text_atomic
 from labrig.errors import SessionError
@@ -54,15 +54,23 @@ class StoredFit(BaseModel):
 
     @property
     def label(self) -> str:
-        text = f"fit κ = {self.result.kappa:.4g}"
-        if "amplitude" in self.result.fitted:
-            text += f", A = {self.amplitude_per_volt_m * 1e12:.4g} pm/V"
-        return text
+        parts = []
+        for e in self.result.estimates or []:
+            if e.name == "kappa":
+                parts.append(f"κ = {e.value:.4g}")
+            elif e.name == "amplitude":
+                parts.append(f"A = {self.amplitude_per_volt_m * 1e12:.4g} pm/V")
+            elif e.name == "damping":
+                parts.append(f"ζ = {e.value:.3g}")
+            else:
+                parts.append(f"{e.name} = {e.value:.3g}")
+        text = "fit " + (", ".join(parts) if parts else f"κ = {self.result.kappa:.4g}")
+        return text + (" (steady state)" if self.result.curve == "steady" else "")
 
 
-def default_fit_name(params: Sequence[str], freq_range: tuple[float, float] | None) -> str:
-    """`fit-kappa`, `fit-kappa-amplitude`, with `-<lo>k-<hi>k` appended for a restricted range."""
-    name = FIT_PREFIX + "-".join(dict.fromkeys(params))
+def default_fit_name(params: Sequence[str], freq_range: tuple[float, float] | None, steady: bool = False) -> str:
+    """`fit-kappa`, `fit-kappa-amplitude`, `-steady` for a steady-state fit, `-<lo>k-<hi>k` for a range."""
+    name = FIT_PREFIX + "-".join(dict.fromkeys(params)) + ("-steady" if steady else "")
     if freq_range is not None:
         name += f"-{freq_range[0] / 1e3:g}k-{freq_range[1] / 1e3:g}k"
     return name
@@ -75,8 +83,11 @@ def session_profile(session: Session) -> RobotProfile:
 
 def fit_session(session: Session | Path | str, params: Sequence[FitParam] = ("kappa",),
                 freq_range: tuple[float, float] | None = None, name: str | None = None,
-                options: FitOptions | None = None, command: str | None = None) -> StoredFit:
-    """Fit the model to the session's measured speeds (within `freq_range` Hz) and store it as an analysis."""
+                options: FitOptions | None = None, command: str | None = None, steady: bool = False) -> StoredFit:
+    """Fit the model to the session's measured speeds (within `freq_range` Hz) and store it as an analysis.
+
+    `steady` fits the steady-state curve (`steady_speeds_mm_s`) instead of the paper's 2-ms transient.
+    """
     session = session if isinstance(session, Session) else Session.open(Path(session))
     manifest = session.manifest
     profile = session_profile(session)
@@ -93,13 +104,16 @@ def fit_session(session: Session | Path | str, params: Sequence[FitParam] = ("ka
         if curve.freq_hz.size == 0:
             raise SessionError(f"no measured frequency lies in --range {lo / 1e3:g}k:{hi / 1e3:g}k",
                                f"choose a range within {profile_range(session)}")
-    name = name or default_fit_name(params, freq_range)
+    name = name or default_fit_name(params, freq_range, steady)
     root = _fit_folder(session, name)
     volts = manifest.plan.volts
     amplitude = profile.amplitude_for(volts)
-    result = fit_speed_curve(curve, profile.params, amplitude, fit=params, options=options)
+    predictor = steady_speeds_mm_s if steady else model_speeds_mm_s
+    result = fit_speed_curve(curve, profile.params, amplitude, fit=params, options=options, predict=predictor,
+                             curve_kind="steady" if steady else "transient")
     fitted_params = result.params(profile.params)
-    table = _fitted_predictions(fitted_params, result.amplitude_m, manifest.plan.frequencies(), freq_range)
+    table = _fitted_predictions(fitted_params, result.amplitude_m, manifest.plan.frequencies(), freq_range,
+                                predictor)
     fitted_regions = detect_regions(curve_from_model(*_plan_rows(table)))
     stored = StoredFit(
         name=name, created_utc=utc_now(), session_id=manifest.session_id, robot_name=manifest.robot_name,
@@ -149,14 +163,14 @@ def profile_range(session: Session) -> str:
 
 
 def _fitted_predictions(params, amplitude_m: float, plan_freqs: np.ndarray,  # noqa: ANN001
-                        freq_range: tuple[float, float] | None) -> pd.DataFrame:
+                        freq_range: tuple[float, float] | None, predictor=model_speeds_mm_s) -> pd.DataFrame:  # noqa: ANN001
     """The fitted model on the plan's frequencies and on a fine grid, over the fitted range."""
     lo, hi = (plan_freqs[0], plan_freqs[-1]) if freq_range is None else freq_range
     plan = plan_freqs[(plan_freqs >= lo - 1e-9) & (plan_freqs <= hi + 1e-9)]
     fine = np.arange(lo, hi + FINE_GRID_HZ / 2, FINE_GRID_HZ)
     freqs = np.concatenate([plan, fine])
     try:
-        speeds = model_speeds_mm_s(params, amplitude_m, freqs)
+        speeds = predictor(params, amplitude_m, freqs)
     except AnalysisError as exc:
         raise AnalysisError(f"the fitted model breaks down ({exc}) — fit over a narrower --range") from None
     return pd.DataFrame({"freq_hz": freqs, "speed_mm_s": speeds,

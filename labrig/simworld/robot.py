@@ -20,7 +20,10 @@ class SimRobot:
 
     def __init__(self, params: RobotParams, amplitude_per_volt: float, gap: SimConfig) -> None:
         self.nominal = params
-        self.true_params = params.model_copy(update={"kappa": params.kappa * gap.kappa_factor})
+        update = {"kappa": params.kappa * gap.kappa_factor, "mu_k": params.mu_k * gap.mu_k_factor}
+        if gap.damping is not None:
+            update["damping"] = gap.damping
+        self.true_params = RobotParams.model_validate({**params.model_dump(), **update})
         self.amplitude_per_volt = amplitude_per_volt
         self.gap = gap
         self._model_speed = lru_cache(maxsize=4096)(self._model_speed_uncached)
