@@ -1,16 +1,20 @@
 """The paper's full model sweep with the fast engine, checked against the reference integrator in the same run.
 
-Usage: python bench/model_sweep.py [--robot 60deg] [--processes N] [--quick]
+Usage: python bench/model_sweep.py [--normal signed] [--processes N] [--quick]
 
-Measures, for the robot's profile at 75 V (A = 1e-8 m), drive +A cos(omega t), 2 ms runs, speed over the
-last 1 ms:
+For both robot profiles at 75 V (A = 1e-8 m), drive +A cos(omega t), 2 ms runs, speed over the last 1 ms:
   1. numba compile time, in a subprocess with an empty cache (reported apart from the sweep);
-  2. the warm full sweep: 90,001 frequencies, 10-100 kHz in 1 Hz steps (target: at most 60 s wall);
-  3. the reference integrator (scipy DOP853, rtol 1e-12) on the 91-frequency 1-kHz sample, on worker
-     processes, and the fast engine on the same sample: median relative error (target: at most 1e-4);
-  4. forward and backward peak frequencies of both (target: within +-0.5 kHz of the reference);
-  5. the speed-up of the fast engine over the reference, both on the same number of worker processes.
-`--quick` shrinks the sweep to 9,001 frequencies and the sample to 19, to try the script out.
+  2. the warm full sweep of the 60deg profile: 90,001 frequencies, 10-100 kHz in 1 Hz steps
+     (target: at most 30 s wall);
+  3. the reference integrator (scipy DOP853) on the 91-frequency 1-kHz grid at rtol 1e-12 and at 1e-11: a
+     point whose reference value moves by more than 1e-4 between them is a grazing point where the reference
+     itself is not converged; it is excluded from the error figures and listed with both values;
+  4. the fast engine on the same grid: median, 90th percentile and max relative error against the rtol-1e-12
+     reference over the other points (targets: max <= 1e-3, median <= 1e-5), and the points its own
+     resolution check (`check_grazing`) marks;
+  5. the speed-up of the fast engine over the reference, both on the same number of worker processes;
+  6. physics figures docs/model.md quotes: transient against steady state with and without damping, lift-off.
+`--quick` shrinks the full sweep to 9,001 frequencies and the grid to 19 points, to try the script out.
 """
 
 from __future__ import annotations
@@ -24,8 +28,8 @@ import time
 
 import numpy as np
 
-from labrig.analysis.model import sweep
-from labrig.analysis.model.sweeps import default_processes
+from labrig.analysis.model import sweep, sweep_details
+from labrig.analysis.model.sweeps import default_processes, reference_chunk, run_chunks
 from labrig.robot import load_robot
 
 _COMPILE_SNIPPET = (
@@ -35,6 +39,8 @@ _COMPILE_SNIPPET = (
     "t1 = time.perf_counter(); sweep(p, [30e3], 1e-8, processes=1); "
     "print(time.perf_counter() - t1, t1 - t0)"
 )
+#: Relative change of the reference between rtol 1e-11 and 1e-12 that marks it as not converged.
+REFERENCE_SPREAD = 1e-4
 
 
 def cold_compile_seconds() -> tuple[float, float]:
@@ -47,65 +53,110 @@ def cold_compile_seconds() -> tuple[float, float]:
     return first, imported
 
 
-def peak_khz(freqs: np.ndarray, speeds: np.ndarray) -> tuple[float, float]:
-    """Frequencies (kHz) of the strongest forward and the strongest backward speed."""
-    return freqs[np.nanargmax(speeds)] / 1e3, freqs[np.nanargmin(speeds)] / 1e3
+def reference(p, freqs: np.ndarray, normal: str, rtol: float, processes: int) -> np.ndarray:  # noqa: ANN001
+    """Reference speeds (m/s) on worker processes at relative tolerance rtol."""
+    from functools import partial
+
+    work = partial(_reference_rows, p, normal=normal, rtol=rtol)
+    return run_chunks(work, freqs, 1, 1, None, processes, None)[:, 0]
+
+
+def _reference_rows(p, freqs: np.ndarray, normal: str, rtol: float) -> np.ndarray:  # noqa: ANN001
+    from labrig.analysis.model import Drive
+    from labrig.analysis.model.reference import ReferenceIntegrator
+
+    if rtol == 1e-12:
+        return reference_chunk(p, freqs, 1e-8, 2e-3, 1e-3, normal)[:, :1]
+    out = []
+    for f in freqs:
+        try:
+            run = ReferenceIntegrator(p, Drive.from_hz(1e-8, f), 2e-3, normal, rtol=rtol).run()
+            out.append([run.mean_speed((1e-3, 2e-3))])
+        except Exception:  # noqa: BLE001 - a failed reference run counts as not converged
+            out.append([np.nan])
+    return np.array(out)
+
+
+def accuracy(name: str, normal: str, grid: np.ndarray, processes: int) -> tuple[float, float]:
+    """Print the error figures of one profile; returns (reference wall s, fast wall s) on the grid."""
+    p = load_robot(name).params
+    began = time.perf_counter()
+    tight = reference(p, grid, normal, 1e-12, processes)
+    ref_wall = time.perf_counter() - began
+    loose = reference(p, grid, normal, 1e-11, processes)
+    began = time.perf_counter()
+    fast = sweep_details(p, grid, 1e-8, normal=normal, processes=1)
+    fast_wall = time.perf_counter() - began
+    flagged = sweep_details(p, grid, 1e-8, normal=normal, processes=1, check_grazing=True).status == 3
+    moved = np.abs(loose / tight - 1)
+    excluded = ~(moved <= REFERENCE_SPREAD)  # NaN counts as not converged
+    rel = np.abs(fast.speed / tight - 1)[~excluded]
+    med, p90, worst = np.median(rel), np.percentile(rel, 90), np.max(rel)
+    at = grid[~excluded][np.argmax(rel)] / 1e3
+    ok = worst <= 1e-3 and med <= 1e-5
+    print(f"{name} ({normal}): {grid.size - excluded.sum()} of {grid.size} points: relative error median "
+          f"{med:.2e}, 90th percentile {p90:.2e}, max {worst:.2e} (at {at:g} kHz); targets max <= 1e-3, "
+          f"median <= 1e-5: {'PASS' if ok else 'FAIL'}")
+    for f, a, b, v in zip(grid[excluded], tight[excluded], loose[excluded], fast.speed[excluded]):
+        print(f"  excluded {f / 1e3:g} kHz: reference not converged (grazing): rtol 1e-12 gives {a * 1e3:.5f}, "
+              f"1e-11 gives {b * 1e3:.5f} mm/s (fast engine {v * 1e3:.5f})")
+    if flagged.any():
+        print(f"  fast engine's resolution check marks grazing: {', '.join(f'{f / 1e3:g}' for f in grid[flagged])} kHz")
+    return ref_wall, fast_wall
+
+
+def physics() -> None:
+    """Transient against steady state, damping and lift-off at the 60deg profile's features (fast engine)."""
+    from labrig.analysis.model import Drive, steady_state
+
+    p = load_robot("60deg").params
+    for f_khz, zeta in ((35, 0.0), (35, 5e-6), (35, 1e-5), (35, 2e-5), (80, 0.0), (20, 0.0)):
+        q = p.model_copy(update={"damping": zeta})
+        drive = Drive.from_hz(1e-8, f_khz * 1e3)
+        state = steady_state(q, drive)
+        transient = sweep(q, [f_khz * 1e3], 1e-8)[0]
+        tail = (f"breaks down at {state.breakdown_at * 1e3:.2f} ms" if state.status == "breakdown" else
+                f"{state.status}: {state.speed * 1e3:.3f} mm/s, settled at {state.settled_at * 1e3:.3g} ms, "
+                f"1-ms blocks within {state.spread * 1e3:.2g} mm/s" if state.status == "steady" else state.status)
+        print(f"60deg {f_khz} kHz, damping {zeta:g} N m s/rad: paper's 2-ms transient {transient * 1e3:.3f} mm/s; "
+              f"steady state (100 ms) {tail}")
+    for f_khz in (35, 80):
+        lifted = sweep_details(p, [f_khz * 1e3], 1e-8, normal="unilateral")
+        print(f"60deg {f_khz} kHz, unilateral (tip may lift off): 2-ms transient {lifted.speed[0] * 1e3:.3f} mm/s, "
+              f"max lift {lifted.max_lift[0]:.3g} m")
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--robot", default="60deg")
+    parser.add_argument("--normal", default="signed", choices=("signed", "abs", "unilateral"))
     parser.add_argument("--processes", type=int, default=default_processes())
     parser.add_argument("--quick", action="store_true")
     args = parser.parse_args()
+    if args.normal == "unilateral":
+        parser.error("the reference engine has no unilateral law; compare signed or abs")
 
-    profile = load_robot(args.robot)
-    p, amplitude = profile.params, profile.amplitude_for(75.0)
-    step_hz, sample_step = (10.0, 5e3) if args.quick else (1.0, 1e3)
+    step_hz, grid_step = (10.0, 5e3) if args.quick else (1.0, 1e3)
     full = np.arange(10e3, 100e3 + step_hz / 2, step_hz)
-    sample = np.arange(10e3, 100e3 + 1.0, sample_step)
-    print(f"robot {profile.name}, A = {amplitude:.3g} m, {args.processes} worker processes, "
-          f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f}")
-
+    grid = np.arange(10e3, 100e3 + 1.0, grid_step)
+    print(f"A = 1e-08 m, {args.processes} worker processes, {os.cpu_count()} CPUs, load average "
+          f"{os.getloadavg()[0]:.2f} (other jobs share the machine: wall times are upper bounds)")
     compile_s, import_s = cold_compile_seconds()
     print(f"compile (empty numba cache, fresh process): {compile_s:.1f} s  [import {import_s:.2f} s]")
+    p60 = load_robot("60deg").params
+    sweep(p60, [30e3, 60e3], 1e-8, processes=1, normal=args.normal)
     began = time.perf_counter()
-    sweep(p, [30e3, 60e3], amplitude, processes=1)
-    print(f"first call here (cache load): {time.perf_counter() - began:.2f} s")
-
-    began = time.perf_counter()
-    speeds = sweep(p, full, amplitude, processes=args.processes)
+    sweep(p60, full, 1e-8, processes=args.processes, normal=args.normal)
     fast_wall = time.perf_counter() - began
-    print(f"full sweep: {full.size:,} frequencies in {fast_wall:.1f} s wall "
-          f"({fast_wall / full.size * 1e3:.3f} ms per frequency), target <= 60 s: "
-          f"{'PASS' if fast_wall <= 60.0 else 'FAIL'}")
-
-    began = time.perf_counter()
-    reference = sweep(p, sample, amplitude, engine="reference", processes=args.processes)
-    ref_wall = time.perf_counter() - began
-    fast_sample = sweep(p, sample, amplitude, processes=1)
-    rel = np.abs(fast_sample / reference - 1.0)
-    median = float(np.nanmedian(rel))
-    print(f"reference: {sample.size} frequencies in {ref_wall:.1f} s wall "
-          f"({ref_wall / sample.size:.2f} s per frequency)")
-    print(f"relative error of the fast engine on the sample: median {median:.2e}, "
-          f"90th percentile {np.nanpercentile(rel, 90):.2e}, max {np.nanmax(rel):.2e} "
-          f"(at {sample[np.nanargmax(rel)] / 1e3:g} kHz); target median <= 1e-4: "
-          f"{'PASS' if median <= 1e-4 else 'FAIL'}")
-
-    ref_fwd, ref_bwd = peak_khz(sample, reference)
-    full_fwd, full_bwd = peak_khz(full, speeds)
-    sample_fwd, sample_bwd = peak_khz(sample, fast_sample)
-    ok = abs(full_fwd - ref_fwd) <= 0.5 and abs(full_bwd - ref_bwd) <= 0.5
-    print(f"forward peak: reference {ref_fwd:g} kHz ({np.nanmax(reference) * 1e3:.2f} mm/s), "
-          f"fast sample {sample_fwd:g} kHz, full sweep {full_fwd:.3f} kHz ({np.nanmax(speeds) * 1e3:.2f} mm/s)")
-    print(f"backward peak: reference {ref_bwd:g} kHz ({np.nanmin(reference) * 1e3:.2f} mm/s), "
-          f"fast sample {sample_bwd:g} kHz, full sweep {full_bwd:.3f} kHz ({np.nanmin(speeds) * 1e3:.2f} mm/s)")
-    print(f"peaks within +-0.5 kHz of the reference: {'PASS' if ok else 'FAIL'}")
-
-    speedup = (ref_wall / sample.size) / (fast_wall / full.size)
-    print(f"speed-up over the reference (same {args.processes} workers): {speedup:,.0f}x; the reference would "
-          f"need {ref_wall / sample.size * full.size / 3600:.1f} h for the full sweep")
+    print(f"full sweep 60deg: {full.size:,} frequencies in {fast_wall:.1f} s wall "
+          f"({fast_wall / full.size * 1e3:.3f} ms per frequency), target <= 30 s: "
+          f"{'PASS' if fast_wall <= 30.0 else 'FAIL'}")
+    physics()
+    walls = [accuracy(name, args.normal, grid, args.processes) for name in ("60deg", "45deg")]
+    ref_per_point = sum(w[0] for w in walls) / (2 * grid.size)
+    speedup = ref_per_point / (fast_wall / full.size)
+    print(f"reference: {ref_per_point:.2f} s wall per frequency on {args.processes} workers; speed-up of the fast "
+          f"engine (full sweep, same workers): {speedup:,.0f}x; the reference would need "
+          f"{ref_per_point * full.size / 3600:.1f} h for the full sweep")
 
 
 if __name__ == "__main__":

@@ -77,3 +77,39 @@ def test_user_mistakes_print_one_line_and_exit_2(argv: list[str], capsys) -> Non
     assert run(argv) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("error:") and "\n" not in err and "Traceback" not in err
+
+
+def test_predict_steady_prints_a_status_per_row(tmp_path: Path, capsys) -> None:
+    csv = tmp_path / "steady.csv"
+    assert run(["predict", "--robot", "60deg", "--steady", "--start", "30k", "--stop", "40k", "--step", "5k"]) == 0
+    out = capsys.readouterr().out
+    assert "steady state within 100 ms" in out
+    rows = {line.split()[0]: line.split() for line in out.splitlines() if line.strip()[:2] in ("30", "35", "40")}
+    assert rows["30"][2] == "steady" and rows["35"][1] == "nan" and rows["35"][2] == "breakdown"
+    assert run(["predict", "--robot", "60deg", "--steady", "--start", "80k", "--stop", "80k",
+                "--max-duration", "50ms", "--out", str(csv)]) == 0
+    table = pd.read_csv(csv)
+    assert list(table.columns[:3]) == ["freq_hz", "speed_mm_s", "status"] and table["status"][0] == "steady"
+
+
+def test_predict_unilateral_runs_the_1khz_grid_with_a_status_per_row(capsys) -> None:
+    assert run(["predict", "--robot", "60deg", "--normal", "unilateral"]) == 0
+    out = capsys.readouterr().out
+    assert "normal=unilateral" in out and "the paper's transient" in out
+    statuses = [line.split()[2] for line in out.splitlines()
+                if len(line.split()) == 6 and line.split()[0].replace(".", "").isdigit()]
+    assert len(statuses) == 91 and set(statuses) <= {"ok", "grazing", "breakdown", "chatter"}
+
+
+def test_simulate_reports_a_breakdown_as_a_status_and_warns_about_transients(capsys) -> None:
+    assert run(["simulate", "--robot", "60deg", "--freq", "35k", "--duration", "19ms"]) == 0
+    out = capsys.readouterr().out
+    assert "status: breakdown at 18.3" in out and "NaN" in out and "e+29" not in out
+    assert run(["simulate", "--robot", "60deg", "--freq", "80k", "--duration", "2ms"]) == 0
+    assert "not steady" in capsys.readouterr().out
+
+
+def test_simulate_names_the_frequency_when_the_run_is_too_long(capsys) -> None:
+    assert run(["simulate", "--freq", "1e9"]) == 2
+    err = capsys.readouterr().err
+    assert "--freq 1e9" in err and "cycles" in err and "--duration 2ms is out of range" not in err

@@ -17,9 +17,11 @@ from labrig.sweep import create_session, make_bench, predictions_table, run_sess
 SIM_TOML = files("labrig.bench_files").joinpath("sim.toml").read_text()
 
 
-def _sim_session(tmp_path, robot, plan, kappa_factor=0.95, freq_shift_hz=200.0, name="bench.toml"):
-    text = SIM_TOML.replace("kappa_factor = 0.95", f"kappa_factor = {kappa_factor}").replace(
-        "freq_shift_hz = 200.0", f"freq_shift_hz = {freq_shift_hz}")
+def _sim_session(tmp_path, robot, plan, kappa_factor=0.95, freq_shift_hz=200.0, name="bench.toml", extra="",
+                 speed_gain=0.9):
+    text = SIM_TOML.replace("kappa_factor = 0.95", f"kappa_factor = {kappa_factor}\n{extra}").replace(
+        "freq_shift_hz = 200.0", f"freq_shift_hz = {freq_shift_hz}").replace(
+        "speed_gain = 0.9", f"speed_gain = {speed_gain}")
     bench_file = tmp_path / name
     bench_file.write_text(text)
     bench = load_bench(bench_file)
@@ -63,3 +65,45 @@ def test_report_of_45_and_60_degree_sessions_shows_the_peak_moving(tmp_path):
         peaks[session.manifest.robot_name] = speeds.loc[speeds["speed_mm_s"].idxmax(), "freq_hz"]
     assert peaks["45deg"] < peaks["60deg"] - 4e3, peaks
     assert any((tmp_path / "fig").glob("*.png")) and any((tmp_path / "fig").glob("*.svg"))
+
+
+def _fit_line(out: str, label: str) -> str:
+    return next(line for line in out.splitlines() if label in line)
+
+
+@pytest.mark.slow
+def test_one_repeat_fit_says_its_uncertainty_comes_from_the_residual_scatter(tmp_path, capsys):
+    """Issue 12 item 1: one repeat, no scatter between repeats: the ± covers the sim robot's true kappa."""
+    import re
+
+    plan = SweepPlan(start_hz=20e3, stop_hz=50e3, step_hz=1e3, repeats=1, settle_s=0.1, record_s=0.4)
+    session = _sim_session(tmp_path, "60deg", plan, kappa_factor=0.9, freq_shift_hz=0.0)
+    capsys.readouterr()
+    assert run(["fit", str(session.path)]) == 0
+    out = capsys.readouterr().out
+    assert "residual scatter" in out and "1 repeat" in out
+    value, error = (float(v) for v in re.search(r"κ \(N·m/rad\)\s*│?\s*([\d.]+) ± ([\d.]+)", out).groups())
+    true_kappa = 0.9 * load_robot("60deg").params.kappa
+    assert abs(value - true_kappa) <= 2 * error, (value, error, true_kappa)
+    assert error < 0.1 * true_kappa
+
+
+@pytest.mark.slow
+def test_fit_recovers_kappa_damping_and_mu_k_together(tmp_path, capsys):
+    """Issue 10 item 4: a sim robot differing in kappa, damping and mu_k; each recovered within 2 sigma."""
+    plan = SweepPlan(start_hz=18e3, stop_hz=45e3, step_hz=1e3, repeats=3, settle_s=0.1, record_s=0.4)
+    text_gap = {"kappa_factor": 0.9, "freq_shift_hz": 0.0}
+    session = _sim_session(tmp_path, "60deg", plan, **text_gap, extra="damping = 5e-6\nmu_k_factor = 1.1\n",
+                           speed_gain=1.0)
+    assert run(["fit", str(session.path), "--param", "kappa,damping,mu_k"]) == 0
+    out = capsys.readouterr().out
+    assert "bootstrap over 3 repeats" in out and "correlation" in out
+    from labrig.report.session_fit import load_fits
+
+    result = load_fits(session)[-1][0].result
+    nominal = load_robot("60deg").params
+    truth = {"kappa": 0.9 * nominal.kappa, "damping": 5e-6, "mu_k": 1.1 * nominal.mu_k}
+    for name, true in truth.items():
+        estimate = result.estimate(name)
+        assert estimate is not None and estimate.determined and estimate.err is not None
+        assert abs(estimate.value - true) <= 2 * estimate.err, (name, estimate, true)

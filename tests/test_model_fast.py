@@ -79,3 +79,36 @@ def test_breakdown_is_flagged_not_raised() -> None:
     result = sweep_details(p, [18.0 / (2 * math.pi)], 0.0075, duration=20.0, window=10.0, sign=-1)
     assert np.isnan(result.speed[0])
     assert result.status[0] == 1
+
+
+@pytest.mark.parametrize("normal", ["signed", "abs"])
+@pytest.mark.parametrize(("p", "freqs"), [(ROBOT_60, [15e3, 35e3, 79e3]), (ROBOT_45, [15e3, 24e3, 79e3])],
+                         ids=["60deg", "45deg"])
+def test_default_engine_is_converged_on_a_fixed_sample(p: RobotParams, freqs: list[float], normal: str) -> None:
+    """Issue 10: the default fast engine within 1e-3 of the reference at every sampled frequency."""
+    reference = _reference(p, freqs, normal=normal)
+    fast = sweep(p, freqs, 1e-8, normal=normal)
+    assert np.all(np.abs(fast / reference - 1) < 1e-3), (fast, reference)
+
+
+def test_sweeps_are_bit_identical_on_any_executor() -> None:
+    from concurrent.futures import ThreadPoolExecutor
+
+    freqs = np.linspace(20e3, 90e3, 37)
+    local = sweep_details(ROBOT_60, freqs, 1e-8, processes=1)
+    with ThreadPoolExecutor(3) as pool:
+        threaded = sweep_details(ROBOT_60, freqs, 1e-8, executor=pool)
+    assert np.array_equal(local.speed, threaded.speed) and np.array_equal(local.status, threaded.status)
+
+
+def test_grazing_points_get_a_status() -> None:
+    """60deg at 77 kHz: the reference's own value moves with its tolerance; the check marks it."""
+    result = sweep_details(ROBOT_60, [35e3, 77e3], 1e-8, check_grazing=True)
+    assert result.status[0] == 0 and result.status[1] == 3
+    assert list(result.to_frame()["status"]) == ["ok", "grazing"]
+
+
+def test_a_breakdown_reports_nan_not_a_huge_force() -> None:
+    result = sweep_details(ROBOT_60, [35e3], 1e-8, duration=30e-3, window=1e-3)
+    # the leg nears vertical at 18.3 ms: the engine stops there (breakdown, or the switching chatter before it)
+    assert result.status[0] in (1, 2) and math.isnan(result.speed[0]) and math.isnan(result.normal_force_min[0])

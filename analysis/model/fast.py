@@ -255,6 +255,17 @@ def _grid_index(t, h):
 
 
 @jit(fastmath=_FAST)
+def _new_acc(q, r, t_window, C):
+    """Accumulators of a run (see fast_flight._A_*): window x, min N, max lift, N<0 time, events, first slip."""
+    acc = np.zeros(7)
+    acc[_A_XW] = body_x(q, C) if t_window <= 0.0 else math.nan
+    acc[_A_NMIN] = math.inf
+    acc[_A_LIFT] = C[_R] * (C[_SB] - C[_S0])
+    acc[_A_FIRST] = 0.0 if r != STICK else -1.0
+    return acc
+
+
+@jit(fastmath=_FAST)
 def run_speed(C, duration, t_window, steps_per_cycle, max_events, x_periods):
     """Integrate one drive frequency from rest at equilibrium (tip at 0) and measure the body's mean speed.
 
@@ -268,11 +279,7 @@ def run_speed(C, duration, t_window, steps_per_cycle, max_events, x_periods):
     n_steps = int(math.ceil(duration / h - 1e-9))
     table = _gravity_table(h, M, C)
     q, r, sig, from_zero, k1 = _start(C)
-    acc = np.zeros(7)
-    acc[_A_XW] = body_x(q, C) if t_window <= 0.0 else math.nan
-    acc[_A_NMIN] = math.inf
-    acc[_A_LIFT] = C[_R] * (C[_SB] - C[_S0])
-    acc[_A_FIRST] = 0.0 if r != STICK else -1.0
+    acc = _new_acc(q, r, t_window, C)
     x_periods[0] = body_x(q, C)
     status = STATUS_OK
     t = 0.0

@@ -3,14 +3,15 @@
 The paper's speed is a 2-ms transient from rest. Here the body x is recorded at every drive period for up to
 `max_duration`; the per-period mean speeds v_k = (x_{k+1} - x_k) / T then show whether the motion settles.
 
-Criterion ("steady"): split the per-period speeds into blocks of whole periods lasting at least BLOCK_SECONDS
-(1 ms) and at least BLOCK_PERIODS (12, so period-1, 2, 3, 4 and 6 responses average out within a block); take
-v as the mean over the blocks of the last half of the run. The run is steady when every block of the last half
-lies within tol = STEADY_RTOL |v| + STEADY_ATOL of v (2 % + 1 um/s: long-period modulations of ~1 % remain in
-settled responses, e.g. 60deg at 80 kHz); `settled_at` is the start of the first block from which on every
-block does, and the speed is the mean from there to the end. A breakdown (leg angle leaves
-(0, 90) deg, or chattering) gives status "breakdown" with its time; anything else is "unsettled". The speed is
-NaN unless steady.
+Criterion ("steady"): with v the mean per-period speed over the last half of the run, the run is steady when
+the means over its third and its fourth quarter agree within tol = STEADY_RTOL |v| + STEADY_ATOL (2 % + 1 um/s),
+so a drift or a transient longer than the run is not called steady, while periodic and slowly modulated
+responses (e.g. 60deg at 80 kHz, or a 3-ms pattern at 20 kHz) are. The speed is then averaged over blocks of
+whole periods lasting at least BLOCK_SECONDS (1 ms) and BLOCK_PERIODS (12): `spread` is the largest deviation of
+a block of the last half from v, and `settled_at` is the start of the first block from which on every block lies
+within spread + tol of v; the speed is the mean from there to the end. A breakdown (leg angle leaves (0, 90) deg,
+or chattering) gives status "breakdown" with its time; anything else is "unsettled". The speed is NaN unless
+steady.
 """
 
 from __future__ import annotations
@@ -46,6 +47,7 @@ class SteadyState:
     period_speeds: np.ndarray = field(repr=False)  # m/s, one per completed drive period
     period: float  # s
     duration: float  # s integrated
+    spread: float = math.nan  # m/s: largest deviation of a block of the last half from the speed
 
     @property
     def transient_speed(self) -> float:
@@ -68,15 +70,17 @@ def classify(period_speeds: np.ndarray, period: float, broken_at: float | None,
     if half < MIN_BLOCKS or not np.all(np.isfinite(v)):
         return SteadyState("unsettled", math.nan, math.nan, None, v, period, duration)
     blocks = v[: n_blocks * size].reshape(n_blocks, size).mean(axis=1)
-    final = float(blocks[n_blocks - half:].mean())
+    last = blocks[n_blocks - half:]
+    final = float(last.mean())
     tol = STEADY_RTOL * abs(final) + STEADY_ATOL
-    inside = np.abs(blocks - final) <= tol
-    if not inside[n_blocks - half:].all():
+    quarter = half // 2
+    if abs(float(last[:quarter].mean()) - float(last[quarter:].mean())) > tol:
         return SteadyState("unsettled", math.nan, math.nan, None, v, period, duration)
-    outside = np.flatnonzero(~inside)
+    spread = float(np.max(np.abs(last - final)))
+    outside = np.flatnonzero(np.abs(blocks - final) > spread + tol)
     first = 0 if outside.size == 0 else int(outside[-1]) + 1
     speed = float(v[first * size: n_blocks * size].mean())
-    return SteadyState("steady", speed, first * size * period, None, v, period, duration)
+    return SteadyState("steady", speed, first * size * period, None, v, period, duration, spread)
 
 
 def block_periods(period: float) -> int:

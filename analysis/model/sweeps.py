@@ -161,19 +161,20 @@ def periods_run(p: RobotParams, drive: Drive, duration: float, normal: str,
 
 def steady_chunk(p: RobotParams, freqs_hz: np.ndarray, amplitude: float, max_duration: float, normal: str,
                  per_cycle: int = DEFAULT_STEPS_PER_CYCLE, sign: int = 1) -> np.ndarray:
-    """Steady states of one chunk; rows (speed m/s, status index in STEADY_STATUSES, settled_at, breakdown_at).
+    """Steady states of one chunk; rows (speed m/s, status index in STEADY_STATUSES, settled_at, breakdown_at,
+    spread m/s).
 
     Top-level and picklable like `sweep_chunk`.
     """
     from labrig.analysis.model.steady import STEADY_STATUSES, _from_run
 
-    out = np.empty((len(freqs_hz), 4))
+    out = np.empty((len(freqs_hz), 5))
     for i, f in enumerate(np.asarray(freqs_hz, dtype=float)):
         drive = Drive.from_hz(amplitude, f, sign)
         x, reached, status = periods_run(p, drive, max_duration, normal, per_cycle)
         state = _from_run(x, reached, status, drive.period, max_duration)
         out[i] = (state.speed, STEADY_STATUSES.index(state.status), state.settled_at,
-                  math.nan if state.breakdown_at is None else state.breakdown_at)
+                  math.nan if state.breakdown_at is None else state.breakdown_at, state.spread)
     return out
 
 
@@ -338,13 +339,15 @@ class SteadySweep:
     status: np.ndarray  # strings from STEADY_STATUSES
     settled_at: np.ndarray  # s, NaN unless steady
     breakdown_at: np.ndarray  # s, NaN unless broken down
+    spread: np.ndarray  # m/s, largest 1-ms block deviation from the steady speed (NaN unless steady)
     max_duration: float
 
     def to_frame(self) -> pd.DataFrame:
         """Table with unit-carrying column names, as `labrig predict --steady` writes it."""
         import pandas as pd
         return pd.DataFrame({"freq_hz": self.freq_hz, "speed_mm_s": self.speed * 1e3, "status": self.status,
-                             "settled_at_ms": self.settled_at * 1e3, "breakdown_at_ms": self.breakdown_at * 1e3})
+                             "settled_at_ms": self.settled_at * 1e3, "breakdown_at_ms": self.breakdown_at * 1e3,
+                             "spread_mm_s": self.spread * 1e3})
 
 
 def steady_sweep(p: RobotParams, freqs_hz: Sequence[float] | np.ndarray, amplitude: float, *,
@@ -361,9 +364,10 @@ def steady_sweep(p: RobotParams, freqs_hz: Sequence[float] | np.ndarray, amplitu
     workers = _resolve_processes(processes, int(freqs.size * max_duration / 2e-3))
     work = partial(steady_chunk, p, amplitude=float(amplitude), max_duration=float(max_duration), normal=normal,
                    per_cycle=int(steps_per_cycle), sign=sign)
-    rows = run_chunks(work, freqs, 4, _chunk_for(freqs.size, workers, executor, 16), executor, workers, progress)
+    rows = run_chunks(work, freqs, 5, _chunk_for(freqs.size, workers, executor, 16), executor, workers, progress)
     status = np.array([STEADY_STATUSES[int(k)] for k in rows[:, 1]], dtype=object)
-    return SteadySweep(freqs, rows[:, 0].copy(), status, rows[:, 2].copy(), rows[:, 3].copy(), float(max_duration))
+    return SteadySweep(freqs, rows[:, 0].copy(), status, rows[:, 2].copy(), rows[:, 3].copy(), rows[:, 4].copy(),
+                       float(max_duration))
 
 
 def default_processes() -> int:

@@ -155,10 +155,10 @@ def _progress_bar() -> Progress:
 def _print_rows(frame, steady: bool) -> None:  # noqa: ANN001
     """One row per frequency with its status (a breakdown shows NaN, never a number)."""
     if steady:
-        table = Table("kHz", "steady mm/s", "status", "settled (ms)", "breakdown (ms)", box=None)
+        table = Table("kHz", "steady mm/s", "status", "settled (ms)", "breakdown (ms)", "spread (mm/s)", box=None)
         for row in frame.itertuples(index=False):
             table.add_row(f"{row.freq_hz / 1e3:g}", f"{row.speed_mm_s:.4f}", row.status,
-                          f"{row.settled_at_ms:.3g}", f"{row.breakdown_at_ms:.3g}")
+                          f"{row.settled_at_ms:.3g}", f"{row.breakdown_at_ms:.3g}", f"{row.spread_mm_s:.2g}")
     else:
         table = Table("kHz", "mm/s (2-ms transient)", "status", "N_min (N)", "max lift (m)", "N<0", box=None)
         for row in frame.itertuples(index=False):

@@ -21,6 +21,7 @@ from labrig.atomic import write_bytes_atomic, write_text_atomic
 from labrig.errors import SessionError
 from labrig.report import format as fmt
 from labrig.report.html import esc, figure, key_values, page, table
+from labrig.report.session_fit import curve_label
 from labrig.report.session_view import SessionView, load_view
 from labrig.session.manifest import utc_now
 from labrig.session.store import Session
@@ -174,10 +175,10 @@ def _regions_table(view: SessionView) -> str:
 
 
 def _residuals_table(view: SessionView) -> str:
-    rows = [_residual_row("nominal model", view.residuals)]
-    rows += [_residual_row(fit.stored.name, fit.residuals) for fit in view.fits]
+    rows = [_residual_row("nominal model", view.residuals) + ["paper's 2-ms transient"]]
+    rows += [_residual_row(fit.stored.name, fit.residuals) + [curve_label(fit.stored.result)] for fit in view.fits]
     return table(["model", "frequencies", "bias (mm/s)", "RMS (mm/s)", "largest |residual| (mm/s)",
-                  "χ² / point"], rows, table_id=f"residuals-{_slug(view.session_id)}")
+                  "χ² / point", "model curve"], rows, table_id=f"residuals-{_slug(view.session_id)}")
 
 
 def _residual_row(name: str, res: CurveResiduals | None) -> list:
@@ -193,15 +194,17 @@ def _fits_table(view: SessionView) -> str:
         s, r = fit.stored, fit.stored.result
         amp = (fmt.with_error(s.amplitude_per_volt_m * 1e12, (s.amplitude_per_volt_err_m or 0) * 1e12, 3)
                if "amplitude" in r.fitted else f"{s.nominal_amplitude_per_volt_m * 1e12:.4g} (fixed)")
-        rows.append([s.name, ", ".join(r.fitted), (fmt.with_error(r.kappa, r.kappa_err, 3), "num"),
+        rows.append([s.name, f"{', '.join(r.fitted)} ({curve_label(r)}; ± {r.uncertainty_note})",
+                     (fmt.with_error(r.kappa, r.kappa_err, 3), "num"),
                      (fmt.percent(r.kappa_ratio - 1), "num"), (amp, "num"),
                      (f"{fmt.khz(r.freq_lo_hz, 1)}–{fmt.khz(r.freq_hi_hz, 1)}", "num"),
                      (f"{r.chi2:.1f} / {r.dof}", "num"), (fmt.number(r.error_scale), "num"),
                      (str(r.evaluations), "num"), s.created_utc.strftime("%Y-%m-%d %H:%M:%S UTC")])
-    note = ('<p class="muted">Weighted least squares of the mean speeds (weights 1/standard error²). Errors are '
-            "1σ from the Gauss–Newton covariance, scaled by √(χ²/dof) when the model misses the data by more "
-            "than their scatter (the “error scale”). They are statistical: a model that is wrong in kind (a shifted or "
-            "damped resonance) biases the fit by more than they show.</p>")
+    note = ('<p class="muted">Least squares of the mean speeds (weights 1/standard error² with several repeats, '
+            "equal with one). Each fit states what its ± is: a bootstrap over repeats, or the residual scatter "
+            "with one repeat (docs/model.md, “Fits”); errors are scaled by √(χ²/dof) when the model misses the "
+            "data by more than their scatter (the “error scale”). They are statistical: a model that is wrong in "
+            "kind biases the fit by more than they show.</p>")
     return table(["analysis", "fitted", "κ (N·m/rad)", "κ vs nominal", "amplitude per volt (pm/V)",
                   "range (kHz)", "χ² / dof", "error scale", "model sweeps", "created"], rows,
                  table_id=f"fits-{_slug(view.session_id)}") + note

@@ -68,6 +68,11 @@ class StoredFit(BaseModel):
         return text + (" (steady state)" if self.result.curve == "steady" else "")
 
 
+def curve_label(result: FitResult) -> str:
+    """Which model curve a fit (and its residuals) uses, in words for tables."""
+    return "steady state" if result.curve == "steady" else "paper's 2-ms transient"
+
+
 def default_fit_name(params: Sequence[str], freq_range: tuple[float, float] | None, steady: bool = False) -> str:
     """`fit-kappa`, `fit-kappa-amplitude`, `-steady` for a steady-state fit, `-<lo>k-<hi>k` for a range."""
     name = FIT_PREFIX + "-".join(dict.fromkeys(params)) + ("-steady" if steady else "")

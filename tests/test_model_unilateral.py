@@ -1,0 +1,78 @@
+"""The unilateral law: lift-off, an exact flight phase and an impulse-free touchdown."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from labrig.analysis.model import Drive, RobotParams, steady_state, sweep, sweep_details
+from labrig.analysis.model.fast import run_constants
+from labrig.analysis.model.fast_flight import _fly, _leg
+from labrig.analysis.model.fast_laws import LAW_UNILATERAL
+from labrig.analysis.model.sweeps import _base_constants
+
+ROBOT_60 = RobotParams(mass=0.27e-3, leg_length=2.7e-3, theta0=math.pi / 3, kappa=25.58, mu_s=0.36, mu_k=0.32)
+
+
+def test_unilateral_is_signed_while_the_normal_force_stays_positive() -> None:
+    freqs = [9e3, 10e3]
+    amplitude = 1e-9  # slips (A omega² is close to g), but N > 0 throughout
+    signed = sweep_details(ROBOT_60, freqs, amplitude)
+    assert np.all(signed.negative_normal_fraction == 0) and np.all(signed.normal_force_min > 0)
+    assert np.all(np.abs(signed.speed) > 0) and np.all(np.isfinite(signed.first_slip_time))
+    unilateral = sweep_details(ROBOT_60, freqs, amplitude, normal="unilateral")
+    assert np.array_equal(unilateral.speed, signed.speed)
+
+
+def test_lift_off_changes_the_papers_peak() -> None:
+    signed = sweep(ROBOT_60, [35e3], 1e-8)[0]
+    lifted = sweep_details(ROBOT_60, [35e3], 1e-8, normal="unilateral")
+    assert lifted.status[0] == 0 and lifted.normal_force_min[0] >= -1e-6 * ROBOT_60.mass * 9.8
+    assert abs(lifted.speed[0]) < 0.5 * abs(signed)
+
+
+def test_unilateral_converges_with_resolution() -> None:
+    """Event and touchdown times carry the integrator's accuracy: doubling the steps changes little."""
+    freqs = [30e3, 50e3, 80e3]
+    coarse = sweep(ROBOT_60, freqs, 1e-8, normal="unilateral")
+    fine = sweep(ROBOT_60, freqs, 1e-8, normal="unilateral", steps_per_cycle=256)
+    assert np.all(np.abs(coarse / fine - 1) < 1e-3)
+
+
+def test_flight_obeys_free_fall_and_keeps_the_energy_books() -> None:
+    """In flight y'' = -G(t); the mass's energy changes only by the work of the drive's inertial force."""
+    C = run_constants(_base_constants(ROBOT_60, "unilateral"), 1e-8, 2 * math.pi * 35e3, 1.0, 0.0)
+    tl, yd, g = 3.3e-6, 4e-4, 9.8
+    drive = Drive.from_hz(1e-8, 35e3)
+    taus = np.linspace(0.0, 8e-6, 801)
+    y = np.array([_fly(tl, tau, yd, C)[0] for tau in taus])
+    v = np.array([_fly(tl, tau, yd, C)[1] for tau in taus])
+    assert np.allclose(np.gradient(y, taus)[1:-1], v[1:-1], rtol=0, atol=1e-5 * abs(yd))
+    accel = np.gradient(v, taus)
+    assert np.allclose(accel[2:-2], -drive.gravity(g, tl + taus)[2:-2], rtol=1e-3)
+    # energy per unit mass: 0.5 v² + g y; the inertial force -eta'' does work -eta'' v dt
+    energy = 0.5 * v**2 + g * y
+    work = np.concatenate([[0.0], np.cumsum(0.5 * (taus[1:] - taus[:-1]) * (
+        (-drive.eta_ddot(tl + taus[1:]) * v[1:]) + (-drive.eta_ddot(tl + taus[:-1]) * v[:-1])))])
+    assert np.max(np.abs(work)) > 1e-8  # the drive does real work in flight
+    assert np.allclose(energy - energy[0], work, rtol=0, atol=1e-5 * np.max(np.abs(work)))
+
+
+def test_the_unloaded_leg_relaxes_to_its_rest_angle() -> None:
+    damped = ROBOT_60.model_copy(update={"damping": 1e-5})
+    C = run_constants(_base_constants(damped, "unilateral"), 1e-8, 2 * math.pi * 35e3, 1.0, 0.0)
+    phi_rest = -C[3]  # theta0 - theta_bar
+    phi, w = _leg(phi_rest + 1e-6, 1e-6, C)
+    rate = damped.kappa / damped.damping
+    assert phi - phi_rest == pytest.approx(1e-6 * math.exp(-rate * 1e-6), rel=1e-9)
+    assert w == pytest.approx(-rate * (phi - phi_rest), rel=1e-9)
+    assert _leg(phi_rest + 1e-6, 1e-6, run_constants(_base_constants(ROBOT_60, "unilateral"), 1e-8, 1e5, 1.0,
+                                                     0.0)) == (phi_rest + 1e-6, 0.0)
+    assert C[13] == LAW_UNILATERAL
+
+
+def test_unilateral_steady_state_runs() -> None:
+    state = steady_state(ROBOT_60, Drive.from_hz(1e-8, 35e3), normal="unilateral", max_duration=0.02)
+    assert state.status in ("steady", "unsettled") and state.breakdown_at is None
