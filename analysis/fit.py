@@ -12,7 +12,8 @@ Method (weighted least squares, documented in docs/model.md "Fits"):
   - "bootstrap over repeats" (>= 2 repeats): whole repeats are resampled with replacement, the mean curve
     rebuilt and the fit re-solved to first order (one Gauss-Newton step from the optimum with the optimum's
     Jacobian); the covariance of those solutions times n/(n-1) (the bootstrap's small-sample bias), inflated
-    by s² = max(1, chi²/dof) when the model misses the data by more than their scatter.
+    by s² = max(1, chi²/dof) when the model misses the data by more than their scatter; each error is the
+    larger of that and the chi² surface's (below), widened by Student's t (68 %, n - 1 dof) for few repeats.
   - "residual scatter" (1 repeat): cov = s² (JᵀJ)⁻¹ with s² = chi²/dof of the unit-weight residuals.
   - "unknown": no degrees of freedom left.
 - A parameter the data cannot determine (its 1-sigma error exceeds half its search range, or the Jacobian has
@@ -29,6 +30,7 @@ from typing import Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 from scipy.optimize import least_squares
+from scipy.stats import t as student_t
 
 from labrig.analysis.compare import SpeedCurve
 from labrig.analysis.errors import AnalysisError
@@ -335,8 +337,10 @@ def _covariance(problem: _Problem, samples: np.ndarray, jac: np.ndarray, z: np.n
     scale_sq = max(1.0, chi2_min / dof)
     n = jac.shape[1]
     boot = np.cov(np.array(shifts), rowvar=False).reshape(n, n) * repeats / (repeats - 1)
-    # per parameter the larger of the bootstrap and the chi² surface's error, with the surface's correlations
-    sd = np.sqrt(np.maximum(np.clip(np.diag(boot), 0, None), np.clip(np.diag(surface), 0, None)))
+    # per parameter the larger of the bootstrap and the chi² surface's error, with the surface's correlations;
+    # few repeats estimate their own scatter poorly: widen to a 68 % interval of Student's t with n - 1 dof
+    widen = float(student_t.ppf(0.841344746, repeats - 1))
+    sd = widen * np.sqrt(np.maximum(np.clip(np.diag(boot), 0, None), np.clip(np.diag(surface), 0, None)))
     corr = np.asarray(_correlation(surface))
     return "bootstrap over repeats", scale_sq * corr * np.outer(sd, sd), scale_sq
 

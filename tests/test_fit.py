@@ -85,3 +85,50 @@ def test_refuses_what_it_cannot_fit() -> None:
         fit_speed_curve(curve, NOMINAL, AMPLITUDE, fit=["kappa", "mass"], predict=stand_in)
     with pytest.raises(AnalysisError, match="only 2 frequencies"):
         fit_speed_curve(curve.select(30e3, 31e3), NOMINAL, AMPLITUDE, predict=stand_in)
+
+
+def test_one_repeat_uses_the_residual_scatter_and_covers_the_truth() -> None:
+    curve = aggregate_repeats(measured(NOMINAL.kappa * 0.9, repeats=1, seed=7))
+    result = fit_speed_curve(curve, NOMINAL, AMPLITUDE, predict=stand_in)
+    assert result.uncertainty == "residual scatter" and result.repeats == 1
+    assert "residual scatter" in result.uncertainty_note and "1 repeat" in result.uncertainty_note
+    assert result.kappa_err is not None and abs(result.kappa - 0.9 * NOMINAL.kappa) <= 3 * result.kappa_err
+    assert result.kappa_err > 1e-4 * result.kappa  # not the tracking error's tiny bar
+
+
+def test_a_parameter_the_data_cannot_see_is_undetermined() -> None:
+    """The stand-in ignores mu_s: it is reported as undetermined, without an error bar."""
+    curve = aggregate_repeats(measured(NOMINAL.kappa * 1.1, seed=3))
+    result = fit_speed_curve(curve, NOMINAL, AMPLITUDE, fit=["kappa", "mu_s"], predict=stand_in)
+    mu_s = result.estimate("mu_s")
+    assert mu_s is not None and not mu_s.determined and mu_s.err is None
+    kappa = result.estimate("kappa")
+    assert kappa is not None and kappa.determined and kappa.value == pytest.approx(1.1 * NOMINAL.kappa, rel=0.02)
+    assert len(result.correlation) == 2 and result.correlation[0][0] == 1.0
+    assert result.uncertainty == "bootstrap over repeats"
+
+
+def test_nothing_to_fit_is_refused() -> None:
+    curve = aggregate_repeats(measured(NOMINAL.kappa))
+    with pytest.raises(AnalysisError, match="cannot fit nothing"):
+        fit_speed_curve(curve, NOMINAL, AMPLITUDE, fit=[], predict=stand_in)
+
+
+@pytest.mark.slow
+def test_kappa_damping_and_mu_k_are_recovered_together_on_the_real_model() -> None:
+    from labrig.analysis.fit import model_speeds_mm_s
+
+    true = NOMINAL.model_copy(update={"kappa": NOMINAL.kappa * 0.9, "damping": 5e-6, "mu_k": NOMINAL.mu_k * 1.1})
+    freqs = np.arange(18e3, 45e3 + 1, 1e3)
+    speeds = model_speeds_mm_s(true, AMPLITUDE, freqs)
+    rng = np.random.default_rng(1)
+    rows = []
+    for run in (1, 2, 3):
+        noisy = speeds * (1 + 0.05 * rng.standard_normal(freqs.size)) + 0.3 * rng.standard_normal(freqs.size)
+        rows += [{"run": run, "freq_hz": f, "speed_mm_s": v} for f, v in zip(freqs, noisy)]
+    result = fit_speed_curve(aggregate_repeats(pd.DataFrame(rows)), NOMINAL, AMPLITUDE,
+                             fit=["kappa", "damping", "mu_k"])
+    for name in ("kappa", "damping", "mu_k"):
+        estimate = result.estimate(name)
+        assert estimate is not None and estimate.determined and estimate.err is not None
+        assert abs(estimate.value - getattr(true, name)) <= 2 * estimate.err, (name, estimate)

@@ -76,3 +76,23 @@ def test_the_unloaded_leg_relaxes_to_its_rest_angle() -> None:
 def test_unilateral_steady_state_runs() -> None:
     state = steady_state(ROBOT_60, Drive.from_hz(1e-8, 35e3), normal="unilateral", max_duration=0.02)
     assert state.status in ("steady", "unsettled") and state.breakdown_at is None
+
+
+def test_reference_and_fast_engine_agree_on_lift_off_and_touchdown() -> None:
+    """Two independent implementations of the flight (closed form in both, located events in the reference)."""
+    from labrig.analysis.model import Regime, simulate
+
+    freqs = [20e3, 80e3]
+    fast = sweep(ROBOT_60, freqs, 1e-8, normal="unilateral")
+    reference = sweep(ROBOT_60, freqs, 1e-8, normal="unilateral", engine="reference")
+    assert np.all(np.abs(fast / reference - 1) < 1e-5), (fast, reference)
+    run = simulate(ROBOT_60, Drive.from_hz(1e-8, 80e3), 0.3e-3, normal="unilateral")
+    flying = run.regime == Regime.FLIGHT
+    assert flying.any() and np.all(run.normal_force[flying] == 0.0)
+    assert run.diagnostics.normal_force_min > -1e-9 * ROBOT_60.mass * 9.8 * 100
+    # touchdown is impulse-free: the body's velocity is continuous across every flight's end
+    ends = [e.t for e in run.events if e.before == Regime.FLIGHT]
+    assert ends
+    for t in ends:
+        before, after = run.x_at(np.array([t - 1e-10, t + 1e-10]))
+        assert abs(after - before) < 1e-12

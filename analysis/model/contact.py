@@ -21,9 +21,6 @@ class ContactModel:
     def __init__(self, p: RobotParams, drive: Drive, normal: str) -> None:
         if normal not in NORMAL_MODES:
             raise AnalysisError(f"unknown normal-force mode {normal!r} — use 'signed', 'abs' or 'unilateral'")
-        if normal == "unilateral":
-            raise AnalysisError("the reference integrator implements 'signed' and 'abs' only — run 'unilateral' on "
-                                "the fast engine (sweep, steady_state, labrig predict --normal unilateral)")
         self.p = p
         self.drive = drive
         self.normal = normal

@@ -18,6 +18,7 @@ from labrig.analysis.model.contact import ContactModel
 from labrig.analysis.model.drive import Drive
 from labrig.analysis.model.equilibrium import equilibrium_deflection
 from labrig.analysis.model.params import RobotParams
+from labrig.analysis.model.reference_flight import Flight
 from labrig.analysis.model.regimes import Regime
 from labrig.analysis.model.resonances import resonances
 from labrig.analysis.model.result import Diagnostics, SimulationResult, SwitchEvent
@@ -185,10 +186,14 @@ class ReferenceIntegrator:
             theta = self.p.theta0 + u[0]
             return min(theta, math.pi / 2 - theta)
 
-        for event in (backward, forward, breakdown):
+        def lifts(t, u):
+            return self.contact.stick_forces(t, u[0], u[1])[1]
+
+        events = [backward, forward, breakdown] + ([lifts] if self.contact.unilateral else [])
+        for event in events:
             event.terminal = True
             event.direction = -1
-        return [backward, forward, breakdown]
+        return events
 
     def _slip_events(self, direction: int, sigma: float) -> list:
         def stops(t, u):
@@ -210,7 +215,7 @@ class ReferenceIntegrator:
         normal_flips.terminal, normal_flips.direction = True, -1
         breakdown.terminal, breakdown.direction = True, -1
         events = [stops, breakdown]
-        if self.contact.use_abs:
+        if self.contact.use_abs or self.contact.unilateral:
             events.append(normal_flips)
         return events
 
@@ -232,6 +237,19 @@ class ReferenceIntegrator:
                     f"more than {self.max_segments} stick/slip switches by t = {t:.6g} s (chattering)"
                     " — check mu_s >= mu_k and the drive amplitude"
                 )
+            if contact.unilateral and regime in (Regime.FORWARD, Regime.BACKWARD) and self._pulls(slip_state):
+                events.append(SwitchEvent(t, regime, Regime.FLIGHT))  # the slip would need N < 0: lift off
+                regime = Regime.FLIGHT
+            if regime == Regime.FLIGHT:
+                flight, t_end = self._fly(t, slip_state)
+                segments.append(_Segment(t, t_end, regime, 1.0, 0.0, flight, slip_state.copy()))
+                if t_end >= self.duration:
+                    break
+                t = t_end
+                slip_state, new, stick_state, tip = self._touchdown(flight, t)
+                events.append(SwitchEvent(t, regime, new))
+                regime = new
+                continue
             if regime == Regime.STICK:
                 sol = self._solve(self._stick_rhs, t, stick_state, self.atol_stick, self._stick_events(), micro)
             else:
@@ -253,6 +271,11 @@ class ReferenceIntegrator:
                 _check_theta(self.p.theta0 + stick_state[0], t)
                 if index == 2:
                     continue
+                if index == 3:  # unilateral: N reached 0 in stick, the tip lifts off
+                    slip_state = self._to_slip(tip, stick_state)
+                    events.append(SwitchEvent(t, regime, Regime.FLIGHT))
+                    regime = Regime.FLIGHT
+                    continue
                 new = Regime.BACKWARD if index == 0 else Regime.FORWARD
                 sigma = contact.slip_sigma(*stick_state) if contact.use_abs else 1.0
                 slip_state = self._to_slip(tip, stick_state)
@@ -261,6 +284,11 @@ class ReferenceIntegrator:
                 _check_theta(theta, t)
                 if index == 1:
                     raise ModelBreakdown(t, "the slip normal force diverges")
+                if index == 2 and contact.unilateral:  # N reached 0: the tip lifts off
+                    slip_state = u_end
+                    events.append(SwitchEvent(t, regime, Regime.FLIGHT))
+                    regime = Regime.FLIGHT
+                    continue
                 if index == 2:  # N changes sign under normal="abs": same regime, other friction branch
                     sigma = -sigma
                     slip_state = u_end
@@ -274,10 +302,60 @@ class ReferenceIntegrator:
             regime = new
         return self._result(segments, events)
 
+    # --- flight (unilateral law) -------------------------------------------------------------------
+    def _pulls(self, u: np.ndarray) -> bool:
+        """Whether the slip at body deviations u needs a pulling ground (N < 0, i.e. tau > 0)."""
+        delta, _theta, theta_dot = self._slip_kinematics(u)
+        return self.contact.torque(delta, theta_dot) / self.p.leg_length > self.contact.tol_force
+
+    def _fly(self, t: float, u: np.ndarray) -> tuple[Flight, float]:
+        """The flight from lift-off at t with body deviations u, and its touchdown time (or the run's end)."""
+        delta = self.geometry.delta_of(float(u[1]))
+        flight = Flight(self.p, self.contact.drive_accel, self.drive.omega, self.drive.phase, t, u, delta)
+        # scan finely: a brief touch between two scan points would be missed (the tip grazes the ground)
+        return flight, flight.touchdown(self.max_step / 32.0, self.duration)
+
+    def _touchdown(self, flight: Flight, t: float) -> tuple[np.ndarray, Regime, np.ndarray, float]:
+        """(slip state, regime, stick state, tip) at touchdown: the mass keeps its velocity (no impulse)."""
+        dx, dy, xd, yd = (float(v) for v in flight.body(t))
+        u = np.array([dx, dy, xd, yd])
+        tip_velocity = self._tip_velocity(u)
+        tip, stick_state = self._to_stick(u)
+        if tip_velocity > 0.0:
+            return u, Regime.FORWARD, stick_state, tip
+        if tip_velocity < 0.0:
+            return u, Regime.BACKWARD, stick_state, tip
+        new = self.contact.decide(t, *stick_state)
+        return self._to_slip(tip, stick_state), new, stick_state, tip
+
     # --- sampling -----------------------------------------------------------------------------
     def _segment_of(self, segments: list[_Segment], t: np.ndarray) -> np.ndarray:
         starts = np.array([s.t0 for s in segments])
         return np.clip(np.searchsorted(starts, t, side="right") - 1, 0, len(segments) - 1)
+
+    def _kinematics(self, seg: _Segment, tt: np.ndarray) -> tuple[np.ndarray, ...]:
+        """(body dx, dy, x', y', theta - theta0, theta', tip x, tip x') of one segment at times tt."""
+        p = self.p
+        if seg.regime == Regime.FLIGHT:
+            body, dy, x_dot, y_dot = seg.sol.body(tt)
+            delta = seg.sol.delta(tt)
+            theta_dot = seg.sol.delta_dot(tt)
+            tip = body - self.geometry.offsets(delta)[0]
+            return body, dy, x_dot, y_dot, delta, theta_dot, tip, x_dot + p.leg_length * np.sin(p.theta0 + delta) * theta_dot
+        u = seg.states(tt)
+        if seg.regime == Regime.STICK:
+            delta, theta_dot = u
+            dx, dy = self.geometry.offsets(delta)
+            tip = np.full(tt.size, seg.tip)
+            theta = p.theta0 + delta
+            return (tip + dx, dy, -p.leg_length * np.sin(theta) * theta_dot, p.leg_length * np.cos(theta) * theta_dot,
+                    delta, theta_dot, tip, np.zeros(tt.size))
+        body, dy, x_dot, y_dot = u
+        delta = np.asarray(self.geometry.delta_from_dy(dy))
+        theta = p.theta0 + delta
+        tip = body - self.geometry.offsets(delta)[0]
+        return (body, dy, x_dot, y_dot, delta, y_dot / (p.leg_length * np.cos(theta)), tip,
+                x_dot + y_dot * np.tan(theta))
 
     def _evaluate(self, segments: list[_Segment], t: np.ndarray, forces: bool = True) -> dict[str, np.ndarray]:
         """Physical quantities at times `t` (any order) from the segments' dense output."""
@@ -291,23 +369,7 @@ class ReferenceIntegrator:
             seg = segments[k]
             mask = which == k
             tt = t[mask]
-            u = seg.states(tt)
-            if seg.regime == Regime.STICK:
-                delta, theta_dot = u
-                dx, dy = self.geometry.offsets(delta)
-                tip = np.full(tt.size, seg.tip)
-                body = tip + dx
-                theta = p.theta0 + delta
-                x_dot = -p.leg_length * np.sin(theta) * theta_dot
-                y_dot = p.leg_length * np.cos(theta) * theta_dot
-                tip_dot = np.zeros(tt.size)
-            else:
-                body, dy, x_dot, y_dot = u
-                delta = np.asarray(self.geometry.delta_from_dy(dy))
-                theta = p.theta0 + delta
-                theta_dot = y_dot / (p.leg_length * np.cos(theta))
-                tip = body - self.geometry.offsets(delta)[0]
-                tip_dot = x_dot + y_dot * np.tan(theta)
+            body, dy, x_dot, y_dot, delta, theta_dot, tip, tip_dot = self._kinematics(seg, tt)
             out["theta"][mask] = p.theta0 + delta
             out["x_l"][mask] = tip
             out["x"][mask] = body + p.leg_length * self.geometry.c0
@@ -319,7 +381,9 @@ class ReferenceIntegrator:
             regime[mask] = int(seg.regime)
             if not forces:
                 continue
-            if seg.regime == Regime.STICK:
+            if seg.regime == Regime.FLIGHT:
+                pairs = [(0.0, 0.0)] * tt.size
+            elif seg.regime == Regime.STICK:
                 pairs = [self.contact.stick_forces(ti, di, wi) for ti, di, wi in zip(tt, delta, theta_dot)]
             else:
                 pairs = [self.contact.slip_forces(di, wi, int(seg.regime), seg.sigma)

@@ -1,4 +1,4 @@
-"""Contact regimes of the leg tip; the values double as the sign of the tip velocity."""
+"""Contact regimes of the leg tip; the sliding ones' values are the sign of the tip velocity."""
 
 from __future__ import annotations
 
@@ -6,14 +6,16 @@ from enum import IntEnum
 
 
 class Regime(IntEnum):
-    """STICK: tip fixed; FORWARD: tip sliding toward +x; BACKWARD: tip sliding toward -x."""
+    """STICK: tip fixed; FORWARD/BACKWARD: tip sliding toward +x/-x; FLIGHT: tip off the ground (unilateral)."""
 
     STICK = 0
     FORWARD = 1
     BACKWARD = -1
+    FLIGHT = 2
 
 
-#: Colours of the paper's phase portraits: black stick, blue tip forward, red tip backward.
-REGIME_COLOURS: dict[Regime, str] = {Regime.STICK: "black", Regime.FORWARD: "blue", Regime.BACKWARD: "red"}
+#: Colours of the paper's phase portraits: black stick, blue tip forward, red tip backward (green: flight).
+REGIME_COLOURS: dict[Regime, str] = {Regime.STICK: "black", Regime.FORWARD: "blue", Regime.BACKWARD: "red",
+                                     Regime.FLIGHT: "green"}
 
 NORMAL_MODES = ("signed", "abs", "unilateral")
