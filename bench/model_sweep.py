@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -126,6 +127,12 @@ def physics() -> None:
               f"max lift {lifted.max_lift[0]:.3g} m")
 
 
+def _cpu_seconds() -> float:
+    """User + system CPU time of this process and its finished children (the worker pools)."""
+    own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--normal", default="signed", choices=("signed", "abs", "unilateral"))
@@ -144,12 +151,13 @@ def main() -> None:
     print(f"compile (empty numba cache, fresh process): {compile_s:.1f} s  [import {import_s:.2f} s]")
     p60 = load_robot("60deg").params
     sweep(p60, [30e3, 60e3], 1e-8, processes=1, normal=args.normal)
-    began = time.perf_counter()
+    began, cpu0 = time.perf_counter(), _cpu_seconds()
     sweep(p60, full, 1e-8, processes=args.processes, normal=args.normal)
-    fast_wall = time.perf_counter() - began
+    fast_wall, fast_cpu = time.perf_counter() - began, _cpu_seconds() - cpu0
     print(f"full sweep 60deg: {full.size:,} frequencies in {fast_wall:.1f} s wall "
           f"({fast_wall / full.size * 1e3:.3f} ms per frequency), target <= 30 s: "
-          f"{'PASS' if fast_wall <= 30.0 else 'FAIL'}")
+          f"{'PASS' if fast_wall <= 30.0 else 'FAIL'}; CPU {fast_cpu:.1f} s over all processes, i.e. "
+          f"{fast_cpu / args.processes:.1f} s wall on {args.processes} idle cores")
     physics()
     walls = [accuracy(name, args.normal, grid, args.processes) for name in ("60deg", "45deg")]
     ref_per_point = sum(w[0] for w in walls) / (2 * grid.size)

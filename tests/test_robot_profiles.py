@@ -117,3 +117,15 @@ def test_missing_and_broken_files_give_one_line_errors(tmp_path: Path) -> None:
 def test_negative_volts_are_refused() -> None:
     with pytest.raises(LabrigError, match="volts"):
         load_robot("60deg").amplitude_for(-5.0)
+
+
+def test_damping_is_a_profile_field_overridable_on_the_command_line() -> None:
+    from labrig.errors import ConfigError
+    from labrig.robot import load_robot
+
+    for name in ("60deg", "45deg"):
+        assert load_robot(name).damping == 0.0  # the paper's zeta
+    damped = load_robot("60deg", ["damping=1e-5"])
+    assert damped.params.damping == 1e-5
+    with pytest.raises(ConfigError, match="damping"):
+        load_robot("60deg", ["damping=-1"])

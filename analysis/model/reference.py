@@ -401,7 +401,9 @@ class ReferenceIntegrator:
         sampled = self._evaluate(segments, t)
         normal = sampled["normal_force"]
         weights = np.diff(t)
-        negative = 0.5 * ((normal[:-1] < 0).astype(float) + (normal[1:] < 0).astype(float))
+        # under the unilateral law N is >= 0 up to the event location's rounding (~1e-9 of the largest load)
+        floor = -self.contact.tol_force if self.contact.unilateral else 0.0
+        negative = 0.5 * ((normal[:-1] < floor).astype(float) + (normal[1:] < floor).astype(float))
         diagnostics = Diagnostics(
             normal_force_min=float(normal.min()),
             max_lift=float(np.max(sampled["y"] - self.p.leg_length * self.geometry.s0)),
