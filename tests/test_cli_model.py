@@ -113,3 +113,15 @@ def test_simulate_names_the_frequency_when_the_run_is_too_long(capsys) -> None:
     assert run(["simulate", "--freq", "1e9"]) == 2
     err = capsys.readouterr().err
     assert "--freq 1e9" in err and "cycles" in err and "--duration 2ms is out of range" not in err
+
+
+@pytest.mark.parametrize(("argv", "needle"), [
+    (["fit", "no-such-session", "--param", "mass"], "cannot fit mass"),
+    (["fit", "no-such-session", "--param", ","], "names nothing"),
+    (["predict", "--steady", "--engine", "reference"], "fast engine only"),
+    (["predict", "--steady", "--max-duration", "1ms", "--start", "10k", "--stop", "10k"], "drive periods"),
+])
+def test_model_option_mistakes_name_the_problem(argv: list[str], needle: str, capsys) -> None:
+    assert run(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert needle in err and "\n" not in err and "Traceback" not in err

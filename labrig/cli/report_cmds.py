@@ -101,13 +101,14 @@ def _print_quality(result) -> None:  # noqa: ANN001
     if result.uncertainty == "residual scatter":
         meaning = ("unit weights (1 repeat): the errors are scaled by the residual scatter, "
                    f"{math.sqrt(result.chi2_reduced):.3g} mm/s per point" if result.dof > 0 else "no dof")
-        console.print(f"χ² / dof = {result.chi2:.4g} / {result.dof} ({meaning})", highlight=False)
+        console.print(f"χ² / dof = {result.chi2:.4g} / {result.dof} ({meaning}); {result.evaluations} model sweeps",
+                      highlight=False)
         return
     line = f"χ² / dof = {result.chi2:.1f} / {result.dof} (weights 1/SE² from the scatter between repeats)"
     if result.dof > 0 and result.chi2_reduced > 2:
         line += (f"; the model misses the data by {math.sqrt(result.chi2_reduced):.3g}x their scatter, "
                  "so the errors are inflated by that factor")
-    console.print(line, highlight=False)
+    console.print(f"{line}; {result.evaluations} model sweeps", highlight=False)
 
 
 def parse_params(values: list[str]) -> list[str]:
