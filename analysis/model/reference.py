@@ -237,19 +237,11 @@ class ReferenceIntegrator:
                     f"more than {self.max_segments} stick/slip switches by t = {t:.6g} s (chattering)"
                     " — check mu_s >= mu_k and the drive amplitude"
                 )
-            if contact.unilateral and regime in (Regime.FORWARD, Regime.BACKWARD) and self._pulls(slip_state):
-                events.append(SwitchEvent(t, regime, Regime.FLIGHT))  # the slip would need N < 0: lift off
-                regime = Regime.FLIGHT
-            if regime == Regime.FLIGHT:
-                flight, t_end = self._fly(t, slip_state)
-                segments.append(_Segment(t, t_end, regime, 1.0, 0.0, flight, slip_state.copy()))
-                if t_end >= self.duration:
-                    break
-                t = t_end
-                slip_state, new, stick_state, tip = self._touchdown(flight, t)
-                events.append(SwitchEvent(t, regime, new))
-                regime = new
-                continue
+            if contact.unilateral and regime != Regime.STICK:
+                t, regime, flown = self._flight_phase(t, regime, slip_state, segments, events)
+                if flown is not None:
+                    slip_state, stick_state, tip = flown
+                    continue
             if regime == Regime.STICK:
                 sol = self._solve(self._stick_rhs, t, stick_state, self.atol_stick, self._stick_events(), micro)
             else:
@@ -303,6 +295,22 @@ class ReferenceIntegrator:
         return self._result(segments, events)
 
     # --- flight (unilateral law) -------------------------------------------------------------------
+    def _flight_phase(self, t: float, regime: Regime, u: np.ndarray, segments: list[_Segment],
+                      events: list[SwitchEvent]) -> tuple[float, Regime, tuple | None]:
+        """Lift off if the slip would need N < 0, fly to touchdown; (t, regime, None if no flight else
+        (slip state, stick state, tip) after touchdown). At the run's end t is the duration."""
+        if regime != Regime.FLIGHT:
+            if not self._pulls(u):
+                return t, regime, None
+            events.append(SwitchEvent(t, regime, Regime.FLIGHT))
+        flight, t_end = self._fly(t, u)
+        segments.append(_Segment(t, t_end, Regime.FLIGHT, 1.0, 0.0, flight, u.copy()))
+        if t_end >= self.duration:
+            return self.duration, Regime.FLIGHT, (u, np.zeros(2), 0.0)
+        slip_state, new, stick_state, tip = self._touchdown(flight, t_end)
+        events.append(SwitchEvent(t_end, Regime.FLIGHT, new))
+        return t_end, new, (slip_state, stick_state, tip)
+
     def _pulls(self, u: np.ndarray) -> bool:
         """Whether the slip at body deviations u needs a pulling ground (N < 0, i.e. tau > 0)."""
         delta, _theta, theta_dot = self._slip_kinematics(u)
