@@ -139,8 +139,6 @@ def main() -> None:
     parser.add_argument("--processes", type=int, default=default_processes())
     parser.add_argument("--quick", action="store_true")
     args = parser.parse_args()
-    if args.normal == "unilateral":
-        parser.error("the reference engine has no unilateral law; compare signed or abs")
 
     step_hz, grid_step = (10.0, 5e3) if args.quick else (1.0, 1e3)
     full = np.arange(10e3, 100e3 + step_hz / 2, step_hz)
