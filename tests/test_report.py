@@ -265,7 +265,9 @@ def test_one_repeat_report_says_what_its_errors_are_and_never_shows_pm_zero(tmp_
     fit_session(session, ["kappa"], command="labrig fit (test)")
     fit_session(session, ["kappa"], freq_range=(20e3, 50e3), command="labrig fit --range (test)")
     html = build_report([session]).read_text()
-    assert "± 0.00" not in html and "± 0.000" not in html
+    import re
+
+    assert not re.search(r"± 0\.0*(?![0-9])", html), "an error printed as zero"  # '± 0.004' is fine, '± 0.00' not
     page = ReportPage(html)
     assert "1 repeat; bars: tracking-only SE" in html
     assert "point-to-point scatter (1 repeat" in html  # what the measured ± of the regions table are
