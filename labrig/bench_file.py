@@ -93,16 +93,70 @@ class SafetyConfig(_Strict):
     max_drive_on_s: float = Field(60.0, gt=0, description="longest time the output may stay on in one step")
 
 
+class SimRobotGap(_Strict):
+    """Per-robot overrides of the reality gap (e.g. the paper-calibrated 60deg and 45deg robots)."""
+
+    kappa_factor: float | None = Field(None, gt=0)
+    freq_shift_hz: float | None = None
+    speed_gain: float | None = Field(None, gt=0)
+    backward_gain: float | None = Field(None, gt=0)
+    freq_map_hz: list[tuple[float, float]] | None = None
+    note: str = ""
+
+
 class SimConfig(_Strict):
     """The simulated robot's reality gap, so that data and theory differ as they do in a lab."""
 
     kappa_factor: float = Field(0.95, gt=0, description="the sim robot's kappa relative to the profile's")
     freq_shift_hz: float = Field(200.0, description="the sim robot's features sit this much higher")
     speed_gain: float = Field(0.9, gt=0, description="measured speed relative to the model's")
+    backward_gain: float = Field(1.0, gt=0, description="extra gain on backward (negative) speeds")
+    freq_map_hz: list[tuple[float, float]] = Field(
+        default_factory=list,
+        description="(bench Hz, model Hz) knots: at a bench frequency the sim robot walks as its model does at "
+                    "the mapped one (linear between knots, the end slopes beyond them; empty = identity)")
     scatter_rel: float = Field(0.05, ge=0, description="relative speed scatter between repeats (1 sigma)")
     scatter_abs_mm_s: float = Field(0.3, ge=0, description="absolute speed scatter between repeats (1 sigma)")
     noise_sigma: float = Field(4.0, ge=0, description="camera noise, grey levels")
     seed: int = 1
+    robots: dict[str, SimRobotGap] = Field(default_factory=dict,
+                                           description="per-robot overrides, keyed by the profile's name")
+
+    @field_validator("freq_map_hz")
+    @classmethod
+    def _increasing_knots(cls, knots: list[tuple[float, float]]) -> list[tuple[float, float]]:
+        if any(not (math.isfinite(a) and math.isfinite(b)) for a, b in knots):
+            raise ValueError("freq_map_hz knots must be finite numbers of Hz")
+        if any(b[0] <= a[0] or b[1] <= a[1] for a, b in zip(knots, knots[1:])):
+            raise ValueError("freq_map_hz knots must increase in both bench and model frequency")
+        return knots
+
+    def for_robot(self, name: str) -> SimConfig:
+        """The gap for the robot profile `name`: its overrides applied over the bench-wide values."""
+        override = self.robots.get(name)
+        if override is None:
+            return self
+        changes = {k: v for k, v in override.model_dump(exclude={"note"}).items() if v is not None}
+        return self.model_copy(update=changes)
+
+    def model_frequency(self, bench_hz: float) -> float:
+        """The model frequency the sim robot behaves at when driven at `bench_hz` (map, then shift)."""
+        f = bench_hz
+        if self.freq_map_hz:
+            xs = [a for a, _ in self.freq_map_hz]
+            ys = [b for _, b in self.freq_map_hz]
+            if len(xs) == 1:
+                f = f + ys[0] - xs[0]
+            elif f <= xs[0]:
+                f = ys[0] + (f - xs[0]) * (ys[1] - ys[0]) / (xs[1] - xs[0])
+            elif f >= xs[-1]:
+                f = ys[-1] + (f - xs[-1]) * (ys[-1] - ys[-2]) / (xs[-1] - xs[-2])
+            else:
+                import bisect
+
+                i = bisect.bisect_right(xs, f)
+                f = ys[i - 1] + (f - xs[i - 1]) * (ys[i] - ys[i - 1]) / (xs[i] - xs[i - 1])
+        return f - self.freq_shift_hz
 
 
 class BenchConfig(_Strict):

@@ -125,7 +125,7 @@ class Rig:
 
             profile = load_robot("60deg")
             self._sim_robot = SimRobot(profile.params, profile.drive_amplitude_per_volt,
-                                       self.config.sim or SimConfig())
+                                       self.config.sim or SimConfig(), profile.name)
         self.world = SimWorld(self.config, self._sim_robot, realtime=self._realtime)
         return self.world.start()
 

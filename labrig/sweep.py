@@ -113,7 +113,8 @@ def make_bench(manifest: SessionManifest, realtime: bool) -> Rig:
         from labrig.simworld.robot import SimRobot
 
         profile = RobotProfile.model_validate(manifest.robot)
-        sim_robot = SimRobot(profile.params, profile.drive_amplitude_per_volt, manifest.bench.sim or SimConfig())
+        sim_robot = SimRobot(profile.params, profile.drive_amplitude_per_volt, manifest.bench.sim or SimConfig(),
+                             profile.name)
     return Rig(manifest.bench, sim_robot=sim_robot, realtime=realtime)
 
 

@@ -15,10 +15,13 @@ from labrig.session.store import Session
 from labrig.sweep import create_session, make_bench, predictions_table, run_session, tracking_options
 
 SIM_TOML = files("labrig.bench_files").joinpath("sim.toml").read_text()
+#: The sim bench with its bench-wide gap only: these tests set the robot's kappa themselves, so the shipped
+#: paper-calibrated [sim.robots.*] overrides are cut off.
+SIM_TOML_BENCH_WIDE = SIM_TOML.split("\n[sim.robots.")[0]
 
 
 def _sim_session(tmp_path, robot, plan, kappa_factor=0.95, freq_shift_hz=200.0, name="bench.toml"):
-    text = SIM_TOML.replace("kappa_factor = 0.95", f"kappa_factor = {kappa_factor}").replace(
+    text = SIM_TOML_BENCH_WIDE.replace("kappa_factor = 0.95", f"kappa_factor = {kappa_factor}").replace(
         "freq_shift_hz = 200.0", f"freq_shift_hz = {freq_shift_hz}")
     bench_file = tmp_path / name
     bench_file.write_text(text)

@@ -12,13 +12,16 @@ from labrig.bench_file import SimConfig
 
 
 class SimRobot:
-    """A robot whose true speed is the model's, with its own kappa, a frequency shift, a gain and scatter.
+    """A robot whose true speed is the model's, with its own kappa, a frequency map, gains and scatter.
+
+    `robot` names the profile, so that a bench's per-robot gap (`[sim.robots.<name>]`) applies.
 
     The scatter is drawn per (visit, frequency) from a seeded generator: the n-th time the robot is driven
     at a frequency it has the n-th draw, so repeats differ and a rerun of the same plan sees the same robot.
     """
 
-    def __init__(self, params: RobotParams, amplitude_per_volt: float, gap: SimConfig) -> None:
+    def __init__(self, params: RobotParams, amplitude_per_volt: float, gap: SimConfig, robot: str = "") -> None:
+        gap = gap.for_robot(robot)
         self.nominal = params
         self.true_params = params.model_copy(update={"kappa": params.kappa * gap.kappa_factor})
         self.amplitude_per_volt = amplitude_per_volt
@@ -26,9 +29,10 @@ class SimRobot:
         self._model_speed = lru_cache(maxsize=4096)(self._model_speed_uncached)
 
     def _model_speed_uncached(self, freq_hz: float, pzt_volts: float) -> float:
-        shifted = max(freq_hz - self.gap.freq_shift_hz, 1.0)
-        speed_m_s = sweep(self.true_params, np.array([shifted]), self.amplitude_per_volt * pzt_volts)[0]
-        return float(speed_m_s) * 1e3 * self.gap.speed_gain
+        shifted = max(self.gap.model_frequency(freq_hz), 1.0)
+        speed_m_s = float(sweep(self.true_params, np.array([shifted]), self.amplitude_per_volt * pzt_volts)[0])
+        gain = self.gap.speed_gain * (self.gap.backward_gain if speed_m_s < 0 else 1.0)
+        return speed_m_s * 1e3 * gain
 
     def mean_speed_mm_s(self, freq_hz: float, pzt_volts: float) -> float:
         """Speed averaged over repeats at this drive (no scatter)."""
