@@ -160,8 +160,18 @@ def test_analysis_worker_crash_switches_off(tmp_path):
 def test_robot_is_repositioned_before_it_walks_out_of_view(tmp_path):
     from labrig.plan import SweepPlan
 
+    from labrig.bench_file import load_bench
+    from labrig.robot import load_robot
+    from labrig.sweep import create_session, predictions_table, tracking_options
+
     plan = SweepPlan(start_hz=35e3, stop_hz=35e3, repeats=3, settle_s=0.2, record_s=1.5)
-    session = new_session(tmp_path, plan)
+    # The bench-wide gap (not the paper-calibrated 60deg robot): the sim robot then walks near the model's
+    # prediction, which is what the runner's reposition plans with.
+    sim = load_bench("sim")
+    config = sim.model_copy(update={"sim": sim.sim.model_copy(update={"robots": {}})})
+    profile = load_robot("60deg")
+    session = create_session(tmp_path, "60deg", profile, config, plan, tracking_options(config))
+    session.write_predictions(predictions_table(profile, plan))
     bench = sim_bench(session)
     prompts = []
     run(session, RunnerHooks(prompt=prompts.append), bench=bench)
