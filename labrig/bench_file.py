@@ -3,18 +3,24 @@
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 from importlib import resources
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from labrig.errors import ConfigError
+from labrig.validation import one_line
 
 #: Built-in bench names, shipped in `labrig/bench_files/<name>.toml`.
 BUILTIN_BENCHES = ("sim",)
 SIM_RESOURCE = "sim"
+#: `scheme:` at the start of a camera source (two letters at least, so a Windows drive letter `C:` stays a path).
+URL_SCHEME = re.compile(r"[A-Za-z][A-Za-z0-9+.-]+:")
+#: What a bench file (or a session's copy of it) may name as `visa_backend`: `@py`, `@ivi`, `@sim`, ...
+VISA_BACKEND = re.compile(r"@[a-z][a-z0-9_]{0,31}")
 
 
 class _Strict(BaseModel):
@@ -26,8 +32,17 @@ class GeneratorConfig(_Strict):
 
     model: Literal["agilent-33220a"] = "agilent-33220a"
     resource: str = Field(description="VISA resource string, or 'sim' to start the 33220A emulator")
-    visa_backend: str = Field("@py", description="pyvisa backend: '@py' (pyvisa-py) or '' for NI-VISA/Keysight")
+    visa_backend: str = Field("@py", description="pyvisa backend: '@py' (pyvisa-py), '@ivi' or '' (NI-VISA/Keysight)")
     timeout_s: float = Field(2.0, gt=0, le=60)
+
+    @field_validator("visa_backend")
+    @classmethod
+    def _backend_name(cls, value: str) -> str:
+        """A file names a backend, never a library: pyvisa would load a path with ctypes (running its code)."""
+        if value and not VISA_BACKEND.fullmatch(value):
+            raise ValueError(f"{value!r} is not a VISA backend name ('@py', '@ivi', '@sim' or ''); a VISA library "
+                             "path is given on the command line with --visa-library PATH, never in a file")
+        return value
 
 
 class AmplifierConfig(_Strict):
@@ -52,19 +67,26 @@ class PZTConfig(_Strict):
     capacitance_f: float = Field(gt=0, lt=1e-3)
 
 
-class CameraConfig(_Strict):
-    """Which camera records each step, its settings and the image calibration."""
+StartOn = Literal["time", "sync"]
+#: Fields each camera backend adds to the common ones; a key of another backend is a migration error.
+_BACKEND_ONLY_FIELDS: dict[str, tuple[str, ...]] = {}
 
-    backend: Literal["sim", "opencv", "folder"] = "sim"
+
+class _CameraCommon(_Strict):
+    """What every camera backend has: the recording settings, the image calibration and when recording starts.
+
+    `start_on = "time"` starts each recording after the settle time on the host's clock; `"sync"` arms the
+    camera before the drive is switched on and starts it on the generator's trigger (see docs/camera.md).
+    """
+
     fps: float = Field(60.0, gt=0, le=1e6)
     width: int = Field(1280, gt=0, le=16384)
     height: int = Field(720, gt=0, le=16384)
     codec: Literal["MJPG", "FFV1", "raw"] = "MJPG"
     px_per_mm: float = Field(10.0, gt=0)
     forward: str = Field("+x", description="robot's forward direction in the image: +x, -x, +y, -y or degrees")
-    source: int | str | None = Field(None, description="opencv: device index or stream URL")
-    watch_dir: Path | None = Field(None, description="folder: where the vendor software saves recordings")
-    handoff_timeout_s: float = Field(120.0, gt=0)
+    start_on: StartOn = Field("time", description="start each recording after the settle time, or on the "
+                                                  "generator's trigger")
 
     @field_validator("forward")
     @classmethod
@@ -77,13 +99,93 @@ class CameraConfig(_Strict):
             raise ValueError("forward must be +x, -x, +y, -y or an angle in degrees") from None
         return value
 
-    @model_validator(mode="after")
-    def _backend_fields(self) -> CameraConfig:
-        if self.backend == "opencv" and self.source is None:
-            raise ValueError("camera.source is required for the opencv backend (device index or URL)")
-        if self.backend == "folder" and self.watch_dir is None:
-            raise ValueError("camera.watch_dir is required for the folder backend")
-        return self
+    @model_validator(mode="before")
+    @classmethod
+    def _other_backends_fields(cls, data: object) -> object:
+        """Drop another backend's unset keys (old flat manifests hold them as null); refuse set ones."""
+        if not isinstance(data, dict):
+            return data
+        own = cls.model_fields
+        backend = data.get("backend", "sim")
+        cleaned = dict(data)
+        for other, names in _BACKEND_ONLY_FIELDS.items():
+            for name in names:
+                if name in own or name not in cleaned:
+                    continue
+                if cleaned[name] is None or (name, cleaned[name]) == ("handoff_timeout_s", 120.0):
+                    del cleaned[name]
+                else:
+                    raise ValueError(f"camera.{name} belongs to the {other} backend, not {backend!r}: "
+                                     f"remove it, or set camera.backend = {other!r}")
+        return cleaned
+
+
+class SimCameraConfig(_CameraCommon):
+    """The simulated camera of the sim bench (renders the simulated robot)."""
+
+    backend: Literal["sim"] = "sim"
+
+
+class OpenCVCameraConfig(_CameraCommon):
+    """A UVC/USB camera, device path or local video file read through OpenCV (no URLs: docs/security.md)."""
+
+    backend: Literal["opencv"]
+    source: int | str = Field(description="opencv: device index, device path or local video file")
+
+    @field_validator("source")
+    @classmethod
+    def _local_source(cls, value: int | str) -> int | str:
+        """Only local devices and files: FFmpeg would open any URL (network, pipe:, concat:) named here."""
+        if isinstance(value, int) and value < 0:
+            raise ValueError("camera.source must be a device index ≥ 0, a device path or a local video file")
+        if isinstance(value, str) and (URL_SCHEME.match(value) or any(c in value for c in "!|\x00")):
+            raise ValueError(f"camera.source {value!r} is a URL or a pipeline; give a device index (0), a device "
+                             "path (/dev/video0) or a local video file")
+        return value
+
+
+class FolderCameraConfig(_CameraCommon):
+    """Vendor software (Photron FASTCAM Viewer and the like) that saves each recording into a folder."""
+
+    backend: Literal["folder"]
+    watch_dir: Path = Field(description="folder: where the vendor software saves recordings")
+    handoff_timeout_s: float = Field(120.0, gt=0)
+
+
+class BaslerCameraConfig(_CameraCommon):
+    """A Basler camera through pylon (pypylon; `pip install -e '.[basler]'`), set and read back via GenICam."""
+
+    backend: Literal["basler"]
+    serial: str | None = Field(None, description="basler: the camera's serial number; none = the only one found")
+    exposure_us: float = Field(2000.0, gt=0, le=1e7, description="basler: exposure time in µs")
+    pixel_format: Literal["Mono8", "Mono12"] = "Mono8"
+    offset_x: int = Field(0, ge=0, le=16384, description="basler: ROI offset from the sensor's left edge, px")
+    offset_y: int = Field(0, ge=0, le=16384, description="basler: ROI offset from the sensor's top edge, px")
+    trigger_line: str = Field("Line1", pattern=r"^Line[1-4]$",
+                              description="basler: input line wired to the generator's Trig Out (start_on = sync)")
+
+
+_BACKEND_ONLY_FIELDS.update({
+    "opencv": ("source",), "folder": ("watch_dir", "handoff_timeout_s"),
+    "basler": ("serial", "exposure_us", "pixel_format", "offset_x", "offset_y", "trigger_line"),
+})
+#: The camera backends a bench file may name, each with its config model.
+CAMERA_CONFIGS: dict[str, type[_CameraCommon]] = {
+    "sim": SimCameraConfig, "opencv": OpenCVCameraConfig, "folder": FolderCameraConfig,
+    "basler": BaslerCameraConfig,
+}
+CameraConfig = Annotated[SimCameraConfig | OpenCVCameraConfig | FolderCameraConfig | BaslerCameraConfig,
+                         Field(discriminator="backend")]
+
+
+def _camera_backend(data: object) -> object:
+    """`backend` defaults to sim (as before the split); an unknown one is named in one line."""
+    if not isinstance(data, dict):
+        return data
+    backend = data.get("backend", "sim")
+    if backend not in CAMERA_CONFIGS:
+        raise ValueError(f"camera.backend {backend!r} is unknown; use one of {', '.join(CAMERA_CONFIGS)}")
+    return {**data, "backend": backend}
 
 
 class SafetyConfig(_Strict):
@@ -108,6 +210,9 @@ class SimConfig(_Strict):
     """The simulated robot's reality gap, so that data and theory differ as they do in a lab."""
 
     kappa_factor: float = Field(0.95, gt=0, description="the sim robot's kappa relative to the profile's")
+    damping: float | None = Field(None, ge=0, description="the sim robot's joint damping in N·m·s/rad "
+                                                         "[default: the profile's]")
+    mu_k_factor: float = Field(1.0, gt=0, description="the sim robot's mu_k relative to the profile's")
     freq_shift_hz: float = Field(200.0, description="the sim robot's features sit this much higher")
     speed_gain: float = Field(0.9, gt=0, description="measured speed relative to the model's")
     backward_gain: float = Field(1.0, gt=0, description="extra gain on backward (negative) speeds")
@@ -167,9 +272,14 @@ class BenchConfig(_Strict):
     generator: GeneratorConfig
     amplifier: AmplifierConfig
     pzt: PZTConfig
-    camera: CameraConfig = CameraConfig()
+    camera: CameraConfig = SimCameraConfig()
     safety: SafetyConfig
     sim: SimConfig | None = None
+
+    @field_validator("camera", mode="before")
+    @classmethod
+    def _camera(cls, data: object) -> object:
+        return _camera_backend(data)
 
     @property
     def is_simulated(self) -> bool:
@@ -195,10 +305,8 @@ def load_bench(name_or_path: str | Path) -> BenchConfig:
     try:
         return BenchConfig.model_validate(data)
     except ValidationError as exc:
-        first = exc.errors()[0]
-        where = ".".join(str(p) for p in first["loc"]) or "(top level)"
         raise ConfigError(
-            f"bench file {origin}: {where}: {first['msg']}",
+            f"bench file {origin}: {one_line(exc)}",
             "see labrig/bench_files/real-example.toml for every field and its meaning",
         ) from None
 
@@ -207,6 +315,9 @@ def _read_bench_text(name_or_path: str) -> tuple[str, str]:
     if name_or_path in BUILTIN_BENCHES:
         return resources.files("labrig.bench_files").joinpath(f"{name_or_path}.toml").read_text(), name_or_path
     path = Path(name_or_path)
+    if not path.is_file() and (path.suffix.lower() == ".toml" or "/" in name_or_path):
+        raise ConfigError(f"no such file: bench file {name_or_path!r}",
+                          f"check the path, or use a built-in bench ({', '.join(BUILTIN_BENCHES)})")
     if not path.is_file():
         raise ConfigError(
             f"no bench named {name_or_path!r}",

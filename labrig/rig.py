@@ -6,6 +6,7 @@ import logging
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
@@ -14,11 +15,12 @@ import numpy as np
 
 from labrig.drivers.agilent33220a import Agilent33220A
 from labrig.drivers.amplifier import KrohnHite7602M
-from labrig.drivers.camera.base import Camera, CameraSettings
+from labrig.drivers.camera.base import Camera, Recording
 from labrig.drivers.errors import LimitExceeded
 from labrig.bench_file import BenchConfig, SimConfig
 from labrig.errors import ConfigError
 from labrig.plan import SweepPlan
+from labrig.surroundings import Lab, Surroundings
 
 log = logging.getLogger(__name__)
 #: Time a step's drive-on may take beyond settle + record (switching, read-backs, closing the video file).
@@ -85,14 +87,17 @@ class Rig:
     """
 
     def __init__(self, config: BenchConfig, *, sim_robot=None, realtime: bool = False,
-                 open_camera: bool = True, operator_message=None) -> None:
+                 open_camera: bool = True, operator_message=None, visa_library: str | None = None) -> None:
         self.config = config
+        #: An explicit VISA library path (the --visa-library option) overrides the file's backend name.
+        self.visa_backend = visa_library or config.generator.visa_backend
         self.amplifier = make_amplifier(config)
         self.vpp_ceiling = self.amplifier.generator_vpp_for(config.safety.max_pzt_volts)
         self._sim_robot = sim_robot
         self._realtime = realtime
         self._open_camera = open_camera
         self.world = None
+        self.surroundings: Surroundings = Lab()
         self._safe_lock = threading.RLock()
         self._off_confirmed = False
         self.operator_message = operator_message or _print_to_operator
@@ -105,8 +110,9 @@ class Rig:
             resource = self.config.generator.resource
             if self.config.is_simulated:
                 resource = self._start_world()
+                self.surroundings = self.world
             self.generator = Agilent33220A.open(resource, timeout_s=self.config.generator.timeout_s,
-                                                max_vpp=self.vpp_ceiling, backend=self.config.generator.visa_backend)
+                                                max_vpp=self.vpp_ceiling, backend=self.visa_backend)
             self.generator.prepare_safe(self.config.amplifier.generator_load_ohm)
             if self._open_camera:
                 self.camera = self._make_camera()
@@ -130,21 +136,9 @@ class Rig:
         return self.world.start()
 
     def _make_camera(self) -> Camera:
-        cam = self.config.camera
-        settings = CameraSettings(fps=cam.fps, width=cam.width, height=cam.height, codec=cam.codec)
-        if cam.backend == "sim":
-            if self.world is None:
-                raise ConfigError("camera.backend = 'sim' needs the simulated generator (generator.resource = 'sim')",
-                                  "use a real camera backend (opencv or folder) on a real bench")
-            return self.world.camera
-        if cam.backend == "opencv":
-            from labrig.drivers.camera.opencv import OpenCVCamera
+        from labrig.cameras import CameraContext, make_camera
 
-            return OpenCVCamera(cam.source, settings)
-        from labrig.drivers.camera.folder import FolderCamera
-
-        return FolderCamera(Path(cam.watch_dir), timeout_s=cam.handoff_timeout_s, settings=settings,
-                            trigger=self.operator_message)
+        return make_camera(self.config.camera, CameraContext(self.world, self.operator_message))
 
     def close(self) -> None:
         """Output off first, then release everything; never raises."""
@@ -220,13 +214,39 @@ class Rig:
         return False
 
     def wait(self, seconds: float) -> None:
-        """Let `seconds` pass: on the sim bench's virtual clock, or for real."""
-        if seconds <= 0:
-            return
-        if self.world is not None:
-            self.world.camera.advance(seconds)
-        else:
-            time.sleep(seconds)
+        """Let `seconds` pass on the bench's clock (the sim bench's own, or the wall clock)."""
+        if seconds > 0:
+            self.surroundings.wait(seconds)
+
+    # ---- recording (camera.start_on: "time" or "sync") ---------------------------------------
+    def arm_recording(self, record_s: float, dest_stem: Path, settle_s: float) -> None:
+        """Before the drive goes on: arm the camera; for `sync`, also set the generator to start on a trigger."""
+        start = self.config.camera.start_on
+        if start == "sync":
+            from labrig.sync_drive import prepare_sync
+
+            prepare_sync(self._gen())
+        self._camera().arm(record_s, dest_stem, start=start, delay_s=settle_s if start == "sync" else 0.0)
+
+    def settle_and_record(self, settle_s: float, on_phase: Callable[[str], None] = lambda phase: None) -> Recording:
+        """With the output on: let the drive settle, then record (sync: trigger first; the camera starts itself)."""
+        camera = self._camera()
+        if self.config.camera.start_on == "sync":
+            from labrig.sync_drive import fire_trigger
+
+            fire_trigger(self._gen())
+            camera.trigger(self.surroundings.trigger_time_s())
+        on_phase("settle")
+        self.wait(settle_s)
+        on_phase("record")
+        if self.config.camera.start_on == "time":
+            camera.trigger()
+        return camera.finish()
+
+    def _camera(self) -> Camera:
+        if self.camera is None:
+            raise RuntimeError("bench camera is not open")
+        return self.camera
 
     def _gen(self) -> Agilent33220A:
         if self.generator is None:
@@ -234,7 +254,7 @@ class Rig:
         return self.generator
 
 
-def emergency_off(config: BenchConfig) -> bool:
+def emergency_off(config: BenchConfig, visa_library: str | None = None) -> bool:
     """`OUTP OFF` on the wire before anything else — no identity check, no reset — then read it back.
 
     For `labrig safe`: it must work on a unit whose link is half broken or that answers `*IDN?` wrongly.
@@ -242,8 +262,8 @@ def emergency_off(config: BenchConfig) -> bool:
     from labrig.drivers.scpi import SCPIConnection, VisaOpener
 
     gen = config.generator
-    connection = SCPIConnection(VisaOpener(gen.resource, gen.timeout_s, gen.visa_backend), gen.resource,
-                                timeout_s=gen.timeout_s)
+    opener = VisaOpener(gen.resource, gen.timeout_s, visa_library or gen.visa_backend)
+    connection = SCPIConnection(opener, gen.resource, timeout_s=gen.timeout_s)
     try:
         connection.send_urgent("OUTP OFF")
         return not connection.query_bool("OUTP?")

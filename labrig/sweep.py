@@ -4,31 +4,30 @@ from __future__ import annotations
 
 import logging
 import shutil
-from collections import Counter
 import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
-from datetime import datetime
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import pandas as pd
 
+from labrig.atomic import open_append_text
 from labrig.rig import Rig, PlanCheck, check_plan
 from labrig.bench_file import BenchConfig, SimConfig
+from labrig.cameras import bytes_per_frame as camera_bytes_per_frame
 from labrig.errors import SessionError
 from labrig.plan import SweepPlan
+from labrig.predictions import prediction_table
 from labrig.provenance import collect
 from labrig.robot import RobotProfile
 from labrig.runner import Reposition, RunnerHooks, SweepRunner, Terminated, sigterm_as_exception
+from labrig.session.ids import new_session_id
 from labrig.session.manifest import Invocation, SessionManifest, utc_now
 from labrig.session.store import Session
 
 PROTOCOL_LOG = "protocol.log"
-#: Spacing of the fine prediction grid stored beside the plan's own frequencies.
-FINE_GRID_HZ = 100.0
 #: Disk kept free beyond the estimate, so the OS and other programs are not starved.
 DISK_RESERVE_BYTES = 200 * 2**20
 
@@ -54,9 +53,8 @@ def tracking_options(bench: BenchConfig, extra: dict[str, Any] | None = None) ->
 def estimate(bench: BenchConfig, plan: SweepPlan, sessions_dir: Path) -> DryRun:
     """Check the plan against every limit and estimate its wall time and disk use, switching nothing on."""
     check = check_plan(bench, plan)
-    cam = bench.camera
-    frames = plan.record_s * cam.fps
-    bytes_per_frame = {"MJPG": 0.12, "FFV1": 0.6, "raw": 1.0}[cam.codec] * cam.width * cam.height
+    frames = plan.record_s * bench.camera.fps
+    bytes_per_frame = camera_bytes_per_frame(bench.camera)
     per_step_overhead_s = 0.15
     duration = plan.n_steps * (plan.settle_s + plan.record_s + per_step_overhead_s)
     disk = int(plan.n_steps * (frames * bytes_per_frame + frames * 120 + 4096))
@@ -76,37 +74,25 @@ def require_space(dry: DryRun, sessions_dir: Path) -> None:
 
 
 def predictions_table(profile: RobotProfile, plan: SweepPlan, progress=None) -> pd.DataFrame:
-    """The nominal model's speed at the plan's frequencies and on a fine grid over the same range."""
+    """The nominal model's speed at the plan's frequencies and on the fine grid over the same range."""
     from labrig.analysis.model import sweep
 
     amplitude = profile.amplitude_for(plan.volts)
-    plan_freqs = plan.frequencies()
-    fine = np.arange(plan.start_hz, plan.stop_hz + FINE_GRID_HZ / 2, FINE_GRID_HZ)
-    speeds = sweep(profile.params, np.concatenate([plan_freqs, fine]), amplitude, progress=progress) * 1e3
-    return pd.DataFrame({
-        "freq_hz": np.concatenate([plan_freqs, fine]),
-        "speed_mm_s": speeds,
-        "grid": ["plan"] * len(plan_freqs) + ["fine"] * len(fine),
-    })
-
-
-def session_id_for(robot_name: str, now: datetime | None = None) -> str:
-    stamp = (now or utc_now()).strftime("%Y%m%dT%H%M%SZ")
-    label = Path(robot_name).stem if robot_name.endswith(".toml") else robot_name
-    return f"{stamp}_{label}"
+    return prediction_table(lambda freqs: sweep(profile.params, freqs, amplitude, progress=progress) * 1e3,
+                            plan.frequencies())
 
 
 def create_session(sessions_dir: Path, robot_name: str, profile: RobotProfile, bench: BenchConfig,
                    plan: SweepPlan, tracking: dict[str, Any]) -> Session:
     now = utc_now()
     manifest = SessionManifest(
-        session_id=session_id_for(robot_name, now), created_utc=now, updated_utc=now, robot_name=robot_name,
+        session_id=new_session_id(profile.name, now), created_utc=now, updated_utc=now, robot_name=robot_name,
         robot=profile.model_dump(mode="json"), bench=bench, plan=plan, tracking=tracking,
     )
     return Session.create(sessions_dir, manifest)
 
 
-def make_bench(manifest: SessionManifest, realtime: bool) -> Rig:
+def make_bench(manifest: SessionManifest, realtime: bool, visa_library: str | None = None) -> Rig:
     """The bench of a session; on the sim bench the simulated robot is the session's robot with its gap."""
     sim_robot = None
     if manifest.bench.is_simulated:
@@ -115,11 +101,12 @@ def make_bench(manifest: SessionManifest, realtime: bool) -> Rig:
         profile = RobotProfile.model_validate(manifest.robot)
         sim_robot = SimRobot(profile.params, profile.drive_amplitude_per_volt, manifest.bench.sim or SimConfig(),
                              profile.name)
-    return Rig(manifest.bench, sim_robot=sim_robot, realtime=realtime)
+    return Rig(manifest.bench, sim_robot=sim_robot, realtime=realtime, visa_library=visa_library)
 
 
 def run_session(session: Session, *, realtime: bool = False, reposition: Reposition = "auto",
-                hooks: RunnerHooks | None = None, command: str | None = None, bench: Rig | None = None) -> Session:
+                hooks: RunnerHooks | None = None, command: str | None = None, bench: Rig | None = None,
+                visa_library: str | None = None) -> Session:
     """Open the session's bench and run every step its journal lacks; the output is off afterwards.
 
     `bench` (unopened) may be passed to keep a handle on it, e.g. to inspect the simulated instruments.
@@ -134,7 +121,7 @@ def run_session(session: Session, *, realtime: bool = False, reposition: Reposit
         session.save_manifest(manifest)
         with protocol_log(session.path / PROTOCOL_LOG), sigterm_as_exception():
             try:
-                bench = bench or make_bench(manifest, realtime)
+                bench = bench or make_bench(manifest, realtime, visa_library)
                 bench.open()
             except (KeyboardInterrupt, Terminated):  # Rig.open has already switched off and released
                 session.set_status("interrupted", "while opening the bench")
@@ -143,8 +130,7 @@ def run_session(session: Session, *, realtime: bool = False, reposition: Reposit
                 session.set_status("failed", f"could not open the bench: {exc}")
                 raise
             try:
-                if bench.world is not None:  # the sim robot remembers how often it was driven at each frequency
-                    bench.world.seed_visits(Counter(round(r.freq_hz, 3) for r in session.steps()))
+                bench.surroundings.resume(r.freq_hz for r in session.steps())
                 manifest = session.manifest
                 manifest.instruments = bench.identities()
                 session.save_manifest(manifest)
@@ -159,7 +145,7 @@ def run_session(session: Session, *, realtime: bool = False, reposition: Reposit
 def protocol_log(path: Path) -> Iterator[None]:
     """Keep every instrument exchange (drivers, DEBUG), the app's messages (INFO) and Python warnings (such as
     a camera's near-miss settings) in the session's log."""
-    handler = logging.FileHandler(path, encoding="utf-8")
+    handler = logging.StreamHandler(open_append_text(path))  # never through a link planted in the session
     handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
     # labrig.drivers propagates into labrig's handler; only its level is raised, so no line is written twice.
     levels = [(logging.getLogger("labrig.drivers"), logging.DEBUG), (logging.getLogger("labrig"), logging.INFO),
@@ -180,6 +166,7 @@ def protocol_log(path: Path) -> Iterator[None]:
             logger.setLevel(level)
         logging.captureWarnings(False)
         handler.close()
+        handler.stream.close()
 
 
 def resumable(session: Session) -> Session:

@@ -19,7 +19,8 @@ def _manifest(session_id="20260101T000000Z_60deg"):
                            plan=SweepPlan(start_hz=10e3, stop_hz=12e3, repeats=1))
 
 
-def _record(step_id="r01_0010000Hz", freq=10e3, video="videos/r01_0010000Hz.a1.avi"):
+def _record(step_id="r01_0010000Hz", freq=10e3, video=None):
+    video = video or f"videos/{step_id}.a1.avi"
     now = datetime.now(timezone.utc)
     return StepRecord(step_id=step_id, run=1, index=0, freq_hz=freq, volts=75, generator_vpp=7.5,
                       readback_freq_hz=freq, readback_vpp=7.5, readback_load_ohm=float("inf"), output_on_utc=now,
@@ -98,3 +99,24 @@ def test_status_closes_the_invocation(tmp_path):
     session = Session.create(tmp_path, _manifest())
     manifest = session.set_status("interrupted", "Ctrl-C")
     assert manifest.status == "interrupted" and manifest.status_detail == "Ctrl-C"
+
+
+def test_ids_and_names_are_plain_folder_names(tmp_path):
+    with pytest.raises(ValueError, match="session_id"):
+        _manifest(session_id="../escape")
+    from labrig.session.ids import new_session_id
+
+    now = datetime(2026, 1, 2, 3, 4, 5, tzinfo=timezone.utc)
+    assert new_session_id("../../.my 60°/x", now) == "20260102T030405Z_my-60-x"
+    assert new_session_id("...", now) == "20260102T030405Z_robot"
+
+
+def test_a_hostile_journal_line_is_an_error_naming_line_and_field(tmp_path):
+    session = Session.create(tmp_path, _manifest())
+    session.append_step(_record())
+    line = json.loads(_record().model_dump_json())
+    line["step_id"] = "/tmp/evil"
+    with open(session.journal_path, "a") as handle:
+        handle.write(json.dumps(line) + "\n" + "not json at all\n")
+    with pytest.raises(SessionError, match=r"steps.jsonl line 2: field step_id: '/tmp/evil' is not a step id"):
+        session.steps()

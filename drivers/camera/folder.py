@@ -41,6 +41,7 @@ from labrig.drivers.camera.base import (
     RecordingFormat,
 )
 from labrig.drivers.camera.writer import (
+    IMAGE_FOLDER_SUFFIX,
     ensure_not_taken,
     fsync_path,
     partial_path,
@@ -55,7 +56,6 @@ HEADER_SUFFIXES = (".cih", ".cihx")
 VIDEO_SUFFIXES = (".avi", ".mp4", ".mkv", ".mov")
 IMAGE_SUFFIXES = (".tif", ".tiff", ".png")
 DEFAULT_PATTERNS: tuple[str, ...] = tuple(f"*{s}" for s in HEADER_SUFFIXES + VIDEO_SUFFIXES + IMAGE_SUFFIXES)
-IMAGE_FOLDER_SUFFIX = ".frames"
 _IGNORED_ENDINGS = (".partial", ".tmp", ".part", ".crdownload")
 
 AdoptMode = Literal["move", "copy"]
@@ -195,7 +195,7 @@ class FolderCamera(Camera):
         self.stable_s = float(stable_s)
         self.patterns = tuple(p.lower() for p in patterns)
         self.adopt: AdoptMode = adopt
-        self.trigger: TriggerHook | None = trigger
+        self.trigger_hook: TriggerHook | None = trigger
         self.poll_s = float(poll_s)
         self.fps_tolerance = fps_tolerance
         self._settings = settings or CameraSettings(codec="raw")
@@ -225,8 +225,8 @@ class FolderCamera(Camera):
             f"start recording now: {duration_s:g} s at {self._settings.fps:g} fps, "
             f"{self._settings.width}x{self._settings.height}, and save it into {self.watch_dir}"
         )
-        if self.trigger is not None:
-            self.trigger(prompt)
+        if self.trigger_hook is not None:
+            self.trigger_hook(prompt)
         started_at_s = time.monotonic()
         candidate = self._wait_for_new(before, deadline=started_at_s + duration_s + self.timeout_s)
         facts = self._read_facts(candidate)
@@ -316,6 +316,7 @@ class FolderCamera(Camera):
             else:
                 candidate = self._classify_file(entry)
             if candidate is not None:
+                _refuse_links(candidate)
                 found.append(candidate)
         return found
 
@@ -422,10 +423,9 @@ class FolderCamera(Camera):
         sidecar = timestamps_path_for(path)
         timestamps_s = [i / facts.fps for i in range(facts.frames)]
         staged: list[tuple[Path, Path, Path]] = []  # (source, temp, final)
+        temps = [partial_path(final) for _, final in moves]  # random names: nothing can be planted there
         try:
-            for source, final in moves:
-                temp = partial_path(final)
-                _remove_stale(temp)
+            for (source, final), temp in zip(moves, temps):
                 self._transfer(source, temp)
                 staged.append((source, temp, final))
             for _, temp, _ in staged:
@@ -435,9 +435,9 @@ class FolderCamera(Camera):
             write_timestamps_csv(sidecar, timestamps_s)
         except BaseException as err:
             self._roll_back(staged)
-            for source, final in moves[len(staged) :]:
+            for (source, _), temp in list(zip(moves, temps))[len(staged) :]:
                 if source.exists():  # the transfer that failed left at most a partial copy
-                    _remove_stale(partial_path(final))
+                    _remove_stale(temp)
             if isinstance(err, OSError):
                 raise CameraError(
                     f"cannot adopt {candidate.entry} into {dest_stem.parent} ({err.strerror})",
@@ -549,12 +549,23 @@ def _image_shape(path: Path) -> tuple[int, int]:
     return int(image.shape[0]), int(image.shape[1])
 
 
+def _refuse_links(candidate: _Candidate) -> None:
+    """A recording is adopted only as real files: a link would carry a file from elsewhere into the session."""
+    inner = list(candidate.entry.rglob("*")) if candidate.entry.is_dir() and not candidate.entry.is_symlink() else []
+    for path in [candidate.entry, *candidate.files, *inner]:
+        if path.is_symlink():
+            raise CameraError(
+                f"the new recording {path} in the watch folder is a symbolic link",
+                "save the recording itself into the watch folder; labrig does not adopt links",
+            )
+
+
 def _files_under(path: Path) -> list[Path]:
     return sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
 
 
 def _remove_stale(temp: Path) -> None:
-    """Delete a hidden partial left by an earlier crash, so a move does not land inside it."""
+    """Delete the hidden partial copy a failed transfer left behind."""
     if temp.is_dir():
         shutil.rmtree(temp)
     else:

@@ -3,34 +3,54 @@
 from __future__ import annotations
 
 import math
+from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
 from rich.table import Table
 
-from labrig.rig import Rig, emergency_off
-from labrig.bench_file import load_bench
-from labrig.cli.common import console, volts
+from labrig.cli.common import VISA_LIBRARY_HELP, console, visa_library, volts
+
+if TYPE_CHECKING:
+    from labrig.rig import Rig
 
 bench_app = typer.Typer(help="Check a bench's instruments and limits.", no_args_is_help=True)
 
 BENCH_HELP = "built-in bench name (sim) or a bench TOML file"
+#: Backends whose camera `bench check` opens to read its identity and settings back (the others wait for a
+#: person or software on the other side: a folder hand-off, or a device another program may be using).
+CAMERAS_OPENED_BY_CHECK = ("sim", "basler")
 
 
 @bench_app.command("check")
 def bench_check(
     bench: str = typer.Option("sim", "--bench", help=BENCH_HELP),
     at: str = typer.Option("75", "--volts", help="PZT peak voltage to size the generator amplitude for"),
+    library: Path | None = typer.Option(None, "--visa-library", help=VISA_LIBRARY_HELP),
 ) -> None:
-    """Connect, print each instrument's identity, the limits and the generator Vpp for 75 V; outputs stay off."""
+    """Connect, print each instrument's identity, the limits and the generator Vpp for 75 V; outputs stay off.
+
+    Exits 2, before connecting, if --volts is above a limit that run-sweep checks (safety, amplifier, generator).
+    """
+    from labrig.bench_file import load_bench
+    from labrig.drive_limits import check_pzt_volts
+    from labrig.plan import SweepPlan
+    from labrig.rig import Rig, check_plan
+
     config = load_bench(bench)
     target = volts(at, "--volts")
-    with Rig(config, open_camera=config.camera.backend == "sim") as opened:
+    check_pzt_volts(config, target)
+    check_plan(config, SweepPlan(volts=target, repeats=1))  # amplifier current over the default sweep
+    with Rig(config, open_camera=config.camera.backend in CAMERAS_OPENED_BY_CHECK,
+             visa_library=visa_library(library)) as opened:
         ids = opened.identities()
         table = Table(title=f"bench {config.name}", show_header=False)
         table.add_row("generator", ids.get("generator", "?"))
         table.add_row("resource", opened.generator.connection.name if opened.generator else "?")
         table.add_row("amplifier", ids["amplifier"])
         table.add_row("camera", ids.get("camera", f"{config.camera.backend} (opened at run time)"))
+        for key, value in camera_details(opened).items():
+            table.add_row(f"camera {key}", value)
         load = config.amplifier.generator_load_ohm
         table.add_row("generator load", "INF (high-Z)" if math.isinf(load) else f"{load:g} Ω")
         table.add_row("safety", f"≤ {config.safety.max_pzt_volts:g} V at the PZT, "
@@ -44,14 +64,27 @@ def bench_check(
         console.print(table)
 
 
-def safe(bench: str = typer.Option("sim", "--bench", help=BENCH_HELP)) -> None:
+def camera_details(opened: Rig) -> dict[str, str]:
+    """Model, serial and settings: read back from the opened camera, else the settings it would be given."""
+    if opened.camera is not None:
+        return opened.camera.details()
+    cam = opened.config.camera
+    return {"model": f"{cam.backend} backend (not opened by bench check)", "serial": "?",
+            "settings": ", ".join(f"{k} = {v}" for k, v in cam.model_dump(exclude={"backend"}).items())}
+
+
+def safe(bench: str = typer.Option("sim", "--bench", help=BENCH_HELP),
+         library: Path | None = typer.Option(None, "--visa-library", help=VISA_LIBRARY_HELP)) -> None:
     """Switch every output off (for use from another terminal, or after a crash)."""
+    from labrig.bench_file import load_bench
+    from labrig.rig import Rig, emergency_off
+
     config = load_bench(bench)
     if config.is_simulated:  # the sim bench's emulator lives only inside the process that started it
-        with Rig(config, open_camera=False) as opened:
+        with Rig(config, open_camera=False, visa_library=visa_library(library)) as opened:
             confirmed = opened.safe_off()
     else:
-        confirmed = emergency_off(config)
+        confirmed = emergency_off(config, visa_library(library))
     console.print(f"generator output OFF{' (confirmed)' if confirmed else ' sent, NOT confirmed — check the unit'}")
 
 

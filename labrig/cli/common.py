@@ -2,18 +2,37 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+from typing import TYPE_CHECKING
+
 from rich.console import Console
 
 from labrig.analysis.errors import AnalysisError
 from labrig.drivers.errors import DriverError
-from labrig.errors import LabrigError
-from labrig.units import parse_quantity
+from labrig.errors import ConfigError, LabrigError
+from labrig.units import parse_quantity, plural  # noqa: F401 - plural is shared by the commands
+
+if TYPE_CHECKING:
+    from labrig.session.store import Session
 
 console = Console(soft_wrap=True)
 err_console = Console(stderr=True)
 
 #: Exceptions that mean "the user can fix this": printed as one line, exit code 2, no traceback.
 USER_ERRORS: tuple[type[Exception], ...] = (LabrigError, DriverError, AnalysisError)
+
+
+VISA_LIBRARY_HELP = ("a VISA library file for pyvisa (e.g. a vendor's libvisa.so); only given here, never in a "
+                     "bench file or session")
+
+
+def visa_library(path: Path | None) -> str | None:
+    """The `--visa-library PATH` option: an existing file, passed to pyvisa as its backend; None if not given."""
+    if path is None:
+        return None
+    if not path.is_file():
+        raise ConfigError(f"--visa-library {path}: no such file", "give the path of the VISA library file")
+    return str(path.resolve())
 
 
 def hz(text: str, name: str = "frequency") -> float:
@@ -29,3 +48,15 @@ def seconds(text: str, name: str = "time") -> float:
 def volts(text: str, name: str = "voltage") -> float:
     """Parse a CLI voltage such as `75` or `75V` into volts."""
     return parse_quantity(text, "V", name)
+
+
+SESSION_HELP = "a session: its folder, its id (see labrig sessions list) or latest"
+SESSIONS_DIR_HELP = "where session folders are (session ids are looked up here)"
+
+
+def open_session(ref: str | Path | None, sessions_dir: Path = Path("sessions")) -> Session:
+    """The session a command names by folder, id or `latest`, opened and checked for damage."""
+    from labrig.session.find import resolve_session
+    from labrig.session.store import Session
+
+    return Session.open(resolve_session(ref, sessions_dir))
