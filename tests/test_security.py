@@ -368,7 +368,8 @@ def test_partial_names_are_unpredictable_and_exclusive(tmp_path):
                                         ("videotestsrc ! appsink", False), (-1, False)])
 def test_camera_source_is_a_local_device_or_file(tmp_path, source, ok):
     bench = loopback_bench(tmp_path / "bench.toml", "TCPIP0::127.0.0.1::5025::SOCKET", tmp_path)
-    text = bench.read_text().replace('backend = "folder"', f"backend = \"opencv\"\nsource = {json.dumps(source)}")
+    lines = [line for line in bench.read_text().splitlines() if not line.startswith(("watch_dir", "handoff_timeout_s"))]
+    text = "\n".join(lines).replace('backend = "folder"', f"backend = \"opencv\"\nsource = {json.dumps(source)}")
     bench.write_text(text)
     if ok:
         assert load_bench(bench).camera.source == source

@@ -7,6 +7,7 @@ outside the session folder (the root is listed before and after).
 
 from __future__ import annotations
 
+import concurrent.futures
 import json
 import shutil
 from concurrent.futures import ThreadPoolExecutor
@@ -50,7 +51,7 @@ def _no_bench(*args, **kwargs):  # noqa: ANN002, ANN003
 
 @pytest.fixture
 def cheap_commands(monkeypatch):
-    monkeypatch.setattr(labrig.cli.session_cmds, "ProcessPoolExecutor", _InlinePool)
+    monkeypatch.setattr(concurrent.futures, "ProcessPoolExecutor", _InlinePool)  # analyze imports it per call
     monkeypatch.setattr(labrig.sweep, "make_bench", _no_bench)
 
 

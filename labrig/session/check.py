@@ -40,6 +40,7 @@ class BadLine:
     text: str
     step_id: str | None
     torn: bool  # looks like a record cut short by a crash (its step is simply redone)
+    reason: str = "not a step record"  # e.g. "field step_id: 'x' is not a step id such as r01_0010000Hz"
 
 
 def fix_hint(path: Path) -> str:
@@ -59,13 +60,23 @@ def scan_journal(path: Path) -> tuple[dict[str, StepRecord], list[BadLine]]:
             continue
         try:
             record = StepRecord.model_validate_json(line)
-        except ValueError:
+        except ValueError as exc:
             match = _STEP_ID.search(line)
             torn = line.lstrip().startswith('{"step_id"') and not line.rstrip().endswith("}")
-            bad.append(BadLine(number, line, match.group(1) if match else None, torn))
+            bad.append(BadLine(number, line, match.group(1) if match else None, torn, _reason(exc)))
             continue
         records.setdefault(record.step_id, record)
     return records, bad
+
+
+def _reason(exc: ValueError) -> str:
+    """What is wrong with a journal line, naming the field where pydantic can."""
+    errors = getattr(exc, "errors", None)
+    if not callable(errors) or not errors():
+        return "not a step record"
+    first = errors()[0]
+    where = ".".join(str(p) for p in first.get("loc", ())) or "video"
+    return "not JSON" if first.get("type") == "json_invalid" else f"field {where}: {first.get('msg', '')}"
 
 
 def harmful_lines(bad: list[BadLine], records: dict[str, StepRecord], complete: bool) -> list[BadLine]:
@@ -103,8 +114,10 @@ def require_intact(session: Session) -> None:
     records, bad = scan_journal(session.path / JOURNAL)
     harmful = harmful_lines(bad, records, manifest.status == "complete")
     if harmful:
-        raise SessionError(f"session {session.path.name}: {JOURNAL} is damaged, line {harmful[0].number} is unreadable "
-                           f"({len(harmful)} such line(s); that step is not counted)", fix_hint(session.path))
+        first = harmful[0]
+        raise SessionError(f"session {session.path.name}: {JOURNAL} is damaged, line {first.number} is unreadable "
+                           f"({JOURNAL} line {first.number}: {first.reason}; {len(harmful)} such line(s), that step "
+                           "is not counted)", fix_hint(session.path))
     speeds = session.path / SPEEDS
     if speeds.exists():
         problem = speeds_problem(speeds)
