@@ -73,7 +73,7 @@ class OpenCVCamera(Camera):
         super().__init__()
         if capture_fourcc is not None and len(capture_fourcc) != 4:
             raise CameraError(f"capture fourcc {capture_fourcc!r} is not four characters", "use e.g. 'MJPG' or 'YUYV'")
-        self.source: int | str = int(source) if isinstance(source, str) and source.isdigit() else source
+        self.source: int | str = int(source) if isinstance(source, str) and source.isascii() and source.isdigit() else source
         self._requested = settings
         self._actual: CameraSettings | None = None
         self._fps_tolerance = fps_tolerance

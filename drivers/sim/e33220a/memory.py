@@ -140,11 +140,11 @@ def data_dac(inst: Core, params: list[str]) -> None:
 
 def _block_codes(block: str, byte_order: str) -> list[int]:
     """A definite-length arbitrary block `#<n><length><bytes>` of 16-bit integers."""
-    if len(block) < 2 or not block[1].isdigit() or block[1] == "0":
+    if len(block) < 2 or block[1] not in "123456789":
         raise CommandError(-161)
     digits = int(block[1])
     header = 2 + digits
-    if not block[2:header].isdigit():
+    if not (block[2:header].isascii() and block[2:header].isdigit()):
         raise CommandError(-161)
     length = int(block[2:header])
     payload = block[header:].encode("latin-1", "replace")

@@ -136,11 +136,11 @@ def boolean(text: str) -> bool:
 
 def block_end(text: str, start: int) -> int | None:
     """If a definite-length block `#<n><length><bytes>` starts at `start`, the index just after it."""
-    if start + 2 > len(text) or text[start] != "#" or not text[start + 1].isdigit() or text[start + 1] == "0":
+    if start + 2 > len(text) or text[start] != "#" or text[start + 1] not in "123456789":
         return None
     digits = int(text[start + 1])
     length_text = text[start + 2:start + 2 + digits]
-    if len(length_text) != digits or not length_text.isdigit():
+    if len(length_text) != digits or not (length_text.isascii() and length_text.isdigit()):
         return None
     return min(len(text), start + 2 + digits + int(length_text))
 
