@@ -30,13 +30,18 @@ def _as_matrix(matrix: np.ndarray) -> Matrix3:
 
 
 class Calibration(BaseModel):
-    """Maps image pixels to floor millimetres; `source` says how it was made, `rms_mm` how well it fits."""
+    """Maps image pixels to floor millimetres; `source` says how it was made, `rms_mm` how well it fits.
+
+    `scale_rel_se` is the relative standard uncertainty of the scale (a 1 % error in px/mm is a 1 % error
+    in every speed); it enters the speed's SE.
+    """
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
     homography: Matrix3
     source: str
     rms_mm: float | None = None
+    scale_rel_se: float = 0.0
 
     @field_validator("homography")
     @classmethod
@@ -47,13 +52,14 @@ class Calibration(BaseModel):
         return value
 
     @classmethod
-    def from_px_per_mm(cls, px_per_mm: float, origin_px: tuple[float, float] = (0.0, 0.0)) -> Calibration:
-        """A camera square to the floor with `px_per_mm`; mm axes follow the image axes (y down)."""
+    def from_px_per_mm(cls, px_per_mm: float, origin_px: tuple[float, float] = (0.0, 0.0),
+                       rel_se: float = 0.0) -> Calibration:
+        """A camera square to the floor with `px_per_mm` (relative uncertainty `rel_se`); mm axes follow the image."""
         if not (math.isfinite(px_per_mm) and px_per_mm > 0):
             raise CalibrationError(f"px per mm must be a positive number, got {px_per_mm} — e.g. 10")
         k = 1.0 / px_per_mm
         return cls(homography=((k, 0.0, -k * origin_px[0]), (0.0, k, -k * origin_px[1]), (0.0, 0.0, 1.0)),
-                   source=f"{px_per_mm:g} px/mm")
+                   source=f"{px_per_mm:g} px/mm", scale_rel_se=rel_se)
 
     @classmethod
     def from_two_points(cls, p1_px: tuple[float, float], p2_px: tuple[float, float],
@@ -64,7 +70,8 @@ class Calibration(BaseModel):
             raise CalibrationError(f"distance must be a positive number of mm, got {distance_mm}")
         if not math.isfinite(length) or length < 1.0:
             raise CalibrationError(f"points {p1_px} and {p2_px} are less than 1 px apart — pick points far apart")
-        scale = cls.from_px_per_mm(length / distance_mm, origin_px=p1_px)
+        # each end is placed to about 0.5 px (a click or a mark's centre): the length is known to 0.5 sqrt(2) px
+        scale = cls.from_px_per_mm(length / distance_mm, origin_px=p1_px, rel_se=0.5 * math.sqrt(2) / length)
         return scale.model_copy(update={"source": f"two points {length:.2f} px = {distance_mm:g} mm"})
 
     @classmethod
@@ -79,7 +86,11 @@ class Calibration(BaseModel):
             raise CalibrationError("the points do not define a homography (collinear?) — spread them over the floor")
         mapped = cv2.perspectiveTransform(image_px.reshape(-1, 1, 2), matrix).reshape(-1, 2)
         rms = float(np.sqrt(np.mean(np.sum((mapped - floor_mm) ** 2, axis=1))))
-        return cls(homography=_as_matrix(matrix), source=f"homography from {len(image_px)} points", rms_mm=rms)
+        extent = float(np.max(np.ptp(floor_mm, axis=0)))
+        # the scale over the extent is fitted from n points with scatter rms: relative error ~ rms / extent / sqrt(n / 2)
+        rel = rms / extent / math.sqrt(len(image_px) / 2.0) if extent > 0 else 0.0
+        return cls(homography=_as_matrix(matrix), source=f"homography from {len(image_px)} points", rms_mm=rms,
+                   scale_rel_se=rel)
 
     @classmethod
     def from_checkerboard(cls, image: np.ndarray, inner_corners: tuple[int, int], square_mm: float) -> Calibration:

@@ -1,7 +1,9 @@
 """From a trajectory to speeds: signed speed along the forward axis by regression, with its standard error.
 
-The regression slope of the along-axis position against time is the mean signed speed over the window; its
-standard error is inflated for positively autocorrelated residuals. The paper's measure (mean of distance
+The regression slope of the along-axis position against time is the mean signed speed over the window. Its
+standard error is a Newey-West (HAC) error, which holds for correlated residuals, combined with the tracker's
+bias floor (a position bias that varies with the dot's sub-pixel phase turns into a slope error when the dot
+moves less than a few pixels) and the calibration's relative uncertainty. The paper's measure (mean of distance
 over time between consecutive frames) is given alongside: it is unsigned and biased upward by tracking
 noise, which is why it is not the primary figure. Inputs may contain NaN for lost frames.
 """
@@ -55,8 +57,10 @@ class SpeedFit:
 def regression_speed(t: np.ndarray, s: np.ndarray) -> SpeedFit | None:
     """Least-squares slope of s(t) over the finite points; None with fewer than 3.
 
-    SE = residual SD / sqrt(sum (t - mean t)^2), times sqrt((1 + r) / (1 - r)) for a lag-1 residual
-    autocorrelation r > 0 (fewer independent points than frames).
+    SE is the larger of two corrections for correlated residuals: the OLS error times sqrt((1 + r) / (1 - r))
+    for a lag-1 autocorrelation r > 0, and the Newey-West (Bartlett kernel) error, whose bandwidth is twice
+    the lag at which the residuals' autocorrelation first falls to zero (at least the usual 4 (n/100)^(2/9)),
+    which catches residuals that wander over many frames.
     """
     t = np.asarray(t, dtype=float)
     s = np.asarray(s, dtype=float)
@@ -76,8 +80,26 @@ def regression_speed(t: np.ndarray, s: np.ndarray) -> SpeedFit | None:
     denominator = float(np.dot(residual, residual))
     if n > 3 and denominator > 0:
         lag1 = float(np.clip(np.dot(residual[1:], residual[:-1]) / denominator, -0.9, 0.9))
-    inflation = math.sqrt((1 + lag1) / (1 - lag1)) if lag1 > 0 else 1.0
-    return SpeedFit(slope, sd / math.sqrt(sxx) * inflation, n, sd, lag1)
+    ar1 = sd / math.sqrt(sxx) * (math.sqrt((1 + lag1) / (1 - lag1)) if lag1 > 0 else 1.0)
+    return SpeedFit(slope, max(ar1, _newey_west_se(tc, residual, sxx)), n, sd, lag1)
+
+
+def _newey_west_se(tc: np.ndarray, residual: np.ndarray, sxx: float) -> float:
+    """HAC standard error of the slope for centred times `tc` and OLS residuals (Bartlett weights)."""
+    n = len(tc)
+    denominator = float(np.dot(residual, residual))
+    if n < 4 or denominator <= 0:
+        return 0.0
+    rule = int(math.ceil(4 * (n / 100.0) ** (2 / 9)))
+    crossing = 1
+    while crossing < n // 2 and float(np.dot(residual[crossing:], residual[:-crossing])) > 0:
+        crossing += 1
+    bandwidth = min(max(rule, 2 * crossing), n // 3)
+    score = tc * residual
+    variance = float(np.dot(score, score))
+    for lag in range(1, bandwidth + 1):
+        variance += 2.0 * (1.0 - lag / (bandwidth + 1.0)) * float(np.dot(score[lag:], score[:-lag]))
+    return math.sqrt(max(variance, 0.0) * n / (n - 2)) / sxx
 
 
 def consecutive_steps(frame: np.ndarray, t: np.ndarray, x: np.ndarray, y: np.ndarray
@@ -152,21 +174,45 @@ def orient_by_motion(axis_deg: float, t: np.ndarray, x: np.ndarray, y: np.ndarra
 
 
 class MotionSummary(BaseModel):
-    """Speeds over the chosen window, in the trajectory's units (mm when calibrated)."""
+    """Speeds over the chosen window, in the trajectory's units (mm when calibrated).
+
+    `speed_se` combines the parts given alongside in quadrature: `se_noise` (HAC regression error),
+    `se_bias` (the tracker's bias floor over the distance travelled) and `se_calibration` (scale).
+    """
 
     speed: float | None
     speed_se: float | None
+    se_noise: float | None = None
+    se_bias: float | None = None
+    se_calibration: float | None = None
     paper_speed: float | None
     path_length: float | None
     direction: Direction | None
     points: int
 
 
+def bias_se(bias_floor: float, period: float, duration: float, travel: float) -> float:
+    """Speed error a position bias of up to `bias_floor` can cause over `duration`, moving `travel`.
+
+    A bias that changes with the sub-pixel phase (period `period`) can shift the slope by about
+    2 x bias / duration while the dot moves less than a period; over many periods it averages out
+    (kept conservative: four periods count as one). Returned as a standard error (half of that shift).
+    """
+    if duration <= 0 or bias_floor <= 0:
+        return 0.0
+    periods = abs(travel) / (4.0 * period) if period > 0 else 0.0
+    return bias_floor / duration / max(1.0, periods)
+
+
 def summarize_motion(frame: np.ndarray, t: np.ndarray, x: np.ndarray, y: np.ndarray, forward_deg: float,
-                     window: tuple[float, float] | None = None, stationary: float = 0.5) -> MotionSummary:
+                     window: tuple[float, float] | None = None, stationary: float = 0.0,
+                     bias_floor: float = 0.0, bias_period: float = 1.0, scale_rel_se: float = 0.0
+                     ) -> MotionSummary:
     """Signed speed along `forward_deg` by regression, the paper's measure and the path, over `window` (s).
 
-    Direction is stationary when |speed| <= max(`stationary`, 3 SE).
+    The SE combines the HAC error, the tracker's `bias_floor` (in the trajectory's units, repeating every
+    `bias_period`, one pixel) and the relative calibration uncertainty `scale_rel_se`. Direction is
+    stationary when |speed| <= max(`stationary` (the bench's resolution), 3 SE).
     """
     frame, t, x, y = np.asarray(frame), np.asarray(t, dtype=float), np.asarray(x, dtype=float), \
         np.asarray(y, dtype=float)
@@ -174,14 +220,24 @@ def summarize_motion(frame: np.ndarray, t: np.ndarray, x: np.ndarray, y: np.ndar
         inside = (t >= window[0]) & (t <= window[1])
         frame, t, x, y = frame[inside], t[inside], x[inside], y[inside]
     found = np.isfinite(x) & np.isfinite(y)
-    fit = regression_speed(t, along_axis(x, y, forward_deg))
+    along = along_axis(x, y, forward_deg)
+    fit = regression_speed(t, along)
     direction: Direction | None = None
+    se = se_b = se_c = None
     if fit is not None:
-        limit = max(stationary, 3.0 * fit.se)
+        keep = np.isfinite(along) & np.isfinite(t)
+        duration = float(t[keep].max() - t[keep].min())
+        se_b = bias_se(bias_floor, bias_period, duration, fit.speed * duration)
+        se_c = abs(fit.speed) * scale_rel_se
+        se = math.sqrt(fit.se ** 2 + se_b ** 2 + se_c ** 2)
+        limit = max(stationary, 3.0 * se)
         direction = "forward" if fit.speed > limit else "backward" if fit.speed < -limit else "stationary"
     return MotionSummary(
         speed=fit.speed if fit else None,
-        speed_se=fit.se if fit else None,
+        speed_se=se,
+        se_noise=fit.se if fit else None,
+        se_bias=se_b,
+        se_calibration=se_c,
         paper_speed=paper_speed(frame, t, x, y),
         path_length=path_length(x, y) if found.sum() >= 2 else None,
         direction=direction,

@@ -1,10 +1,17 @@
 """Sub-pixel localisation of one bright blob in a small window, compiled with numba.
 
 `measure_blob` is the per-frame work of the tracker: label the pixels above a half-way threshold, pick the
-component that best matches the prediction, estimate the local background from a ring around it, then take
-the grey-level-weighted centroid of the pixels above a low threshold (weights = level - threshold, so the
-surround contributes nothing and glints elsewhere in the window are ignored). One call per frame, no
-allocation beyond a few window-sized buffers, so it costs about 15 microseconds for a 53 x 53 window.
+component that best matches the prediction, estimate the local background from a ring around it, take the
+grey-level-weighted centroid of the pixels above a low threshold as a first estimate, then refine it with
+an un-thresholded centroid: signal minus a background plane, over a disk a little larger than the dot,
+re-centred until it settles (trackpy's iterated centroid, without its cut-off). A threshold inside the
+weights locks the centroid to the pixel grid by a few hundredths of a pixel; over a whole disk whose rim is
+background there is no cut, and the bias against the sub-pixel phase is a few thousandths
+(tests/test_tracking_phase.py). (A radial-symmetry centre, Parthasarathy 2012, was measured too: 2-4x the
+bias on sharp 8-bit dots.) Pixels of other bright objects (glints), of the dot's component outside its disk
+and brighter than the dot's plateau are masked with a 1 px margin; outside the dot they carry no weight, so
+skipping them biases nothing, and a mask reaching into the dot itself fails the measurement (the tracker
+reports the frame "covered" rather than a biased position).
 """
 
 from __future__ import annotations
@@ -15,8 +22,9 @@ import numpy as np
 from numba import njit
 
 # Layout of the result vector.
-FOUND, X, Y, AREA, PEAK, BACK, NOISE, EDGES, COMPONENTS, AREA_LOW, MASS = range(11)
-RESULT_SIZE = 11
+FOUND, X, Y, AREA, PEAK, BACK, NOISE, EDGES, COMPONENTS, AREA_LOW, MASS, CX, CY, MASKED, RADIAL, PLATEAU = range(16)
+RESULT_SIZE = 16
+_MARGIN_PX = 1  # masked pixels are grown by this much (Chebyshev) to drop their soft edges too
 # Bits of result[EDGES]: which window borders the blob touches.
 LEFT, RIGHT, TOP, BOTTOM = 1, 2, 4, 8
 
@@ -36,12 +44,15 @@ def _edge_bits(y: int, x: int, h: int, w: int) -> int:
 
 
 @njit(cache=True, nogil=True)
-def measure_blob(roi, sign, threshold, low_fraction, pred_x, pred_y, ref_area, distance_scale, min_area):  # noqa: C901
+def measure_blob(roi, sign, threshold, low_fraction, pred_x, pred_y, ref_area, distance_scale, min_area,  # noqa: C901
+                 plateau_margin=np.inf):
     """Locate the blob in `roi` (2-D, any numeric dtype) whose signal `sign * roi` exceeds `threshold`.
 
     The component chosen minimises distance-to-prediction / `distance_scale` plus |ln(area / ref_area)|
     (or minus ln(area) / 2 when `ref_area` is 0, preferring large blobs). Returns a float64 vector indexed
     by the module constants; result[FOUND] is 0 when no component of at least `min_area` pixels exists.
+    Signal more than `plateau_margin` above the dot's plateau (the median of its inner disk in this frame,
+    robust to a small glint on it) is brighter than the dot can be and is masked as a foreign object.
     """
     h, w = roi.shape
     out = np.zeros(RESULT_SIZE)
@@ -152,6 +163,15 @@ def measure_blob(roi, sign, threshold, low_fraction, pred_x, pred_y, ref_area, d
             total += sign * roi[y, x]
             n_peak += 1
     peak = total / n_peak
+    inner = max(1.0, radius - 1.5)
+    values = np.empty((2 * int(inner) + 3) ** 2)
+    n_inner = 0
+    for y in range(max(0, int(best_cy - inner) - 1), min(h, int(best_cy + inner) + 2)):
+        for x in range(max(0, int(best_cx - inner) - 1), min(w, int(best_cx + inner) + 2)):
+            if (x - best_cx) ** 2 + (y - best_cy) ** 2 <= inner * inner:
+                values[n_inner] = sign * roi[y, x]
+                n_inner += 1
+    out[PLATEAU] = np.median(values[:n_inner]) if n_inner > 0 else peak
     contrast = peak - back
     out[AREA] = best_area
     out[PEAK] = peak
@@ -197,9 +217,130 @@ def measure_blob(roi, sign, threshold, low_fraction, pred_x, pred_y, ref_area, d
     if mass <= 0:
         return out
     out[FOUND] = 1.0
-    out[X] = mx / mass
-    out[Y] = my / mass
+    out[CX] = mx / mass
+    out[CY] = my / mass
     out[EDGES] = edges
     out[AREA_LOW] = area_low
     out[MASS] = mass
+    ref_radius = math.sqrt(ref_area / math.pi) if ref_area > 0 else radius
+    window = max(ref_radius + 2.5, math.sqrt(area_low / math.pi) + 2.0)
+    x, y, masked, ok = _symmetric_centre(roi, sign, labels, best_label, mx / mass, my / mass, ref_radius, window,
+                                         out[PLATEAU] + plateau_margin)
+    out[X] = x
+    out[Y] = y
+    out[MASKED] = masked
+    out[RADIAL] = ok
     return out
+
+
+@njit(cache=True, nogil=True)
+def _foreign_mask(roi, sign, labels, label, cx, cy, radius, plateau_limit):
+    """Pixels that are not the dot: other components, the dot component outside its disk, over-bright ones."""
+    h, w = roi.shape
+    seed = np.zeros((h, w), np.uint8)
+    limit2 = (radius + 1.5) ** 2
+    any_seed = False
+    for y in range(h):
+        for x in range(w):
+            lab = labels[y, x]
+            foreign = lab != 0 and lab != label
+            if lab == label and (x - cx) ** 2 + (y - cy) ** 2 > limit2:
+                foreign = True
+            if sign * roi[y, x] > plateau_limit:
+                foreign = True
+            if foreign:
+                seed[y, x] = 1
+                any_seed = True
+    if not any_seed:
+        return seed, False
+    mask = np.zeros((h, w), np.uint8)
+    for y in range(h):
+        for x in range(w):
+            if seed[y, x]:
+                for yy in range(max(0, y - _MARGIN_PX), min(h, y + _MARGIN_PX + 1)):
+                    for xx in range(max(0, x - _MARGIN_PX), min(w, x + _MARGIN_PX + 1)):
+                        mask[yy, xx] = 1
+    return mask, True
+
+
+@njit(cache=True, nogil=True)
+def _plane(roi, sign, mask, any_mask, cx, cy, r_in, r_out):
+    """Least-squares plane b0 + bx (x - cx) + by (y - cy) through the unmasked ring r_in..r_out; None if too few."""
+    h, w = roi.shape
+    s0 = sx = sy = sxx = syy = sxy = v0 = vx = vy = 0.0
+    for y in range(max(0, int(cy - r_out) - 1), min(h, int(cy + r_out) + 2)):
+        for x in range(max(0, int(cx - r_out) - 1), min(w, int(cx + r_out) + 2)):
+            dx, dy = x - cx, y - cy
+            d2 = dx * dx + dy * dy
+            if d2 < r_in * r_in or d2 > r_out * r_out or (any_mask and mask[y, x]):
+                continue
+            v = sign * roi[y, x]
+            s0 += 1.0
+            sx += dx
+            sy += dy
+            sxx += dx * dx
+            syy += dy * dy
+            sxy += dx * dy
+            v0 += v
+            vx += v * dx
+            vy += v * dy
+    if s0 < 12:
+        return False, 0.0, 0.0, 0.0
+    m = np.array([[s0, sx, sy], [sx, sxx, sxy], [sy, sxy, syy]])
+    if abs(np.linalg.det(m)) < 1e-9:
+        return True, v0 / s0, 0.0, 0.0
+    coef = np.linalg.solve(m, np.array([v0, vx, vy]))
+    return True, coef[0], coef[1], coef[2]
+
+
+@njit(cache=True, nogil=True)
+def _symmetric_centre(roi, sign, labels, label, cx, cy, radius, window, plateau_limit):  # noqa: C901
+    """Background-subtracted centroid over a disk of radius `window`, iterated, with foreign pixels masked.
+
+    The background is a plane fitted to a ring outside the window, so vignetting and a floor gradient add no
+    weight. Masked pixels outside the dot (background, no weight) are skipped; a mask reaching into the dot
+    itself (within radius + 0.5) fails the measurement, since no centroid is unbiased then.
+    Returns (x, y, masked fraction, converged).
+    """
+    h, w = roi.shape
+    x, y = cx, cy
+    masked_fraction = 0.0
+    for _ in range(4):
+        mask, any_mask = _foreign_mask(roi, sign, labels, label, x, y, radius, plateau_limit)
+        ok, b0, bx, by = _plane(roi, sign, mask, any_mask, x, y, window + 1.0, window + 4.0)
+        if not ok:
+            return cx, cy, 1.0, 0.0
+        mass = mx = my = 0.0
+        n_all = 0
+        n_masked = 0
+        n_inner = 0
+        w2 = window * window
+        inner2 = (radius + 0.5) ** 2
+        for j in range(max(0, int(y - window) - 1), min(h, int(y + window) + 2)):
+            for i in range(max(0, int(x - window) - 1), min(w, int(x + window) + 2)):
+                dx, dy = i - x, j - y
+                if dx * dx + dy * dy > w2:
+                    continue
+                n_all += 1
+                if any_mask and mask[j, i]:
+                    n_masked += 1
+                    if dx * dx + dy * dy <= inner2:
+                        n_inner += 1
+                    continue  # outside the dot this pixel is background, of no weight: skipping it biases nothing
+                weight = sign * roi[j, i] - (b0 + bx * dx + by * dy)
+                mass += weight
+                mx += weight * dx
+                my += weight * dy
+        masked_fraction = n_masked / n_all if n_all > 0 else 1.0
+        if n_inner > 0:
+            return cx, cy, masked_fraction, 0.0  # something covers the dot itself: no unbiased measurement
+        if mass <= 0 or masked_fraction > 0.75:
+            return cx, cy, masked_fraction, 0.0
+        nx, ny = x + mx / mass, y + my / mass
+        if math.hypot(nx - cx, ny - cy) > 0.5 * radius + 1.0:
+            return cx, cy, masked_fraction, 0.0
+        step = math.hypot(nx - x, ny - y)
+        x, y = nx, ny
+        if step < 1e-4:
+            break
+    return x, y, masked_fraction, 1.0

@@ -22,6 +22,7 @@ class TrackOptions(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     px_per_mm: float | None = Field(None, gt=0, description="image scale; None leaves the mm columns empty")
+    px_per_mm_rel_se: float = Field(0.0, ge=0, lt=0.5, description="relative standard uncertainty of px_per_mm")
     calibration: Calibration | None = Field(None, description="a fitted calibration; replaces px_per_mm")
     camera_height_mm: float | None = Field(None, gt=0, description="lens above the floor, for the parallax fix")
     dot_height_mm: float = Field(0.0, ge=0, description="dot above the floor the calibration was made on")
@@ -38,7 +39,8 @@ class TrackOptions(BaseModel):
     search_px: int | None = Field(None, ge=8, description="side of the search window; None sizes it from the dot")
     low_fraction: float = Field(0.15, gt=0, lt=0.5, description="weights start this far above the background")
     min_quality: float = Field(0.4, ge=0, le=1, description="frames below this quality are marked lost")
-    stationary_mm_s: float = Field(0.5, ge=0, description="|speed| below this (or 3 SE) counts as stationary")
+    stationary_mm_s: float = Field(0.0, ge=0, description="the bench's speed resolution: |speed| below this "
+                                   "(or below 3 SE) counts as stationary")
 
     @field_validator("forward", mode="before")
     @classmethod
@@ -85,7 +87,7 @@ class TrackOptions(BaseModel):
         """The pixel-to-mm mapping these options describe, with the parallax correction applied."""
         calibration = self.calibration
         if calibration is None and self.px_per_mm is not None:
-            calibration = Calibration.from_px_per_mm(self.px_per_mm)
+            calibration = Calibration.from_px_per_mm(self.px_per_mm, rel_se=self.px_per_mm_rel_se)
         if calibration is not None and self.camera_height_mm is not None and self.dot_height_mm > 0:
             calibration = calibration.with_height_correction(self.camera_height_mm, self.dot_height_mm)
         return calibration

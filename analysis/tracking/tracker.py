@@ -14,8 +14,9 @@ from typing import NamedTuple
 import cv2
 import numpy as np
 
+from labrig.analysis.errors import AnalysisError
 from labrig.analysis.tracking import blob
-from labrig.analysis.tracking.detect import find_candidates
+from labrig.analysis.tracking.detect import Candidate, find_candidates
 from labrig.analysis.tracking.options import TrackOptions
 
 # Per-frame status values.
@@ -24,20 +25,33 @@ REACQUIRED = "reacquired"
 NOT_FOUND = "not-found"
 LOW_QUALITY = "low-quality"
 AT_EDGE = "at-edge"
+COVERED = "covered"  # another bright object covers too much of the dot's edge to measure it unbiased
+MISMATCH = "not-the-dot"  # a blob was there, but its size or contrast does not match the dot's
+JUMP = "jump"  # a dot-like blob too far from where the motion so far puts the dot
 FOUND_STATUSES = (OK, REACQUIRED)
+REJECTED_STATUSES = (NOT_FOUND, LOW_QUALITY, AT_EDGE, COVERED, MISMATCH, JUMP)
+MASKED_FLAG = "masked"  # found, with pixels of another bright object masked out of the measurement
+
+_MAX_MASKED = 0.3  # a larger masked share of the edge annulus rejects the frame
+_AMBIGUOUS_RATIO = 0.5  # a second candidate this plausible (mass ratio) makes the first frame ambiguous
 
 _SNR_FULL = 10.0  # contrast / noise at which the signal-to-noise part of the quality saturates
 _MIN_AREA = 3
 
 
 class Fix(NamedTuple):
-    """The tracker's answer for one frame; x, y are NaN unless `found`."""
+    """The tracker's answer for one frame; x, y are NaN unless `found`; `masked` is the share of the edge masked."""
 
     found: bool
     x: float
     y: float
     quality: float
     status: str
+    masked: float = 0.0
+
+
+class AmbiguousDot(AnalysisError):
+    """Two or more plausible dots where the dot is acquired: the tracker will not guess which one."""
 
 
 @dataclass
@@ -48,6 +62,13 @@ class _Reference:
     contrast: float
     threshold: float
     radius: float
+    plateau: float
+    noise: float
+
+    def plateau_margin(self, saturation: float) -> float:
+        """How far above the dot's plateau a pixel is a foreign, brighter object; inf for a near-saturated dot."""
+        margin = max(6.0 * self.noise, 0.1 * self.contrast)
+        return math.inf if self.plateau + margin >= saturation - 1.0 else margin
 
 
 _LOST = Fix(False, math.nan, math.nan, 0.0, NOT_FOUND)
@@ -61,6 +82,7 @@ class DotTracker:
         self.sign = 1.0 if self.options.polarity == "bright" else -1.0
         self.reference: _Reference | None = None
         self.reacquisitions = 0
+        self.frames_seen = -1  # index of the frame being processed
         self._last: tuple[float, float] | None = None
         self._velocity = (0.0, 0.0)
         self._since_fix = 0
@@ -78,6 +100,7 @@ class DotTracker:
         if frame.ndim != 2:
             raise ValueError("DotTracker needs 2-D grey frames")
         self._shape = frame.shape
+        self.frames_seen += 1
         if self.reference is None:
             fix = self._acquire(frame)
         else:
@@ -151,11 +174,15 @@ class DotTracker:
                 return [0.0] * blob.RESULT_SIZE, window, NOT_FOUND
             roi = frame[y0:y1, x0:x1]
             result = blob.measure_blob(roi, self.sign, threshold, self.options.low_fraction, cx - x0, cy - y0,
-                                       ref_area, distance_scale, _MIN_AREA).tolist()  # Python floats are faster here
+                                       ref_area, distance_scale, _MIN_AREA,
+                                       self._margin(frame)
+                                       ).tolist()  # Python floats are faster here
             if result[blob.FOUND] == 0:
                 return result, window, NOT_FOUND
             result[blob.X] += x0
             result[blob.Y] += y0
+            result[blob.CX] += x0
+            result[blob.CY] += y0
             at_frame, inner = self._touches_frame(int(result[blob.EDGES]), window)
             if at_frame:
                 return result, window, AT_EDGE
@@ -163,6 +190,12 @@ class DotTracker:
                 return result, window, OK
             cx, cy = result[blob.X], result[blob.Y]  # a poor prediction cut the blob: centre on it and retry
         return result, window, NOT_FOUND
+
+    def _margin(self, frame: np.ndarray) -> float:
+        if self.reference is None:
+            return math.inf
+        saturation = 255.0 if frame.dtype == np.uint8 else 65535.0 if frame.dtype == np.uint16 else math.inf
+        return self.reference.plateau_margin(saturation if self.sign > 0 else 0.0)
 
     def _quality(self, result: list[float]) -> float:
         """Quality in [0, 1]: signal-to-noise, and agreement of size and contrast with the reference."""
@@ -177,14 +210,29 @@ class DotTracker:
             quality *= min(1.0, contrast / (0.5 * self.reference.contrast))
         return quality
 
-    def _accept(self, result: list[float], status: str) -> Fix:
+    def _accept(self, result: list[float], status: str, check_motion: bool = True) -> Fix:
+        """A fix only for a blob that is the dot: its size, contrast, an uncovered edge and the motion so far."""
         quality = self._quality(result)
+        masked = result[blob.MASKED]
         if status != OK:
-            return Fix(False, math.nan, math.nan, quality, status)
+            return Fix(False, math.nan, math.nan, quality, status, masked)
+        if masked > _MAX_MASKED or result[blob.RADIAL] == 0:
+            return Fix(False, math.nan, math.nan, quality, COVERED, masked)
+        ref = self.reference
+        if ref is not None:
+            area_ratio = result[blob.AREA] / ref.area
+            contrast_ratio = (result[blob.PEAK] - result[blob.BACK]) / ref.contrast
+            if (masked == 0 and not 0.55 <= area_ratio <= 1.8) or not 0.5 <= contrast_ratio <= 2.0:
+                return Fix(False, math.nan, math.nan, quality, MISMATCH, masked)
+            if check_motion and self._last is not None and self._since_fix < 3:
+                px, py = self._predicted()
+                if math.hypot(result[blob.X] - px, result[blob.Y] - py) > 0.6 * ref.radius + 3.0:
+                    return Fix(False, math.nan, math.nan, quality, JUMP, masked)
         if quality < self.options.min_quality:
-            return Fix(False, math.nan, math.nan, quality, LOW_QUALITY)
-        self._learn(result)
-        return Fix(True, result[blob.X], result[blob.Y], quality, OK)
+            return Fix(False, math.nan, math.nan, quality, LOW_QUALITY, masked)
+        if masked == 0:
+            self._learn(result)
+        return Fix(True, result[blob.X], result[blob.Y], quality, OK, masked)
 
     def _learn(self, result: list[float], first: bool = False) -> None:
         """Follow slow changes of illumination and size; thresholds stay half-way between dot and surround."""
@@ -192,12 +240,15 @@ class DotTracker:
         threshold = result[blob.BACK] + 0.5 * contrast
         area = result[blob.AREA]
         if first or self.reference is None:
-            self.reference = _Reference(area, contrast, threshold, math.sqrt(area / math.pi))
+            self.reference = _Reference(area, contrast, threshold, math.sqrt(area / math.pi), result[blob.PLATEAU],
+                                        result[blob.NOISE])
             return
         ref = self.reference
         ref.threshold = threshold
         ref.area = 0.9 * ref.area + 0.1 * area
         ref.contrast = 0.9 * ref.contrast + 0.1 * contrast
+        ref.plateau = 0.9 * ref.plateau + 0.1 * result[blob.PLATEAU]
+        ref.noise = 0.9 * ref.noise + 0.1 * result[blob.NOISE]
         ref.radius = math.sqrt(ref.area / math.pi)
 
     # -- acquiring ---------------------------------------------------------------------------------------
@@ -208,29 +259,42 @@ class DotTracker:
         return 0.5 * (float(np.median(signal)) + float(signal.max()))
 
     def _try_acquire_at(self, frame: np.ndarray, cx: float, cy: float, half: int) -> Fix:
+        fix, refined = self._probe_at(frame, cx, cy, half)
+        if fix.found:
+            self._commit(frame, refined)
+        return fix
+
+    def _commit(self, frame: np.ndarray, refined: list[float]) -> None:
+        """Take the probed blob as the dot: learn its appearance (and cut the template)."""
+        self._learn(refined, first=True)
+        if self.options.method == "template":
+            self._cut_template(frame, refined[blob.X], refined[blob.Y])
+
+    def _probe_at(self, frame: np.ndarray, cx: float, cy: float, half: int, area: float = 0.0
+                  ) -> tuple[Fix, list[float]]:
+        """Measure a possible dot near (cx, cy) (of about `area` px, 0 if unknown) without adopting it."""
         threshold = self._local_threshold(frame, cx, cy, half)
-        result, _, status = self._measure(frame, cx, cy, half, threshold, 0.0)
+        result, _, status = self._measure(frame, cx, cy, half, threshold, area)
         if status != OK:
-            return Fix(False, math.nan, math.nan, self._quality(result), status)
+            return Fix(False, math.nan, math.nan, self._quality(result), status), result
         hint = self.options.dot_radius_px
         if hint is not None:
             plausible = 0.25 <= result[blob.AREA] / (math.pi * hint * hint) <= 4.0
         else:
             plausible = result[blob.AREA] >= math.pi * self.options.min_dot_radius_px ** 2
         if not plausible:
-            return Fix(False, math.nan, math.nan, 0.0, NOT_FOUND)
+            return Fix(False, math.nan, math.nan, 0.0, NOT_FOUND), result
         contrast = result[blob.PEAK] - result[blob.BACK]
-        refined, _, status = self._measure(frame, result[blob.X], result[blob.Y], half,
+        refined, _, status = self._measure(frame, result[blob.CX], result[blob.CY], half,
                                            result[blob.BACK] + 0.5 * contrast, result[blob.AREA])
         if status != OK:
-            return Fix(False, math.nan, math.nan, self._quality(refined), status)
+            return Fix(False, math.nan, math.nan, self._quality(refined), status), refined
+        if refined[blob.MASKED] > _MAX_MASKED or refined[blob.RADIAL] == 0:
+            return Fix(False, math.nan, math.nan, self._quality(refined), COVERED, refined[blob.MASKED]), refined
         quality = self._quality(refined)
         if quality < self.options.min_quality:
-            return Fix(False, math.nan, math.nan, quality, LOW_QUALITY)
-        self._learn(refined, first=True)
-        if self.options.method == "template":
-            self._cut_template(frame, refined[blob.X], refined[blob.Y])
-        return Fix(True, float(refined[blob.X]), float(refined[blob.Y]), quality, OK)
+            return Fix(False, math.nan, math.nan, quality, LOW_QUALITY), refined
+        return Fix(True, float(refined[blob.X]), float(refined[blob.Y]), quality, OK, refined[blob.MASKED]), refined
 
     def _acquire(self, frame: np.ndarray) -> Fix:
         opts = self.options
@@ -241,14 +305,25 @@ class DotTracker:
         candidates = find_candidates(frame, self.sign, radius_cap, opts.dot_radius_px, opts.roi,
                                      min_radius_px=opts.min_dot_radius_px)
         best = _LOST
-        for candidate in candidates[:3]:
+        plausible: list[tuple[Candidate, Fix, list[float]]] = []
+        for candidate in candidates[:4]:
             half = max(16, int(math.ceil(2.5 * math.sqrt(candidate.area / math.pi) + 8)))
-            fix = self._try_acquire_at(frame, candidate.x, candidate.y, half)
+            fix, refined = self._probe_at(frame, candidate.x, candidate.y, half, candidate.area)
             if fix.found:
-                return fix
-            if fix.status == AT_EDGE:
+                plausible.append((candidate, fix, refined))
+            elif fix.status == AT_EDGE and not plausible:
                 best = fix
-        return best
+        if not plausible:
+            return best
+        first = plausible[0]
+        rivals = [p for p in plausible[1:] if p[0].mass >= _AMBIGUOUS_RATIO * first[0].mass
+                  and math.hypot(p[1].x - first[1].x, p[1].y - first[1].y) > 2 * first[0].area ** 0.5]
+        if rivals:
+            where = " and ".join(f"({p[1].x:.0f}, {p[1].y:.0f})" for p in [first] + rivals)
+            raise AmbiguousDot(f"{len(rivals) + 1} plausible dots in frame {self.frames_seen} at {where} px — give "
+                               "--seed X,Y near the dot (or the bench's expected dot position) to choose one")
+        self._commit(frame, first[2])
+        return first[1]
 
     def _reacquire(self, frame: np.ndarray) -> Fix:
         """Full-frame search for a blob that matches the reference in size and contrast."""
@@ -265,9 +340,9 @@ class DotTracker:
             if self.options.method == "template":
                 fix = self._match_template(frame, result[blob.X], result[blob.Y])
             else:
-                fix = self._accept(result, OK)
+                fix = self._accept(result, OK, check_motion=False)
             if fix.found:
-                return Fix(True, fix.x, fix.y, fix.quality, REACQUIRED)
+                return Fix(True, fix.x, fix.y, fix.quality, REACQUIRED, fix.masked)
         return _LOST
 
     # -- following ---------------------------------------------------------------------------------------
@@ -284,10 +359,13 @@ class DotTracker:
         x0, y0, x1, y1 = max(0, ix - half), max(0, iy - half), min(w, ix + half + 1), min(h, iy + half + 1)
         if x1 - x0 >= 3 and y1 - y0 >= 3:  # the common case, kept free of helper calls: blob wholly inside
             result = blob.measure_blob(frame[y0:y1, x0:x1], self.sign, ref.threshold, self.options.low_fraction,
-                                       px - x0, py - y0, ref.area, max(4.0, ref.radius), _MIN_AREA).tolist()
+                                       px - x0, py - y0, ref.area, max(4.0, ref.radius), _MIN_AREA,
+                                       self._margin(frame)).tolist()
             if result[blob.FOUND] and result[blob.EDGES] == 0:
                 result[blob.X] += x0
                 result[blob.Y] += y0
+                result[blob.CX] += x0
+                result[blob.CY] += y0
                 return self._accept(result, OK)
         result, _, status = self._measure(frame, px, py, half, ref.threshold, ref.area)
         return self._accept(result, status)

@@ -19,6 +19,11 @@ from labrig.analysis.video.source import VideoSource
 _LUMA_TOLERANCE = 1.5  # mean |luma - BGR2GRAY| allowed for the fast path (full-range streams agree to ~0)
 
 
+# Codecs that store the camera's pixels exactly: raw (0 / DIB / Y800 / GREY), FFV1, HuffYUV, PNG, lossless JPEG-LS.
+_LOSSLESS_FOURCC = {b"\0\0\0\0", b"DIB ", b"Y800", b"GREY", b"Y8  ", b"FFV1", b"HFYU", b"FFVH", b"MPNG", b"PNG ",
+                    b"LJPG", b"RAW ", b"RGBA", b"I420", b"YV12"}
+
+
 class OpenCVSource(VideoSource):
     """A container file opened with cv2.VideoCapture (FFmpeg backend)."""
 
@@ -39,6 +44,8 @@ class OpenCVSource(VideoSource):
         self.frame_count = count if count > 0 else None
         self.size = (int(capture.get(cv2.CAP_PROP_FRAME_WIDTH)), int(capture.get(cv2.CAP_PROP_FRAME_HEIGHT)))
         self.bit_depth = 8
+        fourcc = (int(capture.get(cv2.CAP_PROP_FOURCC)) & 0xFFFFFFFF).to_bytes(4, "little")
+        self.lossy = fourcc.upper() not in _LOSSLESS_FOURCC
         self._capture = capture
         self._exact_count = path.suffix.lower() == ".avi"
 

@@ -55,6 +55,7 @@ class VideoSource(ABC):
         self.path = path
         self.warnings: list[str] = []
         self.frames_read = 0
+        self.lossy = False  # compressed with loss (MJPEG, H.264...): the tracker's bias floor is higher
         self._sidecar: dict[int, float] | None = None
         self._sidecar_keys: list[int] = []
         self._sidecar_gap_noted = False
