@@ -22,14 +22,10 @@ def analyze_step(video: str, options: dict[str, Any], tracks_dir: str, step_id: 
     A video the tracker cannot use (unreadable, no dot) gives a summary with NaN speed and the reason,
     not an exception: the step stays recorded and can be re-analysed later.
     """
-    import json
-
     from labrig.analysis.errors import AnalysisError
-    from labrig.analysis.tracking import TrackOptions, analyze_video, format_track_csv
-    from labrig.atomic import write_text_atomic
+    from labrig.analysis.tracking import TrackOptions, analyze_video, write_step_files
 
-    out = Path(tracks_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    track = None
     try:
         result = analyze_video(Path(video), TrackOptions(**options))
     except AnalysisError as exc:
@@ -39,9 +35,9 @@ def analyze_step(video: str, options: dict[str, Any], tracks_dir: str, step_id: 
         summary = result.summary.model_dump(mode="json")
         found = result.track[result.track["found"].astype(bool)]
         summary["last_x_px"] = float(found["x_px"].iloc[-1]) if len(found) else None
-        write_text_atomic(out / f"{step_id}.csv", format_track_csv(result.track))
+        track = result.track
     summary["video"] = Path(video).name
-    write_text_atomic(out / f"{step_id}.json", json.dumps(summary, indent=2, default=str))
+    write_step_files(tracks_dir, step_id, track, summary)
     return summary
 
 

@@ -35,6 +35,8 @@ class Glint:
 
 @dataclass(frozen=True)
 class TestScene:
+    __test__ = False  # a scene, not a test class
+
     """A 2-D grey scene; the dot's true centre is exactly the (x, y) passed to `frame`."""
 
     width: int = 320
@@ -116,10 +118,9 @@ def write_video(path: Path, frames: list[np.ndarray], fps: float, mjpeg_quality:
         writer = cv2.VideoWriter(str(path), cv2.CAP_FFMPEG, 0, fps, (width, height), False)
     else:
         writer = cv2.VideoWriter(str(path), cv2.CAP_OPENCV_MJPEG, cv2.VideoWriter_fourcc(*"MJPG"), fps,
-                                 (width, height), [cv2.VIDEOWRITER_PROP_QUALITY, mjpeg_quality,
-                                                   cv2.VIDEOWRITER_PROP_IS_COLOR, 0])
+                                 (width, height), [cv2.VIDEOWRITER_PROP_QUALITY, mjpeg_quality])
     assert writer.isOpened(), path
     for frame in frames:
-        writer.write(frame)
+        writer.write(frame if mjpeg_quality is None else cv2.cvtColor(frame, cv2.COLOR_GRAY2BGR))
     writer.release()
     return path

@@ -297,8 +297,8 @@ def _plane(roi, sign, mask, any_mask, cx, cy, r_in, r_out):
 def _symmetric_centre(roi, sign, labels, label, cx, cy, radius, window, plateau_limit):  # noqa: C901
     """Background-subtracted centroid over a disk of radius `window`, iterated, with foreign pixels masked.
 
-    The background is a plane fitted to a ring outside the window, so vignetting and a floor gradient add no
-    weight. Masked pixels outside the dot (background, no weight) are skipped; a mask reaching into the dot
+    The background is a plane fitted to a ring outside the window; its relative slope is taken as the
+    illumination's (vignetting), which scales the dot too, so the weights are divided by it. Masked pixels outside the dot (background, no weight) are skipped; a mask reaching into the dot
     itself (within radius + 0.5) fails the measurement, since no centroid is unbiased then.
     Returns (x, y, masked fraction, converged).
     """
@@ -310,6 +310,7 @@ def _symmetric_centre(roi, sign, labels, label, cx, cy, radius, window, plateau_
         ok, b0, bx, by = _plane(roi, sign, mask, any_mask, x, y, window + 1.0, window + 4.0)
         if not ok:
             return cx, cy, 1.0, 0.0
+        kx, ky = (bx / b0, by / b0) if abs(b0) > 1e-9 else (0.0, 0.0)
         mass = mx = my = 0.0
         n_all = 0
         n_masked = 0
@@ -327,7 +328,8 @@ def _symmetric_centre(roi, sign, labels, label, cx, cy, radius, window, plateau_
                     if dx * dx + dy * dy <= inner2:
                         n_inner += 1
                     continue  # outside the dot this pixel is background, of no weight: skipping it biases nothing
-                weight = sign * roi[j, i] - (b0 + bx * dx + by * dy)
+                # the surround's slope is read as illumination (vignetting) that scales the dot as well
+                weight = (sign * roi[j, i] - (b0 + bx * dx + by * dy)) / max(0.5, 1.0 + kx * dx + ky * dy)
                 mass += weight
                 mx += weight * dx
                 my += weight * dy

@@ -41,8 +41,18 @@ def plot_overlay(video: str | Path | np.ndarray, track: pd.DataFrame, out_png: s
         colorbar = figure.colorbar(points, cax=axes.inset_axes((0.955, 0.55, 0.012, 0.4)))
         colorbar.set_label("t (s)", color="white")
         colorbar.ax.tick_params(colors="white")
-    lost = int((~track["found"].astype(bool)).sum())
-    label = title or f"{len(found)} of {len(track)} frames found" + (f", {lost} lost" if lost else "")
+    rejected = ~track["found"].astype(bool)
+    lost = int(rejected.sum())
+    if lost and len(found) >= 2:  # rejected frames as red crosses where the path puts them (interpolated in time)
+        t = track["t_s"].to_numpy()
+        xs = np.interp(t[rejected], found["t_s"], found["x_px"])
+        ys = np.interp(t[rejected], found["t_s"], found["y_px"])
+        axes.scatter(xs, ys, marker="x", s=18, color="red", linewidths=1.0, zorder=5)
+    reasons = ""
+    if lost and "status" in track:
+        counts = track.loc[rejected, "status"].value_counts()
+        reasons = " (" + ", ".join(f"{n} {reason}" for reason, n in counts.items()) + ")"
+    label = title or f"{len(found)} of {len(track)} frames found" + (f", {lost} rejected{reasons} (red x)" if lost else "")
     axes.text(8, 20, label, color="yellow", fontsize=11, va="top",
               bbox={"facecolor": "black", "alpha": 0.5, "edgecolor": "none"})
     axes.set_xlim(-0.5, width - 0.5)

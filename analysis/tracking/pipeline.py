@@ -21,10 +21,13 @@ from labrig.analysis import kinematics
 from labrig.analysis.calibration import Calibration
 from labrig.analysis.tracking.heading import body_axis_deg
 from labrig.analysis.tracking.options import TrackOptions
-from labrig.analysis.tracking.tracker import AT_EDGE, FOUND_STATUSES, NOT_FOUND, DotTracker
+from labrig.analysis.tracking.tracker import AT_EDGE, FOUND_STATUSES, MASKED_FLAG, NOT_FOUND, DotTracker
 from labrig.analysis.video import VideoError, open_video
 
-TRACK_COLUMNS = ["frame", "t_s", "x_px", "y_px", "x_mm", "y_mm", "found", "quality"]
+TRACK_COLUMNS = ["frame", "t_s", "x_px", "y_px", "x_mm", "y_mm", "found", "quality", "status", "flags"]
+# Largest bias of the position against the dot's sub-pixel phase, as tests/test_tracking_phase.py bounds it
+# (measured well inside these: see docs/tracking.md); it enters the speed's SE.
+BIAS_FLOOR_PX = {False: 0.01, True: 0.03}  # keyed by "the video is lossy-compressed"
 
 Progress = Callable[[int, int | None], None]
 
@@ -54,6 +57,13 @@ class TrackSummary(BaseModel):
     window_s: tuple[float, float] | None
     lost_reason: str | None
     warnings: list[str]
+    frames_rejected: int = 0
+    rejected: dict[str, int] = {}
+    frames_masked: int = 0
+    speed_se_noise_mm_s: float | None = None
+    speed_se_bias_mm_s: float | None = None
+    speed_se_calibration_mm_s: float | None = None
+    bias_floor_px: float | None = None
 
 
 @dataclass
@@ -72,7 +82,12 @@ class VideoAnalysis:
 
 def format_track_csv(track: pd.DataFrame) -> str:
     """A trajectory as CSV text with exactly TRACK_COLUMNS; found as 1/0 and lost positions as empty fields."""
-    out = track[TRACK_COLUMNS].copy()
+    out = track.copy()
+    if "status" not in out:  # a trajectory made elsewhere (an older file, a test): derive what it lacks
+        out["status"] = np.where(out["found"].astype(bool), "ok", NOT_FOUND)
+    if "flags" not in out:
+        out["flags"] = ""
+    out = out[TRACK_COLUMNS]
     out["found"] = out["found"].astype(int)
     return out.to_csv(index=False, float_format="%.6f")
 
@@ -97,6 +112,7 @@ def analyze_video(path: str | Path, options: TrackOptions | None = None,
     ys: list[float] = []
     quality: list[float] = []
     status: list[str] = []
+    flags: list[str] = []
     first_frame: np.ndarray | None = None
     heading_frame: tuple[np.ndarray, float, float] | None = None
     decode_problem: str | None = None
@@ -115,13 +131,14 @@ def analyze_video(path: str | Path, options: TrackOptions | None = None,
                 ys.append(fix.y)
                 quality.append(fix.quality)
                 status.append(fix.status)
+                flags.append(MASKED_FLAG if fix.found and fix.masked > 0 else "")
                 if progress is not None:
                     progress(index + 1, total)
         except VideoError as exc:
             if not frames:
                 raise
             decode_problem = str(exc)
-        fps, timestamps_from = source.fps, source.timestamps_from
+        fps, timestamps_from, lossy = source.fps, source.timestamps_from, source.lossy
         source_warnings = list(source.warnings)
 
     calibration = options.resolved_calibration()
@@ -133,7 +150,7 @@ def analyze_video(path: str | Path, options: TrackOptions | None = None,
     found = np.array([s in FOUND_STATUSES for s in status], dtype=bool)
     track = pd.DataFrame({"frame": np.array(frames, dtype=np.int64), "t_s": np.array(times), "x_px": x_px,
                           "y_px": y_px, "x_mm": x_mm, "y_mm": y_mm, "found": found,
-                          "quality": np.array(quality)})
+                          "quality": np.array(quality), "status": status, "flags": flags})
     warnings = source_warnings + _lost_warnings(status, tracker.reacquisitions)
     if decode_problem:
         warnings.append(decode_problem)
@@ -141,7 +158,7 @@ def analyze_video(path: str | Path, options: TrackOptions | None = None,
     warnings += axis_warnings
     frame_size = None if first_frame is None else (first_frame.shape[1], first_frame.shape[0])
     summary = _summarize(path, options, track, status, fps, timestamps_from, calibration, forward_deg,
-                         forward_from, tracker, decode_problem, warnings, frame_size)
+                         forward_from, tracker, decode_problem, warnings, frame_size, BIAS_FLOOR_PX[lossy])
     return VideoAnalysis(track=track, summary=summary, status=status, first_frame=first_frame)
 
 
@@ -219,20 +236,22 @@ def _lost_reason(status: list[str], track: pd.DataFrame, decode_problem: str | N
 def _summarize(path: Path, options: TrackOptions, track: pd.DataFrame, status: list[str], fps: float,
                timestamps_from: str, calibration: Calibration | None, forward_deg: float | None,
                forward_from: str, tracker: DotTracker, decode_problem: str | None,
-               warnings: list[str], frame_size: tuple[int, int] | None) -> TrackSummary:
+               warnings: list[str], frame_size: tuple[int, int] | None, bias_floor_px: float) -> TrackSummary:
     frame, t = track["frame"].to_numpy(), track["t_s"].to_numpy()
     found = track["found"].to_numpy()
     px = mm = None
     image_forward = forward_deg
     if forward_deg is not None:
         if calibration is not None:
+            scale = calibration.px_per_mm_at(*_middle(track))
             mm = kinematics.summarize_motion(frame, t, track["x_mm"], track["y_mm"], forward_deg, options.window,
-                                             options.stationary_mm_s)
+                                             options.stationary_mm_s, bias_floor_px / scale, 1.0 / scale,
+                                             calibration.scale_rel_se)
             image_forward = calibration.image_angle_deg(*_middle(track), forward_deg)
         # Without a scale there is no mm/s threshold for "stationary"; only the 3 SE test applies.
         stationary_px_s = options.stationary_mm_s * calibration.px_per_mm_at(*_middle(track)) if calibration else 0.0
         px = kinematics.summarize_motion(frame, t, track["x_px"], track["y_px"], image_forward, options.window,
-                                         stationary_px_s)
+                                         stationary_px_s, bias_floor_px, 1.0)
     if calibration is None:
         warnings.append("no calibration: mm columns and mm/s figures are empty — give px_per_mm")
     if options.window is not None and px is not None and px.points < 3:
@@ -251,7 +270,11 @@ def _summarize(path: Path, options: TrackOptions, track: pd.DataFrame, status: l
         dot_radius_px=None if tracker.dot_radius_px is None else round(tracker.dot_radius_px, 3),
         reacquisitions=tracker.reacquisitions, window_s=options.window,
         lost_reason=_lost_reason(status, track, decode_problem, frame_size, tracker.dot_radius_px),
-        warnings=warnings)
+        warnings=warnings, frames_rejected=int((~found).sum()),
+        rejected=dict(sorted(Counter(s for s in status if s not in FOUND_STATUSES).items())),
+        frames_masked=int((track["flags"] == MASKED_FLAG).sum()),
+        speed_se_noise_mm_s=_finite(mm.se_noise if mm else None), speed_se_bias_mm_s=_finite(mm.se_bias if mm else None),
+        speed_se_calibration_mm_s=_finite(mm.se_calibration if mm else None), bias_floor_px=bias_floor_px)
 
 
 def _middle(track: pd.DataFrame) -> tuple[float, float]:

@@ -71,14 +71,33 @@ def _options(px_per_mm: float | None, fps: float | None, forward: str, seed: str
         raise LabrigError(f"invalid {where}: {message}", "see `labrig track --help`") from None
 
 
+def _with_se(value: float, se: float | None, unit: str) -> str:
+    """`value ± se unit` with the SE to two significant figures and the value to the same decimal place."""
+    if se is None or not math.isfinite(se) or se <= 0:
+        return f"{value:+.3f} {unit}"
+    decimals = max(0, 1 - int(math.floor(math.log10(se))))
+    return f"{value:+.{decimals}f} ± {se:.{decimals}f} {unit}"
+
+
+def rejected_line(summary: TrackSummary) -> str | None:
+    """One line: how many frames were rejected and why (None when every frame was used)."""
+    if not summary.frames_rejected and not summary.frames_masked:
+        return None
+    reasons = ", ".join(f"{n} {reason}" for reason, n in sorted(summary.rejected.items(), key=lambda kv: -kv[1]))
+    line = f"{summary.frames_rejected} of {summary.frames} frames rejected" + (f" ({reasons})" if reasons else "")
+    if summary.frames_masked:
+        line += f"; {summary.frames_masked} measured with another bright object masked out"
+    return line
+
+
 def _one_line(summary: TrackSummary, out: Path) -> str:
     found = f"{summary.frames_found}/{summary.frames} frames"
     if summary.speed_mm_s is not None:
-        speed = f"{summary.speed_mm_s:+.3f} ± {summary.speed_se_mm_s:.3f} mm/s {summary.direction}"
+        speed = f"{_with_se(summary.speed_mm_s, summary.speed_se_mm_s, 'mm/s')} {summary.direction}"
         paper = f"|Δp|/Δt {summary.paper_speed_mm_s:.3f} mm/s" if summary.paper_speed_mm_s is not None else ""
         path = f"path {summary.path_length_mm:.2f} mm" if summary.path_length_mm is not None else ""
     elif summary.speed_px_s is not None:
-        speed = f"{summary.speed_px_s:+.2f} ± {summary.speed_se_px_s:.2f} px/s {summary.direction} (uncalibrated)"
+        speed = f"{_with_se(summary.speed_px_s, summary.speed_se_px_s, 'px/s')} {summary.direction} (uncalibrated)"
         paper = path = ""
     else:
         speed, paper, path = "no speed", "", ""
@@ -89,6 +108,7 @@ def _one_line(summary: TrackSummary, out: Path) -> str:
 def track(
     video: Path = typer.Argument(..., help="Video file (AVI/MP4/MKV), folder of TIFF/PNG frames, or Photron .cih/.cihx."),
     px_per_mm: float | None = typer.Option(None, "--px-per-mm", help="Image scale; without it speeds are in px/s."),
+    px_per_mm_se: float = typer.Option(0.0, "--px-per-mm-se", help="Standard uncertainty of --px-per-mm (same unit)."),
     fps: float | None = typer.Option(None, "--fps", help="Frame rate, overriding the file's."),
     forward: str = typer.Option("+x", "--forward", help="Forward axis: +x, -x, +y, -y, degrees, or auto."),
     seed: str | None = typer.Option(None, "--seed", help="X,Y px near the dot in the first frame."),
@@ -114,6 +134,11 @@ def track(
     calibration = _calibration(scale_points, checkerboard, board, square_mm)
     options = _options(px_per_mm, fps, forward, seed, roi, window, method, dot_radius, dark, calibration,
                        camera_height_mm, dot_height_mm)
+    if px_per_mm is not None and px_per_mm_se:
+        if not (math.isfinite(px_per_mm_se) and 0 < px_per_mm_se < 0.5 * px_per_mm):
+            raise LabrigError(f"--px-per-mm-se {px_per_mm_se:g} is not a plausible uncertainty",
+                              "give a positive value well below --px-per-mm, e.g. 0.05")
+        options = options.model_copy(update={"px_per_mm_rel_se": px_per_mm_se / px_per_mm})
     analysis = analyze_video(video, options)
     out = out or Path(f"{video.name}.track.csv")
     write_track_csv(analysis.track, out)
@@ -125,6 +150,9 @@ def track(
         typer.echo(json.dumps(summary.model_dump(mode="json")))
     else:
         console.print(_one_line(summary, out), highlight=False, soft_wrap=True)
+        rejected = rejected_line(summary)
+        if rejected:
+            console.print(rejected, highlight=False, soft_wrap=True)
         for note in summary.warnings:
             err_console.print(f"[yellow]warning:[/] {note}", highlight=False, soft_wrap=True)
     if summary.frames_found == 0:

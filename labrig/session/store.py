@@ -13,7 +13,7 @@ from typing import Any
 import pandas as pd
 from pydantic import ValidationError
 
-from labrig.analysis.tracking.pipeline import format_track_csv
+from labrig.analysis.tracking.files import write_step_files
 from labrig.atomic import append_line_durable, write_text_atomic
 from labrig.errors import SessionError
 from labrig.session.manifest import SessionManifest, Status, StepRecord, utc_now
@@ -25,7 +25,7 @@ SPEEDS = "speeds.csv"
 PREDICTIONS = "predictions.csv"
 SPEED_COLUMNS = ["run", "freq_hz", "volts", "speed_mm_s", "speed_se_mm_s", "frames", "frames_found",
                  "predicted_speed_mm_s"]
-EXTRA_SPEED_COLUMNS = ["step_id", "paper_speed_mm_s", "direction", "lost_reason"]
+EXTRA_SPEED_COLUMNS = ["step_id", "paper_speed_mm_s", "direction", "lost_reason", "frames_rejected", "frames_masked"]
 _ANALYSIS_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]{0,63}")
 
 
@@ -163,10 +163,7 @@ class Session:
 
     def write_step_analysis(self, root: Path, step_id: str, track: pd.DataFrame, summary: dict[str, Any]) -> None:
         """Store one step's trajectory and summary under `root/tracks/`, atomically."""
-        tracks = root / "tracks"
-        tracks.mkdir(parents=True, exist_ok=True)
-        write_text_atomic(tracks / f"{step_id}.csv", format_track_csv(track))
-        write_text_atomic(tracks / f"{step_id}.json", json.dumps(summary, indent=2, default=str))
+        write_step_files(root / "tracks", step_id, track, summary)
 
     def step_summaries(self, root: Path) -> dict[str, dict[str, Any]]:
         """Per-step tracking summaries found under `root/tracks/`."""
@@ -195,6 +192,7 @@ class Session:
                 "predicted_speed_mm_s": predicted.get(round(record.freq_hz, 3)),
                 "step_id": record.step_id, "paper_speed_mm_s": summary.get("paper_speed_mm_s"),
                 "direction": summary.get("direction"), "lost_reason": summary.get("lost_reason"),
+                "frames_rejected": summary.get("frames_rejected"), "frames_masked": summary.get("frames_masked"),
             })
         table = pd.DataFrame(rows, columns=SPEED_COLUMNS + EXTRA_SPEED_COLUMNS)
         table = table.sort_values(["run", "freq_hz"], kind="stable").reset_index(drop=True)
