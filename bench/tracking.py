@@ -68,10 +68,42 @@ def tracker_cost_ms(frames: int) -> float:
     return 1e3 * float(np.median(costs[1:]))
 
 
+COVERAGE_SCENES = {
+    "clean raw": (SceneStyle(width=320, height=240, noise_sigma=2.0), 2.0, "raw"),
+    "MJPG slow": (SceneStyle(width=320, height=240, noise_sigma=2.0), 0.05, "MJPG"),
+    "noise+blur MJPG": (SceneStyle(width=320, height=240, noise_sigma=6.0, blur_px=4.0), 5.0, "MJPG"),
+    "glint raw": (SceneStyle(width=320, height=240, noise_sigma=4.0, glint=True, glint_offset_px=(14.0, 0.0)), 2.0,
+                  "raw"),
+}
+
+
+def coverage(runs: int, folder: Path) -> None:
+    """Per scene over `runs` videos with fresh noise and start phase: RMS and mean error, and SE coverage."""
+    print(f"\naccuracy and speed SE over {runs} runs per scene (90 frames, 320x240, 10 px/mm)")
+    print(f"{'scene':16s} {'RMS px':>7s} {'bias x px':>9s} {'bias y px':>9s} {'|err|<=2SE':>10s} {'median SE':>10s}")
+    for name, (style, speed, codec) in COVERAGE_SCENES.items():
+        errors, hits, ses = [], [], []
+        for run in range(runs):
+            poses = poses_from_speed(speed, 90, FPS, PX_PER_MM, start_px=(100.0 + 0.37 * run, 118.0 + 0.61 * run))
+            path = write_synthetic_video(folder / f"cov_{run}.avi", poses, FPS,
+                                         style.model_copy(update={"seed": run}), codec)
+            analysis = analyze_video(path, TrackOptions(px_per_mm=PX_PER_MM, forward="+x"))
+            track, summary = analysis.track, analysis.summary
+            found = track["found"].to_numpy()
+            errors.append(np.column_stack([track["x_px"] - poses[:, 0], track["y_px"] - poses[:, 1]])[found])
+            hits.append(abs(summary.speed_mm_s - speed) <= 2 * summary.speed_se_mm_s)
+            ses.append(summary.speed_se_mm_s)
+        err = np.concatenate(errors)
+        rms = math.sqrt(float(np.mean(np.sum(err ** 2, axis=1))))
+        print(f"{name:16s} {rms:7.4f} {err[:, 0].mean():+9.4f} {err[:, 1].mean():+9.4f} "
+              f"{100 * np.mean(hits):9.0f}% {np.median(ses):10.2g}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=600)
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--runs", type=int, default=20, help="videos per scene for the SE coverage")
     args = parser.parse_args()
     if args.frames < 600:
         parser.error("the benchmark needs at least 600 frames")
@@ -101,6 +133,7 @@ def main() -> None:
             print(f"{codec:10s} {path.stat().st_size / 1e6:6.0f} {args.frames / decode_s:11.0f} "
                   f"{args.frames / track_s:17.0f} {ratio:6.2f} {cpu_ratio:9.2f} {found.sum():4d}/{len(found):<4d}"
                   f"{math.sqrt(float(np.mean(error ** 2))):7.3f} {speed_error:11.3f}")
+        coverage(args.runs, Path(folder))
     print(f"tracker alone (frames in memory): {tracker_cost_ms(args.frames):.3f} ms/frame median")
 
 
