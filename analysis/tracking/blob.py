@@ -234,33 +234,30 @@ def measure_blob(roi, sign, threshold, low_fraction, pred_x, pred_y, ref_area, d
 
 
 @njit(cache=True, nogil=True)
-def _foreign_mask(roi, sign, labels, label, cx, cy, radius, plateau_limit):
-    """Pixels that are not the dot: other components, the dot component outside its disk, over-bright ones."""
+def _foreign_mask(roi, sign, labels, label, cx, cy, radius, plateau_limit, reach):
+    """Pixels within `reach` of (cx, cy) that are not the dot: other components, the dot's component outside
+    its disk, over-bright ones; grown by the margin. Returns (mask, any pixel masked)."""
     h, w = roi.shape
-    seed = np.zeros((h, w), np.uint8)
     limit2 = (radius + 1.5) ** 2
-    any_seed = False
-    for y in range(h):
-        for x in range(w):
+    y0, y1 = max(0, int(cy - reach) - 1), min(h, int(cy + reach) + 2)
+    x0, x1 = max(0, int(cx - reach) - 1), min(w, int(cx + reach) + 2)
+    seeds = np.empty(max(1, (y1 - y0) * (x1 - x0)), np.int32)
+    n_seeds = 0
+    for y in range(y0, y1):
+        for x in range(x0, x1):
             lab = labels[y, x]
-            foreign = lab != 0 and lab != label
-            if lab == label and (x - cx) ** 2 + (y - cy) ** 2 > limit2:
-                foreign = True
-            if sign * roi[y, x] > plateau_limit:
-                foreign = True
-            if foreign:
-                seed[y, x] = 1
-                any_seed = True
-    if not any_seed:
-        return seed, False
-    mask = np.zeros((h, w), np.uint8)
-    for y in range(h):
-        for x in range(w):
-            if seed[y, x]:
-                for yy in range(max(0, y - _MARGIN_PX), min(h, y + _MARGIN_PX + 1)):
-                    for xx in range(max(0, x - _MARGIN_PX), min(w, x + _MARGIN_PX + 1)):
-                        mask[yy, xx] = 1
-    return mask, True
+            if (lab != 0 and lab != label) or sign * roi[y, x] > plateau_limit or \
+                    (lab == label and (x - cx) ** 2 + (y - cy) ** 2 > limit2):
+                seeds[n_seeds] = y * w + x
+                n_seeds += 1
+    mask = np.zeros((h, w) if n_seeds else (1, 1), np.uint8)
+    for k in range(n_seeds):
+        y = seeds[k] // w
+        x = seeds[k] - y * w
+        for yy in range(max(0, y - _MARGIN_PX), min(h, y + _MARGIN_PX + 1)):
+            for xx in range(max(0, x - _MARGIN_PX), min(w, x + _MARGIN_PX + 1)):
+                mask[yy, xx] = 1
+    return mask, n_seeds > 0
 
 
 @njit(cache=True, nogil=True)
@@ -286,11 +283,16 @@ def _plane(roi, sign, mask, any_mask, cx, cy, r_in, r_out):
             vy += v * dy
     if s0 < 12:
         return False, 0.0, 0.0, 0.0
-    m = np.array([[s0, sx, sy], [sx, sxx, sxy], [sy, sxy, syy]])
-    if abs(np.linalg.det(m)) < 1e-9:
+    # Cramer's rule on the symmetric 3x3 normal equations (a LAPACK call costs more than the whole fit)
+    c00, c01, c02 = sxx * syy - sxy * sxy, sxy * sy - sx * syy, sx * sxy - sxx * sy
+    det = s0 * c00 + sx * c01 + sy * c02
+    if abs(det) < 1e-9 * s0 ** 3:
         return True, v0 / s0, 0.0, 0.0
-    coef = np.linalg.solve(m, np.array([v0, vx, vy]))
-    return True, coef[0], coef[1], coef[2]
+    c11, c12, c22 = s0 * syy - sy * sy, sx * sy - s0 * sxy, s0 * sxx - sx * sx
+    b0 = (c00 * v0 + c01 * vx + c02 * vy) / det
+    bx = (c01 * v0 + c11 * vx + c12 * vy) / det
+    by = (c02 * v0 + c12 * vx + c22 * vy) / det
+    return True, b0, bx, by
 
 
 @njit(cache=True, nogil=True)
@@ -305,12 +307,15 @@ def _symmetric_centre(roi, sign, labels, label, cx, cy, radius, window, plateau_
     h, w = roi.shape
     x, y = cx, cy
     masked_fraction = 0.0
+    # one mask for all iterations: its disk rule has 1.5 px of slack and the centre moves far less
+    mask, any_mask = _foreign_mask(roi, sign, labels, label, x, y, radius, plateau_limit, window + 6.0)
+    # one background plane too, about the first centre: re-centring moves the ring by far less than its width
+    ok, p0, bx, by = _plane(roi, sign, mask, any_mask, x, y, window + 1.0, window + 4.0)
+    if not ok:
+        return cx, cy, 1.0, 0.0
+    kx, ky = (bx / p0, by / p0) if abs(p0) > 1e-9 else (0.0, 0.0)
     for _ in range(4):
-        mask, any_mask = _foreign_mask(roi, sign, labels, label, x, y, radius, plateau_limit)
-        ok, b0, bx, by = _plane(roi, sign, mask, any_mask, x, y, window + 1.0, window + 4.0)
-        if not ok:
-            return cx, cy, 1.0, 0.0
-        kx, ky = (bx / b0, by / b0) if abs(b0) > 1e-9 else (0.0, 0.0)
+        b0 = p0 + bx * (x - cx) + by * (y - cy)
         mass = mx = my = 0.0
         n_all = 0
         n_masked = 0
@@ -343,6 +348,6 @@ def _symmetric_centre(roi, sign, labels, label, cx, cy, radius, window, plateau_
             return cx, cy, masked_fraction, 0.0
         step = math.hypot(nx - x, ny - y)
         x, y = nx, ny
-        if step < 1e-4:
+        if step < 1e-3:  # the next step would be ~10x smaller still
             break
     return x, y, masked_fraction, 1.0
