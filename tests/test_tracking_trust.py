@@ -171,3 +171,53 @@ def test_speed_se_covers_the_truth_in_ninety_percent_of_runs(tmp_path: Path, nam
         summary = result.summary
         covered.append(abs(summary.speed_mm_s - speed) <= 2 * summary.speed_se_mm_s)
     assert np.mean(covered) >= 0.9, covered
+
+
+def test_prefetched_keeps_order_raises_in_place_and_stops_early() -> None:
+    from labrig.analysis.video.prefetch import prefetched
+
+    def frames_then_error():  # type: ignore[no-untyped-def]
+        yield from range(5)
+        raise ValueError("truncated")
+
+    seen = []
+    with pytest.raises(ValueError, match="truncated"):
+        for item in prefetched(frames_then_error(), depth=2):
+            seen.append(item)
+    assert seen == [0, 1, 2, 3, 4]
+    produced = []
+
+    def endless():  # type: ignore[no-untyped-def]
+        i = 0
+        while True:
+            produced.append(i)
+            yield i
+            i += 1
+
+    for item in prefetched(endless(), depth=3):
+        if item == 10:
+            break
+    assert 10 <= len(produced) <= 10 + 3 + 2  # the reader stopped soon after the consumer left
+
+
+def test_ambiguous_start_is_one_line_and_exit_2_from_the_cli(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                                            capsys: pytest.CaptureFixture[str]) -> None:
+    from labrig.cli import main as cli_main
+
+    positions = steady_track(20, (120.3, 110.7), 0.5)
+    scene = TestScene(dot_radius=7.0, glints=(Glint(250.0, 60.0, 10.0),), seed=11)
+    video = write_video(tmp_path / "two.avi", scene.frames(positions), FPS)
+    app = typer.Typer(add_completion=False, pretty_exceptions_enable=False)
+
+    @app.callback()
+    def _root() -> None:
+        """labrig (test)."""
+
+    track_cmds.register(app)
+    monkeypatch.setattr(cli_main, "app", app)
+    monkeypatch.setattr(cli_main, "_register", lambda: None)
+    code = cli_main.run(["track", str(video), "--px-per-mm", "10", "--out", str(tmp_path / "t.csv")])
+    printed = capsys.readouterr()
+    assert code == 2
+    message = " ".join(printed.err.split())
+    assert "2 plausible dots" in message and "--seed X,Y" in message and "Traceback" not in printed.err
