@@ -99,6 +99,28 @@ def coverage(runs: int, folder: Path) -> None:
               f"{100 * np.mean(hits):9.0f}% {np.median(ses):10.2g}")
 
 
+def phase_bias(jpeg_quality: int | None, repeats: int = 12) -> float:
+    """Largest |mean error| (px, x or y) of a resting dot over 10 sub-pixel phases: the pixel-locking bias."""
+    import cv2
+
+    renderer = SceneRenderer(SceneStyle(width=320, height=240, noise_sigma=2.0))
+    worst = 0.0
+    for phase in np.linspace(0.0, 1.0, 11)[:-1]:
+        x, y = 150.0 + phase, 120.0 + (phase + 0.37) % 1.0
+        tracker = DotTracker(TrackOptions())
+        xs, ys = [], []
+        for _ in range(repeats):
+            frame = renderer.render(x, y)
+            if jpeg_quality is not None:
+                frame = cv2.imdecode(cv2.imencode(".jpg", frame, [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality])[1],
+                                     cv2.IMREAD_GRAYSCALE)
+            fix = tracker.update(frame)
+            xs.append(fix.x)
+            ys.append(fix.y)
+        worst = max(worst, abs(float(np.nanmean(xs)) - x), abs(float(np.nanmean(ys)) - y))
+    return worst
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=600)
@@ -135,6 +157,8 @@ def main() -> None:
                   f"{math.sqrt(float(np.mean(error ** 2))):7.3f} {speed_error:11.3f}")
         coverage(args.runs, Path(folder))
     print(f"tracker alone (frames in memory): {tracker_cost_ms(args.frames):.3f} ms/frame median")
+    print(f"pixel-locking bias (max |mean error| over 10 sub-pixel phases, 12 frames each, noise 2): "
+          f"clean {phase_bias(None):.4f} px (limit 0.01), JPEG q90 {phase_bias(90):.4f} px (limit 0.03)")
 
 
 if __name__ == "__main__":

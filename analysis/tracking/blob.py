@@ -24,6 +24,7 @@ from numba import njit
 # Layout of the result vector.
 FOUND, X, Y, AREA, PEAK, BACK, NOISE, EDGES, COMPONENTS, AREA_LOW, MASS, CX, CY, MASKED, RADIAL, PLATEAU = range(16)
 RESULT_SIZE = 16
+_SPECK_PX = 3  # components this small are sensor noise, not objects to mask
 _MARGIN_PX = 1  # masked pixels are grown by this much (Chebyshev) to drop their soft edges too
 # Bits of result[EDGES]: which window borders the blob touches.
 LEFT, RIGHT, TOP, BOTTOM = 1, 2, 4, 8
@@ -57,6 +58,7 @@ def measure_blob(roi, sign, threshold, low_fraction, pred_x, pred_y, ref_area, d
     h, w = roi.shape
     out = np.zeros(RESULT_SIZE)
     labels = np.zeros((h, w), np.int32)
+    areas = np.zeros(h * w + 1, np.int32)  # pixels per label
     stack = np.empty(h * w, np.int32)
     best_cost = np.inf
     best_label = 0
@@ -108,6 +110,7 @@ def measure_blob(roi, sign, threshold, low_fraction, pred_x, pred_y, ref_area, d
                             labels[ny, nx] = count
                             stack[top] = ny * w + nx
                             top += 1
+            areas[count] = area
             if area < min_area:
                 continue
             cx = sx / area
@@ -224,7 +227,7 @@ def measure_blob(roi, sign, threshold, low_fraction, pred_x, pred_y, ref_area, d
     out[MASS] = mass
     ref_radius = math.sqrt(ref_area / math.pi) if ref_area > 0 else radius
     window = max(ref_radius + 2.5, math.sqrt(area_low / math.pi) + 2.0)
-    x, y, masked, ok = _symmetric_centre(roi, sign, labels, best_label, mx / mass, my / mass, ref_radius, window,
+    x, y, masked, ok = _symmetric_centre(roi, sign, labels, areas, best_label, mx / mass, my / mass, ref_radius, window,
                                          out[PLATEAU] + plateau_margin)
     out[X] = x
     out[Y] = y
@@ -234,9 +237,24 @@ def measure_blob(roi, sign, threshold, low_fraction, pred_x, pred_y, ref_area, d
 
 
 @njit(cache=True, nogil=True)
-def _foreign_mask(roi, sign, labels, label, cx, cy, radius, plateau_limit, reach):
-    """Pixels within `reach` of (cx, cy) that are not the dot: other components, the dot's component outside
-    its disk, over-bright ones; grown by the margin. Returns (mask, any pixel masked)."""
+def _mirror_in(labels, label, mx, my):
+    """Whether a pixel within one of (mx, my) belongs to component `label` (rounding slack of the mirror)."""
+    h, w = labels.shape
+    ix, iy = int(round(mx)), int(round(my))
+    for y in range(max(0, iy - 1), min(h, iy + 2)):
+        for x in range(max(0, ix - 1), min(w, ix + 2)):
+            if labels[y, x] == label:
+                return True
+    return False
+
+
+@njit(cache=True, nogil=True)
+def _foreign_mask(roi, sign, labels, areas, label, cx, cy, radius, plateau_limit, reach):
+    """Pixels within `reach` of (cx, cy) that are not the dot, grown by the margin: other components (of
+    more than `_SPECK_PX` pixels; smaller ones are noise on the dot's edge),
+    over-bright pixels, and parts of the dot's component beyond its radius whose mirror image through the
+    centre is not in the component (a glint touching the dot is a one-sided bump; motion blur stretches the
+    dot symmetrically and is kept). Returns (mask, any pixel masked)."""
     h, w = roi.shape
     limit2 = (radius + 1.5) ** 2
     y0, y1 = max(0, int(cy - reach) - 1), min(h, int(cy + reach) + 2)
@@ -246,8 +264,9 @@ def _foreign_mask(roi, sign, labels, label, cx, cy, radius, plateau_limit, reach
     for y in range(y0, y1):
         for x in range(x0, x1):
             lab = labels[y, x]
-            if (lab != 0 and lab != label) or sign * roi[y, x] > plateau_limit or \
-                    (lab == label and (x - cx) ** 2 + (y - cy) ** 2 > limit2):
+            if (lab != 0 and lab != label and areas[lab] > _SPECK_PX) or sign * roi[y, x] > plateau_limit or \
+                    (lab == label and (x - cx) ** 2 + (y - cy) ** 2 > limit2
+                     and not _mirror_in(labels, label, 2 * cx - x, 2 * cy - y)):
                 seeds[n_seeds] = y * w + x
                 n_seeds += 1
     mask = np.zeros((h, w) if n_seeds else (1, 1), np.uint8)
@@ -296,7 +315,7 @@ def _plane(roi, sign, mask, any_mask, cx, cy, r_in, r_out):
 
 
 @njit(cache=True, nogil=True)
-def _symmetric_centre(roi, sign, labels, label, cx, cy, radius, window, plateau_limit):  # noqa: C901
+def _symmetric_centre(roi, sign, labels, areas, label, cx, cy, radius, window, plateau_limit):  # noqa: C901
     """Background-subtracted centroid over a disk of radius `window`, iterated, with foreign pixels masked.
 
     The background is a plane fitted to a ring outside the window; its relative slope is taken as the
@@ -308,7 +327,7 @@ def _symmetric_centre(roi, sign, labels, label, cx, cy, radius, window, plateau_
     x, y = cx, cy
     masked_fraction = 0.0
     # one mask for all iterations: its disk rule has 1.5 px of slack and the centre moves far less
-    mask, any_mask = _foreign_mask(roi, sign, labels, label, x, y, radius, plateau_limit, window + 6.0)
+    mask, any_mask = _foreign_mask(roi, sign, labels, areas, label, x, y, radius, plateau_limit, window + 6.0)
     # one background plane too, about the first centre: re-centring moves the ring by far less than its width
     ok, p0, bx, by = _plane(roi, sign, mask, any_mask, x, y, window + 1.0, window + 4.0)
     if not ok:

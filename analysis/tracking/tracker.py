@@ -105,7 +105,7 @@ class DotTracker:
             fix = self._acquire(frame)
         else:
             fix = self._follow(frame) if self.options.method == "centroid" else self._follow_template(frame)
-            if not fix.found and fix.status != AT_EDGE:
+            if not fix.found and fix.status not in (AT_EDGE, COVERED):  # a covered dot is there: no search
                 again = self._reacquire(frame)
                 if again.found:
                     fix = again
