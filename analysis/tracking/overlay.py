@@ -43,17 +43,17 @@ def plot_overlay(video: str | Path | np.ndarray, track: pd.DataFrame, out_png: s
         colorbar.ax.tick_params(colors="white")
     rejected = ~track["found"].astype(bool)
     lost = int(rejected.sum())
-    if lost and len(found) >= 2:  # rejected frames as red crosses where the path puts them (interpolated in time)
+    if lost and len(found) >= 2:  # rejected frames as magenta crosses where the path puts them (interpolated in time)
         t = track["t_s"].to_numpy()
         xs = np.interp(t[rejected], found["t_s"], found["x_px"])
         ys = np.interp(t[rejected], found["t_s"], found["y_px"])
-        axes.scatter(xs, ys, marker="x", s=18, color="red", linewidths=1.0, zorder=5)
+        axes.scatter(xs, ys, marker="x", s=22, color="magenta", linewidths=1.2, zorder=5)
     reasons = ""
     if lost and "status" in track:
         counts = track.loc[rejected, "status"].value_counts()
         reasons = " (" + ", ".join(f"{n} {reason}" for reason, n in counts.items()) + ")"
-    label = title or f"{len(found)} of {len(track)} frames found" + (f", {lost} rejected{reasons} (red x)" if lost else "")
-    axes.text(8, 20, label, color="yellow", fontsize=11, va="top",
+    label = title or f"{len(found)} of {len(track)} frames found" + (f", {lost} rejected{reasons} (magenta x)" if lost else "")
+    axes.text(8, 20, label, color="yellow", fontsize=max(5.0, min(11.0, width / 55.0)), va="top",
               bbox={"facecolor": "black", "alpha": 0.5, "edgecolor": "none"})
     axes.set_xlim(-0.5, width - 0.5)
     axes.set_ylim(height - 0.5, -0.5)
