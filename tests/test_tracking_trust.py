@@ -182,7 +182,7 @@ def test_prefetched_keeps_order_raises_in_place_and_stops_early() -> None:
 
     seen = []
     with pytest.raises(ValueError, match="truncated"):
-        for item in prefetched(frames_then_error(), depth=2):
+        for item in prefetched(frames_then_error(), depth=2, batch=2):
             seen.append(item)
     assert seen == [0, 1, 2, 3, 4]
     produced = []
@@ -194,10 +194,10 @@ def test_prefetched_keeps_order_raises_in_place_and_stops_early() -> None:
             yield i
             i += 1
 
-    for item in prefetched(endless(), depth=3):
+    for item in prefetched(endless(), depth=3, batch=4):
         if item == 10:
             break
-    assert 10 <= len(produced) <= 10 + 3 + 2  # the reader stopped soon after the consumer left
+    assert 10 <= len(produced) <= 12 + (3 + 2) * 4  # the reader stopped soon after the consumer left
 
 
 def test_ambiguous_start_is_one_line_and_exit_2_from_the_cli(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,

@@ -17,8 +17,9 @@ T = TypeVar("T")
 _DONE = object()
 
 
-def prefetched(items: Iterable[T], depth: int = 8) -> Iterator[T]:
-    """Iterate `items` (read on a helper thread, at most `depth` ahead); re-raises the reader's exception."""
+def prefetched(items: Iterable[T], depth: int = 4, batch: int = 8) -> Iterator[T]:
+    """Iterate `items`, read on a helper thread at most `depth` batches of `batch` ahead (batches keep the
+    thread hand-over off the per-frame cost); re-raises the reader's exception after the items before it."""
     buffer: queue.Queue = queue.Queue(maxsize=depth)
     stop = threading.Event()
 
@@ -32,13 +33,21 @@ def prefetched(items: Iterable[T], depth: int = 8) -> Iterator[T]:
         return False
 
     def read() -> None:
+        chunk: list[object] = []
         try:
             for item in items:
-                if not offer(item):
-                    return
+                chunk.append(item)
+                if len(chunk) >= batch:
+                    if not offer(chunk):
+                        return
+                    chunk = []
         except BaseException as exc:  # handed to the consumer, which raises it where the frame would be
+            if chunk:
+                offer(chunk)
             offer((_DONE, exc))
             return
+        if chunk:
+            offer(chunk)
         offer((_DONE, None))
 
     worker = threading.Thread(target=read, name="labrig-decode", daemon=True)
@@ -46,11 +55,11 @@ def prefetched(items: Iterable[T], depth: int = 8) -> Iterator[T]:
     try:
         while True:
             item = buffer.get()
-            if isinstance(item, tuple) and len(item) == 2 and item[0] is _DONE:
+            if isinstance(item, tuple):
                 if item[1] is not None:
                     raise item[1]
                 return
-            yield item
+            yield from item
     finally:
         stop.set()
         worker.join()
