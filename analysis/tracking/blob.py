@@ -22,8 +22,9 @@ import numpy as np
 from numba import njit
 
 # Layout of the result vector.
-FOUND, X, Y, AREA, PEAK, BACK, NOISE, EDGES, COMPONENTS, AREA_LOW, MASS, CX, CY, MASKED, RADIAL, PLATEAU = range(16)
-RESULT_SIZE = 16
+(FOUND, X, Y, AREA, PEAK, BACK, NOISE, EDGES, COMPONENTS, AREA_LOW, MASS, CX, CY, MASKED, RADIAL, PLATEAU,
+ PLATEAU_SIGMA) = range(17)
+RESULT_SIZE = 17
 _SPECK_PX = 3  # components this small are sensor noise, not objects to mask
 _MARGIN_PX = 1  # masked pixels are grown by this much (Chebyshev) to drop their soft edges too
 # Bits of result[EDGES]: which window borders the blob touches.
@@ -175,6 +176,8 @@ def measure_blob(roi, sign, threshold, low_fraction, pred_x, pred_y, ref_area, d
                 values[n_inner] = sign * roi[y, x]
                 n_inner += 1
     out[PLATEAU] = np.median(values[:n_inner]) if n_inner > 0 else peak
+    # the plateau's own scatter (shot noise makes a bright dot noisier than its dark surround)
+    out[PLATEAU_SIGMA] = 1.4826 * np.median(np.abs(values[:n_inner] - out[PLATEAU])) if n_inner > 0 else 0.0
     contrast = peak - back
     out[AREA] = best_area
     out[PEAK] = peak
@@ -249,6 +252,19 @@ def _mirror_in(labels, label, mx, my):
 
 
 @njit(cache=True, nogil=True)
+def _bright_pair(roi, sign, x, y, limit):
+    """Whether pixel (x, y) and one of its 8 neighbours are both above `limit`: an object, not one noisy pixel."""
+    if sign * roi[y, x] <= limit:
+        return False
+    h, w = roi.shape
+    for yy in range(max(0, y - 1), min(h, y + 2)):
+        for xx in range(max(0, x - 1), min(w, x + 2)):
+            if (yy != y or xx != x) and sign * roi[yy, xx] > limit:
+                return True
+    return False
+
+
+@njit(cache=True, nogil=True)
 def _foreign_mask(roi, sign, labels, areas, label, cx, cy, radius, plateau_limit, reach):
     """Pixels within `reach` of (cx, cy) that are not the dot, grown by the margin: other components (of
     more than `_SPECK_PX` pixels; smaller ones are noise on the dot's edge),
@@ -264,7 +280,7 @@ def _foreign_mask(roi, sign, labels, areas, label, cx, cy, radius, plateau_limit
     for y in range(y0, y1):
         for x in range(x0, x1):
             lab = labels[y, x]
-            if (lab != 0 and lab != label and areas[lab] > _SPECK_PX) or sign * roi[y, x] > plateau_limit or \
+            if (lab != 0 and lab != label and areas[lab] > _SPECK_PX) or _bright_pair(roi, sign, x, y, plateau_limit) or \
                     (lab == label and (x - cx) ** 2 + (y - cy) ** 2 > limit2
                      and not _mirror_in(labels, label, 2 * cx - x, 2 * cy - y)):
                 seeds[n_seeds] = y * w + x

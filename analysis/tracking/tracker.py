@@ -64,10 +64,11 @@ class _Reference:
     radius: float
     plateau: float
     noise: float
+    plateau_noise: float  # scatter on the dot itself: shot noise makes it larger than the surround's
 
     def plateau_margin(self, saturation: float) -> float:
         """How far above the dot's plateau a pixel is a foreign, brighter object; inf for a near-saturated dot."""
-        margin = max(6.0 * self.noise, 0.1 * self.contrast)
+        margin = max(6.0 * self.noise, 6.0 * self.plateau_noise, 0.1 * self.contrast)
         return math.inf if self.plateau + margin >= saturation - 1.0 else margin
 
 
@@ -241,7 +242,7 @@ class DotTracker:
         area = result[blob.AREA]
         if first or self.reference is None:
             self.reference = _Reference(area, contrast, threshold, math.sqrt(area / math.pi), result[blob.PLATEAU],
-                                        result[blob.NOISE])
+                                        result[blob.NOISE], result[blob.PLATEAU_SIGMA])
             return
         ref = self.reference
         ref.threshold = threshold
@@ -249,6 +250,7 @@ class DotTracker:
         ref.contrast = 0.9 * ref.contrast + 0.1 * contrast
         ref.plateau = 0.9 * ref.plateau + 0.1 * result[blob.PLATEAU]
         ref.noise = 0.9 * ref.noise + 0.1 * result[blob.NOISE]
+        ref.plateau_noise = 0.9 * ref.plateau_noise + 0.1 * result[blob.PLATEAU_SIGMA]
         ref.radius = math.sqrt(ref.area / math.pi)
 
     # -- acquiring ---------------------------------------------------------------------------------------
