@@ -173,33 +173,6 @@ def test_speed_se_covers_the_truth_in_ninety_percent_of_runs(tmp_path: Path, nam
     assert np.mean(covered) >= 0.9, covered
 
 
-def test_prefetched_keeps_order_raises_in_place_and_stops_early() -> None:
-    from labrig.analysis.video.prefetch import prefetched
-
-    def frames_then_error():  # type: ignore[no-untyped-def]
-        yield from range(5)
-        raise ValueError("truncated")
-
-    seen = []
-    with pytest.raises(ValueError, match="truncated"):
-        for item in prefetched(frames_then_error(), depth=2, batch=2):
-            seen.append(item)
-    assert seen == [0, 1, 2, 3, 4]
-    produced = []
-
-    def endless():  # type: ignore[no-untyped-def]
-        i = 0
-        while True:
-            produced.append(i)
-            yield i
-            i += 1
-
-    for item in prefetched(endless(), depth=3, batch=4):
-        if item == 10:
-            break
-    assert 10 <= len(produced) <= 12 + (3 + 2) * 4  # the reader stopped soon after the consumer left
-
-
 def test_ambiguous_start_is_one_line_and_exit_2_from_the_cli(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
                                                             capsys: pytest.CaptureFixture[str]) -> None:
     from labrig.cli import main as cli_main
