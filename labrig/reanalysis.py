@@ -13,27 +13,30 @@ from collections.abc import Callable, Iterator
 from concurrent.futures import Executor
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from labrig.atomic import write_text_atomic
 from labrig.errors import SessionError
 from labrig.session.manifest import utc_now
 from labrig.session.store import Session
 
+if TYPE_CHECKING:
+    import pandas as pd
+
 
 @dataclass(frozen=True)
 class TrackedStep:
-    """One video's tracking result as text, ready for the writer: trajectory CSV (None if lost) and summary."""
+    """One video's tracking result, ready for the writer: the trajectory (None if lost) and the summary."""
 
     step_id: str
-    track_csv: str | None
+    track: pd.DataFrame | None
     summary: dict[str, Any]
 
 
 def track_video(video: str, options: dict[str, Any], step_id: str) -> TrackedStep:
     """Track one step's video; an unusable video (unreadable, no dot) gives a NaN-speed summary with the reason."""
     from labrig.analysis.errors import AnalysisError
-    from labrig.analysis.tracking import TrackOptions, analyze_video, format_track_csv
+    from labrig.analysis.tracking import TrackOptions, analyze_video
 
     try:
         result = analyze_video(Path(video), TrackOptions(**options))
@@ -45,21 +48,19 @@ def track_video(video: str, options: dict[str, Any], step_id: str) -> TrackedSte
         summary = result.summary.model_dump(mode="json")
         found = result.track[result.track["found"].astype(bool)]
         summary["last_x_px"] = float(found["x_px"].iloc[-1]) if len(found) else None
-        track = format_track_csv(result.track)
+        track = result.track
     summary["video"] = Path(video).name
     return TrackedStep(step_id, track, summary)
 
 
 def write_tracked(tracks_dir: Path, step: TrackedStep) -> None:
-    """The one writer: `tracks/<step_id>.csv` (if tracked) and `.json`, each atomically, at confined paths."""
+    """`tracks/<step_id>.csv` (if tracked) and `.json` through the one step-file writer, at confined paths."""
+    from labrig.analysis.tracking.files import write_step_files
     from labrig.session.paths import step_file
 
-    tracks_dir.mkdir(parents=True, exist_ok=True)
-    root, folder = tracks_dir.parent, tracks_dir.name
-    if step.track_csv is not None:
-        write_text_atomic(step_file(root, folder, step.step_id, ".csv", source="the analysis job"), step.track_csv)
-    write_text_atomic(step_file(root, folder, step.step_id, ".json", source="the analysis job"),
-                      json.dumps(step.summary, indent=2, default=str))
+    for suffix in (".csv", ".json"):  # the step id is checked before anything is written
+        step_file(tracks_dir.parent, tracks_dir.name, step.step_id, suffix, source="the analysis job")
+    write_step_files(tracks_dir, step.step_id, step.track, step.summary)
 
 
 @dataclass(frozen=True)

@@ -1,10 +1,17 @@
 """Sub-pixel localisation of one bright blob in a small window, compiled with numba.
 
 `measure_blob` is the per-frame work of the tracker: label the pixels above a half-way threshold, pick the
-component that best matches the prediction, estimate the local background from a ring around it, then take
-the grey-level-weighted centroid of the pixels above a low threshold (weights = level - threshold, so the
-surround contributes nothing and glints elsewhere in the window are ignored). One call per frame, no
-allocation beyond a few window-sized buffers, so it costs about 15 microseconds for a 53 x 53 window.
+component that best matches the prediction, estimate the local background from a ring around it, take the
+grey-level-weighted centroid of the pixels above a low threshold as a first estimate, then refine it with
+an un-thresholded centroid: signal minus a background plane, over a disk a little larger than the dot,
+re-centred until it settles (trackpy's iterated centroid, without its cut-off). A threshold inside the
+weights locks the centroid to the pixel grid by a few hundredths of a pixel; over a whole disk whose rim is
+background there is no cut, and the bias against the sub-pixel phase is a few thousandths
+(tests/test_tracking_phase.py). (A radial-symmetry centre, Parthasarathy 2012, was measured too: 2-4x the
+bias on sharp 8-bit dots.) Pixels of other bright objects (glints), of the dot's component outside its disk
+and brighter than the dot's plateau are masked with a 1 px margin; outside the dot they carry no weight, so
+skipping them biases nothing, and a mask reaching into the dot itself fails the measurement (the tracker
+reports the frame "covered" rather than a biased position).
 """
 
 from __future__ import annotations
@@ -15,8 +22,11 @@ import numpy as np
 from numba import njit
 
 # Layout of the result vector.
-FOUND, X, Y, AREA, PEAK, BACK, NOISE, EDGES, COMPONENTS, AREA_LOW, MASS = range(11)
-RESULT_SIZE = 11
+(FOUND, X, Y, AREA, PEAK, BACK, NOISE, EDGES, COMPONENTS, AREA_LOW, MASS, CX, CY, MASKED, RADIAL, PLATEAU,
+ PLATEAU_SIGMA) = range(17)
+RESULT_SIZE = 17
+_SPECK_PX = 3  # components this small are sensor noise, not objects to mask
+_MARGIN_PX = 1  # masked pixels are grown by this much (Chebyshev) to drop their soft edges too
 # Bits of result[EDGES]: which window borders the blob touches.
 LEFT, RIGHT, TOP, BOTTOM = 1, 2, 4, 8
 
@@ -36,16 +46,20 @@ def _edge_bits(y: int, x: int, h: int, w: int) -> int:
 
 
 @njit(cache=True, nogil=True)
-def measure_blob(roi, sign, threshold, low_fraction, pred_x, pred_y, ref_area, distance_scale, min_area):  # noqa: C901
+def measure_blob(roi, sign, threshold, low_fraction, pred_x, pred_y, ref_area, distance_scale, min_area,  # noqa: C901
+                 plateau_margin=np.inf):
     """Locate the blob in `roi` (2-D, any numeric dtype) whose signal `sign * roi` exceeds `threshold`.
 
     The component chosen minimises distance-to-prediction / `distance_scale` plus |ln(area / ref_area)|
     (or minus ln(area) / 2 when `ref_area` is 0, preferring large blobs). Returns a float64 vector indexed
     by the module constants; result[FOUND] is 0 when no component of at least `min_area` pixels exists.
+    Signal more than `plateau_margin` above the dot's plateau (the median of its inner disk in this frame,
+    robust to a small glint on it) is brighter than the dot can be and is masked as a foreign object.
     """
     h, w = roi.shape
     out = np.zeros(RESULT_SIZE)
     labels = np.zeros((h, w), np.int32)
+    areas = np.zeros(h * w + 1, np.int32)  # pixels per label
     stack = np.empty(h * w, np.int32)
     best_cost = np.inf
     best_label = 0
@@ -97,6 +111,7 @@ def measure_blob(roi, sign, threshold, low_fraction, pred_x, pred_y, ref_area, d
                             labels[ny, nx] = count
                             stack[top] = ny * w + nx
                             top += 1
+            areas[count] = area
             if area < min_area:
                 continue
             cx = sx / area
@@ -152,6 +167,17 @@ def measure_blob(roi, sign, threshold, low_fraction, pred_x, pred_y, ref_area, d
             total += sign * roi[y, x]
             n_peak += 1
     peak = total / n_peak
+    inner = max(1.0, radius - 1.5)
+    values = np.empty((2 * int(inner) + 3) ** 2)
+    n_inner = 0
+    for y in range(max(0, int(best_cy - inner) - 1), min(h, int(best_cy + inner) + 2)):
+        for x in range(max(0, int(best_cx - inner) - 1), min(w, int(best_cx + inner) + 2)):
+            if (x - best_cx) ** 2 + (y - best_cy) ** 2 <= inner * inner:
+                values[n_inner] = sign * roi[y, x]
+                n_inner += 1
+    out[PLATEAU] = np.median(values[:n_inner]) if n_inner > 0 else peak
+    # the plateau's own scatter (shot noise makes a bright dot noisier than its dark surround)
+    out[PLATEAU_SIGMA] = 1.4826 * np.median(np.abs(values[:n_inner] - out[PLATEAU])) if n_inner > 0 else 0.0
     contrast = peak - back
     out[AREA] = best_area
     out[PEAK] = peak
@@ -197,9 +223,166 @@ def measure_blob(roi, sign, threshold, low_fraction, pred_x, pred_y, ref_area, d
     if mass <= 0:
         return out
     out[FOUND] = 1.0
-    out[X] = mx / mass
-    out[Y] = my / mass
+    out[CX] = mx / mass
+    out[CY] = my / mass
     out[EDGES] = edges
     out[AREA_LOW] = area_low
     out[MASS] = mass
+    ref_radius = math.sqrt(ref_area / math.pi) if ref_area > 0 else radius
+    window = max(ref_radius + 2.5, math.sqrt(area_low / math.pi) + 2.0)
+    x, y, masked, ok = _symmetric_centre(roi, sign, labels, areas, best_label, mx / mass, my / mass, ref_radius, window,
+                                         out[PLATEAU] + plateau_margin)
+    out[X] = x
+    out[Y] = y
+    out[MASKED] = masked
+    out[RADIAL] = ok
     return out
+
+
+@njit(cache=True, nogil=True)
+def _mirror_in(labels, label, mx, my):
+    """Whether a pixel within one of (mx, my) belongs to component `label` (rounding slack of the mirror)."""
+    h, w = labels.shape
+    ix, iy = int(round(mx)), int(round(my))
+    for y in range(max(0, iy - 1), min(h, iy + 2)):
+        for x in range(max(0, ix - 1), min(w, ix + 2)):
+            if labels[y, x] == label:
+                return True
+    return False
+
+
+@njit(cache=True, nogil=True)
+def _bright_pair(roi, sign, x, y, limit):
+    """Whether pixel (x, y) and one of its 8 neighbours are both above `limit`: an object, not one noisy pixel."""
+    if sign * roi[y, x] <= limit:
+        return False
+    h, w = roi.shape
+    for yy in range(max(0, y - 1), min(h, y + 2)):
+        for xx in range(max(0, x - 1), min(w, x + 2)):
+            if (yy != y or xx != x) and sign * roi[yy, xx] > limit:
+                return True
+    return False
+
+
+@njit(cache=True, nogil=True)
+def _foreign_mask(roi, sign, labels, areas, label, cx, cy, radius, plateau_limit, reach):
+    """Pixels within `reach` of (cx, cy) that are not the dot, grown by the margin: other components (of
+    more than `_SPECK_PX` pixels; smaller ones are noise on the dot's edge),
+    over-bright pixels, and parts of the dot's component beyond its radius whose mirror image through the
+    centre is not in the component (a glint touching the dot is a one-sided bump; motion blur stretches the
+    dot symmetrically and is kept). Returns (mask, any pixel masked)."""
+    h, w = roi.shape
+    limit2 = (radius + 1.5) ** 2
+    y0, y1 = max(0, int(cy - reach) - 1), min(h, int(cy + reach) + 2)
+    x0, x1 = max(0, int(cx - reach) - 1), min(w, int(cx + reach) + 2)
+    seeds = np.empty(max(1, (y1 - y0) * (x1 - x0)), np.int32)
+    n_seeds = 0
+    for y in range(y0, y1):
+        for x in range(x0, x1):
+            lab = labels[y, x]
+            if (lab != 0 and lab != label and areas[lab] > _SPECK_PX) or _bright_pair(roi, sign, x, y, plateau_limit) or \
+                    (lab == label and (x - cx) ** 2 + (y - cy) ** 2 > limit2
+                     and not _mirror_in(labels, label, 2 * cx - x, 2 * cy - y)):
+                seeds[n_seeds] = y * w + x
+                n_seeds += 1
+    mask = np.zeros((h, w) if n_seeds else (1, 1), np.uint8)
+    for k in range(n_seeds):
+        y = seeds[k] // w
+        x = seeds[k] - y * w
+        for yy in range(max(0, y - _MARGIN_PX), min(h, y + _MARGIN_PX + 1)):
+            for xx in range(max(0, x - _MARGIN_PX), min(w, x + _MARGIN_PX + 1)):
+                mask[yy, xx] = 1
+    return mask, n_seeds > 0
+
+
+@njit(cache=True, nogil=True)
+def _plane(roi, sign, mask, any_mask, cx, cy, r_in, r_out):
+    """Least-squares plane b0 + bx (x - cx) + by (y - cy) through the unmasked ring r_in..r_out; None if too few."""
+    h, w = roi.shape
+    s0 = sx = sy = sxx = syy = sxy = v0 = vx = vy = 0.0
+    for y in range(max(0, int(cy - r_out) - 1), min(h, int(cy + r_out) + 2)):
+        for x in range(max(0, int(cx - r_out) - 1), min(w, int(cx + r_out) + 2)):
+            dx, dy = x - cx, y - cy
+            d2 = dx * dx + dy * dy
+            if d2 < r_in * r_in or d2 > r_out * r_out or (any_mask and mask[y, x]):
+                continue
+            v = sign * roi[y, x]
+            s0 += 1.0
+            sx += dx
+            sy += dy
+            sxx += dx * dx
+            syy += dy * dy
+            sxy += dx * dy
+            v0 += v
+            vx += v * dx
+            vy += v * dy
+    if s0 < 12:
+        return False, 0.0, 0.0, 0.0
+    # Cramer's rule on the symmetric 3x3 normal equations (a LAPACK call costs more than the whole fit)
+    c00, c01, c02 = sxx * syy - sxy * sxy, sxy * sy - sx * syy, sx * sxy - sxx * sy
+    det = s0 * c00 + sx * c01 + sy * c02
+    if abs(det) < 1e-9 * s0 ** 3:
+        return True, v0 / s0, 0.0, 0.0
+    c11, c12, c22 = s0 * syy - sy * sy, sx * sy - s0 * sxy, s0 * sxx - sx * sx
+    b0 = (c00 * v0 + c01 * vx + c02 * vy) / det
+    bx = (c01 * v0 + c11 * vx + c12 * vy) / det
+    by = (c02 * v0 + c12 * vx + c22 * vy) / det
+    return True, b0, bx, by
+
+
+@njit(cache=True, nogil=True)
+def _symmetric_centre(roi, sign, labels, areas, label, cx, cy, radius, window, plateau_limit):  # noqa: C901
+    """Background-subtracted centroid over a disk of radius `window`, iterated, with foreign pixels masked.
+
+    The background is a plane fitted to a ring outside the window; its relative slope is taken as the
+    illumination's (vignetting), which scales the dot too, so the weights are divided by it. Masked pixels outside the dot (background, no weight) are skipped; a mask reaching into the dot
+    itself (within radius + 0.5) fails the measurement, since no centroid is unbiased then.
+    Returns (x, y, masked fraction, converged).
+    """
+    h, w = roi.shape
+    x, y = cx, cy
+    masked_fraction = 0.0
+    # one mask for all iterations: its disk rule has 1.5 px of slack and the centre moves far less
+    mask, any_mask = _foreign_mask(roi, sign, labels, areas, label, x, y, radius, plateau_limit, window + 6.0)
+    # one background plane too, about the first centre: re-centring moves the ring by far less than its width
+    ok, p0, bx, by = _plane(roi, sign, mask, any_mask, x, y, window + 1.0, window + 4.0)
+    if not ok:
+        return cx, cy, 1.0, 0.0
+    kx, ky = (bx / p0, by / p0) if abs(p0) > 1e-9 else (0.0, 0.0)
+    for _ in range(4):
+        b0 = p0 + bx * (x - cx) + by * (y - cy)
+        mass = mx = my = 0.0
+        n_all = 0
+        n_masked = 0
+        n_inner = 0
+        w2 = window * window
+        inner2 = (radius + 0.5) ** 2
+        for j in range(max(0, int(y - window) - 1), min(h, int(y + window) + 2)):
+            for i in range(max(0, int(x - window) - 1), min(w, int(x + window) + 2)):
+                dx, dy = i - x, j - y
+                if dx * dx + dy * dy > w2:
+                    continue
+                n_all += 1
+                if any_mask and mask[j, i]:
+                    n_masked += 1
+                    if dx * dx + dy * dy <= inner2:
+                        n_inner += 1
+                    continue  # outside the dot this pixel is background, of no weight: skipping it biases nothing
+                # the surround's slope is read as illumination (vignetting) that scales the dot as well
+                weight = (sign * roi[j, i] - (b0 + bx * dx + by * dy)) / max(0.5, 1.0 + kx * dx + ky * dy)
+                mass += weight
+                mx += weight * dx
+                my += weight * dy
+        masked_fraction = n_masked / n_all if n_all > 0 else 1.0
+        if n_inner > 0:
+            return cx, cy, masked_fraction, 0.0  # something covers the dot itself: no unbiased measurement
+        if mass <= 0 or masked_fraction > 0.75:
+            return cx, cy, masked_fraction, 0.0
+        nx, ny = x + mx / mass, y + my / mass
+        if math.hypot(nx - cx, ny - cy) > 0.5 * radius + 1.0:
+            return cx, cy, masked_fraction, 0.0
+        step = math.hypot(nx - x, ny - y)
+        x, y = nx, ny
+        if step < 1e-3:  # the next step would be ~10x smaller still
+            break
+    return x, y, masked_fraction, 1.0

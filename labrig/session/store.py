@@ -27,7 +27,7 @@ SPEEDS = "speeds.csv"
 PREDICTIONS = "predictions.csv"
 SPEED_COLUMNS = ["run", "freq_hz", "volts", "speed_mm_s", "speed_se_mm_s", "frames", "frames_found",
                  "predicted_speed_mm_s"]
-EXTRA_SPEED_COLUMNS = ["step_id", "paper_speed_mm_s", "direction", "lost_reason"]
+EXTRA_SPEED_COLUMNS = ["step_id", "paper_speed_mm_s", "direction", "lost_reason", "frames_rejected", "frames_masked"]
 if TYPE_CHECKING:  # pandas and the tracker load only when a table is read or written, so the CLI starts fast
     import pandas as pd
 
@@ -255,14 +255,12 @@ class Session:
 
     def write_step_analysis(self, root: Path, step_id: str, track: pd.DataFrame, summary: dict[str, Any]) -> None:
         """Store one step's trajectory and summary under `root/tracks/`, atomically."""
-        from labrig.analysis.tracking.pipeline import format_track_csv
+        from labrig.analysis.tracking.files import write_step_files
 
         tracks = self.tracks_dir(root)
-        source = "the step to store"
-        write_text_atomic(paths.step_file(tracks.parent, "tracks", step_id, ".csv", source=source),
-                          format_track_csv(track))
-        write_text_atomic(paths.step_file(tracks.parent, "tracks", step_id, ".json", source=source),
-                          json.dumps(summary, indent=2, default=str))
+        for suffix in (".csv", ".json"):  # the step id is checked before anything is written
+            paths.step_file(tracks.parent, "tracks", step_id, suffix, source="the step to store")
+        write_step_files(tracks, step_id, track, summary)
 
     def step_summaries(self, root: Path) -> dict[str, dict[str, Any]]:
         """Per-step tracking summaries found under `root/tracks/`."""
@@ -307,6 +305,7 @@ class Session:
                 "predicted_speed_mm_s": predicted.get(round(record.freq_hz, 3)),
                 "step_id": record.step_id, "paper_speed_mm_s": summary.get("paper_speed_mm_s"),
                 "direction": summary.get("direction"), "lost_reason": summary.get("lost_reason"),
+                "frames_rejected": summary.get("frames_rejected"), "frames_masked": summary.get("frames_masked"),
             })
         table = pd.DataFrame(rows, columns=SPEED_COLUMNS + EXTRA_SPEED_COLUMNS)
         table = table.sort_values(["run", "freq_hz"], kind="stable").reset_index(drop=True)
