@@ -6,16 +6,19 @@ import json
 import math
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import numpy as np
 import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 from labrig.cli.common import console, hz, seconds, volts
 from labrig.errors import LabrigError
-from labrig.robot import RobotProfile, load_robot
 
+if TYPE_CHECKING:  # heavy imports wait until a command runs, so --help starts fast
+    import numpy as np
+
+    from labrig.robot import RobotProfile
 
 model_app = typer.Typer(help="Inspect the dry-friction model of a robot.", no_args_is_help=True)
 
@@ -26,6 +29,8 @@ _NORMAL_HELP = "signed (paper: bilateral contact), abs (|N| in friction) or unil
 
 
 def _robot(name: str, sets: list[str]) -> RobotProfile:
+    from labrig.robot import load_robot
+
     return load_robot(name, sets)
 
 
@@ -115,11 +120,15 @@ def _grid(start: float, stop: float, step: float) -> np.ndarray:
     count = int(math.floor((stop - start) / step + 1e-9)) + 1
     if count > 2_000_000:
         raise LabrigError(f"{count} frequencies is too many", "use a coarser --step or a narrower range")
+    import numpy as np
+
     return start + step * np.arange(count)
 
 
 def _summary(freq_hz: np.ndarray, speed_m_s: np.ndarray, bad: str) -> list[str]:
     """Forward peak and backward band of a sweep, in words."""
+    import numpy as np
+
     khz = freq_hz / 1e3
     speed = speed_m_s * 1e3
     lines = []
@@ -231,6 +240,8 @@ def predict(
 
 def _bad_count(result, steady: bool) -> str:  # noqa: ANN001
     """A line about frequencies without a valid speed, or ''."""
+    import numpy as np
+
     if steady:
         counts = {k: int(np.sum(result.status == k)) for k in ("breakdown", "unsettled")}
         parts = [f"{n} {k}" for k, n in counts.items() if n]

@@ -8,28 +8,30 @@ from pathlib import Path
 import typer
 from rich.table import Table
 
-from labrig.cli.common import console, hz
+from labrig.cli.common import SESSION_HELP, console, hz
 from labrig.errors import LabrigError
-from labrig.report import build_report, fit_session
-from labrig.report import format as fmt
 
 FIT_PARAMS = ("kappa", "amplitude", "damping", "mu_k", "mu_s")
 
 
 def report(
-    sessions: list[Path] = typer.Argument(..., help="one or more session folders (several are compared)"),
+    sessions: list[str] = typer.Argument(..., metavar="SESSION...",
+                                         help="one or more sessions (several are compared): " + SESSION_HELP),
     out: Path | None = typer.Option(None, "--out", "-o",
                                     help="HTML file to write [default: SESSION/report.html for one session, "
                                          "./report.html for several]"),
     figures: Path | None = typer.Option(None, "--figures", help="also save every figure as PNG and SVG here"),
 ) -> None:
     """Write a self-contained HTML report: measured speed against the model, regions, peaks, fits, provenance."""
-    path = build_report(sessions, out=out, figures_dir=figures)
+    from labrig.report import build_report
+    from labrig.session.find import resolve_session
+
+    path = build_report([resolve_session(ref) for ref in sessions], out=out, figures_dir=figures)
     console.print(f"report written to {path}" + (f"; figures in {figures}" if figures else ""))
 
 
 def fit(
-    session: Path = typer.Argument(..., help="a session folder"),
+    session: str = typer.Argument(..., metavar="SESSION", help=SESSION_HELP),
     param: list[str] = typer.Option(["kappa"], "--param",
                                     help="what to fit: any of kappa, amplitude (drive amplitude per volt), damping, "
                                          "mu_k, mu_s; repeat the option or write kappa,damping"),
@@ -40,7 +42,12 @@ def fit(
                                 "paper's 2-ms transient"),
 ) -> None:
     """Fit model parameters to the measured speeds, with uncertainties; stored under analyses/<name>/."""
+    from labrig.report import fit_session
+    from labrig.report import format as fmt
+    from labrig.session.find import resolve_session
+
     params = parse_params(param)
+    session = resolve_session(session)
     stored = fit_session(session, params=params, freq_range=parse_range(range_) if range_ else None, name=name,
                          steady=steady)
     result = stored.result
@@ -64,6 +71,8 @@ def fit(
 
 def _fit_table(stored) -> Table:  # noqa: ANN001
     """Fitted against nominal, one row per parameter (undetermined ones say so) and the resonances."""
+    from labrig.report import format as fmt
+
     result = stored.result
     curve = "steady state" if result.curve == "steady" else "paper's 2-ms transient"
     table = Table("", "fitted", "nominal", title=f"{stored.session_id}: {stored.name} ({curve})")
