@@ -43,8 +43,10 @@ def _register() -> None:
     if _registered:
         return
     from labrig.cli import bench_cmds, emulate_cmds, model_cmds, report_cmds, session_cmds, sweep_cmds, track_cmds
+    from labrig.cli import cluster_cmds
 
-    for module in (bench_cmds, sweep_cmds, session_cmds, track_cmds, model_cmds, report_cmds, emulate_cmds):
+    for module in (bench_cmds, sweep_cmds, session_cmds, track_cmds, model_cmds, report_cmds, emulate_cmds,
+                   cluster_cmds):
         module.register(app)
     _registered = True
 

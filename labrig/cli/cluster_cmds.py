@@ -1,0 +1,89 @@
+"""CLI for work that scales out: `labrig study` (model sweeps over a parameter grid) and the shared
+`--scheduler` / `--scheduler-file` options of the heavy commands."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from labrig.cli.common import console, hz, seconds, volts
+from labrig.errors import ConfigError
+from labrig.executor import SCHEDULER_FILE_HELP, SCHEDULER_HELP
+
+ROBOT_HELP = "Built-in robot profile (60deg, 45deg) or a path to a robot TOML file."
+
+
+def scheduler_option() -> str:
+    return typer.Option("local", "--scheduler", help=SCHEDULER_HELP)
+
+
+def scheduler_file_option() -> Path | None:
+    return typer.Option(None, "--scheduler-file", help=SCHEDULER_FILE_HELP)
+
+
+def _grid(start: str, stop: str, step: str) -> list[float]:
+    from labrig.cli.model_cmds import _grid as model_grid
+
+    return [float(f) for f in model_grid(hz(start, "--start"), hz(stop, "--stop"), hz(step, "--step"))]
+
+
+def study(
+    robot: str = typer.Option("60deg", "--robot", help=ROBOT_HELP),
+    vary: list[str] = typer.Option(..., "--vary", help="a profile field and its values: NAME=LO:HI:COUNT or "
+                                   "NAME=V1,V2 (repeatable; the grid is every combination), e.g. kappa=20:30:11"),
+    sets: list[str] = typer.Option([], "--set", help="override a profile field for every set, e.g. --set damping=1e-7"),
+    start: str = typer.Option("10k", "--start", help="First frequency, e.g. 10k."),
+    stop: str = typer.Option("100k", "--stop", help="Last frequency, e.g. 100k."),
+    step: str = typer.Option("1k", "--step", help="Frequency step, e.g. 1k."),
+    drive_volts: str = typer.Option("75", "--volts", help="Peak drive voltage at the PZT."),
+    normal: str = typer.Option("signed", "--normal", help="signed, abs or unilateral (see labrig predict)."),
+    steady: bool = typer.Option(False, "--steady", help="steady-state speeds instead of the paper's 2-ms transient"),
+    max_duration: str = typer.Option("100ms", "--max-duration", help="Longest run per frequency with --steady."),
+    chunk: int = typer.Option(0, "--chunk", help="parameter sets per task [default: about 2000 frequency points]"),
+    scheduler: str = scheduler_option(),
+    scheduler_file: Path | None = scheduler_file_option(),
+    out: Path = typer.Option(..., "--out", help="tidy CSV (one row per parameter set and frequency); the summary "
+                             "goes to <out>.summary.csv, finished chunks to <out>.parts/"),
+    plot: Path | None = typer.Option(None, "--plot", help="draw maps of the summary to this PNG"),
+) -> None:
+    """Model sweeps over every combination of --vary values; an interrupted study resumes from its chunks."""
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from labrig.analysis.model.sweeps import default_processes
+    from labrig.executor import local_pool, open_executor, parse_scheduler
+    from labrig.study import StudySpec, parse_vary, run_study, summary_path
+
+    if normal not in ("signed", "abs", "unilateral"):
+        raise ConfigError(f"--normal {normal!r} is not known", "use signed, abs or unilateral")
+    if chunk < 0:
+        raise ConfigError(f"--chunk {chunk} is negative", "give a number of parameter sets per task, or 0")
+    where = parse_scheduler(scheduler, scheduler_file)
+    spec = StudySpec(robot=robot, sets=list(sets), vary=[parse_vary(v) for v in vary],
+                     freq_hz=_grid(start, stop, step), volts=volts(drive_volts, "--volts"), normal=normal,
+                     steady=steady, max_duration_s=seconds(max_duration, "--max-duration"), chunk=chunk)
+    if out.suffix.lower() != ".csv":
+        raise ConfigError(f"--out {out} is not a .csv file", "give a path ending in .csv")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    n_sets = len(spec.grid())
+    console.print(f"study of {n_sets} parameter sets × {len(spec.freq_hz)} frequencies on {where.describe()}",
+                  highlight=False)
+    with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                  console=console, transient=True) as bar, \
+            open_executor(where, local_pool(default_processes())) as executor:
+        task = bar.add_task("chunks", total=None)
+        result = run_study(spec, out, executor, on_chunk=lambda done, total: bar.update(task, completed=done,
+                                                                                      total=total))
+    reused = result.chunks - result.ran
+    console.print(f"{result.chunks} chunks ({reused} found finished in {out.name}{'.parts'}); wrote {out} and "
+                  f"{summary_path(out)}", highlight=False)
+    if plot is not None:
+        from labrig.study_plot import plot_study
+
+        plot_study(result.summary, [v.name for v in spec.vary], plot,
+                   f"{robot}: {spec.volts:g} V, normal={normal}{', steady' if steady else ''}")
+        console.print(f"wrote {plot}", highlight=False)
+
+
+def register(app: typer.Typer) -> None:
+    app.command("study")(study)
