@@ -8,6 +8,7 @@ from pathlib import Path
 import typer
 from rich.table import Table
 
+from labrig.cli.cluster_cmds import scheduler_file_option, scheduler_option
 from labrig.cli.common import SESSION_HELP, SESSIONS_DIR_HELP, console, open_session, plural
 from labrig.errors import ConfigError
 from labrig.validation import one_line
@@ -80,41 +81,71 @@ def sessions_show(
 
 
 def analyze(
-    session_ref: str = typer.Argument(..., metavar="SESSION", help=SESSION_HELP),
-    name: str | None = typer.Option(None, "--name", help="analysis name (folder under analyses/); default: a timestamp"),
+    session_refs: list[str] = typer.Argument(None, metavar="SESSION...", help=SESSION_HELP + " (several allowed)"),
+    all_dir: Path | None = typer.Option(None, "--all", help="re-analyse every session under this folder"),
+    name: str | None = typer.Option(None, "--name", help="analysis name (folder under analyses/); default: a "
+                                    "timestamp for one session, archive-<hash of the options> for several"),
     px_per_mm: float | None = typer.Option(None, "--px-per-mm", help="override the bench calibration"),
     forward: str | None = typer.Option(None, "--forward", help="override the forward direction (+x, -x, +y, -y, degrees)"),
     fps: float | None = typer.Option(None, "--fps", help="override the frame rate of the videos"),
     method: str | None = typer.Option(None, "--method", help="sub-pixel method: centroid or template"),
     dot_radius: float | None = typer.Option(None, "--dot-radius", help="expected dot radius in px"),
     jobs: int = typer.Option(max(1, min(2, os.cpu_count() or 1)), "--jobs", help="parallel tracking processes"),
+    scheduler: str = scheduler_option(),
+    scheduler_file: Path | None = scheduler_file_option(),
     sessions_dir: Path = typer.Option(Path("sessions"), "--sessions-dir", help=SESSIONS_DIR_HELP),
 ) -> None:
     """Re-track every recorded video into analyses/<name>/ — the raw data and the live analysis stay untouched."""
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
-
     from rich.progress import Progress
 
-    from labrig.reanalysis import reanalyze
+    from labrig.archive import archive_name, prepare, run_archive
+    from labrig.executor import local_pool, open_executor, parse_scheduler
 
-    session = open_session(session_ref, sessions_dir)
-    options = dict(session.manifest.tracking)
+    where = parse_scheduler(scheduler, scheduler_file)
+    sessions = _sessions_to_analyze(session_refs or [], all_dir, sessions_dir)
     if method is not None and method not in ("centroid", "template"):
         raise ConfigError(f"--method {method!r} is not known", "use centroid or template")
-    overrides = (("px_per_mm", px_per_mm), ("forward", forward), ("fps", fps), ("method", method),
-                 ("dot_radius_px", dot_radius))
-    for key, value in overrides:
-        if value is not None:
-            options[key] = value
-    _check_tracking(options)
-    total = len(session.steps())
-    context = multiprocessing.get_context("spawn")
-    with Progress(console=console) as progress, ProcessPoolExecutor(max_workers=max(1, jobs), mp_context=context) as pool:
-        task = progress.add_task(f"analysing {plural(total, 'video')}", total=total)
-        done = reanalyze(session, options, name=name, executor=pool, on_done=lambda _: progress.advance(task))
-    console.print(f"analysis [bold]{done.name}[/]: {done.measured} of {plural(done.steps, 'step')} measured → "
-                  f"{done.root / 'speeds.csv'}")
+    overrides = {key: value for key, value in (("px_per_mm", px_per_mm), ("forward", forward), ("fps", fps),
+                                               ("method", method), ("dot_radius_px", dot_radius))
+                 if value is not None}
+    if name is None and len(sessions) > 1:
+        name = archive_name(overrides)
+    planned = []
+    for session in sessions:
+        options = {**session.manifest.tracking, **overrides}
+        _check_tracking(options)
+        planned.append((session, options))
+    work = [prepare(session, options, name) for session, options in planned]
+    total = sum(len(job.todo) for job in work)
+    with Progress(console=console) as progress, open_executor(where, local_pool(max(1, jobs))) as executor:
+        task = progress.add_task(f"analysing {plural(total, 'video')} on {where.describe()}", total=total)
+        done = run_archive(work, executor, on_done=lambda _: progress.advance(task))
+    for job, result in zip(work, done):
+        skipped = result.steps - len(job.todo)
+        note = f" ({skipped} already done)" if skipped else ""
+        console.print(f"analysis [bold]{result.name}[/]: {result.measured} of {plural(result.steps, 'step')} "
+                      f"measured{note} → {result.root / 'speeds.csv'}")
+
+
+def _sessions_to_analyze(refs: list[str], all_dir: Path | None, sessions_dir: Path) -> list:
+    """The sessions named, or every session under `--all DIR`; each once."""
+    from labrig.session.find import session_folders
+    from labrig.session.store import Session
+
+    if all_dir is not None and refs:
+        raise ConfigError("both SESSION and --all are given", "give sessions, or --all DIR, not both")
+    if all_dir is not None:
+        folders = session_folders(all_dir)
+        if not folders:
+            raise ConfigError(f"no sessions under {all_dir}", "give the folder that holds the session folders")
+        return [Session.open(folder) for folder in folders]
+    if not refs:
+        raise ConfigError("no session given", "name one or more sessions, or --all DIR")
+    sessions = [open_session(ref, sessions_dir) for ref in refs]
+    paths = [s.path.resolve() for s in sessions]
+    if len(set(paths)) != len(paths):
+        raise ConfigError("the same session is given twice", "name each session once")
+    return sessions
 
 
 @sessions_app.command("check")
