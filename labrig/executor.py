@@ -85,7 +85,7 @@ def _client(where: Where) -> Iterator[object]:
     distributed = _import_distributed()
     if where.kind == "localcluster":
         with distributed.LocalCluster(n_workers=where.workers, threads_per_worker=1, processes=True,
-                                      host="127.0.0.1", dashboard_address=None) as cluster, \
+                                      host="127.0.0.1", dashboard_address=":0") as cluster, \
                 distributed.Client(cluster) as client:
             yield client
         return

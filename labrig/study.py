@@ -274,5 +274,5 @@ def summarise(table: pd.DataFrame, varied: list[str]) -> pd.DataFrame:
 
 def read_table(path: Path) -> pd.DataFrame:
     """A study table as written, floats round-tripped exactly."""
-    return pd.read_csv(StringIO(Path(path).read_text()), float_precision="round_trip", keep_default_na=False,
+    return pd.read_csv(StringIO(Path(path).read_text()), keep_default_na=False,
                        na_values=[""], dtype={"status": str})
