@@ -25,6 +25,7 @@ from __future__ import annotations
 import math
 import warnings
 from collections.abc import Callable, Sequence
+from concurrent.futures import Executor
 from typing import Literal
 
 import numpy as np
@@ -131,19 +132,22 @@ class FitResult(BaseModel):
         return nominal.model_copy(update=update or {"kappa": self.kappa})
 
 
-def model_speeds_mm_s(params: RobotParams, amplitude_m: float, freq_hz: np.ndarray) -> np.ndarray:
+def model_speeds_mm_s(params: RobotParams, amplitude_m: float, freq_hz: np.ndarray,
+                      executor: Executor | None = None) -> np.ndarray:
     """The default predictor: `labrig.analysis.model.sweep` with its default (paper) speed measure, in mm/s."""
     from labrig.analysis.model import sweep
 
-    return np.asarray(sweep(params, np.asarray(freq_hz, dtype=float), amplitude_m), dtype=float) * 1e3
+    freqs = np.asarray(freq_hz, dtype=float)
+    return np.asarray(sweep(params, freqs, amplitude_m, executor=executor), dtype=float) * 1e3
 
 
 def steady_speeds_mm_s(params: RobotParams, amplitude_m: float, freq_hz: np.ndarray,
-                       max_duration: float = 0.03) -> np.ndarray:
+                       max_duration: float = 0.03, executor: Executor | None = None) -> np.ndarray:
     """Steady-state predictor (NaN where the model breaks down or does not settle within max_duration)."""
     from labrig.analysis.model import steady_sweep
 
-    result = steady_sweep(params, np.asarray(freq_hz, dtype=float), amplitude_m, max_duration=max_duration)
+    result = steady_sweep(params, np.asarray(freq_hz, dtype=float), amplitude_m, max_duration=max_duration,
+                          executor=executor)
     return np.asarray(result.speed, dtype=float) * 1e3
 
 

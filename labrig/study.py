@@ -15,7 +15,6 @@ import math
 from collections.abc import Callable, Sequence
 from concurrent.futures import Executor, as_completed
 from dataclasses import dataclass
-from io import StringIO
 from pathlib import Path
 
 import numpy as np
@@ -274,5 +273,4 @@ def summarise(table: pd.DataFrame, varied: list[str]) -> pd.DataFrame:
 
 def read_table(path: Path) -> pd.DataFrame:
     """A study table as written, floats round-tripped exactly."""
-    return pd.read_csv(StringIO(Path(path).read_text()), keep_default_na=False,
-                       na_values=[""], dtype={"status": str})
+    return pd.read_csv(path, keep_default_na=False, na_values=[""], dtype={"status": str})

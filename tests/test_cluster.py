@@ -66,15 +66,21 @@ def _sessions(root: Path) -> list[Session]:
     return [Session.open(p) for p in sorted(root.iterdir())]
 
 
+def _local(session: Session) -> Path:
+    """The one-session, in-process re-analysis `local` (made once), the reference for every other run."""
+    root = session.path / "analyses" / "local"
+    if not root.is_dir():
+        reanalyze(session, dict(session.manifest.tracking), name="local")
+    return root
+
+
 def test_archive_analysis_on_the_cluster_equals_the_local_result(archive, client):
     sessions = _sessions(archive)
-    for session in sessions:
-        reanalyze(session, dict(session.manifest.tracking), name="local")
     jobs = [prepare(s, dict(s.manifest.tracking), "cluster") for s in sessions]
     done = run_archive(jobs, client.get_executor())
     assert [d.measured for d in done] == [3, 3, 3]
     for session in sessions:
-        local, cluster = _tree(session.path / "analyses" / "local"), _tree(session.path / "analyses" / "cluster")
+        local, cluster = _tree(_local(session)), _tree(session.path / "analyses" / "cluster")
         assert local == cluster and "speeds.csv" in local and len(local) == 7  # 3 tracks × (csv, json) + speeds
 
 
@@ -237,3 +243,25 @@ def test_study_cli_writes_table_summary_and_maps(tmp_path):
     assert np.allclose(sorted(table["theta0"].unique()), np.radians([58, 62]))
     assert len(summary) == 6 and {"fwd_peak_hz", "bwd_peak_mm_s", "fwd_band_lo_hz"} <= set(summary.columns)
     assert (tmp_path / "maps.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_fit_on_the_cluster_equals_the_local_fit(archive, client):
+    from labrig.report import fit_session
+
+    session = _sessions(archive)[2]
+    local = fit_session(session, ["kappa"], name="fit-local", command="test")
+    cluster = fit_session(session, ["kappa"], name="fit-cluster", command="test", executor=client.get_executor())
+    assert local.result.model_dump() == cluster.result.model_dump()
+    assert ((session.path / "analyses" / "fit-local" / "predictions.csv").read_bytes()
+            == (session.path / "analyses" / "fit-cluster" / "predictions.csv").read_bytes())
+
+
+def test_predict_and_analyze_take_the_scheduler(archive, tmp_path):
+    argv = ["predict", "--start", "20k", "--stop", "50k", "--step", "10k", "--out"]
+    assert run([*argv, str(tmp_path / "local.csv")]) == 0
+    assert run([*argv, str(tmp_path / "cluster.csv"), "--scheduler", "local:1"]) == 0
+    assert (tmp_path / "local.csv").read_bytes() == (tmp_path / "cluster.csv").read_bytes()
+    assert run(["analyze", "--all", str(archive), "--scheduler", "local:1", "--name", "cli"]) == 0
+    assert run(["analyze", "--all", str(archive), "--scheduler", "local:1", "--name", "cli"]) == 0  # all done
+    for session in _sessions(archive):
+        assert _tree(session.path / "analyses" / "cli") == _tree(_local(session))

@@ -12,6 +12,7 @@ import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
+from labrig.cli.cluster_cmds import scheduler_file_option, scheduler_option
 from labrig.cli.common import console, hz, seconds, volts
 from labrig.errors import LabrigError
 
@@ -193,9 +194,12 @@ def predict(
     max_duration: str = typer.Option("100ms", "--max-duration", help="Longest run per frequency with --steady."),
     out: Path | None = typer.Option(None, "--out", help="Write freq_hz,speed_mm_s,status and diagnostics to this CSV."),
     plot: Path | None = typer.Option(None, "--plot", help="Draw speed vs frequency to this PNG."),
+    scheduler: str = scheduler_option(),
+    scheduler_file: Path | None = scheduler_file_option(),
 ) -> None:
     """Predict mean speed against drive frequency: the paper's 2-ms transient (default) or the steady state."""
     from labrig.analysis.model import resonances, steady_sweep, sweep_details
+    from labrig.executor import open_executor, parse_scheduler
 
     profile = _robot(robot, sets)
     normal = _normal(normal)
@@ -208,15 +212,17 @@ def predict(
     run_s, window_s = seconds(duration, "--duration"), seconds(window, "--window")
     long_s = seconds(max_duration, "--max-duration")
     out, plot = _output(out, ".csv"), _output(plot, ".png")
+    where = parse_scheduler(scheduler, scheduler_file)
     began = time.perf_counter()
-    with _progress_bar() as bar:
+    with _progress_bar() as bar, open_executor(where) as executor:
         task = bar.add_task(f"{'steady states' if steady else 'sweeping'} {profile.name}", total=freqs.size)
         tick = lambda done: bar.update(task, completed=done)  # noqa: E731
         if steady:
-            result = steady_sweep(profile.params, freqs, amplitude, max_duration=long_s, normal=normal, progress=tick)
+            result = steady_sweep(profile.params, freqs, amplitude, max_duration=long_s, normal=normal, progress=tick,
+                                  executor=executor)
         else:
             result = sweep_details(profile.params, freqs, amplitude, run_s, window_s, normal, engine=engine,
-                                   progress=tick, check_grazing=freqs.size <= GRAZING_CHECK_MAX)
+                                   progress=tick, check_grazing=freqs.size <= GRAZING_CHECK_MAX, executor=executor)
     elapsed = time.perf_counter() - began
     what = (f"steady state within {long_s * 1e3:g} ms" if steady
             else f"the paper's transient: {run_s * 1e3:g}-ms runs from rest, speed over the last {window_s * 1e3:g} ms")

@@ -8,6 +8,7 @@ from pathlib import Path
 import typer
 from rich.table import Table
 
+from labrig.cli.cluster_cmds import scheduler_file_option, scheduler_option
 from labrig.cli.common import SESSION_HELP, console, hz
 from labrig.errors import LabrigError
 
@@ -40,16 +41,21 @@ def fit(
     name: str | None = typer.Option(None, "--name", help="analysis name [default: fit-<params>[-<range>]]"),
     steady: bool = typer.Option(False, "--steady", help="fit the model's steady-state curve instead of the "
                                 "paper's 2-ms transient"),
+    scheduler: str = scheduler_option(),
+    scheduler_file: Path | None = scheduler_file_option(),
 ) -> None:
     """Fit model parameters to the measured speeds, with uncertainties; stored under analyses/<name>/."""
     from labrig.report import fit_session
     from labrig.report import format as fmt
     from labrig.session.find import resolve_session
 
+    from labrig.executor import open_executor, parse_scheduler
+
     params = parse_params(param)
     session = resolve_session(session)
-    stored = fit_session(session, params=params, freq_range=parse_range(range_) if range_ else None, name=name,
-                         steady=steady)
+    with open_executor(parse_scheduler(scheduler, scheduler_file)) as executor:
+        stored = fit_session(session, params=params, freq_range=parse_range(range_) if range_ else None, name=name,
+                             steady=steady, executor=executor)
     result = stored.result
     console.print(_fit_table(stored))
     console.print(f"± is {result.uncertainty_note}", highlight=False)

@@ -8,8 +8,10 @@ live `speeds.csv` are never touched; fitting again under the same name replaces 
 from __future__ import annotations
 
 import sys
+from concurrent.futures import Executor
 from collections.abc import Sequence
 from datetime import datetime
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -87,10 +89,12 @@ def session_profile(session: Session) -> RobotProfile:
 
 def fit_session(session: Session | Path | str, params: Sequence[FitParam] = ("kappa",),
                 freq_range: tuple[float, float] | None = None, name: str | None = None,
-                options: FitOptions | None = None, command: str | None = None, steady: bool = False) -> StoredFit:
+                options: FitOptions | None = None, command: str | None = None, steady: bool = False,
+                executor: Executor | None = None) -> StoredFit:
     """Fit the model to the session's measured speeds (within `freq_range` Hz) and store it as an analysis.
 
     `steady` fits the steady-state curve (`steady_speeds_mm_s`) instead of the paper's 2-ms transient.
+    `executor` (e.g. a Dask client's, see labrig.executor) runs the model sweeps the fit evaluates.
     """
     session = session if isinstance(session, Session) else Session.open(Path(session))
     manifest = session.manifest
@@ -112,7 +116,7 @@ def fit_session(session: Session | Path | str, params: Sequence[FitParam] = ("ka
     root = _fit_folder(session, name)
     volts = manifest.plan.volts
     amplitude = profile.amplitude_for(volts)
-    predictor = steady_speeds_mm_s if steady else model_speeds_mm_s
+    predictor = partial(steady_speeds_mm_s if steady else model_speeds_mm_s, executor=executor)
     result = fit_speed_curve(curve, profile.params, amplitude, fit=params, options=options, predict=predictor,
                              curve_kind="steady" if steady else "transient")
     fitted_params = result.params(profile.params)
