@@ -1,0 +1,150 @@
+"""Scale-out on Dask: a fixed study and an archive re-analysis on 1 and on 2 LocalCluster worker processes.
+
+Usage: python bench/study.py [--sets 24] [--chunk 2] [--sessions 3] [--repeats 2]
+Prints, for each job, the in-process time (baseline, same run), the time on a 1-worker and on a 2-worker
+LocalCluster (processes, loopback), the 2-worker speed-up over 1 worker (goal >= 1.8x on 2 free cores), and the
+scheduling overhead per task ((1-worker time - in-process time) / tasks), plus the round trip of an empty task.
+Times are the best of --repeats runs (workers are warmed up first: compiled kernels and imports are not timed).
+The machine's load average is printed: on a machine loaded beyond its cores the speed-up measures the queue.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shutil
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from labrig.analysis.model.sweeps import default_processes
+
+
+def _warm() -> int:
+    """Import and compile what the tasks use, on a worker (not timed)."""
+    from labrig.analysis.model import sweep_details
+    from labrig.robot import load_robot
+
+    import labrig.analysis.tracking  # noqa: F401
+
+    profile = load_robot("60deg")
+    sweep_details(profile.params, [30e3, 40e3], profile.amplitude_for(75.0), processes=1)
+    return os.getpid()
+
+
+def _best(run: Callable[[], None], repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        began = time.perf_counter()
+        run()
+        times.append(time.perf_counter() - began)
+    return min(times)
+
+
+def _clusters(workers: int):  # noqa: ANN202
+    import distributed
+
+    cluster = distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                       dashboard_address=":0")
+    client = distributed.Client(cluster)
+    client.run(_warm)
+    return cluster, client
+
+
+def _empty() -> None:
+    return None
+
+
+def _round_trip(client, n: int = 200) -> float:  # noqa: ANN001
+    executor = client.get_executor(pure=False)
+    began = time.perf_counter()
+    for future in [executor.submit(_empty) for _ in range(n)]:
+        future.result()
+    return (time.perf_counter() - began) / n
+
+
+def _report(label: str, tasks: int, serial: float, times: dict[int, float]) -> None:
+    speedup = times[1] / times[2]
+    print(f"{label}: {tasks} tasks")
+    print(f"  in this process (baseline): {serial:7.2f} s")
+    for workers, t in times.items():
+        print(f"  LocalCluster, {workers} worker{'s' if workers > 1 else ''}:  {t:7.2f} s   "
+              f"({serial / t:.2f}x the in-process speed)")
+    print(f"  speed-up 2 workers over 1: {speedup:.2f}x (goal >= 1.8x on 2 free cores: "
+          f"{'met' if speedup >= 1.8 else 'not met here'})")
+    print(f"  scheduling overhead per task: {(times[1] - serial) / tasks * 1e3:+.1f} ms "
+          "((1-worker time - in-process time) / tasks)")
+
+
+def _study(args, tmp: Path) -> tuple[int, Callable]:  # noqa: ANN001
+    from labrig.study import StudySpec, Vary, run_study
+
+    kappas = list(np.linspace(20.0, 30.0, args.sets // 2))
+    spec = StudySpec(robot="60deg", vary=[Vary(name="kappa", values=kappas), Vary(name="mu_k", values=[0.28, 0.34])],
+                     freq_hz=list(np.arange(10e3, 100.5e3, 1e3)), volts=75.0, chunk=args.chunk)
+    count = iter(range(10**6))
+
+    def run(executor) -> None:  # noqa: ANN001
+        out = tmp / f"study-{next(count)}.csv"
+        run_study(spec, out, executor)
+        shutil.rmtree(out.with_name(out.name + ".parts"))
+    return -(-len(spec.grid()) // spec.sets_per_chunk), run
+
+
+def _archive(args, tmp: Path) -> tuple[int, Callable]:  # noqa: ANN001
+    from labrig.archive import prepare, run_archive
+    from labrig.cli.main import run as cli
+    from labrig.session.store import Session
+
+    root = tmp / "sessions"
+    for seed in range(args.sessions):
+        code = cli(["run-sweep", "--robot", "60deg", "--sessions-dir", str(root), "--yes", "--seed", str(seed),
+                    "--start", "30k", "--stop", "45k", "--step", "5k", "--repeats", "1", "--settle", "0.1s",
+                    "--record", "1s"])
+        assert code == 0, "could not record the sim sessions"
+    sessions = [Session.open(p) for p in sorted(root.iterdir())]
+    count = iter(range(10**6))
+
+    def run(executor) -> None:  # noqa: ANN001
+        name = f"bench-{next(count)}"
+        run_archive([prepare(s, dict(s.manifest.tracking), name) for s in sessions], executor)
+    return sum(len(s.steps()) for s in sessions), run
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sets", type=int, default=24, help="parameter sets of the study (kappa × 2 mu_k)")
+    parser.add_argument("--chunk", type=int, default=2, help="parameter sets per task")
+    parser.add_argument("--sessions", type=int, default=3, help="sim sessions of 4 one-second videos")
+    parser.add_argument("--repeats", type=int, default=2)
+    args = parser.parse_args()
+    load = os.getloadavg()[0]
+    cores = default_processes()
+    print(f"machine: {cores} cores, load average {load:.1f}"
+          + (" — loaded beyond its cores: speed-ups below are not those of free cores" if load > cores else ""))
+    _warm()
+    with tempfile.TemporaryDirectory() as folder:
+        tmp = Path(folder)
+        jobs = [("study (model sweeps, 91 frequencies per set)", *_study(args, tmp)),
+                ("archive re-analysis (one task per video)", *_archive(args, tmp))]
+        serial = {label: _best(lambda run=run: run(None), args.repeats) for label, _, run in jobs}
+        times: dict[str, dict[int, float]] = {label: {} for label, _, _ in jobs}
+        for workers in (1, 2):
+            cluster, client = _clusters(workers)
+            try:
+                if workers == 2:
+                    print(f"round trip of an empty task on 2 workers: {_round_trip(client) * 1e3:.2f} ms")
+                for label, _, run in jobs:
+                    times[label][workers] = _best(lambda run=run: run(client.get_executor(pure=False)), args.repeats)
+            finally:
+                client.close()
+                cluster.close()
+        for label, tasks, _ in jobs:
+            _report(label, tasks, serial[label], times[label])
+
+
+if __name__ == "__main__":
+    main()
