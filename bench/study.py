@@ -4,6 +4,7 @@ Usage: python bench/study.py [--sets 24] [--chunk 2] [--sessions 3] [--repeats 2
 Prints, for each job, the in-process time (baseline, same run), the time on a 1-worker and on a 2-worker
 LocalCluster (processes, loopback), the 2-worker speed-up over 1 worker (goal >= 1.8x on 2 free cores), and the
 scheduling overhead per task ((1-worker time - in-process time) / tasks), plus the round trip of an empty task.
+The CPU cores the workers obtained (their CPU seconds / wall time) say how much of the machine they got.
 Times are the best of --repeats runs (workers are warmed up first: compiled kernels and imports are not timed).
 The machine's load average is printed: on a machine loaded beyond its cores the speed-up measures the queue.
 """
@@ -11,6 +12,7 @@ The machine's load average is printed: on a machine loaded beyond its cores the 
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import shutil
 import tempfile
@@ -35,13 +37,19 @@ def _warm() -> int:
     return os.getpid()
 
 
-def _best(run: Callable[[], None], repeats: int) -> float:
-    times = []
+def _best(run: Callable[[], None], repeats: int, client=None) -> tuple[float, float]:  # noqa: ANN001
+    """Best wall time of `repeats` runs, and the CPU cores the workers got during it (CPU seconds / wall)."""
+    best, cores = math.inf, math.nan
     for _ in range(repeats):
+        cpu = sum(client.run(time.process_time).values()) if client is not None else 0.0
         began = time.perf_counter()
         run()
-        times.append(time.perf_counter() - began)
-    return min(times)
+        wall = time.perf_counter() - began
+        if wall < best:
+            best = wall
+            if client is not None:
+                cores = (sum(client.run(time.process_time).values()) - cpu) / wall
+    return best, cores
 
 
 def _clusters(workers: int):  # noqa: ANN202
@@ -66,16 +74,17 @@ def _round_trip(client, n: int = 200) -> float:  # noqa: ANN001
     return (time.perf_counter() - began) / n
 
 
-def _report(label: str, tasks: int, serial: float, times: dict[int, float]) -> None:
-    speedup = times[1] / times[2]
+def _report(label: str, tasks: int, serial: float, times: dict[int, tuple[float, float]]) -> None:
+    speedup = times[1][0] / times[2][0]
     print(f"{label}: {tasks} tasks")
     print(f"  in this process (baseline): {serial:7.2f} s")
-    for workers, t in times.items():
+    for workers, (t, cores) in times.items():
         print(f"  LocalCluster, {workers} worker{'s' if workers > 1 else ''}:  {t:7.2f} s   "
-              f"({serial / t:.2f}x the in-process speed)")
+              f"({serial / t:.2f}x the in-process speed; the workers got {cores:.2f} CPU cores)")
     print(f"  speed-up 2 workers over 1: {speedup:.2f}x (goal >= 1.8x on 2 free cores: "
-          f"{'met' if speedup >= 1.8 else 'not met here'})")
-    print(f"  scheduling overhead per task: {(times[1] - serial) / tasks * 1e3:+.1f} ms "
+          f"{'met' if speedup >= 1.8 else 'not met here'}); CPU cores obtained 2 over 1: "
+          f"{times[2][1] / times[1][1]:.2f}x")
+    print(f"  scheduling overhead per task: {(times[1][0] - serial) / tasks * 1e3:+.1f} ms "
           "((1-worker time - in-process time) / tasks)")
 
 
@@ -119,7 +128,7 @@ def main() -> None:
     parser.add_argument("--sets", type=int, default=24, help="parameter sets of the study (kappa × 2 mu_k)")
     parser.add_argument("--chunk", type=int, default=2, help="parameter sets per task")
     parser.add_argument("--sessions", type=int, default=3, help="sim sessions of 4 one-second videos")
-    parser.add_argument("--repeats", type=int, default=2)
+    parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
     load = os.getloadavg()[0]
     cores = default_processes()
@@ -130,15 +139,16 @@ def main() -> None:
         tmp = Path(folder)
         jobs = [("study (model sweeps, 91 frequencies per set)", *_study(args, tmp)),
                 ("archive re-analysis (one task per video)", *_archive(args, tmp))]
-        serial = {label: _best(lambda run=run: run(None), args.repeats) for label, _, run in jobs}
-        times: dict[str, dict[int, float]] = {label: {} for label, _, _ in jobs}
+        serial = {label: _best(lambda run=run: run(None), args.repeats)[0] for label, _, run in jobs}
+        times: dict[str, dict[int, tuple[float, float]]] = {label: {} for label, _, _ in jobs}
         for workers in (1, 2):
             cluster, client = _clusters(workers)
             try:
                 if workers == 2:
                     print(f"round trip of an empty task on 2 workers: {_round_trip(client) * 1e3:.2f} ms")
                 for label, _, run in jobs:
-                    times[label][workers] = _best(lambda run=run: run(client.get_executor(pure=False)), args.repeats)
+                    times[label][workers] = _best(lambda run=run: run(client.get_executor(pure=False)), args.repeats,
+                                                  client)
             finally:
                 client.close()
                 cluster.close()

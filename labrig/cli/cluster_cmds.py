@@ -66,16 +66,17 @@ def study(
         raise ConfigError(f"--out {out} is not a .csv file", "give a path ending in .csv")
     out.parent.mkdir(parents=True, exist_ok=True)
     n_sets = len(spec.grid())
+    n_chunks = -(-n_sets // spec.sets_per_chunk)
     console.print(f"study of {n_sets} parameter sets × {len(spec.freq_hz)} frequencies on {where.describe()}",
                   highlight=False)
     with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                   console=console, transient=True) as bar, \
-            open_executor(where, local_pool(default_processes())) as executor:
+            open_executor(where, local_pool(min(default_processes(), n_chunks))) as executor:
         task = bar.add_task("chunks", total=None)
         result = run_study(spec, out, executor, on_chunk=lambda done, total: bar.update(task, completed=done,
                                                                                       total=total))
     reused = result.chunks - result.ran
-    console.print(f"{result.chunks} chunks ({reused} found finished in {out.name}{'.parts'}); wrote {out} and "
+    console.print(f"{result.chunks} chunks ({reused} found finished in {out.name}.parts); wrote {out} and "
                   f"{summary_path(out)}", highlight=False)
     if plot is not None:
         from labrig.study_plot import plot_study
