@@ -3,7 +3,7 @@
 Usage: python bench/study.py [--sets 24] [--chunk 2] [--sessions 3] [--repeats 2]
 Prints, for each job, the in-process time (baseline, same run), the time on a 1-worker and on a 2-worker
 LocalCluster (processes, loopback), the 2-worker speed-up over 1 worker (goal >= 1.8x on 2 free cores), and the
-scheduling overhead per task ((1-worker time - in-process time) / tasks), plus the round trip of an empty task.
+scheduling overhead per task (the round trip of an empty task), and the 1-worker minus in-process time per task.
 The CPU cores the workers obtained (their CPU seconds / wall time) say how much of the machine they got.
 Times are the best of --repeats runs (workers are warmed up first: compiled kernels and imports are not timed).
 The machine's load average is printed: on a machine loaded beyond its cores the speed-up measures the queue.
@@ -74,7 +74,7 @@ def _round_trip(client, n: int = 200) -> float:  # noqa: ANN001
     return (time.perf_counter() - began) / n
 
 
-def _report(label: str, tasks: int, serial: float, times: dict[int, tuple[float, float]]) -> None:
+def _report(label: str, tasks: int, serial: float, times: dict[int, tuple[float, float]], trip: float) -> None:
     speedup = times[1][0] / times[2][0]
     print(f"{label}: {tasks} tasks")
     print(f"  in this process (baseline): {serial:7.2f} s")
@@ -84,8 +84,9 @@ def _report(label: str, tasks: int, serial: float, times: dict[int, tuple[float,
     print(f"  speed-up 2 workers over 1: {speedup:.2f}x (goal >= 1.8x on 2 free cores: "
           f"{'met' if speedup >= 1.8 else 'not met here'}); CPU cores obtained 2 over 1: "
           f"{times[2][1] / times[1][1]:.2f}x")
-    print(f"  scheduling overhead per task: {(times[1][0] - serial) / tasks * 1e3:+.1f} ms "
-          "((1-worker time - in-process time) / tasks)")
+    print(f"  scheduling overhead per task: {trip * 1e3:.2f} ms (round trip of an empty task, 2 workers); "
+          f"1-worker time minus in-process time: {(times[1][0] - serial) / tasks * 1e3:+.1f} ms per task "
+          "(includes load noise)")
 
 
 def _study(args, tmp: Path) -> tuple[int, Callable]:  # noqa: ANN001
@@ -145,7 +146,7 @@ def main() -> None:
             cluster, client = _clusters(workers)
             try:
                 if workers == 2:
-                    print(f"round trip of an empty task on 2 workers: {_round_trip(client) * 1e3:.2f} ms")
+                    trip = _round_trip(client)
                 for label, _, run in jobs:
                     times[label][workers] = _best(lambda run=run: run(client.get_executor(pure=False)), args.repeats,
                                                   client)
@@ -153,7 +154,7 @@ def main() -> None:
                 client.close()
                 cluster.close()
         for label, tasks, _ in jobs:
-            _report(label, tasks, serial[label], times[label])
+            _report(label, tasks, serial[label], times[label], trip)
 
 
 if __name__ == "__main__":
