@@ -1,11 +1,12 @@
 """Scale-out on Dask: a fixed study and an archive re-analysis on 1 and on 2 LocalCluster worker processes.
 
-Usage: python bench/study.py [--sets 24] [--chunk 2] [--sessions 3] [--repeats 2]
+Usage: python bench/study.py [--sets 24] [--chunk 2] [--sessions 3] [--repeats 3]
 Prints, for each job, the in-process time (baseline, same run), the time on a 1-worker and on a 2-worker
-LocalCluster (processes, loopback), the 2-worker speed-up over 1 worker (goal >= 1.8x on 2 free cores), and the
-scheduling overhead per task (the round trip of an empty task), and the 1-worker minus in-process time per task.
+LocalCluster (processes, loopback), the 2-worker speed-up over 1 worker (goal >= 1.8x on 2 free cores), the
+scheduling overhead per task (the round trip of an empty task) and the 1-worker minus in-process time per task.
 The CPU cores the workers obtained (their CPU seconds / wall time) say how much of the machine they got.
-Times are the best of --repeats runs (workers are warmed up first: compiled kernels and imports are not timed).
+Times are the best of --repeats interleaved rounds (workers are warmed up first: compiled kernels and imports
+are not timed).
 The machine's load average is printed: on a machine loaded beyond its cores the speed-up measures the queue.
 """
 
@@ -37,19 +38,14 @@ def _warm() -> int:
     return os.getpid()
 
 
-def _best(run: Callable[[], None], repeats: int, client=None) -> tuple[float, float]:  # noqa: ANN001
-    """Best wall time of `repeats` runs, and the CPU cores the workers got during it (CPU seconds / wall)."""
-    best, cores = math.inf, math.nan
-    for _ in range(repeats):
-        cpu = sum(client.run(time.process_time).values()) if client is not None else 0.0
-        began = time.perf_counter()
-        run()
-        wall = time.perf_counter() - began
-        if wall < best:
-            best = wall
-            if client is not None:
-                cores = (sum(client.run(time.process_time).values()) - cpu) / wall
-    return best, cores
+def _timed(run: Callable[[], None], client=None) -> tuple[float, float]:  # noqa: ANN001
+    """Wall time of one run, and the CPU cores the workers got during it (their CPU seconds / wall)."""
+    cpu = sum(client.run(time.process_time).values()) if client is not None else 0.0
+    began = time.perf_counter()
+    run()
+    wall = time.perf_counter() - began
+    cores = (sum(client.run(time.process_time).values()) - cpu) / wall if client is not None else math.nan
+    return wall, cores
 
 
 def _clusters(workers: int):  # noqa: ANN202
@@ -140,19 +136,25 @@ def main() -> None:
         tmp = Path(folder)
         jobs = [("study (model sweeps, 91 frequencies per set)", *_study(args, tmp)),
                 ("archive re-analysis (one task per video)", *_archive(args, tmp))]
-        serial = {label: _best(lambda run=run: run(None), args.repeats)[0] for label, _, run in jobs}
-        times: dict[str, dict[int, tuple[float, float]]] = {label: {} for label, _, _ in jobs}
-        for workers in (1, 2):
-            cluster, client = _clusters(workers)
-            try:
-                if workers == 2:
-                    trip = _round_trip(client)
+        clients = {workers: _clusters(workers) for workers in (1, 2)}
+        best: dict[str, dict[int, tuple[float, float]]] = {label: {} for label, _, _ in jobs}
+        try:
+            trip = _round_trip(clients[2][1])
+            for _ in range(args.repeats):  # interleaved, so a change of load hits every configuration alike
                 for label, _, run in jobs:
-                    times[label][workers] = _best(lambda run=run: run(client.get_executor(pure=False)), args.repeats,
-                                                  client)
-            finally:
+                    runs = {0: lambda run=run: run(None)}
+                    runs.update({w: (lambda run=run, c=c: run(c.get_executor(pure=False))) for w, (_, c) in
+                                 clients.items()})
+                    for workers, go in runs.items():
+                        result = _timed(go, clients[workers][1] if workers else None)
+                        if workers not in best[label] or result[0] < best[label][workers][0]:
+                            best[label][workers] = result
+        finally:
+            for cluster, client in clients.values():
                 client.close()
                 cluster.close()
+        serial = {label: best[label].pop(0)[0] for label in best}
+        times = best
         for label, tasks, _ in jobs:
             _report(label, tasks, serial[label], times[label], trip)
 
