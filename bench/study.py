@@ -13,6 +13,7 @@ The machine's load average is printed: on a machine loaded beyond its cores the 
 from __future__ import annotations
 
 import argparse
+import logging
 import math
 import os
 import shutil
@@ -127,6 +128,7 @@ def main() -> None:
     parser.add_argument("--sessions", type=int, default=3, help="sim sessions of 4 one-second videos")
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
+    logging.getLogger("distributed").setLevel(logging.WARNING)  # the clusters' shutdown chatter
     load = os.getloadavg()[0]
     cores = default_processes()
     print(f"machine: {cores} cores, load average {load:.1f}"
