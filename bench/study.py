@@ -128,7 +128,8 @@ def main() -> None:
     parser.add_argument("--sessions", type=int, default=3, help="sim sessions of 4 one-second videos")
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
-    logging.getLogger("distributed").setLevel(logging.WARNING)  # the clusters' shutdown chatter
+    for name in ("distributed", "distributed.scheduler", "distributed.nanny", "distributed.core"):
+        logging.getLogger(name).setLevel(logging.WARNING)  # the clusters' shutdown chatter
     load = os.getloadavg()[0]
     cores = default_processes()
     print(f"machine: {cores} cores, load average {load:.1f}"
