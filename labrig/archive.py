@@ -38,8 +38,12 @@ def archive_name(overrides: dict[str, Any]) -> str:
     return "archive-" + hashlib.sha256(text.encode()).hexdigest()[:8]
 
 
-def prepare(session: Session, options: dict[str, Any], name: str | None) -> ArchiveJob:
-    """Start `analyses/<name>/`, or pick up an interrupted one made with the same options (others refuse)."""
+def prepare(session: Session, options: dict[str, Any], name: str | None, skip_complete: bool = True) -> ArchiveJob:
+    """Start `analyses/<name>/`, or pick up an interrupted one made with the same options (others refuse).
+
+    A complete one is skipped (an archive run restarted), or refused with `skip_complete=False` (one session named
+    again: that is a new analysis under a name already taken).
+    """
     records = session.steps()
     root = session.analysis_root(name) if name else None
     if root is not None and (root / "analysis.json").is_file():
@@ -52,13 +56,19 @@ def prepare(session: Session, options: dict[str, Any], name: str | None) -> Arch
         name, root = start_reanalysis(session, name, options)
         done = set()
     todo = [(str(session.path / r.video), options, r.step_id) for r in records if r.step_id not in done]
+    if not todo and (root / "speeds.csv").is_file() and not skip_complete:
+        raise SessionError(f"analysis {name!r} already exists in {session.path.name} and is complete",
+                           "choose another --name; analyses are never overwritten")
     return ArchiveJob(session, name, root, todo, len(records))
 
 
 def _finish(job: ArchiveJob) -> Reanalysis:
     import math
 
-    table = job.session.rebuild_speeds(job.root)
+    import pandas as pd
+
+    done = job.root / "speeds.csv"
+    table = pd.read_csv(done) if not job.todo and done.is_file() else job.session.rebuild_speeds(job.root)
     measured = int(table["speed_mm_s"].map(lambda v: isinstance(v, float) and math.isfinite(v)).sum())
     return Reanalysis(name=job.name, root=job.root, steps=job.steps, measured=measured)
 

@@ -115,7 +115,7 @@ def analyze(
         options = {**session.manifest.tracking, **overrides}
         _check_tracking(options)
         planned.append((session, options))
-    work = [prepare(session, options, name) for session, options in planned]
+    work = [prepare(session, options, name, skip_complete=len(sessions) > 1) for session, options in planned]
     total = sum(len(job.todo) for job in work)
     with Progress(console=console) as progress, open_executor(where, local_pool(max(1, jobs))) as executor:
         task = progress.add_task(f"analysing {plural(total, 'video')} on {where.describe()}", total=total)
