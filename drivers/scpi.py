@@ -139,6 +139,8 @@ class SCPIConnection:
         self._opener = opener
         self._resource: MessageResource | None = None
         self._lock = threading.RLock()
+        #: How many times the link was opened; a change during a step means it was lost and re-opened.
+        self.opens = 0
 
     @classmethod
     def open(
@@ -169,6 +171,7 @@ class SCPIConnection:
             self._close_resource()
             try:
                 self._resource = self._opener()
+                self.opens += 1
                 idn = self._exchange("*IDN?", expect_reply=True)
             except _LinkFailure as failure:
                 self._close_resource()
@@ -309,6 +312,7 @@ class SCPIConnection:
                 try:
                     if self._resource is None:
                         self._resource = self._opener()
+                        self.opens += 1
                     self._exchange(command, expect_reply=False)
                     return
                 except _LinkFailure as failure:

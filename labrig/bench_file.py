@@ -17,8 +17,15 @@ BUILTIN_BENCHES = ("sim",)
 SIM_RESOURCE = "sim"
 
 
+#: The gain range accepted when the bench file gives none: [unverified] no public 7602M manual was found
+#: (research/instruments.md); set `gain_range_v_per_v` from the unit's own manual.
+DEFAULT_GAIN_RANGE_V_PER_V = (1.0, 100.0)
+
+
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # allow_inf_nan=False: `inf`/`nan` in a bench file is refused naming the field (it could not be stored in
+    # session.json, and no limit or calibration is meaningful as infinity)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 class GeneratorConfig(_Strict):
@@ -39,6 +46,19 @@ class AmplifierConfig(_Strict):
     max_current_a_peak: float = Field(gt=0)
     input_impedance_ohm: float = Field(gt=0, description="sets the generator's OUTP:LOAD (>10 kOhm → INF)")
     slew_v_per_us: float | None = Field(None, gt=0)
+    gain_range_v_per_v: tuple[float, float] = Field(DEFAULT_GAIN_RANGE_V_PER_V,
+                                                    description="lowest and highest gain the amplifier's manual "
+                                                                "documents for its gain control")
+
+    @model_validator(mode="after")
+    def _gain_in_range(self) -> AmplifierConfig:
+        low, high = self.gain_range_v_per_v
+        if not 0 < low <= high:
+            raise ValueError(f"gain_range_v_per_v must be [low, high] with 0 < low <= high, got [{low}, {high}]")
+        if not low <= self.gain_v_per_v <= high:
+            raise ValueError(f"gain_v_per_v = {self.gain_v_per_v:g} is outside the amplifier's documented range "
+                             f"{low:g}–{high:g} V/V (gain_range_v_per_v)")
+        return self
 
     @property
     def generator_load_ohm(self) -> float:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+import math
 import sys
 import threading
 import time
@@ -15,16 +16,22 @@ import numpy as np
 from labrig.drivers.agilent33220a import Agilent33220A
 from labrig.drivers.amplifier import KrohnHite7602M
 from labrig.drivers.camera.base import Camera, CameraSettings
-from labrig.drivers.errors import LimitExceeded
+from labrig.drivers.errors import ConnectionFailed, LimitExceeded
 from labrig.bench_file import BenchConfig, SimConfig
-from labrig.errors import ConfigError
+from labrig.errors import ConfigError, LabrigError
 from labrig.plan import SweepPlan
+from labrig.safety.genlock import GeneratorLock
 
 log = logging.getLogger(__name__)
 #: Time a step's drive-on may take beyond settle + record (switching, read-backs, closing the video file).
 DRIVE_ON_HEADROOM_S = 1.0
 #: Pauses between attempts of `Rig.safe_off` (None ends the attempts): about 2 s in all.
 SAFE_OFF_RETRY_PAUSES_S = (0.25, 0.5, 1.0, None)
+#: Longest time `Rig.safe_off` keeps trying before it gives up and tells the operator to use the front panel.
+SAFE_OFF_BUDGET_S = 8.0
+#: Relative tolerance of the after-recording check of frequency and amplitude against the step's read-back.
+STATE_TOLERANCE = 1e-6
+FRONT_PANEL = "could not confirm OFF: switch the generator's output off at its front panel now"
 
 
 @dataclass(frozen=True)
@@ -34,6 +41,10 @@ class Readback:
     freq_hz: float
     vpp: float
     load_ohm: float
+
+
+class ForeignChange(LabrigError):
+    """The generator's state changed during a step without labrig asking (another program, a reset, the panel)."""
 
 
 @dataclass(frozen=True)
@@ -95,6 +106,9 @@ class Rig:
         self.world = None
         self._safe_lock = threading.RLock()
         self._off_confirmed = False
+        self._ever_connected = False
+        self._gave_up = False  # safe_off spent its budget: later calls do not keep the operator waiting again
+        self._lock: GeneratorLock | None = None
         self.operator_message = operator_message or _print_to_operator
         self.generator: Agilent33220A | None = None
         self.camera: Camera | None = None
@@ -104,9 +118,13 @@ class Rig:
         try:
             resource = self.config.generator.resource
             if self.config.is_simulated:
-                resource = self._start_world()
+                resource = self._start_world()  # a private emulator: nothing to share, nothing to lock
+            else:
+                self._lock = GeneratorLock(resource)
+                self._lock.acquire()
             self.generator = Agilent33220A.open(resource, timeout_s=self.config.generator.timeout_s,
                                                 max_vpp=self.vpp_ceiling, backend=self.config.generator.visa_backend)
+            self._ever_connected = True
             self.generator.prepare_safe(self.config.amplifier.generator_load_ohm)
             if self._open_camera:
                 self.camera = self._make_camera()
@@ -149,15 +167,18 @@ class Rig:
     def close(self) -> None:
         """Output off first, then release everything; never raises."""
         self.safe_off()
-        if self.generator is not None:
+        if self.generator is not None and not self._gave_up:  # a hung link would only hang here too
             _quietly(self.generator.local, "returning the generator to local control")
             _quietly(self.generator.close, "closing the generator")
-            self.generator = None
+        self.generator = None
         if self.camera is not None:
             _quietly(self.camera.close, "closing the camera")
             self.camera = None
         if self.world is not None:
             self.world.stop()  # kept, stopped, so callers can still inspect the simulated instruments
+        if self._lock is not None:
+            self._lock.release()
+            self._lock = None
 
     def __enter__(self) -> Rig:
         return self.open()
@@ -185,8 +206,49 @@ class Rig:
         self.amplifier.check_drive(freq_hz, pzt_volts, self.config.pzt.capacitance_f)
         vpp = self.amplifier.generator_vpp_for(pzt_volts)
         gen = self._gen()
+        self._ensure_prepared(gen)
         readback = gen.configure_sine(freq_hz, vpp)
         return Readback(freq_hz=readback.frequency_hz, vpp=readback.amplitude_vpp, load_ohm=gen.output_load())
+
+    def _ensure_prepared(self, gen: Agilent33220A) -> None:
+        """Before any amplitude is programmed: the load setting must still be the prepared one. After a reset
+        (power glitch, another program) it is 50 Ω, so a Vpp meant for high-Z would double: prepare again."""
+        expected = self.config.amplifier.generator_load_ohm
+        load = gen.output_load()
+        if math.isinf(load) if math.isinf(expected) else math.isclose(load, expected, rel_tol=1e-3):
+            return
+        log.warning("the generator's load setting is %s Ω, not the prepared %s Ω (was it reset?): preparing it "
+                    "again before programming the amplitude", load, expected)
+        gen.prepare_safe(expected)
+
+    def link_opens(self) -> int:
+        """How often the generator link was opened so far (compare before and after a step)."""
+        return self._gen().connection.opens
+
+    def check_state(self, readback: Readback, link_opens: int) -> None:
+        """After a recording, with the output still on: the link must not have been lost meanwhile and the
+        generator must still be as this step set it (output on, same frequency, amplitude and load). Anything
+        else voids the step."""
+        gen = self._gen()
+        if gen.connection.opens != link_opens:
+            raise ConnectionFailed(f"the link to {gen.connection.name} was lost during the step and re-opened; "
+                                   "the generator may have been reset meanwhile, so the step is not kept",
+                                   "check the cable or network, then labrig resume SESSION redoes the step")
+        on = gen.output_is_on()
+        if gen.connection.opens != link_opens:
+            raise ConnectionFailed(f"the link to {gen.connection.name} was lost during the step and re-opened; "
+                                   "the step is not kept",
+                                   "check the cable or network, then labrig resume SESSION redoes the step")
+        freq, vpp, load = gen.frequency(), gen.amplitude(), gen.output_load()
+        same_load = math.isinf(load) if math.isinf(readback.load_ohm) else math.isclose(load, readback.load_ohm)
+        if on and same_load and math.isclose(freq, readback.freq_hz, rel_tol=STATE_TOLERANCE) and \
+                math.isclose(vpp, readback.vpp, rel_tol=STATE_TOLERANCE):
+            return
+        raise ForeignChange(
+            f"the generator changed during the recording (output {'on' if on else 'OFF'}, {freq:g} Hz, {vpp:g} Vpp, "
+            f"load {load:g} Ω instead of on, {readback.freq_hz:g} Hz, {readback.vpp:g} Vpp, load "
+            f"{readback.load_ohm:g} Ω); the step is not kept",
+            "make sure no other program, person or power glitch touches the generator, then labrig resume SESSION")
 
     def output_on(self) -> None:
         self._off_confirmed = False
@@ -199,25 +261,47 @@ class Rig:
         return True
 
     def safe_off(self) -> bool:
-        """Best-effort OFF on any connection state, retried for a few seconds (a cable glitch heals);
-        returns whether OFF was confirmed. Never raises."""
+        """OUTP OFF on any connection state, retried (a cable glitch heals) for at most `SAFE_OFF_BUDGET_S`;
+        returns whether OFF was read back. Never raises; once the budget was spent it does not try again."""
         if self.generator is None:
-            return False
+            return self._off_confirmed
         if self._off_confirmed:
             return True
+        if self._gave_up:
+            return False
         with self._safe_lock:
-            for pause in SAFE_OFF_RETRY_PAUSES_S:
-                try:
-                    if self.generator.safe_off():
-                        self._off_confirmed = True
-                        return True
-                except Exception as exc:  # noqa: BLE001 - safe_off is the last line of defence
-                    log.error("safe_off failed: %s", exc)
-                if pause is None:
-                    break
-                time.sleep(pause)
-        log.error("could not confirm the generator output is OFF — switch it off at the front panel")
+            if self._off_confirmed or self._gave_up:
+                return self._off_confirmed
+            attempt = threading.Thread(target=self._safe_off_attempts, args=(self.generator,), daemon=True,
+                                       name="labrig-safe-off")
+            attempt.start()
+            attempt.join(SAFE_OFF_BUDGET_S)
+            if self._off_confirmed:
+                return True
+            self._gave_up = True
+        log.error(FRONT_PANEL)
         return False
+
+    def _safe_off_attempts(self, generator: Agilent33220A) -> None:
+        deadline = time.monotonic() + SAFE_OFF_BUDGET_S
+        for pause in SAFE_OFF_RETRY_PAUSES_S:
+            try:
+                if generator.safe_off():
+                    self._off_confirmed = True
+                    return
+            except Exception as exc:  # noqa: BLE001 - safe_off is the last line of defence
+                log.error("safe_off failed: %s", exc)
+            if pause is None or time.monotonic() + pause > deadline:
+                return
+            time.sleep(pause)
+
+    @property
+    def safe_state(self) -> str:
+        """What is known of the output: `off_confirmed`, `off_not_confirmed`, or `never_switched_on` (no link
+        was ever opened, so nothing could have been switched on by this process)."""
+        if self._off_confirmed:
+            return "off_confirmed"
+        return "off_not_confirmed" if self._ever_connected else "never_switched_on"
 
     def wait(self, seconds: float) -> None:
         """Let `seconds` pass: on the sim bench's virtual clock, or for real."""

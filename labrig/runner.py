@@ -1,14 +1,14 @@
 """The engine that runs a sweep plan on an open bench into a session, one durable step at a time.
 
-Per step: configure → read back → output on → settle → record → output off → journal (fsync) → hand the
-video to the analysis worker. The plan is data (`SweepPlan.steps()`); this module only executes it.
+Per step: configure → read back → output on → settle → record → check the generator → output off → verify
+the video → journal (fsync) → hand the video to the analysis worker. Everything it does is published as typed
+events (`labrig.events`) to any number of subscribers; the plan is data, this module only executes it.
 """
 
 from __future__ import annotations
 
 import errno
 import logging
-import signal
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -16,9 +16,12 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any, Literal
 
-from labrig.rig import Rig
+from labrig import events as ev
 from labrig.errors import LabrigError
+from labrig.integrity import check_record, set_aside, verify_recording
 from labrig.plan import PlannedStep, SweepPlan
+from labrig.rig import FRONT_PANEL, Rig
+from labrig.safety.signals import Terminated, describe, shielded, termination_guard
 from labrig.session.manifest import StepRecord, utc_now
 from labrig.session.store import Session
 from labrig.worker import AnalysisWorker, StepAnalyzer, analyze_step
@@ -27,10 +30,9 @@ log = logging.getLogger(__name__)
 Reposition = Literal["prompt", "auto", "never"]
 #: Keep the dot this far (fraction of the frame width) from either edge.
 EDGE_MARGIN = 0.08
-
-
-class Terminated(BaseException):
-    """SIGTERM arrived; handled like Ctrl-C (output off, session marked interrupted)."""
+#: Bytes kept aside in the session folder so that the final status can be saved on a full disk.
+SPACE_RESERVE_BYTES = 1 << 20
+SPACE_RESERVE = ".space-reserve"
 
 
 class DiskFull(LabrigError):
@@ -39,40 +41,87 @@ class DiskFull(LabrigError):
 
 @dataclass
 class StepEvent:
-    """What the progress display is told after each step."""
+    """What the progress display is told after each step (kept for callers of `RunnerHooks.on_step`)."""
 
     step: PlannedStep
     done: int
     total: int
 
 
+def _ask_terminal(message: str) -> None:
+    input(message)
+
+
 @dataclass
 class RunnerHooks:
-    """Callbacks of the runner: progress display, the operator prompt, and test probes between phases."""
+    """Callbacks of the runner, kept beside the event stream: `phase` is a synchronous probe called on the
+    runner's own thread (tests use it to inject faults); the others are adapted to event subscribers."""
 
-    on_step: Callable[[StepEvent], None] = lambda event: None
-    on_analysis: Callable[[str, dict[str, Any]], None] = lambda step_id, summary: None
-    prompt: Callable[[str], None] = lambda message: input(message)
+    on_step: Callable[[StepEvent], None] | None = None
+    on_analysis: Callable[[str, dict[str, Any]], None] | None = None
+    prompt: Callable[[str], None] | None = _ask_terminal
     phase: Callable[[str, PlannedStep], None] = lambda phase, step: None
     analyzer: StepAnalyzer = analyze_step
 
+    def subscribe_to(self, bus: ev.EventBus, plan: SweepPlan) -> None:
+        steps = {step.step_id: step for step in plan.steps()}
+        if self.on_step is not None:
+            on_step = self.on_step
+
+            def step_done(event: Any) -> None:
+                if isinstance(event, ev.StepJournaled):
+                    on_step(StepEvent(steps[event.step_id], event.done, event.total))
+
+            bus.subscribe(step_done)
+        if self.on_analysis is not None:
+            on_analysis = self.on_analysis
+
+            def analysed(event: Any) -> None:
+                if isinstance(event, ev.AnalysisDone):
+                    on_analysis(event.step_id, event.model_dump())
+
+            bus.subscribe(analysed)
+        if self.prompt is not None:
+            bus.subscribe(prompt_answerer(self.prompt, "terminal"))
+
+
+def prompt_answerer(ask: Callable[[str], Any], source: str) -> ev.Subscriber:
+    """A subscriber that answers each prompt with `ask(message)` on its own thread (so a blocking `input()`
+    never holds up the other subscribers); a prompt already answered elsewhere is left alone."""
+
+    def on_event(event: Any) -> None:
+        if not isinstance(event, ev.Prompt):
+            return
+
+        def answer() -> None:
+            reply = ask(event.message)
+            event.reply.answer("" if reply is None else str(reply), source)
+
+        threading.Thread(target=answer, daemon=True, name=f"labrig-prompt-{source}").start()
+
+    return on_event
+
 
 class SweepRunner:
-    """Runs the steps of `plan` that the session's journal does not hold yet."""
+    """Runs the steps of `plan` that the session's journal does not hold yet (or holds with a damaged video)."""
 
     def __init__(self, session: Session, bench: Rig, plan: SweepPlan, tracking: dict[str, Any],
-                 reposition: Reposition = "auto", hooks: RunnerHooks | None = None) -> None:
+                 reposition: Reposition = "auto", hooks: RunnerHooks | None = None,
+                 bus: ev.EventBus | None = None) -> None:
         self.session = session
         self.bench = bench
         self.plan = plan
         self.tracking = tracking
         self.reposition = reposition
         self.hooks = hooks or RunnerHooks()
+        self.bus = bus or ev.EventBus(session.path.name)
         self._order: dict[str, int] = {}  # step_id → position in this run, to age analysis results
         self._dot_x_px: tuple[int, float] | None = None  # (position of the step it came from, x)
         self._repositioned_at = -1
         self._predicted: dict[float, float] | None = None
         self._lock = threading.Lock()
+        self._steps = {step.step_id: step for step in plan.steps()}
+        self.bus.subscribe(self._on_event)
 
     # ---- what is left to do -------------------------------------------------------------
     def remaining(self) -> list[PlannedStep]:
@@ -80,76 +129,110 @@ class SweepRunner:
         return [step for step in self.plan.steps() if step.step_id not in done]
 
     def unanalysed(self) -> list[StepRecord]:
-        analysed = set(self.session.step_summaries(self.session.path))
-        return [record for record in self.session.steps() if record.step_id not in analysed]
+        summaries = self.session.step_summaries(self.session.path)
+        return [record for record in self.session.steps()
+                if summaries.get(record.step_id, {}).get("video") != record.video.rsplit("/", 1)[-1]]
+
+    def set_aside_damaged(self) -> list[str]:
+        """Verify every journaled video; a missing or changed one is set aside and its step is redone."""
+        redo = []
+        for record in self.session.steps():
+            problem = check_record(self.session.path, record)
+            if problem is None:
+                continue
+            set_aside(self.session.path, record)
+            self.session.void_step(record, problem)
+            self._warn(f"step {record.step_id}: {problem}; it is recorded again")
+            redo.append(record.step_id)
+        return redo
 
     # ---- the run ----------------------------------------------------------------------------
     def run(self) -> None:
-        """Run to the end of the plan; on any exit the output is off and the session status says why."""
+        """Run to the end of the plan; on any exit the output is off (or the operator is told it is not known
+        to be) and the session status says why."""
         worker = AnalysisWorker(self.tracking, analyzer=self.hooks.analyzer, on_done=self._analysed)
+        self.bus.cancel.bind_to_current_thread()
         try:
-            with sigterm_as_exception():
-                worker.warm_up()
-                for record in self.unanalysed():
-                    worker.submit(record.step_id, self.session.path / record.video, self.session.path / "tracks")
-                todo = self.remaining()
-                total = self.plan.n_steps
-                done = total - len(todo)
-                for position, step in enumerate(todo):
-                    worker.check()
-                    self._order[step.step_id] = position
-                    repositioned = self._maybe_reposition(step, position)
-                    record = self._record_step(step, repositioned)
-                    worker.submit(step.step_id, self.session.path / record.video, self.session.path / "tracks")
-                    done += 1
-                    self.hooks.on_step(StepEvent(step, done, total))
+            with termination_guard():
+                self._run_steps(worker)
                 self.bench.safe_off()
                 worker.drain()
-            self.session.rebuild_speeds()
-            self.session.set_status("complete")
         except (KeyboardInterrupt, Terminated) as exc:
-            self.bench.safe_off()
-            worker.close(wait=False)
-            self._finish_speeds()
-            self.session.set_status("interrupted", "Ctrl-C" if isinstance(exc, KeyboardInterrupt) else "SIGTERM")
+            how = self.bus.cancel.reason if self.bus.cancel.cancelled else describe(exc)
+            self._close("interrupted", how, worker)
             raise
         except BaseException as exc:
-            self.bench.safe_off()
-            worker.close(wait=False)
-            self._finish_speeds()
-            self._mark_failed(exc)
+            self._close("failed", f"{type(exc).__name__}: {exc}", worker, exc)
             raise
-        finally:
-            self.bench.safe_off()
-            worker.close(wait=True)
+        else:
+            self._close("complete", None, worker)
+
+    def _run_steps(self, worker: AnalysisWorker) -> None:
+        worker.warm_up()
+        self.set_aside_damaged()
+        for record in self.unanalysed():
+            worker.submit(record.step_id, self.session.path / record.video, self.session.path / "tracks")
+        todo = self.remaining()
+        total = self.plan.n_steps
+        done = total - len(todo)
+        self.bus.publish(ev.RunStarted(total=total, done=done, volts=self.plan.volts, start_hz=self.plan.start_hz,
+                                       stop_hz=self.plan.stop_hz))
+        for position, step in enumerate(todo):
+            worker.check()
+            self.bus.cancel.raise_if_cancelled()
+            self._order[step.step_id] = position
+            self.bus.publish(ev.StepStarted(step_id=step.step_id, run=step.run, freq_hz=step.freq_hz,
+                                            volts=step.volts, done=done, total=total))
+            repositioned = self._maybe_reposition(step, position)
+            record = self._record_step(step, repositioned)
+            done += 1
+            self.bus.publish(ev.StepJournaled(step_id=step.step_id, run=step.run, freq_hz=step.freq_hz, done=done,
+                                              total=total))
+            worker.submit(step.step_id, self.session.path / record.video, self.session.path / "tracks")
+
+    def _phase(self, phase: ev.Phase, step: PlannedStep) -> None:
+        self.bus.publish(ev.PhaseChanged(step_id=step.step_id, phase=phase))
+        self.hooks.phase(phase.value, step)
 
     def _record_step(self, step: PlannedStep, repositioned: bool) -> StepRecord:
         bench = self.bench
-        phase = self.hooks.phase
-        phase("configure", step)
+        self._phase(ev.Phase.CONFIGURE, step)
         readback = bench.configure(step.freq_hz, step.volts)
-        stem = self.session.video_stem(step.step_id)
-        phase("output_on", step)
+        stem, attempt = self.session.next_video(step.step_id)
+        self._phase(ev.Phase.OUTPUT_ON, step)
         on_at = utc_now()
         t_on = time.monotonic()
         with self._drive_watchdog():
+            link_opens = bench.link_opens()
             bench.output_on()
+            self.bus.publish(ev.OutputOn(step_id=step.step_id, freq_hz=readback.freq_hz, vpp=readback.vpp,
+                                         load_ohm=readback.load_ohm))
             try:
-                phase("settle", step)
+                self._phase(ev.Phase.SETTLE, step)
                 bench.wait(self.plan.settle_s)
-                phase("record", step)
+                self._phase(ev.Phase.RECORD, step)
                 recording = bench.camera.record(self.plan.record_s, stem)
-            finally:
-                confirmed = bench.output_off()
+                bench.check_state(readback, link_opens)
+            except BaseException:
+                self.bus.publish(ev.OutputOff(step_id=step.step_id, confirmed=bench.safe_off()))
+                raise
+            confirmed = bench.output_off()
+        self.bus.publish(ev.OutputOff(step_id=step.step_id, confirmed=confirmed))
         off_at = utc_now()
-        phase("persist", step)
+        self._phase(ev.Phase.VERIFY, step)
+        cam = bench.config.camera
+        verify_recording(recording, self.plan, cam.width, cam.height, cam.fps)
+        video = self.session.relative(recording.path)
+        self.bus.publish(ev.RecordingSaved(step_id=step.step_id, video=video, frames=recording.frames,
+                                           sha256=recording.sha256))
+        self._phase(ev.Phase.PERSIST, step)
         world = bench.world
         record = StepRecord(
             step_id=step.step_id, run=step.run, index=step.index, freq_hz=step.freq_hz, volts=step.volts,
-            attempt=int(stem.name.rsplit(".a", 1)[1]), generator_vpp=bench.amplifier.generator_vpp_for(step.volts),
+            attempt=attempt, generator_vpp=bench.amplifier.generator_vpp_for(step.volts),
             readback_freq_hz=readback.freq_hz, readback_vpp=readback.vpp, readback_load_ohm=readback.load_ohm,
             output_on_utc=on_at, output_off_utc=off_at, drive_on_s=time.monotonic() - t_on,
-            output_off_confirmed=confirmed, video=self.session.relative(recording.path),
+            output_off_confirmed=confirmed, video=video,
             video_sha256=recording.sha256, video_format=recording.format, frames=recording.frames,
             fps=recording.fps, sim_true_speed_mm_s=world.last_true_speed_mm_s if world else None,
             repositioned_before=repositioned,
@@ -161,7 +244,7 @@ class SweepRunner:
                 raise DiskFull(f"the disk holding {self.session.path} is full; step {step.step_id} was not saved",
                                "free some space, then run labrig resume SESSION (finished steps are kept)") from None
             raise
-        phase("journaled", step)
+        self._phase(ev.Phase.JOURNALED, step)
         return record
 
     @contextmanager
@@ -178,23 +261,40 @@ class SweepRunner:
         timer = threading.Timer(limit, trip)
         timer.daemon = True
         timer.start()
+        overrun = LabrigError(f"a step kept the output on longer than safety.max_drive_on_s = {limit:g} s",
+                              "check the camera (a slow recording holds the drive on) or raise the limit")
         try:
             yield
+        except Exception as exc:  # e.g. the state check sees the output the watchdog switched off
+            if tripped.is_set():
+                raise overrun from exc
+            raise
         finally:
             timer.cancel()
         if tripped.is_set():
-            raise LabrigError(f"a step kept the output on longer than safety.max_drive_on_s = {limit:g} s",
-                              "check the camera (a slow recording holds the drive on) or raise the limit")
+            raise overrun
 
     # ---- analysis results and repositioning ---------------------------------------------------
     def _analysed(self, step_id: str, summary: dict[str, Any]) -> None:
-        last_x = summary.get("last_x_px")
-        position = self._order.get(step_id)
-        if isinstance(last_x, (int, float)) and position is not None:
-            with self._lock:
-                if position > self._repositioned_at and (self._dot_x_px is None or position > self._dot_x_px[0]):
-                    self._dot_x_px = (position, float(last_x))
-        self.hooks.on_analysis(step_id, summary)
+        """The worker's callback (on the pool's thread): only publishes; subscribers run on the bus thread."""
+        step = self._steps.get(step_id)
+        flags = [str(w) for w in summary.get("warnings") or []]
+        if summary.get("lost_reason"):
+            flags.append(str(summary["lost_reason"]))
+        self.bus.publish(ev.AnalysisDone(
+            step_id=step_id, run=step.run if step else None, freq_hz=step.freq_hz if step else None,
+            speed_mm_s=_number(summary.get("speed_mm_s")), speed_se_mm_s=_number(summary.get("speed_se_mm_s")),
+            flags=flags, last_x_px=_number(summary.get("last_x_px"))))
+
+    def _on_event(self, event: Any) -> None:
+        if not isinstance(event, ev.AnalysisDone) or event.last_x_px is None:
+            return
+        position = self._order.get(event.step_id)
+        if position is None:
+            return
+        with self._lock:
+            if position > self._repositioned_at and (self._dot_x_px is None or position > self._dot_x_px[0]):
+                self._dot_x_px = (position, event.last_x_px)
 
     def _maybe_reposition(self, step: PlannedStep, position: int) -> bool:
         """Put the robot back before a step that could carry the dot out of view; True if it was."""
@@ -215,8 +315,8 @@ class SweepRunner:
         if width * EDGE_MARGIN < x - reach and x + reach < width * (1 - EDGE_MARGIN):
             return False
         if self.reposition == "prompt" or world is None:
-            self.hooks.prompt(f"The dot is near the frame edge (x = {x:.0f} px of {width}). Put the robot back "
-                              "in the middle of the field of view, then press Enter to continue... ")
+            self.bus.ask(f"The dot is near the frame edge (x = {x:.0f} px of {width}). Put the robot back "
+                         "in the middle of the field of view, then press Enter to continue... ")
         if world is not None:
             world.reposition()  # on the sim bench the "operator" always puts the robot back
         with self._lock:
@@ -234,34 +334,82 @@ class SweepRunner:
         return speed * seconds * self.bench.config.camera.px_per_mm
 
     # ---- closing --------------------------------------------------------------------------
+    def _close(self, status: str, detail: str | None, worker: AnalysisWorker,
+               exc: BaseException | None = None) -> None:
+        """Output off first, then the worker, the derived table and the status: signals are absorbed meanwhile."""
+        with shielded():
+            confirmed = self.bench.safe_off()
+            self.bus.publish(ev.OutputOff(confirmed=confirmed))
+            worker.close(wait=status == "complete")
+            if exc is not None:
+                self.bus.publish(ev.RunError(message=str(exc), error_type=type(exc).__name__))
+            if status == "complete":
+                self.session.rebuild_speeds()
+            else:
+                self._finish_speeds()
+            finish(self.session, self.bus, self.bench.safe_state, status, detail)
+
+    def _warn(self, message: str) -> None:
+        log.warning(message)
+        self.bus.publish(ev.RunWarning(message=message))
+
     def _finish_speeds(self) -> None:
         try:
             self.session.rebuild_speeds()
         except Exception as exc:  # noqa: BLE001 - the journal stays the source of truth
             log.warning("could not rebuild speeds.csv: %s", exc)
 
-    def _mark_failed(self, exc: BaseException) -> None:
-        try:
-            self.session.set_status("failed", f"{type(exc).__name__}: {exc}")
-        except Exception as inner:  # noqa: BLE001 - e.g. the disk is full; the journal still holds the truth
-            log.error("could not mark the session failed: %s", inner)
 
-
-@contextmanager
-def sigterm_as_exception() -> Iterator[None]:
-    """Turn SIGTERM into `Terminated` in the main thread, so the output-off path runs."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def handler(signum: int, frame: Any) -> None:
-        raise Terminated()
-
-    previous = signal.signal(signal.SIGTERM, handler)
+def finish(session: Session, bus: ev.EventBus, safe_state: str, status: str, detail: str | None) -> None:
+    """Mark the session (using the space reserve if the disk is full) and publish `run_finished`."""
+    full = detail
+    if safe_state == "off_not_confirmed":  # the status says so only when it is not the expected OFF
+        full = f"{detail}; {FRONT_PANEL}" if detail else FRONT_PANEL
     try:
-        yield
+        mark_status(session, status, full)
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        bus.publish(ev.RunFinished(status=status, detail=full, safe_state=safe_state))  # type: ignore[arg-type]
+        bus.flush()
 
 
-__all__ = ["DiskFull", "RunnerHooks", "StepEvent", "SweepRunner", "Terminated"]
+def reserve_space(session: Session) -> None:
+    """Keep `SPACE_RESERVE_BYTES` allocated in the session, released only to save the status on a full disk."""
+    path = session.path / SPACE_RESERVE
+    if path.exists():
+        return
+    try:
+        with open(path, "wb") as handle:
+            handle.write(b"\0" * SPACE_RESERVE_BYTES)
+            handle.flush()
+    except OSError as exc:
+        path.unlink(missing_ok=True)
+        log.warning("could not reserve space to mark the session on a full disk: %s", exc)
+
+
+def mark_status(session: Session, status: str, detail: str | None) -> None:
+    """`set_status`, retried once after releasing the space reserve if the disk is full; never raises for a
+    full disk (the journal stays the truth, and resume completes the session)."""
+    for attempt in (1, 2):
+        try:
+            session.set_status(status, detail)  # type: ignore[arg-type]
+            break
+        except OSError as exc:
+            if exc.errno != errno.ENOSPC or attempt == 2:
+                log.error("could not mark the session %s: %s", status, exc)
+                if exc.errno != errno.ENOSPC:
+                    raise
+                return
+            (session.path / SPACE_RESERVE).unlink(missing_ok=True)
+        except Exception as exc:  # noqa: BLE001 - e.g. a damaged manifest: the journal still holds the truth
+            log.error("could not mark the session %s: %s", status, exc)
+            return
+    if status == "complete":
+        (session.path / SPACE_RESERVE).unlink(missing_ok=True)
+
+
+def _number(value: Any) -> float | None:
+    return float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else None
+
+
+__all__ = ["DiskFull", "RunnerHooks", "StepEvent", "SweepRunner", "Terminated", "finish", "mark_status",
+           "prompt_answerer", "reserve_space"]

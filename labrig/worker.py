@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import math
 import multiprocessing
+import os
 import threading
+import time
 from concurrent.futures import Future, ProcessPoolExecutor
 from pathlib import Path
 from typing import Any, Callable
@@ -22,11 +24,10 @@ def analyze_step(video: str, options: dict[str, Any], tracks_dir: str, step_id: 
     A video the tracker cannot use (unreadable, no dot) gives a summary with NaN speed and the reason,
     not an exception: the step stays recorded and can be re-analysed later.
     """
-    import json
-
     from labrig.analysis.errors import AnalysisError
     from labrig.analysis.tracking import TrackOptions, analyze_video, format_track_csv
     from labrig.atomic import write_text_atomic
+    from labrig.events import dumps_safe
 
     out = Path(tracks_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -41,8 +42,32 @@ def analyze_step(video: str, options: dict[str, Any], tracks_dir: str, step_id: 
         summary["last_x_px"] = float(found["x_px"].iloc[-1]) if len(found) else None
         write_text_atomic(out / f"{step_id}.csv", format_track_csv(result.track))
     summary["video"] = Path(video).name
-    write_text_atomic(out / f"{step_id}.json", json.dumps(summary, indent=2, default=str))
+    write_text_atomic(out / f"{step_id}.json", dumps_safe(summary, indent=2))
     return summary
+
+
+#: How often a worker process checks that its parent is still alive.
+PARENT_POLL_S = 0.5
+
+
+def watch_parent(parent_pid: int) -> None:
+    """Pool initializer: exit this worker as soon as the labrig process that started it is gone (SIGKILL, crash),
+    so no worker — and with it no multiprocessing resource tracker, which exits when its last user does — is
+    left behind. The parent's death shows as a changed parent pid (the orphan is re-parented)."""
+    import os
+    import signal
+
+    for signum in (signal.SIGINT, signal.SIGHUP, signal.SIGQUIT):  # the terminal's signals are the parent's
+        signal.signal(signum, signal.SIG_IGN)  # to handle: it then shuts this worker down
+    if os.getppid() != parent_pid:
+        os._exit(0)
+
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(PARENT_POLL_S)
+        os._exit(0)
+
+    threading.Thread(target=watch, daemon=True, name="labrig-parent-watch").start()
 
 
 def warm_up() -> None:
@@ -61,7 +86,8 @@ class AnalysisWorker:
         self._options = options
         self._analyzer = analyzer
         self._on_done = on_done
-        self._pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+        self._pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
+                                         initializer=watch_parent, initargs=(os.getpid(),))
         self._futures: dict[str, Future] = {}
         self._failure: BaseException | None = None
         self._lock = threading.Lock()

@@ -77,3 +77,92 @@ def raise_in(phase_name: str, at_step: int, exc: BaseException):
             raise exc
 
     return hook
+
+
+# ---- subprocess helpers: a real `labrig` process, its children, and a generator in another process ----------
+def labrig_cmd(*args: str) -> list[str]:
+    import sys
+
+    return [sys.executable, "-c", "from labrig.cli.main import main; main()", *args]
+
+
+def journal_lines(sessions: Path) -> int:
+    journals = list(sessions.glob("*/steps.jsonl"))
+    if not journals:
+        return 0
+    return sum(1 for line in journals[0].read_text().splitlines() if line.strip())
+
+
+def children_of(pid: int) -> list[int]:
+    """Pids whose parent is `pid` (the analysis worker, the multiprocessing resource tracker)."""
+    found = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            found.append(int(stat.parent.name))
+    return found
+
+
+def alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+def wait_until(condition, timeout_s: float, what: str, proc=None) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        if proc is not None and proc.poll() is not None:
+            raise AssertionError(f"the process ended while waiting for {what}: "
+                                 f"{(proc.stderr.read() if proc.stderr else b'').decode()[-2000:]}")
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out waiting for {what}")
+        time.sleep(0.02)
+
+
+EMULATOR_SCRIPT = """
+import sys, time
+from labrig.drivers.sim.emulator33220a import Emulator33220A
+from labrig.drivers.sim.scpi_server import SCPIServer
+emulator = Emulator33220A(attached_load_ohm=1e6)
+with SCPIServer(emulator) as server:
+    print(server.resource, flush=True)
+    while True:
+        snap = emulator.snapshot()
+        with open(sys.argv[1], "w") as out:
+            out.write("on" if snap.output_on else "off")
+        time.sleep(0.02)
+"""
+
+
+class GeneratorProcess:
+    """A 33220A emulator served on loopback by another process, as a LAN generator is: it survives labrig,
+    can be frozen (SIGSTOP: an unresponsive generator) and reports its output state in a file."""
+
+    def __init__(self, folder: Path) -> None:
+        import subprocess
+        import sys
+
+        self.state_file = folder / "generator-output.txt"
+        self.proc = subprocess.Popen([sys.executable, "-c", EMULATOR_SCRIPT, str(self.state_file)],
+                                     stdout=subprocess.PIPE, text=True)
+        self.resource = self.proc.stdout.readline().strip()
+
+    def output_on(self) -> bool:
+        return self.state_file.read_text() == "on"
+
+    def freeze(self) -> None:
+        os.kill(self.proc.pid, signal.SIGSTOP)
+
+    def thaw(self) -> None:
+        os.kill(self.proc.pid, signal.SIGCONT)
+
+    def stop(self) -> None:
+        self.thaw()
+        self.proc.kill()
+        self.proc.wait(10)

@@ -91,7 +91,7 @@ def test_a_dropped_query_is_survived(tmp_path):
 
     def drop_soon(phase, step):
         if phase == "configure" and step.index == 1:
-            bench.world.server.faults.drop_at_command = 3
+            bench.world.server.faults.drop_at_command = 4  # the 4th is FREQ? (after OUTP:LOAD?, FREQ, SYST:ERR?)
 
     run(session, RunnerHooks(phase=drop_soon), bench=bench)
     assert output_is_off(bench) and bench.world.server.connections_accepted >= 2

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import math
 from pathlib import Path
 
@@ -9,12 +10,17 @@ import typer
 from pydantic import ValidationError
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-from labrig.bench_file import BenchConfig, load_bench
-from labrig.cli.common import console, hz, seconds, volts
+from rich.markup import escape
+
+from labrig.bench_file import BUILTIN_BENCHES, BenchConfig, load_bench
+from labrig.cli.common import USER_ERRORS, console, err_console, hz, seconds, volts
 from labrig.errors import ConfigError
+from labrig.events import AnalysisDone, EventBus, Prompt, RunFinished, StepJournaled
 from labrig.plan import SweepPlan
+from labrig.rig import FRONT_PANEL
 from labrig.robot import load_robot
-from labrig.runner import RunnerHooks, StepEvent, Terminated
+from labrig.runner import RunnerHooks, prompt_answerer
+from labrig.safety.signals import Terminated, describe
 from labrig.session.store import Session
 from labrig.sweep import (create_session, estimate, predictions_table, require_space, resumable, run_session,
                           tracking_options)
@@ -29,7 +35,7 @@ def run_sweep(
     start: str = typer.Option("10k", "--start", help="first frequency"),
     stop: str = typer.Option("100k", "--stop", help="last frequency"),
     step: str = typer.Option("1k", "--step", help="frequency step"),
-    at: str = typer.Option("75", "--volts", help="peak volts at the PZT"),
+    volts_text: str = typer.Option("75", "--volts", help="peak volts at the PZT"),
     repeats: int = typer.Option(3, "--repeats", help="repeats of the whole sweep (error bars)"),
     order: str = typer.Option("ascending", "--order", help="ascending, descending, shuffled or alternating"),
     settle: str = typer.Option("0.5s", "--settle", help="time with the drive on before recording"),
@@ -48,7 +54,7 @@ def run_sweep(
     profile = load_robot(robot, overrides)
     config = load_bench(bench)
     plan = _plan(start=hz(start, "--start"), stop=hz(stop, "--stop"), step=hz(step, "--step"),
-                 volts=volts(at, "--volts"), repeats=repeats, order=order, settle=seconds(settle, "--settle"),
+                 volts=volts(volts_text, "--volts"), repeats=repeats, order=order, settle=seconds(settle, "--settle"),
                  record=seconds(record, "--record"), seed=seed)
     dry = estimate(config, plan, sessions_dir)
     _print_plan(plan, config.name, profile.name, dry)
@@ -61,7 +67,8 @@ def run_sweep(
     _confirm_manual_settings(config, plan.volts, yes)
     with console.status("computing the model's predictions"):
         predictions = predictions_table(profile, plan)
-    session = create_session(sessions_dir, robot, profile, config, plan, tracking_options(config))
+    session = create_session(sessions_dir, robot, profile, config, plan, tracking_options(config),
+                             bench_source=bench_source(bench))
     session.write_predictions(predictions)
     console.print(f"session [bold]{session.path}[/]")
     _run(session, realtime=realtime, reposition=reposition)
@@ -133,41 +140,94 @@ def _print_plan(plan: SweepPlan, bench_name: str, robot_name: str, dry) -> None:
 
 
 def _run(session: Session, *, realtime: bool, reposition: str) -> None:
+    """Run with a progress bar subscribed to the event stream; the last line says what is known of the output."""
+    bus = EventBus(session.path.name)
+    finished: list[RunFinished] = []
+    bus.subscribe(lambda event: finished.append(event) if isinstance(event, RunFinished) else None)
+    progress = _progress_display(session, bus)
+    try:
+        with progress:
+            run_session(session, realtime=realtime, reposition=reposition, bus=bus,
+                        hooks=RunnerHooks(prompt=None))
+    except (KeyboardInterrupt, Terminated) as exc:
+        how = bus.cancel.reason if bus.cancel.cancelled else describe(exc)
+        _say(f"[yellow]interrupted ({how})[/]: finish with: labrig resume {session.path}")
+        _say_safe_state(finished)
+        raise typer.Exit(130) from None
+    except USER_ERRORS as exc:
+        _say(f"[bold red]error:[/] {escape(str(exc))}", err=True)
+        _say_safe_state(finished)
+        raise typer.Exit(2) from None
+    except OSError as exc:
+        if exc.errno != errno.ENOSPC:
+            _say_safe_state(finished)
+            raise
+        _say(f"[bold red]error:[/] the disk is full ({escape(str(exc.filename or exc))}) — free some space, then "
+             f"run labrig resume {session.path} (recorded steps are kept)", err=True)
+        _say_safe_state(finished)
+        raise typer.Exit(2) from None
+    except BaseException:
+        _say_safe_state(finished)
+        raise
+    speeds = session.speeds()
+    _say(f"[green]complete[/]: {len(session.steps())} steps recorded, {len(speeds)} analysed → "
+         f"{session.path / 'speeds.csv'}")
+    _say_safe_state(finished)
+
+
+def _progress_display(session: Session, bus: EventBus) -> Progress:
+    """A rich progress bar fed by the event stream (on the bus thread); prompts are answered at the terminal."""
     manifest = session.manifest
     columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
                TextColumn("{task.fields[freq]}"), TextColumn("last {task.fields[speed]}"),
                TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn())
-    with Progress(*columns, console=console, transient=False) as progress:
-        done = len(session.steps())
-        task = progress.add_task("sweep", total=manifest.plan.n_steps, completed=done, freq="", speed="–")
-        state = {"speed": "–"}
+    progress = Progress(*columns, console=console, transient=False)
+    task = progress.add_task("sweep", total=manifest.plan.n_steps, completed=len(session.steps()), freq="",
+                             speed="–")
 
-        def on_step(event: StepEvent) -> None:
-            progress.update(task, completed=event.done, freq=f"{format_hz(event.step.freq_hz)} run {event.step.run}",
-                            speed=state["speed"])
-
-        def on_analysis(step_id: str, summary: dict) -> None:
-            speed = summary.get("speed_mm_s")
-            if isinstance(speed, (int, float)) and math.isfinite(speed):
-                state["speed"] = f"{speed:+.2f} mm/s"
-            progress.update(task, speed=state["speed"])
-
-        def prompt(message: str) -> None:
-            progress.stop()
-            console.input(message)
+    def ask(message: str) -> str:
+        progress.stop()
+        try:
+            return console.input(message)
+        finally:
             progress.start()
 
-        hooks = RunnerHooks(on_step=on_step, on_analysis=on_analysis, prompt=prompt)
-        try:
-            run_session(session, realtime=realtime, reposition=reposition, hooks=hooks)
-        except (KeyboardInterrupt, Terminated) as exc:
-            progress.stop()
-            console.print(f"[yellow]interrupted ({'Ctrl-C' if isinstance(exc, KeyboardInterrupt) else 'SIGTERM'})"
-                          f"[/]: output switched off; finish with: labrig resume {session.path}")
-            raise typer.Exit(130) from None
-    speeds = session.speeds()
-    console.print(f"[green]complete[/]: {len(session.steps())} steps recorded, {len(speeds)} analysed → "
-                  f"{session.path / 'speeds.csv'}")
+    answer = prompt_answerer(ask, "terminal")
+
+    def on_event(event) -> None:
+        if isinstance(event, StepJournaled):
+            progress.update(task, completed=event.done, freq=f"{format_hz(event.freq_hz)} run {event.run}")
+        elif isinstance(event, AnalysisDone) and event.speed_mm_s is not None and math.isfinite(event.speed_mm_s):
+            progress.update(task, speed=f"{event.speed_mm_s:+.2f} mm/s ({format_hz(event.freq_hz or 0)})")
+        elif isinstance(event, Prompt):
+            answer(event)
+
+    bus.subscribe(on_event)
+    return progress
+
+
+def _say(text: str, err: bool = False) -> None:
+    """A console line that survives a closed terminal (SIGHUP): the session status holds the same words."""
+    try:
+        (err_console if err else console).print(text, highlight=False, soft_wrap=True)
+    except OSError:
+        pass
+
+
+def _say_safe_state(finished: list[RunFinished]) -> None:
+    """The final line: exactly what is known of the generator's output."""
+    state = finished[-1].safe_state if finished else "off_not_confirmed"
+    if state == "off_confirmed":
+        _say("[green]generator output OFF confirmed[/]")
+    elif state == "never_switched_on":
+        _say("generator output never switched on by this run")
+    else:
+        _say(f"[bold red]{FRONT_PANEL}[/]", err=True)
+
+
+def bench_source(bench: str) -> str:
+    """What the session records as its bench's origin: a built-in name, or the file's absolute path."""
+    return bench if bench in BUILTIN_BENCHES else str(Path(bench).resolve())
 
 
 def register(app: typer.Typer) -> None:

@@ -60,12 +60,14 @@ class SessionManifest(BaseModel):
     tracking: dict[str, Any] = Field(default_factory=dict, description="TrackOptions used by the live analysis")
     instruments: dict[str, str] = Field(default_factory=dict, description="identity of each instrument")
     invocations: list[Invocation] = Field(default_factory=list)
+    plan_sha256: str | None = Field(None, description="hash of plan + bench, verified by resume")
+    bench_source: str | None = Field(None, description="the bench file (absolute path) or built-in name used")
 
 
 class StepRecord(BaseModel):
     """One journal line: a recorded step, written (fsynced) before the next step begins."""
 
-    model_config = ConfigDict(extra="forbid", ser_json_inf_nan="constants")
+    model_config = ConfigDict(extra="forbid", ser_json_inf_nan="strings")  # no bare NaN/Infinity in the journal
 
     step_id: str
     run: int

@@ -16,6 +16,7 @@ from pydantic import ValidationError
 from labrig.analysis.tracking.pipeline import format_track_csv
 from labrig.atomic import append_line_durable, write_text_atomic
 from labrig.errors import SessionError
+from labrig.events import decode_nonfinite, dumps_safe
 from labrig.session.manifest import SessionManifest, Status, StepRecord, utc_now
 
 MANIFEST = "session.json"
@@ -111,19 +112,35 @@ class Session:
         return self.path / JOURNAL
 
     def steps(self) -> list[StepRecord]:
-        """Every complete journal line; a line cut short by a crash is skipped (its step is redone)."""
+        """Every complete journal line not voided later; a line cut short by a crash is skipped (its step is
+        redone). A void line (`{"void": step_id, "attempt": n, ...}`, see `void_step`) drops that attempt."""
         if not self.journal_path.exists():
             return []
         records: dict[str, StepRecord] = {}
+        voided: set[tuple[str, int]] = set()
         for line in self.journal_path.read_text(encoding="utf-8", errors="replace").splitlines():
             if not line.strip():
+                continue
+            if line.startswith('{"void"'):
+                void = _void_line(line)
+                if void is not None:
+                    voided.add(void)
+                    if void[0] in records and records[void[0]].attempt == void[1]:
+                        del records[void[0]]
                 continue
             try:
                 record = StepRecord.model_validate_json(line)
             except (ValidationError, ValueError):
                 continue
-            records.setdefault(record.step_id, record)
+            if (record.step_id, record.attempt) not in voided:
+                records.setdefault(record.step_id, record)
         return list(records.values())
+
+    def void_step(self, record: StepRecord, reason: str) -> None:
+        """Journal that this attempt of a step is not to be trusted (e.g. its video was damaged): it is redone."""
+        self._repair_journal_tail()
+        append_line_durable(self.journal_path, json.dumps({"void": record.step_id, "attempt": record.attempt,
+                                                           "reason": reason, "utc": utc_now().isoformat()}))
 
     def append_step(self, record: StepRecord) -> None:
         """Journal a recorded step durably; the step counts as done once this returns."""
@@ -142,11 +159,16 @@ class Session:
     # ---- raw files ---------------------------------------------------------------------------
     def video_stem(self, step_id: str) -> Path:
         """Where the next attempt of a step records: a fresh name, so no earlier file is overwritten."""
+        return self.next_video(step_id)[0]
+
+    def next_video(self, step_id: str) -> tuple[Path, int]:
+        """The next attempt's stem and its attempt number (kept in the journal, never parsed back)."""
         videos = self.path / "videos"
         attempt = 1
-        while any(videos.glob(f"{step_id}.a{attempt}*")):
+        while any(videos.glob(f"{step_id}.a{attempt}*")) or any(
+                (videos / "damaged").glob(f"{step_id}.a{attempt}*")):
             attempt += 1
-        return videos / f"{step_id}.a{attempt}"
+        return videos / f"{step_id}.a{attempt}", attempt
 
     def relative(self, path: Path) -> str:
         return Path(path).resolve().relative_to(self.path.resolve()).as_posix()
@@ -166,14 +188,14 @@ class Session:
         tracks = root / "tracks"
         tracks.mkdir(parents=True, exist_ok=True)
         write_text_atomic(tracks / f"{step_id}.csv", format_track_csv(track))
-        write_text_atomic(tracks / f"{step_id}.json", json.dumps(summary, indent=2, default=str))
+        write_text_atomic(tracks / f"{step_id}.json", dumps_safe(summary, indent=2))
 
     def step_summaries(self, root: Path) -> dict[str, dict[str, Any]]:
         """Per-step tracking summaries found under `root/tracks/`."""
         out: dict[str, dict[str, Any]] = {}
         for file in sorted((root / "tracks").glob("*.json")):
             try:
-                out[file.stem] = json.loads(file.read_text(encoding="utf-8"))
+                out[file.stem] = decode_nonfinite(json.loads(file.read_text(encoding="utf-8")))
             except (OSError, ValueError):
                 continue
         return out
@@ -222,6 +244,14 @@ class Session:
         if not path.exists():
             return pd.DataFrame(columns=SPEED_COLUMNS + EXTRA_SPEED_COLUMNS)
         return _read_table(path, "speeds")
+
+
+def _void_line(line: str) -> tuple[str, int] | None:
+    try:
+        data = json.loads(line)
+        return str(data["void"]), int(data["attempt"])
+    except (ValueError, KeyError, TypeError):
+        return None
 
 
 def _read_table(path: Path, what: str) -> pd.DataFrame:

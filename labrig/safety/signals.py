@@ -1,0 +1,109 @@
+"""Every catchable termination (SIGINT, SIGTERM, SIGHUP, SIGQUIT) becomes an exception in the main thread, so
+the output-off path runs; while that path runs (`shielded()`), further signals are absorbed, not raised.
+
+SIGHUP keeps an inherited "ignore" disposition: under `nohup` a closed terminal does not stop the sweep.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
+from typing import Any
+
+CAUGHT = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGQUIT)
+
+
+class Terminated(BaseException):
+    """A termination signal other than SIGINT arrived; handled like Ctrl-C (output off, session interrupted)."""
+
+    def __init__(self, signum: int = signal.SIGTERM) -> None:
+        self.signum = signum
+        super().__init__(signal.Signals(signum).name)
+
+    @property
+    def name(self) -> str:
+        return signal.Signals(self.signum).name
+
+
+class _State:
+    def __init__(self) -> None:
+        self.installed = 0
+        self.shield = 0
+        self.absorbed: list[int] = []
+        self.previous: dict[int, Any] = {}
+
+
+_state = _State()
+
+
+def _say(text: str) -> None:
+    """One line on stderr; the terminal may be gone (SIGHUP), so a failed write is ignored."""
+    try:
+        os.write(2, (text + "\n").encode())
+    except OSError:
+        pass
+
+
+def _handler(signum: int, frame: Any) -> None:
+    if _state.shield:
+        _state.absorbed.append(signum)
+        _say(f"labrig: {signal.Signals(signum).name} received while making the bench safe; please wait "
+             "(the generator output is being switched off and confirmed)")
+        return
+    if signum == signal.SIGINT:
+        raise KeyboardInterrupt()
+    raise Terminated(signum)
+
+
+@contextmanager
+def termination_guard() -> Iterator[None]:
+    """Install the handlers (main thread only; nesting is allowed and only the outermost installs)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    if _state.installed == 0:
+        for signum in CAUGHT:
+            previous = signal.getsignal(signum)
+            _state.previous[signum] = previous
+            if signum == signal.SIGHUP and previous == signal.SIG_IGN:
+                continue  # started under nohup: a closed terminal must not stop the sweep
+            signal.signal(signum, _handler)
+    _state.installed += 1
+    try:
+        yield
+    finally:
+        _state.installed -= 1
+        if _state.installed == 0:
+            for signum, previous in _state.previous.items():
+                signal.signal(signum, previous if previous is not None else signal.SIG_DFL)
+            _state.previous.clear()
+
+
+@contextmanager
+def shielded() -> Iterator[list[int]]:
+    """Absorb termination signals for the duration (cleanup that must finish: output OFF, status saved).
+
+    Yields the list of signals absorbed so far (shared, for the final message)."""
+    _state.shield += 1
+    try:
+        yield _state.absorbed
+    finally:
+        _state.shield -= 1
+
+
+def absorbed_signals() -> list[str]:
+    return [signal.Signals(s).name for s in _state.absorbed]
+
+
+def reset_absorbed() -> None:
+    _state.absorbed.clear()
+
+
+def describe(exc: BaseException) -> str:
+    """How a run was stopped, for the session status: 'Ctrl-C', 'SIGTERM', 'SIGHUP (terminal closed)', …"""
+    if isinstance(exc, Terminated):
+        return {"SIGHUP": "SIGHUP (terminal closed)"}.get(exc.name, exc.name)
+    return "Ctrl-C"
