@@ -21,6 +21,9 @@ log = logging.getLogger(__name__)
 DAMAGED_DIR = "damaged"
 #: A recording may be this many frames short or long of the plan (vendor software rounds its own lengths).
 FRAME_SLACK = 1
+#: A paced camera on a busy PC may spread its frames over longer than planned; beyond this factor the
+#: frame timing is not what the plan meant and the step is refused.
+MAX_DURATION_FACTOR = 2.0
 
 
 class DamagedRecording(LabrigError):
@@ -94,7 +97,8 @@ def verify_recording(recording: Recording, plan: SweepPlan, width: int, height: 
         problems.append(f"{recording.frames} frames instead of {expected}")
     if (recording.width, recording.height) != (width, height):
         problems.append(f"{recording.width}x{recording.height} px instead of {width}x{height}")
-    if abs(recording.duration_s - plan.record_s) > (FRAME_SLACK + 0.5) / fps:
+    too_short = recording.duration_s < plan.record_s - (FRAME_SLACK + 0.5) / fps
+    if too_short or recording.duration_s > MAX_DURATION_FACTOR * plan.record_s + FRAME_SLACK / fps:
         problems.append(f"{recording.duration_s:.3f} s long instead of {plan.record_s:g} s")
     if not problems:
         try:

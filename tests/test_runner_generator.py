@@ -1,0 +1,96 @@
+"""Issue 9 with a generator in another process, as a LAN unit is: an unresponsive generator is given up on within
+the budget with the loud front-panel line, and two labrig processes cannot drive one generator."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from bench_files import loopback_bench
+from labrig.rig import FRONT_PANEL, SAFE_OFF_BUDGET_S
+from labrig.session.store import Session
+from runner_helpers import GeneratorProcess, labrig_cmd, wait_until
+
+PLAN = ["--start", "30k", "--stop", "40k", "--step", "5k", "--repeats", "1", "--settle", "0.1s", "--record", "0.5s"]
+
+
+class Watched:
+    """A `labrig` process whose stderr is collected as it comes (the folder camera asks for each recording there)."""
+
+    def __init__(self, args: list[str], env: dict[str, str]) -> None:
+        self.proc = subprocess.Popen(labrig_cmd(*args), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                     env=env, start_new_session=True)
+        self.err: list[str] = []
+        self.out = ""
+        threading.Thread(target=lambda: self.err.extend(iter(self.proc.stderr.readline, "")), daemon=True).start()
+
+    def asked_to_record(self) -> bool:
+        return any("record" in line.lower() for line in self.err)
+
+    def finish(self, timeout: float) -> int:
+        self.out = self.proc.stdout.read() if self.proc.wait(timeout) is not None else ""
+        return self.proc.returncode
+
+
+@pytest.fixture
+def rig(tmp_path, monkeypatch):
+    generator = GeneratorProcess(tmp_path)
+    watch = tmp_path / "watch"
+    watch.mkdir()
+    bench = loopback_bench(tmp_path / "bench.toml", generator.resource, watch, timeout_s=0.4)
+    import os
+
+    env = dict(os.environ, LABRIG_LOCK_DIR=str(tmp_path / "locks"))
+    yield generator, bench, env
+    generator.stop()
+
+
+def _sweep(tmp_path: Path, bench: Path, env: dict[str, str]) -> Watched:
+    return Watched(["run-sweep", "--robot", "60deg", "--bench", str(bench), "--sessions-dir", str(tmp_path / "s"),
+                    "--yes", *PLAN], env)
+
+
+@pytest.mark.slow
+def test_ctrl_c_with_an_unresponsive_generator_gives_up_in_time_and_says_so(tmp_path, rig):
+    generator, bench, env = rig
+    sweep = _sweep(tmp_path, bench, env)
+    wait_until(sweep.asked_to_record, 120, "the folder camera's request", sweep.proc)
+    assert generator.output_on()
+    generator.freeze()  # the generator stops answering with its output on
+    started = time.monotonic()
+    sweep.proc.send_signal(signal.SIGINT)
+    code = sweep.finish(60)
+    elapsed = time.monotonic() - started
+    assert code == 130
+    assert elapsed < SAFE_OFF_BUDGET_S + 4, elapsed
+    assert "output switched off" not in sweep.out and "OFF confirmed" not in sweep.out
+    assert sweep.err[-1].strip() == FRONT_PANEL
+    session = Session.open(next((tmp_path / "s").iterdir()))
+    assert session.manifest.status == "interrupted" and FRONT_PANEL in session.manifest.status_detail
+    assert "Traceback" not in "".join(sweep.err)
+
+
+@pytest.mark.slow
+def test_two_processes_cannot_drive_one_generator(tmp_path, rig):
+    generator, bench, env = rig
+    first = _sweep(tmp_path, bench, env)
+    wait_until(first.asked_to_record, 120, "the first sweep to switch on", first.proc)
+    second = subprocess.run(labrig_cmd("bench", "check", "--bench", str(bench)), capture_output=True, text=True,
+                            env=env, timeout=60)
+    assert second.returncode == 2
+    assert "in use by another labrig process" in second.stderr and "Traceback" not in second.stderr
+    assert generator.output_on()  # the second process sent nothing: the first one's step goes on
+    # the emergency switch is never locked out
+    safe = subprocess.run(labrig_cmd("safe", "--bench", str(bench)), capture_output=True, text=True, env=env,
+                          timeout=60)
+    assert safe.returncode == 0 and "OFF (confirmed)" in safe.stdout
+    first.proc.send_signal(signal.SIGINT)
+    assert first.finish(60) == 130
+    third = subprocess.run(labrig_cmd("bench", "check", "--bench", str(bench)), capture_output=True, text=True,
+                           env=env, timeout=60)
+    assert third.returncode == 0, third.stderr  # the lock went with its process
