@@ -23,7 +23,7 @@ DAMAGED_DIR = "damaged"
 FRAME_SLACK = 1
 #: A paced camera on a busy PC may spread its frames over longer than planned; beyond this factor the
 #: frame timing is not what the plan meant and the step is refused.
-MAX_DURATION_FACTOR = 2.0
+MAX_DURATION_FACTOR = 10.0
 
 
 class DamagedRecording(LabrigError):

@@ -28,9 +28,10 @@ DRIVE_ON_HEADROOM_S = 1.0
 #: Pauses between attempts of `Rig.safe_off` (None ends the attempts): about 2 s in all.
 SAFE_OFF_RETRY_PAUSES_S = (0.25, 0.5, 1.0, None)
 #: Longest time `Rig.safe_off` keeps trying before it gives up and tells the operator to use the front panel.
-SAFE_OFF_BUDGET_S = 8.0
+SAFE_OFF_BUDGET_S = 6.0
 #: Relative tolerance of the after-recording check of frequency and amplitude against the step's read-back.
 STATE_TOLERANCE = 1e-6
+ABANDONED = "labrig-safe-off-abandoned"
 FRONT_PANEL = "could not confirm OFF: switch the generator's output off at its front panel now"
 
 
@@ -279,6 +280,7 @@ class Rig:
             if self._off_confirmed:
                 return True
             self._gave_up = True
+            attempt.name = ABANDONED  # its late complaints would land after the operator's final line
         log.error(FRONT_PANEL)
         return False
 
@@ -333,6 +335,17 @@ def emergency_off(config: BenchConfig) -> bool:
         return not connection.query_bool("OUTP?")
     finally:
         connection.close()
+
+
+class _AbandonedAttempts(logging.Filter):
+    """Drops log records of a safe-off attempt that was given up on (it may still be blocked on a dead link)."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return record.threadName != ABANDONED
+
+
+if logging.lastResort is not None:
+    logging.lastResort.addFilter(_AbandonedAttempts())
 
 
 def _quietly(action, what: str) -> None:

@@ -21,7 +21,7 @@ from labrig.errors import LabrigError
 from labrig.integrity import check_record, set_aside, verify_recording
 from labrig.plan import PlannedStep, SweepPlan
 from labrig.rig import FRONT_PANEL, Rig
-from labrig.safety.signals import Terminated, describe, shielded, termination_guard
+from labrig.safety.signals import Terminated, deferred, describe, shielded, termination_guard
 from labrig.session.manifest import StepRecord, utc_now
 from labrig.session.store import Session
 from labrig.worker import AnalysisWorker, StepAnalyzer, analyze_step
@@ -171,7 +171,8 @@ class SweepRunner:
         worker.warm_up()
         self.set_aside_damaged()
         for record in self.unanalysed():
-            worker.submit(record.step_id, self.session.path / record.video, self.session.path / "tracks")
+            with deferred():
+                worker.submit(record.step_id, self.session.path / record.video, self.session.path / "tracks")
         todo = self.remaining()
         total = self.plan.n_steps
         done = total - len(todo)
@@ -188,7 +189,8 @@ class SweepRunner:
             done += 1
             self.bus.publish(ev.StepJournaled(step_id=step.step_id, run=step.run, freq_hz=step.freq_hz, done=done,
                                               total=total))
-            worker.submit(step.step_id, self.session.path / record.video, self.session.path / "tracks")
+            with deferred():
+                worker.submit(step.step_id, self.session.path / record.video, self.session.path / "tracks")
 
     def _phase(self, phase: ev.Phase, step: PlannedStep) -> None:
         self.bus.publish(ev.PhaseChanged(step_id=step.step_id, phase=phase))

@@ -136,4 +136,11 @@ class AnalysisWorker:
         self.check()
 
     def close(self, wait: bool = True) -> None:
+        """Shut the pool down; when abandoning (`wait=False`) its worker is terminated too, so the exit never
+        waits on an analysis nobody will read."""
+        processes = list(getattr(self._pool, "_processes", {}).values())  # no public way before Python 3.14
         self._pool.shutdown(wait=wait, cancel_futures=not wait)
+        if not wait:
+            for process in processes:
+                if process.is_alive():
+                    process.terminate()

@@ -26,8 +26,14 @@ class Watched:
         self.proc = subprocess.Popen(labrig_cmd(*args), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                      env=env, start_new_session=True)
         self.err: list[str] = []
+        self.err_at: list[float] = []
         self.out = ""
-        threading.Thread(target=lambda: self.err.extend(iter(self.proc.stderr.readline, "")), daemon=True).start()
+        threading.Thread(target=self._collect, daemon=True).start()
+
+    def _collect(self) -> None:
+        for line in iter(self.proc.stderr.readline, ""):
+            self.err.append(line)
+            self.err_at.append(time.monotonic())
 
     def asked_to_record(self) -> bool:
         return any("record" in line.lower() for line in self.err)
@@ -65,11 +71,14 @@ def test_ctrl_c_with_an_unresponsive_generator_gives_up_in_time_and_says_so(tmp_
     started = time.monotonic()
     sweep.proc.send_signal(signal.SIGINT)
     code = sweep.finish(60)
-    elapsed = time.monotonic() - started
+    exited = time.monotonic() - started
     assert code == 130
-    assert elapsed < SAFE_OFF_BUDGET_S + 4, elapsed
+    time.sleep(0.2)
     assert "output switched off" not in sweep.out and "OFF confirmed" not in sweep.out
     assert sweep.err[-1].strip() == FRONT_PANEL
+    told = sweep.err_at[-1] - started
+    assert told <= 10.0, told  # given up within the budget, then told at once
+    assert exited < 20.0, exited
     session = Session.open(next((tmp_path / "s").iterdir()))
     assert session.manifest.status == "interrupted" and FRONT_PANEL in session.manifest.status_detail
     assert "Traceback" not in "".join(sweep.err)

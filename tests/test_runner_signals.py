@@ -65,7 +65,9 @@ def test_every_catchable_signal_switches_off_and_marks_interrupted(tmp_path, sig
         time.sleep(0.05)
     out, err = proc.communicate(timeout=60)
     text = out.decode() + err.decode()
-    assert proc.returncode == 130, text[-2000:]
+    # a signal of the burst may land after labrig finished and Python reset its handlers: it then ends the
+    # process (-SIGINT) after the final line was printed; every check below still holds
+    assert proc.returncode == 130 or (burst > 1 and proc.returncode == -signum), text[-2000:]
     assert "Traceback" not in text and "labrig resume" in text
     assert out.decode().rstrip().splitlines()[-1] == "generator output OFF confirmed"
     session = Session.open(next(sessions.iterdir()))

@@ -20,7 +20,7 @@ from labrig.plan import SweepPlan
 from labrig.rig import FRONT_PANEL
 from labrig.robot import load_robot
 from labrig.runner import RunnerHooks, prompt_answerer
-from labrig.safety.signals import Terminated, describe
+from labrig.safety.signals import Terminated, absorb_until_exit, describe, termination_guard
 from labrig.session.store import Session
 from labrig.sweep import (create_session, estimate, predictions_table, require_space, resumable, run_session,
                           tracking_options)
@@ -146,9 +146,12 @@ def _run(session: Session, *, realtime: bool, reposition: str) -> None:
     bus.subscribe(lambda event: finished.append(event) if isinstance(event, RunFinished) else None)
     progress = _progress_display(session, bus)
     try:
-        with progress:
-            run_session(session, realtime=realtime, reposition=reposition, bus=bus,
-                        hooks=RunnerHooks(prompt=None))
+        try:
+            with termination_guard(), progress:
+                run_session(session, realtime=realtime, reposition=reposition, bus=bus,
+                            hooks=RunnerHooks(prompt=None))
+        finally:
+            absorb_until_exit()
     except (KeyboardInterrupt, Terminated) as exc:
         how = bus.cancel.reason if bus.cancel.cancelled else describe(exc)
         _say(f"[yellow]interrupted ({how})[/]: finish with: labrig resume {session.path}")

@@ -28,12 +28,19 @@ class Terminated(BaseException):
         return signal.Signals(self.signum).name
 
 
+class Interrupted(KeyboardInterrupt):
+    """SIGINT (Ctrl-C) as labrig raises it. A subclass on purpose: CPython turns an exit after a bare
+    KeyboardInterrupt that crossed an `exec` into death by SIGINT, hiding the exit status labrig sets (130)."""
+
+
 class _State:
     def __init__(self) -> None:
         self.installed = 0
         self.shield = 0
         self.absorbed: list[int] = []
         self.previous: dict[int, Any] = {}
+        self.defer = 0
+        self.deferred: list[int] = []
 
 
 _state = _State()
@@ -48,13 +55,16 @@ def _say(text: str) -> None:
 
 
 def _handler(signum: int, frame: Any) -> None:
+    if _state.defer:
+        _state.deferred.append(signum)
+        return
     if _state.shield:
         _state.absorbed.append(signum)
         _say(f"labrig: {signal.Signals(signum).name} received while making the bench safe; please wait "
              "(the generator output is being switched off and confirmed)")
         return
     if signum == signal.SIGINT:
-        raise KeyboardInterrupt()
+        raise Interrupted()
     raise Terminated(signum)
 
 
@@ -92,6 +102,34 @@ def shielded() -> Iterator[list[int]]:
         yield _state.absorbed
     finally:
         _state.shield -= 1
+
+
+@contextmanager
+def deferred() -> Iterator[None]:
+    """Hold a termination signal until the block is over, then raise it: for steps that must not be cut in
+    the middle (handing a video to the worker pool, whose internal queues an exception would corrupt)."""
+    _state.defer += 1
+    try:
+        yield
+    finally:
+        _state.defer -= 1
+        if not _state.defer and _state.deferred:
+            signum = _state.deferred.pop(0)
+            _state.deferred.clear()
+            _handler(signum, None)
+
+
+def absorb_until_exit() -> None:
+    """The run is over and the bench safe: from now on every termination signal is absorbed (with the 'please
+    wait' line), so a late Ctrl-C cannot turn the exit into a traceback. For the CLI, just before it exits."""
+    if threading.current_thread() is not threading.main_thread():
+        return
+    _state.shield += 1
+    for signum in CAUGHT:
+        if signum == signal.SIGHUP and signal.getsignal(signum) == signal.SIG_IGN:
+            continue
+        signal.signal(signum, _handler)
+    _state.installed += 1  # never restored: the process is exiting
 
 
 def absorbed_signals() -> list[str]:
