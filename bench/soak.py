@@ -222,13 +222,15 @@ def report(results: list[dict], has_disk: bool) -> None:
         c["corrupt"] += r["corrupt"]
         c["not_complete"] += not r["complete"]
         c["traceback"] += r["traceback"]
+        c["hit"] += r["code"] != 0
     total = sum(by_kind.values(), Counter())
-    print(f"{'fault':14s} trials  on-unannounced  on-announced  on-after-kill  lost  dup  corrupt  incomplete  "
+    print(f"{'fault':14s} trials  hit  on-unannounced  on-announced  on-after-kill  lost  dup  corrupt  incomplete  "
           "traceback")
     for kind, c in sorted(by_kind.items()) + [("TOTAL", total)]:
-        print(f"{kind:14s} {c['trials']:6d}  {c['left_on_unannounced']:14d}  {c['left_on_announced']:12d}  "
-              f"{c['left_on_after_sigkill']:13d}  {c['lost']:4d}  {c['duplicated']:3d}  {c['corrupt']:7d}  "
+        print(f"{kind:14s} {c['trials']:6d}  {c['hit']:3d}  {c['left_on_unannounced']:14d}  "
+              f"{c['left_on_announced']:12d}  {c['left_on_after_sigkill']:13d}  {c['lost']:4d}  {c['duplicated']:3d}  {c['corrupt']:7d}  "
               f"{c['not_complete']:10d}  {c['traceback']:9d}")
+    print("hit: the sweep ended early because of the fault (the others finished before it landed)")
     if not has_disk:
         print("note: disk-full faults skipped (no tmpfs could be mounted: needs root)")
     goals = {"output left on after a catchable fault without the front-panel line": total["left_on_unannounced"],

@@ -355,7 +355,7 @@ class EventLog:
             log.warning("could not append to %s: %s", self.path, exc)
 
 
-__all__ = ["AnalysisDone", "Cancelled", "CancelToken", "Event", "EventBus", "EventLog", "OutputOff",
-           "OutputOn", "Phase", "PhaseChanged", "Prompt", "PromptAnswered", "PromptReply", "RecordingSaved", "RunError",
-           "RunFinished", "RunStarted", "SafeState", "StepJournaled", "StepStarted", "RunWarning", "decode",
+__all__ = ["AnalysisDone", "Cancelled", "CancelToken", "Event", "EventBus", "EventLog", "OutputOff", "OutputOn",
+           "Phase", "PhaseChanged", "Prompt", "PromptAnswered", "PromptReply", "RecordingSaved", "RunError",
+           "RunFinished", "RunStarted", "RunWarning", "SafeState", "StepJournaled", "StepStarted", "decode",
            "decode_nonfinite", "dumps_safe", "encode", "json_safe"]

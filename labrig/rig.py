@@ -16,7 +16,7 @@ import numpy as np
 from labrig.drivers.agilent33220a import Agilent33220A
 from labrig.drivers.amplifier import KrohnHite7602M
 from labrig.drivers.camera.base import Camera, CameraSettings
-from labrig.drivers.errors import ConnectionFailed, LimitExceeded
+from labrig.drivers.errors import ConnectionFailed, DriverError, LimitExceeded
 from labrig.bench_file import BenchConfig, SimConfig
 from labrig.errors import ConfigError, LabrigError
 from labrig.plan import SweepPlan
@@ -333,6 +333,9 @@ def emergency_off(config: BenchConfig) -> bool:
     try:
         connection.send_urgent("OUTP OFF")
         return not connection.query_bool("OUTP?")
+    except DriverError as exc:
+        log.error("%s", exc)
+        return False
     finally:
         connection.close()
 

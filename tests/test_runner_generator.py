@@ -99,7 +99,8 @@ def test_two_processes_cannot_drive_one_generator(tmp_path, rig):
                           timeout=60)
     assert safe.returncode == 0 and "OFF (confirmed)" in safe.stdout
     first.proc.send_signal(signal.SIGINT)
-    assert first.finish(60) == 130
+    assert first.finish(60) in (2, 130)  # interrupted, or failed already: its output was switched off under it
+    assert Session.open(next((tmp_path / "s").iterdir())).manifest.status in ("interrupted", "failed")
     third = subprocess.run(labrig_cmd("bench", "check", "--bench", str(bench)), capture_output=True, text=True,
                            env=env, timeout=60)
     assert third.returncode == 0, third.stderr  # the lock went with its process

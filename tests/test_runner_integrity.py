@@ -131,7 +131,8 @@ def test_after_a_reset_between_steps_the_load_is_prepared_again_before_the_ampli
 
 
 @pytest.mark.parametrize(("old", "new", "message"), [
-    ("input_impedance_ohm = 1e6", "input_impedance_ohm = inf", "amplifier.input_impedance_ohm: Input should be a finite"),
+    ("input_impedance_ohm = 1e6", "input_impedance_ohm = inf",
+     "amplifier.input_impedance_ohm: Input should be a finite"),
     ("max_drive_on_s = 30.0", "max_drive_on_s = inf", "safety.max_drive_on_s: Input should be a finite"),
     ("gain_v_per_v = 20.0", "gain_v_per_v = 1000.0", "outside the amplifier's documented range"),
 ])

@@ -7,9 +7,9 @@ import math
 import typer
 from rich.table import Table
 
-from labrig.rig import Rig, emergency_off
+from labrig.rig import FRONT_PANEL, Rig, emergency_off
 from labrig.bench_file import load_bench
-from labrig.cli.common import console, volts
+from labrig.cli.common import console, err_console, volts
 
 bench_app = typer.Typer(help="Check a bench's instruments and limits.", no_args_is_help=True)
 
@@ -19,11 +19,11 @@ BENCH_HELP = "built-in bench name (sim) or a bench TOML file"
 @bench_app.command("check")
 def bench_check(
     bench: str = typer.Option("sim", "--bench", help=BENCH_HELP),
-    at: str = typer.Option("75", "--volts", help="PZT peak voltage to size the generator amplitude for"),
+    volts_text: str = typer.Option("75", "--volts", help="PZT peak voltage to size the generator amplitude for"),
 ) -> None:
     """Connect, print each instrument's identity, the limits and the generator Vpp for 75 V; outputs stay off."""
     config = load_bench(bench)
-    target = volts(at, "--volts")
+    target = volts(volts_text, "--volts")
     with Rig(config, open_camera=config.camera.backend == "sim") as opened:
         ids = opened.identities()
         table = Table(title=f"bench {config.name}", show_header=False)
@@ -45,14 +45,19 @@ def bench_check(
 
 
 def safe(bench: str = typer.Option("sim", "--bench", help=BENCH_HELP)) -> None:
-    """Switch every output off (for use from another terminal, or after a crash)."""
+    """Switch every output off (for use from another terminal, or after a crash); never blocked by the lock a
+    running sweep holds on the generator. Exits 1, with the front-panel instruction, if OFF is not confirmed."""
     config = load_bench(bench)
     if config.is_simulated:  # the sim bench's emulator lives only inside the process that started it
         with Rig(config, open_camera=False) as opened:
             confirmed = opened.safe_off()
     else:
         confirmed = emergency_off(config)
-    console.print(f"generator output OFF{' (confirmed)' if confirmed else ' sent, NOT confirmed — check the unit'}")
+    if confirmed:
+        console.print("generator output OFF (confirmed)")
+    else:
+        err_console.print(f"[bold red]{FRONT_PANEL}[/]")
+        raise typer.Exit(1)
 
 
 def register(app: typer.Typer) -> None:
