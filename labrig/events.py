@@ -274,6 +274,7 @@ class EventBus:
         self._lock = threading.Lock()
         self._thread: threading.Thread | None = None
         self.cancel = CancelToken()
+        self.finished: RunFinished | None = None  # the run's verdict, once published
 
     def subscribe(self, subscriber: Subscriber) -> Subscriber:
         with self._lock:
@@ -289,6 +290,8 @@ class EventBus:
         """Queue `event` for the subscribers (filling in the session name); returns it."""
         if not event.session and self.session:
             event = event.model_copy(update={"session": self.session})
+        if isinstance(event, RunFinished):
+            self.finished = event
         self._ensure_thread()
         self._queue.put(event)
         return event

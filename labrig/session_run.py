@@ -67,6 +67,14 @@ def run_session(session: Session, *, realtime: bool = False, reposition: Reposit
                 session.save_manifest(manifest)
                 SweepRunner(session, bench, manifest.plan, manifest.tracking, reposition=reposition,
                             hooks=hooks, bus=bus).run()
+            except BaseException as exc:
+                if bus.finished is None:  # failed between opening the bench and the runner's own handling
+                    with shielded():
+                        bench.close()
+                        status = "interrupted" if isinstance(exc, (KeyboardInterrupt, Terminated)) else "failed"
+                        finish(session, bus, bench.safe_state, status, describe(exc) if status == "interrupted"
+                               else f"{type(exc).__name__}: {exc}")
+                raise
             finally:
                 with shielded():
                     bench.close()

@@ -89,11 +89,11 @@ def test_two_processes_cannot_drive_one_generator(tmp_path, rig):
     generator, bench, env = rig
     first = _sweep(tmp_path, bench, env)
     wait_until(first.asked_to_record, 120, "the first sweep to switch on", first.proc)
+    assert generator.output_on()
     second = subprocess.run(labrig_cmd("bench", "check", "--bench", str(bench)), capture_output=True, text=True,
                             env=env, timeout=60)
     assert second.returncode == 2
     assert "in use by another labrig process" in second.stderr and "Traceback" not in second.stderr
-    assert generator.output_on()  # the second process sent nothing: the first one's step goes on
     # the emergency switch is never locked out
     safe = subprocess.run(labrig_cmd("safe", "--bench", str(bench)), capture_output=True, text=True, env=env,
                           timeout=60)

@@ -142,8 +142,6 @@ def _print_plan(plan: SweepPlan, bench_name: str, robot_name: str, dry) -> None:
 def _run(session: Session, *, realtime: bool, reposition: str) -> None:
     """Run with a progress bar subscribed to the event stream; the last line says what is known of the output."""
     bus = EventBus(session.path.name)
-    finished: list[RunFinished] = []
-    bus.subscribe(lambda event: finished.append(event) if isinstance(event, RunFinished) else None)
     progress = _progress_display(session, bus)
     try:
         try:
@@ -155,27 +153,27 @@ def _run(session: Session, *, realtime: bool, reposition: str) -> None:
     except (KeyboardInterrupt, Terminated) as exc:
         how = bus.cancel.reason if bus.cancel.cancelled else describe(exc)
         _say(f"[yellow]interrupted ({how})[/]: finish with: labrig resume {session.path}")
-        _say_safe_state(finished)
+        _say_safe_state(bus.finished)
         raise typer.Exit(130) from None
     except USER_ERRORS as exc:
         _say(f"[bold red]error:[/] {escape(str(exc))}", err=True)
-        _say_safe_state(finished)
+        _say_safe_state(bus.finished)
         raise typer.Exit(2) from None
     except OSError as exc:
         if exc.errno != errno.ENOSPC:
-            _say_safe_state(finished)
+            _say_safe_state(bus.finished)
             raise
         _say(f"[bold red]error:[/] the disk is full ({escape(str(exc.filename or exc))}) — free some space, then "
              f"run labrig resume {session.path} (recorded steps are kept)", err=True)
-        _say_safe_state(finished)
+        _say_safe_state(bus.finished)
         raise typer.Exit(2) from None
     except BaseException:
-        _say_safe_state(finished)
+        _say_safe_state(bus.finished)
         raise
     speeds = session.speeds()
     _say(f"[green]complete[/]: {len(session.steps())} steps recorded, {len(speeds)} analysed → "
          f"{session.path / 'speeds.csv'}")
-    _say_safe_state(finished)
+    _say_safe_state(bus.finished)
 
 
 def _progress_display(session: Session, bus: EventBus) -> Progress:
@@ -217,9 +215,12 @@ def _say(text: str, err: bool = False) -> None:
         pass
 
 
-def _say_safe_state(finished: list[RunFinished]) -> None:
+def _say_safe_state(finished: RunFinished | None) -> None:
     """The final line: exactly what is known of the generator's output."""
-    state = finished[-1].safe_state if finished else "off_not_confirmed"
+    if finished is None:  # refused before the bench was opened
+        _say("nothing was switched on (the bench was not opened)")
+        return
+    state = finished.safe_state
     if state == "off_confirmed":
         _say("[green]generator output OFF confirmed[/]")
     elif state == "never_switched_on":
