@@ -345,11 +345,17 @@ class SweepRunner:
             worker.close(wait=status == "complete")
             if exc is not None:
                 self.bus.publish(ev.RunError(message=str(exc), error_type=type(exc).__name__))
+            late: Exception | None = None
             if status == "complete":
-                self.session.rebuild_speeds()
+                try:
+                    self.session.rebuild_speeds()
+                except Exception as error:  # noqa: BLE001 - e.g. a full disk: the session is not complete
+                    late, status, detail = error, "failed", f"could not rebuild speeds.csv: {error}"
             else:
                 self._finish_speeds()
             finish(self.session, self.bus, self.bench.safe_state, status, detail)
+        if late is not None:
+            raise late
 
     def _warn(self, message: str) -> None:
         log.warning(message)
