@@ -70,4 +70,8 @@ def run(argv: list[str] | None = None) -> int:
 
 def main() -> None:
     """Console-script entry point."""
-    sys.exit(run())
+    code = run()
+    from labrig.safety.signals import absorb_until_exit
+
+    absorb_until_exit()  # the process is exiting: a late Ctrl-C must not turn that into a traceback
+    sys.exit(code)

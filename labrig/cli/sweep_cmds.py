@@ -20,7 +20,7 @@ from labrig.plan import SweepPlan
 from labrig.rig import FRONT_PANEL
 from labrig.robot import load_robot
 from labrig.runner import RunnerHooks, prompt_answerer
-from labrig.safety.signals import Terminated, absorb_until_exit, describe, termination_guard
+from labrig.safety.signals import Terminated, describe, shielded, termination_guard
 from labrig.session.store import Session
 from labrig.sweep import (create_session, estimate, predictions_table, require_space, resumable, run_session,
                           tracking_options)
@@ -140,40 +140,46 @@ def _print_plan(plan: SweepPlan, bench_name: str, robot_name: str, dry) -> None:
 
 
 def _run(session: Session, *, realtime: bool, reposition: str) -> None:
-    """Run with a progress bar subscribed to the event stream; the last line says what is known of the output."""
+    """Run with a progress bar subscribed to the event stream; the last line says what is known of the output.
+    Signals stay handled until that line is printed (late ones are absorbed, never a traceback)."""
     bus = EventBus(session.path.name)
     progress = _progress_display(session, bus)
-    try:
+    with termination_guard():
+        outcome: BaseException | None = None
         try:
-            with termination_guard(), progress:
+            with progress:
                 run_session(session, realtime=realtime, reposition=reposition, bus=bus,
                             hooks=RunnerHooks(prompt=None))
-        finally:
-            absorb_until_exit()
-    except (KeyboardInterrupt, Terminated) as exc:
-        how = bus.cancel.reason if bus.cancel.cancelled else describe(exc)
+        except BaseException as exc:  # noqa: BLE001 - reported below, with the safe state last
+            outcome = exc
+        with shielded():
+            _report(session, bus, outcome)
+
+
+def _report(session: Session, bus: EventBus, outcome: BaseException | None) -> None:
+    """The closing lines of a run (and its exit code), the safe-state line always last."""
+    if outcome is None:
+        speeds = session.speeds()
+        _say(f"[green]complete[/]: {len(session.steps())} steps recorded, {len(speeds)} analysed → "
+             f"{session.path / 'speeds.csv'}")
+        _say_safe_state(bus.finished)
+        return
+    if isinstance(outcome, (KeyboardInterrupt, Terminated)):
+        how = bus.cancel.reason if bus.cancel.cancelled else describe(outcome)
         _say(f"[yellow]interrupted ({how})[/]: finish with: labrig resume {session.path}")
+        code = 130
+    elif isinstance(outcome, USER_ERRORS):
+        _say(f"[bold red]error:[/] {escape(str(outcome))}", err=True)
+        code = 2
+    elif isinstance(outcome, OSError) and outcome.errno == errno.ENOSPC:
+        _say(f"[bold red]error:[/] the disk is full ({escape(str(outcome.filename or outcome))}) — free some "
+             f"space, then run labrig resume {session.path} (recorded steps are kept)", err=True)
+        code = 2
+    else:
         _say_safe_state(bus.finished)
-        raise typer.Exit(130) from None
-    except USER_ERRORS as exc:
-        _say(f"[bold red]error:[/] {escape(str(exc))}", err=True)
-        _say_safe_state(bus.finished)
-        raise typer.Exit(2) from None
-    except OSError as exc:
-        if exc.errno != errno.ENOSPC:
-            _say_safe_state(bus.finished)
-            raise
-        _say(f"[bold red]error:[/] the disk is full ({escape(str(exc.filename or exc))}) — free some space, then "
-             f"run labrig resume {session.path} (recorded steps are kept)", err=True)
-        _say_safe_state(bus.finished)
-        raise typer.Exit(2) from None
-    except BaseException:
-        _say_safe_state(bus.finished)
-        raise
-    speeds = session.speeds()
-    _say(f"[green]complete[/]: {len(session.steps())} steps recorded, {len(speeds)} analysed → "
-         f"{session.path / 'speeds.csv'}")
+        raise outcome
     _say_safe_state(bus.finished)
+    raise typer.Exit(code) from None
 
 
 def _progress_display(session: Session, bus: EventBus) -> Progress:
