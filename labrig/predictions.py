@@ -4,9 +4,14 @@ grid beside them, for the nominal model of a sweep and for every fitted model al
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
+
+if TYPE_CHECKING:
+    from labrig.plan import SweepPlan
+    from labrig.robot import RobotProfile
 
 #: Spacing of the fine prediction grid stored beside the plan's own frequencies (nominal and fitted alike).
 FINE_GRID_HZ = 100.0
@@ -29,3 +34,12 @@ def prediction_table(speeds_mm_s: Callable[[np.ndarray], np.ndarray], plan_freqs
     freqs = np.concatenate([plan, fine])
     return pd.DataFrame({"freq_hz": freqs, "speed_mm_s": speeds_mm_s(freqs),
                          "grid": ["plan"] * plan.size + ["fine"] * fine.size})
+
+
+def predictions_table(profile: RobotProfile, plan: SweepPlan, progress=None) -> pd.DataFrame:  # noqa: ANN001
+    """The nominal model's speed at the plan's frequencies and on the fine grid over the same range."""
+    from labrig.analysis.model import sweep
+
+    amplitude = profile.amplitude_for(plan.volts)
+    return prediction_table(lambda freqs: sweep(profile.params, freqs, amplitude, progress=progress) * 1e3,
+                            plan.frequencies())

@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import multiprocessing
+import os
 import threading
+import time
 from concurrent.futures import Future, ProcessPoolExecutor
 from pathlib import Path
 from typing import Any, Callable
@@ -28,6 +30,30 @@ def analyze_step(video: str, options: dict[str, Any], tracks_dir: str, step_id: 
     return step.summary
 
 
+#: How often a worker process checks that its parent is still alive.
+PARENT_POLL_S = 0.5
+
+
+def watch_parent(parent_pid: int) -> None:
+    """Pool initializer: exit this worker as soon as the labrig process that started it is gone (SIGKILL, crash),
+    so no worker — and with it no multiprocessing resource tracker, which exits when its last user does — is
+    left behind. The parent's death shows as a changed parent pid (the orphan is re-parented)."""
+    import os
+    import signal
+
+    for signum in (signal.SIGINT, signal.SIGHUP, signal.SIGQUIT):  # the terminal's signals are the parent's
+        signal.signal(signum, signal.SIG_IGN)  # to handle: it then shuts this worker down
+    if os.getppid() != parent_pid:
+        os._exit(0)
+
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(PARENT_POLL_S)
+        os._exit(0)
+
+    threading.Thread(target=watch, daemon=True, name="labrig-parent-watch").start()
+
+
 def warm_up() -> None:
     """Import the tracker (and load its compiled kernels) so the first step's analysis starts at once."""
     import labrig.analysis.tracking  # noqa: F401
@@ -44,7 +70,8 @@ class AnalysisWorker:
         self._options = options
         self._analyzer = analyzer
         self._on_done = on_done
-        self._pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"))
+        self._pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
+                                         initializer=watch_parent, initargs=(os.getpid(),))
         self._futures: dict[str, Future] = {}
         self._failure: BaseException | None = None
         self._lock = threading.Lock()
@@ -93,4 +120,11 @@ class AnalysisWorker:
         self.check()
 
     def close(self, wait: bool = True) -> None:
+        """Shut the pool down; when abandoning (`wait=False`) its worker is terminated too, so the exit never
+        waits on an analysis nobody will read."""
+        processes = list(getattr(self._pool, "_processes", {}).values())  # no public way before Python 3.14
         self._pool.shutdown(wait=wait, cancel_futures=not wait)
+        if not wait:
+            for process in processes:
+                if process.is_alive():
+                    process.terminate()

@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING
 import typer
 from rich.table import Table
 
-from labrig.cli.common import VISA_LIBRARY_HELP, console, visa_library, volts
+from labrig.cli.common import VISA_LIBRARY_HELP, console, err_console, visa_library, volts
 
 if TYPE_CHECKING:
     from labrig.rig import Rig
@@ -25,7 +25,7 @@ CAMERAS_OPENED_BY_CHECK = ("sim", "basler")
 @bench_app.command("check")
 def bench_check(
     bench: str = typer.Option("sim", "--bench", help=BENCH_HELP),
-    at: str = typer.Option("75", "--volts", help="PZT peak voltage to size the generator amplitude for"),
+    volts_text: str = typer.Option("75", "--volts", help="PZT peak voltage to size the generator amplitude for"),
     library: Path | None = typer.Option(None, "--visa-library", help=VISA_LIBRARY_HELP),
 ) -> None:
     """Connect, print each instrument's identity, the limits and the generator Vpp for 75 V; outputs stay off.
@@ -38,7 +38,7 @@ def bench_check(
     from labrig.rig import Rig, check_plan
 
     config = load_bench(bench)
-    target = volts(at, "--volts")
+    target = volts(volts_text, "--volts")
     check_pzt_volts(config, target)
     check_plan(config, SweepPlan(volts=target, repeats=1))  # amplifier current over the default sweep
     with Rig(config, open_camera=config.camera.backend in CAMERAS_OPENED_BY_CHECK,
@@ -75,9 +75,10 @@ def camera_details(opened: Rig) -> dict[str, str]:
 
 def safe(bench: str = typer.Option("sim", "--bench", help=BENCH_HELP),
          library: Path | None = typer.Option(None, "--visa-library", help=VISA_LIBRARY_HELP)) -> None:
-    """Switch every output off (for use from another terminal, or after a crash)."""
+    """Switch every output off (for use from another terminal, or after a crash); never blocked by the lock a
+    running sweep holds on the generator. Exits 1, with the front-panel instruction, if OFF is not confirmed."""
     from labrig.bench_file import load_bench
-    from labrig.rig import Rig, emergency_off
+    from labrig.rig import FRONT_PANEL, Rig, emergency_off
 
     config = load_bench(bench)
     if config.is_simulated:  # the sim bench's emulator lives only inside the process that started it
@@ -85,7 +86,11 @@ def safe(bench: str = typer.Option("sim", "--bench", help=BENCH_HELP),
             confirmed = opened.safe_off()
     else:
         confirmed = emergency_off(config, visa_library(library))
-    console.print(f"generator output OFF{' (confirmed)' if confirmed else ' sent, NOT confirmed — check the unit'}")
+    if confirmed:
+        console.print("generator output OFF (confirmed)")
+    else:
+        err_console.print(f"[bold red]{FRONT_PANEL}[/]")
+        raise typer.Exit(1)
 
 
 def register(app: typer.Typer) -> None:

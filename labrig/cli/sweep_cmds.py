@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import math
 import tempfile
 from pathlib import Path
@@ -10,16 +11,18 @@ from typing import TYPE_CHECKING
 import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-from labrig.cli.common import (SESSION_HELP, SESSIONS_DIR_HELP, VISA_LIBRARY_HELP, console, hz, open_session, plural,
-                                 seconds, visa_library, volts)
+from rich.markup import escape
+
+from labrig.cli.common import (SESSION_HELP, SESSIONS_DIR_HELP, USER_ERRORS, VISA_LIBRARY_HELP, console, err_console, hz,
+                               open_session, plural, seconds, visa_library, volts)
 from labrig.errors import ConfigError
 from labrig.units import format_hz
 from labrig.validation import one_line
 
 if TYPE_CHECKING:  # the bench, model and session modules load when a command runs, so --help starts fast
     from labrig.bench_file import BenchConfig
+    from labrig.events import EventBus, RunFinished
     from labrig.plan import SweepPlan
-    from labrig.runner import StepEvent
     from labrig.session.store import Session
 
 REPOSITION = ("prompt", "auto", "never")
@@ -35,7 +38,7 @@ def run_sweep(
     start: str = typer.Option("10k", "--start", help="first frequency"),
     stop: str = typer.Option("100k", "--stop", help="last frequency"),
     step: str = typer.Option("1k", "--step", help="frequency step"),
-    at: str = typer.Option("75", "--volts", help="peak volts at the PZT"),
+    volts_text: str = typer.Option("75", "--volts", help="peak volts at the PZT"),
     repeats: int = typer.Option(3, "--repeats", help="repeats of the whole sweep (error bars)"),
     order: str = typer.Option("ascending", "--order", help="ascending, descending, shuffled or alternating"),
     settle: str = typer.Option("0.5s", "--settle", help="time with the drive on before recording"),
@@ -61,7 +64,7 @@ def run_sweep(
     config = load_bench(bench)
     library_path = visa_library(library)
     plan = _plan(start=hz(start, "--start"), stop=hz(stop, "--stop"), step=hz(step, "--step"),
-                 volts=volts(at, "--volts"), repeats=repeats, order=order, settle=seconds(settle, "--settle"),
+                 volts=volts(volts_text, "--volts"), repeats=repeats, order=order, settle=seconds(settle, "--settle"),
                  record=seconds(record, "--record"), seed=seed)
     check_pzt_volts(config, plan.volts)
     _check_sessions_dir(sessions_dir)
@@ -76,7 +79,8 @@ def run_sweep(
     _confirm_manual_settings(config, plan.volts, yes)
     with console.status("computing the model's predictions"):
         predictions = predictions_table(profile, plan)
-    session = create_session(sessions_dir, robot, profile, config, plan, tracking_options(config))
+    session = create_session(sessions_dir, robot, profile, config, plan, tracking_options(config),
+                             bench_source=bench_source(bench))
     session.write_predictions(predictions)
     console.print(f"session [bold]{session.path}[/]")
     _run(session, realtime=realtime, reposition=reposition, visa_library=library_path)
@@ -171,44 +175,118 @@ def _print_plan(plan: SweepPlan, bench_name: str, robot_name: str, dry) -> None:
 
 
 def _run(session: Session, *, realtime: bool, reposition: str, visa_library: str | None = None) -> None:
-    from labrig.runner import RunnerHooks, Terminated
-    from labrig.sweep import run_session
+    """Run with a progress bar subscribed to the event stream; the last line says what is known of the output.
+    Signals stay handled until that line is printed (late ones are absorbed, never a traceback)."""
+    from labrig.events import EventBus
+    from labrig.runner import RunnerHooks
+    from labrig.safety.signals import shielded, termination_guard
+    from labrig.session_run import run_session
 
+    bus = EventBus(session.path.name)
+    progress = _progress_display(session, bus)
+    with termination_guard():
+        outcome: BaseException | None = None
+        try:
+            with progress:
+                run_session(session, realtime=realtime, reposition=reposition, bus=bus,
+                            hooks=RunnerHooks(prompt=None), visa_library=visa_library)
+        except BaseException as exc:  # noqa: BLE001 - reported below, with the safe state last
+            outcome = exc
+        with shielded():
+            _report(session, bus, outcome)
+
+
+def _report(session: Session, bus: EventBus, outcome: BaseException | None) -> None:
+    """The closing lines of a run (and its exit code), the safe-state line always last."""
+    from labrig.safety.signals import Terminated, describe
+
+    if outcome is None:
+        speeds = session.speeds()
+        _say(f"[green]complete[/]: {plural(len(session.steps()), 'step')} recorded, {len(speeds)} analysed → "
+             f"{session.path / 'speeds.csv'}")
+        _say_safe_state(bus.finished)
+        return
+    if isinstance(outcome, (KeyboardInterrupt, Terminated)):
+        how = bus.cancel.reason if bus.cancel.cancelled else describe(outcome)
+        _say(f"[yellow]interrupted ({how})[/]: finish with: labrig resume {session.path}")
+        code = 130
+    elif isinstance(outcome, USER_ERRORS):
+        _say(f"[bold red]error:[/] {escape(str(outcome))}", err=True)
+        code = 2
+    elif isinstance(outcome, OSError) and outcome.errno == errno.ENOSPC:
+        _say(f"[bold red]error:[/] the disk is full ({escape(str(outcome.filename or outcome))}) — free some "
+             f"space, then run labrig resume {session.path} (recorded steps are kept)", err=True)
+        code = 2
+    else:
+        _say_safe_state(bus.finished)
+        raise outcome
+    _say_safe_state(bus.finished)
+    raise typer.Exit(code) from None
+
+
+def _progress_display(session: Session, bus: EventBus) -> Progress:
+    """A rich progress bar fed by the event stream (on the bus thread); prompts are answered at the terminal."""
     manifest = session.manifest
     columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
                TextColumn("{task.fields[freq]}"), TextColumn("last {task.fields[speed]}"),
                TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn())
-    with Progress(*columns, console=console, transient=False) as progress:
-        done = len(session.steps())
-        task = progress.add_task("sweep", total=manifest.plan.n_steps, completed=done, freq="", speed="–")
-        state = {"speed": "–"}
+    progress = Progress(*columns, console=console, transient=False)
+    task = progress.add_task("sweep", total=manifest.plan.n_steps, completed=len(session.steps()), freq="",
+                             speed="–")
 
-        def on_step(event: StepEvent) -> None:
-            progress.update(task, completed=event.done, freq=f"{format_hz(event.step.freq_hz)} run {event.step.run}",
-                            speed=state["speed"])
-
-        def on_analysis(step_id: str, summary: dict) -> None:
-            speed = summary.get("speed_mm_s")
-            if isinstance(speed, (int, float)) and math.isfinite(speed):
-                state["speed"] = f"{speed:+.2f} mm/s"
-            progress.update(task, speed=state["speed"])
-
-        def prompt(message: str) -> None:
-            progress.stop()
-            console.input(message)
+    def ask(message: str) -> str:
+        progress.stop()
+        try:
+            return console.input(message)
+        finally:
             progress.start()
 
-        hooks = RunnerHooks(on_step=on_step, on_analysis=on_analysis, prompt=prompt)
-        try:
-            run_session(session, realtime=realtime, reposition=reposition, hooks=hooks, visa_library=visa_library)
-        except (KeyboardInterrupt, Terminated) as exc:
-            progress.stop()
-            console.print(f"[yellow]interrupted ({'Ctrl-C' if isinstance(exc, KeyboardInterrupt) else 'SIGTERM'})"
-                          f"[/]: output switched off; finish with: labrig resume {session.path}")
-            raise typer.Exit(130) from None
-    speeds = session.speeds()
-    console.print(f"[green]complete[/]: {plural(len(session.steps()), 'step')} recorded, {len(speeds)} analysed → "
-                  f"{session.path / 'speeds.csv'}")
+    from labrig.events import AnalysisDone, Prompt, StepJournaled
+    from labrig.runner import prompt_answerer
+
+    answer = prompt_answerer(ask, "terminal")
+
+    def on_event(event) -> None:
+        if isinstance(event, StepJournaled):
+            progress.update(task, completed=event.done, freq=f"{format_hz(event.freq_hz)} run {event.run}")
+        elif isinstance(event, AnalysisDone) and event.speed_mm_s is not None and math.isfinite(event.speed_mm_s):
+            progress.update(task, speed=f"{event.speed_mm_s:+.2f} mm/s ({format_hz(event.freq_hz or 0)})")
+        elif isinstance(event, Prompt):
+            answer(event)
+
+    bus.subscribe(on_event)
+    return progress
+
+
+def _say(text: str, err: bool = False) -> None:
+    """A console line that survives a closed terminal (SIGHUP): the session status holds the same words."""
+    try:
+        (err_console if err else console).print(text, highlight=False, soft_wrap=True)
+    except OSError:
+        pass
+
+
+def _say_safe_state(finished: RunFinished | None) -> None:
+    """The final line: exactly what is known of the generator's output."""
+    from labrig.rig import FRONT_PANEL
+
+    if finished is None:  # refused before the bench was opened
+        _say("nothing was switched on (the bench was not opened)")
+        return
+    state = finished.safe_state
+    if state == "off_confirmed":
+        _say("[green]generator output OFF confirmed[/]")
+    elif state == "never_switched_on":
+        _say("generator output never switched on by this run")
+    else:
+        _say(f"[bold red]{FRONT_PANEL}[/]", err=True)
+
+
+def bench_source(bench: str) -> str:
+    """What the session records as its bench's origin: a built-in name, or the file's absolute path."""
+    from labrig.bench_file import BUILTIN_BENCHES
+
+    return bench if bench in BUILTIN_BENCHES else str(Path(bench).resolve())
 
 
 def register(app: typer.Typer) -> None:

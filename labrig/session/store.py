@@ -17,6 +17,7 @@ from pydantic import ValidationError
 from labrig.atomic import append_line_durable, open_nofollow, read_bytes_nofollow, write_text_atomic
 from labrig.errors import SessionError, UnsafePath
 from labrig.session import paths
+from labrig.events import decode_nonfinite
 from labrig.session.manifest import SessionManifest, Status, StepRecord, utc_now
 
 MANIFEST = "session.json"
@@ -182,7 +183,8 @@ class Session:
         return self.path / JOURNAL
 
     def steps(self) -> list[StepRecord]:
-        """Every complete journal line; a line cut short by a crash is skipped (its step is redone)."""
+        """Every complete journal line not voided later; a line cut short by a crash is skipped (its step is
+        redone). A void line (`{"void": step_id, "attempt": n, ...}`, see `void_step`) drops that attempt."""
         path = self.journal_path
         if not path.exists() and not path.is_symlink():
             return []
@@ -191,8 +193,16 @@ class Session:
         except OSError as exc:
             raise SessionError(f"cannot read {path} ({exc.strerror})", "check the file's permissions (ls -l)") from None
         records: dict[str, StepRecord] = {}
+        voided: set[tuple[str, int]] = set()
         for number, line in enumerate(text.splitlines(), start=1):
             if not line.strip():
+                continue
+            if line.startswith('{"void"'):
+                void = _void_line(line)
+                if void is not None:
+                    voided.add(void)
+                    if void[0] in records and records[void[0]].attempt == void[1]:
+                        del records[void[0]]
                 continue
             try:
                 record = StepRecord.model_validate_json(line)
@@ -201,8 +211,15 @@ class Session:
                 continue
             except ValueError:
                 continue
-            records.setdefault(record.step_id, record)
+            if (record.step_id, record.attempt) not in voided:
+                records.setdefault(record.step_id, record)
         return list(records.values())
+
+    def void_step(self, record: StepRecord, reason: str) -> None:
+        """Journal that this attempt of a step is not to be trusted (e.g. its video was damaged): it is redone."""
+        self._repair_journal_tail()
+        append_line_durable(self.journal_path, json.dumps({"void": record.step_id, "attempt": record.attempt,
+                                                           "reason": reason, "utc": utc_now().isoformat()}))
 
     def append_step(self, record: StepRecord) -> None:
         """Journal a recorded step durably; the step counts as done once this returns."""
@@ -221,12 +238,17 @@ class Session:
     # ---- raw files ---------------------------------------------------------------------------
     def video_stem(self, step_id: str) -> Path:
         """Where the next attempt of a step records: a fresh name, so no earlier file is overwritten."""
+        return self.next_video(step_id)[0]
+
+    def next_video(self, step_id: str) -> tuple[Path, int]:
+        """The next attempt's stem and its attempt number (kept in the journal, never parsed back)."""
         paths.matching(paths.STEP_ID, step_id, source="the plan", field="step_id", expected="a step id")
         videos = paths.real_folder(self.path / "videos", source=self.path.name)
         attempt = 1
-        while any(videos.glob(f"{step_id}.a{attempt}*")):
+        while any(videos.glob(f"{step_id}.a{attempt}*")) or any(
+                (videos / "damaged").glob(f"{step_id}.a{attempt}*")):
             attempt += 1
-        return videos / f"{step_id}.a{attempt}"
+        return videos / f"{step_id}.a{attempt}", attempt
 
     def relative(self, path: Path) -> str:
         """`path` relative to the session folder; a recording that landed elsewhere is a SessionError."""
@@ -272,7 +294,7 @@ class Session:
             if not paths.STEP_ID.fullmatch(file.stem):
                 continue
             try:
-                summary = json.loads(read_bytes_nofollow(file))
+                summary = decode_nonfinite(json.loads(read_bytes_nofollow(file)))
             except (OSError, ValueError, UnsafePath):
                 continue  # unreadable or a link: the step counts as not analysed
             if isinstance(summary, dict):
@@ -337,6 +359,14 @@ class Session:
         if not path.exists() and not path.is_symlink():
             return pd.DataFrame(columns=SPEED_COLUMNS + EXTRA_SPEED_COLUMNS)
         return _read_table(path, "speeds")
+
+
+def _void_line(line: str) -> tuple[str, int] | None:
+    try:
+        data = json.loads(line)
+        return str(data["void"]), int(data["attempt"])
+    except (ValueError, KeyError, TypeError):
+        return None
 
 
 def _read_table(path: Path, what: str) -> pd.DataFrame:
