@@ -42,7 +42,7 @@ def sessions_list(
             table.add_row(escape(folder.name), "", "", f"[red]unreadable[/] ({escape(exc.problem)})", "", "")
             continue
         table.add_row(escape(folder.name), escape(manifest.robot_name), escape(manifest.bench.name),
-                      _status(manifest.status), steps, analysed)
+                      _status(manifest.status, folder), steps, analysed)
     console.print(table)
 
 
@@ -200,9 +200,15 @@ def _check_tracking(options: dict) -> None:
                           "check the values given to labrig analyze") from None
 
 
-def _status(status: str) -> str:
-    colour = {"complete": "green", "running": "cyan", "interrupted": "yellow", "failed": "red"}[status]
-    return f"[{colour}]{status}[/]"
+def _status(status: str, folder: Path | None = None) -> str:
+    """The status coloured; a `running` session whose process is gone shows as `interrupted (process died)`."""
+    if folder is not None:
+        from labrig.safety.liveness import displayed_status
+
+        status = displayed_status(folder, status)
+    colour = {"complete": "green", "running": "cyan", "interrupted": "yellow", "failed": "red"}.get(
+        status.split(" ")[0], "yellow")
+    return f"[{colour}]{escape(status)}[/]"
 
 
 def register(app: typer.Typer) -> None:
