@@ -41,9 +41,9 @@ def _register() -> None:
     global _registered
     if _registered:
         return
-    from labrig.cli import bench_cmds, model_cmds, report_cmds, session_cmds, sweep_cmds, track_cmds
+    from labrig.cli import bench_cmds, live_cmds, model_cmds, report_cmds, session_cmds, sweep_cmds, track_cmds
 
-    for module in (bench_cmds, sweep_cmds, session_cmds, track_cmds, model_cmds, report_cmds):
+    for module in (bench_cmds, sweep_cmds, session_cmds, track_cmds, model_cmds, report_cmds, live_cmds):
         module.register(app)
     _registered = True
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import socket
 from pathlib import Path
 
 import typer
@@ -12,6 +13,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from labrig.bench_file import BenchConfig, load_bench
 from labrig.cli.common import console, hz, seconds, volts
 from labrig.errors import ConfigError
+from labrig.live.link import reserve, serve_run
 from labrig.plan import SweepPlan
 from labrig.robot import load_robot
 from labrig.runner import RunnerHooks, StepEvent, Terminated
@@ -41,6 +43,9 @@ def run_sweep(
     sessions_dir: Path = typer.Option(Path("sessions"), "--sessions-dir", help="where session folders go"),
     overrides: list[str] = typer.Option([], "--set", help="override a robot profile field, e.g. kappa=20"),
     yes: bool = typer.Option(False, "--yes", help="real bench: skip the confirmation of the amplifier's gain knob"),
+    live: bool = typer.Option(False, "--live", help="serve a live page of the run (needs the live extra)"),
+    port: int = typer.Option(8765, "--port", help="--live: TCP port of the page (0: any free port)"),
+    host: str = typer.Option("127.0.0.1", "--host", help="--live: address to listen on (not loopback: warned)"),
 ) -> None:
     """Step the plan on the bench, film and track every step, and store speeds beside the model's predictions."""
     if reposition not in REPOSITION:
@@ -59,12 +64,13 @@ def run_sweep(
         return
     require_space(dry, sessions_dir)
     _confirm_manual_settings(config, plan.volts, yes)
+    live_socket = reserve(live, host, port)
     with console.status("computing the model's predictions"):
         predictions = predictions_table(profile, plan)
     session = create_session(sessions_dir, robot, profile, config, plan, tracking_options(config))
     session.write_predictions(predictions)
     console.print(f"session [bold]{session.path}[/]")
-    _run(session, realtime=realtime, reposition=reposition)
+    _run(session, realtime=realtime, reposition=reposition, live=live_socket)
 
 
 def resume(
@@ -72,6 +78,9 @@ def resume(
     realtime: bool = typer.Option(False, "--realtime", help="sim bench: run on the wall clock"),
     reposition: str = typer.Option("auto", "--reposition", help="prompt, auto or never"),
     yes: bool = typer.Option(False, "--yes", help="real bench: skip the confirmation of the amplifier's gain knob"),
+    live: bool = typer.Option(False, "--live", help="serve a live page of the run (needs the live extra)"),
+    port: int = typer.Option(8765, "--port", help="--live: TCP port of the page (0: any free port)"),
+    host: str = typer.Option("127.0.0.1", "--host", help="--live: address to listen on (not loopback: warned)"),
 ) -> None:
     """Complete an interrupted session: only the steps its journal lacks are run; nothing is redone or lost."""
     if reposition not in REPOSITION:
@@ -81,7 +90,7 @@ def resume(
     done = len(session.steps())
     console.print(f"resuming [bold]{session.path}[/]: {done} of {manifest.plan.n_steps} steps already recorded")
     _confirm_manual_settings(manifest.bench, manifest.plan.volts, yes)
-    _run(session, realtime=realtime, reposition=reposition)
+    _run(session, realtime=realtime, reposition=reposition, live=reserve(live, host, port))
 
 
 def _plan(*, start: float, stop: float, step: float, volts: float, repeats: int, order: str, settle: float,
@@ -132,7 +141,7 @@ def _print_plan(plan: SweepPlan, bench_name: str, robot_name: str, dry) -> None:
         f"{dry.check.max_current_a * 1e3:.0f} mA")
 
 
-def _run(session: Session, *, realtime: bool, reposition: str) -> None:
+def _run(session: Session, *, realtime: bool, reposition: str, live: socket.socket | None = None) -> None:
     manifest = session.manifest
     columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
                TextColumn("{task.fields[freq]}"), TextColumn("last {task.fields[speed]}"),
@@ -159,7 +168,8 @@ def _run(session: Session, *, realtime: bool, reposition: str) -> None:
 
         hooks = RunnerHooks(on_step=on_step, on_analysis=on_analysis, prompt=prompt)
         try:
-            run_session(session, realtime=realtime, reposition=reposition, hooks=hooks)
+            with serve_run(session, hooks, live, console.print) as hooks:
+                run_session(session, realtime=realtime, reposition=reposition, hooks=hooks)
         except (KeyboardInterrupt, Terminated) as exc:
             progress.stop()
             console.print(f"[yellow]interrupted ({'Ctrl-C' if isinstance(exc, KeyboardInterrupt) else 'SIGTERM'})"

@@ -1,0 +1,145 @@
+"""The live page's ASGI app (Starlette): the page, its state as JSON, an event stream, the frame, and control.
+
+State = what the session folder says, overlaid (in-process, `--live`) with the runner's feed. Control (Stop,
+answering a prompt) needs the token the terminal printed; the read-only view (no feed) refuses it outright.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import secrets
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from sse_starlette.sse import EventSourceResponse
+from starlette.applications import Starlette
+from starlette.concurrency import run_in_threadpool
+from starlette.requests import Request
+from starlette.responses import FileResponse, JSONResponse, Response
+from starlette.routing import Mount, Route
+from starlette.staticfiles import StaticFiles
+
+from labrig.analysis.video import VideoError
+from labrig.live import frame
+from labrig.live.feed import LiveFeed
+from labrig.live.folder import SessionFolder
+from labrig.live.jsonsafe import dumps
+
+STATIC = Path(__file__).with_name("static")
+#: How often the event stream looks for changes; an update reaches the page within this plus the send time.
+POLL_S = 0.25
+READ_ONLY = ("this is the read-only view (labrig live): Stop and prompts are answered only where the sweep runs "
+             "(run-sweep/resume --live, with the token printed in its terminal)")
+
+
+class SafeJSON(JSONResponse):
+    """JSON without NaN/Infinity (browsers' JSON.parse rejects them)."""
+
+    def render(self, content: Any) -> bytes:
+        return dumps(content).encode("utf-8")
+
+
+class LiveState:
+    """The page state: the folder's view with the feed's bench state, log and prompt laid over it."""
+
+    def __init__(self, folder: SessionFolder, feed: LiveFeed | None) -> None:
+        self.folder = folder
+        self.feed = feed
+
+    def version(self) -> tuple:
+        return self.folder.signature(), self.feed.version if self.feed else None
+
+    def build(self) -> dict[str, Any]:
+        state = self.folder.state()
+        state["mode"] = "live" if self.feed else "read-only"
+        state["prompt"], state["stop_requested"] = None, False
+        if self.feed is not None:
+            snap = self.feed.snapshot()
+            state.update({key: value for key, value in snap["bench"].items() if value is not None})
+            state["log"] = snap["log"]
+            state["prompt"] = snap["prompt"]
+            state["stop_requested"] = snap["stop_requested"]
+        return state
+
+
+def create_app(folder: SessionFolder, feed: LiveFeed | None = None, token: str | None = None) -> Starlette:
+    """The app for one session; `feed` and `token` together enable control (in-process runs only)."""
+    live = LiveState(folder, feed)
+    frames: dict[tuple[str, bool], bytes] = {}
+
+    def authorised(request: Request, body: dict[str, Any]) -> Response | None:
+        if feed is None or token is None:
+            return SafeJSON({"error": READ_ONLY}, status_code=403)
+        given = request.headers.get("x-labrig-token") or str(body.get("token") or "")
+        if not secrets.compare_digest(given.encode(), token.encode()):
+            return SafeJSON({"error": "wrong or missing control token: copy it from the terminal that runs the "
+                             "sweep"}, status_code=403)
+        return None
+
+    async def body_of(request: Request) -> dict[str, Any]:
+        try:
+            body = await request.json()
+        except ValueError:
+            return {}
+        return body if isinstance(body, dict) else {}
+
+    async def index(request: Request) -> Response:
+        return FileResponse(STATIC / "index.html", headers={"Cache-Control": "no-store"})
+
+    async def plotly_js(request: Request) -> Response:
+        return FileResponse(str(resources.files("plotly") / "package_data" / "plotly.min.js"),
+                            media_type="text/javascript")
+
+    async def state(request: Request) -> Response:
+        return SafeJSON(await run_in_threadpool(live.build), headers={"Cache-Control": "no-store"})
+
+    async def events(request: Request) -> Response:
+        async def stream():
+            seen = None
+            while True:
+                current = live.version()
+                if current != seen:
+                    seen = current
+                    yield {"event": "state", "data": dumps(await run_in_threadpool(live.build))}
+                await asyncio.sleep(POLL_S)
+
+        return EventSourceResponse(stream(), ping=15)
+
+    async def latest_frame(request: Request) -> Response:
+        step_id = request.path_params["step_id"]
+        record = next((r for r in folder.session.steps() if r.step_id == step_id), None)
+        if record is None:
+            return SafeJSON({"error": f"no recorded step {step_id}"}, status_code=404)
+        track = folder.path / "tracks" / f"{step_id}.csv"
+        key = (step_id, track.is_file())
+        if key not in frames:
+            try:
+                frames[key] = await run_in_threadpool(frame.render, folder.path / record.video,
+                                                      track if key[1] else None)
+            except (VideoError, OSError) as exc:
+                return SafeJSON({"error": f"cannot show step {step_id}: {exc}"}, status_code=404)
+        return Response(frames[key], media_type="image/jpeg", headers={"Cache-Control": "max-age=3600"})
+
+    async def stop(request: Request) -> Response:
+        refused = authorised(request, await body_of(request))
+        if refused is not None:
+            return refused
+        return SafeJSON({"stopping": feed.request_stop()})
+
+    async def answer(request: Request) -> Response:
+        body = await body_of(request)
+        refused = authorised(request, body)
+        if refused is not None:
+            return refused
+        if not feed.answer(str(body.get("id", "")), str(body.get("answer", ""))):
+            return SafeJSON({"error": "that prompt is no longer open (answered elsewhere?)"}, status_code=409)
+        return SafeJSON({"answered": True})
+
+    routes = [
+        Route("/", index), Route("/api/state", state), Route("/api/events", events),
+        Route("/api/frame/{step_id}.jpg", latest_frame), Route("/api/stop", stop, methods=["POST"]),
+        Route("/api/prompt", answer, methods=["POST"]), Route("/static/plotly.min.js", plotly_js),
+        Mount("/static", StaticFiles(directory=STATIC), name="static"),
+    ]
+    return Starlette(routes=routes)

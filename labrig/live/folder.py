@@ -1,0 +1,267 @@
+"""What a session folder alone says about a sweep: status, progress, measured points, model curve, latest step.
+
+This is the whole state of the read-only view (`labrig live SESSION`), which may watch a sweep another process
+is writing: every file is read as the runner leaves it (journal lines are whole or skipped, the rest is written
+atomically), and the folder is re-read only when one of its files changed.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import statistics
+import threading
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from labrig.errors import SessionError
+from labrig.session.manifest import SessionManifest, StepRecord
+from labrig.session.store import JOURNAL, MANIFEST, PREDICTIONS, Session
+
+PROTOCOL_LOG = "protocol.log"
+#: How many protocol-log lines (INFO and above, not the instrument traffic) the read-only view shows.
+LOG_LINES = 40
+_LOG_LINE = re.compile(r"^(\S+ \d\d:\d\d:\d\d)\S* (INFO|WARNING|ERROR|CRITICAL) (\S+): (.*)$")
+
+
+@dataclass
+class _Cache:
+    signature: tuple = ()
+    state: dict[str, Any] = field(default_factory=dict)
+    summaries: dict[str, tuple[int, dict[str, Any]]] = field(default_factory=dict)
+    model: dict[str, Any] | None = None
+
+
+class SessionFolder:
+    """Reads a session folder into the live page's state; cheap to call often (re-reads only what changed)."""
+
+    def __init__(self, path: Path, with_log: bool = True) -> None:
+        self.session = Session.open(path)
+        self.with_log = with_log
+        self._cache = _Cache()
+        self._log_cache: tuple[tuple | None, list[dict[str, str]]] = (None, [])
+        self._lock = threading.Lock()
+
+    @property
+    def path(self) -> Path:
+        return self.session.path
+
+    def signature(self) -> tuple:
+        """Sizes and modification times of the files the state comes from: equal signatures, equal state.
+
+        The protocol log (which grows with every instrument exchange) counts only when the view shows it.
+        """
+        names = (MANIFEST, JOURNAL, PREDICTIONS, "tracks") + ((PROTOCOL_LOG,) if self.with_log else ())
+        return tuple(_stat(self.path / name) for name in names)
+
+    def state(self) -> dict[str, Any]:
+        """The folder's part of the page state (see docs/live.md for the fields)."""
+        with self._lock:
+            signature = self.signature()
+            if signature != self._cache.signature or not self._cache.state:
+                self._cache.state = self._read(signature[:4]) or self._cache.state
+                self._cache.signature = signature
+            state = dict(self._cache.state)
+        if self.with_log:
+            events = state.pop("journal_log", []) + self._protocol_log(signature[4])
+            state["log"] = sorted(events, key=lambda entry: entry["t"])[-LOG_LINES:]
+        state.pop("journal_log", None)
+        return state
+
+    def _read(self, files: tuple) -> dict[str, Any] | None:
+        if files == self._cache.signature[:4] and self._cache.state:
+            return self._cache.state
+        try:
+            manifest = self.session.manifest
+        except SessionError:  # replaced while we read it; keep what we had
+            return None
+        records = self.session.steps()
+        summaries = self._summaries()
+        return {
+            "session": manifest.session_id,
+            "status": manifest.status,
+            "status_detail": manifest.status_detail,
+            "robot": manifest.robot_name,
+            "bench": manifest.bench.name,
+            "plan": _plan(manifest),
+            "done": len(records),
+            "total": manifest.plan.n_steps,
+            "eta_s": _eta_s(manifest, records),
+            "points": _points(records, summaries),
+            "latest": _latest(records, summaries),
+            "journal_log": _journal_log(manifest, records),
+            **_last_drive(records),
+            **self._model(manifest),
+        }
+
+    # ---- pieces read from files -------------------------------------------------------------
+    def _summaries(self) -> dict[str, dict[str, Any]]:
+        """Per-step tracking summaries, each file re-read only when it changed."""
+        cache = self._cache.summaries
+        seen = {}
+        for file in (self.path / "tracks").glob("*.json"):
+            try:
+                mtime = file.stat().st_mtime_ns
+                if file.stem not in cache or cache[file.stem][0] != mtime:
+                    cache[file.stem] = (mtime, json.loads(file.read_text(encoding="utf-8")))
+            except (OSError, ValueError):
+                continue
+            seen[file.stem] = cache[file.stem][1]
+        return seen
+
+    def _protocol_log(self, signature: tuple | None) -> list[dict[str, str]]:
+        """The last INFO-or-louder lines of the protocol log (the instrument traffic is DEBUG and left out)."""
+        if signature == self._log_cache[0]:
+            return self._log_cache[1]
+        path = self.path / PROTOCOL_LOG
+        try:
+            with open(path, "rb") as handle:
+                handle.seek(max(0, path.stat().st_size - 256 * 1024))
+                text = handle.read().decode("utf-8", errors="replace")
+        except OSError:
+            return []
+        lines = []
+        for line in text.splitlines():
+            match = _LOG_LINE.match(line)
+            if match:
+                lines.append({"t": match[1], "level": match[2].lower(), "message": match[4]})
+        self._log_cache = (signature, lines[-LOG_LINES:])
+        return self._log_cache[1]
+
+    def _model(self, manifest: SessionManifest) -> dict[str, Any]:
+        """The model's curve (fine grid), its resonances and forward/backward regions; computed once."""
+        if self._cache.model is not None and self._cache.model["model"]["freq_hz"]:
+            return self._cache.model
+        table = self.session.predictions()
+        fine = table[table["grid"] == "fine"] if "grid" in table else table
+        fine = fine.sort_values("freq_hz")
+        freqs = [float(f) for f in fine["freq_hz"]]
+        speeds = [float(v) for v in fine["speed_mm_s"]]
+        self._cache.model = {
+            "model": {"freq_hz": freqs, "speed_mm_s": speeds},
+            "regions": regions(freqs, speeds),
+            "resonances_hz": _resonances(manifest, freqs),
+        }
+        return self._cache.model
+
+
+def _stat(path: Path) -> tuple[int, int] | None:
+    try:
+        stat = path.stat()
+    except FileNotFoundError:
+        return None
+    return stat.st_mtime_ns, stat.st_size
+
+
+def regions(freqs: list[float], speeds: list[float], still: float = 0.02) -> list[dict[str, Any]]:
+    """Runs of the curve where the robot moves forward (speed > 0) or backward (< 0), as frequency spans.
+
+    Speeds within `still` × the largest |speed| count as standing still, so a curve hovering about zero does not
+    paint a band per grid point."""
+    finite = [abs(v) for v in speeds if math.isfinite(v)]
+    floor = still * max(finite, default=0.0)
+    spans: list[dict[str, Any]] = []
+    for freq, speed in zip(freqs, speeds):
+        if not math.isfinite(speed) or abs(speed) <= floor:
+            continue
+        direction = "forward" if speed > 0 else "backward"
+        if spans and spans[-1]["direction"] == direction:
+            spans[-1]["to_hz"] = freq
+        else:
+            spans.append({"direction": direction, "from_hz": freq, "to_hz": freq})
+    return spans
+
+
+def _resonances(manifest: SessionManifest, freqs: list[float]) -> dict[str, float]:
+    """The nominal model's resonances that fall inside the swept range."""
+    from labrig.analysis.model import resonances
+    from labrig.robot import RobotProfile
+
+    try:
+        found = resonances(RobotProfile.model_validate(manifest.robot).params).frequencies_hz()
+    except (ValueError, ArithmeticError):
+        return {}
+    low, high = (min(freqs), max(freqs)) if freqs else (manifest.plan.start_hz, manifest.plan.stop_hz)
+    names = ("f_theta", "f_y", "f_yp", "f_yn")
+    return {name: found[name] for name in names if math.isfinite(found.get(name, math.nan))
+            and low <= found[name] <= high}
+
+
+def _journal_log(manifest: SessionManifest, records: list[StepRecord]) -> list[dict[str, str]]:
+    """Events the folder records: each process that worked on the session, and the latest journaled steps."""
+    stamp = "%Y-%m-%d %H:%M:%S"
+    events = []
+    for invocation in manifest.invocations:
+        events.append({"t": invocation.started_utc.strftime(stamp), "level": "info", "message": "run started"})
+        if invocation.finished_utc is not None:
+            detail = f" ({invocation.detail})" if invocation.detail else ""
+            level = "info" if invocation.status == "complete" else "warning"
+            events.append({"t": invocation.finished_utc.strftime(stamp), "level": level,
+                           "message": f"run ended: {invocation.status}{detail}"})
+    for record in records[-LOG_LINES:]:
+        off = "output OFF confirmed" if record.output_off_confirmed else "output OFF NOT confirmed"
+        events.append({"t": record.output_off_utc.strftime(stamp), "level": "info" if record.output_off_confirmed
+                       else "error", "message": f"recorded {record.step_id} ({record.freq_hz / 1e3:g} kHz), {off}"})
+    return events
+
+
+def _plan(manifest: SessionManifest) -> dict[str, Any]:
+    plan = manifest.plan
+    return {"start_hz": plan.start_hz, "stop_hz": plan.stop_hz, "step_hz": plan.step_hz, "volts": plan.volts,
+            "repeats": plan.repeats, "order": plan.order, "settle_s": plan.settle_s, "record_s": plan.record_s}
+
+
+def _points(records: list[StepRecord], summaries: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
+    """Every analysed step as a plotted point (speed None when the dot was lost)."""
+    points = []
+    for record in records:
+        summary = summaries.get(record.step_id)
+        if summary is None:
+            continue
+        points.append({"run": record.run, "freq_hz": record.freq_hz, "speed_mm_s": summary.get("speed_mm_s"),
+                       "speed_se_mm_s": summary.get("speed_se_mm_s"), "step_id": record.step_id,
+                       "direction": summary.get("direction"), "lost_reason": summary.get("lost_reason")})
+    return points
+
+
+def _latest(records: list[StepRecord], summaries: dict[str, dict[str, Any]]) -> dict[str, Any] | None:
+    """The newest recorded step with its quality flags (analysed or not yet)."""
+    if not records:
+        return None
+    record = records[-1]
+    summary = summaries.get(record.step_id)
+    flags = []
+    if summary is not None:
+        flags = list(summary.get("warnings") or [])
+        if summary.get("lost_reason"):
+            flags.insert(0, f"lost: {summary['lost_reason']}")
+    if not record.output_off_confirmed:
+        flags.insert(0, "output OFF was not confirmed after this step")
+    return {"step_id": record.step_id, "run": record.run, "freq_hz": record.freq_hz, "analysed": summary is not None,
+            "frames": record.frames, "frames_found": summary.get("frames_found") if summary else None,
+            "speed_mm_s": summary.get("speed_mm_s") if summary else None,
+            "speed_se_mm_s": summary.get("speed_se_mm_s") if summary else None,
+            "repositioned_before": record.repositioned_before, "flags": flags}
+
+
+def _last_drive(records: list[StepRecord]) -> dict[str, Any]:
+    """Bench state as far as the folder tells: the last step's read-back; the output is off between steps."""
+    if not records:
+        return {"freq_hz": None, "pzt_volts": None, "output_on": None, "run": None}
+    last = records[-1]
+    return {"freq_hz": last.readback_freq_hz, "pzt_volts": last.volts,
+            "output_on": False if last.output_off_confirmed else None, "run": last.run}
+
+
+def _eta_s(manifest: SessionManifest, records: list[StepRecord]) -> float | None:
+    """Remaining steps × the median step period of this run so far (the plan's times before two steps exist)."""
+    remaining = manifest.plan.n_steps - len(records)
+    if manifest.status != "running" or remaining <= 0:
+        return None
+    starts = sorted(r.output_on_utc for r in records)
+    periods = [(b - a).total_seconds() for a, b in zip(starts, starts[1:])]
+    periods = [p for p in periods if 0 < p < 10 * (manifest.plan.settle_s + manifest.plan.record_s + 5)]
+    per_step = statistics.median(periods) if periods else manifest.plan.settle_s + manifest.plan.record_s
+    return remaining * per_step

@@ -1,0 +1,54 @@
+"""The latest step's last frame with its tracked path drawn on, as a JPEG for the page."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pandas as pd
+
+from labrig.analysis.video import VideoError, open_video
+
+#: Frames wider than this are scaled down: the page is often a phone.
+MAX_WIDTH = 800
+PATH_BGR = (40, 160, 44)
+DOT_BGR = (40, 39, 214)
+
+
+def last_frame(video: Path) -> np.ndarray:
+    """The last decodable frame of a video (2-D)."""
+    frame = None
+    with open_video(video) as source:
+        for _, _, frame in source:
+            pass
+    if frame is None:
+        raise VideoError(f"{video.name} has no frames")
+    return np.asarray(frame)
+
+
+def render(video: Path, track_csv: Path | None) -> bytes:
+    """JPEG of the video's last frame, with the tracked path (green) and last position (red) when tracked."""
+    frame = last_frame(video)
+    if frame.dtype != np.uint8:  # 10-16 bit cameras: scale to 8 bit for display
+        frame = cv2.normalize(frame, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+    image = cv2.cvtColor(frame, cv2.COLOR_GRAY2BGR)
+    scale = min(1.0, MAX_WIDTH / image.shape[1])
+    if scale < 1.0:
+        image = cv2.resize(image, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+    if track_csv is not None and track_csv.is_file():
+        _draw_path(image, pd.read_csv(track_csv), scale)
+    ok, encoded = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 80])
+    if not ok:
+        raise VideoError(f"could not encode the last frame of {video.name}")
+    return encoded.tobytes()
+
+
+def _draw_path(image: np.ndarray, track: pd.DataFrame, scale: float) -> None:
+    found = track[track["found"].astype(bool)].dropna(subset=["x_px", "y_px"])
+    if found.empty:
+        return
+    points = np.round(found[["x_px", "y_px"]].to_numpy() * scale).astype(np.int32)
+    cv2.polylines(image, [points.reshape(-1, 1, 2)], isClosed=False, color=PATH_BGR, thickness=2)
+    x, y = points[-1]
+    cv2.circle(image, (int(x), int(y)), 9, DOT_BGR, 2)
