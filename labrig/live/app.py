@@ -56,7 +56,7 @@ class LiveState:
         state["prompt"], state["stop_requested"] = None, False
         if self.feed is not None:
             snap = self.feed.snapshot()
-            state.update({key: value for key, value in snap["bench"].items() if value is not None})
+            state.update(snap["bench"])
             state["log"] = snap["log"]
             state["prompt"] = snap["prompt"]
             state["stop_requested"] = snap["stop_requested"]

@@ -57,8 +57,7 @@ class LiveFeed:
         self._on_stop = on_stop
         self._ids = itertools.count(1)
         self._log: deque[dict[str, Any]] = deque(maxlen=LOG_SIZE)
-        self._bench: dict[str, Any] = {"freq_hz": None, "pzt_volts": None, "output_on": None, "phase": None,
-                                       "step_id": None, "run": None}
+        self._bench: dict[str, Any] = {}  # only what the runner has said; the folder fills in the rest
         self._prompt: Prompt | None = None
         self._stop_requested_by: str | None = None
         self.version = 0

@@ -23,6 +23,8 @@ from labrig.session.store import JOURNAL, MANIFEST, PREDICTIONS, Session
 PROTOCOL_LOG = "protocol.log"
 #: How many protocol-log lines (INFO and above, not the instrument traffic) the read-only view shows.
 LOG_LINES = 40
+_SWITCH = re.compile(r">> OUTP (?P<state>ON|OFF)\s*$", re.MULTILINE)
+_READBACK = re.compile(r">> OUTP\?\s*\n[^\n]*<< (?P<value>\S+)")
 _LOG_LINE = re.compile(r"^(\S+ \d\d:\d\d:\d\d)\S* (INFO|WARNING|ERROR|CRITICAL) (\S+): (.*)$")
 
 
@@ -41,7 +43,7 @@ class SessionFolder:
         self.session = Session.open(path)
         self.with_log = with_log
         self._cache = _Cache()
-        self._log_cache: tuple[tuple | None, list[dict[str, str]]] = (None, [])
+        self._log_cache: tuple[tuple | None, list[dict[str, str]], bool | None] = (None, [], None)
         self._lock = threading.Lock()
 
     @property
@@ -65,8 +67,11 @@ class SessionFolder:
                 self._cache.signature = signature
             state = dict(self._cache.state)
         if self.with_log:
-            events = state.pop("journal_log", []) + self._protocol_log(signature[4])
+            lines, output_on = self._protocol_log(signature[4])
+            events = state.pop("journal_log", []) + lines
             state["log"] = sorted(events, key=lambda entry: entry["t"])[-LOG_LINES:]
+            if (self.path / PROTOCOL_LOG).is_file():  # the instrument's own word beats the journal's
+                state["output_on"] = output_on
         state.pop("journal_log", None)
         return state
 
@@ -111,24 +116,32 @@ class SessionFolder:
             seen[file.stem] = cache[file.stem][1]
         return seen
 
-    def _protocol_log(self, signature: tuple | None) -> list[dict[str, str]]:
-        """The last INFO-or-louder lines of the protocol log (the instrument traffic is DEBUG and left out)."""
-        if signature == self._log_cache[0]:
-            return self._log_cache[1]
+    def output_state(self) -> bool | None:
+        """The generator's output as its protocol log last showed it: True on, False OFF read back, None unknown."""
+        return output_from_protocol(self._log_tail())
+
+    def _log_tail(self) -> str:
         path = self.path / PROTOCOL_LOG
         try:
             with open(path, "rb") as handle:
                 handle.seek(max(0, path.stat().st_size - 256 * 1024))
-                text = handle.read().decode("utf-8", errors="replace")
+                return handle.read().decode("utf-8", errors="replace")
         except OSError:
-            return []
+            return ""
+
+    def _protocol_log(self, signature: tuple | None) -> tuple[list[dict[str, str]], bool | None]:
+        """The last INFO-or-louder lines of the protocol log (the instrument traffic is DEBUG and left out), and
+        the output state it shows."""
+        if signature == self._log_cache[0]:
+            return self._log_cache[1], self._log_cache[2]
+        text = self._log_tail()
         lines = []
         for line in text.splitlines():
             match = _LOG_LINE.match(line)
             if match:
                 lines.append({"t": match[1], "level": match[2].lower(), "message": match[4]})
-        self._log_cache = (signature, lines[-LOG_LINES:])
-        return self._log_cache[1]
+        self._log_cache = (signature, lines[-LOG_LINES:], output_from_protocol(text))
+        return self._log_cache[1], self._log_cache[2]
 
     def _model(self, manifest: SessionManifest) -> dict[str, Any]:
         """The model's curve (fine grid), its resonances and forward/backward regions; computed once."""
@@ -145,6 +158,18 @@ class SessionFolder:
             "resonances_hz": _resonances(manifest, freqs),
         }
         return self._cache.model
+
+
+def output_from_protocol(text: str) -> bool | None:
+    """The output state after the last `OUTP ON`/`OUTP OFF` in a protocol log: ON once sent, OFF only when an
+    `OUTP?` afterwards read back 0; None when no switch is logged or OFF was sent but not confirmed."""
+    sent = list(_SWITCH.finditer(text))
+    if not sent:
+        return None
+    if sent[-1]["state"] == "ON":
+        return True
+    reply = _READBACK.search(text, sent[-1].end())
+    return False if reply is not None and reply["value"] in ("0", "OFF") else None
 
 
 def _stat(path: Path) -> tuple[int, int] | None:

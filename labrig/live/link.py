@@ -128,7 +128,8 @@ def serve_run(session: Session, hooks: RunnerHooks, sock: socket.socket | None,
 
     feed = LiveFeed(on_stop=stop_like_ctrl_c)
     token = secrets.token_urlsafe(12)
-    server = LiveServer(create_app(SessionFolder(session.path, with_log=False), feed, token), sock)
+    folder = SessionFolder(session.path, with_log=False)
+    server = LiveServer(create_app(folder, feed, token), sock)
     host = server.host
     handler = FeedLogHandler(feed)
     logging.getLogger("labrig").addHandler(handler)
@@ -141,7 +142,12 @@ def serve_run(session: Session, hooks: RunnerHooks, sock: socket.socket | None,
         yield live_hooks(hooks, feed)
     finally:
         logging.getLogger("labrig").removeHandler(handler)
-        feed.log("info", "the run has ended; this page no longer updates")
+        output_on = folder.output_state()  # the runner has switched off by now: what did the generator say?
+        feed.set_bench(output_on=output_on, phase="ended")
+        verdict = {False: "output OFF confirmed by read-back", True: "the output is still ON",
+                   None: "output OFF not confirmed: switch the generator's output off at its front panel"}[output_on]
+        feed.log("info" if output_on is False else "error", f"the run has ended ({verdict}); this page no longer "
+                 "updates")
         # Let open pages fetch the final state (the stream polls every POLL_S) before the server goes.
         threading.Event().wait(0.6)
         server.stop()

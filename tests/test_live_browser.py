@@ -1,0 +1,120 @@
+"""The live view in a real headless Chromium, driven by Playwright, during a sim sweep run with `--live`.
+
+Watch the plotted point count grow, answer a reposition prompt from the page, press Stop with the token: the
+session is `interrupted` with OUTP OFF read back as 0 in protocol.log, and `resume` completes it.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("uvicorn", reason="the live view needs the live extra: pip install -e '.[live]'")
+sync_api = pytest.importorskip("playwright.sync_api", reason="pip install playwright (uses Debian's chromium)")
+
+from labrig.session.store import Session  # noqa: E402
+from live_helpers import get, strict_json  # noqa: E402
+
+CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                  "--disable-background-networking", "--disable-component-update", "--disable-sync"]
+# Near the f_y resonance the sim robot is fast: with --reposition prompt the first prompt comes a few steps in.
+SWEEP = ["run-sweep", "--robot", "60deg", "--bench", "sim", "--start", "33k", "--stop", "37k", "--step", "500",
+         "--repeats", "3", "--settle", "0.3s", "--record", "0.7s", "--realtime", "--reposition", "prompt",
+         "--live", "--port", "0"]
+PLOTTED = """() => (document.getElementById('plot').data || []).filter(t => t.meta === 'measured')
+                    .reduce((n, t) => n + t.x.length, 0)"""
+
+
+def _chromium() -> str:
+    for candidate in ("/usr/bin/chromium", shutil.which("chromium"), shutil.which("chromium-browser")):
+        if candidate and Path(candidate).is_file():
+            return candidate
+    pytest.skip("headless Chromium not found (install Debian's package: apt-get install -y chromium)")
+
+
+def _labrig(*args: str, out: Path, cwd: Path) -> subprocess.Popen:
+    """The CLI as an operator starts it, in its own process; no terminal input (the page must answer)."""
+    return subprocess.Popen([str(Path(sys.executable).with_name("labrig")), *args], cwd=cwd,
+                            stdin=subprocess.DEVNULL, stdout=out.open("w"), stderr=subprocess.STDOUT)
+
+
+def _wait_for_url(out: Path, process: subprocess.Popen, timeout_s: float = 240) -> tuple[str, str, Path]:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        text = out.read_text()
+        found = re.search(r"live view: (http://\S+/)\s+control token: (\S+)", text)
+        session = re.search(r"session (\S+)", text)
+        if found and session:
+            return found[1], found[2], Path(session[1])
+        if process.poll() is not None:
+            pytest.fail(f"run-sweep --live ended early ({process.returncode}): {text[-800:]}")
+        time.sleep(0.2)
+    pytest.fail(f"run-sweep --live printed no URL within {timeout_s} s: {out.read_text()[-800:]}")
+
+
+def _last_switch_is_confirmed_off(protocol: str) -> bool:
+    sent = [line.split(">> ", 1)[1] for line in protocol.splitlines() if ">> " in line]
+    switches = [cmd for cmd in sent if cmd in ("OUTP ON", "OUTP OFF")]
+    after = protocol.rsplit(">> OUTP OFF", 1)[-1]
+    return bool(switches) and switches[-1] == "OUTP OFF" and re.search(r">> OUTP\?\s*\n.*<< 0", after) is not None
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+def test_live_page_watches_answers_and_stops_a_sim_sweep(tmp_path: Path) -> None:
+    browser_path = _chromium()
+    out = tmp_path / "run-sweep.out"
+    process = _labrig(*SWEEP, "--sessions-dir", str(tmp_path / "sessions"), out=out, cwd=tmp_path)
+    try:
+        url, token, session_dir = _wait_for_url(out, process)
+        with sync_api.sync_playwright() as playwright:
+            browser = playwright.chromium.launch(executable_path=browser_path, args=CHROMIUM_FLAGS)
+            page = browser.new_page(viewport={"width": 412, "height": 1700})  # a phone-sized screen
+            page.goto(url + "#token=" + token)
+            _watch_answer_and_stop(page, tmp_path)
+            browser.close()
+        assert process.wait(timeout=60) == 130, out.read_text()[-800:]
+    finally:
+        if process.poll() is None:
+            process.kill()
+    session = Session.open(tmp_path / session_dir)
+    manifest = session.manifest
+    assert manifest.status == "interrupted"
+    assert _last_switch_is_confirmed_off((session.path / "protocol.log").read_text())
+    assert "output switched off" in out.read_text()
+    recorded = len(session.steps())
+    assert 0 < recorded < manifest.plan.n_steps
+
+    resumed = subprocess.run([str(Path(sys.executable).with_name("labrig")), "resume", str(session.path)],
+                             stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert resumed.returncode == 0, resumed.stdout[-800:] + resumed.stderr[-800:]
+    assert session.manifest.status == "complete" and len(session.steps()) == manifest.plan.n_steps
+
+
+def _watch_answer_and_stop(page, tmp_path: Path) -> None:
+    page.wait_for_function(f"({PLOTTED})() >= 1", timeout=120_000)
+    first = page.evaluate(PLOTTED)
+    page.wait_for_function(f"({PLOTTED})() > {first}", timeout=60_000)
+    assert page.evaluate(PLOTTED) > first  # the plot grows without a reload
+
+    page.wait_for_selector("#prompt:not([hidden])", timeout=120_000)
+    assert "Put the robot back" in page.text_content("#prompt-message")
+    page.screenshot(path=str(tmp_path / "live-view.png"), full_page=True)
+    done_at_prompt = int(page.text_content("#steps").split()[0])
+    page.click("#prompt-answer")
+    page.wait_for_function(f"parseInt(document.getElementById('steps').textContent) > {done_at_prompt}",
+                           timeout=60_000)  # the runner went on after the page's answer
+    assert "prompt answered from the live view" in page.text_content("#log")
+
+    page.wait_for_selector("#control:not([hidden])")
+    page.click("#stop")
+    page.wait_for_function("document.getElementById('status').textContent.startsWith('interrupted')",
+                           timeout=60_000)
+    assert page.text_content("#output") == "off"
