@@ -1,8 +1,10 @@
 """Runner overhead on a real-time sim sweep: wall time per step against its settle + record time.
 
-Usage: python bench/sweep_overhead.py [--steps 12] [--settle 0.5] [--record 1.0]
+Usage: python bench/sweep_overhead.py [--steps 12] [--settle 0.5] [--record 1.0] [--live [--pairs 2]]
 Prints per-step wall time, the baseline (settle + record, measured in the same run as the sum of the planned
-times) and the overhead as a percentage; the target is at most 5 % per step.
+times) and the overhead as a percentage; the target is at most 5 % per step. With --live, sweeps without and
+with the live view (served, and followed by a page client) alternate `--pairs` times and the difference of the
+median overheads is printed (target at most 1 percentage point).
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ import argparse
 import statistics
 import tempfile
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 from labrig.bench_file import load_bench
@@ -25,8 +28,17 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=12)
     parser.add_argument("--settle", type=float, default=0.5)
     parser.add_argument("--record", type=float, default=1.0)
+    parser.add_argument("--live", action="store_true", help="compare sweeps without and with the live view")
+    parser.add_argument("--pairs", type=int, default=2, help="--live: alternating without/with pairs")
     args = parser.parse_args()
+    if args.live:
+        compare_live(args)
+    else:
+        measure(args)
 
+
+def measure(args: argparse.Namespace, live: bool = False) -> float:
+    """One real-time sim sweep; prints its figures and returns the median per-step overhead in percent."""
     plan = SweepPlan(start_hz=30e3, stop_hz=30e3 + (args.steps - 1) * 1e3, step_hz=1e3, repeats=1,
                      settle_s=args.settle, record_s=args.record)
     profile = load_robot("60deg")
@@ -44,9 +56,10 @@ def main() -> None:
         session = create_session(Path(tmp), "60deg", profile, bench_config, plan, tracking_options(bench_config))
         session.write_predictions(predictions_table(profile, plan))
         bench = make_bench(session.manifest, realtime=True)
-        started = time.perf_counter()
-        run_session(session, hooks=RunnerHooks(phase=phase), bench=bench, command="bench/sweep_overhead.py")
-        total = time.perf_counter() - started
+        started, cpu_started = time.perf_counter(), time.process_time()
+        with live_view(session, RunnerHooks(phase=phase), live) as hooks:
+            run_session(session, hooks=hooks, bench=bench, command="bench/sweep_overhead.py")
+        total, cpu = time.perf_counter() - started, time.process_time() - cpu_started
         steps_done = len(session.steps())
 
     per_step = [b - a for a, b in zip(stamps, stamps[1:])]
@@ -65,6 +78,41 @@ def main() -> None:
           f" (target <= 5 %)")
     print(f"whole run incl. bench open, predictions drain and close: {total:.2f} s for "
           f"{steps_done * baseline:.2f} s of planned drive time ({100 * (total / (steps_done * baseline) - 1):.1f} %)")
+    print(f"CPU time of this process (runner, sim bench{', live view' if live else ''}; not the analysis worker): "
+          f"{cpu / steps_done * 1e3:.0f} ms per step")
+    return 100 * (median / baseline - 1)
+
+
+@contextmanager
+def live_view(session, hooks: RunnerHooks, live: bool):
+    """The run's hooks, with the live view served and a page following it when `live`."""
+    if not live:
+        yield hooks
+        return
+    from labrig.live.link import reserve, serve_run
+    from live_page import PageClient
+
+    sock = reserve(True, "127.0.0.1", 0)
+    url = f"http://127.0.0.1:{sock.getsockname()[1]}/"
+    with PageClient(url) as page, serve_run(session, hooks, sock, lambda line: None) as live_hooks:
+        yield live_hooks  # the page connects to the bound socket and reads until the server stops
+    print(f"live view: the page (its own process) received {page.report}")
+
+
+def compare_live(args: argparse.Namespace) -> None:
+    """Alternate sweeps without and with the live view; print each median overhead and their difference."""
+    without, with_live = [], []
+    for pair in range(args.pairs):
+        print(f"--- pair {pair + 1}: without the live view")
+        without.append(measure(args))
+        print(f"--- pair {pair + 1}: with the live view (served, one page following the event stream)")
+        with_live.append(measure(args, live=True))
+    difference = statistics.median(with_live) - statistics.median(without)
+    print(f"median per-step overhead without --live: {statistics.median(without):.2f} % "
+          f"({', '.join(f'{v:.2f}' for v in without)}), with --live: {statistics.median(with_live):.2f} % "
+          f"({', '.join(f'{v:.2f}' for v in with_live)})")
+    verdict = "ok" if difference <= 1.0 and statistics.median(with_live) <= 5.0 else "FAIL"
+    print(f"difference: {difference:+.2f} percentage points (target <= 1; overhead with --live <= 5 %): {verdict}")
 
 
 if __name__ == "__main__":

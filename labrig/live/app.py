@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import asyncio
 import secrets
+import threading
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -66,7 +67,8 @@ class LiveState:
 def create_app(folder: SessionFolder, feed: LiveFeed | None = None, token: str | None = None) -> Starlette:
     """The app for one session; `feed` and `token` together enable control (in-process runs only)."""
     live = LiveState(folder, feed)
-    frames: dict[tuple[str, bool], bytes] = {}
+    closing = threading.Event()  # set by LiveServer.stop: the event streams end, so the server can stop
+    frames: dict[tuple[str, bool], bytes] = {}  # rendered once per step (and again once it is tracked)
 
     def authorised(request: Request, body: dict[str, Any]) -> Response | None:
         if feed is None or token is None:
@@ -97,7 +99,7 @@ def create_app(folder: SessionFolder, feed: LiveFeed | None = None, token: str |
     async def events(request: Request) -> Response:
         async def stream():
             seen = None
-            while True:
+            while not closing.is_set():
                 current = live.version()
                 if current != seen:
                     seen = current
@@ -119,7 +121,7 @@ def create_app(folder: SessionFolder, feed: LiveFeed | None = None, token: str |
                                                       track if key[1] else None)
             except (VideoError, OSError) as exc:
                 return SafeJSON({"error": f"cannot show step {step_id}: {exc}"}, status_code=404)
-        return Response(frames[key], media_type="image/jpeg", headers={"Cache-Control": "max-age=3600"})
+        return Response(frames[key], media_type="image/jpeg", headers={"Cache-Control": "no-cache"})
 
     async def stop(request: Request) -> Response:
         refused = authorised(request, await body_of(request))
@@ -142,4 +144,6 @@ def create_app(folder: SessionFolder, feed: LiveFeed | None = None, token: str |
         Route("/api/prompt", answer, methods=["POST"]), Route("/static/plotly.min.js", plotly_js),
         Mount("/static", StaticFiles(directory=STATIC), name="static"),
     ]
-    return Starlette(routes=routes)
+    app = Starlette(routes=routes)
+    app.state.closing = closing
+    return app

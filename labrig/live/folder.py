@@ -80,9 +80,9 @@ class SessionFolder:
             return self._cache.state
         try:
             manifest = self.session.manifest
-        except SessionError:  # replaced while we read it; keep what we had
+            records = self.session.steps()
+        except (SessionError, OSError):  # being replaced, or the folder went away: keep what we had
             return None
-        records = self.session.steps()
         summaries = self._summaries()
         return {
             "session": manifest.session_id,
@@ -252,7 +252,8 @@ def _points(records: list[StepRecord], summaries: dict[str, dict[str, Any]]) -> 
 
 
 def _latest(records: list[StepRecord], summaries: dict[str, dict[str, Any]]) -> dict[str, Any] | None:
-    """The newest recorded step with its quality flags (analysed or not yet)."""
+    """The newest recorded step with its quality flags (analysed or not yet), and the newest analysed step, whose
+    frame the page shows with its tracked path."""
     if not records:
         return None
     record = records[-1]
@@ -264,7 +265,9 @@ def _latest(records: list[StepRecord], summaries: dict[str, dict[str, Any]]) -> 
             flags.insert(0, f"lost: {summary['lost_reason']}")
     if not record.output_off_confirmed:
         flags.insert(0, "output OFF was not confirmed after this step")
+    framed = next((r for r in reversed(records) if r.step_id in summaries), None)
     return {"step_id": record.step_id, "run": record.run, "freq_hz": record.freq_hz, "analysed": summary is not None,
+            "frame_step_id": framed.step_id if framed else None,
             "frames": record.frames, "frames_found": summary.get("frames_found") if summary else None,
             "speed_mm_s": summary.get("speed_mm_s") if summary else None,
             "speed_se_mm_s": summary.get("speed_se_mm_s") if summary else None,

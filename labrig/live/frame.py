@@ -1,4 +1,6 @@
-"""The latest step's last frame with its tracked path drawn on, as a JPEG for the page."""
+"""A step's first frame with its tracked path and last position drawn on, as a JPEG for the page.
+
+The first frame is the only one decoded (cheap beside the sweep); the drawn path shows where the dot went."""
 
 from __future__ import annotations
 
@@ -8,28 +10,18 @@ import cv2
 import numpy as np
 import pandas as pd
 
-from labrig.analysis.video import VideoError, open_video
+from labrig.analysis.tracking.overlay import first_frame
+from labrig.analysis.video import VideoError
 
 #: Frames wider than this are scaled down: the page is often a phone.
-MAX_WIDTH = 800
+MAX_WIDTH = 640
 PATH_BGR = (40, 160, 44)
 DOT_BGR = (40, 39, 214)
 
 
-def last_frame(video: Path) -> np.ndarray:
-    """The last decodable frame of a video (2-D)."""
-    frame = None
-    with open_video(video) as source:
-        for _, _, frame in source:
-            pass
-    if frame is None:
-        raise VideoError(f"{video.name} has no frames")
-    return np.asarray(frame)
-
-
 def render(video: Path, track_csv: Path | None) -> bytes:
-    """JPEG of the video's last frame, with the tracked path (green) and last position (red) when tracked."""
-    frame = last_frame(video)
+    """JPEG of the video's first frame, with the tracked path (green) and last position (red) when tracked."""
+    frame = first_frame(video)
     if frame.dtype != np.uint8:  # 10-16 bit cameras: scale to 8 bit for display
         frame = cv2.normalize(frame, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
     image = cv2.cvtColor(frame, cv2.COLOR_GRAY2BGR)

@@ -22,7 +22,9 @@ class LiveServer:
     def __init__(self, app: Starlette, sock: socket.socket) -> None:
         self.socket = sock
         self.host, self.port = sock.getsockname()[:2]
-        config = uvicorn.Config(app, log_level="warning", access_log=False, lifespan="off")
+        self._closing = getattr(app.state, "closing", None)
+        config = uvicorn.Config(app, log_level="warning", access_log=False, lifespan="off",
+                                timeout_graceful_shutdown=2)
         self._server = uvicorn.Server(config)
         self._thread = threading.Thread(target=self._server.run, kwargs={"sockets": [self.socket]},
                                         name="labrig-live", daemon=True)
@@ -43,6 +45,8 @@ class LiveServer:
         return self
 
     def stop(self) -> None:
+        if self._closing is not None:
+            self._closing.set()
         self._server.should_exit = True
         if self._thread.is_alive():
             self._thread.join(timeout=5)

@@ -71,8 +71,12 @@ function renderLatest(latest) {
     : `${latest.speed_mm_s.toFixed(2)} ± ${(latest.speed_se_mm_s ?? 0).toFixed(2)} mm/s`;
   $("latest-title").textContent = `${latest.step_id}: run ${latest.run}, ${khz(latest.freq_hz)}, ${speed}` +
     (latest.frames_found == null ? "" : `, dot found in ${latest.frames_found} of ${latest.frames} frames`);
-  const src = `/api/frame/${encodeURIComponent(latest.step_id)}.jpg?tracked=${latest.analysed ? 1 : 0}`;
-  if (src !== shownFrame) { $("frame").src = src; $("frame").hidden = false; shownFrame = src; }
+  if (latest.frame_step_id && latest.frame_step_id !== shownFrame) {  // the newest step with its tracked path
+    shownFrame = latest.frame_step_id;
+    $("frame").src = `/api/frame/${encodeURIComponent(shownFrame)}.jpg`;
+    $("frame").hidden = false;
+    $("frame-caption").textContent = `first frame of ${shownFrame}, tracked path in green, last position in red`;
+  }
   $("flags").replaceChildren(...latest.flags.map((flag) => Object.assign(document.createElement("li"), {textContent: flag})));
 }
 
