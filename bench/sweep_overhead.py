@@ -19,6 +19,7 @@ from pathlib import Path
 from labrig.bench_file import load_bench
 from labrig.plan import SweepPlan
 from labrig.robot import load_robot
+from labrig.events import EventBus
 from labrig.runner import RunnerHooks
 from labrig.sweep import create_session, make_bench, predictions_table, run_session, tracking_options
 
@@ -57,8 +58,10 @@ def measure(args: argparse.Namespace, live: bool = False) -> float:
         session.write_predictions(predictions_table(profile, plan))
         bench = make_bench(session.manifest, realtime=True)
         started, cpu_started = time.perf_counter(), time.process_time()
-        with live_view(session, RunnerHooks(phase=phase), live) as hooks:
-            run_session(session, hooks=hooks, bench=bench, command="bench/sweep_overhead.py")
+        bus = EventBus(session.path.name)
+        with live_view(session, bus, live):
+            run_session(session, hooks=RunnerHooks(phase=phase), bench=bench, command="bench/sweep_overhead.py",
+                        bus=bus)
         total, cpu = time.perf_counter() - started, time.process_time() - cpu_started
         steps_done = len(session.steps())
 
@@ -84,18 +87,18 @@ def measure(args: argparse.Namespace, live: bool = False) -> float:
 
 
 @contextmanager
-def live_view(session, hooks: RunnerHooks, live: bool):
-    """The run's hooks, with the live view served and a page following it when `live`."""
+def live_view(session, bus: EventBus, live: bool):
+    """With `live`, the live view served on the run's bus and a page following it."""
     if not live:
-        yield hooks
+        yield
         return
     from labrig.live.link import reserve, serve_run
     from live_page import PageClient
 
     sock = reserve(True, "127.0.0.1", 0)
     url = f"http://127.0.0.1:{sock.getsockname()[1]}/"
-    with PageClient(url) as page, serve_run(session, hooks, sock, lambda line: None) as live_hooks:
-        yield live_hooks  # the page connects to the bound socket and reads until the server stops
+    with PageClient(url) as page, serve_run(session, bus, sock, lambda line: None):
+        yield  # the page connects to the bound socket and reads until the server stops
     print(f"live view: the page (its own process) received {page.report}")
 
 

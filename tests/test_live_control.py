@@ -1,9 +1,9 @@
-"""The in-process live view against a fake runner: bench state from the hooks, prompts raced between the terminal
-and the page (first answer wins), Stop behind the token, and the protocol log's OFF verdict."""
+"""The in-process live view on a real event bus with a fake runner publishing: bench state from the events,
+prompts raced between the terminal and the page (first answer wins), Stop behind the token through the cancel
+token, and the protocol log's OFF verdict."""
 
 from __future__ import annotations
 
-import logging
 import threading
 import time
 
@@ -11,13 +11,13 @@ import pytest
 
 pytest.importorskip("uvicorn", reason="the live view needs the live extra: pip install -e '.[live]'")
 
+from labrig.events import EventBus, OutputOff, OutputOn, RunFinished, RunWarning, StepStarted  # noqa: E402
 from labrig.live.app import create_app  # noqa: E402
-from labrig.live.feed import FeedLogHandler, LiveFeed  # noqa: E402
+from labrig.live.feed import LiveFeed  # noqa: E402
 from labrig.live.folder import SessionFolder, output_from_protocol  # noqa: E402
-from labrig.live.link import live_hooks, stop_like_ctrl_c  # noqa: E402
 from labrig.live.server import LiveServer, bind  # noqa: E402
-from labrig.runner import RunnerHooks, StepEvent  # noqa: E402
-from live_helpers import TINY_PLAN, finished_sim_session, get, post, strict_json  # noqa: E402
+from labrig.runner import prompt_answerer  # noqa: E402
+from live_helpers import finished_sim_session, get, post, strict_json  # noqa: E402
 
 TOKEN = "s3cret-token"
 
@@ -29,32 +29,52 @@ def finished(tmp_path_factory):
 
 @pytest.fixture
 def live(finished):
-    stops: list[float] = []
-    feed = LiveFeed(on_stop=lambda: stops.append(time.monotonic()))
-    app = create_app(SessionFolder(finished.path, with_log=False), feed, TOKEN)
+    stops: list[str] = []
+    bus = EventBus(finished.path.name)
+    feed = bus.subscribe(LiveFeed(on_stop=stops.append))
+    app = create_app(SessionFolder(finished.path, with_events=False), feed, TOKEN)
     with LiveServer(app, bind("127.0.0.1", 0)) as server:
-        yield server, feed, stops
+        yield server, bus, stops
+    bus.close()
 
 
 def _state(server) -> dict:
     return strict_json(get(server.url + "api/state")[1].decode())
 
 
+def _messages(server) -> list[str]:
+    return [entry["message"] for entry in _state(server)["log"]]
+
+
 def test_stop_needs_the_token_and_fires_once(live) -> None:
-    server, feed, stops = live
+    server, bus, stops = live
     assert post(server.url + "api/stop", {})[0] == 403
     status, reply = post(server.url + "api/stop", {}, token="wrong")
     assert status == 403 and "token" in reply["error"] and not stops
     assert post(server.url + "api/stop", {}, token=TOKEN) == (200, {"stopping": True})
     assert post(server.url + "api/stop", {"token": TOKEN}) == (200, {"stopping": False})
-    assert len(stops) == 1 and _state(server)["stop_requested"] is True
-    assert any("Stop pressed" in entry["message"] for entry in _state(server)["log"])
+    assert stops == ["Stop on the live view"] and _state(server)["stop_requested"] is True
+    assert any("Stop pressed" in message for message in _messages(server))
 
 
-def _prompt_in_runner_thread(hooks: RunnerHooks) -> threading.Thread:
-    thread = threading.Thread(target=hooks.prompt, args=("Put the robot back, then press Enter... ",), daemon=True)
+def test_stop_interrupts_the_sweep_thread_like_ctrl_c(finished) -> None:
+    """Through the bus's cancel token the main thread gets KeyboardInterrupt wherever it waits."""
+    bus = EventBus(finished.path.name)
+    bus.cancel.bind_to_current_thread()
+    app = create_app(SessionFolder(finished.path, with_events=False), LiveFeed(on_stop=bus.cancel.cancel), TOKEN)
+    with LiveServer(app, bind("127.0.0.1", 0)) as server:
+        threading.Timer(0.3, post, args=(server.url + "api/stop", {}, TOKEN)).start()
+        with pytest.raises(KeyboardInterrupt):
+            time.sleep(10)
+    assert bus.cancel.reason == "Stop on the live view"
+
+
+def _ask_in_runner_thread(bus: EventBus) -> tuple[threading.Thread, list]:
+    replies: list = []
+    thread = threading.Thread(target=lambda: replies.append(bus.ask("Put the robot back, then press Enter... ")),
+                              daemon=True)
     thread.start()
-    return thread
+    return thread, replies
 
 
 def _open_prompt(server) -> dict:
@@ -68,86 +88,58 @@ def _open_prompt(server) -> dict:
 
 
 def test_prompt_answered_from_the_page_while_the_terminal_waits(live) -> None:
-    server, feed, _ = live
-    terminal = threading.Event()
-    hooks = live_hooks(RunnerHooks(prompt=lambda message: terminal.wait()), feed)
-    runner = _prompt_in_runner_thread(hooks)
+    server, bus, _ = live
+    enter = threading.Event()
+    bus.subscribe(prompt_answerer(lambda message: enter.wait(), "terminal"))
+    runner, replies = _ask_in_runner_thread(bus)
     prompt = _open_prompt(server)
     assert "Put the robot back" in prompt["message"]
     assert post(server.url + "api/prompt", {"id": prompt["id"]})[0] == 403  # no token
     assert post(server.url + "api/prompt", {"id": prompt["id"]}, token=TOKEN) == (200, {"answered": True})
     runner.join(timeout=5)
-    assert not runner.is_alive() and _state(server)["prompt"] is None
+    assert not runner.is_alive() and replies[0].source == "live view"
+    bus.flush()
+    assert _state(server)["prompt"] is None
     status, reply = post(server.url + "api/prompt", {"id": prompt["id"]}, token=TOKEN)
     assert status == 409 and "no longer open" in reply["error"]
-    assert any("answered from the live view" in entry["message"] for entry in _state(server)["log"])
-    terminal.set()
+    assert "prompt answered from the live view" in _messages(server)
+    enter.set()  # the terminal's late Enter changes nothing
+    bus.flush()
+    assert replies[0].source == "live view"
 
 
 def test_prompt_answered_at_the_terminal_closes_it_on_the_page(live) -> None:
-    server, feed, _ = live
+    server, bus, _ = live
     enter = threading.Event()
-    hooks = live_hooks(RunnerHooks(prompt=lambda message: enter.wait()), feed)
-    runner = _prompt_in_runner_thread(hooks)
+    bus.subscribe(prompt_answerer(lambda message: enter.wait(), "terminal"))
+    runner, replies = _ask_in_runner_thread(bus)
     prompt = _open_prompt(server)
     enter.set()  # the operator presses Enter
     runner.join(timeout=5)
-    assert not runner.is_alive()
+    assert not runner.is_alive() and replies[0].source == "terminal"
     assert post(server.url + "api/prompt", {"id": prompt["id"]}, token=TOKEN)[0] == 409
-    assert any("answered from the terminal" in entry["message"] for entry in _state(server)["log"])
+    bus.flush()
+    assert "prompt answered from the terminal" in _messages(server)
 
 
-def test_terminal_without_input_leaves_the_page_to_answer(live) -> None:
-    server, feed, _ = live
-
-    def no_stdin(message: str) -> None:
-        raise EOFError
-
-    runner = _prompt_in_runner_thread(live_hooks(RunnerHooks(prompt=no_stdin), feed))
-    prompt = _open_prompt(server)
-    assert runner.is_alive()  # EOF at the terminal is not an answer
-    assert post(server.url + "api/prompt", {"id": prompt["id"], "token": TOKEN})[0] == 200
-    runner.join(timeout=5)
-    assert any("terminal has no input" in entry["message"] for entry in _state(server)["log"])
-
-
-def test_bench_state_follows_the_runner_phases(live) -> None:
-    server, feed, _ = live
-    seen: list[str] = []
-    hooks = live_hooks(RunnerHooks(phase=lambda name, step: seen.append(name)), feed)
-    step = TINY_PLAN.steps()[1]
-    hooks.phase("configure", step)
+def test_bench_state_follows_the_events(live) -> None:
+    server, bus, _ = live
+    bus.publish(StepStarted(step_id="r01_0034000Hz", run=1, freq_hz=34e3, volts=75.0, done=1, total=3))
+    bus.publish(OutputOn(step_id="r01_0034000Hz", freq_hz=34000.0, vpp=7.5, load_ohm=1e6))
+    bus.flush()
     state = _state(server)
-    assert (state["freq_hz"], state["pzt_volts"], state["mode"]) == (step.freq_hz, step.volts, "live")
-    hooks.phase("output_on", step)
-    hooks.phase("settle", step)
-    assert _state(server)["output_on"] is True
-    hooks.phase("persist", step)
+    assert (state["freq_hz"], state["pzt_volts"], state["output_on"], state["mode"]) == (34e3, 75.0, True, "live")
+    bus.publish(OutputOff(step_id="r01_0034000Hz", confirmed=False))
+    bus.publish(RunWarning(message="the dot is near the frame edge"))
+    bus.flush()
+    state = _state(server)
+    assert state["output_on"] is None  # sent, not confirmed: the page says unknown, not off
+    assert "OUTP OFF sent but not confirmed by read-back" in _messages(server)
+    bus.publish(RunFinished(status="interrupted", detail="Stop on the live view", safe_state="off_confirmed"))
+    bus.flush()
     assert _state(server)["output_on"] is False
-    hooks.on_step(StepEvent(step, 2, TINY_PLAN.n_steps))
-    hooks.on_analysis(step.step_id, {"speed_mm_s": 1.0, "warnings": ["dot near the edge"], "lost_reason": None})
-    assert seen == ["configure", "output_on", "settle", "persist"]
-    assert any("dot near the edge" in entry["message"] for entry in _state(server)["log"])
-
-
-def test_application_warnings_reach_the_event_log(live) -> None:
-    server, feed, _ = live
-    handler = FeedLogHandler(feed)
-    logger = logging.getLogger("labrig.live.test")
-    logger.addHandler(handler)
-    try:
-        logger.warning("drive-on time limit of %g s reached", 30)
-        logger.info("not shown")
-    finally:
-        logger.removeHandler(handler)
-    messages = [entry["message"] for entry in _state(server)["log"]]
-    assert "drive-on time limit of 30 s reached" in messages and "not shown" not in messages
-
-
-def test_stop_like_ctrl_c_raises_keyboard_interrupt_in_the_main_thread() -> None:
-    threading.Timer(0.2, stop_like_ctrl_c).start()
-    with pytest.raises(KeyboardInterrupt):
-        time.sleep(5)
+    assert any(m.startswith("run ended: interrupted (Stop on the live view); output OFF confirmed")
+               for m in _messages(server))
 
 
 def test_output_verdict_from_the_protocol_log(finished) -> None:

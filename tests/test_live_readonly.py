@@ -14,6 +14,7 @@ import pytest
 pytest.importorskip("uvicorn", reason="the live view needs the live extra: pip install -e '.[live]'")
 
 from labrig.cli.main import run as cli  # noqa: E402
+from labrig.events import Prompt, encode  # noqa: E402
 from labrig.live.app import create_app  # noqa: E402
 from labrig.live.folder import SessionFolder  # noqa: E402
 from labrig.live.server import LiveServer, bind  # noqa: E402
@@ -49,17 +50,36 @@ def test_state_has_the_documented_fields_and_strict_json(served, finished) -> No
     assert any("output OFF confirmed" in entry["message"] for entry in state["log"])
 
 
-def test_nan_speeds_become_null(served, finished) -> None:
-    """A lost step's NaN speed (as the worker writes it) reaches the page as null, never NaN."""
+@pytest.mark.parametrize("nan", ['"NaN"', "NaN"])  # as the worker writes it now, and as older files have it
+def test_nan_speeds_become_null(served, finished, nan) -> None:
+    """A lost step's NaN speed reaches the page as null, never NaN."""
     summary_file = next((finished.path / "tracks").glob("*.json"))
     original = summary_file.read_text()
     try:
-        summary_file.write_text(original.replace('"speed_mm_s": ', '"speed_mm_s": NaN, "was": ', 1))
+        summary_file.write_text(original.replace('"speed_mm_s": ', f'"speed_mm_s": {nan}, "was": ', 1))
         state = strict_json(get(served.url + "api/state")[1].decode())
         lost = [p for p in state["points"] if p["step_id"] == summary_file.stem]
         assert lost and lost[0]["speed_mm_s"] is None
     finally:
         summary_file.write_text(original)
+
+
+def test_read_only_view_follows_the_event_log(served, finished) -> None:
+    """A prompt appended to events.jsonl (by the process running the sweep) shows, but cannot be answered here."""
+    events = finished.path / "events.jsonl"
+    original = events.read_bytes()
+    state = strict_json(get(served.url + "api/state")[1].decode())
+    assert any(e["message"].startswith("run ended: complete") for e in state["log"]) and state["output_on"] is False
+    try:
+        prompt = Prompt(message="Put the robot back, then press Enter... ", session=finished.path.name)
+        with events.open("a") as handle:
+            handle.write(encode(prompt) + "\n" + encode(prompt)[:20])  # the second line is still being written
+        state = strict_json(get(served.url + "api/state")[1].decode())
+        assert state["prompt"] == {"id": prompt.prompt_id, "message": prompt.message}
+        status, reply = post(served.url + "api/prompt", {"id": prompt.prompt_id, "token": "x"})
+        assert status == 403 and "read-only" in reply["error"]
+    finally:
+        events.write_bytes(original)
 
 
 def test_read_only_view_refuses_stop_and_prompts(served) -> None:

@@ -54,7 +54,8 @@ class LiveState:
     def build(self) -> dict[str, Any]:
         state = self.folder.state()
         state["mode"] = "live" if self.feed else "read-only"
-        state["prompt"], state["stop_requested"] = None, False
+        state.setdefault("prompt", None)  # read-only: shown (from events.jsonl), not answerable
+        state["stop_requested"] = False
         if self.feed is not None:
             snap = self.feed.snapshot()
             state.update(snap["bench"])

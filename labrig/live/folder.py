@@ -17,15 +17,17 @@ from pathlib import Path
 from typing import Any
 
 from labrig.errors import SessionError
+from labrig.events import decode_nonfinite
+from labrig.live.fold import RunView
 from labrig.session.manifest import SessionManifest, StepRecord
 from labrig.session.store import JOURNAL, MANIFEST, PREDICTIONS, Session
 
 PROTOCOL_LOG = "protocol.log"
-#: How many protocol-log lines (INFO and above, not the instrument traffic) the read-only view shows.
-LOG_LINES = 40
+EVENTS = "events.jsonl"
+#: How many event-log lines the page shows.
+LOG_LINES = 60
 _SWITCH = re.compile(r">> OUTP (?P<state>ON|OFF)\s*$", re.MULTILINE)
 _READBACK = re.compile(r">> OUTP\?\s*\n[^\n]*<< (?P<value>\S+)")
-_LOG_LINE = re.compile(r"^(\S+ \d\d:\d\d:\d\d)\S* (INFO|WARNING|ERROR|CRITICAL) (\S+): (.*)$")
 
 
 @dataclass
@@ -39,11 +41,12 @@ class _Cache:
 class SessionFolder:
     """Reads a session folder into the live page's state; cheap to call often (re-reads only what changed)."""
 
-    def __init__(self, path: Path, with_log: bool = True) -> None:
+    def __init__(self, path: Path, with_events: bool = True) -> None:
         self.session = Session.open(path)
-        self.with_log = with_log
+        self.with_events = with_events
         self._cache = _Cache()
-        self._log_cache: tuple[tuple | None, list[dict[str, str]], bool | None] = (None, [], None)
+        self._events = RunView()
+        self._events_offset = 0
         self._lock = threading.Lock()
 
     @property
@@ -53,31 +56,53 @@ class SessionFolder:
     def signature(self) -> tuple:
         """Sizes and modification times of the files the state comes from: equal signatures, equal state.
 
-        The protocol log (which grows with every instrument exchange) counts only when the view shows it.
+        The run's events (and the protocol log) count only for the read-only view: in-process, the bus has them.
         """
-        names = (MANIFEST, JOURNAL, PREDICTIONS, "tracks") + ((PROTOCOL_LOG,) if self.with_log else ())
+        names = (MANIFEST, JOURNAL, PREDICTIONS, "tracks") + ((EVENTS, PROTOCOL_LOG) if self.with_events else ())
         return tuple(_stat(self.path / name) for name in names)
 
     def state(self) -> dict[str, Any]:
         """The folder's part of the page state (see docs/live.md for the fields)."""
         with self._lock:
             signature = self.signature()
-            if signature != self._cache.signature or not self._cache.state:
-                self._cache.state = self._read(signature[:4]) or self._cache.state
-                self._cache.signature = signature
+            if signature[:4] != self._cache.signature[:4] or not self._cache.state:
+                self._cache.state = self._read() or self._cache.state
+            self._cache.signature = signature
             state = dict(self._cache.state)
-        if self.with_log:
-            lines, output_on = self._protocol_log(signature[4])
-            events = state.pop("journal_log", []) + lines
-            state["log"] = sorted(events, key=lambda entry: entry["t"])[-LOG_LINES:]
-            if (self.path / PROTOCOL_LOG).is_file():  # the instrument's own word beats the journal's
-                state["output_on"] = output_on
-        state.pop("journal_log", None)
+            journal_log = state.pop("journal_log", [])
+            if not self.with_events:
+                return state
+            self._follow_events()
+            if self._events.log:  # a session written before events.jsonl existed has only its journal to show
+                state.update(self._events.bench, log=list(self._events.log)[-LOG_LINES:],
+                             prompt=self._events.prompt)
+            else:
+                state.update(log=journal_log[-LOG_LINES:], output_on=self.output_state())
         return state
 
-    def _read(self, files: tuple) -> dict[str, Any] | None:
-        if files == self._cache.signature[:4] and self._cache.state:
-            return self._cache.state
+    def _follow_events(self) -> None:
+        """Apply the lines appended to events.jsonl since the last call (a line still being written waits)."""
+        path = self.path / EVENTS
+        try:
+            size = path.stat().st_size
+            if size < self._events_offset:  # replaced: start over
+                self._events, self._events_offset = RunView(), 0
+            with open(path, "rb") as handle:
+                handle.seek(self._events_offset)
+                chunk = handle.read(size - self._events_offset)
+        except OSError:
+            return
+        complete = chunk[:chunk.rfind(b"\n") + 1]
+        self._events_offset += len(complete)
+        for line in complete.decode("utf-8", errors="replace").splitlines():
+            try:
+                event = json.loads(line)
+            except ValueError:
+                continue
+            if isinstance(event, dict):
+                self._events.apply(event)
+
+    def _read(self) -> dict[str, Any] | None:
         try:
             manifest = self.session.manifest
             records = self.session.steps()
@@ -110,7 +135,7 @@ class SessionFolder:
             try:
                 mtime = file.stat().st_mtime_ns
                 if file.stem not in cache or cache[file.stem][0] != mtime:
-                    cache[file.stem] = (mtime, json.loads(file.read_text(encoding="utf-8")))
+                    cache[file.stem] = (mtime, decode_nonfinite(json.loads(file.read_text(encoding="utf-8"))))
             except (OSError, ValueError):
                 continue
             seen[file.stem] = cache[file.stem][1]
@@ -128,20 +153,6 @@ class SessionFolder:
                 return handle.read().decode("utf-8", errors="replace")
         except OSError:
             return ""
-
-    def _protocol_log(self, signature: tuple | None) -> tuple[list[dict[str, str]], bool | None]:
-        """The last INFO-or-louder lines of the protocol log (the instrument traffic is DEBUG and left out), and
-        the output state it shows."""
-        if signature == self._log_cache[0]:
-            return self._log_cache[1], self._log_cache[2]
-        text = self._log_tail()
-        lines = []
-        for line in text.splitlines():
-            match = _LOG_LINE.match(line)
-            if match:
-                lines.append({"t": match[1], "level": match[2].lower(), "message": match[4]})
-        self._log_cache = (signature, lines[-LOG_LINES:], output_from_protocol(text))
-        return self._log_cache[1], self._log_cache[2]
 
     def _model(self, manifest: SessionManifest) -> dict[str, Any]:
         """The model's curve (fine grid), its resonances and forward/backward regions; computed once."""
@@ -215,21 +226,21 @@ def _resonances(manifest: SessionManifest, freqs: list[float]) -> dict[str, floa
 
 
 def _journal_log(manifest: SessionManifest, records: list[StepRecord]) -> list[dict[str, str]]:
-    """Events the folder records: each process that worked on the session, and the latest journaled steps."""
-    stamp = "%Y-%m-%d %H:%M:%S"
+    """Events the journal and manifest record, for sessions without events.jsonl: each process that worked on
+    the session, and the latest journaled steps, oldest first."""
     events = []
     for invocation in manifest.invocations:
-        events.append({"t": invocation.started_utc.strftime(stamp), "level": "info", "message": "run started"})
+        events.append((invocation.started_utc, "info", "run started"))
         if invocation.finished_utc is not None:
             detail = f" ({invocation.detail})" if invocation.detail else ""
-            level = "info" if invocation.status == "complete" else "warning"
-            events.append({"t": invocation.finished_utc.strftime(stamp), "level": level,
-                           "message": f"run ended: {invocation.status}{detail}"})
+            events.append((invocation.finished_utc, "info" if invocation.status == "complete" else "warning",
+                           f"run ended: {invocation.status}{detail}"))
     for record in records[-LOG_LINES:]:
         off = "output OFF confirmed" if record.output_off_confirmed else "output OFF NOT confirmed"
-        events.append({"t": record.output_off_utc.strftime(stamp), "level": "info" if record.output_off_confirmed
-                       else "error", "message": f"recorded {record.step_id} ({record.freq_hz / 1e3:g} kHz), {off}"})
-    return events
+        events.append((record.output_off_utc, "info" if record.output_off_confirmed else "error",
+                       f"recorded {record.step_id} ({record.freq_hz / 1e3:g} kHz), {off}"))
+    events.sort(key=lambda event: event[0])
+    return [{"t": at.strftime("%H:%M:%S"), "level": level, "message": message} for at, level, message in events]
 
 
 def _plan(manifest: SessionManifest) -> dict[str, Any]:

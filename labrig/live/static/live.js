@@ -63,6 +63,7 @@ function renderText(s) {
   const prompt = s.prompt;
   $("prompt").hidden = !prompt;
   if (prompt) { $("prompt").dataset.id = prompt.id; $("prompt-message").textContent = prompt.message; }
+  $("prompt-answer").hidden = s.mode !== "live";  // the read-only view shows the prompt but cannot answer it
 }
 
 function renderLatest(latest) {
