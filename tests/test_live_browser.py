@@ -24,10 +24,10 @@ from live_helpers import get, strict_json  # noqa: E402
 
 CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                   "--disable-background-networking", "--disable-component-update", "--disable-sync"]
-# Near the f_y resonance the sim robot is fast: with --reposition prompt the first prompt comes a few steps in.
+# Near the f_y resonance the sim robot is fast: with --reposition prompt (and the sim bench's virtual clock, so
+# the run is the same on a loaded machine) the operator is asked before the 5th step and again before the 6th.
 SWEEP = ["run-sweep", "--robot", "60deg", "--bench", "sim", "--start", "33k", "--stop", "37k", "--step", "500",
-         "--repeats", "3", "--settle", "0.3s", "--record", "0.7s", "--realtime", "--reposition", "prompt",
-         "--live", "--port", "0"]
+         "--repeats", "3", "--settle", "0.3s", "--record", "0.7s", "--reposition", "prompt", "--live", "--port", "0"]
 PLOTTED = """() => (document.getElementById('plot').data || []).filter(t => t.meta === 'measured')
                     .reduce((n, t) => n + t.x.length, 0)"""
 
@@ -88,7 +88,7 @@ def test_live_page_watches_answers_and_stops_a_sim_sweep(tmp_path: Path) -> None
     manifest = session.manifest
     assert manifest.status == "interrupted"
     assert _last_switch_is_confirmed_off((session.path / "protocol.log").read_text())
-    assert "output switched off" in out.read_text()
+    assert "generator output OFF confirmed" in out.read_text()
     recorded = len(session.steps())
     assert 0 < recorded < manifest.plan.n_steps
 
@@ -99,22 +99,28 @@ def test_live_page_watches_answers_and_stops_a_sim_sweep(tmp_path: Path) -> None
 
 
 def _watch_answer_and_stop(page, tmp_path: Path) -> None:
-    page.wait_for_function(f"({PLOTTED})() >= 1", timeout=120_000)
-    first = page.evaluate(PLOTTED)
-    page.wait_for_function(f"({PLOTTED})() > {first}", timeout=60_000)
-    assert page.evaluate(PLOTTED) > first  # the plot grows without a reload
-
-    page.wait_for_selector("#prompt:not([hidden])", timeout=120_000)
+    page.wait_for_selector("#prompt:not([hidden])", timeout=120_000)  # the run waits for the operator here
     assert "Put the robot back" in page.text_content("#prompt-message")
+    first_prompt = page.get_attribute("#prompt", "data-id")
+    page.wait_for_function(f"({PLOTTED})() >= 1", timeout=60_000)
     page.screenshot(path=str(tmp_path / "live-view.png"), full_page=True)
+    plotted = page.evaluate(PLOTTED)
     done_at_prompt = int(page.text_content("#steps").split()[0])
     page.click("#prompt-answer")
+
+    # The runner goes on after the page's answer: a step more is recorded, analysed and plotted without a reload,
+    # and the next reposition prompt arrives.
     page.wait_for_function(f"parseInt(document.getElementById('steps').textContent) > {done_at_prompt}",
-                           timeout=60_000)  # the runner went on after the page's answer
+                           timeout=60_000)
+    page.wait_for_function(f"({PLOTTED})() > {plotted}", timeout=60_000)
+    page.wait_for_function(f"document.getElementById('prompt').dataset.id !== {first_prompt!r} && "
+                           "!document.getElementById('prompt').hidden", timeout=60_000)
     assert "prompt answered from the live view" in page.text_content("#log")
 
     page.wait_for_selector("#control:not([hidden])")
     page.click("#stop")
     page.wait_for_function("document.getElementById('status').textContent.startsWith('interrupted')",
                            timeout=60_000)
+    assert "Stop on the live view" in page.text_content("#status")
     assert page.text_content("#output") == "off"
+    assert "output OFF confirmed by read-back" in page.text_content("#log")
