@@ -6,7 +6,6 @@ session is `interrupted` with OUTP OFF read back as 0 in protocol.log, and `resu
 
 from __future__ import annotations
 
-import json
 import re
 import shutil
 import subprocess
@@ -20,7 +19,6 @@ pytest.importorskip("uvicorn", reason="the live view needs the live extra: pip i
 sync_api = pytest.importorskip("playwright.sync_api", reason="pip install playwright (uses Debian's chromium)")
 
 from labrig.session.store import Session  # noqa: E402
-from live_helpers import get, strict_json  # noqa: E402
 
 CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                   "--disable-background-networking", "--disable-component-update", "--disable-sync"]

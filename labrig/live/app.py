@@ -65,86 +65,97 @@ class LiveState:
         return state
 
 
-def create_app(folder: SessionFolder, feed: LiveFeed | None = None, token: str | None = None) -> Starlette:
-    """The app for one session; `feed` and `token` together enable control (in-process runs only)."""
-    live = LiveState(folder, feed)
-    closing = threading.Event()  # set by LiveServer.stop: the event streams end, so the server can stop
-    frames: dict[tuple[str, bool], bytes] = {}  # rendered once per step (and again once it is tracked)
+class Endpoints:
+    """The app's request handlers for one session; `feed` and `token` together enable control."""
 
-    def authorised(request: Request, body: dict[str, Any]) -> Response | None:
-        if feed is None or token is None:
-            return SafeJSON({"error": READ_ONLY}, status_code=403)
-        given = request.headers.get("x-labrig-token") or str(body.get("token") or "")
-        if not secrets.compare_digest(given.encode(), token.encode()):
-            return SafeJSON({"error": "wrong or missing control token: copy it from the terminal that runs the "
-                             "sweep"}, status_code=403)
-        return None
+    def __init__(self, folder: SessionFolder, feed: LiveFeed | None, token: str | None) -> None:
+        self.folder = folder
+        self.feed = feed
+        self.token = token
+        self.live = LiveState(folder, feed)
+        self.closing = threading.Event()  # set by LiveServer.stop: the event streams end, so the server can stop
+        self.frames: dict[tuple[str, bool], bytes] = {}  # rendered once per step (and again once it is tracked)
 
-    async def body_of(request: Request) -> dict[str, Any]:
-        try:
-            body = await request.json()
-        except ValueError:
-            return {}
-        return body if isinstance(body, dict) else {}
-
-    async def index(request: Request) -> Response:
+    async def index(self, request: Request) -> Response:
         return FileResponse(STATIC / "index.html", headers={"Cache-Control": "no-store"})
 
-    async def plotly_js(request: Request) -> Response:
+    async def plotly_js(self, request: Request) -> Response:
         return FileResponse(str(resources.files("plotly") / "package_data" / "plotly.min.js"),
                             media_type="text/javascript")
 
-    async def state(request: Request) -> Response:
-        return SafeJSON(await run_in_threadpool(live.build), headers={"Cache-Control": "no-store"})
+    async def state(self, request: Request) -> Response:
+        return SafeJSON(await run_in_threadpool(self.live.build), headers={"Cache-Control": "no-store"})
 
-    async def events(request: Request) -> Response:
+    async def events(self, request: Request) -> Response:
         async def stream():
             seen = None
-            while not closing.is_set():
-                current = live.version()
+            while not self.closing.is_set():
+                current = self.live.version()
                 if current != seen:
                     seen = current
-                    yield {"event": "state", "data": dumps(await run_in_threadpool(live.build))}
+                    yield {"event": "state", "data": dumps(await run_in_threadpool(self.live.build))}
                 await asyncio.sleep(POLL_S)
 
         return EventSourceResponse(stream(), ping=15)
 
-    async def latest_frame(request: Request) -> Response:
+    async def frame(self, request: Request) -> Response:
         step_id = request.path_params["step_id"]
-        record = next((r for r in folder.session.steps() if r.step_id == step_id), None)
+        record = next((r for r in self.folder.session.steps() if r.step_id == step_id), None)
         if record is None:
             return SafeJSON({"error": f"no recorded step {step_id}"}, status_code=404)
-        track = folder.path / "tracks" / f"{step_id}.csv"
+        track = self.folder.path / "tracks" / f"{step_id}.csv"
         key = (step_id, track.is_file())
-        if key not in frames:
+        if key not in self.frames:
             try:
-                frames[key] = await run_in_threadpool(frame.render, folder.path / record.video,
-                                                      track if key[1] else None)
+                self.frames[key] = await run_in_threadpool(frame.render, self.folder.path / record.video,
+                                                           track if key[1] else None)
             except (VideoError, OSError) as exc:
                 return SafeJSON({"error": f"cannot show step {step_id}: {exc}"}, status_code=404)
-        return Response(frames[key], media_type="image/jpeg", headers={"Cache-Control": "no-cache"})
+        return Response(self.frames[key], media_type="image/jpeg", headers={"Cache-Control": "no-cache"})
 
-    async def stop(request: Request) -> Response:
-        refused = authorised(request, await body_of(request))
+    async def stop(self, request: Request) -> Response:
+        refused = self._refused(request, await _body(request))
         if refused is not None:
             return refused
-        return SafeJSON({"stopping": feed.request_stop()})
+        return SafeJSON({"stopping": self.feed.request_stop()})
 
-    async def answer(request: Request) -> Response:
-        body = await body_of(request)
-        refused = authorised(request, body)
+    async def answer(self, request: Request) -> Response:
+        body = await _body(request)
+        refused = self._refused(request, body)
         if refused is not None:
             return refused
-        if not feed.answer(str(body.get("id", "")), str(body.get("answer", ""))):
+        if not self.feed.answer(str(body.get("id", "")), str(body.get("answer", ""))):
             return SafeJSON({"error": "that prompt is no longer open (answered elsewhere?)"}, status_code=409)
         return SafeJSON({"answered": True})
 
+    def _refused(self, request: Request, body: dict[str, Any]) -> Response | None:
+        """403 unless this is the in-process view and the request carries its token."""
+        if self.feed is None or self.token is None:
+            return SafeJSON({"error": READ_ONLY}, status_code=403)
+        given = request.headers.get("x-labrig-token") or str(body.get("token") or "")
+        if not secrets.compare_digest(given.encode(), self.token.encode()):
+            return SafeJSON({"error": "wrong or missing control token: copy it from the terminal that runs the "
+                             "sweep"}, status_code=403)
+        return None
+
+
+async def _body(request: Request) -> dict[str, Any]:
+    try:
+        body = await request.json()
+    except ValueError:
+        return {}
+    return body if isinstance(body, dict) else {}
+
+
+def create_app(folder: SessionFolder, feed: LiveFeed | None = None, token: str | None = None) -> Starlette:
+    """The app for one session; `feed` and `token` together enable control (in-process runs only)."""
+    e = Endpoints(folder, feed, token)
     routes = [
-        Route("/", index), Route("/api/state", state), Route("/api/events", events),
-        Route("/api/frame/{step_id}.jpg", latest_frame), Route("/api/stop", stop, methods=["POST"]),
-        Route("/api/prompt", answer, methods=["POST"]), Route("/static/plotly.min.js", plotly_js),
+        Route("/", e.index), Route("/api/state", e.state), Route("/api/events", e.events),
+        Route("/api/frame/{step_id}.jpg", e.frame), Route("/api/stop", e.stop, methods=["POST"]),
+        Route("/api/prompt", e.answer, methods=["POST"]), Route("/static/plotly.min.js", e.plotly_js),
         Mount("/static", StaticFiles(directory=STATIC), name="static"),
     ]
     app = Starlette(routes=routes)
-    app.state.closing = closing
+    app.state.closing = e.closing
     return app
