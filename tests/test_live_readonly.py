@@ -148,3 +148,43 @@ def test_cli_live_process_serves_until_interrupted(finished) -> None:
         process.send_signal(2)
         process.wait(timeout=20)
     assert process.returncode == 0
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+def test_read_only_view_follows_a_sweep_another_process_runs(tmp_path: Path) -> None:
+    """`labrig live` on the folder of a sweep run by another process (no --live): the prompt it waits at shows,
+    the page cannot answer it, the terminal does, and the view follows the run to its end."""
+    labrig = str(Path(sys.executable).with_name("labrig"))
+    sweep = subprocess.Popen([labrig, "run-sweep", "--robot", "60deg", "--bench", "sim", "--start", "33k",
+                              "--stop", "35k", "--step", "500", "--repeats", "1", "--settle", "0.3s", "--record",
+                              "0.7s", "--reposition", "prompt", "--sessions-dir", str(tmp_path)],
+                             stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, text=True)
+    try:
+        session_dir = _wait(lambda: next(iter(tmp_path.glob("*/events.jsonl")), None), 300).parent
+        with LiveServer(create_app(SessionFolder(session_dir)), bind("127.0.0.1", 0)) as server:
+            def state() -> dict:
+                return strict_json(get(server.url + "api/state")[1].decode())
+
+            waiting = _wait(lambda: state() if state()["prompt"] else None, 120)
+            assert waiting["status"] == "running" and waiting["mode"] == "read-only" and 0 < waiting["done"] < 5
+            assert "Put the robot back" in waiting["prompt"]["message"] and waiting["output_on"] is False
+            assert post(server.url + "api/prompt", {"id": waiting["prompt"]["id"]}, "x")[0] == 403
+            sweep.stdin.write("\n")  # the operator presses Enter in the other terminal
+            sweep.stdin.flush()
+            final = _wait(lambda: state() if state()["status"] == "complete" else None, 120)
+        assert final["done"] == final["total"] == 5 and final["prompt"] is None
+        assert "prompt answered from the terminal" in [entry["message"] for entry in final["log"]]
+    finally:
+        sweep.stdin.close()
+        sweep.wait(timeout=60)
+
+
+def _wait(probe, timeout_s: float):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        found = probe()
+        if found:
+            return found
+        time.sleep(0.2)
+    pytest.fail(f"not reached within {timeout_s} s")
