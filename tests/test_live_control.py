@@ -15,7 +15,7 @@ from labrig.events import EventBus, OutputOff, OutputOn, RunFinished, RunWarning
 from labrig.live.app import create_app  # noqa: E402
 from labrig.live.feed import LiveFeed  # noqa: E402
 from labrig.live.folder import SessionFolder, output_from_protocol  # noqa: E402
-from labrig.live.server import LiveServer, bind  # noqa: E402
+from labrig.live.server import LiveServer, bind, is_loopback  # noqa: E402
 from labrig.runner import prompt_answerer  # noqa: E402
 from live_helpers import finished_sim_session, get, post, strict_json  # noqa: E402
 
@@ -151,3 +151,8 @@ def test_output_verdict_from_the_protocol_log(finished) -> None:
     assert output_from_protocol(off + line + ">> OUTP?\n" + line + "<< 0\n") is False
     assert output_from_protocol(off + line + ">> OUTP?\n" + line + "<< 1\n") is None
     assert SessionFolder(finished.path).output_state() is False  # the sim run ended with OFF read back
+
+
+def test_only_loopback_addresses_count_as_private() -> None:
+    assert all(is_loopback(host) for host in ("127.0.0.1", "127.1.2.3", "::1", "localhost"))
+    assert not any(is_loopback(host) for host in ("0.0.0.0", "192.168.1.20", "::", "lab-pc"))

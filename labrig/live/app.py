@@ -9,6 +9,7 @@ from __future__ import annotations
 import asyncio
 import secrets
 import threading
+from collections import OrderedDict
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -30,6 +31,8 @@ from labrig.live.jsonsafe import dumps
 STATIC = Path(__file__).with_name("static")
 #: How often the event stream looks for changes; an update reaches the page within this plus the send time.
 POLL_S = 0.25
+#: Rendered frames kept in memory (each some 30 kB); older ones are rendered again if asked for.
+FRAMES_KEPT = 16
 READ_ONLY = ("this is the read-only view (labrig live): Stop and prompts are answered only where the sweep runs "
              "(run-sweep/resume --live, with the token printed in its terminal)")
 
@@ -74,7 +77,7 @@ class Endpoints:
         self.token = token
         self.live = LiveState(folder, feed)
         self.closing = threading.Event()  # set by LiveServer.stop: the event streams end, so the server can stop
-        self.frames: dict[tuple[str, bool], bytes] = {}  # rendered once per step (and again once it is tracked)
+        self.frames: OrderedDict[tuple[str, bool], bytes] = OrderedDict()  # the last FRAMES_KEPT rendered
 
     async def index(self, request: Request) -> Response:
         return FileResponse(STATIC / "index.html", headers={"Cache-Control": "no-store"})
@@ -111,6 +114,8 @@ class Endpoints:
                                                            track if key[1] else None)
             except (VideoError, OSError) as exc:
                 return SafeJSON({"error": f"cannot show step {step_id}: {exc}"}, status_code=404)
+            while len(self.frames) > FRAMES_KEPT:
+                self.frames.popitem(last=False)
         return Response(self.frames[key], media_type="image/jpeg", headers={"Cache-Control": "no-cache"})
 
     async def stop(self, request: Request) -> Response:
