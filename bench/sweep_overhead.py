@@ -20,6 +20,7 @@ from labrig.bench_file import load_bench
 from labrig.plan import SweepPlan
 from labrig.robot import load_robot
 from labrig.events import EventBus
+from labrig.integrity import DamagedRecording
 from labrig.runner import RunnerHooks
 from labrig.sweep import create_session, make_bench, predictions_table, run_session, tracking_options
 
@@ -106,10 +107,17 @@ def compare_live(args: argparse.Namespace) -> None:
     """Alternate sweeps without and with the live view; print each median overhead and their difference."""
     without, with_live = [], []
     for pair in range(args.pairs):
-        print(f"--- pair {pair + 1}: without the live view")
-        without.append(measure(args))
-        print(f"--- pair {pair + 1}: with the live view (served, one page following the event stream)")
-        with_live.append(measure(args, live=True))
+        try:
+            print(f"--- pair {pair + 1}: without the live view")
+            plain = measure(args)
+            print(f"--- pair {pair + 1}: with the live view (served, one page following the event stream)")
+            with_live.append(measure(args, live=True))
+            without.append(plain)
+        except DamagedRecording as exc:  # a machine too loaded to render the sim camera in real time
+            print(f"pair {pair + 1} not counted: {exc.problem}")
+    if not without:
+        print("FAIL: no pair completed (the sim camera could not keep up with real time on this machine)")
+        return
     difference = statistics.median(with_live) - statistics.median(without)
     print(f"median per-step overhead without --live: {statistics.median(without):.2f} % "
           f"({', '.join(f'{v:.2f}' for v in without)}), with --live: {statistics.median(with_live):.2f} % "
