@@ -21,7 +21,7 @@ from labrig.errors import LabrigError
 from labrig.integrity import check_record, set_aside, verify_recording
 from labrig.plan import PlannedStep, SweepPlan
 from labrig.rig import FRONT_PANEL, Rig
-from labrig.safety.signals import Terminated, describe, shielded, termination_guard
+from labrig.safety.signals import Terminated, deferred, describe, shielded, termination_guard
 from labrig.session.manifest import StepRecord, utc_now
 from labrig.session.store import Session
 from labrig.worker import AnalysisWorker, StepAnalyzer, analyze_step
@@ -171,7 +171,8 @@ class SweepRunner:
         worker.warm_up()
         self.set_aside_damaged()
         for record in self.unanalysed():
-            worker.submit(record.step_id, self.session.path / record.video, self.session.path / "tracks")
+            with deferred():
+                worker.submit(record.step_id, self.session.path / record.video, self.session.path / "tracks")
         todo = self.remaining()
         total = self.plan.n_steps
         done = total - len(todo)
@@ -188,7 +189,8 @@ class SweepRunner:
             done += 1
             self.bus.publish(ev.StepJournaled(step_id=step.step_id, run=step.run, freq_hz=step.freq_hz, done=done,
                                               total=total))
-            worker.submit(step.step_id, self.session.path / record.video, self.session.path / "tracks")
+            with deferred():
+                worker.submit(step.step_id, self.session.path / record.video, self.session.path / "tracks")
 
     def _phase(self, phase: ev.Phase, step: PlannedStep) -> None:
         self.bus.publish(ev.PhaseChanged(step_id=step.step_id, phase=phase))
@@ -343,11 +345,17 @@ class SweepRunner:
             worker.close(wait=status == "complete")
             if exc is not None:
                 self.bus.publish(ev.RunError(message=str(exc), error_type=type(exc).__name__))
+            late: Exception | None = None
             if status == "complete":
-                self.session.rebuild_speeds()
+                try:
+                    self.session.rebuild_speeds()
+                except Exception as error:  # noqa: BLE001 - e.g. a full disk: the session is not complete
+                    late, status, detail = error, "failed", f"could not rebuild speeds.csv: {error}"
             else:
                 self._finish_speeds()
             finish(self.session, self.bus, self.bench.safe_state, status, detail)
+        if late is not None:
+            raise late
 
     def _warn(self, message: str) -> None:
         log.warning(message)

@@ -22,7 +22,7 @@ from labrig.plan import SweepPlan
 from labrig.rig import FRONT_PANEL
 from labrig.robot import load_robot
 from labrig.runner import RunnerHooks, prompt_answerer
-from labrig.safety.signals import Terminated, describe
+from labrig.safety.signals import Terminated, absorb_until_exit, describe, termination_guard
 from labrig.session.store import Session
 from labrig.sweep import (create_session, estimate, predictions_table, require_space, resumable, run_session,
                           tracking_options)
@@ -151,37 +151,38 @@ def _print_plan(plan: SweepPlan, bench_name: str, robot_name: str, dry) -> None:
 def _run(session: Session, *, realtime: bool, reposition: str, live: socket.socket | None = None) -> None:
     """Run with a progress bar subscribed to the event stream; the last line says what is known of the output."""
     bus = EventBus(session.path.name)
-    finished: list[RunFinished] = []
-    bus.subscribe(lambda event: finished.append(event) if isinstance(event, RunFinished) else None)
     progress = _progress_display(session, bus)
     try:
-        with progress, serve_run(session, bus, live, _say):
-            run_session(session, realtime=realtime, reposition=reposition, bus=bus,
-                        hooks=RunnerHooks(prompt=None))
+        try:
+            with termination_guard(), progress, serve_run(session, bus, live, _say):
+                run_session(session, realtime=realtime, reposition=reposition, bus=bus,
+                            hooks=RunnerHooks(prompt=None))
+        finally:
+            absorb_until_exit()
     except (KeyboardInterrupt, Terminated) as exc:
         how = bus.cancel.reason if bus.cancel.cancelled else describe(exc)
         _say(f"[yellow]interrupted ({how})[/]: finish with: labrig resume {session.path}")
-        _say_safe_state(finished)
+        _say_safe_state(bus.finished)
         raise typer.Exit(130) from None
     except USER_ERRORS as exc:
         _say(f"[bold red]error:[/] {escape(str(exc))}", err=True)
-        _say_safe_state(finished)
+        _say_safe_state(bus.finished)
         raise typer.Exit(2) from None
     except OSError as exc:
         if exc.errno != errno.ENOSPC:
-            _say_safe_state(finished)
+            _say_safe_state(bus.finished)
             raise
         _say(f"[bold red]error:[/] the disk is full ({escape(str(exc.filename or exc))}) — free some space, then "
              f"run labrig resume {session.path} (recorded steps are kept)", err=True)
-        _say_safe_state(finished)
+        _say_safe_state(bus.finished)
         raise typer.Exit(2) from None
     except BaseException:
-        _say_safe_state(finished)
+        _say_safe_state(bus.finished)
         raise
     speeds = session.speeds()
     _say(f"[green]complete[/]: {len(session.steps())} steps recorded, {len(speeds)} analysed → "
          f"{session.path / 'speeds.csv'}")
-    _say_safe_state(finished)
+    _say_safe_state(bus.finished)
 
 
 def _progress_display(session: Session, bus: EventBus) -> Progress:
@@ -223,9 +224,12 @@ def _say(text: str, err: bool = False) -> None:
         pass
 
 
-def _say_safe_state(finished: list[RunFinished]) -> None:
+def _say_safe_state(finished: RunFinished | None) -> None:
     """The final line: exactly what is known of the generator's output."""
-    state = finished[-1].safe_state if finished else "off_not_confirmed"
+    if finished is None:  # refused before the bench was opened
+        _say("nothing was switched on (the bench was not opened)")
+        return
+    state = finished.safe_state
     if state == "off_confirmed":
         _say("[green]generator output OFF confirmed[/]")
     elif state == "never_switched_on":
