@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import errno
 import math
+import socket
 import tempfile
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -51,6 +52,9 @@ def run_sweep(
     overrides: list[str] = typer.Option([], "--set", help="override a robot profile field, e.g. kappa=20"),
     yes: bool = typer.Option(False, "--yes", help="real bench: skip the confirmation of the amplifier's gain knob"),
     library: Path | None = typer.Option(None, "--visa-library", help=VISA_LIBRARY_HELP),
+    live: bool = typer.Option(False, "--live", help="serve a live page of the run (needs the live extra)"),
+    port: int = typer.Option(8765, "--port", help="--live: TCP port of the page (0: any free port)"),
+    host: str = typer.Option("127.0.0.1", "--host", help="--live: address to listen on (not loopback: warned)"),
 ) -> None:
     """Step the plan on the bench, film and track every step, and store speeds beside the model's predictions."""
     from labrig.bench_file import load_bench
@@ -77,13 +81,16 @@ def run_sweep(
         return
     require_space(dry, sessions_dir)
     _confirm_manual_settings(config, plan.volts, yes)
+    from labrig.live.link import reserve
+
+    live_socket = reserve(live, host, port)
     with console.status("computing the model's predictions"):
         predictions = predictions_table(profile, plan)
     session = create_session(sessions_dir, robot, profile, config, plan, tracking_options(config),
                              bench_source=bench_source(bench))
     session.write_predictions(predictions)
     console.print(f"session [bold]{session.path}[/]")
-    _run(session, realtime=realtime, reposition=reposition, visa_library=library_path)
+    _run(session, realtime=realtime, reposition=reposition, visa_library=library_path, live=live_socket)
 
 
 def resume(
@@ -93,6 +100,9 @@ def resume(
     yes: bool = typer.Option(False, "--yes", help="real bench: skip the confirmation of the amplifier's gain knob"),
     sessions_dir: Path = typer.Option(Path("sessions"), "--sessions-dir", help=SESSIONS_DIR_HELP),
     library: Path | None = typer.Option(None, "--visa-library", help=VISA_LIBRARY_HELP),
+    live: bool = typer.Option(False, "--live", help="serve a live page of the run (needs the live extra)"),
+    port: int = typer.Option(8765, "--port", help="--live: TCP port of the page (0: any free port)"),
+    host: str = typer.Option("127.0.0.1", "--host", help="--live: address to listen on (not loopback: warned)"),
 ) -> None:
     """Complete an interrupted session: only the steps its journal lacks are run; nothing is redone or lost."""
     from labrig.sweep import resumable
@@ -108,7 +118,10 @@ def resume(
     console.print(f"resuming [bold]{session.path}[/]: {done} of {plural(manifest.plan.n_steps, 'step')} already "
                   "recorded")
     _confirm_manual_settings(manifest.bench, manifest.plan.volts, yes)
-    _run(session, realtime=realtime, reposition=reposition, visa_library=library_path)
+    from labrig.live.link import reserve
+
+    _run(session, realtime=realtime, reposition=reposition, visa_library=library_path,
+         live=reserve(live, host, port))
 
 
 def _plan(*, start: float, stop: float, step: float, volts: float, repeats: int, order: str, settle: float,
@@ -174,10 +187,12 @@ def _print_plan(plan: SweepPlan, bench_name: str, robot_name: str, dry) -> None:
         f"{dry.check.max_current_a * 1e3:.0f} mA")
 
 
-def _run(session: Session, *, realtime: bool, reposition: str, visa_library: str | None = None) -> None:
+def _run(session: Session, *, realtime: bool, reposition: str, visa_library: str | None = None,
+         live: socket.socket | None = None) -> None:
     """Run with a progress bar subscribed to the event stream; the last line says what is known of the output.
     Signals stay handled until that line is printed (late ones are absorbed, never a traceback)."""
     from labrig.events import EventBus
+    from labrig.live.link import serve_run
     from labrig.runner import RunnerHooks
     from labrig.safety.signals import shielded, termination_guard
     from labrig.session_run import run_session
@@ -187,7 +202,7 @@ def _run(session: Session, *, realtime: bool, reposition: str, visa_library: str
     with termination_guard():
         outcome: BaseException | None = None
         try:
-            with progress:
+            with progress, serve_run(session, bus, live, _say):
                 run_session(session, realtime=realtime, reposition=reposition, bus=bus,
                             hooks=RunnerHooks(prompt=None), visa_library=visa_library)
         except BaseException as exc:  # noqa: BLE001 - reported below, with the safe state last
