@@ -128,6 +128,8 @@ def test_sim_sweep_filmed_by_the_emulated_basler_matches_the_sim_robot(tmp_path:
 
 def _basler_sim_bench(tmp_path: Path) -> Path:
     text = (Path(__file__).resolve().parents[1] / "labrig" / "bench_files" / "sim.toml").read_text()
+    # the bench-wide gap only: the paper-calibrated robots walk fast only in a 1-kHz band, this test wants 35 kHz
+    text = text.split("\n[sim.robots.")[0]
     bench_file = tmp_path / "basler-sim.toml"
     bench_file.write_text(text.replace('backend = "sim"', 'backend = "basler"\nexposure_us = 1000.0\n'
                                                           f'serial = "{EMULATED_SERIAL}"'))
