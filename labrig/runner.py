@@ -316,6 +316,10 @@ class SweepRunner:
             # the latest analysis may be a few steps old: budget the travel of every step since
             x, steps_ahead = known[1], position - known[0]
         reach = self._expected_travel_px(step) * max(1, steps_ahead)
+        if self.reposition == "auto" and surroundings.puts_back_unattended:
+            # free to do: keep the dot in the middle third, since a robot may outrun its prediction (the model's
+            # peak is not the robot's; the sim's paper-calibrated robots peak 4 kHz below the nominal model)
+            reach = max(reach, width / 3)
         if width * EDGE_MARGIN < x - reach and x + reach < width * (1 - EDGE_MARGIN):
             return False
         surroundings.put_back(self.bus.ask, f"The dot is near the frame edge (x = {x:.0f} px of {width}). "

@@ -26,6 +26,10 @@ class Surroundings(Protocol):
     def put_back(self, ask: Ask, message: str, always_ask: bool) -> None:
         """Put the robot back in the middle of the view: ask the operator, or do it if the world can."""
 
+    @property
+    def puts_back_unattended(self) -> bool:
+        """True when putting the robot back costs nobody anything (then the runner does it more eagerly)."""
+
     def true_speed_mm_s(self) -> float | None:
         """The robot's true speed in the last recording, where it is known (a simulated robot), else None."""
 
@@ -47,6 +51,10 @@ class Lab:
 
     def put_back(self, ask: Ask, message: str, always_ask: bool) -> None:
         ask(message)
+
+    @property
+    def puts_back_unattended(self) -> bool:
+        return False
 
     def true_speed_mm_s(self) -> float | None:
         return None

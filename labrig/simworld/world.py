@@ -123,6 +123,10 @@ class SimWorld:
             ask(message)
         self.reposition()
 
+    @property
+    def puts_back_unattended(self) -> bool:
+        return True
+
     def true_speed_mm_s(self) -> float | None:
         return self.last_true_speed_mm_s
 
