@@ -12,7 +12,7 @@ import hashlib
 import json
 from collections.abc import Callable
 from concurrent.futures import Executor, as_completed
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -30,6 +30,7 @@ class ArchiveJob:
     root: Path
     todo: list[tuple[str, dict[str, Any], str]]  # (video path, options, step id) for track_video
     steps: int
+    damaged: dict[str, str] = field(default_factory=dict)  # step id -> why its video is not trusted
 
 
 def archive_name(overrides: dict[str, Any]) -> str:
@@ -55,11 +56,17 @@ def prepare(session: Session, options: dict[str, Any], name: str | None, skip_co
     else:
         name, root = start_reanalysis(session, name, options)
         done = set()
-    todo = [(str(session.video_path(r)), options, r.step_id) for r in records if r.step_id not in done]
+    from labrig.integrity import check_record
+
+    # a video whose checksum no longer matches the journal is not analysed: `labrig resume` records it again
+    damaged = {r.step_id: why for r in records if r.step_id not in done
+               and (why := check_record(session.path, r)) is not None}
+    todo = [(str(session.video_path(r)), options, r.step_id) for r in records
+            if r.step_id not in done and r.step_id not in damaged]
     if not todo and (root / "speeds.csv").is_file() and not skip_complete:
         raise SessionError(f"analysis {name!r} already exists in {session.path.name} and is complete",
                            "choose another --name; analyses are never overwritten")
-    return ArchiveJob(session, name, root, todo, len(records))
+    return ArchiveJob(session, name, root, todo, len(records), damaged)
 
 
 def _finish(job: ArchiveJob) -> Reanalysis:

@@ -18,9 +18,12 @@ log = logging.getLogger(__name__)
 
 
 def resumable(session: Session) -> Session:
-    """Refuse to resume a session that is complete."""
+    """Refuse to resume a session that is complete, unless a journaled video is missing or no longer matches
+    its checksum: then that step is recorded again (the damaged file is set aside, never deleted)."""
+    from labrig.integrity import check_record
+
     manifest = session.manifest
-    if manifest.status == "complete":
+    if manifest.status == "complete" and not any(check_record(session.path, r) for r in session.steps()):
         raise SessionError(f"session {session.path.name} is already complete",
                            "start a new sweep with labrig run-sweep, or re-analyse it with labrig analyze")
     return session

@@ -42,6 +42,27 @@ def test_resume_redoes_a_truncated_and_a_deleted_video_keeping_the_damaged_file(
     assert summaries[first.step_id]["video"] == by_id[first.step_id].video.rsplit("/", 1)[-1]
 
 
+def test_a_complete_session_with_a_deleted_video_is_resumed_and_analyze_skips_it(tmp_path, capsys):
+    """Issue 9 item 8: a 'complete' session whose video went missing is not complete: resume records that step
+    again; analyze leaves the untrusted video out and says why."""
+    from labrig.plan import SweepPlan
+
+    session = new_session(tmp_path, SweepPlan(start_hz=30e3, stop_hz=32e3, step_hz=1e3, repeats=1, settle_s=0.1,
+                                              record_s=0.3))
+    run(session)
+    assert session.manifest.status == "complete"
+    gone = session.steps()[1]
+    (session.path / gone.video).unlink()
+    assert cli(["analyze", str(session.path), "--name", "again", "--jobs", "1"]) == 0
+    out = capsys.readouterr().out
+    assert f"step {gone.step_id} not analysed: its video is missing" in " ".join(out.split())
+    assert cli(["resume", str(session.path)]) == 0
+    redone = {r.step_id: r for r in session.steps()}[gone.step_id]
+    assert redone.attempt == 2 and (session.path / redone.video).is_file()
+    assert session.manifest.status == "complete"
+    assert_complete_and_consistent(session)
+
+
 def test_a_recording_cut_short_is_never_journaled(tmp_path):
     """As when the disk fills during a recording: the writer's own count says 30 frames, the file holds fewer."""
     session = new_session(tmp_path)

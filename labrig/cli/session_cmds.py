@@ -131,6 +131,10 @@ def analyze(
         with Progress(console=console) as progress, open_executor(where, local_pool(max(1, jobs))) as executor:
             task = progress.add_task(f"analysing {plural(total, 'video')} on {where.describe()}", total=total)
             done = run_archive(work, executor, on_done=lambda _: progress.advance(task))
+    for job in work:
+        for step_id, why in job.damaged.items():
+            console.print(f"[yellow]warning:[/] {job.session.path.name} step {step_id} not analysed: {why} — "
+                          f"labrig resume {job.session.path} records it again (the damaged file is kept aside)")
     for job, result in zip(work, done):
         skipped = result.steps - len(job.todo)
         note = f" ({skipped} already done)" if skipped else ""
