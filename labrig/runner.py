@@ -276,7 +276,12 @@ class SweepRunner:
 
     # ---- analysis results and repositioning ---------------------------------------------------
     def _analysed(self, step_id: str, summary: dict[str, Any]) -> None:
-        """The worker's callback (on the pool's thread): only publishes; subscribers run on the bus thread."""
+        """The worker's callback (on the pool's thread): refreshes speeds.csv, so every subscriber that hears of
+        the analysis finds it in the table already, then publishes; subscribers run on the bus thread."""
+        try:
+            refresh_derived(self.session)
+        except Exception as exc:  # noqa: BLE001 - the journal and tracks/ stay the record; the end rebuilds it
+            log.warning("could not refresh speeds.csv after %s: %s", step_id, exc)
         step = self._steps.get(step_id)
         flags = [str(w) for w in summary.get("warnings") or []]
         if summary.get("lost_reason"):
@@ -289,7 +294,6 @@ class SweepRunner:
     def _on_event(self, event: Any) -> None:
         if not isinstance(event, ev.AnalysisDone):
             return
-        refresh_derived(self.session)  # speeds.csv current after every analysed step (on the bus thread)
         if event.last_x_px is None:
             return
         position = self._order.get(event.step_id)

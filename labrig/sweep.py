@@ -14,7 +14,7 @@ from labrig.bench_file import BenchConfig
 from labrig.estimate import DISK_RESERVE_BYTES, DryRun, estimate, require_space
 from labrig.integrity import plan_hash
 from labrig.plan import SweepPlan
-from labrig.predictions import FINE_GRID_HZ, predictions_table
+from labrig.predictions import predictions_table
 from labrig.protocol_log import PROTOCOL_LOG, protocol_log
 from labrig.resume_policy import resumable
 from labrig.robot import RobotProfile
@@ -44,6 +44,6 @@ def create_session(sessions_dir: Path, robot_name: str, profile: RobotProfile, b
     return Session.create(sessions_dir, manifest)
 
 
-__all__ = ["DISK_RESERVE_BYTES", "DryRun", "FINE_GRID_HZ", "PROTOCOL_LOG", "create_session", "estimate",
+__all__ = ["DISK_RESERVE_BYTES", "DryRun", "PROTOCOL_LOG", "create_session", "estimate",
            "make_bench", "predictions_table", "protocol_log", "require_space", "resumable", "run_session",
            "tracking_options"]

@@ -85,6 +85,7 @@ def test_a_journal_line_for_a_step_not_in_the_plan_is_refused(tmp_path, capsys):
     session = _interrupted(tmp_path)
     line = json.loads(session.journal_path.read_text().splitlines()[0])
     line["step_id"] = "r09_0099000Hz"
+    line["video"] = "videos/r09_0099000Hz.a1.avi"  # a well-formed line (its own video): only the plan refuses it
     with open(session.journal_path, "a") as journal:
         journal.write(json.dumps(line) + "\n")
     assert cli(["resume", str(session.path)]) == 2

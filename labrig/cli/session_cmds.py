@@ -123,11 +123,11 @@ def analyze(
         options = {**session.manifest.tracking, **overrides}
         _check_tracking(options)
         planned.append((session, options))
-    work = [prepare(session, options, name, skip_complete=len(sessions) > 1) for session, options in planned]
-    total = sum(len(job.todo) for job in work)
     with ExitStack() as locks:
-        for session in sessions:  # one process analyses a session at a time
+        for session in sessions:  # one process analyses a session at a time; taken before anything is written
             locks.enter_context(session.exclusive(doing="analysing"))
+        work = [prepare(session, options, name, skip_complete=len(sessions) > 1) for session, options in planned]
+        total = sum(len(job.todo) for job in work)
         with Progress(console=console) as progress, open_executor(where, local_pool(max(1, jobs))) as executor:
             task = progress.add_task(f"analysing {plural(total, 'video')} on {where.describe()}", total=total)
             done = run_archive(work, executor, on_done=lambda _: progress.advance(task))
