@@ -278,10 +278,7 @@ class SweepRunner:
     def _analysed(self, step_id: str, summary: dict[str, Any]) -> None:
         """The worker's callback (on the pool's thread): refreshes speeds.csv, so every subscriber that hears of
         the analysis finds it in the table already, then publishes; subscribers run on the bus thread."""
-        try:
-            refresh_derived(self.session)
-        except Exception as exc:  # noqa: BLE001 - the journal and tracks/ stay the record; the end rebuilds it
-            log.warning("could not refresh speeds.csv after %s: %s", step_id, exc)
+        refresh_derived(self.session)  # logs, never raises: the journal and tracks/ stay the record
         step = self._steps.get(step_id)
         flags = [str(w) for w in summary.get("warnings") or []]
         if summary.get("lost_reason"):

@@ -3,7 +3,6 @@ measured ones."""
 
 from __future__ import annotations
 
-import math
 import shutil
 import subprocess
 from pathlib import Path
@@ -16,7 +15,8 @@ from labrig.paper.calibration import calibrate
 from labrig.paper.findings import load_findings
 from labrig.paper.page import build_page, markdown, sim_curves
 from labrig.paper.reproduction import ROBOTS, Reproduction, reproduce
-from labrig.paper.theory import features, model_features, profile
+from labrig.paper.theory import features, model_features
+from labrig.robot import load_robot
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -85,11 +85,11 @@ def test_effective_kappa_puts_the_forward_peak_at_the_measured_frequency(paper):
     f = paper.findings
     for name in ROBOTS:
         cal = paper.calibrations[name]
-        prof = profile(name)
+        prof = load_robot(name)
         curve = model_features(prof.params.model_copy(update={"kappa": cal.kappa}),
                                prof.amplitude_for(f.experiment.volts), step_hz=1e3)
         assert abs(curve.forward_peak_hz - f.experiment.robots[name].forward_peak_hz) <= 1e3, name
-    assert paper.calibrations["60deg"].kappa < profile("60deg").params.kappa < paper.calibrations["45deg"].kappa
+    assert paper.calibrations["60deg"].kappa < load_robot("60deg").params.kappa < paper.calibrations["45deg"].kappa
 
 
 def test_shipped_sim_calibration_matches_its_derivation():
@@ -107,7 +107,7 @@ def test_shipped_sim_calibration_matches_its_derivation():
 def test_sim_robots_show_the_measured_peaks(tmp_path):
     """A sim sweep's truth on the 1-kHz grid: forward and backward peaks within ±1 kHz, forward about 5x backward."""
     f = load_findings()
-    curves = sim_curves(type("R", (), {"findings": f})())
+    curves = sim_curves(f)
     for name in ROBOTS:
         freqs, speeds = curves[name]
         found = features(freqs, speeds)

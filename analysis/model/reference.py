@@ -103,7 +103,8 @@ class ReferenceIntegrator:
     """Event-driven integration of one run; `run()` returns a SimulationResult."""
 
     def __init__(self, p: RobotParams, drive: Drive, duration: float, normal: str = "signed",
-                 rtol: float = REFERENCE_RTOL, sample_dt: float | None = None) -> None:
+                 rtol: float = REFERENCE_RTOL, sample_dt: float | None = None,
+                 initial_deflection: float | None = None) -> None:
         if not duration > 0.0:
             raise AnalysisError(f"duration {duration!r} s is not positive — give a run length above 0")
         self.p = p
@@ -128,6 +129,7 @@ class ReferenceIntegrator:
         self.atol_slip = rtol * np.array([length_scale, length_scale, length_scale * fastest,
                                           length_scale * fastest])
         self.delta_bar = delta_bar
+        self.start_deflection = delta_bar if initial_deflection is None else float(initial_deflection)
         self.max_segments = int(_MAX_SEGMENTS_PER_CYCLE * (self.duration / self.period + 1.0)) + 1000
 
     # --- right-hand sides and event functions -------------------------------------------------
@@ -220,11 +222,11 @@ class ReferenceIntegrator:
         return events
 
     def run(self) -> SimulationResult:
-        """Integrate from rest at static equilibrium (tip at x_l = 0) to `duration`."""
+        """Integrate from rest (tip at x_l = 0, leg at `start_deflection`) to `duration`."""
         contact = self.contact
         micro = 1e-7 * self.period
         t = 0.0
-        stick_state = np.array([self.delta_bar, 0.0])
+        stick_state = np.array([self.start_deflection, 0.0])
         tip = 0.0
         regime = contact.decide(t, *stick_state)
         segments: list[_Segment] = []

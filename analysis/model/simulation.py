@@ -8,8 +8,9 @@ from labrig.analysis.model.result import SimulationResult
 
 
 def simulate(p: RobotParams, drive: Drive, duration: float, normal: str = "signed",
-             sample_dt: float | None = None) -> SimulationResult:
-    """Integrate from rest at static equilibrium (tip at x_l = 0) for `duration` seconds.
+             sample_dt: float | None = None, initial_deflection: float | None = None) -> SimulationResult:
+    """Integrate from rest (tip at x_l = 0) for `duration` seconds, released in stick at the leg deflection
+    `initial_deflection` = theta - theta0 (rad; None: static equilibrium, the default the paper leaves unstated).
 
     `normal="signed"` is the paper's literal friction law (N may go negative, contact stays bilateral);
     `"abs"` uses |N| in both friction laws. `sample_dt` sets the spacing of the returned samples (default
@@ -18,4 +19,5 @@ def simulate(p: RobotParams, drive: Drive, duration: float, normal: str = "signe
     """
     from labrig.analysis.model.reference import ReferenceIntegrator  # scipy.integrate is slow to import
 
-    return ReferenceIntegrator(p, drive, duration, normal, sample_dt=sample_dt).run()
+    return ReferenceIntegrator(p, drive, duration, normal, sample_dt=sample_dt,
+                               initial_deflection=initial_deflection).run()

@@ -10,7 +10,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from labrig.paper.findings import Findings
-from labrig.paper.theory import SweepFeatures, effective_kappa, model_features, profile
+from labrig.paper.theory import SweepFeatures, effective_kappa, model_features
+from labrig.robot import load_robot
 
 
 @dataclass(frozen=True)
@@ -32,7 +33,7 @@ class RobotCalibration:
 
 def calibrate(f: Findings, name: str) -> RobotCalibration:
     """Derive the calibrated gap of one robot from the paper's measured findings."""
-    prof = profile(name)
+    prof = load_robot(name)
     measured = f.experiment.robots[name]
     amplitude = prof.amplitude_for(f.experiment.volts)
     kappa = effective_kappa(prof, measured.forward_peak_hz, amplitude)

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from labrig.analysis.errors import AnalysisError
-from labrig.analysis.model import Drive, RobotParams, SimulationResult, resonances
+from labrig.analysis.model import Drive, RobotParams, SimulationResult, resonances, simulate
 from labrig.analysis.model.equilibrium import equilibrium_deflection
 from labrig.paper.findings import Findings
 
@@ -23,12 +23,7 @@ def simulate_from(p: RobotParams, drive: Drive, duration: float, deflection: flo
 
     None starts at static equilibrium under gravity, labrig's documented default (the paper gives no start).
     """
-    from labrig.analysis.model.reference import ReferenceIntegrator
-
-    integrator = ReferenceIntegrator(p, drive, duration, normal)
-    if deflection is not None:
-        integrator.delta_bar = float(deflection)  # the integrator starts at rest from this deflection
-    return integrator.run()
+    return simulate(p, drive, duration, normal, initial_deflection=deflection)
 
 
 def mean_speed(run: SimulationResult, window: float = EXAMPLE_WINDOW_S) -> float:
@@ -166,8 +161,6 @@ def resonance_run(f: Findings, mu_k: float, duration: float = EXAMPLE_DURATION_S
 
 def _run_until_breakdown(p: RobotParams, drive: Drive, duration: float) -> tuple[SimulationResult, float | None]:
     """The run to `duration`, or, when the model breaks down, the run up to just before (and the time, to 0.01 s)."""
-    from labrig.analysis.model import simulate
-
     try:
         return simulate(p, drive, duration), None
     except AnalysisError:

@@ -9,8 +9,8 @@ from matplotlib.figure import Figure
 
 from labrig.analysis.model import SimulationResult, resonances
 from labrig.analysis.model.plots import plot_phase_portraits
-from labrig.paper import theory
 from labrig.paper.reproduction import ROBOTS, Reproduction
+from labrig.robot import load_robot
 
 _COLOURS = {"60deg": "tab:blue", "45deg": "tab:orange"}
 
@@ -56,7 +56,7 @@ def theory_sweep(r: Reproduction) -> bytes:
         found = r.nominal[name]
         colour = _COLOURS[name]
         ax.plot(found.freq_hz / 1e3, found.speed_mm_s, color=colour, lw=1.1, label=f"{name} (kappa 25.58)")
-        res = resonances(theory.profile(name).params).frequencies_hz()
+        res = resonances(load_robot(name).params).frequencies_hz()
         for key, style in (("f_y", "--"), ("f_yp", ":"), ("f_yn", "-.")):
             ax.axvline(res[key] / 1e3, color=colour, ls=style, lw=0.7, alpha=0.7)
         stated, _ = r.stated[name]

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from labrig.paper import figures
+from labrig.paper.findings import Findings
 from labrig.paper.reproduction import ROBOTS, Reproduction, Row
 from labrig.report import html
 
@@ -20,20 +21,20 @@ _INTRO = (
     "start used is stated. Computed by labrig's reference integrator (examples) and fast engine (sweeps).")
 
 
-def sim_curves(r: Reproduction) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+def sim_curves(findings: Findings) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """The calibrated sim robots' mean speeds on the paper's 1-kHz grid at 75 V (the sim bench's truth)."""
     from labrig.bench_file import load_bench
     from labrig.simworld.robot import SimRobot
-    from labrig.paper.theory import profile
+    from labrig.robot import load_robot
 
     gap = load_bench("sim").sim
     assert gap is not None
-    freqs = np.arange(10e3, 100e3 + 1, r.findings.experiment.step_hz)
+    freqs = np.arange(10e3, 100e3 + 1, findings.experiment.step_hz)
     out = {}
     for name in ROBOTS:
-        prof = profile(name)
+        prof = load_robot(name)
         robot = SimRobot(prof.params, prof.drive_amplitude_per_volt, gap, prof.name)
-        out[name] = freqs, np.array([robot.mean_speed_mm_s(f, r.findings.experiment.volts) for f in freqs])
+        out[name] = freqs, np.array([robot.mean_speed_mm_s(f, findings.experiment.volts) for f in freqs])
     return out
 
 
@@ -48,7 +49,7 @@ def build_page(r: Reproduction, out: Path, figures_dir: Path | None = None,
     """Write the page to `out` (and each figure as PNG into `figures_dir`); returns `out`."""
     say = progress or (lambda _msg: None)
     say("figures")
-    curves = sim_curves(r)
+    curves = sim_curves(r.findings)
     backward = r.stick_case or r.backward
     sling = r.sling_starts.get(-1)
     items = [

@@ -11,6 +11,7 @@ from labrig.analysis.model.equilibrium import equilibrium_deflection
 from labrig.paper import examples, theory
 from labrig.paper.calibration import RobotCalibration, calibrate
 from labrig.paper.findings import Findings, load_findings
+from labrig.robot import load_robot
 
 Status = Literal["reproduced", "differs", "not reproduced", "reproduced with a stated start"]
 ROBOTS = ("60deg", "45deg")
@@ -68,7 +69,7 @@ def reproduce(progress: Callable[[str], None] | None = None) -> Reproduction:
     resonance = (examples.resonance_run(f, f.resonance.nonresonant.mu_k),
                  examples.resonance_run(f, f.resonance.resonant.mu_k))
     say("theoretical sweeps")
-    nominal = {n: theory.model_features(theory.profile(n).params, f.sweep.amplitude) for n in ROBOTS}
+    nominal = {n: theory.model_features(load_robot(n).params, f.sweep.amplitude) for n in ROBOTS}
     stated = {n: theory.stated_kappa_features(f, n) for n in ROBOTS}
     say("effective kappa and sim calibration")
     calibrations = {n: calibrate(f, n) for n in ROBOTS}
@@ -87,7 +88,7 @@ def _steady_states(r: Reproduction) -> dict[str, object]:
         return {}
     out: dict[str, object] = {}
     for name in ROBOTS:
-        prof = theory.profile(name)
+        prof = load_robot(name)
         freq = r.nominal[name].forward_peak_hz
         drive = Drive(amplitude=r.findings.sweep.amplitude, omega=2 * math.pi * freq)
         out[name] = steady_state(prof.params, drive)
@@ -204,7 +205,7 @@ def _sweep_rows(r: Reproduction) -> list[Row]:
                         "With the stated kappa every resonance lies at 1-3.4 kHz, below the sweep. The supplement's "
                         "sqrt(kappa/(m R^2)) ~ 1.14e5 1/s implies kappa = 25.58 N m/rad (256x), the profiles' value."))
         nominal = r.nominal[name]
-        prof = theory.profile(name)
+        prof = load_robot(name)
         rows.append(Row("theoretical sweep", f"{name}, kappa = {prof.params.kappa:g} N m/rad (2-ms transient)",
                         "forward peak near f_y, weaker backward band at higher frequency",
                         f"forward {_khz(nominal.forward_peak_hz)} ({nominal.forward_peak_mm_s:.1f} mm/s), "

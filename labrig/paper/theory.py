@@ -58,13 +58,9 @@ def model_features(p: RobotParams, amplitude_m: float, start_hz: float = 10e3, s
     return features(freqs, result.speed * 1e3, lift)
 
 
-def profile(name: str) -> RobotProfile:
-    return load_robot(name)
-
-
 def stated_kappa_features(f: Findings, name: str) -> tuple[SweepFeatures, dict[str, float]]:
     """The sweep and resonances with the paper's stated kappa = 0.1 N m/rad (everything else as the profile)."""
-    prof = profile(name)
+    prof = load_robot(name)
     p = prof.params.model_copy(update={"kappa": f.sweep.stated_kappa})
     return model_features(p, f.sweep.amplitude, step_hz=1e3), resonances(p).frequencies_hz()
 
