@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import random
 import shutil
 import signal
@@ -28,6 +27,8 @@ import tempfile
 import time
 from collections import Counter, defaultdict
 from pathlib import Path
+
+from labrig.testing import fill_disk
 
 CATCHABLE = ["sigint", "sigterm", "sighup", "sigquit", "sigint_burst", "unresponsive", "vanished", "foreign_reset"]
 PLAN = ["--start", "30k", "--stop", "39k", "--step", "3k", "--repeats", "1", "--settle", "0.2s", "--record", "0.3s",
@@ -87,22 +88,6 @@ def mount_tmpfs(folder: Path) -> bool:
     return done.returncode == 0
 
 
-def fill(folder: Path) -> list[Path]:
-    ballast, size = [], shutil.disk_usage(folder).free
-    while size >= 4096:
-        path = folder / f"ballast{len(ballast)}"
-        try:
-            with open(path, "wb") as handle:
-                os.posix_fallocate(handle.fileno(), 0, size)
-            ballast.append(path)
-        except OSError:
-            path.unlink(missing_ok=True)
-            size //= 2
-            continue
-        size = shutil.disk_usage(folder).free
-    return ballast
-
-
 def journal_lines(sessions: Path) -> int:
     journals = list(sessions.glob("*/steps.jsonl"))
     return sum(1 for line in journals[0].read_text().splitlines() if line.strip()) if journals else 0
@@ -123,7 +108,7 @@ def run_trial(fault: str, rng: random.Random, sessions: Path, disk: Path | None)
         time.sleep(delay * 2)
         if proc.poll() is None:
             if fault == "disk_full" and disk is not None:
-                ballast = fill(disk)
+                ballast = fill_disk(disk)
             elif fault == "sigint_burst":
                 for _ in range(4):
                     proc.send_signal(signal.SIGINT)

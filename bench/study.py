@@ -6,7 +6,8 @@ LocalCluster (processes, loopback), the 2-worker speed-up over 1 worker (goal >=
 scheduling overhead per task (the round trip of an empty task) and the 1-worker minus in-process time per task.
 The CPU cores the workers obtained (their CPU seconds / wall time) say how much of the machine they got.
 Times are the best of --repeats interleaved rounds (workers are warmed up first: compiled kernels and imports
-are not timed).
+are not timed). Only the cluster being timed is alive (an idle cluster's housekeeping would take CPU from it), and
+the clusters are the ones `--scheduler local:N` starts (`labrig.executor.local_cluster_client`).
 The machine's load average is printed: on a machine loaded beyond its cores the speed-up measures the queue.
 """
 
@@ -19,7 +20,8 @@ import os
 import shutil
 import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -49,14 +51,17 @@ def _timed(run: Callable[[], None], client=None) -> tuple[float, float]:  # noqa
     return wall, cores
 
 
-def _clusters(workers: int):  # noqa: ANN202
-    import distributed
+@contextmanager
+def _cluster(workers: int) -> Iterator[object]:
+    """None for the in-process baseline, else a warmed-up client of a fresh `workers`-process LocalCluster."""
+    if not workers:
+        yield None
+        return
+    from labrig.executor import local_cluster_client
 
-    cluster = distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                                       dashboard_address=":0")
-    client = distributed.Client(cluster)
-    client.run(_warm)
-    return cluster, client
+    with local_cluster_client(workers) as client:
+        client.run(_warm)
+        yield client
 
 
 def _empty() -> None:
@@ -129,7 +134,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
     for name in ("distributed", "distributed.scheduler", "distributed.nanny", "distributed.core"):
-        logging.getLogger(name).setLevel(logging.WARNING)  # the clusters' shutdown chatter
+        logging.getLogger(name).setLevel(logging.ERROR)  # the clusters' shutdown chatter (slow exits under load)
     load = os.getloadavg()[0]
     cores = default_processes()
     print(f"machine: {cores} cores, load average {load:.1f}"
@@ -139,23 +144,18 @@ def main() -> None:
         tmp = Path(folder)
         jobs = [("study (model sweeps, 91 frequencies per set)", *_study(args, tmp)),
                 ("archive re-analysis (one task per video)", *_archive(args, tmp))]
-        clients = {workers: _clusters(workers) for workers in (1, 2)}
         best: dict[str, dict[int, tuple[float, float]]] = {label: {} for label, _, _ in jobs}
-        try:
-            trip = _round_trip(clients[2][1])
-            for _ in range(args.repeats):  # interleaved, so a change of load hits every configuration alike
-                for label, _, run in jobs:
-                    runs = {0: lambda run=run: run(None)}
-                    runs.update({w: (lambda run=run, c=c: run(c.get_executor(pure=False))) for w, (_, c) in
-                                 clients.items()})
-                    for workers, go in runs.items():
-                        result = _timed(go, clients[workers][1] if workers else None)
+        trip = math.nan
+        for _ in range(args.repeats):  # interleaved, so a change of load hits every configuration alike
+            for workers in (0, 1, 2):
+                with _cluster(workers) as client:
+                    if workers == 2 and not math.isfinite(trip):
+                        trip = _round_trip(client)
+                    for label, _, run in jobs:
+                        executor = client.get_executor(pure=False) if client is not None else None
+                        result = _timed(lambda run=run, e=executor: run(e), client)
                         if workers not in best[label] or result[0] < best[label][workers][0]:
                             best[label][workers] = result
-        finally:
-            for cluster, client in clients.values():
-                client.close()
-                cluster.close()
         serial = {label: best[label].pop(0)[0] for label in best}
         times = best
         for label, tasks, _ in jobs:

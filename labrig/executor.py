@@ -79,14 +79,36 @@ def _import_distributed():  # noqa: ANN202
     return distributed
 
 
+#: Dask settings for a LocalCluster on this machine: its workers share the cores with the scheduler, so the
+#: housekeeping that samples every few milliseconds (statistical profiler, GIL and system monitors) is slowed
+#: down or off. Remote workers keep their own configuration.
+QUIET_LOCAL_CLUSTER = {
+    "distributed.worker.profile.enabled": False,
+    "distributed.admin.system-monitor.gil.enabled": False,
+    "distributed.admin.system-monitor.interval": "2s",
+    "distributed.worker.memory.monitor-interval": "1s",
+}
+
+
+@contextmanager
+def local_cluster_client(workers: int) -> Iterator[object]:
+    """A Client of a LocalCluster of `workers` single-threaded worker processes on loopback, for the block."""
+    distributed = _import_distributed()
+    import dask
+
+    with dask.config.set(QUIET_LOCAL_CLUSTER), \
+            distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                     dashboard_address=None) as cluster, \
+            distributed.Client(cluster) as client:
+        yield client
+
+
 @contextmanager
 def _client(where: Where) -> Iterator[object]:
     """A `distributed.Client` for a cluster choice; a LocalCluster lives exactly as long as the block."""
     distributed = _import_distributed()
     if where.kind == "localcluster":
-        with distributed.LocalCluster(n_workers=where.workers, threads_per_worker=1, processes=True,
-                                      host="127.0.0.1", dashboard_address=":0") as cluster, \
-                distributed.Client(cluster) as client:
+        with local_cluster_client(where.workers) as client:
             yield client
         return
     try:
@@ -117,13 +139,21 @@ def open_executor(where: Where, local: Callable[[], Executor | None] = lambda: N
         yield client.get_executor()
 
 
+def spawn_pool(processes: int, initializer: Callable[..., None] | None = None,
+               initargs: tuple = ()) -> Executor:
+    """A process pool of `processes` spawned workers: every local pool of labrig is one of these.
+
+    "spawn", not fork: a forked child of a process whose OpenMP/BLAS/OpenCV threads already ran can deadlock.
+    """
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    return ProcessPoolExecutor(max_workers=processes, mp_context=multiprocessing.get_context("spawn"),
+                               initializer=initializer, initargs=initargs)
+
+
 def local_pool(processes: int) -> Callable[[], Executor | None]:
     """A factory of a spawned process pool of `processes` (None below 2: work in this process)."""
     def make() -> Executor | None:
-        if processes < 2:
-            return None
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor
-
-        return ProcessPoolExecutor(max_workers=processes, mp_context=multiprocessing.get_context("spawn"))
+        return spawn_pool(processes) if processes >= 2 else None
     return make

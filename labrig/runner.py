@@ -20,12 +20,13 @@ from labrig import events as ev
 from labrig.errors import LabrigError
 from labrig.integrity import check_record, set_aside, verify_recording
 from labrig.plan import PlannedStep, SweepPlan
+from labrig.reanalysis import track_video
 from labrig.rig import FRONT_PANEL, Rig
 from labrig.safety.signals import Terminated, deferred, describe, shielded, termination_guard
 from labrig.session.manifest import StepRecord, utc_now
 from labrig.session.derived import refresh_derived
 from labrig.session.store import Session
-from labrig.worker import AnalysisWorker, StepAnalyzer, analyze_step
+from labrig.worker import AnalysisWorker, StepAnalyzer
 
 log = logging.getLogger(__name__)
 Reposition = Literal["prompt", "auto", "never"]
@@ -62,7 +63,7 @@ class RunnerHooks:
     on_analysis: Callable[[str, dict[str, Any]], None] | None = None
     prompt: Callable[[str], None] | None = _ask_terminal
     phase: Callable[[str, PlannedStep], None] = lambda phase, step: None
-    analyzer: StepAnalyzer = analyze_step
+    analyzer: StepAnalyzer = track_video
 
     def subscribe_to(self, bus: ev.EventBus, plan: SweepPlan) -> None:
         steps = {step.step_id: step for step in plan.steps()}

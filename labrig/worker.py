@@ -1,33 +1,26 @@
-"""Background tracking of recorded steps in a separate process, so recording never waits for analysis."""
+"""Background tracking of recorded steps on an executor, so recording never waits for analysis.
+
+The executor (by default one spawned process from `labrig.executor.spawn_pool`) only tracks and returns the
+result; this process writes every track file, with the same writer as `analyze`, so a step's files are
+identical whichever executor tracked it.
+"""
 
 from __future__ import annotations
 
-import multiprocessing
 import os
 import threading
 import time
-from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures import Executor, Future
 from pathlib import Path
 from typing import Any, Callable
 
 from labrig.errors import LabrigError
+from labrig.executor import spawn_pool
+from labrig.reanalysis import TrackedStep, track_video, write_tracked
 
 
 class AnalysisCrashed(LabrigError):
     """The analysis worker died or failed unexpectedly; the sweep is stopped with the output off."""
-
-
-def analyze_step(video: str, options: dict[str, Any], tracks_dir: str, step_id: str) -> dict[str, Any]:
-    """Track one step's video, write `tracks/<step_id>.csv|.json` atomically, and return the summary.
-
-    A video the tracker cannot use (unreadable, no dot) gives a summary with NaN speed and the reason,
-    not an exception: the step stays recorded and can be re-analysed later.
-    """
-    from labrig.reanalysis import track_video, write_tracked
-
-    step = track_video(video, options, step_id)
-    write_tracked(Path(tracks_dir), step)
-    return step.summary
 
 
 #: How often a worker process checks that its parent is still alive.
@@ -59,22 +52,26 @@ def warm_up() -> None:
     import labrig.analysis.tracking  # noqa: F401
 
 
-StepAnalyzer = Callable[[str, dict[str, Any], str, str], dict[str, Any]]
+#: (video path, tracking options, step id) -> the tracked step; runs on the executor, so it must be picklable.
+StepAnalyzer = Callable[[str, dict[str, Any], str], TrackedStep]
 
 
 class AnalysisWorker:
     """One worker process tracking videos in submission order; a crash is reported, never swallowed."""
 
-    def __init__(self, options: dict[str, Any], analyzer: StepAnalyzer = analyze_step,
-                 on_done: Callable[[str, dict[str, Any]], None] | None = None) -> None:
+    def __init__(self, options: dict[str, Any], analyzer: StepAnalyzer = track_video,
+                 on_done: Callable[[str, dict[str, Any]], None] | None = None,
+                 executor: Executor | None = None) -> None:
         self._options = options
         self._analyzer = analyzer
         self._on_done = on_done
-        self._pool = ProcessPoolExecutor(max_workers=1, mp_context=multiprocessing.get_context("spawn"),
-                                         initializer=watch_parent, initargs=(os.getpid(),))
+        self._pool = executor or spawn_pool(1, initializer=watch_parent, initargs=(os.getpid(),))
         self._futures: dict[str, Future] = {}
+        self._written: dict[str, threading.Event] = {}  # set once a step's files are written (or it failed)
         self._failure: BaseException | None = None
         self._lock = threading.Lock()
+        self._write_lock = threading.Lock()  # held while a result is written; close() takes it to stop writes
+        self._closed = False
 
     def warm_up(self) -> None:
         """Start the worker process and import the tracker before recording begins, so the start-up does
@@ -83,21 +80,30 @@ class AnalysisWorker:
 
     def submit(self, step_id: str, video: Path, tracks_dir: Path) -> None:
         self.check()
-        future = self._pool.submit(self._analyzer, str(video), self._options, str(tracks_dir), step_id)
-        future.add_done_callback(lambda f, sid=step_id: self._done(sid, f))
+        written = threading.Event()
+        future = self._pool.submit(self._analyzer, str(video), self._options, step_id)
         with self._lock:
             self._futures[step_id] = future
+            self._written[step_id] = written
+        future.add_done_callback(lambda f, sid=step_id: self._done(sid, Path(tracks_dir), f, written))
 
-    def _done(self, step_id: str, future: Future) -> None:
-        if future.cancelled():  # the run is being abandoned; the step is analysed on resume
-            return
-        exc = future.exception()
-        if exc is not None:
-            with self._lock:
-                self._failure = self._failure or exc
-            return
-        if self._on_done is not None:
-            self._on_done(step_id, future.result())
+    def _done(self, step_id: str, tracks_dir: Path, future: Future, written: threading.Event) -> None:
+        """Write the step's track files here (one writer), then report its summary."""
+        try:
+            with self._write_lock:
+                if future.cancelled() or self._closed:  # the run was abandoned; the step is analysed on resume
+                    return
+                try:
+                    step = future.result()
+                    write_tracked(tracks_dir, step)
+                except BaseException as exc:  # noqa: BLE001 - kept and raised as AnalysisCrashed by check()/drain()
+                    with self._lock:
+                        self._failure = self._failure or exc
+                    return
+                if self._on_done is not None:
+                    self._on_done(step_id, step.summary)
+        finally:
+            written.set()
 
     def check(self) -> None:
         """Raise `AnalysisCrashed` if any analysis so far failed."""
@@ -110,20 +116,26 @@ class AnalysisWorker:
     def drain(self) -> None:
         """Wait for every submitted analysis, then raise if any failed."""
         with self._lock:
-            futures = list(self._futures.values())
-        for future in futures:
+            pending = [(self._futures[k], self._written[k]) for k in self._futures]
+        for future, written in pending:
             try:
                 future.result()
             except Exception as exc:  # noqa: BLE001 - raised below as AnalysisCrashed; Ctrl-C passes through
                 with self._lock:
                     self._failure = self._failure or exc
+            while not written.wait(0.2):  # the callback writes the files; a timeout keeps Ctrl-C responsive
+                pass
         self.check()
 
     def close(self, wait: bool = True) -> None:
         """Shut the pool down; when abandoning (`wait=False`) its worker is terminated too, so the exit never
         waits on an analysis nobody will read."""
-        processes = list(getattr(self._pool, "_processes", {}).values())  # no public way before Python 3.14
+        processes = list((getattr(self._pool, "_processes", None) or {}).values())  # no public way before 3.14
+        if not wait:
+            with self._write_lock:  # a write under way finishes; none starts after this (a resume redoes them)
+                self._closed = True
         self._pool.shutdown(wait=wait, cancel_futures=not wait)
+        self._closed = True
         if not wait:
             for process in processes:
                 if process.is_alive():

@@ -79,6 +79,27 @@ def raise_in(phase_name: str, at_step: int, exc: BaseException):
     return hook
 
 
+def at_phase(phase_name: str, index: int, action, run_number: int | None = None):
+    """A phase hook that calls `action()` when the runner reaches `phase_name` of step `index` (of `run_number`)."""
+    def hook(phase: str, step) -> None:
+        if phase == phase_name and step.index == index and run_number in (None, step.run):
+            action()
+    return hook
+
+
+def fails_then_resumes(session: Session, bench, hook, error: type[BaseException], match: str | None = None) -> None:
+    """The sweep run with `hook` fails with `error` in its second step, output OFF and only the first step
+    journaled; a plain resume then completes the session."""
+    import pytest
+
+    with pytest.raises(error, match=match):
+        run(session, RunnerHooks(phase=hook), bench=bench)
+    assert output_is_off(bench)
+    assert session.manifest.status == "failed" and len(session.steps()) == 1
+    run(session)
+    assert_complete_and_consistent(session)
+
+
 # ---- subprocess helpers: a real `labrig` process, its children, and a generator in another process ----------
 def labrig_cmd(*args: str) -> list[str]:
     import sys

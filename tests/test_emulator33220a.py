@@ -8,20 +8,11 @@ import time
 import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
+from emulator_helpers import SettableClock
 from labrig.drivers.sim.emulator33220a import ERROR_QUEUE_DEPTH, Emulator33220A
 
 ERR = "SYST:ERR?"
 NO_ERROR = '+0,"No error"'
-
-
-class FakeClock:
-    """A settable clock so that timestamps in the output log are exact."""
-
-    def __init__(self) -> None:
-        self.now = 100.0
-
-    def __call__(self) -> float:
-        return self.now
 
 
 @pytest.fixture
@@ -212,7 +203,7 @@ def test_apply_sine_sets_everything_and_switches_the_output_on(emu):
 
 
 def test_output_log_and_changed_at_use_the_clock():
-    clock = FakeClock()
+    clock = SettableClock()
     emu = Emulator33220A(clock=clock, command_delay_s=0.0, reset_delay_s=0.0)
     clock.now = 101.0
     emu.handle("OUTP ON")

@@ -7,24 +7,17 @@ import math
 
 import pytest
 
+from emulator_helpers import SettableClock
 from labrig.drivers.sim.e33220a import Emulator33220A, TimelineEvent
 
 
-class Clock:
-    def __init__(self) -> None:
-        self.now = 10.0
-
-    def __call__(self) -> float:
-        return self.now
+@pytest.fixture
+def clock() -> SettableClock:
+    return SettableClock(10.0)
 
 
 @pytest.fixture
-def clock() -> Clock:
-    return Clock()
-
-
-@pytest.fixture
-def emu(clock) -> Emulator33220A:
+def emu(clock: SettableClock) -> Emulator33220A:
     emulator = Emulator33220A(clock=clock, command_delay_s=0.0, reset_delay_s=0.0)
     emulator.sleep = lambda s: setattr(clock, "now", clock.now + s)  # *OPC? waits on the fake clock
     return emulator

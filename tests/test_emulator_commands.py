@@ -195,7 +195,7 @@ def test_the_summary_reaches_every_handler_of_the_tree():
                 reached.add(_reached(part.lstrip(":")))
     missing = sorted(tree - reached)
     assert not missing, f"commands never exercised: {missing}"
-    common = {(name, "get" if kind else "set") for name, pair in COMMON.items() for kind, h in enumerate(pair) if h}
+    common = {(name, kind) for name, handlers in COMMON.items() for kind in handlers}
     used = {(valid.split()[0].rstrip("?").upper(), "get" if "?" in valid.split()[0] else "set")
             for _, valid, _, _ in SUMMARY if valid.startswith("*")}
     assert common <= used | {("*TRG", "set")}, sorted(common - used)

@@ -15,11 +15,11 @@ from labrig.drivers.errors import DriverError
 from labrig.runner import DiskFull, RunnerHooks, Terminated
 from labrig.session.store import Session
 from labrig.worker import AnalysisCrashed
-from runner_helpers import (SHORT_PLAN, assert_complete_and_consistent, new_session, output_is_off, raise_in,
-                            run, sim_bench)
+from runner_helpers import (SHORT_PLAN, assert_complete_and_consistent, at_phase, fails_then_resumes, new_session,
+                            output_is_off, raise_in, run, sim_bench)
 
 
-def crash_analyzer(video, options, tracks_dir, step_id):
+def crash_analyzer(video, options, step_id):
     os._exit(3)  # the worker process dies as a segfaulting library would
 
 
@@ -73,16 +73,8 @@ def test_recording_failure(tmp_path):
     session = new_session(tmp_path)
     bench = sim_bench(session)
 
-    def fail_camera(phase, step):
-        if phase == "settle" and step.index == 1 and step.run == 1:
-            bench.world.camera.fail_next("sensor readout error")
-
-    with pytest.raises(CameraError, match="sensor readout error"):
-        run(session, RunnerHooks(phase=fail_camera), bench=bench)
-    assert output_is_off(bench)
-    assert session.manifest.status == "failed" and len(session.steps()) == 1
-    run(session)
-    assert_complete_and_consistent(session)
+    fail_camera = at_phase("settle", 1, lambda: bench.world.camera.fail_next("sensor readout error"), run_number=1)
+    fails_then_resumes(session, bench, fail_camera, CameraError, "sensor readout error")
 
 
 def test_a_dropped_query_is_survived(tmp_path):
@@ -104,20 +96,14 @@ def test_link_lost_with_the_output_on(tmp_path):
     session = new_session(tmp_path)
     bench = sim_bench(session)
 
-    def pull_cable(phase, step):
-        if phase == "record" and step.index == 1:
-            server = bench.world.server
-            server.faults.refuse = True
-            server.drop_connections()
-            threading.Timer(0.6, lambda: setattr(server.faults, "refuse", False)).start()
-            assert bench.world.emulator.snapshot().output_on
+    def pull_cable():
+        server = bench.world.server
+        server.faults.refuse = True
+        server.drop_connections()
+        threading.Timer(0.6, lambda: setattr(server.faults, "refuse", False)).start()
+        assert bench.world.emulator.snapshot().output_on
 
-    with pytest.raises(DriverError):
-        run(session, RunnerHooks(phase=pull_cable), bench=bench)
-    assert output_is_off(bench)
-    assert session.manifest.status == "failed" and len(session.steps()) == 1
-    run(session)
-    assert_complete_and_consistent(session)
+    fails_then_resumes(session, bench, at_phase("record", 1, pull_cable), DriverError)
 
 
 def test_disk_full_while_journaling(tmp_path, monkeypatch):
@@ -208,13 +194,13 @@ def test_drive_on_watchdog_switches_off_a_step_that_overruns(tmp_path):
     assert output_is_off(bench) and session.manifest.status == "failed" and not session.steps()
 
 
-def slow_analyzer(video, options, tracks_dir, step_id):
+def slow_analyzer(video, options, step_id):
     import time
 
-    from labrig.worker import analyze_step
+    from labrig.reanalysis import track_video
 
     time.sleep(1.0)
-    return analyze_step(video, options, tracks_dir, step_id)
+    return track_video(video, options, step_id)
 
 
 def test_ctrl_c_while_waiting_for_the_last_analyses(tmp_path):

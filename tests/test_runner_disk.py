@@ -3,8 +3,6 @@ is marked even though the disk is full, no truncated video is journaled, and res
 
 from __future__ import annotations
 
-import os
-import shutil
 import subprocess
 import time
 
@@ -12,6 +10,7 @@ import pytest
 
 from labrig.integrity import frames_in_file
 from labrig.session.store import Session
+from labrig.testing import fill_disk
 from runner_helpers import assert_complete_and_consistent, journal_lines, labrig_cmd, wait_until
 
 PLAN = ["--start", "30k", "--stop", "45k", "--step", "3k", "--repeats", "1", "--settle", "0.2s", "--record", "0.5s",
@@ -29,32 +28,13 @@ def small_disk(tmp_path):
     subprocess.run(["umount", "-l", str(mount)], check=False)
 
 
-def fill(folder) -> list:
-    """Take every free byte of the file system holding `folder`."""
-    ballast = []
-    size = shutil.disk_usage(folder).free
-    while size > 0:
-        path = folder / f"ballast{len(ballast)}"
-        try:
-            with open(path, "wb") as handle:
-                os.posix_fallocate(handle.fileno(), 0, size)
-            ballast.append(path)
-        except OSError:
-            path.unlink(missing_ok=True)
-            size //= 2
-            if size < 4096:
-                break
-        size = shutil.disk_usage(folder).free
-    return ballast
-
-
 @pytest.mark.slow
 def test_disk_full_mid_sweep_ends_safe_and_resumes_without_corruption(small_disk):
     sessions = small_disk / "sessions"
     proc = subprocess.Popen(labrig_cmd("run-sweep", "--robot", "60deg", "--sessions-dir", str(sessions), *PLAN),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     wait_until(lambda: journal_lines(sessions) >= 2, 120, "two journaled steps", proc)
-    ballast = fill(small_disk)
+    ballast = fill_disk(small_disk)
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 2, out + err
     assert "Traceback" not in err

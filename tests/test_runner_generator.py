@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from bench_files import loopback_bench
-from labrig.rig import FRONT_PANEL, SAFE_OFF_BUDGET_S
+from labrig.rig import FRONT_PANEL
 from labrig.session.store import Session
 from runner_helpers import GeneratorProcess, labrig_cmd, wait_until
 
@@ -61,12 +61,19 @@ def _sweep(tmp_path: Path, bench: Path, env: dict[str, str]) -> Watched:
                     "--yes", *PLAN], env)
 
 
-@pytest.mark.slow
-def test_ctrl_c_with_an_unresponsive_generator_gives_up_in_time_and_says_so(tmp_path, rig):
+def _driving(tmp_path: Path, rig, what: str) -> Watched:
+    """A sweep started on the rig and waited for until its first recording runs with the output on."""
     generator, bench, env = rig
     sweep = _sweep(tmp_path, bench, env)
-    wait_until(sweep.asked_to_record, 120, "the folder camera's request", sweep.proc)
+    wait_until(sweep.asked_to_record, 120, what, sweep.proc)
     assert generator.output_on()
+    return sweep
+
+
+@pytest.mark.slow
+def test_ctrl_c_with_an_unresponsive_generator_gives_up_in_time_and_says_so(tmp_path, rig):
+    generator = rig[0]
+    sweep = _driving(tmp_path, rig, "the folder camera's request")
     generator.freeze()  # the generator stops answering with its output on
     started = time.monotonic()
     sweep.proc.send_signal(signal.SIGINT)
@@ -86,10 +93,8 @@ def test_ctrl_c_with_an_unresponsive_generator_gives_up_in_time_and_says_so(tmp_
 
 @pytest.mark.slow
 def test_two_processes_cannot_drive_one_generator(tmp_path, rig):
-    generator, bench, env = rig
-    first = _sweep(tmp_path, bench, env)
-    wait_until(first.asked_to_record, 120, "the first sweep to switch on", first.proc)
-    assert generator.output_on()
+    _, bench, env = rig
+    first = _driving(tmp_path, rig, "the first sweep to switch on")
     second = subprocess.run(labrig_cmd("bench", "check", "--bench", str(bench)), capture_output=True, text=True,
                             env=env, timeout=60)
     assert second.returncode == 2

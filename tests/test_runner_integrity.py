@@ -14,7 +14,7 @@ from labrig.integrity import DamagedRecording, frames_in_file
 from labrig.rig import ForeignChange
 from labrig.runner import RunnerHooks
 from labrig.session.store import Session
-from runner_helpers import (assert_complete_and_consistent, new_session, output_is_off, raise_in, run,
+from runner_helpers import (assert_complete_and_consistent, at_phase, fails_then_resumes, new_session, raise_in, run,
                             sim_bench)
 
 
@@ -68,17 +68,13 @@ def test_a_recording_cut_short_is_never_journaled(tmp_path):
     session = new_session(tmp_path)
     bench = sim_bench(session)
 
-    def truncate_newest(phase, step):
-        if phase == "verify" and step.index == 1:
-            newest = max((session.path / "videos").glob("*.avi"), key=lambda p: p.stat().st_mtime)
-            newest.write_bytes(newest.read_bytes()[: newest.stat().st_size * 2 // 3])
-            assert frames_in_file(newest) < 30
+    def truncate_newest():
+        newest = max((session.path / "videos").glob("*.avi"), key=lambda p: p.stat().st_mtime)
+        newest.write_bytes(newest.read_bytes()[: newest.stat().st_size * 2 // 3])
+        assert frames_in_file(newest) < 30
 
-    with pytest.raises(DamagedRecording, match="holds .* of its 30 frames"):
-        run(session, RunnerHooks(phase=truncate_newest), bench=bench)
-    assert output_is_off(bench) and len(session.steps()) == 1 and session.manifest.status == "failed"
-    run(session)
-    assert_complete_and_consistent(session)
+    fails_then_resumes(session, bench, at_phase("verify", 1, truncate_newest), DamagedRecording,
+                       "holds .* of its 30 frames")
 
 
 def test_a_journal_line_for_a_step_not_in_the_plan_is_refused(tmp_path, capsys):
@@ -126,26 +122,16 @@ def test_a_foreign_reset_during_a_recording_voids_the_step(tmp_path):
     session = new_session(tmp_path)
     bench = sim_bench(session)
 
-    def someone_resets(phase, step):
-        if phase == "record" and step.index == 1:
-            bench.world.emulator.handle("*RST")  # another program, or a power glitch
-
-    with pytest.raises(ForeignChange, match="changed during the recording"):
-        run(session, RunnerHooks(phase=someone_resets), bench=bench)
-    assert output_is_off(bench) and len(session.steps()) == 1 and session.manifest.status == "failed"
-    run(session)
-    assert_complete_and_consistent(session)
+    someone_resets = at_phase("record", 1, lambda: bench.world.emulator.handle("*RST"))  # another program, a glitch
+    fails_then_resumes(session, bench, someone_resets, ForeignChange, "changed during the recording")
 
 
 def test_after_a_reset_between_steps_the_load_is_prepared_again_before_the_amplitude(tmp_path):
     session = new_session(tmp_path)
     bench = sim_bench(session)
 
-    def reset_between_steps(phase, step):
-        if phase == "configure" and step.index == 1:
-            bench.world.emulator.handle("*RST")  # load back to 50 Ω: 7.5 Vpp would be 15 Vpp into high-Z
-
-    run(session, RunnerHooks(phase=reset_between_steps), bench=bench)
+    # *RST puts the load back to 50 Ω: 7.5 Vpp would be 15 Vpp into high-Z
+    run(session, RunnerHooks(phase=at_phase("configure", 1, lambda: bench.world.emulator.handle("*RST"))), bench=bench)
     assert_complete_and_consistent(session)
     assert all(r.readback_load_ohm == float("inf") and r.readback_vpp == pytest.approx(7.5)
                for r in session.steps())

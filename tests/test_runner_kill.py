@@ -6,37 +6,25 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
 
 from labrig.session.store import Session
-from runner_helpers import assert_complete_and_consistent
+from runner_helpers import assert_complete_and_consistent, journal_lines, labrig_cmd
 
 PLAN_ARGS = ["--start", "30k", "--stop", "40k", "--step", "5k", "--repeats", "2", "--settle", "0.3s",
              "--record", "0.4s", "--realtime"]
 
 
-def _labrig(*args: str) -> list[str]:
-    return [sys.executable, "-c", "from labrig.cli.main import main; main()", *args]
-
-
-def _journal_lines(sessions: Path) -> int:
-    journals = list(sessions.glob("*/steps.jsonl"))
-    if not journals:
-        return 0
-    return sum(1 for line in journals[0].read_text().splitlines() if line.strip())
-
-
 def _kill_when(sessions: Path, lines: int, extra_delay_s: float) -> None:
-    proc = subprocess.Popen(_labrig("run-sweep", "--robot", "60deg", "--bench", "sim", "--sessions-dir",
+    proc = subprocess.Popen(labrig_cmd("run-sweep", "--robot", "60deg", "--bench", "sim", "--sessions-dir",
                                     str(sessions), *PLAN_ARGS),
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     deadline = time.monotonic() + 120
     try:
-        while _journal_lines(sessions) < lines:
+        while journal_lines(sessions) < lines:
             if proc.poll() is not None:
                 pytest.fail(f"run-sweep ended before it was killed: {proc.stderr.read().decode()[-2000:]}")
             if time.monotonic() > deadline:
@@ -60,7 +48,7 @@ def test_sigkill_then_resume(tmp_path, lines, delay):
     assert session.manifest.status == "running"  # the killed process could not say anything else
     recorded = len(session.steps())
     assert lines <= recorded < 6
-    done = subprocess.run(_labrig("resume", str(folder)), capture_output=True, text=True, timeout=300)
+    done = subprocess.run(labrig_cmd("resume", str(folder)), capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr[-2000:]
     assert f"{recorded} of 6 steps already recorded" in done.stdout
     assert_complete_and_consistent(session)
@@ -72,10 +60,10 @@ def test_signal_to_the_cli_switches_off_and_marks_interrupted(tmp_path, signum):
     """A real `labrig run-sweep` process, signalled mid-step: it exits 130, the session says interrupted, and
     its protocol log ends with OUTP OFF read back as 0 (the emulator dies with the process, the log stays)."""
     sessions = tmp_path / "sessions"
-    proc = subprocess.Popen(_labrig("run-sweep", "--robot", "60deg", "--bench", "sim", "--sessions-dir",
+    proc = subprocess.Popen(labrig_cmd("run-sweep", "--robot", "60deg", "--bench", "sim", "--sessions-dir",
                                     str(sessions), *PLAN_ARGS), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     deadline = time.monotonic() + 120
-    while _journal_lines(sessions) < 1:
+    while journal_lines(sessions) < 1:
         assert proc.poll() is None and time.monotonic() < deadline, "run-sweep ended or stalled before the signal"
         time.sleep(0.02)
     time.sleep(0.5)  # into the next step's settle or record, with the output on

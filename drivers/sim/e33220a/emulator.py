@@ -236,7 +236,7 @@ class Emulator33220A(Core):
         header, params = split_header(command)
         query = header.endswith("?")
         entry = COMMON.get(upper(header[:-1] if query else header))
-        handler = None if entry is None else entry[1 if query else 0]
+        handler = None if entry is None else entry.get("get" if query else "set")
         if handler is None:
             raise CommandError(-113)
         if not query and not controller:

@@ -12,8 +12,8 @@ from labrig.drivers.sim.e33220a.core import (
     STORAGE_LOCATIONS,
     Core,
 )
-from labrig.drivers.sim.e33220a.parsing import CommandError, boolean, nr3, string_param, upper
-from labrig.drivers.sim.e33220a.spec import Node, choice, no_params, single
+from labrig.drivers.sim.e33220a.parsing import CommandError, nr3, string_param, upper
+from labrig.drivers.sim.e33220a.spec import Node, choice, flag, no_params, single
 
 _ARB_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]{0,11}")
 _STATE_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_]{0,11}")
@@ -80,20 +80,11 @@ def get_state_count(inst: Core, params: list[str]) -> str:
     return f"{STORAGE_LOCATIONS:+d}"
 
 
-def set_auto_recall(inst: Core, params: list[str]) -> None:
-    inst.auto_recall = boolean(single(params))
-
-
-def get_auto_recall(inst: Core, params: list[str]) -> str:
-    no_params(params)
-    return "1" if inst.auto_recall else "0"
-
-
 MEMORY = Node("MEMory", children=(
     Node("STATe", children=(
         Node("NAME", set=set_state_name, get=get_state_name),
         Node("DELete", set=delete_state),
-        Node("RECall", children=(Node("AUTO", set=set_auto_recall, get=get_auto_recall),)),
+        Node("RECall", children=(Node("AUTO", **flag("auto_recall", core=True)),)),
         Node("VALid", get=get_state_valid),
     )),
     Node("NSTates", get=get_state_count),

@@ -190,17 +190,67 @@ def choice(path: str, options: tuple[str, ...], *, after: Callable[["Core"], Non
     return {"set": set_value, "get": get_value}
 
 
-def flag(path: str, *, after: Callable[["Core"], None] | None = None) -> dict[str, Handler]:
+def _holder(inst: "Core", core: bool) -> object:
+    """Where a field lives: the stored settings (`inst.state`, saved by *SAV) or the core itself (registers)."""
+    return inst if core else inst.state
+
+
+def flag(path: str, *, after: Callable[["Core"], None] | None = None, core: bool = False) -> dict[str, Handler]:
     """`set`/`get` handlers for an ON/OFF field; the query answers 0 or 1."""
     read, write = attrgetter(path), _setter_of(path)
 
     def set_value(inst: "Core", params: list[str]) -> None:
-        write(inst.state, boolean(single(params)))
+        write(_holder(inst, core), boolean(single(params)))
         if after is not None:
             after(inst)
 
     def get_value(inst: "Core", params: list[str]) -> str:
         no_params(params)
-        return "1" if read(inst.state) else "0"
+        return "1" if read(_holder(inst, core)) else "0"
 
     return {"set": set_value, "get": get_value}
+
+
+def register(attr: str, maximum: int, *, mask: int = -1) -> dict[str, Handler]:
+    """`set`/`get` handlers for an enable register of the core (0..maximum, -222 outside; `mask` drops bits)."""
+    def set_value(inst: "Core", params: list[str]) -> None:
+        text = single(params)
+        try:
+            value = round(float(text))
+        except ValueError:
+            raise CommandError(-104) from None
+        if not 0 <= value <= maximum:
+            raise CommandError(-222)
+        setattr(inst, attr, value & mask)
+
+    def get_value(inst: "Core", params: list[str]) -> str:
+        no_params(params)
+        return f"{getattr(inst, attr):+d}"
+
+    return {"set": set_value, "get": get_value}
+
+
+def answer(reply: str | Callable[["Core"], str]) -> Handler:
+    """Query handler of a query without parameters: a fixed reply, or one read from the core."""
+    def get_value(inst: "Core", params: list[str]) -> str:
+        no_params(params)
+        return reply(inst) if callable(reply) else reply
+    return get_value
+
+
+def action(do: Callable[["Core"], None]) -> Handler:
+    """Handler of a command without parameters that does `do(inst)`."""
+    def run(inst: "Core", params: list[str]) -> None:
+        no_params(params)
+        do(inst)
+    return run
+
+
+def event_register(attr: str) -> Handler:
+    """Query handler of an event register of the core: answers its value and clears it (reading is destructive)."""
+    def get_value(inst: "Core", params: list[str]) -> str:
+        no_params(params)
+        value = getattr(inst, attr)
+        setattr(inst, attr, 0)
+        return f"{value:+d}"
+    return get_value

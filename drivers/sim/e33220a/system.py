@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 from labrig.drivers.sim.e33220a.core import Core
-from labrig.drivers.sim.e33220a.parsing import CommandError, string_param
-from labrig.drivers.sim.e33220a.spec import Node, choice, flag, keyword, no_params, single
+from labrig.drivers.sim.e33220a.parsing import string_param
+from labrig.drivers.sim.e33220a.spec import Node, choice, event_register, flag, keyword, no_params, register, single
 
 SCPI_VERSION = "1999.0"
 MAX_DISPLAY_TEXT = 12
@@ -51,35 +51,9 @@ def clear_text(inst: Core, params: list[str]) -> None:
     inst.state.system.display_text = ""
 
 
-def _register_value(params: list[str]) -> int:
-    text = single(params)
-    try:
-        value = round(float(text))
-    except ValueError:
-        raise CommandError(-104) from None
-    if not 0 <= value <= 65535:
-        raise CommandError(-222)
-    return value
-
-
-def get_questionable(inst: Core, params: list[str]) -> str:
-    no_params(params)
-    value, inst.questionable_event = inst.questionable_event, 0
-    return f"{value:+d}"
-
-
 def get_questionable_condition(inst: Core, params: list[str]) -> str:
     no_params(params)
     return "+0"  # no overload, no unlocked reference: the emulated output never misbehaves
-
-
-def set_questionable_enable(inst: Core, params: list[str]) -> None:
-    inst.questionable_enable = _register_value(params)
-
-
-def get_questionable_enable(inst: Core, params: list[str]) -> str:
-    no_params(params)
-    return f"{inst.questionable_enable:+d}"
 
 
 def preset(inst: Core, params: list[str]) -> None:
@@ -99,10 +73,10 @@ DISPLAY = Node("DISPlay", **flag("system.display"), children=(
 ))
 UNIT = Node("UNIT", children=(Node("ANGLe", **choice("system.angle_unit", ("DEGree", "RADian"))),))
 STATUS = Node("STATus", children=(
-    Node("QUEStionable", get=get_questionable, children=(
-        Node("EVENt", get=get_questionable),
+    Node("QUEStionable", get=event_register("questionable_event"), children=(
+        Node("EVENt", get=event_register("questionable_event")),
         Node("CONDition", get=get_questionable_condition),
-        Node("ENABle", set=set_questionable_enable, get=get_questionable_enable),
+        Node("ENABle", **register("questionable_enable", 65535)),
     )),
     Node("PRESet", set=preset),
 ))
