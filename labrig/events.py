@@ -23,6 +23,8 @@ from typing import Annotated, Any, Literal, Union
 
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter
 
+from labrig.errors import LabrigError
+
 
 log = logging.getLogger(__name__)
 
@@ -152,7 +154,15 @@ class Prompt(_Event):
     kind: Literal["prompt"] = "prompt"
     prompt_id: str = Field(default_factory=lambda: uuid.uuid4().hex[:12])
     message: str
+    choices: dict[str, str] = Field(default_factory=dict, description="answer → its button's label; empty: any "
+                                    "answer (e.g. Enter) continues")
+    details: dict[str, str] = Field(default_factory=dict, description="what the operator is asked to check, label "
+                                    "→ value, shown beside the message")
     reply: PromptReply = Field(default_factory=PromptReply, exclude=True)
+
+
+class Declined(LabrigError):
+    """The operator answered a confirmation prompt with no: the run ends before anything is switched on."""
 
 
 class PromptAnswered(_Event):
@@ -311,9 +321,11 @@ class EventBus:
         self._thread.join(timeout)
         self._thread = None
 
-    def ask(self, message: str, poll_s: float = 0.1) -> PromptReply:
-        """Publish a prompt and wait for its first answer from any subscriber (Ctrl-C and Stop still work)."""
-        prompt = self.publish(Prompt(message=message))
+    def ask(self, message: str, poll_s: float = 0.1, *, choices: dict[str, str] | None = None,
+            details: dict[str, str] | None = None) -> PromptReply:
+        """Publish a prompt and wait for its first answer from any subscriber (Ctrl-C and Stop still work);
+        `choices` and `details` are shown on the live page (see `Prompt`)."""
+        prompt = self.publish(Prompt(message=message, choices=choices or {}, details=details or {}))
         assert isinstance(prompt, Prompt)
         while not prompt.reply.wait(poll_s):
             self.cancel.raise_if_cancelled()
@@ -358,7 +370,7 @@ class EventLog:
             log.warning("could not append to %s: %s", self.path, exc)
 
 
-__all__ = ["AnalysisDone", "Cancelled", "CancelToken", "Event", "EventBus", "EventLog", "OutputOff", "OutputOn",
-           "Phase", "PhaseChanged", "Prompt", "PromptAnswered", "PromptReply", "RecordingSaved", "RunError",
-           "RunFinished", "RunStarted", "RunWarning", "SafeState", "StepJournaled", "StepStarted", "decode",
-           "decode_nonfinite", "dumps_safe", "encode", "json_safe"]
+__all__ = ["AnalysisDone", "Cancelled", "CancelToken", "Declined", "Event", "EventBus", "EventLog", "OutputOff",
+           "OutputOn", "Phase", "PhaseChanged", "Prompt", "PromptAnswered", "PromptReply", "RecordingSaved",
+           "RunError", "RunFinished", "RunStarted", "RunWarning", "SafeState", "StepJournaled", "StepStarted",
+           "decode", "decode_nonfinite", "dumps_safe", "encode", "json_safe"]

@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import sys
+from collections.abc import Callable
 
 from labrig.bench_file import BenchConfig, SimConfig
-from labrig.events import EventBus, EventLog
+from labrig.events import Declined, EventBus, EventLog
 from labrig.protocol_log import PROTOCOL_LOG, protocol_log
 from labrig.provenance import collect
 from labrig.resume_policy import effective_bench, verified_manifest
@@ -38,12 +39,15 @@ def make_bench(manifest: SessionManifest, realtime: bool, config: BenchConfig | 
 
 def run_session(session: Session, *, realtime: bool = False, reposition: Reposition = "auto",
                 hooks: RunnerHooks | None = None, command: str | None = None, bench: Rig | None = None,
-                bus: EventBus | None = None, visa_library: str | None = None) -> Session:
+                bus: EventBus | None = None, visa_library: str | None = None,
+                confirm: Callable[[EventBus, BenchConfig], None] | None = None) -> Session:
     """Open the session's bench and run every step its journal lacks; the output is off afterwards (or the
     operator has been told, loudly, that it could not be confirmed).
 
     `bench` (unopened) may be passed to keep a handle on it, e.g. to inspect the simulated instruments; `bus`
-    to subscribe displays (progress, live view) to the run's events.
+    to subscribe displays (progress, live view) to the run's events. `confirm(bus, bench)` is called once the
+    bench is open with its output off, before any step (the gain-knob question, asked on the bus so the live
+    page can answer it); raising `Declined` ends the run `interrupted` with nothing switched on.
     """
     bus = bus or EventBus(session.path.name)
     hooks = hooks or RunnerHooks()
@@ -62,18 +66,26 @@ def run_session(session: Session, *, realtime: bool = False, reposition: Reposit
             bench = bench or make_bench(manifest, realtime, config, visa_library)
             _open(session, bench, bus)
             try:
+                if confirm is not None:
+                    confirm(bus, config)
                 bench.surroundings.resume(r.freq_hz for r in session.steps())  # e.g. the sim robot's visits
                 manifest = session.manifest
                 manifest.instruments = bench.identities()
                 session.save_manifest(manifest)
                 SweepRunner(session, bench, manifest.plan, manifest.tracking, reposition=reposition,
                             hooks=hooks, bus=bus).run()
+            except Declined as exc:
+                with shielded():
+                    bench.close()
+                    finish(session, bus, bench.safe_state, "interrupted", exc.problem)
+                raise
             except BaseException as exc:
                 if bus.finished is None:  # failed between opening the bench and the runner's own handling
                     with shielded():
                         bench.close()
                         status = "interrupted" if isinstance(exc, (KeyboardInterrupt, Terminated)) else "failed"
-                        finish(session, bus, bench.safe_state, status, describe(exc) if status == "interrupted"
+                        how = bus.cancel.reason if bus.cancel.cancelled else describe(exc)  # e.g. live Stop
+                        finish(session, bus, bench.safe_state, status, how if status == "interrupted"
                                else f"{type(exc).__name__}: {exc}")
                 raise
             finally:

@@ -6,6 +6,7 @@ import errno
 import math
 import socket
 import tempfile
+import threading
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -21,8 +22,10 @@ from labrig.units import format_hz
 from labrig.validation import one_line
 
 if TYPE_CHECKING:  # the bench, model and session modules load when a command runs, so --help starts fast
+    from collections.abc import Callable
+
     from labrig.bench_file import BenchConfig
-    from labrig.events import EventBus, RunFinished
+    from labrig.events import EventBus, Prompt, PromptAnswered, RunFinished
     from labrig.plan import SweepPlan
     from labrig.session.store import Session
 
@@ -80,7 +83,7 @@ def run_sweep(
         console.print("[green]dry run: every limit checked for the whole plan; nothing was switched on[/]")
         return
     require_space(dry, sessions_dir)
-    _confirm_manual_settings(config, plan.volts, yes)
+    _confirm_manual_settings(config, plan.volts, yes, live)
     from labrig.live.link import reserve
 
     live_socket = reserve(live, host, port)
@@ -90,7 +93,8 @@ def run_sweep(
                              bench_source=bench_source(bench))
     session.write_predictions(predictions)
     console.print(f"session [bold]{session.path}[/]")
-    _run(session, realtime=realtime, reposition=reposition, visa_library=library_path, live=live_socket)
+    _run(session, realtime=realtime, reposition=reposition, visa_library=library_path, live=live_socket,
+         ask_gain=live and not yes)
 
 
 def resume(
@@ -117,11 +121,11 @@ def resume(
     done = len(session.steps())
     console.print(f"resuming [bold]{session.path}[/]: {done} of {plural(manifest.plan.n_steps, 'step')} already "
                   "recorded")
-    _confirm_manual_settings(manifest.bench, manifest.plan.volts, yes)
+    _confirm_manual_settings(manifest.bench, manifest.plan.volts, yes, live)
     from labrig.live.link import reserve
 
     _run(session, realtime=realtime, reposition=reposition, visa_library=library_path,
-         live=reserve(live, host, port))
+         live=reserve(live, host, port), ask_gain=live and not yes)
 
 
 def _plan(*, start: float, stop: float, step: float, volts: float, repeats: int, order: str, settle: float,
@@ -150,17 +154,55 @@ def _check_sessions_dir(sessions_dir: Path) -> None:
                           "pass a folder you can write to, e.g. --sessions-dir ~/sessions") from None
 
 
-def _confirm_manual_settings(bench: BenchConfig, volts: float, yes: bool) -> None:
-    """The amplifier cannot be read remotely: the operator confirms its gain knob before anything is switched on."""
-    if bench.is_simulated or yes:
+def _confirm_manual_settings(bench: BenchConfig, volts: float, yes: bool, live: bool = False) -> None:
+    """The amplifier cannot be read remotely: the operator confirms its gain knob before anything is switched on.
+    With `--live` the question is asked later, on the run's bus (`_ask_gain`), so the page can answer it too."""
+    if bench.is_simulated or yes or live:
         return
-    amp = bench.amplifier
-    console.print(f"[bold yellow]check the amplifier by hand[/]: it is ON, its gain knob is at "
-                  f"[bold]{amp.gain_v_per_v:g} V/V[/] (so {volts:g} V at the PZT needs "
-                  f"{2 * volts / amp.gain_v_per_v:.4g} Vpp from the generator), and the PZT is connected.")
+    console.print(f"[bold yellow]check the amplifier by hand[/]: {_gain_text(bench, volts, knob='[bold]{}[/]')}")
     if not typer.confirm("Is the gain set as stated?", default=False):
         raise ConfigError("the amplifier's gain was not confirmed",
                           "set the knob to the bench file's gain_v_per_v (or edit the file), then run again")
+
+
+def _gain_text(bench: BenchConfig, volts: float, knob: str = "{}") -> str:
+    """The gain-knob check in one sentence: what the knob must be at (formatted by `knob`, e.g. in bold) and
+    what the PZT then gets."""
+    gain = bench.amplifier.gain_v_per_v
+    return (f"it is ON, its gain knob is at {knob.format(f'{gain:g} V/V')} (so {volts:g} V at the PZT needs {2 * volts / gain:.4g} Vpp "
+            "from the generator), and the PZT is connected.")
+
+
+def _gain_details(bench: BenchConfig, volts: float) -> dict[str, str]:
+    """The gain question's facts for the live page: the knob, the resulting drive and the limit."""
+    gain = bench.amplifier.gain_v_per_v
+    limit = bench.safety.max_pzt_volts
+    return {"amplifier gain knob": f"{gain:g} V/V",
+            "PZT drive": f"{volts:g} V peak (generator {2 * volts / gain:.4g} Vpp)",
+            "limit": f"{limit:g} V peak at the PZT (safety.max_pzt_volts; generator capped at "
+                     f"{2 * limit / gain:.4g} Vpp)"}
+
+
+#: The gain question's answers on the live page (answer → button label); the terminal answers y or n.
+GAIN_CHOICES = {"yes": "Yes: the gain is set as stated, start", "no": "No: end the run (nothing switched on)"}
+
+
+def _ask_gain(session: Session, volts: float) -> Callable[[EventBus, BenchConfig], None]:
+    """The gain-knob question for `run_session(confirm=...)`: asked on the bus once the bench is open with its
+    output off, answered at the terminal or on the live page (first answer wins); no ends the run."""
+
+    def confirm(bus: EventBus, bench: BenchConfig) -> None:
+        from labrig.events import Declined
+
+        if bench.is_simulated:
+            return
+        reply = bus.ask(f"Check the amplifier by hand: {_gain_text(bench, volts)} Is the gain set as stated? (y/N) ",
+                        choices=GAIN_CHOICES, details=_gain_details(bench, volts))
+        if (reply.text or "").strip().lower() not in ("y", "yes"):
+            raise Declined(f"the amplifier's gain was not confirmed (answered on the {reply.source})",
+                           f"set the knob to {bench.amplifier.gain_v_per_v:g} V/V, then: labrig resume {session.path}")
+
+    return confirm
 
 
 def _step_lines(plan: SweepPlan) -> list[tuple[int, str]]:
@@ -188,9 +230,10 @@ def _print_plan(plan: SweepPlan, bench_name: str, robot_name: str, dry) -> None:
 
 
 def _run(session: Session, *, realtime: bool, reposition: str, visa_library: str | None = None,
-         live: socket.socket | None = None) -> None:
+         live: socket.socket | None = None, ask_gain: bool = False) -> None:
     """Run with a progress bar subscribed to the event stream; the last line says what is known of the output.
-    Signals stay handled until that line is printed (late ones are absorbed, never a traceback)."""
+    Signals stay handled until that line is printed (late ones are absorbed, never a traceback). `ask_gain`:
+    the gain-knob question is asked on the bus once the live page is up (real benches only)."""
     from labrig.events import EventBus
     from labrig.live.link import serve_run
     from labrig.runner import RunnerHooks
@@ -198,13 +241,14 @@ def _run(session: Session, *, realtime: bool, reposition: str, visa_library: str
     from labrig.session_run import run_session
 
     bus = EventBus(session.path.name)
-    progress = _progress_display(session, bus)
+    progress = _progress_display(session, bus, live is not None)
     with termination_guard():
         outcome: BaseException | None = None
         try:
             with progress, serve_run(session, bus, live, _say):
                 run_session(session, realtime=realtime, reposition=reposition, bus=bus,
-                            hooks=RunnerHooks(prompt=None), visa_library=visa_library)
+                            hooks=RunnerHooks(prompt=None), visa_library=visa_library,
+                            confirm=_ask_gain(session, session.manifest.plan.volts) if ask_gain else None)
         except BaseException as exc:  # noqa: BLE001 - reported below, with the safe state last
             outcome = exc
         with shielded():
@@ -239,8 +283,9 @@ def _report(session: Session, bus: EventBus, outcome: BaseException | None) -> N
     raise typer.Exit(code) from None
 
 
-def _progress_display(session: Session, bus: EventBus) -> Progress:
-    """A rich progress bar fed by the event stream (on the bus thread); prompts are answered at the terminal."""
+def _progress_display(session: Session, bus: EventBus, live: bool = False) -> Progress:
+    """A rich progress bar fed by the event stream (on the bus thread); prompts are answered at the terminal
+    (and, with `live`, on the live page as well)."""
     manifest = session.manifest
     columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
                TextColumn("{task.fields[freq]}"), TextColumn("last {task.fields[speed]}"),
@@ -249,17 +294,9 @@ def _progress_display(session: Session, bus: EventBus) -> Progress:
     task = progress.add_task("sweep", total=manifest.plan.n_steps, completed=len(session.steps()), freq="",
                              speed="–")
 
-    def ask(message: str) -> str:
-        progress.stop()
-        try:
-            return console.input(message)
-        finally:
-            progress.start()
+    from labrig.events import AnalysisDone, Prompt, PromptAnswered, StepJournaled
 
-    from labrig.events import AnalysisDone, Prompt, StepJournaled
-    from labrig.runner import prompt_answerer
-
-    answer = prompt_answerer(ask, "terminal")
+    prompts = TerminalPrompts(progress, live)
 
     def on_event(event) -> None:
         if isinstance(event, StepJournaled):
@@ -267,10 +304,63 @@ def _progress_display(session: Session, bus: EventBus) -> Progress:
         elif isinstance(event, AnalysisDone) and event.speed_mm_s is not None and math.isfinite(event.speed_mm_s):
             progress.update(task, speed=f"{event.speed_mm_s:+.2f} mm/s ({format_hz(event.freq_hz or 0)})")
         elif isinstance(event, Prompt):
-            answer(event)
+            prompts.ask(event)
+        elif isinstance(event, PromptAnswered):
+            prompts.answered(event)
 
     bus.subscribe(on_event)
     return progress
+
+
+class TerminalPrompts:
+    """Answers the run's prompts at the terminal while the live page may answer them too (first answer wins).
+
+    One line read answers the prompt open when it is typed: a read still waiting after the page answered
+    serves the next prompt instead of starting a second reader that would compete for the same line. The
+    end of input (no terminal) leaves the prompts to the page. Called on the bus thread.
+    """
+
+    def __init__(self, progress: Progress, live: bool) -> None:
+        self.progress = progress
+        self.elsewhere = "answer it on the live view" if live else "the run waits; Ctrl-C ends it (resumable)"
+        self._lock = threading.Lock()
+        self._open: Prompt | None = None
+        self._reading = False
+        self._eof = False
+
+    def ask(self, prompt: Prompt) -> None:
+        with self._lock:
+            self._open = prompt
+            start = not (self._reading or self._eof)
+            self._reading = self._reading or start
+            eof = self._eof
+        self.progress.stop()
+        if start:
+            threading.Thread(target=self._read, args=(prompt.message,), daemon=True,
+                             name="labrig-prompt-terminal").start()
+        else:  # a read is already waiting for a line (or there is no input): show the new question
+            _say(escape(prompt.message) + (f" (no terminal input: {self.elsewhere})" if eof else ""))
+
+    def answered(self, event: PromptAnswered) -> None:
+        with self._lock:
+            if self._open is not None and self._open.prompt_id == event.prompt_id:
+                self._open = None
+        if event.source != "terminal":
+            _say(f"answered on the {event.source}")
+        self.progress.start()
+
+    def _read(self, message: str) -> None:
+        try:
+            line: str | None = console.input(escape(message))
+        except EOFError:
+            line = None
+        with self._lock:
+            self._reading, self._eof = False, line is None
+            prompt = self._open
+        if line is None:
+            _say(f"no terminal input: {self.elsewhere}")
+        elif prompt is not None:
+            prompt.reply.answer(line, "terminal")
 
 
 def _say(text: str, err: bool = False) -> None:

@@ -129,7 +129,11 @@ class Endpoints:
         refused = self._refused(request, body)
         if refused is not None:
             return refused
-        if not self.feed.answer(str(body.get("id", "")), str(body.get("answer", ""))):
+        try:
+            answered = self.feed.answer(str(body.get("id", "")), str(body.get("answer", "")))
+        except ValueError as exc:
+            return SafeJSON({"error": str(exc)}, status_code=422)
+        if not answered:
             return SafeJSON({"error": "that prompt is no longer open (answered elsewhere?)"}, status_code=409)
         return SafeJSON({"answered": True})
 

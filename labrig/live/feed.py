@@ -47,10 +47,13 @@ class LiveFeed:
 
     # ---- the page side (the app checks the token first) ----------------------------------------
     def answer(self, prompt_id: str, text: str = "") -> bool:
-        """Answer the open prompt from the page; False if it is not open (answered already, or unknown)."""
+        """Answer the open prompt from the page; False if it is not open (answered already, or unknown).
+        A prompt with choices (e.g. the gain confirmation's yes/no) takes only one of them (else ValueError)."""
         with self._lock:
-            open_id = self._view.prompt["id"] if self._view.prompt else None
-            reply = self._replies.get(prompt_id) if prompt_id == open_id else None
+            prompt = self._view.prompt if self._view.prompt and self._view.prompt["id"] == prompt_id else None
+            reply = self._replies.get(prompt_id) if prompt else None
+        if prompt and prompt["choices"] and text not in prompt["choices"]:
+            raise ValueError(f"answer {text!r} is not one of {', '.join(prompt['choices'])}")
         return reply is not None and reply.answer(text, "live view")
 
     def request_stop(self) -> bool:

@@ -22,7 +22,7 @@ class RunView:
     def __init__(self) -> None:
         self.bench: dict[str, Any] = {}  # only what the events said; the folder fills in the rest
         self.log: deque[dict[str, str]] = deque(maxlen=LOG_SIZE)
-        self.prompt: dict[str, str] | None = None
+        self.prompt: dict[str, Any] | None = None
 
     def apply(self, event: dict[str, Any]) -> None:
         handler = getattr(self, "_" + str(event.get("kind")), None)
@@ -62,7 +62,8 @@ class RunView:
             self.note(e, "warning", f"{e['step_id']}: {flag}")
 
     def _prompt(self, e: dict[str, Any]) -> None:
-        self.prompt = {"id": e["prompt_id"], "message": e["message"]}
+        self.prompt = {"id": e["prompt_id"], "message": e["message"], "choices": e.get("choices") or {},
+                       "details": e.get("details") or {}}
         self.note(e, "prompt", e["message"].strip())
 
     def _prompt_answered(self, e: dict[str, Any]) -> None:

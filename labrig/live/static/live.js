@@ -37,12 +37,37 @@ $("stop").addEventListener("click", async () => {
   catch (err) { $("control-message").textContent = err.message; }
 });
 
-$("prompt-answer").addEventListener("click", async () => {
+async function answerPrompt(answer) {
   $("prompt-error").textContent = "";
   const id = $("prompt").dataset.id;
-  try { await post("/api/prompt", {id, answer: ""}); $("prompt").hidden = true; }
+  try { await post("/api/prompt", {id, answer}); $("prompt").hidden = true; }
   catch (err) { $("prompt-error").textContent = err.message; }
-});
+}
+$("prompt-answer").addEventListener("click", () => answerPrompt(""));
+
+function renderPrompt(prompt, canAnswer) {
+  $("prompt").hidden = !prompt;
+  if (!prompt) return;
+  const choices = Object.entries(prompt.choices || {});
+  if ($("prompt").dataset.id !== prompt.id) {  // a new prompt: its facts and buttons (e.g. the gain's yes / no)
+    $("prompt").dataset.id = prompt.id;
+    $("prompt-error").textContent = "";
+    $("prompt-message").textContent = prompt.message;
+    const details = Object.entries(prompt.details || {});
+    $("prompt-details").replaceChildren(...details.flatMap(([label, value]) => [
+      Object.assign(document.createElement("dt"), {textContent: label}),
+      Object.assign(document.createElement("dd"), {textContent: value})]));
+    $("prompt-details").hidden = details.length === 0;
+    $("prompt-choices").replaceChildren(...choices.map(([answer, label]) => {
+      const button = Object.assign(document.createElement("button"), {type: "button", textContent: label});
+      button.dataset.answer = answer;
+      button.addEventListener("click", () => answerPrompt(answer));
+      return button;
+    }));
+  }
+  $("prompt-answer").hidden = !canAnswer || choices.length > 0;
+  $("prompt-choices").hidden = !canAnswer || choices.length === 0;  // read-only: shown, not answerable
+}
 
 function renderText(s) {
   $("session").textContent = s.session;
@@ -60,10 +85,7 @@ function renderText(s) {
   $("output").textContent = out == null ? "unknown" : out ? "ON" : "off";
   $("output").className = out ? "on" : "off";
   $("control").hidden = s.mode !== "live" || s.status !== "running";
-  const prompt = s.prompt;
-  $("prompt").hidden = !prompt;
-  if (prompt) { $("prompt").dataset.id = prompt.id; $("prompt-message").textContent = prompt.message; }
-  $("prompt-answer").hidden = s.mode !== "live";  // the read-only view shows the prompt but cannot answer it
+  renderPrompt(s.prompt, s.mode === "live");  // the read-only view shows the prompt but cannot answer it
 }
 
 function renderLatest(latest) {
