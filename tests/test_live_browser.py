@@ -1,7 +1,9 @@
-"""The live view in a real headless Chromium, driven by Playwright, during a sim sweep run with `--live`.
+"""The live view in a real headless Chromium, driven by Playwright, during sweeps run with `--live`.
 
-Watch the plotted point count grow, answer a reposition prompt from the page, press Stop with the token: the
-session is `interrupted` with OUTP OFF read back as 0 in protocol.log, and `resume` completes it.
+Sim bench: watch the plotted point count grow, answer a reposition prompt from the page, press Stop with the
+token: the session is `interrupted` with OUTP OFF read back as 0 in protocol.log, and `resume` completes it.
+Real (non-sim) bench: the gain-knob confirmation waits on the page with the output off; a page without the
+token cannot answer it; the page with the token does, and the sweep runs to the end.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ pytest.importorskip("uvicorn", reason="the live view needs the live extra: pip i
 sync_api = pytest.importorskip("playwright.sync_api", reason="pip install playwright (uses Debian's chromium)")
 
 from labrig.session.store import Session  # noqa: E402
+from live_helpers import REAL_PLAN, RealBench, wait_for_live_url  # noqa: E402
 
 CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                   "--disable-background-networking", "--disable-component-update", "--disable-sync"]
@@ -44,17 +47,8 @@ def _labrig(*args: str, out: Path, cwd: Path) -> subprocess.Popen:
 
 
 def _wait_for_url(out: Path, process: subprocess.Popen, timeout_s: float = 240) -> tuple[str, str, Path]:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        text = out.read_text()
-        found = re.search(r"live view: (http://\S+/)\s+control token: (\S+)", text)
-        session = re.search(r"session (\S+)", text)
-        if found and session:
-            return found[1], found[2], Path(session[1])
-        if process.poll() is not None:
-            pytest.fail(f"run-sweep --live ended early ({process.returncode}): {text[-800:]}")
-        time.sleep(0.2)
-    pytest.fail(f"run-sweep --live printed no URL within {timeout_s} s: {out.read_text()[-800:]}")
+    url, token = wait_for_live_url(out, process, timeout_s)
+    return url, token, Path(re.search(r"session (\S+)", out.read_text())[1])  # printed before the URL
 
 
 def _last_switch_is_confirmed_off(protocol: str) -> bool:
@@ -122,3 +116,53 @@ def _watch_answer_and_stop(page, tmp_path: Path) -> None:
     assert "Stop on the live view" in page.text_content("#status")
     assert page.text_content("#output") == "off"
     assert "output OFF confirmed by read-back" in page.text_content("#log")
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+def test_gain_confirmation_answered_on_the_page_of_a_real_bench_sweep(tmp_path: Path) -> None:
+    browser_path = _chromium()
+    bench = RealBench(tmp_path)
+    out = tmp_path / "run-sweep.out"
+    process = bench.start("run-sweep", "--robot", "60deg", "--bench", str(bench.bench), *REAL_PLAN, "--live",
+                          "--port", "0", "--sessions-dir", str(tmp_path / "sessions"), out=out)
+    try:
+        url, token, session_dir = _wait_for_url(out, process)
+        with sync_api.sync_playwright() as playwright:
+            browser = playwright.chromium.launch(executable_path=browser_path, args=CHROMIUM_FLAGS)
+            _tokenless_page_cannot_confirm(browser.new_page(viewport={"width": 412, "height": 1200}), url, bench)
+            page = browser.new_page(viewport={"width": 412, "height": 1200})
+            page.goto(url + "#token=" + token)
+            page.wait_for_selector("#prompt-choices button[data-answer='yes']", timeout=60_000)
+            assert "20 V/V" in page.text_content("#prompt-details") and not bench.generator.output_on()
+            page.screenshot(path=str(tmp_path / "live-gain-prompt.png"), full_page=True)
+            page.click("#prompt-choices button[data-answer='yes']")
+            page.wait_for_function("document.getElementById('status').textContent.startsWith('complete')",
+                                   timeout=180_000)
+            assert page.text_content("#steps") == "2 of 2" and page.is_hidden("#prompt")
+            assert "prompt answered from the live view" in page.text_content("#log")
+            browser.close()
+        assert process.wait(timeout=60) == 0, out.read_text()[-800:]
+    finally:
+        if process.poll() is None:
+            process.kill()
+        bench.close()
+    session = Session.open(tmp_path / session_dir)
+    assert session.manifest.status == "complete" and len(session.steps()) == 2
+    assert "answered on the live view" in out.read_text()
+
+
+def _tokenless_page_cannot_confirm(page, url: str, bench: RealBench) -> None:
+    """A page opened without the token (a colleague's) shows the question and what it asks, but its yes is
+    refused and the run keeps waiting with the output off."""
+    page.goto(url)
+    page.wait_for_selector("#prompt:not([hidden])", timeout=120_000)
+    assert "Is the gain set as stated?" in page.text_content("#prompt-message")
+    details = page.text_content("#prompt-details")
+    assert all(fact in details for fact in ("20 V/V", "75 V peak (generator 7.5 Vpp)", "100 V peak at the PZT"))
+    page.click("#prompt-choices button[data-answer='yes']")
+    page.wait_for_function("document.getElementById('prompt-error').textContent.includes('token')")
+    time.sleep(1.0)  # a refused answer must not start the sweep
+    assert page.is_visible("#prompt") and "0 of 2" == page.text_content("#steps")
+    assert not bench.generator.output_on()
+    page.close()
