@@ -135,6 +135,7 @@ def test_gain_confirmation_answered_on_the_page_of_a_real_bench_sweep(tmp_path: 
             page.goto(url + "#token=" + token)
             page.wait_for_selector("#prompt-choices button[data-answer='yes']", timeout=60_000)
             assert "20 V/V" in page.text_content("#prompt-details") and not bench.generator.output_on()
+            assert page.text_content("#output") == "off"
             page.screenshot(path=str(tmp_path / "live-gain-prompt.png"), full_page=True)
             page.click("#prompt-choices button[data-answer='yes']")
             page.wait_for_function("document.getElementById('status').textContent.startsWith('complete')",

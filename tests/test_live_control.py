@@ -122,6 +122,23 @@ def test_prompt_answered_at_the_terminal_closes_it_on_the_page(live) -> None:
     assert "prompt answered from the terminal" in _messages(server)
 
 
+def test_a_prompt_with_choices_takes_only_those_from_the_page(live) -> None:
+    """The gain-knob confirmation's shape: yes/no buttons and the facts to check, both in the page state."""
+    server, bus, _ = live
+    replies: list = []
+    runner = threading.Thread(target=lambda: replies.append(bus.ask(
+        "Is the gain set as stated? (y/N) ", choices={"yes": "Yes", "no": "No"},
+        details={"amplifier gain knob": "20 V/V"})), daemon=True)
+    runner.start()
+    prompt = _open_prompt(server)
+    assert prompt["choices"] == {"yes": "Yes", "no": "No"} and prompt["details"] == {"amplifier gain knob": "20 V/V"}
+    status, reply = post(server.url + "api/prompt", {"id": prompt["id"], "answer": ""}, token=TOKEN)
+    assert status == 422 and "not one of yes, no" in reply["error"] and runner.is_alive()
+    assert post(server.url + "api/prompt", {"id": prompt["id"], "answer": "no"}, token=TOKEN)[0] == 200
+    runner.join(timeout=5)
+    assert (replies[0].text, replies[0].source) == ("no", "live view")
+
+
 def test_bench_state_follows_the_events(live) -> None:
     server, bus, _ = live
     bus.publish(StepStarted(step_id="r01_0034000Hz", run=1, freq_hz=34e3, volts=75.0, done=1, total=3))

@@ -16,7 +16,7 @@ from labrig.live.app import create_app  # noqa: E402
 from labrig.live.folder import SessionFolder  # noqa: E402
 from labrig.live.server import LiveServer, bind  # noqa: E402
 from labrig.session.store import Session  # noqa: E402
-from live_helpers import REAL_PLAN, RealBench, open_prompt, post, wait_for_live_url  # noqa: E402
+from live_helpers import REAL_PLAN, RealBench, get, open_prompt, post, strict_json, wait_for_live_url  # noqa: E402
 
 
 @pytest.fixture
@@ -30,7 +30,8 @@ def _session(sessions: Path) -> Session:
     return Session.open(next(sessions.iterdir()))
 
 
-def _checks_gain_with_output_off(bench: RealBench, prompt: dict, session: Session) -> None:
+def _checks_gain_with_output_off(bench: RealBench, url: str, prompt: dict, session: Session) -> None:
+    assert strict_json(get(url + "api/state")[1].decode())["output_on"] is False  # not "unknown"
     assert "gain knob is at 20 V/V" in prompt["message"] and "7.5 Vpp" in prompt["message"]
     assert prompt["details"] == {"amplifier gain knob": "20 V/V", "PZT drive": "75 V peak (generator 7.5 Vpp)",
                                  "limit": "100 V peak at the PZT (safety.max_pzt_volts; generator capped at 10 Vpp)"}
@@ -50,11 +51,12 @@ def test_gain_declined_on_the_page_then_confirmed_at_the_terminal_on_resume(tmp_
     url, token = wait_for_live_url(out, sweep)
     prompt = open_prompt(url)
     session = _session(sessions)
-    _checks_gain_with_output_off(bench, prompt, session)
+    _checks_gain_with_output_off(bench, url, prompt, session)
     assert post(url + "api/prompt", {"id": prompt["id"], "answer": "yes"})[0] == 403  # no token
     with LiveServer(create_app(SessionFolder(session.path)), bind("127.0.0.1", 0)) as read_only:  # labrig live
         seen = open_prompt(read_only.url, 30)
         assert seen["id"] == prompt["id"] and seen["choices"] == prompt["choices"]
+        assert strict_json(get(read_only.url + "api/state")[1].decode())["output_on"] is False
         assert post(read_only.url + "api/prompt", {"id": prompt["id"], "answer": "yes"}, token)[0] == 403
     status, reply = post(url + "api/prompt", {"id": prompt["id"], "answer": "maybe"}, token)
     assert status == 422 and "yes, no" in reply["error"]
@@ -75,7 +77,7 @@ def test_gain_declined_on_the_page_then_confirmed_at_the_terminal_on_resume(tmp_
     try:
         url, token = wait_for_live_url(resumed_out, resumed)
         prompt = open_prompt(url)
-        _checks_gain_with_output_off(bench, prompt, session)
+        _checks_gain_with_output_off(bench, url, prompt, session)
         resumed.stdin.write("y\n")  # the operator answers at the terminal first
         resumed.stdin.flush()
         assert resumed.wait(timeout=240) == 0, resumed_out.read_text()[-1500:]

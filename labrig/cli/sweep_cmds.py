@@ -192,10 +192,11 @@ def _ask_gain(session: Session, volts: float) -> Callable[[EventBus, BenchConfig
     output off, answered at the terminal or on the live page (first answer wins); no ends the run."""
 
     def confirm(bus: EventBus, bench: BenchConfig) -> None:
-        from labrig.events import Declined
+        from labrig.events import Declined, OutputOff
 
         if bench.is_simulated:
             return
+        bus.publish(OutputOff(confirmed=True))  # the bench opened: Rig.open read OFF back, so the page says off
         reply = bus.ask(f"Check the amplifier by hand: {_gain_text(bench, volts)} Is the gain set as stated? (y/N) ",
                         choices=GAIN_CHOICES, details=_gain_details(bench, volts))
         if (reply.text or "").strip().lower() not in ("y", "yes"):
