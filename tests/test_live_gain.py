@@ -89,3 +89,21 @@ def test_gain_declined_on_the_page_then_confirmed_at_the_terminal_on_resume(tmp_
     assert session.manifest.status == "complete" and len(session.steps()) == 2
     log = (session.path / "events.jsonl").read_text()
     assert '"source":"terminal"' in log and '"source":"live view"' in log  # first run: the page; resume: terminal
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(300)
+def test_stop_while_the_gain_question_waits_interrupts_like_ctrl_c(tmp_path: Path, bench) -> None:
+    sessions = tmp_path / "sessions"
+    out = tmp_path / "run-sweep.out"
+    sweep = bench.start("run-sweep", "--robot", "60deg", "--bench", str(bench.bench), *REAL_PLAN, "--live",
+                        "--port", "0", "--sessions-dir", str(sessions), out=out)
+    url, token = wait_for_live_url(out, sweep)
+    open_prompt(url)
+    assert post(url + "api/stop", {}, token) == (200, {"stopping": True})
+    assert sweep.wait(timeout=60) == 130
+    text = out.read_text()
+    assert "interrupted (Stop on the live view)" in text and text.rstrip().endswith("generator output OFF confirmed")
+    session = _session(sessions)
+    assert (session.manifest.status, session.manifest.status_detail) == ("interrupted", "Stop on the live view")
+    assert ">> OUTP ON" not in (session.path / "protocol.log").read_text() and "Traceback" not in text

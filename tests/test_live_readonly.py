@@ -75,7 +75,7 @@ def test_read_only_view_follows_the_event_log(served, finished) -> None:
         with events.open("a") as handle:
             handle.write(encode(prompt) + "\n" + encode(prompt)[:20])  # the second line is still being written
         state = strict_json(get(served.url + "api/state")[1].decode())
-        assert state["prompt"] == {"id": prompt.prompt_id, "message": prompt.message}
+        assert state["prompt"] == {"id": prompt.prompt_id, "message": prompt.message, "choices": {}, "details": {}}
         status, reply = post(served.url + "api/prompt", {"id": prompt.prompt_id, "token": "x"})
         assert status == 403 and "read-only" in reply["error"]
     finally:
