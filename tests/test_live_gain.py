@@ -26,6 +26,14 @@ def bench(tmp_path):
     rig.close()
 
 
+def _sweep_with_live(tmp_path: Path, bench: RealBench) -> tuple[subprocess.Popen, Path, str, str]:
+    """`run-sweep --live` on the bench, without --yes: the process, its output file, the page's URL and token."""
+    out = tmp_path / "run-sweep.out"
+    sweep = bench.start("run-sweep", "--robot", "60deg", "--bench", str(bench.bench), *REAL_PLAN, "--live",
+                        "--port", "0", "--sessions-dir", str(tmp_path / "sessions"), out=out)
+    return (sweep, out, *wait_for_live_url(out, sweep))
+
+
 def _session(sessions: Path) -> Session:
     return Session.open(next(sessions.iterdir()))
 
@@ -44,13 +52,9 @@ def _checks_gain_with_output_off(bench: RealBench, url: str, prompt: dict, sessi
 @pytest.mark.slow
 @pytest.mark.timeout(600)
 def test_gain_declined_on_the_page_then_confirmed_at_the_terminal_on_resume(tmp_path: Path, bench) -> None:
-    sessions = tmp_path / "sessions"
-    out = tmp_path / "run-sweep.out"
-    sweep = bench.start("run-sweep", "--robot", "60deg", "--bench", str(bench.bench), *REAL_PLAN, "--live",
-                        "--port", "0", "--sessions-dir", str(sessions), out=out)
-    url, token = wait_for_live_url(out, sweep)
+    sweep, out, url, token = _sweep_with_live(tmp_path, bench)
     prompt = open_prompt(url)
-    session = _session(sessions)
+    session = _session(tmp_path / "sessions")
     _checks_gain_with_output_off(bench, url, prompt, session)
     assert post(url + "api/prompt", {"id": prompt["id"], "answer": "yes"})[0] == 403  # no token
     with LiveServer(create_app(SessionFolder(session.path)), bind("127.0.0.1", 0)) as read_only:  # labrig live
@@ -94,16 +98,12 @@ def test_gain_declined_on_the_page_then_confirmed_at_the_terminal_on_resume(tmp_
 @pytest.mark.slow
 @pytest.mark.timeout(300)
 def test_stop_while_the_gain_question_waits_interrupts_like_ctrl_c(tmp_path: Path, bench) -> None:
-    sessions = tmp_path / "sessions"
-    out = tmp_path / "run-sweep.out"
-    sweep = bench.start("run-sweep", "--robot", "60deg", "--bench", str(bench.bench), *REAL_PLAN, "--live",
-                        "--port", "0", "--sessions-dir", str(sessions), out=out)
-    url, token = wait_for_live_url(out, sweep)
+    sweep, out, url, token = _sweep_with_live(tmp_path, bench)
     open_prompt(url)
     assert post(url + "api/stop", {}, token) == (200, {"stopping": True})
     assert sweep.wait(timeout=60) == 130
     text = out.read_text()
     assert "interrupted (Stop on the live view)" in text and text.rstrip().endswith("generator output OFF confirmed")
-    session = _session(sessions)
+    session = _session(tmp_path / "sessions")
     assert (session.manifest.status, session.manifest.status_detail) == ("interrupted", "Stop on the live view")
     assert ">> OUTP ON" not in (session.path / "protocol.log").read_text() and "Traceback" not in text
