@@ -169,8 +169,8 @@ def _gain_text(bench: BenchConfig, volts: float, knob: str = "{}") -> str:
     """The gain-knob check in one sentence: what the knob must be at (formatted by `knob`, e.g. in bold) and
     what the PZT then gets."""
     gain = bench.amplifier.gain_v_per_v
-    return (f"it is ON, its gain knob is at {knob.format(f'{gain:g} V/V')} (so {volts:g} V at the PZT needs {2 * volts / gain:.4g} Vpp "
-            "from the generator), and the PZT is connected.")
+    return (f"it is ON, its gain knob is at {knob.format(f'{gain:g} V/V')} (so {volts:g} V at the PZT needs "
+            f"{2 * volts / gain:.4g} Vpp from the generator), and the PZT is connected.")
 
 
 def _gain_details(bench: BenchConfig, volts: float) -> dict[str, str]:
