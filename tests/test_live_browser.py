@@ -137,6 +137,7 @@ def test_gain_confirmation_answered_on_the_page_of_a_real_bench_sweep(tmp_path: 
             assert "20 V/V" in page.text_content("#prompt-details") and not bench.generator.output_on()
             assert page.text_content("#output") == "off"
             page.screenshot(path=str(tmp_path / "live-gain-prompt.png"), full_page=True)
+            assert page.evaluate("document.documentElement.scrollWidth") <= 412  # no sideways scrolling on a phone
             page.click("#prompt-choices button[data-answer='yes']")
             page.wait_for_function("document.getElementById('status').textContent.startsWith('complete')",
                                    timeout=180_000)
