@@ -324,9 +324,10 @@ class SweepRunner:
             reach = max(reach, width / 3)
         if width * EDGE_MARGIN < x - reach and x + reach < width * (1 - EDGE_MARGIN):
             return False
-        surroundings.put_back(self.bus.ask, f"The dot is near the frame edge (x = {x:.0f} px of {width}). "
-                              "Put the robot back in the middle of the field of view, then press Enter to "
-                              "continue... ", always_ask=self.reposition == "prompt")
+        surroundings.put_back(self.bus.ask, f"The dot (x = {x:.0f} px of {width}) may leave the view: the next "
+                              f"step{'s' if steps_ahead > 1 else ''} can carry it about {reach:.0f} px. Put the "
+                              "robot back in the middle of the field of view, then press Enter to continue... ",
+                              always_ask=self.reposition == "prompt")
         with self._lock:
             self._repositioned_at = position
             self._dot_x_px = None
