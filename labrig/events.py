@@ -57,6 +57,14 @@ class _Event(BaseModel):
     session: str = ""
 
 
+class _StepEvent(_Event):
+    step_id: str
+
+
+class _MessageEvent(_Event):
+    message: str
+
+
 class RunStarted(_Event):
     kind: Literal["run_started"] = "run_started"
     total: int
@@ -66,9 +74,8 @@ class RunStarted(_Event):
     stop_hz: float
 
 
-class StepStarted(_Event):
+class StepStarted(_StepEvent):
     kind: Literal["step_started"] = "step_started"
-    step_id: str
     run: int
     freq_hz: float
     volts: float
@@ -76,15 +83,13 @@ class StepStarted(_Event):
     total: int
 
 
-class PhaseChanged(_Event):
+class PhaseChanged(_StepEvent):
     kind: Literal["phase"] = "phase"
-    step_id: str
     phase: Phase
 
 
-class OutputOn(_Event):
+class OutputOn(_StepEvent):
     kind: Literal["output_on"] = "output_on"
-    step_id: str
     freq_hz: float
     vpp: float
     load_ohm: float
@@ -96,26 +101,23 @@ class OutputOff(_Event):
     confirmed: bool = Field(description="OUTP? read back 0 after OUTP OFF")
 
 
-class RecordingSaved(_Event):
+class RecordingSaved(_StepEvent):
     kind: Literal["recording_saved"] = "recording_saved"
-    step_id: str
     video: str
     frames: int
     sha256: str
 
 
-class StepJournaled(_Event):
+class StepJournaled(_StepEvent):
     kind: Literal["step_journaled"] = "step_journaled"
-    step_id: str
     run: int
     freq_hz: float
     done: int
     total: int
 
 
-class AnalysisDone(_Event):
+class AnalysisDone(_StepEvent):
     kind: Literal["analysis_done"] = "analysis_done"
-    step_id: str
     run: int | None = None
     freq_hz: float | None = None
     speed_mm_s: float | None = None
@@ -171,14 +173,12 @@ class PromptAnswered(_Event):
     source: str
 
 
-class RunWarning(_Event):
+class RunWarning(_MessageEvent):
     kind: Literal["warning"] = "warning"
-    message: str
 
 
-class RunError(_Event):
+class RunError(_MessageEvent):
     kind: Literal["error"] = "error"
-    message: str
     error_type: str
 
 

@@ -87,12 +87,17 @@ def _open_prompt(server) -> dict:
     pytest.fail("the prompt never reached the page state")
 
 
-def test_prompt_answered_from_the_page_while_the_terminal_waits(live) -> None:
+def _asked_with_terminal_waiting(live):
+    """A prompt asked on the runner's thread, open on the page, while a terminal waits for the operator's Enter."""
     server, bus, _ = live
     enter = threading.Event()
     bus.subscribe(prompt_answerer(lambda message: enter.wait(), "terminal"))
     runner, replies = _ask_in_runner_thread(bus)
-    prompt = _open_prompt(server)
+    return server, bus, enter, runner, replies, _open_prompt(server)
+
+
+def test_prompt_answered_from_the_page_while_the_terminal_waits(live) -> None:
+    server, bus, enter, runner, replies, prompt = _asked_with_terminal_waiting(live)
     assert "Put the robot back" in prompt["message"]
     assert post(server.url + "api/prompt", {"id": prompt["id"]})[0] == 403  # no token
     assert post(server.url + "api/prompt", {"id": prompt["id"]}, token=TOKEN) == (200, {"answered": True})
@@ -109,11 +114,7 @@ def test_prompt_answered_from_the_page_while_the_terminal_waits(live) -> None:
 
 
 def test_prompt_answered_at_the_terminal_closes_it_on_the_page(live) -> None:
-    server, bus, _ = live
-    enter = threading.Event()
-    bus.subscribe(prompt_answerer(lambda message: enter.wait(), "terminal"))
-    runner, replies = _ask_in_runner_thread(bus)
-    prompt = _open_prompt(server)
+    server, bus, enter, runner, replies, prompt = _asked_with_terminal_waiting(live)
     enter.set()  # the operator presses Enter
     runner.join(timeout=5)
     assert not runner.is_alive() and replies[0].source == "terminal"
