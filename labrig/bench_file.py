@@ -9,7 +9,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (BaseModel, ConfigDict, Field, SerializerFunctionWrapHandler, ValidationError, field_validator,
+                      model_serializer, model_validator)
 
 from labrig.errors import ConfigError
 from labrig.validation import one_line
@@ -107,6 +108,9 @@ class _CameraCommon(_Strict):
     forward: str = Field("+x", description="robot's forward direction in the image: +x, -x, +y, -y or degrees")
     start_on: StartOn = Field("time", description="start each recording after the settle time, or on the "
                                                   "generator's trigger")
+    expected_dot_px: tuple[float, float] | None = Field(
+        None, description="where the robot's dot is expected in the image, [x, y] px: when a video starts with two "
+                          "plausible dots, the tracker takes the one nearest it")
 
     @field_validator("forward")
     @classmethod
@@ -118,6 +122,24 @@ class _CameraCommon(_Strict):
         except ValueError:
             raise ValueError("forward must be +x, -x, +y, -y or an angle in degrees") from None
         return value
+
+    @model_validator(mode="after")
+    def _dot_in_frame(self) -> _CameraCommon:
+        """The expected dot position must lie inside the recorded frame (width x height)."""
+        if self.expected_dot_px is not None:
+            x, y = self.expected_dot_px
+            if not (0 <= x < self.width and 0 <= y < self.height):
+                raise ValueError(f"camera.expected_dot_px [{x:g}, {y:g}] is outside the {self.width} x "
+                                 f"{self.height} px frame; give [x, y] with 0 <= x < width and 0 <= y < height")
+        return self
+
+    @model_serializer(mode="wrap")
+    def _without_unset_dot(self, handler: SerializerFunctionWrapHandler) -> dict[str, object]:
+        """Leave `expected_dot_px` out when unset, so the plan hash of sessions made before it existed holds."""
+        data = handler(self)
+        if data.get("expected_dot_px", 0) is None:
+            del data["expected_dot_px"]
+        return data
 
     @model_validator(mode="before")
     @classmethod

@@ -25,8 +25,10 @@ from labrig.session_run import make_bench, run_session
 
 
 def tracking_options(bench: BenchConfig, extra: dict[str, Any] | None = None) -> dict[str, Any]:
-    """TrackOptions for the live analysis: the bench's calibration plus any CLI overrides."""
+    """TrackOptions for the live analysis: the bench's calibration (and expected dot position) plus CLI overrides."""
     options: dict[str, Any] = {"px_per_mm": bench.camera.px_per_mm, "forward": bench.camera.forward}
+    if bench.camera.expected_dot_px is not None:
+        options["expected_dot_px"] = list(bench.camera.expected_dot_px)
     options.update(extra or {})
     return options
 

@@ -29,6 +29,9 @@ class TrackOptions(BaseModel):
     fps: float | None = Field(None, gt=0, description="override the file's frame rate and timestamps")
     forward: str | float = Field("+x", description="+x, -x, +y, -y, an angle in degrees, or auto")
     seed: tuple[float, float] | None = Field(None, description="(x, y) px near the dot in the first frame")
+    expected_dot_px: tuple[float, float] | None = Field(
+        None, description="the bench's expected dot position (x, y) px: of two plausible dots at the start, the "
+                          "one nearest it is taken (a warning says so); unlike seed it never narrows the search")
     roi: tuple[int, int, int, int] | None = Field(None, description="(x, y, w, h) px to search the dot in")
     method: Literal["centroid", "template"] = "centroid"
     window: tuple[float, float] | None = Field(None, description="(t0, t1) s over which speed is fitted")
@@ -64,6 +67,13 @@ class TrackOptions(BaseModel):
     def _window(cls, value: tuple[float, float] | None) -> tuple[float, float] | None:
         if value is not None and not value[1] > value[0]:
             raise ValueError(f"window end must be after its start, got {value}")
+        return value
+
+    @field_validator("seed", "expected_dot_px")
+    @classmethod
+    def _point(cls, value: tuple[float, float] | None) -> tuple[float, float] | None:
+        if value is not None and not all(math.isfinite(v) for v in value):
+            raise ValueError(f"a point must be finite x, y px, got {value}")
         return value
 
     @field_validator("roi")

@@ -151,7 +151,7 @@ def analyze_video(path: str | Path, options: TrackOptions | None = None,
     track = pd.DataFrame({"frame": np.array(frames, dtype=np.int64), "t_s": np.array(times), "x_px": x_px,
                           "y_px": y_px, "x_mm": x_mm, "y_mm": y_mm, "found": found,
                           "quality": np.array(quality), "status": status, "flags": flags})
-    warnings = source_warnings + _lost_warnings(status, tracker.reacquisitions)
+    warnings = source_warnings + tracker.notes + _lost_warnings(status, tracker.reacquisitions)
     if decode_problem:
         warnings.append(decode_problem)
     forward_deg, forward_from, axis_warnings = _forward_axis(options, track, heading_frame, tracker, calibration)

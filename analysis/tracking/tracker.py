@@ -90,6 +90,7 @@ class DotTracker:
         self._template: np.ndarray | None = None
         self._anchor = (0.0, 0.0)
         self._shape: tuple[int, int] | None = None
+        self.notes: list[str] = []  # what the caller should hear about how the dot was chosen
 
     @property
     def dot_radius_px(self) -> float | None:
@@ -321,11 +322,23 @@ class DotTracker:
         rivals = [p for p in plausible[1:] if p[0].mass >= _AMBIGUOUS_RATIO * first[0].mass
                   and math.hypot(p[1].x - first[1].x, p[1].y - first[1].y) > 2 * first[0].area ** 0.5]
         if rivals:
-            where = " and ".join(f"({p[1].x:.0f}, {p[1].y:.0f})" for p in [first] + rivals)
-            raise AmbiguousDot(f"{len(rivals) + 1} plausible dots in frame {self.frames_seen} at {where} px — give "
-                               "--seed X,Y near the dot (or the bench's expected dot position) to choose one")
+            first = self._resolve_ambiguity([first] + rivals)
         self._commit(frame, first[2])
         return first[1]
+
+    def _resolve_ambiguity(self, plausible: list[tuple[Candidate, Fix, list[float]]]
+                           ) -> tuple[Candidate, Fix, list[float]]:
+        """The plausible dot nearest the bench's expected dot position; without one, `AmbiguousDot`."""
+        where = " and ".join(f"({p[1].x:.0f}, {p[1].y:.0f})" for p in plausible)
+        expected = self.options.expected_dot_px
+        if expected is None:
+            raise AmbiguousDot(f"{len(plausible)} plausible dots in frame {self.frames_seen} at {where} px — give "
+                               "--seed X,Y near the dot (or the bench's expected dot position) to choose one")
+        chosen = min(plausible, key=lambda p: math.hypot(p[1].x - expected[0], p[1].y - expected[1]))
+        self.notes.append(f"{len(plausible)} plausible dots in frame {self.frames_seen} at {where} px; took the one "
+                          f"at ({chosen[1].x:.0f}, {chosen[1].y:.0f}), nearest the bench's expected dot position "
+                          f"({expected[0]:g}, {expected[1]:g})")
+        return chosen
 
     def _reacquire(self, frame: np.ndarray) -> Fix:
         """Full-frame search for a blob that matches the reference in size and contrast."""
