@@ -26,6 +26,7 @@ from numba import njit
  PLATEAU_SIGMA) = range(17)
 RESULT_SIZE = 17
 _SPECK_PX = 3  # components this small are sensor noise, not objects to mask
+_COUNTED_LEVELS = 1024  # `_median` counts whole-number data spanning at most this many levels, else sorts
 _MARGIN_PX = 1  # masked pixels are grown by this much (Chebyshev) to drop their soft edges too
 # Bits of result[EDGES]: which window borders the blob touches.
 LEFT, RIGHT, TOP, BOTTOM = 1, 2, 4, 8
@@ -154,7 +155,7 @@ def measure_blob(roi, sign, threshold, low_fraction, pred_x, pred_y, ref_area, d
                 ring[n_ring] = sign * roi[y, x]
                 n_ring += 1
     if n_ring >= 8:
-        back = np.median(ring[:n_ring])
+        back = _median(ring, n_ring)
         noise = 1.2533 * np.mean(np.abs(ring[:n_ring] - back))  # mean absolute deviation, scaled to sigma
     else:
         back = 2.0 * threshold - best_peak
@@ -175,9 +176,12 @@ def measure_blob(roi, sign, threshold, low_fraction, pred_x, pred_y, ref_area, d
             if (x - best_cx) ** 2 + (y - best_cy) ** 2 <= inner * inner:
                 values[n_inner] = sign * roi[y, x]
                 n_inner += 1
-    out[PLATEAU] = np.median(values[:n_inner]) if n_inner > 0 else peak
-    # the plateau's own scatter (shot noise makes a bright dot noisier than its dark surround)
-    out[PLATEAU_SIGMA] = 1.4826 * np.median(np.abs(values[:n_inner] - out[PLATEAU])) if n_inner > 0 else 0.0
+    out[PLATEAU] = _median(values, n_inner) if n_inner > 0 else peak
+    # the plateau's own scatter (shot noise makes a bright dot noisier than its dark surround); the deviations
+    # are doubled to whole numbers (a median of 8-bit values ends in .0 or .5) so that `_median` counts them
+    for k in range(n_inner):
+        values[k] = 2.0 * abs(values[k] - out[PLATEAU])
+    out[PLATEAU_SIGMA] = 0.5 * 1.4826 * _median(values, n_inner) if n_inner > 0 else 0.0
     contrast = peak - back
     out[AREA] = best_area
     out[PEAK] = peak
@@ -237,6 +241,37 @@ def measure_blob(roi, sign, threshold, low_fraction, pred_x, pred_y, ref_area, d
     out[MASKED] = masked
     out[RADIAL] = ok
     return out
+
+
+@njit(cache=True, nogil=True)
+def _median(values, n):
+    """np.median of values[:n], by counting when they are whole numbers over at most _COUNTED_LEVELS levels
+    (8-bit pixels, and twice their deviations from a median): exact, and linear rather than a sort."""
+    if n == 0:
+        return np.nan
+    low = high = values[0]
+    for k in range(n):
+        v = values[k]
+        if v != math.floor(v):
+            return np.median(values[:n])
+        low = min(low, v)
+        high = max(high, v)
+    levels = int(high - low) + 1
+    if levels > _COUNTED_LEVELS:
+        return np.median(values[:n])
+    counts = np.zeros(levels, np.int32)
+    for k in range(n):
+        counts[int(values[k] - low)] += 1
+    lower_rank, upper_rank = (n - 1) // 2, n // 2  # the two middle ranks (equal for odd n)
+    seen = 0
+    lower = -1
+    for level in range(levels):
+        seen += counts[level]
+        if lower < 0 and seen > lower_rank:
+            lower = level
+        if seen > upper_rank:
+            return low + 0.5 * (lower + level)
+    return np.nan
 
 
 @njit(cache=True, nogil=True)

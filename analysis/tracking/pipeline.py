@@ -21,7 +21,7 @@ from labrig.analysis import kinematics
 from labrig.analysis.calibration import Calibration
 from labrig.analysis.tracking.heading import body_axis_deg
 from labrig.analysis.tracking.options import TrackOptions
-from labrig.analysis.tracking.tracker import AT_EDGE, FOUND_STATUSES, MASKED_FLAG, NOT_FOUND, DotTracker
+from labrig.analysis.tracking.tracker import AT_EDGE, FOUND_STATUSES, MASKED_FLAG, NOT_FOUND, DotTracker, Fix
 from labrig.analysis.video import VideoError, open_video
 
 TRACK_COLUMNS = ["frame", "t_s", "x_px", "y_px", "x_mm", "y_mm", "found", "quality", "status", "flags"]
@@ -108,11 +108,7 @@ def analyze_video(path: str | Path, options: TrackOptions | None = None,
     tracker = DotTracker(options)
     frames: list[int] = []
     times: list[float] = []
-    xs: list[float] = []
-    ys: list[float] = []
-    quality: list[float] = []
-    status: list[str] = []
-    flags: list[str] = []
+    fixes: list[Fix] = []
     first_frame: np.ndarray | None = None
     heading_frame: tuple[np.ndarray, float, float] | None = None
     decode_problem: str | None = None
@@ -127,11 +123,7 @@ def analyze_video(path: str | Path, options: TrackOptions | None = None,
                     heading_frame = (np.array(frame, copy=True), fix.x, fix.y)
                 frames.append(index)
                 times.append(t_s)
-                xs.append(fix.x)
-                ys.append(fix.y)
-                quality.append(fix.quality)
-                status.append(fix.status)
-                flags.append(MASKED_FLAG if fix.found and fix.masked > 0 else "")
+                fixes.append(fix)
                 if progress is not None:
                     progress(index + 1, total)
         except VideoError as exc:
@@ -142,7 +134,9 @@ def analyze_video(path: str | Path, options: TrackOptions | None = None,
         source_warnings = list(source.warnings)
 
     calibration = options.resolved_calibration()
-    x_px, y_px = np.array(xs), np.array(ys)
+    x_px, y_px = np.array([f.x for f in fixes]), np.array([f.y for f in fixes])
+    status = [f.status for f in fixes]
+    flags = [MASKED_FLAG if f.found and f.masked > 0 else "" for f in fixes]
     if calibration is not None:
         x_mm, y_mm = calibration.to_mm(x_px, y_px)
     else:
@@ -150,7 +144,7 @@ def analyze_video(path: str | Path, options: TrackOptions | None = None,
     found = np.array([s in FOUND_STATUSES for s in status], dtype=bool)
     track = pd.DataFrame({"frame": np.array(frames, dtype=np.int64), "t_s": np.array(times), "x_px": x_px,
                           "y_px": y_px, "x_mm": x_mm, "y_mm": y_mm, "found": found,
-                          "quality": np.array(quality), "status": status, "flags": flags})
+                          "quality": np.array([f.quality for f in fixes]), "status": status, "flags": flags})
     warnings = source_warnings + tracker.notes + _lost_warnings(status, tracker.reacquisitions)
     if decode_problem:
         warnings.append(decode_problem)
@@ -241,15 +235,16 @@ def _summarize(path: Path, options: TrackOptions, track: pd.DataFrame, status: l
     found = track["found"].to_numpy()
     px = mm = None
     image_forward = forward_deg
+    middle = _middle(track)
     if forward_deg is not None:
         if calibration is not None:
-            scale = calibration.px_per_mm_at(*_middle(track))
+            scale = calibration.px_per_mm_at(*middle)
             mm = kinematics.summarize_motion(frame, t, track["x_mm"], track["y_mm"], forward_deg, options.window,
                                              options.stationary_mm_s, bias_floor_px / scale, 1.0 / scale,
                                              calibration.scale_rel_se)
-            image_forward = calibration.image_angle_deg(*_middle(track), forward_deg)
+            image_forward = calibration.image_angle_deg(*middle, forward_deg)
         # Without a scale there is no mm/s threshold for "stationary"; only the 3 SE test applies.
-        stationary_px_s = options.stationary_mm_s * calibration.px_per_mm_at(*_middle(track)) if calibration else 0.0
+        stationary_px_s = options.stationary_mm_s * calibration.px_per_mm_at(*middle) if calibration else 0.0
         px = kinematics.summarize_motion(frame, t, track["x_px"], track["y_px"], image_forward, options.window,
                                          stationary_px_s, bias_floor_px, 1.0)
     if calibration is None:
@@ -278,10 +273,11 @@ def _summarize(path: Path, options: TrackOptions, track: pd.DataFrame, status: l
 
 
 def _middle(track: pd.DataFrame) -> tuple[float, float]:
-    found = track[track["found"]]
-    if found.empty:
+    """The median found position (px), where the calibration's local scale and angle are taken."""
+    found = track["found"].to_numpy()
+    if not found.any():
         return 0.0, 0.0
-    return float(found["x_px"].median()), float(found["y_px"].median())
+    return float(np.median(track["x_px"].to_numpy()[found])), float(np.median(track["y_px"].to_numpy()[found]))
 
 
 def _finite(value: float | None) -> float | None:

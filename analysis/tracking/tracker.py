@@ -139,7 +139,7 @@ class DotTracker:
         if self.options.search_px:
             half = self.options.search_px // 2
         else:
-            half = max(16, int(math.ceil(2.5 * self.reference.radius + 6)))
+            half = max(16, int(math.ceil(1.8 * self.reference.radius + 6)))
         growth = min(1.0 + 0.5 * self._since_fix, 4.0)
         return int(half * growth)
 
