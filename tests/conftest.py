@@ -116,3 +116,23 @@ def expected_protocol() -> Callable[..., object]:
         resource.assert_done()
 
     return make
+
+
+@pytest.fixture
+def labrig(monkeypatch: pytest.MonkeyPatch):  # type: ignore[no-untyped-def]
+    """`run(argv) -> exit code` through labrig's entry point, with only the track command registered."""
+    import typer
+
+    from labrig.cli import main as cli_main
+    from labrig.cli import track_cmds
+
+    app = typer.Typer(add_completion=False, pretty_exceptions_enable=False)
+
+    @app.callback()
+    def _root() -> None:
+        """labrig (test)."""
+
+    track_cmds.register(app)
+    monkeypatch.setattr(cli_main, "app", app)
+    monkeypatch.setattr(cli_main, "_register", lambda: None)
+    return cli_main.run

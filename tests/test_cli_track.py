@@ -8,29 +8,12 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
-import typer
 
 from labrig.drivers.sim.synthvideo import rest_poses, steady_poses, write_synthetic_video
-from labrig.cli import main as cli_main
-from labrig.cli import track_cmds
 from video_fixtures import FPS, small_style
 
 POSES = steady_poses(45, FPS, 20.0, 10.0, start_px=(100.0, 120.0))
 
-
-@pytest.fixture
-def labrig(monkeypatch: pytest.MonkeyPatch):  # type: ignore[no-untyped-def]
-    """`run(argv) -> exit code` through labrig's entry point, with only the track command registered."""
-    app = typer.Typer(add_completion=False, pretty_exceptions_enable=False)
-
-    @app.callback()
-    def _root() -> None:
-        """labrig (test)."""
-
-    track_cmds.register(app)
-    monkeypatch.setattr(cli_main, "app", app)
-    monkeypatch.setattr(cli_main, "_register", lambda: None)
-    return cli_main.run
 
 
 @pytest.fixture(scope="module")

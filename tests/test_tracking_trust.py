@@ -173,23 +173,12 @@ def test_speed_se_covers_the_truth_in_ninety_percent_of_runs(tmp_path: Path, nam
     assert np.mean(covered) >= 0.9, covered
 
 
-def test_ambiguous_start_is_one_line_and_exit_2_from_the_cli(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+def test_ambiguous_start_is_one_line_and_exit_2_from_the_cli(tmp_path: Path, labrig,  # noqa: ANN001
                                                             capsys: pytest.CaptureFixture[str]) -> None:
-    from labrig.cli import main as cli_main
-
     positions = steady_track(20, (120.3, 110.7), 0.5)
     scene = TestScene(dot_radius=7.0, glints=(Glint(250.0, 60.0, 10.0),), seed=11)
     video = write_video(tmp_path / "two.avi", scene.frames(positions), FPS)
-    app = typer.Typer(add_completion=False, pretty_exceptions_enable=False)
-
-    @app.callback()
-    def _root() -> None:
-        """labrig (test)."""
-
-    track_cmds.register(app)
-    monkeypatch.setattr(cli_main, "app", app)
-    monkeypatch.setattr(cli_main, "_register", lambda: None)
-    code = cli_main.run(["track", str(video), "--px-per-mm", "10", "--out", str(tmp_path / "t.csv")])
+    code = labrig(["track", str(video), "--px-per-mm", "10", "--out", str(tmp_path / "t.csv")])
     printed = capsys.readouterr()
     assert code == 2
     message = " ".join(printed.err.split())
