@@ -89,10 +89,12 @@ class PhaseChanged(_StepEvent):
 
 
 class OutputOn(_StepEvent):
+    """The output switched on; the values are the generator's read-backs, not what was asked for."""
+
     kind: Literal["output_on"] = "output_on"
     freq_hz: float
     vpp: float
-    load_ohm: float
+    load_ohm: float = Field(description="OUTP:LOAD? read back, ohm (inf: high impedance)")
 
 
 class OutputOff(_Event):
@@ -102,8 +104,10 @@ class OutputOff(_Event):
 
 
 class RecordingSaved(_StepEvent):
+    """A recording verified and on disk (before the step is journaled)."""
+
     kind: Literal["recording_saved"] = "recording_saved"
-    video: str
+    video: str = Field(description="path relative to the session folder")
     frames: int
     sha256: str
 
