@@ -37,8 +37,9 @@ FUZZ = settings(max_examples=25, deadline=None, derandomize=True,
 class _InlinePool(ThreadPoolExecutor):
     """`analyze`'s process pool run in threads, so each example takes a second, not a process start-up."""
 
-    def __init__(self, max_workers: int | None = None, mp_context=None) -> None:  # noqa: ANN001
-        super().__init__(max_workers=1)
+    def __init__(self, max_workers: int | None = None, mp_context=None, initializer=None,  # noqa: ANN001
+                 initargs: tuple = ()) -> None:
+        super().__init__(max_workers=1)  # no initializer: the worker's parent watch is for processes
 
 
 class _NoBench(LabrigError):

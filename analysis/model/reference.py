@@ -150,7 +150,8 @@ class ReferenceIntegrator:
         return delta, theta, u[3] / (self.p.leg_length * cos_t)
 
     def _slip_rhs(self, t: float, u: np.ndarray, direction: int, sigma: float) -> np.ndarray:
-        delta, _theta, theta_dot = self._slip_kinematics(u)
+        delta, theta, theta_dot = self._slip_kinematics(u)
+        _check_theta(theta, t)  # a trial stage past the leg's vertical (y >= R) is the breakdown, not a slip
         f, normal = self.contact.slip_forces(delta, theta_dot, direction, sigma)
         m = self.p.mass
         return np.array([u[2], u[3], f / m, normal / m - self.contact.gravity(t)])
