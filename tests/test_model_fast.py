@@ -47,10 +47,12 @@ def test_diagnostics_agree_with_the_reference() -> None:
 
 
 def test_more_steps_converge_to_the_reference() -> None:
+    """steps_per_cycle counts steps per period of the current regime's own resonance (and its quarter per drive
+    period): more converge."""
     freqs = [50e3]
     reference = _reference(ROBOT_60, freqs, duration=1e-3)[0]
     errors = [abs(sweep(ROBOT_60, freqs, 1e-8, 1e-3, 0.5e-3, steps_per_cycle=m)[0] / reference - 1)
-              for m in (8, 16, 32)]
+              for m in (16, 32, 64)]
     assert errors[0] > errors[1] > errors[2]
     assert errors[2] < 1e-5
 

@@ -4,12 +4,15 @@ from __future__ import annotations
 
 import base64
 import hashlib
+import html
 import io
+import math
 import re
 import xml.etree.ElementTree as ET
 from html.parser import HTMLParser
 from pathlib import Path
 
+import pandas as pd
 import pytest
 from PIL import Image
 
@@ -156,7 +159,7 @@ def test_single_session_report(sessions: dict, tmp_path: Path) -> None:
     assert all(img.get("alt") for img in page.images)
 
     regions = page.table("regions-")
-    assert regions[0][:5] == ["feature", "quantity", "measured", "predicted (nominal)", "residual"]
+    assert regions[0][:5] == ["feature", "quantity", "measured", "predicted (nominal, 2-ms transient)", "residual"]
     assert "predicted (fit-kappa)" in regions[0]
     rows = {(r[0], r[1]): r for r in regions[1:]}
     forward_peak = rows[("forward", "peak frequency (kHz)")]
@@ -291,3 +294,45 @@ def test_an_error_below_the_printed_precision_is_never_shown_as_zero() -> None:
     assert fmt.with_error(23.01, 0.5) == "23.01 ± 0.50"
     assert fmt.with_error(24.515, 0.0004, 3) == "24.515 ± <0.001"
     assert fmt.with_error(23.01, None) == fmt.with_error(23.01, 0.0) == "23.01"
+
+
+def test_report_steady_shows_the_steady_curve_beside_the_transient_and_says_which_each_residual_uses(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Issue 10: `labrig report --steady` computes the nominal steady state once and stores it as a derived
+    table; every later report shows it, labelled, and the residual table names the curve of each row."""
+    session = make_session(tmp_path, "60deg", start_hz=30e3, stop_hz=40e3, step_hz=2e3, repeats=2, record_s=0.5)
+    raw = {p: digest(p) for p in [session.path / "steps.jsonl", session.path / "speeds.csv",
+                                  session.path / "predictions.csv"]}
+    before = ReportPage(build_report([session], out=tmp_path / "before.html").read_text(encoding="utf-8"))
+    assert [r[-1] for r in before.table("residuals-")[1:]] == ["paper's 2-ms transient"]
+    assert not (session.path / "predictions-steady.csv").exists()
+
+    assert run(["report", str(session.path), "--steady", "--out", str(tmp_path / "steady.html")]) == 0
+    assert "predictions-steady.csv" in capsys.readouterr().out
+    stored = pd.read_csv(session.path / "predictions-steady.csv")
+    assert set(stored["grid"]) == {"plan", "fine"} and set(stored["status"]) <= {"steady", "breakdown", "unsettled"}
+    plan_rows = stored[stored["grid"] == "plan"].set_index("freq_hz")
+    # 35 kHz is the undamped forward resonance: the steady state breaks down; 30 kHz settles
+    assert plan_rows.loc[30e3, "status"] == "steady" and math.isfinite(plan_rows.loc[30e3, "speed_mm_s"])
+    assert (stored.loc[stored["status"] != "steady", "speed_mm_s"].isna()).all()
+    assert {p: digest(p) for p in raw} == raw  # raw data and the transient predictions are untouched
+
+    again = build_report([session], out=tmp_path / "again.html").read_text(encoding="utf-8")  # no recomputation
+    page = ReportPage(again)
+    rows = page.table("residuals-")[1:]
+    assert [(r[0], r[-1]) for r in rows] == [("nominal model", "paper's 2-ms transient"),
+                                             ("nominal model", "steady state")]
+    assert rows[0][3] != rows[1][3]  # different curves, different RMS
+    text = html.unescape(again)
+    assert "steady state (dashed" in text and "paper's 2-ms transient (solid)" in text
+    assert "without a steady speed" in text or (plan_rows["status"] == "steady").all()
+    svg = base64.b64decode(page.images[0]["src"].split(",", 1)[1]).decode("utf-8")
+    assert "steady state (100-ms runs)" in svg and "paper's 2-ms transient" in svg  # legend (text comments)
+
+
+def test_a_damaged_steady_prediction_is_a_one_line_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    session = make_session(tmp_path, "60deg", start_hz=30e3, stop_hz=34e3, step_hz=2e3, repeats=1, record_s=0.5)
+    (session.path / "predictions-steady.csv").write_text("freq_hz,oops\n1,2\n", encoding="utf-8")
+    assert run(["report", str(session.path), "--out", str(tmp_path / "r.html")]) == 2
+    err = capsys.readouterr().err
+    assert "predictions-steady.csv" in err and "--steady" in err and "Traceback" not in err

@@ -185,25 +185,64 @@ def _start(C):
 
 
 @jit(fastmath=_FAST)
-def _gravity_table(h, M, C):
-    """G at the five non-trivial stage times of each of the M steps of a drive period."""
-    table = np.empty((M, 5))
-    for j in range(M):
-        for i in range(5):
-            table[j, i] = gravity((j + _STAGE_TIMES[i + 1]) * h, C)
-    return table
+def _gravity_table(period, steps, C):
+    """G at the five non-trivial stage times of each step of a drive period, for each grid of `steps`.
+
+    Grid k has steps[k] steps per period; its rows start at offsets[k] (returned alongside).
+    """
+    offsets = np.zeros(steps.size + 1, dtype=np.int64)
+    for k in range(steps.size):
+        offsets[k + 1] = offsets[k] + steps[k]
+    table = np.empty((offsets[-1], 5))
+    for k in range(steps.size):
+        h = period / steps[k]
+        for j in range(steps[k]):
+            for i in range(5):
+                table[offsets[k] + j, i] = gravity((j + _STAGE_TIMES[i + 1]) * h, C)
+    return table, offsets
 
 
 @jit(fastmath=_FAST)
-def _fired(r, ea, eb, ec, t, dt, q, k1, qb, kb, sig, C):
-    """The watched events of regime r that fired in the step: value <= 0 at its end or at its midpoint."""
+def _grid_of(r, sig):
+    """Which step grid regime r uses: 0 stick (and flight), 1 slip with mu > 0, 2 slip with mu < 0."""
+    if r == STICK or r == FLIGHT:
+        return 0
+    return 1 if r * sig > 0.0 else 2
+
+
+@jit(fastmath=_FAST)
+def _dips(kind, e0, e1, t, dt, q, k1, qb, kb, r, sig, C):
+    """Whether event `kind` (value e0 at the step's start, e1 at its end) reaches <= 0 within the step.
+
+    Checks the end, the midpoint and, when the parabola through the three values has its minimum inside
+    the step at under half the smallest of them, that minimum (all on the step's cubic Hermite
+    interpolant): a brief, shallow dip between the samples is not missed.
+    """
+    if e1 <= 0.0:
+        return True
+    em = _hermite_event(kind, 0.5, t, dt, q, k1, qb, kb, r, sig, False, C)
+    if em <= 0.0:
+        return True
+    if not e0 > 0.0:
+        return False
+    c = 2.0 * (e0 - 2.0 * em + e1)
+    if c <= 0.0:
+        return False
+    b = e1 - e0 - c
+    s = -b / (2.0 * c)
+    if not (0.0 < s < 1.0) or e0 - b * b / (4.0 * c) >= 0.5 * min(em, min(e0, e1)):
+        return False
+    return _hermite_event(kind, s, t, dt, q, k1, qb, kb, r, sig, False, C) <= 0.0
+
+
+@jit(fastmath=_FAST)
+def _fired(r, e0a, e0b, ea, eb, ec, t, dt, q, k1, qb, kb, sig, C):
+    """The watched events of regime r that fired in the step (see `_dips`); e0* are the values at its start."""
     kinds = watched(r, C)
     a, b, c = EV_NONE, EV_NONE, EV_NONE
-    if kinds[0] != EV_NONE and (ea <= 0.0 or _hermite_event(kinds[0], 0.5, t, dt, q, k1, qb, kb, r, sig,
-                                                           False, C) <= 0.0):
+    if kinds[0] != EV_NONE and _dips(kinds[0], e0a, ea, t, dt, q, k1, qb, kb, r, sig, C):
         a = kinds[0]
-    if kinds[1] != EV_NONE and (eb <= 0.0 or _hermite_event(kinds[1], 0.5, t, dt, q, k1, qb, kb, r, sig,
-                                                           False, C) <= 0.0):
+    if kinds[1] != EV_NONE and _dips(kinds[1], e0b, eb, t, dt, q, k1, qb, kb, r, sig, C):
         b = kinds[1]
     if kinds[2] != EV_NONE and ec <= 0.0:
         c = kinds[2]
@@ -266,30 +305,35 @@ def _new_acc(q, r, t_window, C):
 
 
 @jit(fastmath=_FAST)
-def run_speed(C, duration, t_window, steps_per_cycle, max_events, x_periods):
+def run_speed(C, duration, t_window, steps, max_events, x_periods):
     """Integrate one drive frequency from rest at equilibrium (tip at 0) and measure the body's mean speed.
 
-    Fills x_periods[k] with the body x at t = k T (as many as it holds and the run reaches). Returns (mean
-    body speed over [t_window, duration] in m/s, min N / m, max(y - R sin theta0) in m, fraction of time with
-    N < 0, status, first slip time in s (-1 if none), number of switches, time reached in s, flight fraction).
+    `steps` holds the whole steps per drive period of each regime's grid (see `_grid_of`): a regime steps on
+    its own drive-locked grid, fine enough for its own linear resonance and the drive; after a switch the
+    run joins the new regime's grid at its next point. Fills x_periods[k] with the body x at t = k T (as
+    many as it holds and the run reaches). Returns (mean body speed over [t_window, duration] in m/s,
+    min N / m, max(y - R sin theta0) in m, fraction of time with N < 0, status, first slip time in s (-1 if
+    none), number of switches, time reached in s, flight fraction).
     """
-    M = steps_per_cycle
     period = 2.0 * math.pi / C[_OM]
-    h = period / M
-    n_steps = int(math.ceil(duration / h - 1e-9))
-    table = _gravity_table(h, M, C)
+    table, offsets = _gravity_table(period, steps, C)
     q, r, sig, from_zero, k1 = _start(C)
+    _k, _n, _s, e0a, e0b, _e, _d = rhs_ext(r, sig, gravity(0.0, C), q, C)
     acc = _new_acc(q, r, t_window, C)
     x_periods[0] = body_x(q, C)
     status = STATUS_OK
     t = 0.0
+    g = _grid_of(r, sig)
+    M = steps[g]
+    h = period / M
+    n_steps = int(math.ceil(duration / h - 1e-9))
     n = 0
     while n < n_steps:
         last = n + 1 >= n_steps
         tb = duration if last else (n + 1) * h
         dt = tb - t
         if t == n * h and not last:
-            j = n % M
+            j = offsets[g] + n % M
             Gb = table[j, 4]
             qb = _step(r, sig, dt, table[j, 0], table[j, 1], table[j, 2], table[j, 3], Gb, q, k1, C)
         else:
@@ -299,12 +343,12 @@ def run_speed(C, duration, t_window, steps_per_cycle, max_events, x_periods):
         if denominator <= 0.0:
             status = STATUS_BREAKDOWN
             break
-        fired = _fired(r, ea, eb, ec, t, dt, q, k1, qb, kb, sig, C)
+        fired = _fired(r, e0a, e0b, ea, eb, ec, t, dt, q, k1, qb, kb, sig, C)
         if fired[0] == EV_NONE and fired[1] == EV_NONE and fired[2] == EV_NONE:
             if t < t_window <= tb:
                 acc[_A_XW] = body_x(_substep(r, sig, t, t_window - t, q, k1, C), C)
             _record(acc, normal_b, sin_b, dt, C)
-            q, k1, from_zero, t = qb, kb, False, tb
+            q, k1, from_zero, t, e0a, e0b = qb, kb, False, tb, ea, eb
             n += 1
             _at_grid(n, M, q, x_periods, C)
             if not (0.0 < C[_TB] + q[1] < 0.5 * math.pi):
@@ -325,17 +369,19 @@ def run_speed(C, duration, t_window, steps_per_cycle, max_events, x_periods):
         r, sig, q, from_zero = after_event(kind, r, sig, Ge, qe, C)
         if r != STICK and r != FLIGHT and acc[_A_FIRST] < 0.0:
             acc[_A_FIRST] = t
-        if r == FLIGHT:
-            t, q, r, sig, from_zero = flight(t, q, duration, h, period, t_window, acc, x_periods, C)
-            if t >= duration:
-                break
-            n = _grid_index(t, h)
-            k1 = rhs(r, sig, gravity(t, C), q, C)
-            continue
-        k1 = rhs(r, sig, Ge, q, C)
         if t >= tb:
-            n += 1
-            _at_grid(n, M, q, x_periods, C)
+            _at_grid(n + 1, M, q, x_periods, C)
+        if r == FLIGHT:
+            t, q, r, sig, from_zero = flight(t, q, duration, period / steps.max(), period, t_window, acc,
+                                             x_periods, C)
+        if t >= duration:
+            break
+        g = _grid_of(r, sig)
+        M = steps[g]
+        h = period / M
+        n_steps = int(math.ceil(duration / h - 1e-9))
+        n = _grid_index(t, h)
+        k1, _n, _s, e0a, e0b, _e, _d = rhs_ext(r, sig, gravity(t, C), q, C)
     flown = acc[_A_FLIGHT] / duration
     if status != STATUS_OK:
         return (math.nan, acc[_A_NMIN], acc[_A_LIFT], acc[_A_NEG] / duration, status, acc[_A_FIRST],
@@ -343,6 +389,7 @@ def run_speed(C, duration, t_window, steps_per_cycle, max_events, x_periods):
     speed = (body_x(q, C) - acc[_A_XW]) / (duration - t_window)
     return (speed, acc[_A_NMIN], acc[_A_LIFT], acc[_A_NEG] / duration, status, acc[_A_FIRST],
             int(acc[_A_EVENTS]), t, flown)
+
 
 @jit(fastmath=_FAST)
 def run_constants(base, amplitude, omega, sign, phase):

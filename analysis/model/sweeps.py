@@ -32,9 +32,10 @@ from labrig.analysis.model.resonances import resonances
 if TYPE_CHECKING:
     import pandas as pd
 
-#: Fast-engine steps per period of the fastest motion (drive or slip resonance). 64 keeps every converged
-#: point of the paper's 1-kHz grid within 1e-3 of the reference (bench/model_sweep.py prints the figures).
-DEFAULT_STEPS_PER_CYCLE = 64
+#: Fast-engine steps per period of the current regime's own linear resonance (stick: f_theta; slip: f_yp or
+#: f_yn), with at least a quarter as many per drive period. 80 keeps every converged point of the paper's
+#: 1-kHz grid within 1e-3 of the reference (bench/model_sweep.py prints the figures).
+DEFAULT_STEPS_PER_CYCLE = 80
 #: Relative change between the default and twice the resolution above which a point is "grazing": a
 #: trajectory whose switching sequence depends on rounding (the reference's value moves with its tolerance).
 GRAZING_RTOL = 1e-4
@@ -106,11 +107,18 @@ def _base_constants(p: RobotParams, normal: str) -> np.ndarray:
 
 
 def steps_per_cycle(p: RobotParams, omegas: np.ndarray, per_cycle: int = DEFAULT_STEPS_PER_CYCLE) -> np.ndarray:
-    """Whole steps per drive period so that both the drive and the fastest slip resonance get `per_cycle`."""
+    """Whole steps per drive period of each regime's grid, shape (n, 3): stick, slip with mu > 0, mu < 0.
+
+    Each regime gets `per_cycle` steps per period of its own linear resonance (f_theta, f_yp, f_yn, exact
+    linearisation) and at least max(4, per_cycle / 4) per drive period.
+    """
     res = resonances(p)
-    fastest = max(w for w in (res.omega_theta, res.omega_y, res.omega_yn_exact, res.omega_yp_exact)
-                  if math.isfinite(w))
-    return np.maximum(per_cycle, np.ceil(per_cycle * fastest / omegas)).astype(np.int64)
+    own = np.array([res.omega_theta, res.omega_yp_exact, res.omega_yn_exact])
+    finite = np.isfinite(own) & (own > 0)
+    own = np.where(finite, own, own[finite].max() if finite.any() else 0.0)
+    omegas = np.asarray(omegas, dtype=float)
+    drive = max(4, int(per_cycle) // 4)
+    return np.maximum(drive, np.ceil(per_cycle * own[None, :] / omegas[:, None])).astype(np.int64)
 
 
 @jit(nogil=True)
@@ -151,7 +159,7 @@ def periods_run(p: RobotParams, drive: Drive, duration: float, normal: str,
     """Fast engine for one drive: (body x at every drive period (NaN where not reached), time reached, status)."""
     _check_protocol(drive.amplitude, duration, duration, normal, "fast")
     omega = np.array([drive.omega])
-    steps = int(steps_per_cycle(p, omega, per_cycle)[0])
+    steps = steps_per_cycle(p, omega, per_cycle)[0]
     C = run_constants(_base_constants(p, normal), drive.amplitude, drive.omega, float(drive.sign), drive.phase)
     x = np.full(int(math.floor(duration / drive.period * (1 + 1e-12))) + 1, np.nan)
     max_ev = int(_MAX_EVENTS_PER_CYCLE * duration / drive.period) + 1000

@@ -22,13 +22,39 @@ def report(
                                     help="HTML file to write [default: SESSION/report.html for one session, "
                                          "./report.html for several]"),
     figures: Path | None = typer.Option(None, "--figures", help="also save every figure as PNG and SVG here"),
+    steady: bool = typer.Option(False, "--steady", help="first compute the nominal model's steady-state curve "
+                                "(fast engine, up to 100 ms per frequency) and store it in each session as "
+                                "predictions-steady.csv; the report shows it beside the paper's 2-ms transient"),
 ) -> None:
     """Write a self-contained HTML report: measured speed against the model, regions, peaks, fits, provenance."""
     from labrig.report import build_report
     from labrig.session.find import resolve_session
 
-    path = build_report([resolve_session(ref) for ref in sessions], out=out, figures_dir=figures)
+    paths = [resolve_session(ref) for ref in sessions]
+    if steady:
+        for folder in paths:
+            _store_steady(folder)
+    path = build_report(paths, out=out, figures_dir=figures)
     console.print(f"report written to {path}" + (f"; figures in {figures}" if figures else ""))
+
+
+def _store_steady(folder: Path) -> None:
+    """Compute the session's nominal steady-state prediction and store it (a derived table)."""
+    from labrig.predictions import STEADY_MAX_DURATION_S, steady_predictions_table, write_steady_predictions
+    from labrig.report.session_fit import session_profile
+    from labrig.session.store import Session
+
+    opened = Session.open(folder)
+    plan = opened.manifest.plan
+    console.print(f"{opened.manifest.session_id}: computing the nominal model's steady state at the plan's and the "
+                  f"fine grid's frequencies (up to {STEADY_MAX_DURATION_S * 1e3:g} ms each)", highlight=False)
+    with opened.exclusive(doing="storing the steady-state prediction"):
+        table = steady_predictions_table(session_profile(opened), plan)
+        stored = write_steady_predictions(opened.path, table)
+    plan_rows = table[table["grid"] == "plan"]
+    unsteady = int((plan_rows["status"] != "steady").sum())
+    note = f"; {unsteady} of {len(plan_rows)} plan frequencies have no steady speed" if unsteady else ""
+    console.print(f"stored {stored}{note}", highlight=False)
 
 
 def fit(

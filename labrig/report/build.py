@@ -144,12 +144,14 @@ def _summary_kappa(view: SessionView) -> str:
 def _session_section(view: SessionView, label: str) -> tuple[str, list[_Figure]]:
     sid = view.session_id
     fitted = ", fitted models (dashed, own colours; legend gives each fit's range)" if view.fits else ""
+    if view.steady is not None:
+        fitted = ", the nominal model's steady state (dashed, labelled “steady state”)" + fitted
     points = measured_label(view.curve) if view.curve is not None else "no measured speed yet"
     speed = _Figure(f"{_slug(sid)}-speed", speed_figure([view.series(label)], title=f"{label}: speed against "
                                                                                      "frequency"),
-                    "svg", f"{label}: {points} (points with error bars), nominal model (solid){fitted}, "
-                           "resonances f_θ, f_y, f_y+, f_y− (dotted), measured forward/backward regions (shaded); "
-                           "below, measured − nominal model.",
+                    "svg", f"{label}: {points} (points with error bars), nominal model: the paper's 2-ms transient "
+                           f"(solid){fitted}, resonances f_θ, f_y, f_y+, f_y− (dotted), measured forward/backward "
+                           "regions (shaded); below, measured − nominal model (2-ms transient).",
                     f"speed against frequency, {label}")
     parts = [f'<section id="session-{esc(_slug(sid))}"><h2>{esc(label)} <span class="muted">({esc(sid)}, '
              f"status {esc(view.manifest.status)})</span></h2>", _figure_html(speed)]
@@ -172,7 +174,7 @@ def _session_section(view: SessionView, label: str) -> tuple[str, list[_Figure]]
 
 
 def _regions_table(view: SessionView) -> str:
-    headers = ["feature", "quantity", "measured", "predicted (nominal)", "residual"]
+    headers = ["feature", "quantity", "measured", "predicted (nominal, 2-ms transient)", "residual"]
     fit_rows = []
     for fit in view.fits:
         headers += [f"predicted ({fit.stored.name})", "residual"]
@@ -223,9 +225,28 @@ def _inside_fit(view: SessionView, row: ComparisonRow, fit: StoredFit) -> bool:
 
 def _residuals_table(view: SessionView) -> str:
     rows = [_residual_row("nominal model", view.residuals) + ["paper's 2-ms transient"]]
+    if view.steady is not None:
+        rows.append(_residual_row("nominal model", view.steady.residuals) + ["steady state"])
     rows += [_residual_row(fit.stored.name, fit.residuals) + [curve_label(fit.stored.result)] for fit in view.fits]
     return table(["model", "frequencies", "bias (mm/s)", "RMS (mm/s)", "largest |residual| (mm/s)",
-                  "χ² / point", "model curve"], rows, table_id=f"residuals-{_slug(view.session_id)}")
+                  "χ² / point", "model curve"], rows, table_id=f"residuals-{_slug(view.session_id)}") + \
+        _residuals_note(view)
+
+
+def _residuals_note(view: SessionView) -> str:
+    """Which curve the residuals use, and how to get the steady-state one when it is missing."""
+    if view.steady is None:
+        steady = ("The nominal model's steady state was not computed for this session: "
+                  "<code>labrig report SESSION --steady</code> adds it.")
+    else:
+        n = view.steady.unsteady
+        skipped = (f" {n} plan frequenc{'y' if n == 1 else 'ies'} without a steady speed (breakdown or "
+                   f"unsettled) {'is' if n == 1 else 'are'} left out of its row." if n else "")
+        steady = (f"The steady-state row compares with the nominal model run until it settles "
+                  f"(up to {view.steady.max_duration_s * 1e3:g} ms per frequency).{skipped}")
+    return ('<p class="muted">Residual = measured − predicted at the plan\'s frequencies; “model curve” says '
+            "which prediction each row uses: the paper's 2-ms transient (runs from rest, speed over the last "
+            f"1 ms) or the steady state. The plot's lower panel uses the nominal 2-ms transient. {steady}</p>")
 
 
 def _residual_row(name: str, res: CurveResiduals | None) -> list:

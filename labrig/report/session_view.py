@@ -15,6 +15,7 @@ from labrig.analysis.compare import (ComparisonRow, CurveResiduals, RegionSet, S
                               compare_regions, curve_from_model, curve_residuals, detect_regions)
 from labrig.analysis.model import resonances
 from labrig.analysis.plots import ModelCurve, PathThumb, SpeedSeries
+from labrig.predictions import STEADY_MAX_DURATION_S, read_steady_predictions
 from labrig.report.session_fit import StoredFit, load_fits, session_profile
 from labrig.robot import RobotProfile
 from labrig.session.manifest import SessionManifest
@@ -32,6 +33,16 @@ class FitView:
     curve: ModelCurve
     regions: RegionSet
     residuals: CurveResiduals | None
+
+
+@dataclass(frozen=True)
+class SteadyView:
+    """The nominal model's steady-state curve (`labrig report --steady`) and the measurement's residuals to it."""
+
+    curve: ModelCurve
+    residuals: CurveResiduals | None
+    unsteady: int  # plan frequencies without a steady speed (breakdown or unsettled)
+    max_duration_s: float
 
 
 @dataclass(frozen=True)
@@ -56,6 +67,7 @@ class SessionView:
     comparison: list[ComparisonRow]
     residuals: CurveResiduals | None
     resonances_hz: dict[str, float]
+    steady: SteadyView | None = None
     fits: list[FitView] = field(default_factory=list)
     unreadable_fits: list[str] = field(default_factory=list)
     steps: list[StepView] = field(default_factory=list)
@@ -74,8 +86,9 @@ class SessionView:
 
     def series(self, label: str | None = None) -> SpeedSeries:
         """This session on the speed plot: measured points, nominal and fitted curves, resonances, regions."""
+        steady = [self.steady.curve] if self.steady is not None else []
         return SpeedSeries(label=label or self.label, measured=self.curve,
-                           models=[self.nominal] + [f.curve for f in self.fits],
+                           models=[self.nominal] + steady + [f.curve for f in self.fits],
                            resonances_hz=self.resonances_hz, regions=self.measured_regions)
 
 
@@ -84,7 +97,7 @@ def load_view(session: Session) -> SessionView:
     manifest = session.manifest
     profile = session_profile(session)
     plan_freqs, plan_speeds, fine_freqs, fine_speeds = _nominal_predictions(session, profile)
-    nominal = ModelCurve("model (nominal)", fine_freqs, fine_speeds, kind="nominal")
+    nominal = ModelCurve("model (nominal): paper's 2-ms transient", fine_freqs, fine_speeds, kind="nominal")
     predicted_regions = detect_regions(curve_from_model(plan_freqs, plan_speeds))
     speeds = session.speeds()
     curve = aggregate_repeats(speeds) if speeds["speed_mm_s"].notna().any() else None
@@ -96,7 +109,7 @@ def load_view(session: Session) -> SessionView:
     return SessionView(
         session=session, manifest=manifest, profile=profile, curve=curve, nominal=nominal,
         predicted_regions=predicted_regions, measured_regions=measured_regions, comparison=comparison,
-        residuals=residuals, resonances_hz=resonances(profile.params).frequencies_hz(),
+        residuals=residuals, resonances_hz=resonances(profile.params).frequencies_hz(), steady=_steady_view(session, curve),
         fits=fits, unreadable_fits=unreadable,
         steps=_steps(session),
     )
@@ -114,6 +127,25 @@ def _nominal_predictions(session: Session, profile: RobotProfile) -> tuple[np.nd
     fine = plan if fine.empty else fine
     return (plan["freq_hz"].to_numpy(float), plan["speed_mm_s"].to_numpy(float),
             fine["freq_hz"].to_numpy(float), fine["speed_mm_s"].to_numpy(float))
+
+
+def _steady_view(session: Session, measured: SpeedCurve | None) -> SteadyView | None:
+    """The stored steady-state prediction as a curve with residuals, or None when it was not computed."""
+    table = read_steady_predictions(session.path)
+    if table is None:
+        return None
+    plan = table[table["grid"] == "plan"].sort_values("freq_hz")
+    fine = table[table["grid"] == "fine"].sort_values("freq_hz")
+    fine = plan if fine.empty else fine
+    curve = ModelCurve(f"model (nominal): steady state ({STEADY_MAX_DURATION_S * 1e3:g}-ms runs)",
+                       fine["freq_hz"].to_numpy(float), fine["speed_mm_s"].to_numpy(float), kind="fitted")
+    plan_f, plan_v = plan["freq_hz"].to_numpy(float), plan["speed_mm_s"].to_numpy(float)
+    steady = np.isfinite(plan_v)
+    residuals = None
+    if measured is not None and steady.any():  # frequencies without a steady speed (NaN) drop out
+        residuals = curve_residuals(measured, plan_f, plan_v)
+    return SteadyView(curve=curve, residuals=residuals, unsteady=int((~steady).sum()),
+                      max_duration_s=STEADY_MAX_DURATION_S)
 
 
 def _fit_view(stored: StoredFit, table: pd.DataFrame, measured: SpeedCurve | None) -> FitView:
