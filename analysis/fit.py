@@ -2,8 +2,10 @@
 
 Method (weighted least squares, documented in docs/model.md "Fits"):
 - residuals r_i(theta) = sqrt(w_i) (mean_i - v_i(theta)) over the measured frequencies. With >= 2 repeats
-  w_i = 1/sem_i² (`SpeedCurve.sem_mm_s`, from the scatter between repeats); with 1 repeat every point weighs
-  the same (the tracking error is no measure of the scatter).
+  w_i = n_i / var(v_i), var(v) = a + b v² a scatter model pooled over all frequencies (maximum likelihood on
+  the per-point sample variances between repeats): a single point's own variance from 2 or 3 repeats is too
+  uncertain to weigh it by (`_pooled_weights`); with 1 repeat every point weighs the same (the tracking error
+  is no measure of the scatter).
 - Parameters are searched as log(kappa / nominal), log(amplitude / nominal), damping in units of 1 % of
   critical damping of the stick mode, and mu_k, mu_s as they are. When kappa is fitted, a grid over kappa (even
   in resonance frequency) first finds the basin, profiling a linear speed scale when the amplitude is fitted
@@ -248,7 +250,8 @@ def fit_speed_curve(curve: SpeedCurve, nominal: RobotParams, amplitude_m: float,
         raise AnalysisError(f"only {freqs.size} frequencies with a measured speed — widen --range or measure more "
                             "steps before fitting")
     repeats = int(curve.samples.shape[0]) if curve.samples.ndim == 2 else 1
-    weights = _weights(curve.sem_mm_s[usable]) if repeats >= 2 else np.ones(freqs.size)
+    weights = (_pooled_weights(curve.mean_mm_s[usable], curve.samples[:, usable], curve.sem_mm_s[usable])
+               if repeats >= 2 else np.ones(freqs.size))
     space = _Space(names, nominal, amplitude_m, options)
     problem = _Problem(freqs, curve.mean_mm_s[usable], weights, space, predict)
     starts, profile = _basin(problem, options)
@@ -446,6 +449,40 @@ def _correlation(cov: np.ndarray) -> list[list[float]]:
     corr = np.where(np.isfinite(corr), np.clip(corr, -1.0, 1.0), 0.0)
     np.fill_diagonal(corr, 1.0)
     return [[float(v) for v in row] for row in corr]
+
+
+def _pooled_weights(mean: np.ndarray, samples: np.ndarray, sem: np.ndarray) -> np.ndarray:
+    """1/SE² from a scatter model pooled over all frequencies: var(v) = a + b v² (an absolute and a relative
+    part), fitted by maximum likelihood to the per-point sample variances between repeats (each a scaled
+    chi² with n - 1 dof), divided by the point's number of repeats.
+
+    Why: with a few repeats one point's own sample variance is itself so uncertain (2 dof for 3 repeats:
+    1/s² has no finite mean) that points whose repeats agree by chance take over the fit, which then scatters
+    beyond its stated error. Falls back to `_weights(sem)` when the model cannot be fitted.
+    """
+    from scipy.optimize import minimize
+
+    n = np.sum(np.isfinite(samples), axis=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", category=RuntimeWarning)
+        var = np.where(n >= 2, np.nanvar(samples, axis=0, ddof=1), np.nan)
+    good = np.isfinite(var) & np.isfinite(mean)
+    if good.sum() < 3 or not np.any(var[good] > 0):
+        return _weights(sem)
+    v, m2, dof = var[good], mean[good] ** 2, (n[good] - 1).astype(float)
+    scale = float(np.mean(v))
+
+    def nll(z: np.ndarray) -> float:
+        model = np.exp(z[0]) * scale + np.exp(z[1]) * m2
+        return float(np.sum(dof * (np.log(model) + v / model)))
+
+    start = np.log([0.5, max(0.5 * scale / max(float(np.mean(m2)), 1e-12), 1e-12)])
+    found = minimize(nll, start, method="Nelder-Mead", options={"xatol": 1e-4, "fatol": 1e-8, "maxiter": 2000})
+    a, b = math.exp(found.x[0]) * scale, math.exp(found.x[1])
+    model = a + b * mean**2
+    if not found.success or not np.all(np.isfinite(model[n > 0])):
+        return _weights(sem)
+    return np.where(n > 0, n / np.where(model > 0, model, 1.0), 0.0)
 
 
 def _weights(sem: np.ndarray) -> np.ndarray:

@@ -93,10 +93,11 @@ def test_one_repeat_fit_says_its_uncertainty_comes_from_the_residual_scatter(tmp
 
 @pytest.mark.slow
 def test_fit_recovers_kappa_damping_and_mu_k_together(tmp_path, capsys):
-    """Issue 10 item 4: a sim robot differing in kappa, damping and mu_k; each recovered within 3 sigma.
+    """Issue 10 item 4: a sim robot differing in kappa, damping and mu_k; each recovered within 2 sigma.
 
-    With 3 repeats the bootstrap's own sigma is uncertain by about half, and kappa lands near 2.5 sigma on this
-    seeded run (the closing note says so): 3 sigma is the bound this test can honestly hold."""
+    The weights come from a scatter model pooled over the frequencies (analysis.fit._pooled_weights), not from
+    each point's own 3-repeat variance, which let chance-agreeing points take over the fit (kappa then landed
+    near 2.5 sigma here)."""
     plan = SweepPlan(start_hz=18e3, stop_hz=45e3, step_hz=1e3, repeats=3, settle_s=0.1, record_s=0.4)
     text_gap = {"kappa_factor": 0.9, "freq_shift_hz": 0.0}
     session = _sim_session(tmp_path, "60deg", plan, **text_gap, extra="damping = 5e-6\nmu_k_factor = 1.1\n",
@@ -112,4 +113,4 @@ def test_fit_recovers_kappa_damping_and_mu_k_together(tmp_path, capsys):
     for name, true in truth.items():
         estimate = result.estimate(name)
         assert estimate is not None and estimate.determined and estimate.err is not None
-        assert abs(estimate.value - true) <= 3 * estimate.err, (name, estimate, true)
+        assert abs(estimate.value - true) <= 2 * estimate.err, (name, estimate, true)

@@ -16,10 +16,19 @@ ROBOT_60 = RobotParams(mass=0.27e-3, leg_length=2.7e-3, theta0=math.pi / 3, kapp
 
 
 def test_80_khz_settles_to_a_speed_other_than_the_transient() -> None:
+    """80 kHz is a grazing frequency (the reference's own 2-ms value moves with its tolerance): the settle time,
+    a threshold crossing of a slowly modulated response, moves between about 15 and 35 ms with the resolution,
+    while the steady speed agrees within 1e-3."""
     state = steady_state(ROBOT_60, Drive.from_hz(1e-8, 80e3))
     assert state.status == "steady" and state.breakdown_at is None
     assert state.speed * 1e3 == pytest.approx(-13.1, abs=0.2)
-    assert 5e-3 < state.settled_at < 30e-3
+    assert 5e-3 < state.settled_at < 50e-3
+    from labrig.analysis.model.steady import _from_run
+    from labrig.analysis.model.sweeps import periods_run
+
+    drive = Drive.from_hz(1e-8, 80e3)
+    finer = _from_run(*periods_run(ROBOT_60, drive, 0.1, "signed", 160), drive.period, 0.1)
+    assert finer.status == "steady" and finer.speed == pytest.approx(state.speed, rel=1e-3)
     assert abs(state.transient_speed - state.speed) > 0.5e-3  # the 2-ms value is a different number
 
 

@@ -34,11 +34,16 @@ def test_lift_off_changes_the_papers_peak() -> None:
 
 
 def test_unilateral_converges_with_resolution() -> None:
-    """Event and touchdown times carry the integrator's accuracy: doubling the steps changes little."""
+    """Event and touchdown times carry the integrator's accuracy: more steps converge on the same speed.
+
+    At 30 kHz the lift-off sequence is sensitive: the default resolution (80 steps per regime period) is
+    within 5e-3 there (measured 3.9e-3), twice as many within 1e-3; the other frequencies within 1e-4."""
     freqs = [30e3, 50e3, 80e3]
     coarse = sweep(ROBOT_60, freqs, 1e-8, normal="unilateral")
-    fine = sweep(ROBOT_60, freqs, 1e-8, normal="unilateral", steps_per_cycle=256)
-    assert np.all(np.abs(coarse / fine - 1) < 1e-3)
+    double = sweep(ROBOT_60, freqs, 1e-8, normal="unilateral", steps_per_cycle=160)
+    fine = sweep(ROBOT_60, freqs, 1e-8, normal="unilateral", steps_per_cycle=512)
+    assert np.all(np.abs(double / fine - 1) < 1e-3)
+    assert abs(coarse[0] / fine[0] - 1) < 5e-3 and np.all(np.abs(coarse[1:] / fine[1:] - 1) < 1e-4)
 
 
 def test_flight_obeys_free_fall_and_keeps_the_energy_books() -> None:
