@@ -132,3 +132,31 @@ def test_kappa_damping_and_mu_k_are_recovered_together_on_the_real_model() -> No
         estimate = result.estimate(name)
         assert estimate is not None and estimate.determined and estimate.err is not None
         assert abs(estimate.value - getattr(true, name)) <= 2 * estimate.err, (name, estimate)
+
+
+def test_the_stated_uncertainty_covers_the_truth_over_many_seeded_sessions() -> None:
+    """Issue 10 item 4: 30 simulated 3-repeat sessions (5 % + 0.3 mm/s scatter per repeat): kappa lies within
+    1 sigma in at least 60 % of them, within 2 sigma in at least 90 %, and never beyond 2.5 sigma.
+
+    With each point weighted by its own 3-repeat variance a seed lands at 3.1 sigma (and 2 sigma covers
+    fewer): a point whose repeats agree by chance takes over the fit. The pooled scatter model fixes that."""
+    true_kappa = 0.9 * NOMINAL.kappa
+    pulls = []
+    for seed in range(30):
+        result = fit_speed_curve(aggregate_repeats(measured(true_kappa, seed=seed)), NOMINAL, AMPLITUDE,
+                                 predict=stand_in)
+        assert result.uncertainty == "bootstrap over repeats" and result.kappa_err
+        pulls.append(abs(result.kappa - true_kappa) / result.kappa_err)
+    pulls = np.array(pulls)
+    assert np.mean(pulls <= 1) >= 0.6 and np.mean(pulls <= 2) >= 0.9 and pulls.max() < 2.5, np.round(pulls, 2)
+
+
+def test_pooled_weights_follow_the_scatter_model() -> None:
+    """var(v) = a + b v² fitted over all frequencies: the weights track the true scatter of the mean."""
+    from labrig.analysis.fit import _pooled_weights
+
+    curve = aggregate_repeats(measured(NOMINAL.kappa, seed=3))
+    true = stand_in(NOMINAL, AMPLITUDE, FREQS)
+    weights = _pooled_weights(curve.mean_mm_s, curve.samples, curve.sem_mm_s)
+    ideal = 3 / (0.3**2 + (0.05 * true) ** 2)
+    assert np.all(np.isfinite(weights)) and np.all(np.abs(weights / ideal - 1) < 0.5)
