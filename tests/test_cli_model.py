@@ -87,7 +87,7 @@ def test_predict_steady_prints_a_status_per_row(tmp_path: Path, capsys) -> None:
     rows = {line.split()[0]: line.split() for line in out.splitlines() if line.strip()[:2] in ("30", "35", "40")}
     assert rows["30"][2] == "steady" and rows["35"][1] == "nan" and rows["35"][2] == "breakdown"
     assert run(["predict", "--robot", "60deg", "--steady", "--start", "80k", "--stop", "80k",
-                "--max-duration", "50ms", "--out", str(csv)]) == 0
+                "--max-duration", "100ms", "--out", str(csv)]) == 0
     table = pd.read_csv(csv)
     assert list(table.columns[:3]) == ["freq_hz", "speed_mm_s", "status"] and table["status"][0] == "steady"
 

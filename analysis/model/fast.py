@@ -2,9 +2,11 @@
 
 It integrates the same model as the reference but in tip coordinates q = (x_l, phi, x_l', phi') with
 phi = theta - theta_bar, so stick is the sub-case x_l' = 0 and "the tip stops" is the zero of one state
-component. Steps are h = T_drive / M with M whole, so G(t) at every stage comes from a per-run table. Each
-step checks the contact law's event functions at its end and at its midpoint (on the step's cubic Hermite
-interpolant, so a brief excursion inside a step is not missed); a sign change is bracketed on the interpolant
+component. Steps are h = T_drive / M_r with M_r whole, so G(t) at every stage comes from a per-run table;
+each regime r steps on its own such grid, sized for its own linear resonance (stick f_theta, slip f_yp or
+f_yn), so the slow stick phases do not pay for the fast backward slip. Each step checks the contact law's
+event functions at its end, at its midpoint and, where a parabola through the three suggests a dip, at its
+minimum (on the step's cubic Hermite interpolant, so a brief excursion inside a step is not missed); a sign change is bracketed on the interpolant
 and then polished on a true Runge-Kutta sub-step from the step's start, so switching times carry the
 integrator's own accuracy. What a regime integrates and what an event does is the contact law's business
 (`fast_laws`); the unilateral law's flight phase is exact (`fast_flight`). Only the mean speed, the body x at
