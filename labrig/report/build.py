@@ -72,8 +72,9 @@ def build_report(sessions: Sequence[Session | Path | str], out: Path | None = No
                                                               title="Speed against frequency"),
                              "svg", "Speed against frequency of every session: mean with error bars as the legend "
                                     "states (std between repeats, or tracking-only SE for one repeat), "
-                                    "nominal model (solid), fitted models (dashed, where fitted), resonances "
-                                    "(dotted); below, measured − nominal model.",
+                                    "nominal model: the paper's 2-ms transient (solid), its steady state and "
+                                    "fitted models (dashed, where computed), resonances (dotted); below, "
+                                    "measured − nominal 2-ms transient.",
                              "speed against frequency, all sessions")
         figures.append(comparison)
         body.append(_figure_html(comparison))
