@@ -6,10 +6,11 @@ For both robot profiles at 75 V (A = 1e-8 m), drive +A cos(omega t), 2 ms runs, 
   1. numba compile time, in a subprocess with an empty cache (reported apart from the sweep);
   2. the warm full sweep of the 60deg profile: 90,001 frequencies, 10-100 kHz in 1 Hz steps
      (target: at most 30 s wall);
-  3. the reference integrator (scipy DOP853) on the 91-frequency 1-kHz grid at rtol 1e-12 and at 1e-11: a
-     point whose reference value moves by more than 1e-4 between them is a grazing point where the reference
-     itself is not converged; it is excluded from the error figures and listed with both values;
-  4. the fast engine on the same grid: median, 90th percentile and max relative error against the rtol-1e-12
+  3. the reference integrator (scipy DOP853) on the 91-frequency 1-kHz grid at rtol 1e-13, 1e-12 (its
+     default) and 1e-11: a point whose reference value moves by more than 1e-4 between any two of them is a
+     grazing point where the reference itself is not converged; it is excluded from the error figures and
+     listed with its values (two tolerances are not enough: at 82 kHz 1e-11 and 1e-12 agree, 1e-13 does not);
+  4. the fast engine on the same grid: median, 90th percentile and max relative error against the rtol-1e-13
      reference over the other points (targets: max <= 1e-3, median <= 1e-5), and the points its own
      resolution check (`check_grazing`) marks;
   5. the speed-up of the fast engine over the reference, both on the same number of worker processes;
@@ -40,7 +41,7 @@ _COMPILE_SNIPPET = (
     "t1 = time.perf_counter(); sweep(p, [30e3], 1e-8, processes=1); "
     "print(time.perf_counter() - t1, t1 - t0)"
 )
-#: Relative change of the reference between rtol 1e-11 and 1e-12 that marks it as not converged.
+#: Relative change of the reference between any two of rtol 1e-11, 1e-12, 1e-13 that marks it as not converged.
 REFERENCE_SPREAD = 1e-4
 
 
@@ -66,7 +67,7 @@ def _reference_rows(p, freqs: np.ndarray, normal: str, rtol: float) -> np.ndarra
     from labrig.analysis.model import Drive
     from labrig.analysis.model.reference import ReferenceIntegrator
 
-    if rtol == 1e-12:
+    if rtol == 1e-12:  # the reference's default tolerance: the same call the sweeps make
         return reference_chunk(p, freqs, 1e-8, 2e-3, 1e-3, normal)[:, :1]
     out = []
     for f in freqs:
@@ -82,14 +83,16 @@ def accuracy(name: str, normal: str, grid: np.ndarray, processes: int) -> tuple[
     """Print the error figures of one profile; returns (reference wall s, fast wall s) on the grid."""
     p = load_robot(name).params
     began = time.perf_counter()
-    tight = reference(p, grid, normal, 1e-12, processes)
+    default = reference(p, grid, normal, 1e-12, processes)
     ref_wall = time.perf_counter() - began
+    tight = reference(p, grid, normal, 1e-13, processes)
     loose = reference(p, grid, normal, 1e-11, processes)
     began = time.perf_counter()
     fast = sweep_details(p, grid, 1e-8, normal=normal, processes=1)
     fast_wall = time.perf_counter() - began
     flagged = sweep_details(p, grid, 1e-8, normal=normal, processes=1, check_grazing=True).status == 3
-    moved = np.abs(loose / tight - 1)
+    runs = np.vstack([tight, default, loose])
+    moved = (runs.max(axis=0) - runs.min(axis=0)) / np.abs(tight)
     excluded = ~(moved <= REFERENCE_SPREAD)  # NaN counts as not converged
     rel = np.abs(fast.speed / tight - 1)[~excluded]
     med, p90, worst = np.median(rel), np.percentile(rel, 90), np.max(rel)
@@ -98,9 +101,10 @@ def accuracy(name: str, normal: str, grid: np.ndarray, processes: int) -> tuple[
     print(f"{name} ({normal}): {grid.size - excluded.sum()} of {grid.size} points: relative error median "
           f"{med:.2e}, 90th percentile {p90:.2e}, max {worst:.2e} (at {at:g} kHz); targets max <= 1e-3, "
           f"median <= 1e-5: {'PASS' if ok else 'FAIL'}")
-    for f, a, b, v in zip(grid[excluded], tight[excluded], loose[excluded], fast.speed[excluded]):
-        print(f"  excluded {f / 1e3:g} kHz: reference not converged (grazing): rtol 1e-12 gives {a * 1e3:.5f}, "
-              f"1e-11 gives {b * 1e3:.5f} mm/s (fast engine {v * 1e3:.5f})")
+    for f, a, b, c, v in zip(grid[excluded], tight[excluded], default[excluded], loose[excluded],
+                             fast.speed[excluded]):
+        print(f"  excluded {f / 1e3:g} kHz: reference not converged (grazing): rtol 1e-13 / 1e-12 / 1e-11 give "
+              f"{a * 1e3:.5f} / {b * 1e3:.5f} / {c * 1e3:.5f} mm/s (fast engine {v * 1e3:.5f})")
     if flagged.any():
         print(f"  fast engine's resolution check marks grazing: {', '.join(f'{f / 1e3:g}' for f in grid[flagged])} kHz")
     return ref_wall, fast_wall
