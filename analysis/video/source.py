@@ -129,25 +129,3 @@ class VideoSource(ABC):
             if self.timestamps_from == "file time stamps":
                 return file_time
         return index / self.fps
-
-
-_END = object()
-
-
-def read_ahead(frames: Iterator[Frame]) -> Iterator[Frame]:
-    """`frames`, with the next frame decoded on a helper thread while the caller works on this one.
-
-    Decoders release the GIL, so on a machine with a free core tracking hides behind decoding. Errors
-    (a `VideoError` mid-file) surface at the frame where they happened; closing early waits for at most one
-    frame.
-    """
-    from concurrent.futures import ThreadPoolExecutor
-
-    with ThreadPoolExecutor(1, thread_name_prefix="labrig-read-ahead") as pool:
-        pending = pool.submit(next, frames, _END)
-        while True:
-            item = pending.result()
-            if item is _END:
-                return
-            pending = pool.submit(next, frames, _END)
-            yield item
