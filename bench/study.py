@@ -1,6 +1,6 @@
 """Scale-out on Dask: a fixed study and an archive re-analysis on 1 and on 2 LocalCluster worker processes.
 
-Usage: python bench/study.py [--sets 24] [--chunk 2] [--sessions 3] [--repeats 3]
+Usage: python bench/study.py [--sets 48] [--chunk 2] [--sessions 4] [--repeats 3]
 Prints, for each job, the in-process time (baseline, same run), the time on a 1-worker and on a 2-worker
 LocalCluster (processes, loopback), the 2-worker speed-up over 1 worker (goal >= 1.8x on 2 free cores), the
 scheduling overhead per task (the round trip of an empty task) and the 1-worker minus in-process time per task.
@@ -9,6 +9,9 @@ Times are the best of --repeats interleaved rounds (workers are warmed up first:
 are not timed). Only the cluster being timed is alive (an idle cluster's housekeeping would take CPU from it), and
 the clusters are the ones `--scheduler local:N` starts (`labrig.executor.local_cluster_client`).
 The machine's load average is printed: on a machine loaded beyond its cores the speed-up measures the queue.
+The machine's own ceiling is measured in the same run: a fixed pure-Python CPU loop run alone and then twice at
+once in two processes (no Dask); on a shared virtual machine two busy vCPUs may deliver less than twice one, and
+no scheduler can beat that ratio.
 """
 
 from __future__ import annotations
@@ -64,6 +67,32 @@ def _cluster(workers: int) -> Iterator[object]:
         yield client
 
 
+def _spin(n: int = 4_000_000) -> float:
+    """Wall seconds of a fixed CPU-bound loop (the ceiling's unit of work)."""
+    began = time.perf_counter()
+    total = 0
+    for i in range(n):
+        total += i * i % 7
+    return time.perf_counter() - began
+
+
+def machine_ceiling(rounds: int) -> float:
+    """Best-of-`rounds` throughput of two processes at once over one alone, on a fixed CPU loop."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    from labrig.executor import spawn_pool
+
+    pool: ProcessPoolExecutor = spawn_pool(2)  # type: ignore[assignment]
+    with pool:
+        pool.submit(_spin, 10).result()
+        ratios = []
+        for _ in range(rounds):
+            alone = pool.submit(_spin).result()
+            both = max(f.result() for f in [pool.submit(_spin), pool.submit(_spin)])
+            ratios.append(2 * alone / both)
+    return max(ratios)
+
+
 def _empty() -> None:
     return None
 
@@ -76,7 +105,8 @@ def _round_trip(client, n: int = 200) -> float:  # noqa: ANN001
     return (time.perf_counter() - began) / n
 
 
-def _report(label: str, tasks: int, serial: float, times: dict[int, tuple[float, float]], trip: float) -> None:
+def _report(label: str, tasks: int, serial: float, times: dict[int, tuple[float, float]], trip: float,
+            ceiling: float) -> None:
     speedup = times[1][0] / times[2][0]
     print(f"{label}: {tasks} tasks")
     print(f"  in this process (baseline): {serial:7.2f} s")
@@ -85,7 +115,8 @@ def _report(label: str, tasks: int, serial: float, times: dict[int, tuple[float,
               f"({serial / t:.2f}x the in-process speed; the workers got {cores:.2f} CPU cores)")
     print(f"  speed-up 2 workers over 1: {speedup:.2f}x (goal >= 1.8x on 2 free cores: "
           f"{'met' if speedup >= 1.8 else 'not met here'}); CPU cores obtained 2 over 1: "
-          f"{times[2][1] / times[1][1]:.2f}x")
+          f"{times[2][1] / times[1][1]:.2f}x; {speedup / ceiling:.0%} of this machine's own 2-process ceiling "
+          f"({ceiling:.2f}x)")
     print(f"  scheduling overhead per task: {trip * 1e3:.2f} ms (round trip of an empty task, 2 workers); "
           f"1-worker time minus in-process time: {(times[1][0] - serial) / tasks * 1e3:+.1f} ms per task "
           "(includes load noise)")
@@ -128,9 +159,9 @@ def _archive(args, tmp: Path) -> tuple[int, Callable]:  # noqa: ANN001
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--sets", type=int, default=24, help="parameter sets of the study (kappa × 2 mu_k)")
+    parser.add_argument("--sets", type=int, default=48, help="parameter sets of the study (kappa × 2 mu_k)")
     parser.add_argument("--chunk", type=int, default=2, help="parameter sets per task")
-    parser.add_argument("--sessions", type=int, default=3, help="sim sessions of 4 one-second videos")
+    parser.add_argument("--sessions", type=int, default=4, help="sim sessions of 4 one-second videos")
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
     for name in ("distributed", "distributed.scheduler", "distributed.nanny", "distributed.core"):
@@ -158,8 +189,11 @@ def main() -> None:
                             best[label][workers] = result
         serial = {label: best[label].pop(0)[0] for label in best}
         times = best
+        ceiling = machine_ceiling(2 * args.repeats)
+        print(f"machine ceiling: two processes at once deliver {ceiling:.2f}x one alone (best of {2 * args.repeats}, "
+              "a fixed CPU loop, no Dask)")
         for label, tasks, _ in jobs:
-            _report(label, tasks, serial[label], times[label], trip)
+            _report(label, tasks, serial[label], times[label], trip, ceiling)
 
 
 if __name__ == "__main__":
