@@ -35,12 +35,15 @@ from labrig.analysis.model.sweeps import default_processes
 def _warm() -> int:
     """Import and compile what the tasks use, on a worker (not timed)."""
     from labrig.analysis.model import sweep_details
+    from labrig.analysis.tracking import DotTracker
     from labrig.robot import load_robot
-
-    import labrig.analysis.tracking  # noqa: F401
 
     profile = load_robot("60deg")
     sweep_details(profile.params, [30e3, 40e3], profile.amplitude_for(75.0), processes=1)
+    tracker = DotTracker()  # the tracker's compiled kernels load from numba's cache on their first call
+    yy, xx = np.mgrid[:96, :128]
+    for shift in range(4):
+        tracker.update(np.where((xx - 60 - shift) ** 2 + (yy - 48) ** 2 < 36, 220, 30).astype(np.uint8))
     return os.getpid()
 
 
@@ -77,7 +80,7 @@ def _spin(n: int = 4_000_000) -> float:
 
 
 def machine_ceiling(rounds: int) -> float:
-    """Best-of-`rounds` throughput of two processes at once over one alone, on a fixed CPU loop."""
+    """Median over `rounds` of the throughput of two processes at once over one alone, on a fixed CPU loop."""
     from concurrent.futures import ProcessPoolExecutor
 
     from labrig.executor import spawn_pool
@@ -90,7 +93,7 @@ def machine_ceiling(rounds: int) -> float:
             alone = pool.submit(_spin).result()
             both = max(f.result() for f in [pool.submit(_spin), pool.submit(_spin)])
             ratios.append(2 * alone / both)
-    return max(ratios)
+    return float(np.median(ratios))
 
 
 def _empty() -> None:
@@ -190,7 +193,7 @@ def main() -> None:
         serial = {label: best[label].pop(0)[0] for label in best}
         times = best
         ceiling = machine_ceiling(2 * args.repeats)
-        print(f"machine ceiling: two processes at once deliver {ceiling:.2f}x one alone (best of {2 * args.repeats}, "
+        print(f"machine ceiling: two processes at once deliver {ceiling:.2f}x one alone (median of {2 * args.repeats}, "
               "a fixed CPU loop, no Dask)")
         for label, tasks, _ in jobs:
             _report(label, tasks, serial[label], times[label], trip, ceiling)
