@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import signal
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 
@@ -11,6 +12,11 @@ from labrig.drivers.agilent33220a import Agilent33220A
 from labrig.drivers.scpi import RetryPolicy, SCPIConnection
 from labrig.drivers.sim.emulator33220a import Emulator33220A
 from labrig.drivers.sim.scpi_server import SCPIServer
+
+# A run started in the background of a non-interactive shell inherits SIGINT ignored, and then neither Ctrl-C
+# tests in this process nor `labrig` subprocesses (which inherit the ignore) can be interrupted: give it back.
+if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 #: Client timeout for tests through pyvisa: short so that fault tests stay fast.
 TEST_TIMEOUT_S = 0.3
