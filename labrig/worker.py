@@ -57,7 +57,8 @@ StepAnalyzer = Callable[[str, dict[str, Any], str], TrackedStep]
 
 
 class AnalysisWorker:
-    """One worker process tracking videos in submission order; a crash is reported, never swallowed."""
+    """Tracks step videos on an executor (one spawned process by default) in submission order and writes the
+    results here; a crash is reported, never swallowed."""
 
     def __init__(self, options: dict[str, Any], analyzer: StepAnalyzer = track_video,
                  on_done: Callable[[str, dict[str, Any]], None] | None = None,
