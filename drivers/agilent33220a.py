@@ -16,7 +16,7 @@ from pydantic import BaseModel, ConfigDict
 
 from labrig.drivers.controls import Control, in_range, keywords, on_off, parse_bool, parse_count, parse_word
 from labrig.drivers.errors import BadReply, LimitExceeded, ReadbackMismatch, WrongInstrument
-from labrig.drivers.scpi import RetryPolicy, SCPIConnection
+from labrig.drivers.scpi import RetryPolicy, SCPIConnection, reply_bool, reply_float
 
 log = logging.getLogger("labrig.drivers.agilent33220a")
 
@@ -415,12 +415,21 @@ class Agilent33220A:
         present_offset = self._readbacks.get("offset", self.offset)
         # Order the two so that the intermediate state is legal too (else the unit would clip it).
         if abs(offset_v) < abs(present_offset):
-            offset = self.set_offset(offset_v)
-            amplitude = self.set_amplitude(vpp)
+            offset = self._level("offset", offset_v, self.set_offset)
+            amplitude = self._level("amplitude", vpp, self.set_amplitude)
         else:
-            amplitude = self.set_amplitude(vpp)
-            offset = self.set_offset(offset_v)
+            amplitude = self._level("amplitude", vpp, self.set_amplitude)
+            offset = self._level("offset", offset_v, self.set_offset)
         return SineReadback(frequency_hz=frequency, amplitude_vpp=amplitude, offset_v=offset)
+
+    def _level(self, key: str, wanted: float, setter: Callable[[float], float]) -> float:
+        """Set a level unless the unit already holds it: the value read back after the last setting that can
+        change it equals `wanted` (a fresh read before `OUTP ON` catches a front-panel change meanwhile)."""
+        held = self._readbacks.peek(key)
+        if isinstance(held, float) and math.isclose(held, wanted, **LEVEL_TOLERANCE) and (
+                key != "amplitude" or self._readbacks.peek("unit") == "VPP"):
+            return held
+        return setter(wanted)
 
     # ----- output ----------------------------------------------------------------------------------
 
@@ -547,19 +556,57 @@ class Agilent33220A:
                            "check that the resource is the right instrument, then retry")
 
     def _preflight(self) -> None:
-        """Fresh read-backs before OUTP ON: the load must be as prepared, the levels within every ceiling."""
-        if self.expected_load_ohm is not None:
-            load = self.output_load()
-            expected = self.expected_load_ohm
-            same = math.isinf(load) if math.isinf(expected) else math.isclose(load, expected, **LOAD_TOLERANCE)
-            if not same:
-                raise ReadbackMismatch(
-                    f"output load is {_load_text(load)} but the bench prepared {_load_text(expected)}",
-                    "run prepare_safe() again before switching the output on",
-                )
-        if self.max_vpp is not None:
+        """Fresh read-backs before OUTP ON, in one round trip: the load must be as prepared, the levels within
+        every ceiling and as this driver last set them."""
+        check_load, check_levels = self.expected_load_ohm is not None, self.max_vpp is not None
+        if check_levels:
             self._ensure_vpp_unit()
-            self._check_ceiling(self.amplitude(), self.offset())
+        commands = (["OUTP:LOAD?"] if check_load else []) + (["VOLT?", "VOLT:OFFS?"] if check_levels else [])
+        if not commands:
+            return
+        held = self._readbacks.peek("amplitude"), self._readbacks.peek("offset")
+        values = self._conn.query_floats(commands)
+        if check_load:
+            self._check_prepared_load(values.pop(0))
+        if check_levels:
+            vpp, offset = values
+            self._readbacks.store("amplitude", vpp)
+            self._readbacks.store("offset", offset)
+            self._check_ceiling(vpp, offset)
+            self._check_unchanged(held, (vpp, offset))
+
+    def _check_prepared_load(self, value: float) -> None:
+        load = math.inf if value >= INF_THRESHOLD else value
+        self._readbacks.store("load", load)
+        expected = self.expected_load_ohm
+        assert expected is not None
+        if not (math.isinf(load) if math.isinf(expected) else math.isclose(load, expected, **LOAD_TOLERANCE)):
+            raise ReadbackMismatch(
+                f"output load is {_load_text(load)} but the bench prepared {_load_text(expected)}",
+                "run prepare_safe() again before switching the output on",
+            )
+
+    def _check_unchanged(self, held: tuple[object, object], fresh: tuple[float, float]) -> None:
+        """The levels read before `OUTP ON` must be those this driver last set or read back."""
+        for what, unit, before, now in zip(("amplitude", "offset"), ("Vpp", "V"), held, fresh):
+            if isinstance(before, float) and not math.isclose(before, now, **LEVEL_TOLERANCE):
+                self._readbacks.clear()
+                raise ReadbackMismatch(
+                    f"{what} reads {now:g} {unit} before OUTP ON but was set to {before:g} {unit}; the output was"
+                    " not switched on",
+                    "make sure nobody changes the generator at its front panel during a sweep, then run again",
+                )
+
+    def output_state(self) -> tuple[bool, float, float, float]:
+        """(output on, frequency Hz, amplitude, load Ω) in one round trip (`OUTP?;:FREQ?;:VOLT?;:OUTP:LOAD?`)."""
+        commands = ["OUTP?", "FREQ?", "VOLT?", "OUTP:LOAD?"]
+        on, freq, vpp, load = self._conn.query_many(commands)
+        values = [reply_float(reply, command, self._conn) for reply, command in zip((freq, vpp, load), commands[1:])]
+        load_ohm = math.inf if values[2] >= INF_THRESHOLD else values[2]
+        output = reply_bool(on, commands[0], self._conn)
+        self._readbacks.store("output", output)
+        self._readbacks.store("load", load_ohm)
+        return output, values[0], values[1], load_ohm
 
     # ----- checks and cache ------------------------------------------------------------------------
 

@@ -12,6 +12,7 @@ import re
 import socket
 import threading
 import time
+from collections.abc import Sequence
 from typing import Callable, Literal, Protocol
 
 import pyvisa
@@ -366,10 +367,22 @@ class SCPIConnection:
 
     def query_float(self, command: str) -> float:
         """Query an NR1/NR2/NR3 number, e.g. `+1.000000000000000E+04`."""
-        reply = self.query(command)
-        if not _NRF.fullmatch(reply.strip()):
-            raise self._bad_reply(command, reply, "a number")
-        return float(reply)
+        return reply_float(self.query(command), command, self)
+
+    def query_many(self, commands: Sequence[str]) -> list[str]:
+        """Several queries in one message (`OUTP?;:FREQ?`): one round trip, one reply per query.
+
+        Each query is made absolute (leading `:`) so none is read relative to the one before it.
+        """
+        message = ";".join(c if c.startswith((":", "*")) or i == 0 else ":" + c for i, c in enumerate(commands))
+        replies = self.query(message).split(";")
+        if len(replies) != len(commands):
+            raise self._bad_reply(message, ";".join(replies), f"{len(commands)} replies separated by ';'")
+        return replies
+
+    def query_floats(self, commands: Sequence[str]) -> list[float]:
+        """`query_many` of numeric queries."""
+        return [reply_float(reply, command, self) for reply, command in zip(self.query_many(commands), commands)]
 
     def query_int(self, command: str) -> int:
         """Query an NR1 integer, e.g. `+1`."""
@@ -380,12 +393,7 @@ class SCPIConnection:
 
     def query_bool(self, command: str) -> bool:
         """Query a boolean (`0`/`1`, or `OFF`/`ON`)."""
-        reply = self.query(command).strip().upper()
-        if reply in _TRUE:
-            return True
-        if reply in _FALSE:
-            return False
-        raise self._bad_reply(command, reply, "0 or 1")
+        return reply_bool(self.query(command), command, self)
 
     def drain_errors(self) -> list[tuple[int, str]]:
         """Read SYST:ERR? until `+0` and return every (code, message) read, oldest first."""
@@ -490,6 +498,23 @@ def _raise_if_missing_transport(resource: str, exc: ValueError) -> None:
                 f"{resource} needs pyvisa-py's {what} support ({marker}), which is not installed",
                 f"pip install -e '.[{extra}]' ({more}), or use the LAN resource TCPIP0::<ip>::5025::SOCKET",
             ) from None
+
+
+def reply_float(reply: str, command: str, connection: "SCPIConnection") -> float:
+    """An NR1/NR2/NR3 reply as a float, or BadReply naming the query."""
+    if not _NRF.fullmatch(reply.strip()):
+        raise connection._bad_reply(command, reply, "a number")
+    return float(reply)
+
+
+def reply_bool(reply: str, command: str, connection: "SCPIConnection") -> bool:
+    """A `0`/`1` (or `OFF`/`ON`) reply as a bool, or BadReply naming the query."""
+    word = reply.strip().upper()
+    if word in _TRUE:
+        return True
+    if word in _FALSE:
+        return False
+    raise connection._bad_reply(command, word, "0 or 1")
 
 
 def parse_error_entry(reply: str, source: str = "instrument") -> tuple[int, str]:

@@ -201,20 +201,22 @@ class Rig:
         self.amplifier.check_drive(freq_hz, pzt_volts, self.config.pzt.capacitance_f)
         vpp = self.amplifier.generator_vpp_for(pzt_volts)
         gen = self._gen()
-        self._ensure_prepared(gen)
+        load = self._ensure_prepared(gen)
         readback = gen.configure_sine(freq_hz, vpp)
-        return Readback(freq_hz=readback.frequency_hz, vpp=readback.amplitude_vpp, load_ohm=gen.output_load())
+        return Readback(freq_hz=readback.frequency_hz, vpp=readback.amplitude_vpp, load_ohm=load)
 
-    def _ensure_prepared(self, gen: Agilent33220A) -> None:
+    def _ensure_prepared(self, gen: Agilent33220A) -> float:
         """Before any amplitude is programmed: the load setting must still be the prepared one. After a reset
-        (power glitch, another program) it is 50 Ω, so a Vpp meant for high-Z would double: prepare again."""
+        (power glitch, another program) it is 50 Ω, so a Vpp meant for high-Z would double: prepare again.
+        Returns the load setting read back (Ω; math.inf for high-Z)."""
         expected = self.config.amplifier.generator_load_ohm
         load = gen.output_load()
         if math.isinf(load) if math.isinf(expected) else math.isclose(load, expected, rel_tol=1e-3):
-            return
+            return load
         log.warning("the generator's load setting is %s Ω, not the prepared %s Ω (was it reset?): preparing it "
                     "again before programming the amplitude", load, expected)
         gen.prepare_safe(expected)
+        return gen.output_load()
 
     def link_opens(self) -> int:
         """How often the generator link was opened so far (compare before and after a step)."""
@@ -229,12 +231,11 @@ class Rig:
             raise ConnectionFailed(f"the link to {gen.connection.name} was lost during the step and re-opened; "
                                    "the generator may have been reset meanwhile, so the step is not kept",
                                    "check the cable or network, then labrig resume SESSION redoes the step")
-        on = gen.output_is_on()
+        on, freq, vpp, load = gen.output_state()
         if gen.connection.opens != link_opens:
             raise ConnectionFailed(f"the link to {gen.connection.name} was lost during the step and re-opened; "
                                    "the step is not kept",
                                    "check the cable or network, then labrig resume SESSION redoes the step")
-        freq, vpp, load = gen.frequency(), gen.amplitude(), gen.output_load()
         same_load = math.isinf(load) if math.isinf(readback.load_ohm) else math.isclose(load, readback.load_ohm)
         if on and same_load and math.isclose(freq, readback.freq_hz, rel_tol=STATE_TOLERANCE) and \
                 math.isclose(vpp, readback.vpp, rel_tol=STATE_TOLERANCE):
@@ -314,8 +315,10 @@ class Rig:
             prepare_sync(self._gen())
         self._camera().arm(record_s, dest_stem, start=start, delay_s=settle_s if start == "sync" else 0.0)
 
-    def settle_and_record(self, settle_s: float, on_phase: Callable[[str], None] = lambda phase: None) -> Recording:
-        """With the output on: let the drive settle, then record (sync: trigger first; the camera starts itself)."""
+    def settle_and_record(self, settle_s: float, on_phase: Callable[[str], None] = lambda phase: None,
+                          on_captured: Callable[[], None] | None = None) -> Recording:
+        """With the output on: let the drive settle, then record (sync: trigger first; the camera starts itself).
+        `on_captured` runs once the last frame is in, while the camera may still be writing its files."""
         camera = self._camera()
         if self.config.camera.start_on == "sync":
             from labrig.sync_drive import fire_trigger
@@ -327,7 +330,7 @@ class Rig:
         on_phase("record")
         if self.config.camera.start_on == "time":
             camera.trigger()
-        return camera.finish()
+        return camera.finish(on_captured)
 
     def _camera(self) -> Camera:
         if self.camera is None:

@@ -11,6 +11,7 @@ import errno
 import logging
 import threading
 import time
+from datetime import datetime
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -212,15 +213,20 @@ class SweepRunner:
             bench.output_on()
             self.bus.publish(ev.OutputOn(step_id=step.step_id, freq_hz=readback.freq_hz, vpp=readback.vpp,
                                          load_ohm=readback.load_ohm))
-            try:
-                recording = bench.settle_and_record(self.plan.settle_s, lambda name: self._phase(ev.Phase(name), step))
+            switched_off: list[tuple[bool, datetime, float]] = []
+
+            def drive_off() -> None:  # the last frame is in: the drive goes off while the files are written
                 bench.check_state(readback, link_opens)
+                switched_off.append((bench.output_off(), utc_now(), time.monotonic()))
+
+            try:
+                recording = bench.settle_and_record(self.plan.settle_s, lambda name: self._phase(ev.Phase(name), step),
+                                                    drive_off)
             except BaseException:
                 self.bus.publish(ev.OutputOff(step_id=step.step_id, confirmed=bench.safe_off()))
                 raise
-            confirmed = bench.output_off()
+            confirmed, off_at, t_off = switched_off[0]
         self.bus.publish(ev.OutputOff(step_id=step.step_id, confirmed=confirmed))
-        off_at = utc_now()
         self._phase(ev.Phase.VERIFY, step)
         cam = bench.config.camera
         verify_recording(recording, self.plan, cam.width, cam.height, cam.fps)
@@ -232,7 +238,7 @@ class SweepRunner:
             step_id=step.step_id, run=step.run, index=step.index, freq_hz=step.freq_hz, volts=step.volts,
             attempt=attempt, generator_vpp=bench.amplifier.generator_vpp_for(step.volts),
             readback_freq_hz=readback.freq_hz, readback_vpp=readback.vpp, readback_load_ohm=readback.load_ohm,
-            output_on_utc=on_at, output_off_utc=off_at, drive_on_s=time.monotonic() - t_on,
+            output_on_utc=on_at, output_off_utc=off_at, drive_on_s=t_off - t_on,
             output_off_confirmed=confirmed, video=video,
             video_sha256=recording.sha256, video_format=recording.format, frames=recording.frames,
             fps=recording.fps, sim_true_speed_mm_s=bench.surroundings.true_speed_mm_s(),

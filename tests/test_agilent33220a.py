@@ -84,16 +84,35 @@ def test_prepare_safe_with_a_finite_load(expected_protocol):
         gen.prepare_safe(600)
 
 
-def test_configure_sine_after_prepare_safe(expected_protocol):
+def test_configure_sine_after_prepare_safe_sends_only_what_the_unit_does_not_hold(expected_protocol):
     pairs = PROBE + PREPARE_SAFE_INF + [
         *setting("FREQ 10000"), ("FREQ?", "+1.000000000000000E+04"),
-        *setting("VOLT 2.5"), ("VOLT?", "+2.500000000000000E+00"),
-        *setting("VOLT:OFFS 0"), ("VOLT:OFFS?", "+0.000000000000000E+00"),
+        *setting("VOLT 2.5"), ("VOLT?", "+2.500000000000000E+00"),  # the offset read back 0 after prepare_safe
+        *setting("FREQ 11000"), ("FREQ?", "+1.100000000000000E+04"),  # next step: same level, new frequency
+        *setting("FREQ 11000"), ("FREQ?", "+1.100000000000000E+04"),  # the frequency is always sent
+        *setting("VOLT 3"), ("VOLT?", "+3.000000000000000E+00"),
     ]
     with expected_protocol(pairs) as gen:
         gen.prepare_safe(math.inf)
         readback = gen.configure_sine(10e3, 2.5)
         assert (readback.frequency_hz, readback.amplitude_vpp, readback.offset_v) == (10e3, 2.5, 0.0)
+        readback = gen.configure_sine(11e3, 2.5)
+        assert (readback.frequency_hz, readback.amplitude_vpp, readback.offset_v) == (11e3, 2.5, 0.0)
+        gen.configure_sine(11e3, 3.0)
+
+
+def test_a_level_changed_at_the_front_panel_is_caught_before_output_on(expected_protocol):
+    pairs = PROBE + PREPARE_SAFE_INF + [
+        *setting("FREQ 10000"), ("FREQ?", "+1.000000000000000E+04"),
+        *setting("VOLT 2.5"), ("VOLT?", "+2.500000000000000E+00"),
+        ("OUTP:LOAD?;:VOLT?;:VOLT:OFFS?", "9.9E+37;+3.500000000000000E+00;+0.0E+00"),  # someone turned the knob
+    ]
+    with pytest.raises(ReadbackMismatch, match="amplitude reads 3.5 Vpp before OUTP ON but was set to 2.5 Vpp"), \
+            expected_protocol(pairs, max_vpp=4.0) as gen:
+        gen.prepare_safe(math.inf)
+        gen.configure_sine(10e3, 2.5)
+        gen.output_on()
+    assert "OUTP ON" not in gen.protocol.written
 
 
 def test_configure_sine_on_a_fresh_link_reads_what_it_needs_and_orders_offset_first(expected_protocol):
@@ -151,7 +170,7 @@ def test_output_load_that_did_not_change_raises(expected_protocol):
 
 def test_output_on_rechecks_load_and_levels_then_confirms(expected_protocol):
     pairs = PROBE + PREPARE_SAFE_INF + [
-        ("OUTP:LOAD?", "9.9E+37"), ("VOLT?", "+2.000000000000000E+00"), ("VOLT:OFFS?", "+0.0E+00"),
+        ("OUTP:LOAD?;:VOLT?;:VOLT:OFFS?", "9.9E+37;+2.000000000000000E+00;+0.0E+00"),
         *setting("OUTP ON"), ("OUTP?", "1"),
     ]
     with expected_protocol(pairs, max_vpp=4.0) as gen:
@@ -161,7 +180,7 @@ def test_output_on_rechecks_load_and_levels_then_confirms(expected_protocol):
 
 def test_output_on_refuses_levels_above_the_ceiling_without_switching_on(expected_protocol):
     pairs = PROBE + PREPARE_SAFE_INF + [
-        ("OUTP:LOAD?", "9.9E+37"), ("VOLT?", "+6.000000000000000E+00"), ("VOLT:OFFS?", "+0.0E+00"),
+        ("OUTP:LOAD?;:VOLT?;:VOLT:OFFS?", "9.9E+37;+6.000000000000000E+00;+0.0E+00"),
     ]
     with pytest.raises(LimitExceeded, match="6 Vpp exceeds the bench ceiling of 4 Vpp"), \
             expected_protocol(pairs, max_vpp=4.0) as gen:

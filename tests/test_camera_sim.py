@@ -185,3 +185,36 @@ def test_scene_of_another_size_is_refused_at_construction() -> None:
 
     with pytest.raises(CameraError, match="renderer draws 1280x720 frames but the camera is 320x240"):
         SimCamera(SMALL, LineMotion(), SceneRenderer(SceneStyle()))
+
+
+def test_on_captured_runs_after_the_last_frame_while_the_file_is_committed(tmp_path: Path) -> None:
+    seen: list[int] = []
+    renderer = DiskRenderer()
+    with SimCamera(SMALL, LineMotion(), renderer) as camera:
+        camera.arm(0.2, tmp_path / "step")
+        camera.trigger()
+        recording = camera.finish(on_captured=lambda: seen.append(len(renderer.calls)))
+    assert seen == [12]  # called once, with every frame in
+    assert recording.path.is_file() and sha256_file(recording.path) == recording.sha256
+
+
+def test_a_failing_on_captured_is_raised_once_the_commit_is_done(tmp_path: Path) -> None:
+    import threading
+
+    def foreign_change() -> None:
+        raise RuntimeError("the generator changed during the recording")
+
+    with SimCamera(SMALL, LineMotion(), DiskRenderer()) as camera:
+        camera.arm(0.2, tmp_path / "step")
+        camera.trigger()
+        with pytest.raises(RuntimeError, match="generator changed"):
+            camera.finish(on_captured=foreign_change)
+        assert not [t for t in threading.enumerate() if t.name == "commit-alongside"]
+        assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no half-written temporary file
+        camera.fail_next("disk error")
+        camera.arm(0.2, tmp_path / "again")
+        camera.trigger()
+        called = []
+        with pytest.raises(CameraError, match="disk error"):
+            camera.finish(on_captured=lambda: called.append(1))
+        assert called == []  # a failed recording never reports a capture

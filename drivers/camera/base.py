@@ -118,6 +118,7 @@ class Camera(ABC):
     """
 
     supports_sync: ClassVar[bool] = False
+    _on_captured: Callable[[], None] | None = None
 
     def __init__(self) -> None:
         self._is_open = False
@@ -225,13 +226,28 @@ class Camera(ABC):
         self._armed = ArmedRecording(armed.duration_s, armed.dest_stem, armed.start, armed.delay_s, at_s)
         self._trigger(self._armed)
 
-    def finish(self) -> Recording:
-        """Collect the armed recording's frames and commit its files; the camera is disarmed either way."""
+    def finish(self, on_captured: Callable[[], None] | None = None) -> Recording:
+        """Collect the armed recording's frames and commit its files; the camera is disarmed either way.
+
+        `on_captured` runs once the last frame is in: while the files are still being written where the
+        backend can (so the runner switches the drive off without waiting for the disk), else afterwards.
+        It does not run when recording fails.
+        """
         armed = self._require_armed()
+        self._on_captured = on_captured
         try:
-            return self._finish(armed)
+            recording = self._finish(armed)
+            self._captured()
+            return recording
         finally:
             self._armed = None
+            self._on_captured = None
+
+    def _captured(self) -> None:
+        """Backends call this when the last frame is in, before their files are committed (it runs at most once)."""
+        callback, self._on_captured = self._on_captured, None
+        if callback is not None:
+            callback()
 
     def disarm(self) -> None:
         """Drop an armed recording that will not be finished (an error between arm and finish)."""

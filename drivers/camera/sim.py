@@ -122,7 +122,7 @@ class SimCamera(Camera):
                 self._render_virtual(writer, n_frames, fail_at, fault, start_s)
             else:
                 self._render_realtime(writer, n_frames, fail_at, fault, start_s)
-            return writer.commit()
+            return writer.commit(alongside=self._captured)
 
     def _render_virtual(self, writer: VideoFileWriter, n_frames: int, fail_at: int | None, fault: str | None,
                         start_s: float | None) -> None:

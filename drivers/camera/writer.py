@@ -11,10 +11,11 @@ import hashlib
 import os
 import secrets
 import shutil
+import threading
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from types import TracebackType
-from typing import Self
+from typing import Callable, Self, TypeVar
 
 import cv2
 import numpy as np
@@ -27,6 +28,7 @@ FOURCC_FOR_CODEC: dict[Codec, int] = {
     "FFV1": cv2.VideoWriter_fourcc(*"FFV1"),
     "raw": 0,  # fourcc 0 with the FFMPEG backend = uncompressed rawvideo in AVI
 }
+R = TypeVar("R")
 TIMESTAMPS_SUFFIX = ".timestamps.csv"
 TIMESTAMPS_HEADER = "frame,t_s"
 _HASH_CHUNK = 1 << 20
@@ -108,6 +110,68 @@ def write_text_atomically(path: Path, text: str, what: str) -> None:
         ) from err
 
 
+def run_alongside(work: Callable[[], R], here: Callable[[], None]) -> R:
+    """Run `work` on a thread while `here` runs on this one; return `work`'s result.
+
+    The thread is always joined before this returns or raises (a Ctrl-C meanwhile is raised after it), so
+    nobody cleans up files the thread is still writing. `here`'s exception wins over `work`'s.
+    """
+    outcome: dict[str, object] = {}
+
+    def target() -> None:
+        try:
+            outcome["result"] = work()
+        except BaseException as exc:  # noqa: BLE001 - handed to the caller below
+            outcome["error"] = exc
+
+    thread = threading.Thread(target=target, name="commit-alongside", daemon=True)
+    thread.start()
+    raised: BaseException | None = None
+    try:
+        here()
+    except BaseException as exc:  # noqa: BLE001 - re-raised once the thread is done
+        raised = exc
+    while thread.is_alive():
+        try:
+            thread.join()
+        except BaseException as exc:  # noqa: BLE001 - e.g. Ctrl-C while joining: raise it afterwards
+            raised = raised or exc
+    if raised is not None:
+        raise raised
+    if "error" in outcome:
+        raise outcome["error"]  # type: ignore[misc]
+    return outcome["result"]  # type: ignore[return-value]
+
+
+class WriteBehind:
+    """Flushes a file that another library is writing to disk every `interval_s`, on a thread of its own.
+
+    The fsync that makes a recording durable then finds only the last fraction of a second unwritten, so
+    finishing a step does not wait for the whole video to reach the disk (fdatasync releases the GIL).
+    """
+
+    def __init__(self, path: Path, interval_s: float = 0.1) -> None:
+        self._fd = os.open(path, os.O_RDONLY)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, args=(interval_s,), name="video-write-behind", daemon=True)
+        self._thread.start()
+
+    def _run(self, interval_s: float) -> None:
+        while not self._stop.wait(interval_s):
+            try:
+                os.fdatasync(self._fd)
+            except OSError:
+                return  # the final fsync reports the error
+
+    def stop(self) -> None:
+        """End the flushing and close the descriptor (the caller's own fsync follows)."""
+        if self._stop.is_set():
+            return
+        self._stop.set()
+        self._thread.join()
+        os.close(self._fd)
+
+
 class _Sidecars:
     """Extra per-frame tables a backend stores beside the recording (e.g. frame counters), placed with it."""
 
@@ -160,6 +224,7 @@ class VideoFileWriter(_Sidecars):
         self._temp = partial_path(self.path)
         ensure_not_taken(self.path)
         self._writer: cv2.VideoWriter | None = None
+        self._flusher: WriteBehind | None = None
         self._is_color: bool | None = None
         self._times_s: list[float] = []
         self._finished = False
@@ -187,12 +252,22 @@ class VideoFileWriter(_Sidecars):
         if self._on_frame is not None:
             self._on_frame(len(self._times_s) - 1, frame, float(t_s))
 
-    def commit(self) -> Recording:
-        """Close the file, fsync it, write the sidecar, rename both into place and describe the result."""
+    def commit(self, alongside: Callable[[], None] | None = None) -> Recording:
+        """Close the file, fsync it, write the sidecar, rename both into place and describe the result.
+
+        `alongside` (e.g. switching the drive off once the last frame is in) runs on this thread while the
+        files are committed on another, so neither waits for the other.
+        """
+        if alongside is None:
+            return self._commit()
+        return run_alongside(self._commit, alongside)
+
+    def _commit(self) -> Recording:
         if self._writer is None:
             raise CameraError(f"no frames were written to {self.path}", "check that the camera delivers frames")
         self._writer.release()
         self._writer = None
+        self._stop_flushing()
         self._finished = True
         sidecar = timestamps_path_for(self.path)
         sidecars: list[Path] = []
@@ -239,8 +314,14 @@ class VideoFileWriter(_Sidecars):
         if self._writer is not None:
             self._writer.release()
             self._writer = None
+        self._stop_flushing()
         self._finished = True
         self._temp.unlink(missing_ok=True)
+
+    def _stop_flushing(self) -> None:
+        if self._flusher is not None:
+            self._flusher.stop()
+            self._flusher = None
 
     def __enter__(self) -> Self:
         return self
@@ -281,6 +362,7 @@ class VideoFileWriter(_Sidecars):
             )
         self._writer = writer
         self._is_color = is_color
+        self._flusher = WriteBehind(self._temp)
 
 
 IMAGE_FOLDER_SUFFIX = ".frames"
