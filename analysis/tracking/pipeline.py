@@ -23,7 +23,6 @@ from labrig.analysis.tracking.heading import body_axis_deg
 from labrig.analysis.tracking.options import TrackOptions
 from labrig.analysis.tracking.tracker import AT_EDGE, FOUND_STATUSES, MASKED_FLAG, NOT_FOUND, DotTracker, Fix
 from labrig.analysis.video import VideoError, open_video
-from labrig.analysis.video.prefetch import prefetched
 
 TRACK_COLUMNS = ["frame", "t_s", "x_px", "y_px", "x_mm", "y_mm", "found", "quality", "status", "flags"]
 # Largest bias of the position against the dot's sub-pixel phase, as tests/test_tracking_phase.py bounds it
@@ -102,11 +101,8 @@ def write_track_csv(track: pd.DataFrame, path: str | Path) -> Path:
 
 
 def analyze_video(path: str | Path, options: TrackOptions | None = None,
-                  progress: Progress | None = None, prefetch: bool = True) -> VideoAnalysis:
-    """Track the dot through the video at `path` and summarise its motion; see the module docstring.
-
-    `prefetch` decodes the next frames on a helper thread while these are tracked (same results).
-    """
+                  progress: Progress | None = None) -> VideoAnalysis:
+    """Track the dot through the video at `path` and summarise its motion; see the module docstring."""
     options = options or TrackOptions()
     path = Path(path)
     tracker = DotTracker(options)
@@ -119,7 +115,7 @@ def analyze_video(path: str | Path, options: TrackOptions | None = None,
     with open_video(path, fps=options.fps) as source:
         total = source.frame_count
         try:
-            for index, t_s, frame in prefetched(source) if prefetch else source:
+            for index, t_s, frame in source:
                 if first_frame is None:
                     first_frame = np.array(frame, copy=True)
                 fix = tracker.update(frame)
