@@ -1,8 +1,9 @@
-"""Contact forces and switching tests of the dry-friction model, shared by the reference integrator.
+"""Contact forces and switching tests of the dry-friction model: the reference integrator's own formulation.
 
 Moment balance on the massless leg ties the ground force (f, N) to the joint torque tau:
 R sin(theta) f - R cos(theta) N = tau. Stick adds "tip acceleration = 0"; slip in direction s adds
-f = -mu_k s N (or -mu_k s |N| with normal="abs").
+f = -mu_k s N (or -mu_k s |N| with normal="abs"). The law's structure (events, transitions) is `laws.LAWS`;
+`ContactModel` implements its forces (`laws.ContactForces`).
 """
 
 from __future__ import annotations
@@ -11,21 +12,22 @@ import math
 
 from labrig.analysis.errors import AnalysisError
 from labrig.analysis.model.drive import Drive
+from labrig.analysis.model.laws import LAWS
 from labrig.analysis.model.params import RobotParams
-from labrig.analysis.model.regimes import NORMAL_MODES, Regime
+from labrig.analysis.model.regimes import Regime
 
 
 class ContactModel:
-    """Forces and switching tests for one robot, drive and normal-force convention."""
+    """Forces and switching tests for one robot, drive and contact law (`spec`, from `laws.LAWS`)."""
 
     def __init__(self, p: RobotParams, drive: Drive, normal: str) -> None:
-        if normal not in NORMAL_MODES:
+        if normal not in LAWS:
             raise AnalysisError(f"unknown normal-force mode {normal!r} — use 'signed', 'abs' or 'unilateral'")
         self.p = p
         self.drive = drive
         self.normal = normal
-        self.use_abs = normal == "abs"
-        self.unilateral = normal == "unilateral"
+        self.spec = LAWS[normal]
+        self.use_abs = self.spec.abs_friction
         self.drive_accel = -drive.sign * drive.amplitude * drive.omega**2
         #: Force margin guarding stick -> slip against grazing (1e-9 of the largest normal load).
         self.tol_force = 1e-9 * p.mass * (p.g + drive.amplitude * drive.omega**2)
@@ -48,7 +50,9 @@ class ContactModel:
         return c * load + s * tau_r, s * load - c * tau_r
 
     def slip_sigma(self, delta: float, theta_dot: float) -> float:
-        """Sign of N in slip (it is the sign of -tau); only used by normal="abs"."""
+        """sigma of a slip starting here: the sign of N (that of -tau) under an |N| law, else 1."""
+        if not self.use_abs:
+            return 1.0
         return -1.0 if self.torque(delta, theta_dot) > 0.0 else 1.0
 
     def slip_forces(self, delta: float, theta_dot: float, direction: int, sigma: float) -> tuple[float, float]:
@@ -70,7 +74,7 @@ class ContactModel:
         p = self.p
         f, normal = self.stick_forces(t, delta, theta_dot)
         bearing = abs(normal) if self.use_abs else normal
-        sigma = self.slip_sigma(delta, theta_dot) if self.use_abs else 1.0
+        sigma = self.slip_sigma(delta, theta_dot)
         f_back, _ = self.slip_forces(delta, theta_dot, -1, sigma)
         f_fwd, _ = self.slip_forces(delta, theta_dot, +1, sigma)
         # Tip acceleration the slip equations would give, in force units; its sign must match the slip.

@@ -1,9 +1,11 @@
 """Contact laws of the fast engine: what each regime integrates, which events it watches, what an event does.
 
 The integrator in `fast.py` only steps `rhs(r, ...)`, evaluates `event_values(r, ...)` and calls
-`after_event(kind, ...)`; it never asks what a regime means. A new law adds its code to `LAW_CODES`, its
-events to `watched` and its transitions to `after_event` (the reference engine's counterpart is
-`contact.ContactLaw`). State q = (x_l, phi, x_l', phi') with phi = theta - theta_bar, in every regime.
+`after_event(kind, ...)`; it never asks what a regime means. The structure of every law (events watched per
+regime, what each event does) is `laws.LAWS`; these kernels branch on its integer codes and must agree with
+it (`watched`, `after_event`; tests/test_model_laws.py checks every law x regime). The numerics here are the
+fast engine's own; the reference's are in `contact.ContactModel`. State q = (x_l, phi, x_l', phi') with
+phi = theta - theta_bar, in every regime.
 """
 
 from __future__ import annotations
@@ -11,16 +13,21 @@ from __future__ import annotations
 import math
 
 from labrig.analysis.model._jit import jit
+from labrig.analysis.model.laws import ABS, LAWS, NO_EVENT, SIGNED, UNILATERAL, EventKind
+from labrig.analysis.model.regimes import Regime
 
 _FAST = {"contract", "arcp", "nsz"}
 
-# Regimes (the reference's Regime values, plus flight).
-STICK, FORWARD, BACKWARD, FLIGHT = 0, 1, -1, 2
-# Event kinds: stick -> slip backward / forward, the sliding tip stops, N reaches 0 in slip, N reaches 0 in stick.
-EV_SLIP_BACKWARD, EV_SLIP_FORWARD, EV_TIP_STOPS, EV_NORMAL_ZERO, EV_STICK_LIFTS, EV_NONE = 0, 1, 2, 3, 4, -1
-# Contact laws: the paper's signed N (bilateral), |N| in the friction laws, unilateral (the tip may lift off).
-LAW_SIGNED, LAW_ABS, LAW_UNILATERAL = 0, 1, 2
-LAW_CODES = {"signed": LAW_SIGNED, "abs": LAW_ABS, "unilateral": LAW_UNILATERAL}
+# Regimes, event kinds and law codes as plain ints for the kernels (values from `Regime` and `laws`).
+STICK, FORWARD, BACKWARD, FLIGHT = (int(r) for r in (Regime.STICK, Regime.FORWARD, Regime.BACKWARD, Regime.FLIGHT))
+# stick -> slip backward / forward, the sliding tip stops, N reaches 0 in slip, N reaches 0 in stick
+EV_SLIP_BACKWARD, EV_SLIP_FORWARD, EV_TIP_STOPS, EV_NORMAL_ZERO, EV_STICK_LIFTS = (
+    int(k) for k in (EventKind.SLIP_BACKWARD, EventKind.SLIP_FORWARD, EventKind.TIP_STOPS, EventKind.NORMAL_ZERO,
+                     EventKind.STICK_LIFTS))
+EV_NONE = NO_EVENT
+# the paper's signed N (bilateral), |N| in the friction laws, unilateral (the tip may lift off)
+LAW_SIGNED, LAW_ABS, LAW_UNILATERAL = SIGNED.code, ABS.code, UNILATERAL.code
+LAW_CODES = {name: spec.code for name, spec in LAWS.items()}
 
 # Indices into the constants tuple C built by `fast.run_constants`.
 _R, _KM, _ZM, _DB, _CB, _SB, _MUK, _MUS, _TOL, _G, _AW2, _OM, _PH, _LAW, _S0, _TB, _IR = range(17)
@@ -111,7 +118,8 @@ def margins(G, phi, w, C):
 
 @jit(fastmath=_FAST)
 def watched(r, C):
-    """The (up to three) event kinds regime r watches under the law in C; EV_NONE fills unused slots."""
+    """The (up to three) event kinds contact regime r watches under the law in C, as `laws.LAWS` lists them;
+    EV_NONE fills unused slots. Flight watches none (`fast_flight` integrates it to touchdown)."""
     law = C[_LAW]
     if r == STICK:
         return EV_SLIP_BACKWARD, EV_SLIP_FORWARD, EV_STICK_LIFTS if law == LAW_UNILATERAL else EV_NONE
@@ -178,7 +186,8 @@ def slip_sign(phi, w, C):
 
 @jit(fastmath=_FAST)
 def after_event(kind, r, sig, G, qe, C):
-    """(new regime, sig, state, tip starts from rest) once event `kind` fired in regime r at state qe."""
+    """(new regime, sig, state, tip starts from rest) once event `kind` fired in regime r at state qe: the
+    `laws.Effect` of that kind under the law in C (flip sigma, lift off, slip, decide from rest)."""
     if kind == EV_NORMAL_ZERO and C[_LAW] == LAW_ABS:  # same slip, other friction branch
         return r, -sig, qe, False
     if kind == EV_NORMAL_ZERO or kind == EV_STICK_LIFTS:

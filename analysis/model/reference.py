@@ -2,13 +2,14 @@
 
 Coordinates follow the paper: stick integrates (theta - theta0, theta'), slip integrates the joint's deviations
 (x - R cos theta0, y - R sin theta0, x', y'), so 1e-9 m motions keep full precision. Slow (~0.5 s per
-experimental frequency) but the yardstick for the fast engine.
+experimental frequency) but the yardstick for the fast engine. The run follows the law's structure in
+`laws.LAWS` (events watched per regime, what each does); its forces are its own (`contact.ContactModel`).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.integrate import solve_ivp
@@ -17,6 +18,7 @@ from labrig.analysis.errors import AnalysisError
 from labrig.analysis.model.contact import ContactModel
 from labrig.analysis.model.drive import Drive
 from labrig.analysis.model.equilibrium import equilibrium_deflection
+from labrig.analysis.model.laws import Effect, EventKind, Transition
 from labrig.analysis.model.params import RobotParams
 from labrig.analysis.model.reference_flight import Flight
 from labrig.analysis.model.regimes import Regime
@@ -44,6 +46,38 @@ class _Segment:
         if self.sol is None or t.size == 0:
             return np.repeat(self.state0[:, None], t.size, axis=1)
         return self.sol(t)
+
+
+#: The reference's own validity event, watched in every contact regime after the law's events: the leg angle
+#: reaches 0 or 90 deg (in slip also the friction denominator cos theta - mu_k sin theta reaches 0).
+_BREAKDOWN = "breakdown"
+
+
+def _armed(watched: tuple[EventKind, ...], functions: dict, breakdown) -> tuple[list, list]:
+    """(kinds, terminal event functions) for solve_ivp: the watched kinds' functions, then the breakdown."""
+    events = [functions[kind] for kind in watched] + [breakdown]
+    for event in events:
+        event.terminal = True
+    return [*watched, _BREAKDOWN], events
+
+
+@dataclass
+class _Walk:
+    """A run between segments: time, regime, sigma, stick tip and both coordinate sets, and what was recorded."""
+
+    t: float
+    regime: Regime
+    sigma: float
+    tip: float
+    stick_state: np.ndarray
+    slip_state: np.ndarray | None
+    segments: list[_Segment] = field(default_factory=list)
+    events: list[SwitchEvent] = field(default_factory=list)
+
+    def switch(self, new: Regime) -> None:
+        """Record the change to regime `new` at the current time and take it."""
+        self.events.append(SwitchEvent(self.t, self.regime, new))
+        self.regime = new
 
 
 class _Geometry:
@@ -178,31 +212,35 @@ class ReferenceIntegrator:
         return solve_ivp(fun, (t0, self.duration), u0, method="DOP853", rtol=self.rtol, atol=atol,
                          max_step=self.max_step, first_step=first_step, events=events, dense_output=True)
 
-    def _stick_events(self) -> list:
+    def _stick_events(self) -> tuple[list, list]:
+        """(kinds, event functions) of a stick segment: the law's watched events, then the breakdown."""
+
         def backward(t, u):
             return self.contact.switch_margins(t, u[0], u[1])[0]
 
         def forward(t, u):
             return self.contact.switch_margins(t, u[0], u[1])[1]
 
+        def lifts(t, u):
+            return self.contact.stick_forces(t, u[0], u[1])[1]
+
         def breakdown(t, u):
             theta = self.p.theta0 + u[0]
             return min(theta, math.pi / 2 - theta)
 
-        def lifts(t, u):
-            return self.contact.stick_forces(t, u[0], u[1])[1]
-
-        events = [backward, forward, breakdown] + ([lifts] if self.contact.unilateral else [])
-        for event in events:
-            event.terminal = True
+        functions = {EventKind.SLIP_BACKWARD: backward, EventKind.SLIP_FORWARD: forward,
+                     EventKind.STICK_LIFTS: lifts}
+        for event in (*functions.values(), breakdown):
             event.direction = -1
-        return events
+        return _armed(self.contact.spec.watched[Regime.STICK], functions, breakdown)
 
-    def _slip_events(self, direction: int, sigma: float) -> list:
+    def _slip_events(self, direction: int, sigma: float) -> tuple[list, list]:
+        """(kinds, event functions) of a slip segment: the law's watched events, then the breakdown."""
+
         def stops(t, u):
             return self._tip_velocity(u)
 
-        def normal_flips(t, u):
+        def normal_zero(t, u):
             delta, _theta, theta_dot = self._slip_kinematics(u)
             return -sigma * self.contact.torque(delta, theta_dot)
 
@@ -214,108 +252,115 @@ class ReferenceIntegrator:
                 margin = min(margin, math.cos(theta) - self.p.mu_k * math.sin(theta))
             return margin
 
-        stops.terminal, stops.direction = True, -direction
-        normal_flips.terminal, normal_flips.direction = True, -1
-        breakdown.terminal, breakdown.direction = True, -1
-        events = [stops, breakdown]
-        if self.contact.use_abs or self.contact.unilateral:
-            events.append(normal_flips)
-        return events
+        stops.direction = -direction
+        normal_zero.direction = breakdown.direction = -1
+        functions = {EventKind.TIP_STOPS: stops, EventKind.NORMAL_ZERO: normal_zero}
+        return _armed(self.contact.spec.watched[Regime(direction)], functions, breakdown)
 
+    # --- the run: segments of constant regime, each ended by an event the law names --------------------
     def run(self) -> SimulationResult:
         """Integrate from rest (tip at x_l = 0, leg at `start_deflection`) to `duration`."""
-        contact = self.contact
-        micro = 1e-7 * self.period
-        t = 0.0
-        stick_state = np.array([self.start_deflection, 0.0])
-        tip = 0.0
-        regime = contact.decide(t, *stick_state)
-        segments: list[_Segment] = []
-        events: list[SwitchEvent] = []
-        slip_state = self._to_slip(tip, stick_state) if regime != Regime.STICK else None
-        sigma = contact.slip_sigma(*stick_state) if contact.use_abs else 1.0
-        while t < self.duration:
-            if len(segments) > self.max_segments:
+        walk = self._start()
+        while walk.t < self.duration:
+            if len(walk.segments) > self.max_segments:
                 raise AnalysisError(
-                    f"more than {self.max_segments} stick/slip switches by t = {t:.6g} s (chattering)"
+                    f"more than {self.max_segments} stick/slip switches by t = {walk.t:.6g} s (chattering)"
                     " — check mu_s >= mu_k and the drive amplitude"
                 )
-            if contact.unilateral and regime != Regime.STICK:
-                t, regime, flown = self._flight_phase(t, regime, slip_state, segments, events)
-                if flown is not None:
-                    slip_state, stick_state, tip = flown
-                    continue
-            if regime == Regime.STICK:
-                sol = self._solve(self._stick_rhs, t, stick_state, self.atol_stick, self._stick_events(), micro)
-            else:
-                rhs = (lambda tt, uu, d=int(regime), sg=sigma: self._slip_rhs(tt, uu, d, sg))
-                sol = self._solve(rhs, t, slip_state, self.atol_slip, self._slip_events(int(regime), sigma), micro)
-            if sol.status < 0:
-                raise AnalysisError(f"the reference integrator failed at t = {t:.6g} s ({sol.message})"
-                                    " — shorten the run or report this parameter set")
-            t_end = float(sol.t[-1])
-            u_end = sol.y[:, -1].copy()
-            segments.append(_Segment(t, t_end, regime, sigma, tip, sol.sol, sol.y[:, 0].copy()))
-            if sol.status == 0:
+            if walk.regime == Regime.FLIGHT:
+                self._flight(walk)
+            elif (walk.regime == Regime.STICK or not self._fires_at_slip_start(walk)) and not self._segment(walk):
                 break
-            fired = [i for i, times in enumerate(sol.t_events) if len(times)]
-            index = fired[0]
-            t = t_end
-            if regime == Regime.STICK:
-                stick_state = u_end
-                _check_theta(self.p.theta0 + stick_state[0], t)
-                if index == 2:
-                    continue
-                if index == 3:  # unilateral: N reached 0 in stick, the tip lifts off
-                    slip_state = self._to_slip(tip, stick_state)
-                    events.append(SwitchEvent(t, regime, Regime.FLIGHT))
-                    regime = Regime.FLIGHT
-                    continue
-                new = Regime.BACKWARD if index == 0 else Regime.FORWARD
-                sigma = contact.slip_sigma(*stick_state) if contact.use_abs else 1.0
-                slip_state = self._to_slip(tip, stick_state)
-            else:
-                delta, theta, theta_dot = self._slip_kinematics(u_end)
-                _check_theta(theta, t)
-                if index == 1:
-                    raise ModelBreakdown(t, "the slip normal force diverges")
-                if index == 2 and contact.unilateral:  # N reached 0: the tip lifts off
-                    slip_state = u_end
-                    events.append(SwitchEvent(t, regime, Regime.FLIGHT))
-                    regime = Regime.FLIGHT
-                    continue
-                if index == 2:  # N changes sign under normal="abs": same regime, other friction branch
-                    sigma = -sigma
-                    slip_state = u_end
-                    continue
-                tip, stick_state = self._to_stick(u_end)
-                new = contact.decide(t, *stick_state, ended=regime)
-                if new != Regime.STICK:
-                    sigma = contact.slip_sigma(*stick_state) if contact.use_abs else 1.0
-                    slip_state = self._to_slip(tip, stick_state)
-            events.append(SwitchEvent(t, regime, new))
-            regime = new
-        return self._result(segments, events)
+        return self._result(walk.segments, walk.events)
 
-    # --- flight (unilateral law) -------------------------------------------------------------------
-    def _flight_phase(self, t: float, regime: Regime, u: np.ndarray, segments: list[_Segment],
-                      events: list[SwitchEvent]) -> tuple[float, Regime, tuple | None]:
-        """Lift off if the slip would need N < 0, fly to touchdown; (t, regime, None if no flight else
-        (slip state, stick state, tip) after touchdown). At the run's end t is the duration."""
-        if regime != Regime.FLIGHT:
-            if not self._pulls(u):
-                return t, regime, None
-            events.append(SwitchEvent(t, regime, Regime.FLIGHT))
-        flight, t_end = self._fly(t, u)
-        segments.append(_Segment(t, t_end, Regime.FLIGHT, 1.0, 0.0, flight, u.copy()))
+    def _start(self) -> _Walk:
+        """At rest at `start_deflection`, tip at 0, in the regime the margins decide."""
+        stick_state = np.array([self.start_deflection, 0.0])
+        regime = self.contact.decide(0.0, *stick_state)
+        slip_state = self._to_slip(0.0, stick_state) if regime != Regime.STICK else None
+        return _Walk(0.0, regime, self.contact.slip_sigma(*stick_state), 0.0, stick_state, slip_state)
+
+    def _segment(self, walk: _Walk) -> bool:
+        """Integrate the current contact regime to its first event and apply it; False once the run ends."""
+        micro = 1e-7 * self.period
+        if walk.regime == Regime.STICK:
+            kinds, events = self._stick_events()
+            sol = self._solve(self._stick_rhs, walk.t, walk.stick_state, self.atol_stick, events, micro)
+        else:
+            direction, sigma = int(walk.regime), walk.sigma
+            kinds, events = self._slip_events(direction, sigma)
+            rhs = (lambda tt, uu: self._slip_rhs(tt, uu, direction, sigma))
+            sol = self._solve(rhs, walk.t, walk.slip_state, self.atol_slip, events, micro)
+        if sol.status < 0:
+            raise AnalysisError(f"the reference integrator failed at t = {walk.t:.6g} s ({sol.message})"
+                                " — shorten the run or report this parameter set")
+        t_end = float(sol.t[-1])
+        u_end = sol.y[:, -1].copy()
+        walk.segments.append(_Segment(walk.t, t_end, walk.regime, walk.sigma, walk.tip, sol.sol, sol.y[:, 0].copy()))
+        if sol.status == 0:
+            return False
+        fired = [kind for kind, times in zip(kinds, sol.t_events) if len(times)]
+        walk.t = t_end
+        self._after(walk, fired[0], u_end)
+        return True
+
+    def _after(self, walk: _Walk, kind: EventKind | str, u_end: np.ndarray) -> None:
+        """Handle the event `kind` that ended a contact segment in state u_end (its regime's coordinates)."""
+        if walk.regime == Regime.STICK:
+            walk.stick_state = u_end
+            _check_theta(self.p.theta0 + u_end[0], walk.t)
+            if kind is _BREAKDOWN:  # grazed the angle bound without leaving it: stick on
+                return
+        else:
+            _delta, theta, _theta_dot = self._slip_kinematics(u_end)
+            _check_theta(theta, walk.t)
+            if kind is _BREAKDOWN:
+                raise ModelBreakdown(walk.t, "the slip normal force diverges")
+        self._apply(walk, self.contact.spec.transitions[kind], u_end)
+
+    def _apply(self, walk: _Walk, transition: Transition, u_end: np.ndarray) -> None:
+        """The law's transition at the current time; u_end is the state in the current regime's coordinates."""
+        if transition.effect is Effect.FLIP_SIGMA:
+            walk.sigma = -walk.sigma
+            walk.slip_state = u_end
+            return
+        if transition.effect is Effect.LIFT_OFF:
+            walk.slip_state = self._to_slip(walk.tip, u_end) if walk.regime == Regime.STICK else u_end
+            walk.switch(Regime.FLIGHT)
+            return
+        if transition.effect is Effect.SLIP:
+            new = transition.to
+        else:  # Effect.DECIDE: the sliding tip stopped
+            walk.tip, walk.stick_state = self._to_stick(u_end)
+            new = self.contact.decide(walk.t, *walk.stick_state, ended=walk.regime)
+        if new != Regime.STICK:
+            walk.sigma = self.contact.slip_sigma(*walk.stick_state)
+            walk.slip_state = self._to_slip(walk.tip, walk.stick_state)
+        walk.switch(new)
+
+    def _fires_at_slip_start(self, walk: _Walk) -> bool:
+        """Apply an event the law checks as a slip begins if it is already past zero (see `LawSpec`)."""
+        past_zero = {EventKind.NORMAL_ZERO: self._pulls}
+        for kind in self.contact.spec.checked_at_slip_start:
+            if past_zero[kind](walk.slip_state):
+                self._apply(walk, self.contact.spec.transitions[kind], walk.slip_state)
+                return True
+        return False
+
+    # --- flight (a law that lifts off) -----------------------------------------------------------------
+    def _flight(self, walk: _Walk) -> None:
+        """Fly from lift-off to touchdown (or the run's end) in closed form; touchdown picks the regime."""
+        flight, t_end = self._fly(walk.t, walk.slip_state)
+        walk.segments.append(_Segment(walk.t, t_end, Regime.FLIGHT, 1.0, 0.0, flight, walk.slip_state.copy()))
+        walk.t = min(t_end, self.duration)
         if t_end >= self.duration:
-            return self.duration, Regime.FLIGHT, (u, np.zeros(2), 0.0)
-        slip_state, new, stick_state, tip = self._touchdown(flight, t_end)
-        events.append(SwitchEvent(t_end, Regime.FLIGHT, new))
-        return t_end, new, (slip_state, stick_state, tip)
+            return
+        walk.slip_state, new, walk.stick_state, walk.tip = self._touchdown(flight, t_end)
+        walk.switch(new)
 
     def _pulls(self, u: np.ndarray) -> bool:
-        """Whether the slip at body deviations u needs a pulling ground (N < 0, i.e. tau > 0)."""
+        """Whether the slip at body deviations u needs a pulling ground (N < 0, i.e. tau > 0): the event
+        NORMAL_ZERO already past zero as a slip starts (a law that checks it has sigma = 1)."""
         delta, _theta, theta_dot = self._slip_kinematics(u)
         return self.contact.torque(delta, theta_dot) / self.p.leg_length > self.contact.tol_force
 
@@ -412,8 +457,8 @@ class ReferenceIntegrator:
         sampled = self._evaluate(segments, t)
         normal = sampled["normal_force"]
         weights = np.diff(t)
-        # under the unilateral law N is >= 0 up to the event location's rounding (~1e-9 of the largest load)
-        floor = -self.contact.tol_force if self.contact.unilateral else 0.0
+        # under a law that lifts off N is >= 0 up to the event location's rounding (~1e-9 of the largest load)
+        floor = -self.contact.tol_force if self.contact.spec.lifts_off else 0.0
         negative = 0.5 * ((normal[:-1] < floor).astype(float) + (normal[1:] < floor).astype(float))
         diagnostics = Diagnostics(
             normal_force_min=float(normal.min()),

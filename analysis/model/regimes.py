@@ -17,5 +17,3 @@ class Regime(IntEnum):
 #: Colours of the paper's phase portraits: black stick, blue tip forward, red tip backward (green: flight).
 REGIME_COLOURS: dict[Regime, str] = {Regime.STICK: "black", Regime.FORWARD: "blue", Regime.BACKWARD: "red",
                                      Regime.FLIGHT: "green"}
-
-NORMAL_MODES = ("signed", "abs", "unilateral")

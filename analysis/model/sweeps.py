@@ -25,8 +25,8 @@ from labrig.analysis.model.equilibrium import equilibrium_deflection
 from labrig.analysis.model.fast import (STATUS_BREAKDOWN, STATUS_CHATTER, STATUS_OK, base_constants, run_constants,
                                         run_speed)
 from labrig.analysis.model.fast_laws import LAW_CODES
+from labrig.analysis.model.laws import NORMAL_MODES
 from labrig.analysis.model.params import RobotParams
-from labrig.analysis.model.regimes import NORMAL_MODES
 from labrig.analysis.model.resonances import resonances
 
 if TYPE_CHECKING:
