@@ -88,6 +88,27 @@ class LawSpec:
         """Whether some event leads to flight (then N >= 0 throughout, up to event location)."""
         return any(t.effect is Effect.LIFT_OFF for t in self.transitions.values())
 
+    def switches(self) -> frozenset[tuple[Regime, Regime]]:
+        """Every (before, after) regime change the law allows; a sigma flip stays in its slip (no change)."""
+        found = set()
+        for regime, kinds in self.watched.items():
+            for kind in kinds:
+                found |= {(regime, after) for after in _afters(self.transitions[kind], regime)}
+        if self.lifts_off:  # touchdown: the tip's velocity, or a decision from rest, picks the regime
+            found |= {(Regime.FLIGHT, after) for after in (Regime.STICK, *SLIPS)}
+        return frozenset(found)
+
+
+def _afters(transition: Transition, regime: Regime) -> tuple[Regime, ...]:
+    """The regimes `transition` may lead to from `regime`."""
+    if transition.effect is Effect.SLIP:
+        return (transition.to,)
+    if transition.effect is Effect.DECIDE:  # stick, or the slip other than the one that ended
+        return tuple(r for r in (Regime.STICK, *SLIPS) if r != regime)
+    if transition.effect is Effect.LIFT_OFF:
+        return (Regime.FLIGHT,)
+    return ()
+
 
 def _validate(spec: LawSpec) -> None:
     """Reject an inconsistent spec at import: every watched event has a transition legal from its regime."""
