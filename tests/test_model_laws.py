@@ -7,10 +7,11 @@ import math
 
 import pytest
 
+from labrig.analysis.errors import AnalysisError
 from labrig.analysis.model import Drive, RobotParams, simulate
 from labrig.analysis.model import fast_laws
 from labrig.analysis.model.fast import run_constants
-from labrig.analysis.model.laws import LAWS, NO_EVENT, SLIPS, Effect, EventKind, LawSpec, Transition
+from labrig.analysis.model.laws import LAWS, NO_EVENT, NORMAL_MODES, SLIPS, Effect, EventKind, LawSpec, Transition
 from labrig.analysis.model.reference import ReferenceIntegrator
 from labrig.analysis.model.regimes import Regime
 from labrig.analysis.model.sweeps import _base_constants
@@ -120,3 +121,11 @@ def test_an_inconsistent_law_is_rejected_when_it_is_defined(change: dict, messag
     fields = {"name": "new", "code": 9, "watched": signed.watched, "transitions": signed.transitions, **change}
     with pytest.raises(ValueError, match=message.replace("|", r"\|")):
         LawSpec(**fields)
+
+
+def test_the_cli_offers_every_law_and_names_them_in_its_errors() -> None:
+    from labrig.cli.model_cmds import _NORMALS
+
+    assert _NORMALS == NORMAL_MODES
+    with pytest.raises(AnalysisError, match="unknown normal-force mode 'bilateral' — use 'signed', 'abs' or"):
+        ReferenceIntegrator(ROBOT_60, Drive.from_hz(1e-8, 35e3), 1e-4, "bilateral")

@@ -12,7 +12,7 @@ import math
 
 from labrig.analysis.errors import AnalysisError
 from labrig.analysis.model.drive import Drive
-from labrig.analysis.model.laws import LAWS
+from labrig.analysis.model.laws import LAWS, unknown_law
 from labrig.analysis.model.params import RobotParams
 from labrig.analysis.model.regimes import Regime
 
@@ -22,7 +22,7 @@ class ContactModel:
 
     def __init__(self, p: RobotParams, drive: Drive, normal: str) -> None:
         if normal not in LAWS:
-            raise AnalysisError(f"unknown normal-force mode {normal!r} — use 'signed', 'abs' or 'unilateral'")
+            raise AnalysisError(unknown_law(normal))
         self.p = p
         self.drive = drive
         self.normal = normal

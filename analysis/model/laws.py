@@ -156,6 +156,12 @@ LAWS: Mapping[str, LawSpec] = MappingProxyType({spec.name: spec for spec in (SIG
 NORMAL_MODES = tuple(LAWS)
 
 
+def unknown_law(normal: str) -> str:
+    """The one-line error for a `normal=` that names no law."""
+    names = [repr(name) for name in NORMAL_MODES]
+    return f"unknown normal-force mode {normal!r} — use {', '.join(names[:-1])} or {names[-1]}"
+
+
 class ContactForces(Protocol):
     """What an engine's own force formulation of a law provides (the reference's `contact.ContactModel`).
 

@@ -25,7 +25,7 @@ from labrig.analysis.model.equilibrium import equilibrium_deflection
 from labrig.analysis.model.fast import (STATUS_BREAKDOWN, STATUS_CHATTER, STATUS_OK, base_constants, run_constants,
                                         run_speed)
 from labrig.analysis.model.fast_laws import LAW_CODES
-from labrig.analysis.model.laws import NORMAL_MODES
+from labrig.analysis.model.laws import NORMAL_MODES, unknown_law
 from labrig.analysis.model.params import RobotParams
 from labrig.analysis.model.resonances import resonances
 
@@ -95,7 +95,7 @@ def _check_protocol(amplitude: float, duration: float, window: float, normal: st
         raise AnalysisError(f"speed window {window!r} s must lie in (0, duration = {duration:g} s]"
                             " — shorten the window or lengthen the run")
     if normal not in NORMAL_MODES:
-        raise AnalysisError(f"unknown normal-force mode {normal!r} — use 'signed', 'abs' or 'unilateral'")
+        raise AnalysisError(unknown_law(normal))
     if engine not in ENGINES:
         raise AnalysisError(f"unknown engine {engine!r} — use 'fast' or 'reference'")
 
