@@ -269,8 +269,10 @@ class ReferenceIntegrator:
                 )
             if walk.regime == Regime.FLIGHT:
                 self._flight(walk)
-            elif (walk.regime == Regime.STICK or not self._fires_at_slip_start(walk)) and not self._segment(walk):
-                break
+            elif walk.regime != Regime.STICK and self._fires_at_slip_start(walk):
+                continue  # e.g. lifted off as the slip began: fly next
+            elif not self._segment(walk):
+                break  # the segment reached the run's end
         return self._result(walk.segments, walk.events)
 
     def _start(self) -> _Walk:
