@@ -11,7 +11,8 @@ from labrig.analysis.errors import AnalysisError
 from labrig.analysis.model import Drive, RobotParams, simulate
 from labrig.analysis.model import fast_laws
 from labrig.analysis.model.fast import run_constants
-from labrig.analysis.model.laws import LAWS, NO_EVENT, NORMAL_MODES, SLIPS, Effect, EventKind, LawSpec, Transition
+from labrig.analysis.model.laws import (LAWS, NO_EVENT, NORMAL_MODES, SLIPS, ContactForces, Effect, EventKind, LawSpec,
+                                        Transition)
 from labrig.analysis.model.reference import ReferenceIntegrator
 from labrig.analysis.model.regimes import Regime
 from labrig.analysis.model.sweeps import _base_constants
@@ -82,6 +83,8 @@ def test_fast_after_event_follows_the_specs_transitions(normal: str) -> None:
 def test_the_reference_watches_the_specs_events_plus_its_breakdown(normal: str) -> None:
     spec = LAWS[normal]
     run = ReferenceIntegrator(ROBOT_60, Drive.from_hz(1e-8, 35e3), 1e-4, normal)
+    assert isinstance(run.contact, ContactForces)  # every method the protocol names
+    assert run.contact.spec is spec
     kinds, events = run._stick_events()
     assert kinds == [*spec.watched[Regime.STICK], "breakdown"] and len(events) == len(kinds)
     for direction in (1, -1):

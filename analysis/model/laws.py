@@ -13,7 +13,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from enum import Enum, IntEnum
 from types import MappingProxyType
-from typing import Protocol
+from typing import Protocol, runtime_checkable
 
 from labrig.analysis.model.regimes import Regime
 
@@ -57,7 +57,7 @@ class Transition:
     to: Regime | None = None
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # eq=False: hashed by identity (its mappings are not hashable)
 class LawSpec:
     """One contact law's structure: watched events per regime, the transition of each event kind.
 
@@ -162,6 +162,7 @@ def unknown_law(normal: str) -> str:
     return f"unknown normal-force mode {normal!r} — use {', '.join(names[:-1])} or {names[-1]}"
 
 
+@runtime_checkable
 class ContactForces(Protocol):
     """What an engine's own force formulation of a law provides (the reference's `contact.ContactModel`).
 

@@ -9,6 +9,7 @@ experimental frequency) but the yardstick for the fast engine. The run follows t
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -53,7 +54,8 @@ class _Segment:
 _BREAKDOWN = "breakdown"
 
 
-def _armed(watched: tuple[EventKind, ...], functions: dict, breakdown) -> tuple[list, list]:
+def _armed(watched: tuple[EventKind, ...], functions: dict[EventKind, Callable[[float, np.ndarray], float]],
+           breakdown: Callable[[float, np.ndarray], float]) -> tuple[list, list]:
     """(kinds, terminal event functions) for solve_ivp: the watched kinds' functions, then the breakdown."""
     events = [functions[kind] for kind in watched] + [breakdown]
     for event in events:
@@ -341,7 +343,8 @@ class ReferenceIntegrator:
         walk.switch(new)
 
     def _fires_at_slip_start(self, walk: _Walk) -> bool:
-        """Apply an event the law checks as a slip begins if it is already past zero (see `LawSpec`)."""
+        """Apply an event the law checks as a slip begins if it is already past zero (see `LawSpec`); the
+        reference has that test for NORMAL_ZERO (`_pulls`), another kind would need its own here."""
         past_zero = {EventKind.NORMAL_ZERO: self._pulls}
         for kind in self.contact.spec.checked_at_slip_start:
             if past_zero[kind](walk.slip_state):
