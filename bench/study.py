@@ -6,7 +6,8 @@ LocalCluster (processes, loopback), the 2-worker speed-up over 1 worker (goal >=
 scheduling overhead per task (the round trip of an empty task) and the 1-worker minus in-process time per task.
 The CPU cores the workers obtained (their CPU seconds / wall time) say how much of the machine they got.
 Times are the best of --repeats interleaved rounds (workers are warmed up first: compiled kernels and imports
-are not timed). Only the cluster being timed is alive (an idle cluster's housekeeping would take CPU from it), and
+are not timed); the speed-up is also given as the median over rounds of each round's own 1-worker / 2-worker
+ratio, which a drifting machine speed (a shared VM's) disturbs less than a ratio of bests taken at other moments. Only the cluster being timed is alive (an idle cluster's housekeeping would take CPU from it), and
 the clusters are the ones `--scheduler local:N` starts (`labrig.executor.local_cluster_client`).
 The machine's load average is printed: on a machine loaded beyond its cores the speed-up measures the queue.
 The machine's own ceiling is measured in the same run: a fixed pure-Python CPU loop run alone and then twice at
@@ -179,6 +180,7 @@ def main() -> None:
         jobs = [("study (model sweeps, 91 frequencies per set)", *_study(args, tmp)),
                 ("archive re-analysis (one task per video)", *_archive(args, tmp))]
         best: dict[str, dict[int, tuple[float, float]]] = {label: {} for label, _, _ in jobs}
+        walls: dict[str, dict[int, list[float]]] = {label: {1: [], 2: []} for label, _, _ in jobs}
         trip = math.nan
         for _ in range(args.repeats):  # interleaved, so a change of load hits every configuration alike
             for workers in (0, 1, 2):
@@ -188,6 +190,8 @@ def main() -> None:
                     for label, _, run in jobs:
                         executor = client.get_executor(pure=False) if client is not None else None
                         result = _timed(lambda run=run, e=executor: run(e), client)
+                        if workers:
+                            walls[label][workers].append(result[0])
                         if workers not in best[label] or result[0] < best[label][workers][0]:
                             best[label][workers] = result
         serial = {label: best[label].pop(0)[0] for label in best}
@@ -197,6 +201,10 @@ def main() -> None:
               "a fixed CPU loop, no Dask)")
         for label, tasks, _ in jobs:
             _report(label, tasks, serial[label], times[label], trip, ceiling)
+            ratios = sorted(a / b for a, b in zip(walls[label][1], walls[label][2]))
+            print(f"  per round (1-worker and 2-worker runs a few seconds apart): 2 over 1 median "
+                  f"{float(np.median(ratios)):.2f}x, range {ratios[0]:.2f}–{ratios[-1]:.2f}x over {len(ratios)} rounds "
+                  "(on a machine whose speed drifts, the figure to trust)")
 
 
 if __name__ == "__main__":

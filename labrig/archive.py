@@ -17,7 +17,8 @@ from pathlib import Path
 from typing import Any
 
 from labrig.errors import SessionError
-from labrig.reanalysis import Reanalysis, start_reanalysis, track_video, write_tracked
+from labrig.reanalysis import Reanalysis, TrackedStep, start_reanalysis, track_video, write_tracked
+from labrig.session.manifest import StepRecord
 from labrig.session.store import Session
 
 
@@ -28,7 +29,7 @@ class ArchiveJob:
     session: Session
     name: str
     root: Path
-    todo: list[tuple[str, dict[str, Any], str]]  # (video path, options, step id) for track_video
+    todo: list[tuple[str, dict[str, Any], str, str, StepRecord]]  # checked_track's arguments
     steps: int
     damaged: dict[str, str] = field(default_factory=dict)  # step id -> why its video is not trusted
 
@@ -56,17 +57,31 @@ def prepare(session: Session, options: dict[str, Any], name: str | None, skip_co
     else:
         name, root = start_reanalysis(session, name, options)
         done = set()
-    from labrig.integrity import check_record
-
-    # a video whose checksum no longer matches the journal is not analysed: `labrig resume` records it again
-    damaged = {r.step_id: why for r in records if r.step_id not in done
-               and (why := check_record(session.path, r)) is not None}
-    todo = [(str(session.video_path(r)), options, r.step_id) for r in records
-            if r.step_id not in done and r.step_id not in damaged]
+    todo = [(str(session.video_path(r)), options, r.step_id, str(session.path), r) for r in records
+            if r.step_id not in done]
     if not todo and (root / "speeds.csv").is_file() and not skip_complete:
         raise SessionError(f"analysis {name!r} already exists in {session.path.name} and is complete",
                            "choose another --name; analyses are never overwritten")
-    return ArchiveJob(session, name, root, todo, len(records), damaged)
+    return ArchiveJob(session, name, root, todo, len(records))
+
+
+@dataclass
+class Damaged:
+    """A video that was not tracked because it no longer matches its journal entry (see `checked_track`)."""
+
+    step_id: str
+    why: str
+
+
+def checked_track(video: str, options: dict[str, Any], step_id: str, session_dir: str,
+                  record: StepRecord) -> TrackedStep | Damaged:
+    """Verify the video against its journaled checksum, then track it: on the worker, which reads the file anyway,
+    so an archive's checksums are computed in parallel and not by the one writer. A video that does not match is
+    not analysed (`labrig resume` records it again)."""
+    from labrig.integrity import check_record
+
+    why = check_record(Path(session_dir), record)
+    return Damaged(step_id, why) if why is not None else track_video(video, options, step_id)
 
 
 def _finish(job: ArchiveJob) -> Reanalysis:
@@ -85,12 +100,15 @@ def run_archive(jobs: list[ArchiveJob], executor: Executor | None = None,
     """Track every job's missing videos on `executor` (None: here), write each result, derive `speeds.csv`."""
     calls = [(job, call) for job in jobs for call in job.todo]
     if executor is None:
-        results = ((job, track_video(*call)) for job, call in calls)
+        results = ((job, checked_track(*call)) for job, call in calls)
     else:
-        futures = {executor.submit(track_video, *call): job for job, call in calls}
+        futures = {executor.submit(checked_track, *call): job for job, call in calls}
         results = ((futures[f], f.result()) for f in as_completed(futures))
     for job, step in results:
-        write_tracked(job.root / "tracks", step)
+        if isinstance(step, Damaged):
+            job.damaged[step.step_id] = step.why
+        else:
+            write_tracked(job.root / "tracks", step)
         if on_done is not None:
             on_done(step.step_id)
     return [_finish(job) for job in jobs]

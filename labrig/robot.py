@@ -131,6 +131,11 @@ def _parse_overrides(overrides: Iterable[str]) -> dict[str, Any]:
 
 def load_robot(name_or_path: str, overrides: Iterable[str] = ()) -> RobotProfile:
     """Load a built-in profile (`60deg`, `45deg`) or a TOML file, then apply `key=value` overrides."""
+    return robot_variants(name_or_path, [list(overrides)])[0]
+
+
+def robot_variants(name_or_path: str, overrides: Iterable[Iterable[str]]) -> list[RobotProfile]:
+    """`load_robot` for each list of overrides, reading and parsing the profile once (a study's parameter sets)."""
     text, default_name = _read_source(name_or_path)
     try:
         data = tomllib.loads(text)
@@ -138,9 +143,11 @@ def load_robot(name_or_path: str, overrides: Iterable[str] = ()) -> RobotProfile
         raise ConfigError(f"robot profile {name_or_path!r} is not valid TOML ({exc})",
                           "fix the file's syntax (see the built-in profiles for an example)") from None
     data.setdefault("name", default_name)
-    data.update(_parse_overrides(overrides))
-    try:
-        return RobotProfile(**data)
-    except ValidationError as exc:
-        raise ConfigError(f"robot profile {name_or_path!r} is invalid ({one_line(exc)})",
-                          "fix that field in the file or with --set key=value") from None
+    profiles = []
+    for changes in overrides:
+        try:
+            profiles.append(RobotProfile(**{**data, **_parse_overrides(changes)}))
+        except ValidationError as exc:
+            raise ConfigError(f"robot profile {name_or_path!r} is invalid ({one_line(exc)})",
+                              "fix that field in the file or with --set key=value") from None
+    return profiles

@@ -103,17 +103,14 @@ def _override(name: str, value: float) -> str:
 
 def build_inputs(spec: StudySpec) -> tuple[list, list[float]]:
     """Model parameters and drive amplitude of every parameter set, validated before any work starts."""
-    from labrig.robot import load_robot
+    from labrig.robot import robot_variants
 
     names = [v.name for v in spec.vary]
     if len(set(names)) != len(names):
         raise ConfigError(f"a parameter is varied twice ({', '.join(names)})", "give each --vary name once")
-    params, amplitudes = [], []
-    for values in spec.grid():
-        profile = load_robot(spec.robot, [*spec.sets, *(_override(n, v) for n, v in zip(names, values))])
-        params.append(profile.params)
-        amplitudes.append(profile.amplitude_for(spec.volts))
-    return params, amplitudes
+    profiles = robot_variants(spec.robot, ([*spec.sets, *(_override(n, v) for n, v in zip(names, values))]
+                                           for values in spec.grid()))
+    return [p.params for p in profiles], [p.amplitude_for(spec.volts) for p in profiles]
 
 
 def study_chunk(params: Sequence, amplitudes: Sequence[float], freqs: np.ndarray,
@@ -142,13 +139,11 @@ def _chunk_frame(spec: StudySpec, first: int, values: list[tuple[float, ...]], s
     """Tidy rows of one chunk: set index, varied parameters, freq_hz, speed_mm_s, status."""
     freqs = np.asarray(spec.freq_hz)
     n_sets, n_freq = speeds.shape
-    frame = pd.DataFrame({"set": np.repeat(np.arange(first, first + n_sets), n_freq)})
-    for i, vary in enumerate(spec.vary):
-        frame[vary.name] = np.repeat([v[i] for v in values], n_freq)
-    frame["freq_hz"] = np.tile(freqs, n_sets)
-    frame["speed_mm_s"] = speeds.ravel()
-    frame["status"] = [s for row in statuses for s in row]
-    return frame
+    columns = {"set": np.repeat(np.arange(first, first + n_sets), n_freq),
+               **{vary.name: np.repeat([v[i] for v in values], n_freq) for i, vary in enumerate(spec.vary)},
+               "freq_hz": np.tile(freqs, n_sets), "speed_mm_s": speeds.ravel(),
+               "status": [s for row in statuses for s in row]}
+    return pd.DataFrame(columns)
 
 
 @dataclass(frozen=True)
@@ -207,10 +202,13 @@ def run_study(spec: StudySpec, out: Path, executor: Executor | None = None,
     if on_chunk is not None:
         on_chunk(finished, len(starts))
 
+    computed: dict[int, pd.DataFrame] = {}
+
     def store(i: int, result: tuple[np.ndarray, list[list[str]]]) -> None:
         nonlocal finished
         s = starts[i]
-        parts.write(i, _chunk_frame(spec, s, values[s:s + size], *result))
+        computed[i] = _chunk_frame(spec, s, values[s:s + size], *result)
+        parts.write(i, computed[i])
         finished += 1
         if on_chunk is not None:
             on_chunk(finished, len(starts))
@@ -222,7 +220,8 @@ def run_study(spec: StudySpec, out: Path, executor: Executor | None = None,
         futures = {executor.submit(study_chunk, *args[i]): i for i in todo}
         for future in as_completed(futures):
             store(futures[future], future.result())
-    table = pd.concat([parts.read(i) for i in range(len(starts))], ignore_index=True)
+    table = pd.concat([computed[i] if i in computed else parts.read(i) for i in range(len(starts))],
+                      ignore_index=True)
     summary = summarise(table, [v.name for v in spec.vary])
     write_text_atomic(out, table.to_csv(index=False))
     write_text_atomic(summary_path(out), summary.to_csv(index=False))
