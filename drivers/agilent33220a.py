@@ -449,7 +449,10 @@ class Agilent33220A:
 
     def output_load(self) -> float:
         """The `OUTP:LOAD` setting in Ω, math.inf for INF (the unit answers 9.9E+37)."""
-        value = self._conn.query_float("OUTP:LOAD?")
+        return self._store_load(self._conn.query_float("OUTP:LOAD?"))
+
+    def _store_load(self, value: float) -> float:
+        """An `OUTP:LOAD?` reply in Ω (math.inf for the unit's 9.9E+37), kept as the load read-back."""
         load = math.inf if value >= INF_THRESHOLD else value
         self._readbacks.store("load", load)
         return load
@@ -576,8 +579,7 @@ class Agilent33220A:
             self._check_unchanged(held, (vpp, offset))
 
     def _check_prepared_load(self, value: float) -> None:
-        load = math.inf if value >= INF_THRESHOLD else value
-        self._readbacks.store("load", load)
+        load = self._store_load(value)
         expected = self.expected_load_ohm
         assert expected is not None
         if not (math.isinf(load) if math.isinf(expected) else math.isclose(load, expected, **LOAD_TOLERANCE)):
@@ -600,13 +602,11 @@ class Agilent33220A:
     def output_state(self) -> tuple[bool, float, float, float]:
         """(output on, frequency Hz, amplitude, load Ω) in one round trip (`OUTP?;:FREQ?;:VOLT?;:OUTP:LOAD?`)."""
         commands = ["OUTP?", "FREQ?", "VOLT?", "OUTP:LOAD?"]
-        on, freq, vpp, load = self._conn.query_many(commands)
-        values = [reply_float(reply, command, self._conn) for reply, command in zip((freq, vpp, load), commands[1:])]
-        load_ohm = math.inf if values[2] >= INF_THRESHOLD else values[2]
+        on, *numbers = self._conn.query_many(commands)
+        freq, vpp, load = (reply_float(reply, command, self._conn) for reply, command in zip(numbers, commands[1:]))
         output = reply_bool(on, commands[0], self._conn)
         self._readbacks.store("output", output)
-        self._readbacks.store("load", load_ohm)
-        return output, values[0], values[1], load_ohm
+        return output, freq, vpp, self._store_load(load)
 
     # ----- checks and cache ------------------------------------------------------------------------
 
