@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from labrig.analysis.model import Drive, RobotParams, steady_state, sweep, sweep_details
+from labrig.analysis.model import STEPS_PER_CYCLE, Drive, RobotParams, steady_state, sweep, sweep_details
 from labrig.analysis.model.fast import run_constants
 from labrig.analysis.model.fast_flight import _fly, _leg
 from labrig.analysis.model.fast_laws import LAW_UNILATERAL
@@ -19,11 +19,13 @@ ROBOT_60 = RobotParams(mass=0.27e-3, leg_length=2.7e-3, theta0=math.pi / 3, kapp
 def test_unilateral_is_signed_while_the_normal_force_stays_positive() -> None:
     freqs = [9e3, 10e3]
     amplitude = 1e-9  # slips (A omega² is close to g), but N > 0 throughout
-    signed = sweep_details(ROBOT_60, freqs, amplitude)
+    steps = STEPS_PER_CYCLE["unilateral"]  # the laws' defaults differ; at equal resolution the runs are the same
+    signed = sweep_details(ROBOT_60, freqs, amplitude, steps_per_cycle=steps)
     assert np.all(signed.negative_normal_fraction == 0) and np.all(signed.normal_force_min > 0)
     assert np.all(np.abs(signed.speed) > 0) and np.all(np.isfinite(signed.first_slip_time))
     unilateral = sweep_details(ROBOT_60, freqs, amplitude, normal="unilateral")
     assert np.array_equal(unilateral.speed, signed.speed)
+    assert np.allclose(sweep(ROBOT_60, freqs, amplitude), signed.speed, rtol=1e-6, atol=0.0)
 
 
 def test_lift_off_changes_the_papers_peak() -> None:

@@ -1,4 +1,4 @@
-"""Fast compiled engine for speed sweeps: a fixed-step 5th-order Runge-Kutta on a drive-locked grid.
+"""Fast compiled engine for speed sweeps: a fixed-step 8th-order Runge-Kutta (DOP853) on a drive-locked grid.
 
 It integrates the same model as the reference but in tip coordinates q = (x_l, phi, x_l', phi') with
 phi = theta - theta_bar, so stick is the sub-case x_l' = 0 and "the tip stops" is the zero of one state
@@ -6,11 +6,11 @@ component. Steps are h = T_drive / M_r with M_r whole, so G(t) at every stage co
 each regime r steps on its own such grid, sized for its own linear resonance (stick f_theta, slip f_yp or
 f_yn), so the slow stick phases do not pay for the fast backward slip. Each step checks the contact law's
 event functions at its end, at its midpoint and, where a parabola through the three suggests a dip, at its
-minimum (on the step's cubic Hermite interpolant, so a brief excursion inside a step is not missed); a sign change is bracketed on the interpolant
-and then polished on a true Runge-Kutta sub-step from the step's start, so switching times carry the
-integrator's own accuracy. What a regime integrates and what an event does is the contact law's business
-(`fast_laws`); the unilateral law's flight phase is exact (`fast_flight`). Only the mean speed, the body x at
-each drive period and diagnostics are returned, no time series.
+minimum (on the step's cubic Hermite interpolant, so a brief excursion inside a step is not missed). A fired
+event is located on DOP853's 7th-order continuous extension of the step, and the state there is taken from
+it, so switching times carry nearly the integrator's own accuracy. What a regime integrates and what an event
+does is the contact law's business (`fast_laws`); the unilateral law's flight phase is exact (`fast_flight`).
+Only the mean speed, the body x at each drive period and diagnostics are returned, no time series.
 """
 
 from __future__ import annotations
@@ -19,10 +19,12 @@ import math
 
 import numpy as np
 
+from labrig.analysis.model._dop853_step import (INTERPOLATOR_POWER, STAGE_TIMES, STAGES, dense_component, dense_state,
+                                                dop853_dense)
+from labrig.analysis.model._dop853_step import dop853_step as _step
 from labrig.analysis.model._jit import jit
 from labrig.analysis.model.fast_flight import _A_EVENTS, _A_FIRST, _A_FLIGHT, _A_LIFT, _A_NEG, _A_NMIN, _A_XW, flight
 from labrig.analysis.model.fast_laws import (
-    _CB,
     _OM,
     _R,
     _S0,
@@ -50,49 +52,25 @@ STATUS_OK = 0
 STATUS_BREAKDOWN = 1  # theta left (0, pi/2) or the backward-slip normal force diverged
 STATUS_CHATTER = 2  # more switches than max_events (Zeno-like chattering)
 
-# Tsitouras' 5(4) pair (FSAL: the 7th stage is the rhs at the step's end); only the 5th-order weights are used.
-_C2, _C3, _C4, _C5 = 0.161, 0.327, 0.9, 0.9800255409045097
-_A21 = 0.161
-_A31, _A32 = -0.008480655492356989, 0.335480655492357
-_A41, _A42, _A43 = 2.897153057105493, -6.359448489975075, 4.3622954328695815
-_A51, _A52, _A53, _A54 = 5.325864828439257, -11.748883564062828, 7.4955393428898365, -0.09249506636175525
-_A61, _A62, _A63, _A64, _A65 = (5.86145544294642, -12.92096931784711, 8.159367898576159, -0.071584973281401,
-                                -0.028269050394068383)
-_B1, _B2, _B3, _B4, _B5, _B6 = (0.09646076681806523, 0.01, 0.4798896504144996, 1.379008574103742,
-                                -3.290069515436081, 2.324710524099774)
-_STAGE_TIMES = (0.0, _C2, _C3, _C4, _C5, 1.0)  # fractions of the step where G is needed
+# Dormand and Prince's 8th-order DOP853 (Hairer, Norsett and Wanner), coefficients as scipy ships them, written out
+# by `dop853_codegen`: 12 stages, the last at the step's end (FSAL); only the 8th-order weights are used (fixed
+# steps, no error control).
+_NS = STAGES
+_STAGE_TIMES = np.array(STAGE_TIMES)  # fractions of the step where G is needed (after t)
+_POWER = INTERPOLATOR_POWER
 
 
 @jit(fastmath=_FAST)
-def _axpy(q, h, a1, k1, a2, k2, a3, k3, a4, k4, a5, k5, a6, k6):
-    """q + h * sum(a_i k_i) for 4-tuples."""
-    return (q[0] + h * (a1 * k1[0] + a2 * k2[0] + a3 * k3[0] + a4 * k4[0] + a5 * k5[0] + a6 * k6[0]),
-            q[1] + h * (a1 * k1[1] + a2 * k2[1] + a3 * k3[1] + a4 * k4[1] + a5 * k5[1] + a6 * k6[1]),
-            q[2] + h * (a1 * k1[2] + a2 * k2[2] + a3 * k3[2] + a4 * k4[2] + a5 * k5[2] + a6 * k6[2]),
-            q[3] + h * (a1 * k1[3] + a2 * k2[3] + a3 * k3[3] + a4 * k4[3] + a5 * k5[3] + a6 * k6[3]))
-
-
-@jit(fastmath=_FAST)
-def _step(r, sig, h, G2, G3, G4, G5, G6, q, k1, C):
-    """One Tsit5 step of size h from q (rhs k1); G2..G6 are G at the stage times; returns the new state."""
-    z = (0.0, 0.0, 0.0, 0.0)
-    k2 = rhs(r, sig, G2, _axpy(q, h, _A21, k1, 0.0, z, 0.0, z, 0.0, z, 0.0, z, 0.0, z), C)
-    k3 = rhs(r, sig, G3, _axpy(q, h, _A31, k1, _A32, k2, 0.0, z, 0.0, z, 0.0, z, 0.0, z), C)
-    k4 = rhs(r, sig, G4, _axpy(q, h, _A41, k1, _A42, k2, _A43, k3, 0.0, z, 0.0, z, 0.0, z), C)
-    k5 = rhs(r, sig, G5, _axpy(q, h, _A51, k1, _A52, k2, _A53, k3, _A54, k4, 0.0, z, 0.0, z), C)
-    k6 = rhs(r, sig, G6, _axpy(q, h, _A61, k1, _A62, k2, _A63, k3, _A64, k4, _A65, k5, 0.0, z), C)
-    return _axpy(q, h, _B1, k1, _B2, k2, _B3, k3, _B4, k4, _B5, k5, _B6, k6)
-
-
-@jit(fastmath=_FAST)
-def _substep(r, sig, t, h, q, k1, C):
-    """A step of arbitrary size h from t (G from the drive directly, not the table)."""
-    return _step(r, sig, h, gravity(t + _C2 * h, C), gravity(t + _C3 * h, C), gravity(t + _C4 * h, C),
-                 gravity(t + _C5 * h, C), gravity(t + h, C), q, k1, C)
+def _substep(r, sig, t, h, q, k1, K, Gw, C):
+    """A step of arbitrary size h from t (G from the drive directly, not the table); Gw is scratch."""
+    for i in range(_NS - 1):
+        Gw[i] = gravity(t + _STAGE_TIMES[i] * h, C)
+    return _step(r, sig, h, Gw, q, k1, K, C)
 
 
 @jit(fastmath=_FAST)
 def _hermite(s, h, ya, da, yb, db):
+    """Cubic Hermite interpolant at fraction s of a step h between (ya, da) and (yb, db): the cheap detector."""
     s2 = s * s
     s3 = s2 * s
     return ((2.0 * s3 - 3.0 * s2 + 1.0) * ya + (s3 - 2.0 * s2 + s) * h * da
@@ -101,23 +79,8 @@ def _hermite(s, h, ya, da, yb, db):
 
 
 @jit(fastmath=_FAST)
-def _event_at(kind, t, q, r, sig, from_zero, s, C):
-    """Event function `kind` at state q (time t, fraction s of the step); positive means "no switch yet".
-
-    With `from_zero` the tip velocity started the step at an exact zero, which is divided out (by s) so the
-    root found is the return to zero, not the start.
-    """
-    value = event_of(kind, gravity(t, C), q[2], q[1], q[3], r, sig, C)
-    return value / s if from_zero and kind == EV_TIP_STOPS else value
-
-
-@jit(fastmath=_FAST)
-def _hermite_event(kind, s, t, h, qa, ka, qb, kb, r, sig, from_zero, C):
-    """Event function on the step's cubic Hermite interpolant at fraction s (only the components it needs)."""
-    if kind == EV_TIP_STOPS and from_zero:
-        if s <= 0.0:
-            return r * h * ka[2]
-        return r * _hermite(s, h, qa[2], ka[2], qb[2], kb[2]) / s
+def _hermite_event(kind, s, t, h, qa, ka, qb, kb, r, sig, C):
+    """Event function on the step's cubic Hermite interpolant at fraction s."""
     vl = _hermite(s, h, qa[2], ka[2], qb[2], kb[2])
     phi = _hermite(s, h, qa[1], ka[1], qb[1], kb[1])
     w = _hermite(s, h, qa[3], ka[3], qb[3], kb[3])
@@ -125,55 +88,47 @@ def _hermite_event(kind, s, t, h, qa, ka, qb, kb, r, sig, from_zero, C):
 
 
 @jit(fastmath=_FAST)
-def _bracket(kind, t, h, qa, ka, qb, kb, r, sig, from_zero, C):
-    """(s, slope): where event `kind` first turns non-positive on the interpolant (Illinois), and its slope."""
+def _dense_event(kind, s, t, h, q, k1, F, r, sig, from_zero, C):
+    """Event function on the step's continuous extension at fraction s (only the components it needs)."""
+    if kind == EV_TIP_STOPS:  # r x_l': only the tip velocity is needed
+        if not from_zero:
+            return r * dense_component(F, q, 2, s)
+        if s <= 0.0:
+            return r * h * k1[2]
+        return r * (dense_component(F, q, 2, s) - q[2]) / s
+    return event_of(kind, gravity(t + s * h, C), dense_component(F, q, 2, s), dense_component(F, q, 1, s),
+                    dense_component(F, q, 3, s), r, sig, C)
+
+
+@jit(fastmath=_FAST)
+def _bracket(kind, t, h, q, k1, F, r, sig, from_zero, C):
+    """Where event `kind` first turns non-positive on the step's continuous extension F (Illinois), as a
+    fraction of the step."""
     a = 0.0
-    fa = _hermite_event(kind, 0.0, t, h, qa, ka, qb, kb, r, sig, from_zero, C)
+    fa = _dense_event(kind, 0.0, t, h, q, k1, F, r, sig, from_zero, C)
     if fa <= 0.0:
-        return 0.0, 0.0
+        return 0.0
     b = 1.0
-    fb = _hermite_event(kind, 1.0, t, h, qa, ka, qb, kb, r, sig, from_zero, C)
-    # Secant slope through the latest unweighted values on either side (Illinois halves the stale one).
-    ga, gb = fa, fb
-    side = 0
-    for it in range(120):
-        x = (a * fb - b * fa) / (fb - fa) if it < 60 else 0.5 * (a + b)
+    fb = _dense_event(kind, 1.0, t, h, q, k1, F, r, sig, from_zero, C)
+    side = 0  # which end moved last (Illinois halves the value kept at the other)
+    for it in range(14):
+        x = (a * fb - b * fa) / (fb - fa) if it < 10 else 0.5 * (a + b)
         if not (a < x < b):
             x = 0.5 * (a + b)
-        fx = _hermite_event(kind, x, t, h, qa, ka, qb, kb, r, sig, from_zero, C)
+        fx = _dense_event(kind, x, t, h, q, k1, F, r, sig, from_zero, C)
         if fx > 0.0:
-            a, fa, ga = x, fx, fx
+            a, fa = x, fx
             if side == 1:
                 fb *= 0.5
             side = 1
         else:
-            b, fb, gb = x, fx, fx
+            b, fb = x, fx
             if side == -1:
                 fa *= 0.5
             side = -1
-        if b - a <= 1e-9:  # `_polish` takes it from here
+        if b - a <= 1e-9:
             break
-    return b, (gb - ga) / (b - a)
-
-
-@jit(fastmath=_FAST)
-def _polish(kind, t, h, s, slope, q, k1, r, sig, from_zero, C):
-    """Refine the interpolant's root s with one true sub-step; returns (s, state at s).
-
-    The event function is evaluated on the sub-step's exact state at s, the root is corrected with the
-    interpolant's slope, and the state is carried to the corrected root with one Euler step: the correction
-    is ~1e-5 of a step, so the Euler error (its square) is far below the integrator's own.
-    """
-    q1 = _substep(r, sig, t, s * h, q, k1, C)
-    if not slope < 0.0:
-        return s, q1
-    shift = -_event_at(kind, t + s * h, q1, r, sig, from_zero, s, C) / slope
-    if not (0.0 < s + shift <= 1.0) or abs(shift) > 1e-3:
-        return s, q1
-    d = rhs(r, sig, gravity(t + s * h, C), q1, C)
-    dt = shift * h
-    return s + shift, (q1[0] + dt * d[0], q1[1] + dt * d[1], q1[2] + dt * d[2], q1[3] + dt * d[3])
-
+    return b
 
 
 @jit(fastmath=_FAST)
@@ -195,12 +150,12 @@ def _gravity_table(period, steps, C):
     offsets = np.zeros(steps.size + 1, dtype=np.int64)
     for k in range(steps.size):
         offsets[k + 1] = offsets[k] + steps[k]
-    table = np.empty((offsets[-1], 5))
+    table = np.empty((offsets[-1], _NS - 1))
     for k in range(steps.size):
         h = period / steps[k]
         for j in range(steps[k]):
-            for i in range(5):
-                table[offsets[k] + j, i] = gravity((j + _STAGE_TIMES[i + 1]) * h, C)
+            for i in range(_NS - 1):
+                table[offsets[k] + j, i] = gravity((j + _STAGE_TIMES[i]) * h, C)
     return table, offsets
 
 
@@ -222,7 +177,7 @@ def _dips(kind, e0, e1, t, dt, q, k1, qb, kb, r, sig, C):
     """
     if e1 <= 0.0:
         return True
-    em = _hermite_event(kind, 0.5, t, dt, q, k1, qb, kb, r, sig, False, C)
+    em = _hermite_event(kind, 0.5, t, dt, q, k1, qb, kb, r, sig, C)
     if em <= 0.0:
         return True
     if not e0 > 0.0:
@@ -234,7 +189,7 @@ def _dips(kind, e0, e1, t, dt, q, k1, qb, kb, r, sig, C):
     s = -b / (2.0 * c)
     if not (0.0 < s < 1.0) or e0 - b * b / (4.0 * c) >= 0.5 * min(em, min(e0, e1)):
         return False
-    return _hermite_event(kind, s, t, dt, q, k1, qb, kb, r, sig, False, C) <= 0.0
+    return _hermite_event(kind, s, t, dt, q, k1, qb, kb, r, sig, C) <= 0.0
 
 
 @jit(fastmath=_FAST)
@@ -252,21 +207,21 @@ def _fired(r, e0a, e0b, ea, eb, ec, t, dt, q, k1, qb, kb, sig, C):
 
 
 @jit(fastmath=_FAST)
-def _locate(fired, t, dt, q, k1, qb, kb, r, sig, from_zero, C):
-    """(time, state, kind) of the earliest fired event: bracketed on the interpolant, polished on sub-steps."""
+def _locate(fired, t, dt, q, k1, qb, kb, r, sig, from_zero, K, F, C):
+    """(time, state, kind) of the earliest fired event, located on the step's 7th-order continuous extension."""
+    dop853_dense(r, sig, t, dt, q, qb, kb, K, F, C)
     s_event = 2.0
-    slope = 0.0
     kind = EV_NONE
     for candidate in fired:
         if candidate != EV_NONE:
-            s_c, slope_c = _bracket(candidate, t, dt, q, k1, qb, kb, r, sig, from_zero, C)
+            s_c = _bracket(candidate, t, dt, q, k1, F, r, sig, from_zero, C)
             if s_c < s_event:
-                s_event, slope, kind = s_c, slope_c, candidate
+                s_event, kind = s_c, candidate
     if s_event >= 1.0:
         return t + dt, qb, kind
     if s_event <= 0.0:
         return t, q, kind
-    s_event, qe = _polish(kind, t, dt, s_event, slope, q, k1, r, sig, from_zero, C)
+    qe = dense_state(F, q, s_event)
     return (t + s_event * dt if s_event < 1.0 else t + dt), qe, kind
 
 
@@ -319,6 +274,9 @@ def run_speed(C, duration, t_window, steps, max_events, x_periods):
     """
     period = 2.0 * math.pi / C[_OM]
     table, offsets = _gravity_table(period, steps, C)
+    K = np.empty((_NS, 4))
+    Gw = np.empty(_NS - 1)
+    F = np.empty((_POWER, 4))
     q, r, sig, from_zero, k1 = _start(C)
     _k, _n, _s, e0a, e0b, _e, _d = rhs_ext(r, sig, gravity(0.0, C), q, C)
     acc = _new_acc(q, r, t_window, C)
@@ -336,11 +294,11 @@ def run_speed(C, duration, t_window, steps, max_events, x_periods):
         dt = tb - t
         if t == n * h and not last:
             j = offsets[g] + n % M
-            Gb = table[j, 4]
-            qb = _step(r, sig, dt, table[j, 0], table[j, 1], table[j, 2], table[j, 3], Gb, q, k1, C)
+            Gb = table[j, _NS - 2]
+            qb = _step(r, sig, dt, table[j], q, k1, K, C)
         else:
             Gb = gravity(tb, C)
-            qb = _substep(r, sig, t, dt, q, k1, C)
+            qb = _substep(r, sig, t, dt, q, k1, K, Gw, C)
         kb, normal_b, sin_b, ea, eb, ec, denominator = rhs_ext(r, sig, Gb, qb, C)
         if denominator <= 0.0:
             status = STATUS_BREAKDOWN
@@ -348,7 +306,7 @@ def run_speed(C, duration, t_window, steps, max_events, x_periods):
         fired = _fired(r, e0a, e0b, ea, eb, ec, t, dt, q, k1, qb, kb, sig, C)
         if fired[0] == EV_NONE and fired[1] == EV_NONE and fired[2] == EV_NONE:
             if t < t_window <= tb:
-                acc[_A_XW] = body_x(_substep(r, sig, t, t_window - t, q, k1, C), C)
+                acc[_A_XW] = body_x(_substep(r, sig, t, t_window - t, q, k1, K, Gw, C), C)
             _record(acc, normal_b, sin_b, dt, C)
             q, k1, from_zero, t, e0a, e0b = qb, kb, False, tb, ea, eb
             n += 1
@@ -357,9 +315,9 @@ def run_speed(C, duration, t_window, steps, max_events, x_periods):
                 status = STATUS_BREAKDOWN
                 break
             continue
-        te, qe, kind = _locate(fired, t, dt, q, k1, qb, kb, r, sig, from_zero, C)
+        te, qe, kind = _locate(fired, t, dt, q, k1, qb, kb, r, sig, from_zero, K, F, C)
         if t < t_window <= te:
-            acc[_A_XW] = body_x(qe if t_window == te else _substep(r, sig, t, t_window - t, q, k1, C), C)
+            acc[_A_XW] = body_x(qe if t_window == te else _substep(r, sig, t, t_window - t, q, k1, K, Gw, C), C)
         Ge = gravity(te, C)
         _k, normal_e, sin_e, _a, _b, _c, _d = rhs_ext(r, sig, Ge, qe, C)
         _record(acc, normal_e, sin_e, te - t, C)

@@ -103,10 +103,10 @@ def _check(max_duration: float, drive: Drive) -> None:
 def steady_state(p: RobotParams, drive: Drive, *, max_duration: float = 0.1, normal: str = "signed",
                  steps_per_cycle: int | None = None) -> SteadyState:
     """Run the fast engine from rest for `max_duration` s and classify the per-period speeds (see module)."""
-    from labrig.analysis.model.sweeps import DEFAULT_STEPS_PER_CYCLE, periods_run
+    from labrig.analysis.model.sweeps import periods_run
 
     _check(max_duration, drive)
-    x, reached, status = periods_run(p, drive, max_duration, normal, steps_per_cycle or DEFAULT_STEPS_PER_CYCLE)
+    x, reached, status = periods_run(p, drive, max_duration, normal, steps_per_cycle)
     return _from_run(x, reached, status, drive.period, max_duration)
 
 

@@ -32,10 +32,12 @@ from labrig.analysis.model.resonances import resonances
 if TYPE_CHECKING:
     import pandas as pd
 
-#: Fast-engine steps per period of the current regime's own linear resonance (stick: f_theta; slip: f_yp or
-#: f_yn), with at least a quarter as many per drive period. 80 keeps every converged point of the paper's
-#: 1-kHz grid within 1e-3 of the reference (bench/model_sweep.py prints the figures).
-DEFAULT_STEPS_PER_CYCLE = 80
+#: Fast-engine (DOP853) steps per period of the current regime's own linear resonance (stick: f_theta; slip:
+#: f_yp or f_yn), with at least a quarter as many per drive period, per contact law: the fewest that keep every
+#: converged point of the paper's 1-kHz grid within 1e-3 of the reference for both profiles (bench/model_sweep.py
+#: prints the figures; docs/model.md says why the laws differ).
+STEPS_PER_CYCLE = {"signed": 16, "abs": 24, "unilateral": 32}
+DEFAULT_STEPS_PER_CYCLE = STEPS_PER_CYCLE["signed"]
 #: Relative change between the default and twice the resolution above which a point is "grazing": a
 #: trajectory whose switching sequence depends on rounding (the reference's value moves with its tolerance).
 GRAZING_RTOL = 1e-4
@@ -106,6 +108,11 @@ def _base_constants(p: RobotParams, normal: str) -> np.ndarray:
                           equilibrium_deflection(p), LAW_CODES[normal])
 
 
+def resolved_steps(normal: str, per_cycle: int | None) -> int:
+    """The steps per resonance period to use: `per_cycle`, or the contact law's default when None."""
+    return STEPS_PER_CYCLE.get(normal, DEFAULT_STEPS_PER_CYCLE) if per_cycle is None else int(per_cycle)
+
+
 def steps_per_cycle(p: RobotParams, omegas: np.ndarray, per_cycle: int = DEFAULT_STEPS_PER_CYCLE) -> np.ndarray:
     """Whole steps per drive period of each regime's grid, shape (n, 3): stick, slip with mu > 0, mu < 0.
 
@@ -138,7 +145,7 @@ def _chunk_kernel(base, amplitude, sign, omegas, steps, duration, t_window, max_
 
 
 def sweep_chunk(p: RobotParams, freqs_hz: np.ndarray, amplitude: float, duration: float, window: float,
-                normal: str, per_cycle: int = DEFAULT_STEPS_PER_CYCLE, sign: int = 1) -> np.ndarray:
+                normal: str, per_cycle: int | None = None, sign: int = 1) -> np.ndarray:
     """Fast engine on one chunk, in this thread; rows (speed, N_min, max lift, fraction N<0, status, first slip).
 
     Top-level and picklable, so chunks can be farmed out to worker processes. The compiled loop releases
@@ -146,7 +153,7 @@ def sweep_chunk(p: RobotParams, freqs_hz: np.ndarray, amplitude: float, duration
     """
     omegas = 2.0 * math.pi * np.asarray(freqs_hz, dtype=float)
     out = np.empty((omegas.size, 6))
-    steps = steps_per_cycle(p, omegas, per_cycle)
+    steps = steps_per_cycle(p, omegas, resolved_steps(normal, per_cycle))
     _chunk_kernel(_base_constants(p, normal), float(amplitude), float(sign), omegas, steps, float(duration),
                   float(duration - window), float(_MAX_EVENTS_PER_CYCLE), out)
     out[:, 1] *= p.mass
@@ -155,11 +162,11 @@ def sweep_chunk(p: RobotParams, freqs_hz: np.ndarray, amplitude: float, duration
 
 
 def periods_run(p: RobotParams, drive: Drive, duration: float, normal: str,
-                per_cycle: int = DEFAULT_STEPS_PER_CYCLE) -> tuple[np.ndarray, float, int]:
+                per_cycle: int | None = None) -> tuple[np.ndarray, float, int]:
     """Fast engine for one drive: (body x at every drive period (NaN where not reached), time reached, status)."""
     _check_protocol(drive.amplitude, duration, duration, normal, "fast")
     omega = np.array([drive.omega])
-    steps = steps_per_cycle(p, omega, per_cycle)[0]
+    steps = steps_per_cycle(p, omega, resolved_steps(normal, per_cycle))[0]
     C = run_constants(_base_constants(p, normal), drive.amplitude, drive.omega, float(drive.sign), drive.phase)
     x = np.full(int(math.floor(duration / drive.period * (1 + 1e-12))) + 1, np.nan)
     max_ev = int(_MAX_EVENTS_PER_CYCLE * duration / drive.period) + 1000
@@ -168,7 +175,7 @@ def periods_run(p: RobotParams, drive: Drive, duration: float, normal: str,
 
 
 def steady_chunk(p: RobotParams, freqs_hz: np.ndarray, amplitude: float, max_duration: float, normal: str,
-                 per_cycle: int = DEFAULT_STEPS_PER_CYCLE, sign: int = 1) -> np.ndarray:
+                 per_cycle: int | None = None, sign: int = 1) -> np.ndarray:
     """Steady states of one chunk; rows (speed m/s, status index in STEADY_STATUSES, settled_at, breakdown_at,
     spread m/s).
 
@@ -266,22 +273,22 @@ def reference_chunk(p: RobotParams, freqs_hz: np.ndarray, amplitude: float, dura
 
 
 # --- public API ----------------------------------------------------------------------------------------------
-def _check_common(freqs_hz, amplitude: float, sign: int, per_cycle: int) -> np.ndarray:
+def _check_common(freqs_hz, amplitude: float, sign: int, per_cycle: int | None) -> np.ndarray:
     freqs = _frequencies(freqs_hz)
     if not (math.isfinite(amplitude) and amplitude >= 0.0):
         raise AnalysisError(f"drive amplitude {amplitude!r} m is not a non-negative number — give A >= 0 in metres")
     if sign not in (1, -1):
         raise AnalysisError(f"drive sign {sign!r} must be +1 or -1 — use +1 for the paper's +A cos(omega t)")
-    if int(per_cycle) < 4:
-        raise AnalysisError(f"steps_per_cycle={per_cycle!r} is too coarse — use at least 4 (default "
-                            f"{DEFAULT_STEPS_PER_CYCLE})")
+    if per_cycle is not None and int(per_cycle) < 4:
+        raise AnalysisError(f"steps_per_cycle={per_cycle!r} is too coarse — use at least 4 (or leave it out for "
+                            f"the contact law's default, {DEFAULT_STEPS_PER_CYCLE} for the paper's)")
     return freqs
 
 
 def sweep_details(p: RobotParams, freqs_hz: Sequence[float] | np.ndarray, amplitude: float,
                   duration: float = 2e-3, window: float = 1e-3, normal: str = "signed", *,
                   progress: Progress | None = None, engine: str = "fast", processes: int | None = None,
-                  steps_per_cycle: int = DEFAULT_STEPS_PER_CYCLE, sign: int = 1,
+                  steps_per_cycle: int | None = None, sign: int = 1,
                   executor: Executor | None = None, check_grazing: bool = False) -> SweepResult:
     """Speed and diagnostics per frequency for the drive sign * A cos(2 pi f t), from rest at equilibrium.
 
@@ -294,10 +301,11 @@ def sweep_details(p: RobotParams, freqs_hz: Sequence[float] | np.ndarray, amplit
     """
     freqs = _check_common(freqs_hz, float(amplitude), sign, steps_per_cycle)
     _check_protocol(float(amplitude), float(duration), float(window), normal, engine)
+    per_cycle = resolved_steps(normal, steps_per_cycle)
     if engine == "fast":
         workers = _resolve_processes(processes, freqs.size)
         work = partial(sweep_chunk, p, amplitude=float(amplitude), duration=float(duration), window=float(window),
-                       normal=normal, per_cycle=int(steps_per_cycle), sign=sign)
+                       normal=normal, per_cycle=per_cycle, sign=sign)
         size = CHUNK_SIZE
     else:
         workers = 1 if processes is None else _resolve_processes(processes, freqs.size)
@@ -307,7 +315,7 @@ def sweep_details(p: RobotParams, freqs_hz: Sequence[float] | np.ndarray, amplit
     rows = run_chunks(work, freqs, 6, _chunk_for(freqs.size, workers, executor, size), executor, workers,
                       progress)
     if check_grazing and engine == "fast":
-        rows = _mark_grazing(rows, run_chunks(partial(work, per_cycle=2 * int(steps_per_cycle)), freqs, 6,
+        rows = _mark_grazing(rows, run_chunks(partial(work, per_cycle=2 * per_cycle), freqs, 6,
                                               _chunk_for(freqs.size, workers, executor, size), executor, workers,
                                               None))
     first = rows[:, 5].copy()
@@ -328,7 +336,7 @@ def _mark_grazing(rows: np.ndarray, finer: np.ndarray) -> np.ndarray:
 def sweep(p: RobotParams, freqs_hz: Sequence[float] | np.ndarray, amplitude: float, duration: float = 2e-3,
           window: float = 1e-3, normal: str = "signed", *, progress: Progress | None = None,
           engine: str = "fast", processes: int | None = None,
-          steps_per_cycle: int = DEFAULT_STEPS_PER_CYCLE, executor: Executor | None = None) -> np.ndarray:
+          steps_per_cycle: int | None = None, executor: Executor | None = None) -> np.ndarray:
     """Mean body speed (m/s) per frequency (Hz) over the last `window` of a `duration` run, drive +A cos(omega t).
 
     This is the paper's protocol (2 ms runs, speed over the last 1 ms): a transient from rest, not the steady
@@ -360,7 +368,7 @@ class SteadySweep:
 
 def steady_sweep(p: RobotParams, freqs_hz: Sequence[float] | np.ndarray, amplitude: float, *,
                  max_duration: float = 0.1, normal: str = "signed", progress: Progress | None = None,
-                 processes: int | None = None, steps_per_cycle: int = DEFAULT_STEPS_PER_CYCLE, sign: int = 1,
+                 processes: int | None = None, steps_per_cycle: int | None = None, sign: int = 1,
                  executor: Executor | None = None) -> SteadySweep:
     """`steady_state` at every frequency (fast engine), chunked like `sweep_details`."""
     from labrig.analysis.model.steady import STEADY_STATUSES, _check
@@ -371,7 +379,7 @@ def steady_sweep(p: RobotParams, freqs_hz: Sequence[float] | np.ndarray, amplitu
         _check(float(max_duration), Drive.from_hz(float(amplitude), float(f)))
     workers = _resolve_processes(processes, int(freqs.size * max_duration / 2e-3))
     work = partial(steady_chunk, p, amplitude=float(amplitude), max_duration=float(max_duration), normal=normal,
-                   per_cycle=int(steps_per_cycle), sign=sign)
+                   per_cycle=resolved_steps(normal, steps_per_cycle), sign=sign)
     rows = run_chunks(work, freqs, 5, _chunk_for(freqs.size, workers, executor, 16), executor, workers, progress)
     status = np.array([STEADY_STATUSES[int(k)] for k in rows[:, 1]], dtype=object)
     return SteadySweep(freqs, rows[:, 0].copy(), status, rows[:, 2].copy(), rows[:, 3].copy(), rows[:, 4].copy(),
