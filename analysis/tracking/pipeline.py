@@ -21,7 +21,7 @@ from labrig.analysis import kinematics
 from labrig.analysis.calibration import Calibration
 from labrig.analysis.tracking.heading import body_axis_deg
 from labrig.analysis.tracking.options import TrackOptions
-from labrig.analysis.tracking.tracker import AT_EDGE, FOUND_STATUSES, MASKED_FLAG, NOT_FOUND, DotTracker, Fix
+from labrig.analysis.tracking.tracker import AT_EDGE, FOUND_STATUSES, MASKED_FLAG, NOT_FOUND, DotTracker
 from labrig.analysis.video import VideoError, open_video
 
 TRACK_COLUMNS = ["frame", "t_s", "x_px", "y_px", "x_mm", "y_mm", "found", "quality", "status", "flags"]
@@ -108,7 +108,7 @@ def analyze_video(path: str | Path, options: TrackOptions | None = None,
     tracker = DotTracker(options)
     frames: list[int] = []
     times: list[float] = []
-    fixes: list[Fix] = []
+    want_heading = options.forward == "auto"
     first_frame: np.ndarray | None = None
     heading_frame: tuple[np.ndarray, float, float] | None = None
     decode_problem: str | None = None
@@ -118,12 +118,12 @@ def analyze_video(path: str | Path, options: TrackOptions | None = None,
             for index, t_s, frame in source:
                 if first_frame is None:
                     first_frame = np.array(frame, copy=True)
-                fix = tracker.update(frame)
-                if fix.found and heading_frame is None and options.forward == "auto":
+                found = tracker.feed(frame)
+                if found and want_heading and heading_frame is None:
+                    fix = tracker.fix_at(tracker.frames_seen)
                     heading_frame = (np.array(frame, copy=True), fix.x, fix.y)
                 frames.append(index)
                 times.append(t_s)
-                fixes.append(fix)
                 if progress is not None:
                     progress(index + 1, total)
         except VideoError as exc:
@@ -134,17 +134,17 @@ def analyze_video(path: str | Path, options: TrackOptions | None = None,
         source_warnings = list(source.warnings)
 
     calibration = options.resolved_calibration()
-    x_px, y_px = np.array([f.x for f in fixes]), np.array([f.y for f in fixes])
-    status = [f.status for f in fixes]
-    flags = [MASKED_FLAG if f.found and f.masked > 0 else "" for f in fixes]
+    fixes = tracker.fixes()
+    x_px, y_px, status = fixes.x, fixes.y, fixes.status
+    flags = np.where(fixes.found & (fixes.masked > 0), MASKED_FLAG, "").tolist()
     if calibration is not None:
         x_mm, y_mm = calibration.to_mm(x_px, y_px)
     else:
         x_mm = y_mm = np.full(len(x_px), np.nan)
-    found = np.array([s in FOUND_STATUSES for s in status], dtype=bool)
+    found = fixes.found
     track = pd.DataFrame({"frame": np.array(frames, dtype=np.int64), "t_s": np.array(times), "x_px": x_px,
                           "y_px": y_px, "x_mm": x_mm, "y_mm": y_mm, "found": found,
-                          "quality": np.array([f.quality for f in fixes]), "status": status, "flags": flags})
+                          "quality": fixes.quality, "status": status, "flags": flags})
     warnings = source_warnings + tracker.notes + _lost_warnings(status, tracker.reacquisitions)
     if decode_problem:
         warnings.append(decode_problem)

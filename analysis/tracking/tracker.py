@@ -1,42 +1,37 @@
 """Follow the painted dot frame by frame: acquire, predict, localise in a small window, re-acquire when lost.
 
-One `DotTracker` per video; feed it frames in order with `update(frame)`. After the first fix the work per
-frame is one small-window measurement (tens of microseconds); the full-frame search runs only to acquire the
-dot and when it is lost. A frame whose fix is doubtful is reported lost with a status, never guessed.
+One `DotTracker` per video; feed it frames in order with `update(frame)` (or `feed(frame)`, then `fixes()`).
+After the first fix the work per frame is one small-window measurement, a single compiled call
+(`follow.follow`) in the steady case; the full-frame search runs only to acquire the dot and when it is lost.
+A frame whose fix is doubtful is reported lost with a status, never guessed.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import NamedTuple
 
 import cv2
 import numpy as np
 
 from labrig.analysis.errors import AnalysisError
-from labrig.analysis.tracking import blob
+from labrig.analysis.tracking import blob, follow
 from labrig.analysis.tracking.detect import Candidate, find_candidates
 from labrig.analysis.tracking.options import TrackOptions
 
-# Per-frame status values.
-OK = "ok"
-REACQUIRED = "reacquired"
-NOT_FOUND = "not-found"
-LOW_QUALITY = "low-quality"
-AT_EDGE = "at-edge"
-COVERED = "covered"  # another bright object covers too much of the dot's edge to measure it unbiased
-MISMATCH = "not-the-dot"  # a blob was there, but its size or contrast does not match the dot's
-JUMP = "jump"  # a dot-like blob too far from where the motion so far puts the dot
+# Per-frame status values (the names of follow's status codes).
+OK, REACQUIRED, NOT_FOUND, LOW_QUALITY, AT_EDGE, COVERED, MISMATCH, JUMP = follow.STATUS_NAMES
+# COVERED: another bright object covers too much of the dot's edge to measure it unbiased; MISMATCH: a blob
+# was there, but its size or contrast does not match the dot's; JUMP: a dot-like blob too far from where
+# the motion so far puts the dot.
 FOUND_STATUSES = (OK, REACQUIRED)
 REJECTED_STATUSES = (NOT_FOUND, LOW_QUALITY, AT_EDGE, COVERED, MISMATCH, JUMP)
 MASKED_FLAG = "masked"  # found, with pixels of another bright object masked out of the measurement
 
-_MAX_MASKED = 0.3  # a larger masked share of the edge annulus rejects the frame
 _AMBIGUOUS_RATIO = 0.5  # a second candidate this plausible (mass ratio) makes the first frame ambiguous
-
-_SNR_FULL = 10.0  # contrast / noise at which the signal-to-noise part of the quality saturates
-_MIN_AREA = 3
+_CODE = {name: code for code, name in enumerate(follow.STATUS_NAMES)}
+_NAMES = np.array(follow.STATUS_NAMES, dtype=object)
+_SATURATION = {np.dtype(np.uint8): 255.0, np.dtype(np.uint16): 65535.0}
 
 
 class Fix(NamedTuple):
@@ -50,13 +45,23 @@ class Fix(NamedTuple):
     masked: float = 0.0
 
 
+class FixLog(NamedTuple):
+    """Every frame's fix so far, as columns (`DotTracker.fixes()`)."""
+
+    found: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    quality: np.ndarray
+    masked: np.ndarray
+    status: list[str]
+
+
 class AmbiguousDot(AnalysisError):
     """Two or more plausible dots where the dot is acquired: the tracker will not guess which one."""
 
 
-@dataclass
-class _Reference:
-    """What the dot looked like when last seen well: drives thresholds, gates and window size."""
+class _Reference(NamedTuple):
+    """What the dot looked like when last seen well (a read-only view of the tracker's state)."""
 
     area: float
     contrast: float
@@ -66,82 +71,108 @@ class _Reference:
     noise: float
     plateau_noise: float  # scatter on the dot itself: shot noise makes it larger than the surround's
 
-    def plateau_margin(self, saturation: float) -> float:
-        """How far above the dot's plateau a pixel is a foreign, brighter object; inf for a near-saturated dot."""
-        margin = max(6.0 * self.noise, 6.0 * self.plateau_noise, 0.1 * self.contrast)
-        return math.inf if self.plateau + margin >= saturation - 1.0 else margin
-
 
 _LOST = Fix(False, math.nan, math.nan, 0.0, NOT_FOUND)
 
 
 class DotTracker:
-    """Stateful tracker of one dot; `update(frame)` returns a `Fix` for each frame in order."""
+    """Stateful tracker of one dot; `update(frame)` returns a `Fix` for each frame in order (`feed(frame)` only
+    records it, for `fixes()` at the end: the steady case then makes no Python object per frame)."""
 
     def __init__(self, options: TrackOptions | None = None) -> None:
         self.options = options or TrackOptions()
         self.sign = 1.0 if self.options.polarity == "bright" else -1.0
-        self.reference: _Reference | None = None
+        self._state = follow.new_state(self.sign, self.options.low_fraction, self.options.search_px,
+                                       self.options.min_quality)
+        self._log = np.empty((1024, follow.LOG_SIZE))
+        self._steady = False  # whether `follow.follow` may try the next frame
+        self._dtype: np.dtype | None = None
+        self._saturation = math.inf
         self.reacquisitions = 0
         self.frames_seen = -1  # index of the frame being processed
-        self._last: tuple[float, float] | None = None
-        self._velocity = (0.0, 0.0)
-        self._since_fix = 0
         self._template: np.ndarray | None = None
         self._anchor = (0.0, 0.0)
         self._shape: tuple[int, int] | None = None
         self.notes: list[str] = []  # what the caller should hear about how the dot was chosen
 
     @property
+    def reference(self) -> _Reference | None:
+        """The dot's learnt appearance, once acquired."""
+        if self._state[follow.HAS_REF] == 0:
+            return None
+        return _Reference(*self._state[follow.REFERENCE].tolist())
+
+    @property
     def dot_radius_px(self) -> float | None:
         """Radius of the dot as measured (from its area at the half-way threshold), once acquired."""
-        return self.reference.radius if self.reference else None
+        return float(self._state[follow.RADIUS]) if self._state[follow.HAS_REF] else None
+
+    @property
+    def _last(self) -> tuple[float, float] | None:
+        if self._state[follow.HAS_LAST] == 0:
+            return None
+        return float(self._state[follow.LAST_X]), float(self._state[follow.LAST_Y])
+
+    @property
+    def _since_fix(self) -> int:
+        return int(self._state[follow.SINCE_FIX])
 
     def update(self, frame: np.ndarray) -> Fix:
         """Locate the dot in the next frame."""
+        self.feed(frame)
+        return self.fix_at(self.frames_seen)
+
+    def feed(self, frame: np.ndarray) -> bool:
+        """Locate the dot in the next frame and record the fix; returns whether the dot was found."""
         if frame.ndim != 2:
             raise ValueError("DotTracker needs 2-D grey frames")
+        row = self.frames_seen + 1
+        if row == len(self._log):
+            self._log = np.concatenate([self._log, np.empty_like(self._log)])
+        if frame.dtype is not self._dtype:
+            self._dtype, self._saturation = frame.dtype, _SATURATION.get(frame.dtype, math.inf)
+        if self._steady:
+            status = follow.follow(frame, self._state, self._saturation, self._log, row)
+            if status != follow.FALLBACK:
+                self.frames_seen = row
+                return status == follow.OK
         self._shape = frame.shape
-        self.frames_seen += 1
+        self.frames_seen = row
+        fix = self._locate(frame)
+        follow.advance(self._state, fix.found, fix.x, fix.y)
+        follow.record(self._log, row, fix.found, fix.x, fix.y, fix.quality, fix.masked, _CODE[fix.status])
+        self._steady = self.options.method == "centroid" and self.reference is not None
+        return fix.found
+
+    def fix_at(self, frame: int) -> Fix:
+        """The fix recorded for a frame already fed."""
+        x, y, quality, masked, code = self._log[frame].tolist()
+        return Fix(code in (follow.OK, follow.REACQUIRED), x, y, quality, follow.STATUS_NAMES[int(code)], masked)
+
+    def fixes(self) -> FixLog:
+        """Every frame's fix so far, as columns."""
+        log = self._log[:self.frames_seen + 1]
+        codes = log[:, follow.LOG_STATUS].astype(np.int64)
+        return FixLog((codes == follow.OK) | (codes == follow.REACQUIRED), log[:, follow.LOG_X].copy(),
+                      log[:, follow.LOG_Y].copy(), log[:, follow.LOG_QUALITY].copy(), log[:, follow.LOG_MASKED].copy(),
+                      _NAMES[codes].tolist())
+
+    def _locate(self, frame: np.ndarray) -> Fix:
+        """The Python path of `feed`: acquisition, following with retries, and re-acquisition."""
         if self.reference is None:
-            fix = self._acquire(frame)
-        else:
-            fix = self._follow(frame) if self.options.method == "centroid" else self._follow_template(frame)
-            if not fix.found and fix.status not in (AT_EDGE, COVERED):  # a covered dot is there: no search
-                again = self._reacquire(frame)
-                if again.found:
-                    fix = again
-                    self.reacquisitions += 1
-        self._advance(fix)
+            return self._acquire(frame)
+        fix = self._follow(frame) if self.options.method == "centroid" else self._follow_template(frame)
+        if not fix.found and fix.status not in (AT_EDGE, COVERED):  # a covered dot is there: no search
+            again = self._reacquire(frame)
+            if again.found:
+                fix = again
+                self.reacquisitions += 1
         return fix
 
     # -- state -------------------------------------------------------------------------------------------
 
-    def _advance(self, fix: Fix) -> None:
-        if not fix.found:
-            self._since_fix += 1
-            return
-        if self._last is not None and self._since_fix < 5:
-            gap = self._since_fix + 1
-            self._velocity = ((fix.x - self._last[0]) / gap, (fix.y - self._last[1]) / gap)
-        else:
-            self._velocity = (0.0, 0.0)
-        self._last = (fix.x, fix.y)
-        self._since_fix = 0
-
     def _predicted(self) -> tuple[float, float]:
-        assert self._last is not None
-        steps = self._since_fix + 1
-        return self._last[0] + self._velocity[0] * steps, self._last[1] + self._velocity[1] * steps
-
-    def _half_window(self) -> int:
-        assert self.reference is not None
-        if self.options.search_px:
-            half = self.options.search_px // 2
-        else:
-            half = max(16, int(math.ceil(1.8 * self.reference.radius + 6)))
-        growth = min(1.0 + 0.5 * self._since_fix, 4.0)
-        return int(half * growth)
+        return follow.predicted(self._state)
 
     def _window(self, cx: float, cy: float, half: int) -> tuple[int, int, int, int]:
         assert self._shape is not None
@@ -166,19 +197,19 @@ class DotTracker:
     # -- measuring ---------------------------------------------------------------------------------------
 
     def _measure(self, frame: np.ndarray, cx: float, cy: float, half: int, threshold: float,
-                 ref_area: float, retry: bool = True) -> tuple[list[float], tuple[int, int, int, int], str]:
-        """Measure the blob near (cx, cy); returns (result values in frame coords, window, status)."""
-        distance_scale = max(4.0, self.reference.radius) if self.reference else 8.0
+                 ref_area: float, retry: bool = True) -> tuple[np.ndarray, tuple[int, int, int, int], str]:
+        """Measure the blob near (cx, cy); returns (result vector in frame coords, window, status)."""
+        ref = self.reference
+        distance_scale = max(4.0, ref.radius) if ref else 8.0
+        margin = follow.plateau_margin(self._state, self._saturation)
         for _ in range(2 if retry else 1):
             window = self._window(cx, cy, half)
             x0, y0, x1, y1 = window
             if x1 - x0 < 3 or y1 - y0 < 3:
-                return [0.0] * blob.RESULT_SIZE, window, NOT_FOUND
+                return np.zeros(blob.RESULT_SIZE), window, NOT_FOUND
             roi = frame[y0:y1, x0:x1]
             result = blob.measure_blob(roi, self.sign, threshold, self.options.low_fraction, cx - x0, cy - y0,
-                                       ref_area, distance_scale, _MIN_AREA,
-                                       self._margin(frame)
-                                       ).tolist()  # Python floats are faster here
+                                       ref_area, distance_scale, follow.MIN_AREA, margin)
             if result[blob.FOUND] == 0:
                 return result, window, NOT_FOUND
             result[blob.X] += x0
@@ -190,69 +221,24 @@ class DotTracker:
                 return result, window, AT_EDGE
             if not inner:
                 return result, window, OK
-            cx, cy = result[blob.X], result[blob.Y]  # a poor prediction cut the blob: centre on it and retry
+            cx, cy = float(result[blob.X]), float(result[blob.Y])  # a poor prediction cut the blob: centre, retry
         return result, window, NOT_FOUND
 
-    def _margin(self, frame: np.ndarray) -> float:
-        if self.reference is None:
-            return math.inf
-        saturation = 255.0 if frame.dtype == np.uint8 else 65535.0 if frame.dtype == np.uint16 else math.inf
-        return self.reference.plateau_margin(saturation if self.sign > 0 else 0.0)
+    def _quality(self, result: np.ndarray) -> float:
+        """Quality in [0, 1] (see `follow.quality`)."""
+        return follow.quality(result, self._state)
 
-    def _quality(self, result: list[float]) -> float:
-        """Quality in [0, 1]: signal-to-noise, and agreement of size and contrast with the reference."""
-        contrast = result[blob.PEAK] - result[blob.BACK]
-        if contrast <= 0:
-            return 0.0
-        noise = max(result[blob.NOISE], 1e-9 * abs(result[blob.PEAK]) + 1e-12)
-        quality = min(1.0, contrast / (_SNR_FULL * noise))
-        if self.reference is not None:
-            area, ref_area = result[blob.AREA], self.reference.area
-            quality *= min(area / ref_area, ref_area / area)
-            quality *= min(1.0, contrast / (0.5 * self.reference.contrast))
-        return quality
-
-    def _accept(self, result: list[float], status: str, check_motion: bool = True) -> Fix:
+    def _accept(self, result: np.ndarray, status: str, check_motion: bool = True) -> Fix:
         """A fix only for a blob that is the dot: its size, contrast, an uncovered edge and the motion so far."""
         quality = self._quality(result)
-        masked = result[blob.MASKED]
+        masked = float(result[blob.MASKED])
+        if status == OK:
+            status = follow.STATUS_NAMES[follow.verdict(result, self._state, check_motion)]
         if status != OK:
             return Fix(False, math.nan, math.nan, quality, status, masked)
-        if masked > _MAX_MASKED or result[blob.RADIAL] == 0:
-            return Fix(False, math.nan, math.nan, quality, COVERED, masked)
-        ref = self.reference
-        if ref is not None:
-            area_ratio = result[blob.AREA] / ref.area
-            contrast_ratio = (result[blob.PEAK] - result[blob.BACK]) / ref.contrast
-            if (masked == 0 and not 0.55 <= area_ratio <= 1.8) or not 0.5 <= contrast_ratio <= 2.0:
-                return Fix(False, math.nan, math.nan, quality, MISMATCH, masked)
-            if check_motion and self._last is not None and self._since_fix < 3:
-                px, py = self._predicted()
-                if math.hypot(result[blob.X] - px, result[blob.Y] - py) > 0.6 * ref.radius + 3.0:
-                    return Fix(False, math.nan, math.nan, quality, JUMP, masked)
-        if quality < self.options.min_quality:
-            return Fix(False, math.nan, math.nan, quality, LOW_QUALITY, masked)
         if masked == 0:
-            self._learn(result)
-        return Fix(True, result[blob.X], result[blob.Y], quality, OK, masked)
-
-    def _learn(self, result: list[float], first: bool = False) -> None:
-        """Follow slow changes of illumination and size; thresholds stay half-way between dot and surround."""
-        contrast = result[blob.PEAK] - result[blob.BACK]
-        threshold = result[blob.BACK] + 0.5 * contrast
-        area = result[blob.AREA]
-        if first or self.reference is None:
-            self.reference = _Reference(area, contrast, threshold, math.sqrt(area / math.pi), result[blob.PLATEAU],
-                                        result[blob.NOISE], result[blob.PLATEAU_SIGMA])
-            return
-        ref = self.reference
-        ref.threshold = threshold
-        ref.area = 0.9 * ref.area + 0.1 * area
-        ref.contrast = 0.9 * ref.contrast + 0.1 * contrast
-        ref.plateau = 0.9 * ref.plateau + 0.1 * result[blob.PLATEAU]
-        ref.noise = 0.9 * ref.noise + 0.1 * result[blob.NOISE]
-        ref.plateau_noise = 0.9 * ref.plateau_noise + 0.1 * result[blob.PLATEAU_SIGMA]
-        ref.radius = math.sqrt(ref.area / math.pi)
+            follow.learn(self._state, result, False)
+        return Fix(True, float(result[blob.X]), float(result[blob.Y]), quality, OK, masked)
 
     # -- acquiring ---------------------------------------------------------------------------------------
 
@@ -267,14 +253,14 @@ class DotTracker:
             self._commit(frame, refined)
         return fix
 
-    def _commit(self, frame: np.ndarray, refined: list[float]) -> None:
+    def _commit(self, frame: np.ndarray, refined: np.ndarray) -> None:
         """Take the probed blob as the dot: learn its appearance (and cut the template)."""
-        self._learn(refined, first=True)
+        follow.learn(self._state, refined, True)
         if self.options.method == "template":
-            self._cut_template(frame, refined[blob.X], refined[blob.Y])
+            self._cut_template(frame, float(refined[blob.X]), float(refined[blob.Y]))
 
     def _probe_at(self, frame: np.ndarray, cx: float, cy: float, half: int, area: float = 0.0
-                  ) -> tuple[Fix, list[float]]:
+                  ) -> tuple[Fix, np.ndarray]:
         """Measure a possible dot near (cx, cy) (of about `area` px, 0 if unknown) without adopting it."""
         threshold = self._local_threshold(frame, cx, cy, half)
         result, _, status = self._measure(frame, cx, cy, half, threshold, area)
@@ -292,12 +278,13 @@ class DotTracker:
                                            result[blob.BACK] + 0.5 * contrast, result[blob.AREA])
         if status != OK:
             return Fix(False, math.nan, math.nan, self._quality(refined), status), refined
-        if refined[blob.MASKED] > _MAX_MASKED or refined[blob.RADIAL] == 0:
-            return Fix(False, math.nan, math.nan, self._quality(refined), COVERED, refined[blob.MASKED]), refined
+        masked = float(refined[blob.MASKED])
+        if masked > follow.MAX_MASKED or refined[blob.RADIAL] == 0:
+            return Fix(False, math.nan, math.nan, self._quality(refined), COVERED, masked), refined
         quality = self._quality(refined)
         if quality < self.options.min_quality:
             return Fix(False, math.nan, math.nan, quality, LOW_QUALITY), refined
-        return Fix(True, float(refined[blob.X]), float(refined[blob.Y]), quality, OK, refined[blob.MASKED]), refined
+        return Fix(True, float(refined[blob.X]), float(refined[blob.Y]), quality, OK, masked), refined
 
     def _acquire(self, frame: np.ndarray) -> Fix:
         opts = self.options
@@ -308,7 +295,7 @@ class DotTracker:
         candidates = find_candidates(frame, self.sign, radius_cap, opts.dot_radius_px, opts.roi,
                                      min_radius_px=opts.min_dot_radius_px)
         best = _LOST
-        plausible: list[tuple[Candidate, Fix, list[float]]] = []
+        plausible: list[tuple[Candidate, Fix, np.ndarray]] = []
         for candidate in candidates[:4]:
             half = max(16, int(math.ceil(2.5 * math.sqrt(candidate.area / math.pi) + 8)))
             fix, refined = self._probe_at(frame, candidate.x, candidate.y, half, candidate.area)
@@ -326,8 +313,8 @@ class DotTracker:
         self._commit(frame, first[2])
         return first[1]
 
-    def _resolve_ambiguity(self, plausible: list[tuple[Candidate, Fix, list[float]]]
-                           ) -> tuple[Candidate, Fix, list[float]]:
+    def _resolve_ambiguity(self, plausible: list[tuple[Candidate, Fix, np.ndarray]]
+                           ) -> tuple[Candidate, Fix, np.ndarray]:
         """The plausible dot nearest the bench's expected dot position; without one, `AmbiguousDot`."""
         where = " and ".join(f"({p[1].x:.0f}, {p[1].y:.0f})" for p in plausible)
         expected = self.options.expected_dot_px
@@ -363,26 +350,11 @@ class DotTracker:
     # -- following ---------------------------------------------------------------------------------------
 
     def _follow(self, frame: np.ndarray) -> Fix:
+        """Measure the dot where the motion so far puts it (`follow.follow` is the compiled steady case of this)."""
         ref = self.reference
         assert ref is not None and self._last is not None
-        steps = self._since_fix + 1
-        px = self._last[0] + self._velocity[0] * steps
-        py = self._last[1] + self._velocity[1] * steps
-        half = self._half_window()
-        h, w = frame.shape
-        ix, iy = int(round(px)), int(round(py))
-        x0, y0, x1, y1 = max(0, ix - half), max(0, iy - half), min(w, ix + half + 1), min(h, iy + half + 1)
-        if x1 - x0 >= 3 and y1 - y0 >= 3:  # the common case, kept free of helper calls: blob wholly inside
-            result = blob.measure_blob(frame[y0:y1, x0:x1], self.sign, ref.threshold, self.options.low_fraction,
-                                       px - x0, py - y0, ref.area, max(4.0, ref.radius), _MIN_AREA,
-                                       self._margin(frame)).tolist()
-            if result[blob.FOUND] and result[blob.EDGES] == 0:
-                result[blob.X] += x0
-                result[blob.Y] += y0
-                result[blob.CX] += x0
-                result[blob.CY] += y0
-                return self._accept(result, OK)
-        result, _, status = self._measure(frame, px, py, half, ref.threshold, ref.area)
+        px, py = self._predicted()
+        result, _, status = self._measure(frame, px, py, follow.half_window(self._state), ref.threshold, ref.area)
         return self._accept(result, status)
 
     def _cut_template(self, frame: np.ndarray, x: float, y: float) -> None:
