@@ -58,10 +58,16 @@ def measure_blob(roi, sign, threshold, low_fraction, pred_x, pred_y, ref_area, d
     robust to a small glint on it) is brighter than the dot can be and is masked as a foreign object.
     """
     h, w = roi.shape
+    sig = np.empty((h, w))  # sign * roi once, contiguous: every pass below reads it several times per pixel
+    for y in range(h):
+        for x in range(w):
+            sig[y, x] = sign * roi[y, x]
     out = np.zeros(RESULT_SIZE)
     labels = np.zeros((h, w), np.int32)
-    areas = np.zeros(h * w + 1, np.int32)  # pixels per label
+    areas = np.empty(h * w + 1, np.int32)  # pixels per label (set for every label made)
     stack = np.empty(h * w, np.int32)
+    pixels = np.empty(h * w, np.int32)  # every labelled pixel (flat index), for the foreign-object mask
+    n_pixels = 0
     best_cost = np.inf
     best_label = 0
     best_cx = 0.0
@@ -74,7 +80,7 @@ def measure_blob(roi, sign, threshold, low_fraction, pred_x, pred_y, ref_area, d
     count = 0
     for y0 in range(h):
         for x0 in range(w):
-            if labels[y0, x0] != 0 or sign * roi[y0, x0] <= threshold:
+            if labels[y0, x0] != 0 or sig[y0, x0] <= threshold:
                 continue
             count += 1
             labels[y0, x0] = count
@@ -91,7 +97,9 @@ def measure_blob(roi, sign, threshold, low_fraction, pred_x, pred_y, ref_area, d
                 top -= 1
                 y = stack[top] // w
                 x = stack[top] - y * w
-                value = sign * roi[y, x]
+                pixels[n_pixels] = stack[top]
+                n_pixels += 1
+                value = sig[y, x]
                 area += 1
                 sx += x
                 sy += y
@@ -108,7 +116,7 @@ def measure_blob(roi, sign, threshold, low_fraction, pred_x, pred_y, ref_area, d
                         nx = x + dx
                         if nx < 0 or nx >= w or labels[ny, nx] != 0:
                             continue
-                        if sign * roi[ny, nx] > threshold:
+                        if sig[ny, nx] > threshold:
                             labels[ny, nx] = count
                             stack[top] = ny * w + nx
                             top += 1
@@ -152,11 +160,14 @@ def measure_blob(roi, sign, threshold, low_fraction, pred_x, pred_y, ref_area, d
         for x in range(x_lo, x_hi):
             d2 = (x - best_cx) * (x - best_cx) + dy2
             if r_in2 <= d2 <= r_out2 and labels[y, x] == 0:
-                ring[n_ring] = sign * roi[y, x]
+                ring[n_ring] = sig[y, x]
                 n_ring += 1
     if n_ring >= 8:
         back = _median(ring, n_ring)
-        noise = 1.2533 * np.mean(np.abs(ring[:n_ring] - back))  # mean absolute deviation, scaled to sigma
+        deviation = 0.0
+        for k in range(n_ring):  # np.mean(np.abs(ring[:n_ring] - back)), in numba's order, without temporaries
+            deviation += abs(ring[k] - back)
+        noise = 1.2533 * (deviation / n_ring)  # mean absolute deviation, scaled to sigma
     else:
         back = 2.0 * threshold - best_peak
         noise = 0.0
@@ -165,7 +176,7 @@ def measure_blob(roi, sign, threshold, low_fraction, pred_x, pred_y, ref_area, d
     n_peak = 0
     for y in range(max(0, best_py - 1), min(h, best_py + 2)):
         for x in range(max(0, best_px - 1), min(w, best_px + 2)):
-            total += sign * roi[y, x]
+            total += sig[y, x]
             n_peak += 1
     peak = total / n_peak
     inner = max(1.0, radius - 1.5)
@@ -174,7 +185,7 @@ def measure_blob(roi, sign, threshold, low_fraction, pred_x, pred_y, ref_area, d
     for y in range(max(0, int(best_cy - inner) - 1), min(h, int(best_cy + inner) + 2)):
         for x in range(max(0, int(best_cx - inner) - 1), min(w, int(best_cx + inner) + 2)):
             if (x - best_cx) ** 2 + (y - best_cy) ** 2 <= inner * inner:
-                values[n_inner] = sign * roi[y, x]
+                values[n_inner] = sig[y, x]
                 n_inner += 1
     out[PLATEAU] = _median(values, n_inner) if n_inner > 0 else peak
     # the plateau's own scatter (shot noise makes a bright dot noisier than its dark surround); the deviations
@@ -206,7 +217,7 @@ def measure_blob(roi, sign, threshold, low_fraction, pred_x, pred_y, ref_area, d
         top -= 1
         y = stack[top] // w
         x = stack[top] - y * w
-        weight = sign * roi[y, x] - low
+        weight = sig[y, x] - low
         mass += weight
         mx += weight * x
         my += weight * y
@@ -221,7 +232,7 @@ def measure_blob(roi, sign, threshold, low_fraction, pred_x, pred_y, ref_area, d
                 if nx < 0 or nx >= w or seen[ny, nx] != 0:
                     continue
                 seen[ny, nx] = 1
-                if sign * roi[ny, nx] > low and (nx - best_cx) ** 2 + (ny - best_cy) ** 2 <= limit2:
+                if sig[ny, nx] > low and (nx - best_cx) ** 2 + (ny - best_cy) ** 2 <= limit2:
                     stack[top] = ny * w + nx
                     top += 1
     if mass <= 0:
@@ -234,8 +245,8 @@ def measure_blob(roi, sign, threshold, low_fraction, pred_x, pred_y, ref_area, d
     out[MASS] = mass
     ref_radius = math.sqrt(ref_area / math.pi) if ref_area > 0 else radius
     window = max(ref_radius + 2.5, math.sqrt(area_low / math.pi) + 2.0)
-    x, y, masked, ok = _symmetric_centre(roi, sign, labels, areas, best_label, mx / mass, my / mass, ref_radius, window,
-                                         out[PLATEAU] + plateau_margin)
+    x, y, masked, ok = _symmetric_centre(sig, 1.0, labels, areas, best_label, mx / mass, my / mass, ref_radius, window,
+                                         out[PLATEAU] + plateau_margin, pixels[:n_pixels], threshold)
     out[X] = x
     out[Y] = y
     out[MASKED] = masked
@@ -300,26 +311,39 @@ def _bright_pair(roi, sign, x, y, limit):
 
 
 @njit(cache=True, nogil=True)
-def _foreign_mask(roi, sign, labels, areas, label, cx, cy, radius, plateau_limit, reach):
+def _foreign_mask(roi, sign, labels, areas, label, cx, cy, radius, plateau_limit, reach, pixels, threshold):
     """Pixels within `reach` of (cx, cy) that are not the dot, grown by the margin: other components (of
     more than `_SPECK_PX` pixels; smaller ones are noise on the dot's edge),
     over-bright pixels, and parts of the dot's component beyond its radius whose mirror image through the
     centre is not in the component (a glint touching the dot is a one-sided bump; motion blur stretches the
-    dot symmetrically and is kept). Returns (mask, any pixel masked)."""
+    dot symmetrically and is kept). Returns (mask, any pixel masked).
+
+    `pixels` are the labelled pixels (above `threshold`). With `plateau_limit` at or above the threshold an
+    over-bright pixel is labelled too, so only they can be seeds and only they are visited (in any order: the
+    mask is their union); otherwise every pixel of the box is.
+    """
     h, w = roi.shape
     limit2 = (radius + 1.5) ** 2
     y0, y1 = max(0, int(cy - reach) - 1), min(h, int(cy + reach) + 2)
     x0, x1 = max(0, int(cx - reach) - 1), min(w, int(cx + reach) + 2)
     seeds = np.empty(max(1, (y1 - y0) * (x1 - x0)), np.int32)
     n_seeds = 0
-    for y in range(y0, y1):
-        for x in range(x0, x1):
-            lab = labels[y, x]
-            if (lab != 0 and lab != label and areas[lab] > _SPECK_PX) or _bright_pair(roi, sign, x, y, plateau_limit) or \
-                    (lab == label and (x - cx) ** 2 + (y - cy) ** 2 > limit2
-                     and not _mirror_in(labels, label, 2 * cx - x, 2 * cy - y)):
-                seeds[n_seeds] = y * w + x
-                n_seeds += 1
+    only_labelled = plateau_limit >= threshold
+    for k in range(len(pixels) if only_labelled else (y1 - y0) * (x1 - x0)):
+        if only_labelled:
+            y = pixels[k] // w
+            x = pixels[k] - y * w
+            if y < y0 or y >= y1 or x < x0 or x >= x1:
+                continue
+        else:
+            y = y0 + k // (x1 - x0)
+            x = x0 + k % (x1 - x0)
+        lab = labels[y, x]
+        if (lab != 0 and lab != label and areas[lab] > _SPECK_PX) or _bright_pair(roi, sign, x, y, plateau_limit) or \
+                (lab == label and (x - cx) ** 2 + (y - cy) ** 2 > limit2
+                 and not _mirror_in(labels, label, 2 * cx - x, 2 * cy - y)):
+            seeds[n_seeds] = y * w + x
+            n_seeds += 1
     mask = np.zeros((h, w) if n_seeds else (1, 1), np.uint8)
     for k in range(n_seeds):
         y = seeds[k] // w
@@ -366,7 +390,8 @@ def _plane(roi, sign, mask, any_mask, cx, cy, r_in, r_out):
 
 
 @njit(cache=True, nogil=True)
-def _symmetric_centre(roi, sign, labels, areas, label, cx, cy, radius, window, plateau_limit):  # noqa: C901
+def _symmetric_centre(roi, sign, labels, areas, label, cx, cy, radius, window, plateau_limit,  # noqa: C901
+                      pixels, threshold):
     """Background-subtracted centroid over a disk of radius `window`, iterated, with foreign pixels masked.
 
     The background is a plane fitted to a ring outside the window; its relative slope is taken as the
@@ -378,7 +403,8 @@ def _symmetric_centre(roi, sign, labels, areas, label, cx, cy, radius, window, p
     x, y = cx, cy
     masked_fraction = 0.0
     # one mask for all iterations: its disk rule has 1.5 px of slack and the centre moves far less
-    mask, any_mask = _foreign_mask(roi, sign, labels, areas, label, x, y, radius, plateau_limit, window + 6.0)
+    mask, any_mask = _foreign_mask(roi, sign, labels, areas, label, x, y, radius, plateau_limit, window + 6.0, pixels,
+                                   threshold)
     # one background plane too, about the first centre: re-centring moves the ring by far less than its width
     ok, p0, bx, by = _plane(roi, sign, mask, any_mask, x, y, window + 1.0, window + 4.0)
     if not ok:
