@@ -1,0 +1,86 @@
+"""The compiled steady-follow step (`follow.follow`) decides exactly as the tracker's Python path does.
+
+Each scene is tracked twice from the same frames: as shipped (the compiled step takes the steady frames), and
+with the compiled step refusing every frame, so that the Python path (`_follow`, `_accept`, re-acquisition)
+takes them all. The fixes must agree to the last bit, frame by frame, in scenes that reach every branch the
+compiled step handles: accepted, accepted with a glint masked, covered by a passing glint, and the frames it
+hands back (a dot leaving the frame, a jump).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from labrig.analysis.tracking import DotTracker, TrackOptions, follow
+from tracking_scenes import Glint, TestScene, steady_track
+
+SCENES = {
+    "glint passing over": (TestScene(dot_radius=7.0, seed=4, glints=(
+        Glint(-20.0, -1.0, 3.0, follows_dot=True, velocity=(0.7, 0.03)),)), steady_track(60, (120.3, 110.7), 0.5, 20.0)),
+    "glint nearby, MJPEG": (TestScene(dot_radius=7.0, seed=3, jpeg_quality=90, glints=(
+        Glint(14.0, 0.0, 3.0, follows_dot=True),)), steady_track(40, (100.2, 118.6), 0.8)),
+    "leaves the frame": (TestScene(noise_sigma=3.0, seed=1), steady_track(50, (250.0, 120.0), 2.5)),
+    "jumps": (TestScene(seed=2), np.concatenate([steady_track(15, (100.0, 100.0), 0.5),
+                                                  steady_track(15, (160.0, 140.0), 0.5)])),
+}
+
+
+def _track(frames: list[np.ndarray], **options: object) -> tuple[list[tuple], DotTracker]:
+    tracker = DotTracker(TrackOptions(**options))
+    return [tuple(tracker.update(frame)) for frame in frames], tracker
+
+
+@pytest.mark.parametrize("name", SCENES)
+def test_compiled_steady_step_matches_the_python_path(name: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    scene, positions = SCENES[name]
+    frames = scene.frames(positions)
+    settled: list[int] = []
+    compiled = follow.follow
+
+    def counting(*args: object) -> int:
+        status = compiled(*args)
+        settled.append(status)
+        return status
+
+    monkeypatch.setattr(follow, "follow", counting)
+    fast, fast_tracker = _track(frames)
+    monkeypatch.setattr(follow, "follow", lambda *args: follow.FALLBACK)
+    slow, slow_tracker = _track(frames)
+    assert sum(s != follow.FALLBACK for s in settled) >= len(frames) // 3  # the compiled step did the work
+    assert [(f[0], f[4]) for f in fast] == [(f[0], f[4]) for f in slow]  # found, status
+    np.testing.assert_array_equal(_numbers(fast), _numbers(slow))  # x, y, quality, masked (NaN where lost)
+    assert fast_tracker.reacquisitions == slow_tracker.reacquisitions
+    assert fast_tracker.reference == slow_tracker.reference
+
+
+def _numbers(fixes: list[tuple]) -> np.ndarray:
+    return np.array([(f[1], f[2], f[3], f[5]) for f in fixes])
+
+
+def test_every_branch_of_the_compiled_step_is_reached(monkeypatch: pytest.MonkeyPatch) -> None:
+    statuses: set[int] = set()
+    compiled = follow.follow
+
+    def noting(*args: object) -> int:
+        status = compiled(*args)
+        statuses.add(status)
+        return status
+
+    monkeypatch.setattr(follow, "follow", noting)
+    for scene, positions in SCENES.values():
+        _track(scene.frames(positions))
+    assert {follow.OK, follow.COVERED, follow.FALLBACK} <= statuses
+
+
+def test_feed_and_fixes_give_what_update_gives() -> None:
+    scene, positions = SCENES["glint passing over"]
+    frames = scene.frames(positions)
+    fixes, _ = _track(frames)
+    tracker = DotTracker(TrackOptions())
+    found = [tracker.feed(frame) for frame in frames]
+    log = tracker.fixes()
+    assert found == [f[0] for f in fixes] == log.found.tolist()
+    assert log.status == [f[4] for f in fixes]
+    np.testing.assert_array_equal(np.column_stack([log.x, log.y, log.quality, log.masked]), _numbers(fixes))
+    assert [tuple(tracker.fix_at(i)) for i in range(len(frames))][5] == fixes[5]
