@@ -31,19 +31,24 @@ def _track(frames: list[np.ndarray], **options: object) -> tuple[list[tuple], Do
     return [tuple(tracker.update(frame)) for frame in frames], tracker
 
 
+def _watch(monkeypatch: pytest.MonkeyPatch) -> list[int]:
+    """Route the tracker's calls of the compiled step through a wrapper; returns the statuses it gives."""
+    statuses: list[int] = []
+    compiled = follow.follow
+
+    def noting(*args: object) -> int:
+        statuses.append(compiled(*args))
+        return statuses[-1]
+
+    monkeypatch.setattr(follow, "follow", noting)
+    return statuses
+
+
 @pytest.mark.parametrize("name", SCENES)
 def test_compiled_steady_step_matches_the_python_path(name: str, monkeypatch: pytest.MonkeyPatch) -> None:
     scene, positions = SCENES[name]
     frames = scene.frames(positions)
-    settled: list[int] = []
-    compiled = follow.follow
-
-    def counting(*args: object) -> int:
-        status = compiled(*args)
-        settled.append(status)
-        return status
-
-    monkeypatch.setattr(follow, "follow", counting)
+    settled = _watch(monkeypatch)
     fast, fast_tracker = _track(frames)
     monkeypatch.setattr(follow, "follow", lambda *args: follow.FALLBACK)
     slow, slow_tracker = _track(frames)
@@ -59,18 +64,10 @@ def _numbers(fixes: list[tuple]) -> np.ndarray:
 
 
 def test_every_branch_of_the_compiled_step_is_reached(monkeypatch: pytest.MonkeyPatch) -> None:
-    statuses: set[int] = set()
-    compiled = follow.follow
-
-    def noting(*args: object) -> int:
-        status = compiled(*args)
-        statuses.add(status)
-        return status
-
-    monkeypatch.setattr(follow, "follow", noting)
+    statuses = _watch(monkeypatch)
     for scene, positions in SCENES.values():
         _track(scene.frames(positions))
-    assert {follow.OK, follow.COVERED, follow.FALLBACK} <= statuses
+    assert {follow.OK, follow.COVERED, follow.FALLBACK} <= set(statuses)
 
 
 def test_feed_and_fixes_give_what_update_gives() -> None:
