@@ -197,7 +197,7 @@ def _near_border(track: pd.DataFrame, row: int, frame_size: tuple[int, int] | No
     if frame_size is None:
         return False
     width, height = frame_size
-    x, y = float(track["x_px"].iloc[row]), float(track["y_px"].iloc[row])
+    x, y = float(track["x_px"].to_numpy()[row]), float(track["y_px"].to_numpy()[row])  # .iloc costs ~0.5 ms
     return min(x, y, width - 1 - x, height - 1 - y) < margin
 
 
@@ -212,7 +212,8 @@ def _lost_reason(status: list[str], track: pd.DataFrame, decode_problem: str | N
     lost = int((~found).sum())
     last_found = int(np.flatnonzero(found)[-1])
     tail = status[last_found + 1:]
-    step = float(np.nanmedian(np.hypot(np.diff(track["x_px"]), np.diff(track["y_px"])))) if found.sum() > 1 else 0.0
+    x, y = track["x_px"].to_numpy(), track["y_px"].to_numpy()
+    step = float(np.nanmedian(np.hypot(np.diff(x), np.diff(y)))) if found.sum() > 1 else 0.0
     margin = 3.0 * (dot_radius_px or 8.0) + 3.0 * (step if math.isfinite(step) else 0.0)
     exited = AT_EDGE in status[last_found + 1:last_found + 4] or _near_border(track, last_found, frame_size, margin)
     if tail and all(s in (AT_EDGE, NOT_FOUND) for s in tail) and exited:
