@@ -23,7 +23,18 @@ SCENES = {
     "leaves the frame": (TestScene(noise_sigma=3.0, seed=1), steady_track(50, (250.0, 120.0), 2.5)),
     "jumps": (TestScene(seed=2), np.concatenate([steady_track(15, (100.0, 100.0), 0.5),
                                                   steady_track(15, (160.0, 140.0), 0.5)])),
+    "dark dot": (TestScene(dot_level=30.0, body_level=200.0, floor_level=120.0, seed=6),
+                 steady_track(30, (120.0, 100.0), 0.7)),
+    "16-bit": (TestScene(seed=7, glints=(Glint(13.0, 2.0, 3.0, follows_dot=True),)),
+               steady_track(30, (140.0, 90.0), 0.6, 30.0)),
 }
+OPTIONS = {"dark dot": {"polarity": "dark"}}
+
+
+def _frames(name: str) -> list[np.ndarray]:
+    scene, positions = SCENES[name]
+    frames = scene.frames(positions)
+    return [frame.astype(np.uint16) * 257 for frame in frames] if name == "16-bit" else frames
 
 
 def _track(frames: list[np.ndarray], **options: object) -> tuple[list[tuple], DotTracker]:
@@ -46,12 +57,11 @@ def _watch(monkeypatch: pytest.MonkeyPatch) -> list[int]:
 
 @pytest.mark.parametrize("name", SCENES)
 def test_compiled_steady_step_matches_the_python_path(name: str, monkeypatch: pytest.MonkeyPatch) -> None:
-    scene, positions = SCENES[name]
-    frames = scene.frames(positions)
+    frames = _frames(name)
     settled = _watch(monkeypatch)
-    fast, fast_tracker = _track(frames)
+    fast, fast_tracker = _track(frames, **OPTIONS.get(name, {}))
     monkeypatch.setattr(follow, "follow", lambda *args: follow.FALLBACK)
-    slow, slow_tracker = _track(frames)
+    slow, slow_tracker = _track(frames, **OPTIONS.get(name, {}))
     assert sum(s != follow.FALLBACK for s in settled) >= len(frames) // 3  # the compiled step did the work
     assert [(f[0], f[4]) for f in fast] == [(f[0], f[4]) for f in slow]  # found, status
     np.testing.assert_array_equal(_numbers(fast), _numbers(slow))  # x, y, quality, masked (NaN where lost)
@@ -65,14 +75,13 @@ def _numbers(fixes: list[tuple]) -> np.ndarray:
 
 def test_every_branch_of_the_compiled_step_is_reached(monkeypatch: pytest.MonkeyPatch) -> None:
     statuses = _watch(monkeypatch)
-    for scene, positions in SCENES.values():
-        _track(scene.frames(positions))
+    for name in SCENES:
+        _track(_frames(name), **OPTIONS.get(name, {}))
     assert {follow.OK, follow.COVERED, follow.FALLBACK} <= set(statuses)
 
 
 def test_feed_and_fixes_give_what_update_gives() -> None:
-    scene, positions = SCENES["glint passing over"]
-    frames = scene.frames(positions)
+    frames = _frames("glint passing over")
     fixes, _ = _track(frames)
     tracker = DotTracker(TrackOptions())
     found = [tracker.feed(frame) for frame in frames]
