@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 
-from labrig.analysis.model._jit import jit
+from labrig.analysis._jit import jit
 from labrig.analysis.model.fast_laws import (
     _AW2,
     _CB,

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 
-from labrig.analysis.model._jit import jit
+from labrig.analysis._jit import jit
 from labrig.analysis.model.laws import ABS, LAWS, NO_EVENT, SIGNED, UNILATERAL, EventKind
 from labrig.analysis.model.regimes import Regime
 

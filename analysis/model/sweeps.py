@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from labrig.analysis.errors import AnalysisError
-from labrig.analysis.model._jit import jit
+from labrig.analysis._jit import jit
 from labrig.analysis.model.drive import Drive
 from labrig.analysis.model.equilibrium import equilibrium_deflection
 from labrig.analysis.model.fast import (STATUS_BREAKDOWN, STATUS_CHATTER, STATUS_OK, base_constants, run_constants,

@@ -1,37 +1,38 @@
 """numba's njit with an on-disk cache that degrades to no cache when no cache directory is writable.
 
 numba checks a cached kernel only against the file that defines it, not the files whose functions it
-compiled in: after an edit of `fast.py`, the kernel in `sweeps.py` would keep running the old `fast.py` code.
-So the cache of this package is keyed on all its sources: when any of them changed, its cached kernels are
-dropped before the first one is loaded.
+compiled in: after an edit of `model/fast.py`, the kernel in `model/sweeps.py` would keep running the old code
+(likewise `tracking/follow.py` over `tracking/blob.py`). So each package's cache is keyed on all the package's
+sources: when any of them changed, its cached kernels are dropped before the first one is loaded.
 """
 
 from __future__ import annotations
 
 import hashlib
+import inspect
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numba
 
-_SOURCES = Path(__file__).resolve().parent
-_STAMP = "labrig-model-sources.sha256"
+_STAMP = "labrig-sources.sha256"
 _checked: set[str] = set()
 
 
-def sources_digest() -> str:
-    """SHA-256 over the package's Python sources, in name order."""
+def sources_digest(package: Path) -> str:
+    """SHA-256 over the Python sources of the folder `package`, in name order."""
     digest = hashlib.sha256()
-    for path in sorted(_SOURCES.glob("*.py")):
+    for path in sorted(package.glob("*.py")):
         digest.update(path.name.encode() + b"\0" + path.read_bytes())
     return digest.hexdigest()
 
 
-def drop_stale_cache(cache_dir: Path) -> bool:
-    """Remove the cached kernels in `cache_dir` unless they were compiled from today's sources; True if removed."""
+def drop_stale_cache(cache_dir: Path, package: Path) -> bool:
+    """Remove the cached kernels in `cache_dir` unless they were compiled from `package`'s present sources;
+    True if they were removed."""
     stamp = cache_dir / _STAMP
-    digest = sources_digest()
+    digest = sources_digest(package)
     try:
         if stamp.read_text() == digest:
             return False
@@ -47,12 +48,12 @@ def drop_stale_cache(cache_dir: Path) -> bool:
     return True
 
 
-def _guard(dispatcher: Any) -> None:
+def _guard(dispatcher: Any, func: Callable[..., Any]) -> None:
     cache_dir = getattr(getattr(dispatcher, "_cache", None), "_cache_path", None)
     if cache_dir is None or cache_dir in _checked:
         return
     _checked.add(cache_dir)
-    drop_stale_cache(Path(cache_dir))
+    drop_stale_cache(Path(cache_dir), Path(inspect.getfile(func)).resolve().parent)
 
 
 def jit(**options: Any) -> Callable[[Callable[..., Any]], Any]:
@@ -64,7 +65,7 @@ def jit(**options: Any) -> Callable[[Callable[..., Any]], Any]:
         except (RuntimeError, OSError):
             # numba raises when no cache locator can write (read-only site-packages and home)
             return numba.njit(cache=False, **options)(func)
-        _guard(dispatcher)
+        _guard(dispatcher, func)
         return dispatcher
 
     return decorate
