@@ -38,8 +38,8 @@ def test_lift_off_changes_the_papers_peak() -> None:
 def test_unilateral_converges_with_resolution() -> None:
     """Event and touchdown times carry the integrator's accuracy: more steps converge on the same speed.
 
-    At 30 kHz the lift-off sequence is sensitive: the default resolution (80 steps per regime period) is
-    within 5e-3 there (measured 3.9e-3), twice as many within 1e-3; the other frequencies within 1e-4."""
+    At 30 kHz the lift-off sequence is sensitive (error not monotonic in the steps): the default resolution (32
+    steps per regime period for this law) is held to 5e-3 there, 160 steps to 1e-3; the other frequencies to 1e-4."""
     freqs = [30e3, 50e3, 80e3]
     coarse = sweep(ROBOT_60, freqs, 1e-8, normal="unilateral")
     double = sweep(ROBOT_60, freqs, 1e-8, normal="unilateral", steps_per_cycle=160)
