@@ -76,13 +76,16 @@ def _fit_line(out: str, label: str) -> str:
 
 @pytest.mark.slow
 def test_one_repeat_fit_says_its_uncertainty_comes_from_the_residual_scatter(tmp_path, capsys):
-    """Issue 12 item 1: one repeat, no scatter between repeats: the ± covers the sim robot's true kappa."""
+    """Issue 12 item 1: one repeat, no scatter between repeats: the ± covers the sim robot's true kappa.
+
+    The sim bench's reality gap includes a speed gain (0.9), which only the drive amplitude can absorb: fitted
+    without it (the default parameters), kappa comes out 0.1 % low, a model-form bias no statistical ± covers."""
     import re
 
     plan = SweepPlan(start_hz=20e3, stop_hz=50e3, step_hz=1e3, repeats=1, settle_s=0.1, record_s=0.4)
     session = _sim_session(tmp_path, "60deg", plan, kappa_factor=0.9, freq_shift_hz=0.0)
     capsys.readouterr()
-    assert run(["fit", str(session.path)]) == 0
+    assert run(["fit", str(session.path), "--param", "kappa,amplitude"]) == 0
     out = capsys.readouterr().out
     assert "residual scatter" in out and "1 repeat" in out
     value, error = (float(v) for v in re.search(r"κ \(N·m/rad\)\s*│?\s*([\d.]+) ± ([\d.]+)", out).groups())
