@@ -141,3 +141,8 @@ class AnalysisWorker:
             for process in processes:
                 if process.is_alive():
                     process.terminate()
+            for process in processes:
+                process.join(timeout=2.0)
+            # the pool's own threads notice the dead worker and stop; joined here, not at interpreter shutdown,
+            # where a queue thread still writing to a closed pipe prints a traceback
+            self._pool.shutdown(wait=True)

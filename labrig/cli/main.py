@@ -95,4 +95,6 @@ def main() -> None:
     from labrig.safety.signals import absorb_until_exit
 
     absorb_until_exit()  # the process is exiting: a late Ctrl-C must not turn that into a traceback
+    for stream in (sys.stdout, sys.stderr):  # the interpreter's shutdown resets the handlers: a signal landing
+        stream.flush()  # then ends the process at once, and must not take the final lines with it
     sys.exit(code)
