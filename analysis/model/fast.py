@@ -19,10 +19,10 @@ import math
 
 import numpy as np
 
+from labrig.analysis._jit import jit
 from labrig.analysis.model._dop853_step import (INTERPOLATOR_POWER, STAGE_TIMES, STAGES, dense_component, dense_state,
                                                 dop853_dense)
 from labrig.analysis.model._dop853_step import dop853_step as _step
-from labrig.analysis._jit import jit
 from labrig.analysis.model.fast_flight import _A_EVENTS, _A_FIRST, _A_FLIGHT, _A_LIFT, _A_NEG, _A_NMIN, _A_XW, flight
 from labrig.analysis.model.fast_laws import (
     _OM,
@@ -102,8 +102,8 @@ def _dense_event(kind, s, t, h, q, k1, F, r, sig, from_zero, C):
 
 @jit(fastmath=_FAST)
 def _bracket(kind, t, h, q, k1, F, r, sig, from_zero, C):
-    """Where event `kind` first turns non-positive on the step's continuous extension F (Illinois), as a
-    fraction of the step."""
+    """Where event `kind` first turns non-positive on the step's continuous extension F, as a fraction of the step:
+    Illinois' regula falsi to 1e-9 of the step, at most 14 evaluations (the last 4 bisections; about 8 are used)."""
     a = 0.0
     fa = _dense_event(kind, 0.0, t, h, q, k1, F, r, sig, from_zero, C)
     if fa <= 0.0:
