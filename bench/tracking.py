@@ -3,10 +3,10 @@
 Writes a >= 600-frame MJPG AVI and raw AVI of a robot moving with noise and motion blur into a temporary
 folder, then times (best of several interleaved runs, warm page cache):
   decode only      — iterate `open_video` (the same reader the tracker uses)
-  decode + track   — `analyze_video` (reader, tracker, calibration, kinematics)
-and prints frames/s side by side with their ratio (wall time, and CPU time which other load disturbs less),
-the tracker's own cost per frame, and the RMS error
-against the sub-pixel ground truth. Run: `python bench/tracking.py [--frames 600] [--repeats 3]`.
+  decode + track   — `analyze_video` (reader on its own thread, tracker, calibration, kinematics)
+and prints frames/s side by side with their ratio (wall time: the throughput goal; and CPU time, what tracking
+costs in all), the tracker's own cost per frame, and the RMS error against the sub-pixel ground truth.
+Run: `python bench/tracking.py [--frames 600] [--repeats 5]`.
 """
 
 from __future__ import annotations
@@ -29,6 +29,7 @@ PX_PER_MM = 10.0
 STYLE = SceneStyle(noise_sigma=10.0, blur_px=6.0, defocus_px=1.0, glint=True, illumination_drift_per_s=0.1)
 
 
+THROUGHPUT_GOALS = {"MJPG": 0.95, "raw": 0.9}  # decode+track over decode-only frames/s (issue 11)
 SPEED_MM_S = 10.0  # 600 frames at 60 fps cross 1000 px of the field at 10 px/mm
 
 
@@ -124,7 +125,7 @@ def phase_bias(jpeg_quality: int | None, repeats: int = 12) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=600)
-    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--runs", type=int, default=20, help="videos per scene for the SE coverage")
     args = parser.parse_args()
     if args.frames < 600:
@@ -135,6 +136,7 @@ def main() -> None:
           f"best of {args.repeats}")
     print(f"{'video':10s} {'MB':>6s} {'decode fps':>11s} {'decode+track fps':>17s} {'ratio':>6s} {'CPU ratio':>9s} "
           f"{'found':>8s} {'RMS px':>7s} {'speed err %':>11s}")
+    ratios: dict[str, float] = {}
     with tempfile.TemporaryDirectory(prefix="labrig-bench-") as folder:
         for codec in ("MJPG", "raw"):
             path = write_synthetic_video(Path(folder) / f"bench_{codec}.avi", poses, FPS, STYLE, codec)
@@ -152,9 +154,15 @@ def main() -> None:
             truth = SPEED_MM_S * 600 / args.frames
             speed_error = 100 * (analysis.summary.speed_mm_s - truth) / truth
             ratio = decode_s / track_s
+            ratios[codec] = ratio
             print(f"{codec:10s} {path.stat().st_size / 1e6:6.0f} {args.frames / decode_s:11.0f} "
                   f"{args.frames / track_s:17.0f} {ratio:6.2f} {cpu_ratio:9.2f} {found.sum():4d}/{len(found):<4d}"
                   f"{math.sqrt(float(np.mean(error ** 2))):7.3f} {speed_error:11.3f}")
+        for codec, ratio in ratios.items():
+            goal = THROUGHPUT_GOALS[codec]
+            print(f"{codec} decode+track / decode-only throughput {ratio:.2f}, goal >= {goal}: "
+                  f"{'PASS' if ratio >= goal else 'FAIL'}")
+        print("(tracking runs beside decoding on a second core; the CPU ratio is what it costs on one)")
         coverage(args.runs, Path(folder))
     print(f"tracker alone (frames in memory): {tracker_cost_ms(args.frames):.3f} ms/frame median")
     print(f"pixel-locking bias (max |mean error| over 10 sub-pixel phases, 12 frames each, noise 2): "

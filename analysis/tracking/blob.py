@@ -33,7 +33,7 @@ _MARGIN_PX = 1  # masked pixels are grown by this much (Chebyshev) to drop their
 LEFT, RIGHT, TOP, BOTTOM = 1, 2, 4, 8
 
 
-@jit(nogil=True)
+@jit(nogil=True, error_model="numpy")
 def _edge_bits(y: int, x: int, h: int, w: int) -> int:
     bits = 0
     if x == 0:
@@ -47,7 +47,7 @@ def _edge_bits(y: int, x: int, h: int, w: int) -> int:
     return bits
 
 
-@jit(nogil=True)
+@jit(nogil=True, error_model="numpy")
 def measure_blob(roi, sign, threshold, low_fraction, pred_x, pred_y, ref_area, distance_scale, min_area,  # noqa: C901
                  plateau_margin=np.inf):
     """Locate the blob in `roi` (2-D, any numeric dtype) whose signal `sign * roi` exceeds `threshold`.
@@ -255,7 +255,7 @@ def measure_blob(roi, sign, threshold, low_fraction, pred_x, pred_y, ref_area, d
     return out
 
 
-@jit(nogil=True)
+@jit(nogil=True, error_model="numpy")
 def _median(values, n):
     """np.median of values[:n], by counting when they are whole numbers over at most _COUNTED_LEVELS levels
     (8-bit pixels, and twice their deviations from a median): exact, and linear rather than a sort."""
@@ -286,7 +286,7 @@ def _median(values, n):
     return np.nan
 
 
-@jit(nogil=True)
+@jit(nogil=True, error_model="numpy")
 def _mirror_in(labels, label, mx, my):
     """Whether a pixel within one of (mx, my) belongs to component `label` (rounding slack of the mirror)."""
     h, w = labels.shape
@@ -298,7 +298,7 @@ def _mirror_in(labels, label, mx, my):
     return False
 
 
-@jit(nogil=True)
+@jit(nogil=True, error_model="numpy")
 def _bright_pair(roi, sign, x, y, limit):
     """Whether pixel (x, y) and one of its 8 neighbours are both above `limit`: an object, not one noisy pixel."""
     if sign * roi[y, x] <= limit:
@@ -311,7 +311,7 @@ def _bright_pair(roi, sign, x, y, limit):
     return False
 
 
-@jit(nogil=True)
+@jit(nogil=True, error_model="numpy")
 def _foreign_mask(roi, sign, labels, areas, label, cx, cy, radius, plateau_limit, reach, pixels, threshold):
     """Pixels within `reach` of (cx, cy) that are not the dot, grown by the margin: other components (of
     more than `_SPECK_PX` pixels; smaller ones are noise on the dot's edge),
@@ -355,7 +355,7 @@ def _foreign_mask(roi, sign, labels, areas, label, cx, cy, radius, plateau_limit
     return mask, n_seeds > 0
 
 
-@jit(nogil=True)
+@jit(nogil=True, error_model="numpy")
 def _plane(roi, sign, mask, any_mask, cx, cy, r_in, r_out):
     """Least-squares plane b0 + bx (x - cx) + by (y - cy) through the unmasked ring r_in..r_out; None if too few."""
     h, w = roi.shape
@@ -390,7 +390,7 @@ def _plane(roi, sign, mask, any_mask, cx, cy, r_in, r_out):
     return True, b0, bx, by
 
 
-@jit(nogil=True)
+@jit(nogil=True, error_model="numpy")
 def _symmetric_centre(roi, sign, labels, areas, label, cx, cy, radius, window, plateau_limit,  # noqa: C901
                       pixels, threshold):
     """Background-subtracted centroid over a disk of radius `window`, iterated, with foreign pixels masked.

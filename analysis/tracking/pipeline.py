@@ -23,6 +23,7 @@ from labrig.analysis.tracking.heading import body_axis_deg
 from labrig.analysis.tracking.options import TrackOptions
 from labrig.analysis.tracking.tracker import AT_EDGE, FOUND_STATUSES, MASKED_FLAG, NOT_FOUND, DotTracker
 from labrig.analysis.video import VideoError, open_video
+from labrig.analysis.video.read_ahead import ReadAhead
 
 TRACK_COLUMNS = ["frame", "t_s", "x_px", "y_px", "x_mm", "y_mm", "found", "quality", "status", "flags"]
 # Largest bias of the position against the dot's sub-pixel phase, as tests/test_tracking_phase.py bounds it
@@ -30,6 +31,7 @@ TRACK_COLUMNS = ["frame", "t_s", "x_px", "y_px", "x_mm", "y_mm", "found", "quali
 BIAS_FLOOR_PX = {False: 0.01, True: 0.03}  # keyed by "the video is lossy-compressed"
 
 Progress = Callable[[int, int | None], None]
+Columns = dict[str, np.ndarray]  # the trajectory's numeric columns by name (indexing a DataFrame costs more)
 
 
 class TrackSummary(BaseModel):
@@ -112,10 +114,10 @@ def analyze_video(path: str | Path, options: TrackOptions | None = None,
     first_frame: np.ndarray | None = None
     heading_frame: tuple[np.ndarray, float, float] | None = None
     decode_problem: str | None = None
-    with open_video(path, fps=options.fps) as source:
+    with open_video(path, fps=options.fps) as source, ReadAhead(source) as decoded:
         total = source.frame_count
         try:
-            for index, t_s, frame in source:
+            for index, t_s, frame in decoded:
                 if first_frame is None:
                     first_frame = np.array(frame, copy=True)
                 found = tracker.feed(frame)
@@ -142,16 +144,17 @@ def analyze_video(path: str | Path, options: TrackOptions | None = None,
     else:
         x_mm = y_mm = np.full(len(x_px), np.nan)
     found = fixes.found
-    track = pd.DataFrame({"frame": np.array(frames, dtype=np.int64), "t_s": np.array(times), "x_px": x_px,
-                          "y_px": y_px, "x_mm": x_mm, "y_mm": y_mm, "found": found,
-                          "quality": fixes.quality, "status": status, "flags": flags})
+    columns = {"frame": np.array(frames, dtype=np.int64), "t_s": np.array(times), "x_px": x_px, "y_px": y_px,
+               "x_mm": x_mm, "y_mm": y_mm, "found": found, "quality": fixes.quality}
+    track = pd.DataFrame({**columns, "status": status, "flags": flags})
+    columns["masked"] = fixes.found & (fixes.masked > 0)
     warnings = source_warnings + tracker.notes + _lost_warnings(status, tracker.reacquisitions)
     if decode_problem:
         warnings.append(decode_problem)
     forward_deg, forward_from, axis_warnings = _forward_axis(options, track, heading_frame, tracker, calibration)
     warnings += axis_warnings
     frame_size = None if first_frame is None else (first_frame.shape[1], first_frame.shape[0])
-    summary = _summarize(path, options, track, status, fps, timestamps_from, calibration, forward_deg,
+    summary = _summarize(path, options, columns, status, fps, timestamps_from, calibration, forward_deg,
                          forward_from, tracker, decode_problem, warnings, frame_size, BIAS_FLOOR_PX[lossy])
     return VideoAnalysis(track=track, summary=summary, status=status, first_frame=first_frame)
 
@@ -193,32 +196,32 @@ def _lost_warnings(status: list[str], reacquisitions: int) -> list[str]:
     return notes
 
 
-def _near_border(track: pd.DataFrame, row: int, frame_size: tuple[int, int] | None, margin: float) -> bool:
+def _near_border(track: Columns, row: int, frame_size: tuple[int, int] | None, margin: float) -> bool:
     if frame_size is None:
         return False
     width, height = frame_size
-    x, y = float(track["x_px"].to_numpy()[row]), float(track["y_px"].to_numpy()[row])  # .iloc costs ~0.5 ms
+    x, y = float(track["x_px"][row]), float(track["y_px"][row])
     return min(x, y, width - 1 - x, height - 1 - y) < margin
 
 
-def _lost_reason(status: list[str], track: pd.DataFrame, decode_problem: str | None,
+def _lost_reason(status: list[str], track: Columns, decode_problem: str | None,
                  frame_size: tuple[int, int] | None = None, dot_radius_px: float | None = None) -> str | None:
     """One line on why frames are missing: no dot at all, the dot left the frame, decoding stopped, or counts."""
     n = len(status)
-    found = track["found"].to_numpy()
+    found = track["found"]
     if not found.any():
         return (f"no dot found in any of the {n} frames — give a seed point on the dot, a dot radius hint, or the "
                 "dot's polarity")
     lost = int((~found).sum())
     last_found = int(np.flatnonzero(found)[-1])
     tail = status[last_found + 1:]
-    x, y = track["x_px"].to_numpy(), track["y_px"].to_numpy()
+    x, y = track["x_px"], track["y_px"]
     step = float(np.nanmedian(np.hypot(np.diff(x), np.diff(y)))) if found.sum() > 1 else 0.0
     margin = 3.0 * (dot_radius_px or 8.0) + 3.0 * (step if math.isfinite(step) else 0.0)
     exited = AT_EDGE in status[last_found + 1:last_found + 4] or _near_border(track, last_found, frame_size, margin)
     if tail and all(s in (AT_EDGE, NOT_FOUND) for s in tail) and exited:
-        t = float(track["t_s"].iloc[last_found + 1])
-        return f"dot left the frame at frame {int(track['frame'].iloc[last_found + 1])} (t = {t:.3f} s); " \
+        t = float(track["t_s"][last_found + 1])
+        return f"dot left the frame at frame {int(track['frame'][last_found + 1])} (t = {t:.3f} s); " \
                f"{len(tail)} frames after it have no position"
     if decode_problem:
         return decode_problem
@@ -228,12 +231,11 @@ def _lost_reason(status: list[str], track: pd.DataFrame, decode_problem: str | N
     return None
 
 
-def _summarize(path: Path, options: TrackOptions, track: pd.DataFrame, status: list[str], fps: float,
+def _summarize(path: Path, options: TrackOptions, track: Columns, status: list[str], fps: float,
                timestamps_from: str, calibration: Calibration | None, forward_deg: float | None,
                forward_from: str, tracker: DotTracker, decode_problem: str | None,
                warnings: list[str], frame_size: tuple[int, int] | None, bias_floor_px: float) -> TrackSummary:
-    frame, t = track["frame"].to_numpy(), track["t_s"].to_numpy()
-    found = track["found"].to_numpy()
+    frame, t, found = track["frame"], track["t_s"], track["found"]
     px = mm = None
     image_forward = forward_deg
     middle = _middle(track)
@@ -254,7 +256,7 @@ def _summarize(path: Path, options: TrackOptions, track: pd.DataFrame, status: l
         warnings.append(f"window {options.window} s holds {px.points} found frames; no speed fitted")
     duration = float(t[-1] - t[0]) if len(t) > 1 else 0.0
     return TrackSummary(
-        video=path.name, frames=len(track), frames_found=int(found.sum()), fps=fps, duration_s=duration,
+        video=path.name, frames=len(t), frames_found=int(found.sum()), fps=fps, duration_s=duration,
         timestamps_from=timestamps_from, method=options.method,
         speed_mm_s=_finite(mm.speed if mm else None), speed_se_mm_s=_finite(mm.speed_se if mm else None),
         paper_speed_mm_s=_finite(mm.paper_speed if mm else None),
@@ -268,17 +270,17 @@ def _summarize(path: Path, options: TrackOptions, track: pd.DataFrame, status: l
         lost_reason=_lost_reason(status, track, decode_problem, frame_size, tracker.dot_radius_px),
         warnings=warnings, frames_rejected=int((~found).sum()),
         rejected=dict(sorted(Counter(s for s in status if s not in FOUND_STATUSES).items())),
-        frames_masked=int((track["flags"] == MASKED_FLAG).sum()),
+        frames_masked=int(track["masked"].sum()),
         speed_se_noise_mm_s=_finite(mm.se_noise if mm else None), speed_se_bias_mm_s=_finite(mm.se_bias if mm else None),
         speed_se_calibration_mm_s=_finite(mm.se_calibration if mm else None), bias_floor_px=bias_floor_px)
 
 
-def _middle(track: pd.DataFrame) -> tuple[float, float]:
+def _middle(track: Columns) -> tuple[float, float]:
     """The median found position (px), where the calibration's local scale and angle are taken."""
-    found = track["found"].to_numpy()
+    found = track["found"]
     if not found.any():
         return 0.0, 0.0
-    return float(np.median(track["x_px"].to_numpy()[found])), float(np.median(track["y_px"].to_numpy()[found]))
+    return float(np.median(track["x_px"][found])), float(np.median(track["y_px"][found]))
 
 
 def _finite(value: float | None) -> float | None:
