@@ -31,6 +31,7 @@ import time
 import numpy as np
 
 from labrig.analysis.model import sweep, sweep_details
+from labrig.analysis.model.laws import LAWS
 from labrig.analysis.model.sweeps import default_processes, reference_chunk, run_chunks
 from labrig.robot import load_robot
 
@@ -139,7 +140,7 @@ def _cpu_seconds() -> float:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--normal", default="signed", choices=("signed", "abs", "unilateral"))
+    parser.add_argument("--normal", default="signed", choices=tuple(LAWS))
     parser.add_argument("--processes", type=int, default=default_processes())
     parser.add_argument("--quick", action="store_true")
     args = parser.parse_args()

@@ -6,7 +6,7 @@ folder, then times (best of several interleaved runs, warm page cache):
   decode + track   — `analyze_video` (reader on its own thread, tracker, calibration, kinematics)
 and prints frames/s side by side with their ratio (wall time: the throughput goal; and CPU time, what tracking
 costs in all), the tracker's own cost per frame, and the RMS error against the sub-pixel ground truth.
-Run: `python bench/tracking.py [--frames 600] [--repeats 5]`.
+Run: `python bench/tracking.py [--frames 600] [--repeats 7]`.
 """
 
 from __future__ import annotations
@@ -125,7 +125,7 @@ def phase_bias(jpeg_quality: int | None, repeats: int = 12) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=600)
-    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--runs", type=int, default=20, help="videos per scene for the SE coverage")
     args = parser.parse_args()
     if args.frames < 600:

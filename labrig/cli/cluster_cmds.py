@@ -51,11 +51,11 @@ def study(
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     from labrig.analysis.model.sweeps import default_processes
+    from labrig.cli.model_cmds import _normal as model_normal
     from labrig.executor import local_pool, open_executor, parse_scheduler
     from labrig.study import StudySpec, parse_vary, run_study, summary_path
 
-    if normal not in ("signed", "abs", "unilateral"):
-        raise ConfigError(f"--normal {normal!r} is not known", "use signed, abs or unilateral")
+    normal = model_normal(normal)  # the one list of contact laws the CLI knows (checked against laws.LAWS)
     if chunk < 0:
         raise ConfigError(f"--chunk {chunk} is negative", "give a number of parameter sets per task, or 0")
     where = parse_scheduler(scheduler, scheduler_file)
