@@ -22,8 +22,8 @@ from labrig.analysis.calibration import Calibration
 from labrig.analysis.tracking.heading import body_axis_deg
 from labrig.analysis.tracking.options import TrackOptions
 from labrig.analysis.tracking.tracker import AT_EDGE, FOUND_STATUSES, MASKED_FLAG, NOT_FOUND, DotTracker
-from labrig.analysis.video import VideoError, open_video
-from labrig.analysis.video.read_ahead import ReadAhead
+from labrig.analysis.video import VideoError, VideoSource, open_video
+from labrig.analysis.video.read_ahead import ReadAhead, depth_for
 
 TRACK_COLUMNS = ["frame", "t_s", "x_px", "y_px", "x_mm", "y_mm", "found", "quality", "status", "flags"]
 # Largest bias of the position against the dot's sub-pixel phase, as tests/test_tracking_phase.py bounds it
@@ -114,7 +114,7 @@ def analyze_video(path: str | Path, options: TrackOptions | None = None,
     first_frame: np.ndarray | None = None
     heading_frame: tuple[np.ndarray, float, float] | None = None
     decode_problem: str | None = None
-    with open_video(path, fps=options.fps) as source, ReadAhead(source) as decoded:
+    with open_video(path, fps=options.fps) as source, ReadAhead(source, _read_ahead_depth(source)) as decoded:
         total = source.frame_count
         try:
             for index, t_s, frame in decoded:
@@ -157,6 +157,12 @@ def analyze_video(path: str | Path, options: TrackOptions | None = None,
     summary = _summarize(path, options, columns, status, fps, timestamps_from, calibration, forward_deg,
                          forward_from, tracker, decode_problem, warnings, frame_size, BIAS_FLOOR_PX[lossy])
     return VideoAnalysis(track=track, summary=summary, status=status, first_frame=first_frame)
+
+
+def _read_ahead_depth(source: VideoSource) -> int:
+    """How many frames the reader may decode ahead of the tracker, within the read-ahead's memory budget."""
+    width, height = source.size
+    return depth_for(width * height * (1 if source.bit_depth <= 8 else 2))
 
 
 def _forward_axis(options: TrackOptions, track: pd.DataFrame, heading_frame: tuple[np.ndarray, float, float] | None,

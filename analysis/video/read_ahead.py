@@ -19,6 +19,12 @@ Item = TypeVar("Item")
 # How far the reader may run ahead: enough to keep decoding while the tracker first acquires the dot
 # (about 5 ms on a 1280x720 frame, some 27 raw frames); 32 8-bit 1280x720 frames are 30 MB.
 DEFAULT_DEPTH = 32
+BUFFER_BYTES = 64 * 2**20  # `depth_for` keeps larger frames (16-bit, megapixel sequences) within this
+
+
+def depth_for(frame_bytes: int, budget: int = BUFFER_BYTES) -> int:
+    """Read-ahead depth for frames of `frame_bytes`: DEFAULT_DEPTH, or fewer (at least 2) within `budget`."""
+    return max(2, min(DEFAULT_DEPTH, budget // max(1, frame_bytes)))
 _END = object()
 _POLL_S = 0.05  # how often a blocked reader checks whether its consumer has gone
 
@@ -58,20 +64,36 @@ class ReadAhead(Generic[Item]):
             raise RuntimeError("a ReadAhead is iterated once")
         self._reader = threading.Thread(target=self._produce, name="labrig-read-ahead", daemon=True)
         self._reader.start()
-        while True:
-            entry = self._ready.get()
-            self._slots.put(None)
-            if entry is _END:
-                return
-            if isinstance(entry, _Failure):
-                raise entry.error
-            yield entry  # type: ignore[misc]
+        try:
+            while True:
+                entry = self._ready.get()
+                self._slots.put(None)
+                if entry is _END:
+                    return
+                if isinstance(entry, _Failure):
+                    raise entry.error
+                yield entry  # type: ignore[misc]
+        finally:  # also when the consumer drops the iterator without closing
+            self._stop.set()
 
     def close(self) -> None:
-        """Stop the reader and wait for it (it finishes the item it is reading); safe to call twice."""
+        """Stop the reader and wait for it (it finishes the item it is reading); safe to call twice.
+
+        A Ctrl-C during the wait does not cut it short: the source must not be released while the reader is
+        still inside it (a capture released mid-`read` can crash FFmpeg). The interrupt is raised afterwards.
+        """
         self._stop.set()
-        if self._reader is not None:
-            self._reader.join()
+        if self._reader is None:
+            return
+        interrupted: BaseException | None = None
+        while True:
+            try:
+                self._reader.join()
+                break
+            except KeyboardInterrupt as exc:
+                interrupted = exc
+        if interrupted is not None:
+            raise interrupted
 
     def _offer(self, entry: object) -> bool:
         """Queue `entry` once a slot is free; False if the consumer has gone meanwhile."""
@@ -91,5 +113,5 @@ class ReadAhead(Generic[Item]):
                     return
         except BaseException as error:  # noqa: BLE001 - re-raised in the consumer's thread, in order
             self._offer(_Failure(error))
-            return
-        self._offer(_END)
+        finally:  # past the slot limit: whatever happened, a consumer still iterating reaches the end
+            self._ready.put(_END)
