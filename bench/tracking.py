@@ -6,7 +6,9 @@ folder, then times (best of several interleaved runs, warm page cache):
   decode + track   — `analyze_video` (reader on its own thread, tracker, calibration, kinematics)
 and prints frames/s side by side with their ratio (wall time: the throughput goal; and CPU time, what tracking
 costs in all), the tracker's own cost per frame, and the RMS error against the sub-pixel ground truth.
-Run: `python bench/tracking.py [--frames 600] [--repeats 7]`.
+The throughput verdict uses the median over rounds of each round's ratio (decode-only and decode + track run
+back to back), which this machine's drifting speed disturbs less than the ratio of the two best times.
+Run: `python bench/tracking.py [--frames 600] [--repeats 9]`.
 """
 
 from __future__ import annotations
@@ -125,7 +127,7 @@ def phase_bias(jpeg_quality: int | None, repeats: int = 12) -> float:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=600)
-    parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--repeats", type=int, default=9)
     parser.add_argument("--runs", type=int, default=20, help="videos per scene for the SE coverage")
     args = parser.parse_args()
     if args.frames < 600:
@@ -133,7 +135,7 @@ def main() -> None:
     poses = benchmark_poses(args.frames)
     options = TrackOptions(px_per_mm=PX_PER_MM, forward=10.0)
     print(f"{args.frames} frames 1280x720, noise {STYLE.noise_sigma:g}, blur {STYLE.blur_px:g} px, glint, drift; "
-          f"best of {args.repeats}")
+          f"{args.repeats} rounds (best of them in the table)")
     print(f"{'video':10s} {'MB':>6s} {'decode fps':>11s} {'decode+track fps':>17s} {'ratio':>6s} {'CPU ratio':>9s} "
           f"{'found':>8s} {'RMS px':>7s} {'speed err %':>11s}")
     ratios: dict[str, float] = {}
@@ -154,14 +156,15 @@ def main() -> None:
             truth = SPEED_MM_S * 600 / args.frames
             speed_error = 100 * (analysis.summary.speed_mm_s - truth) / truth
             ratio = decode_s / track_s
-            ratios[codec] = ratio
+            paired = sorted(d[0] / t[0] for d, t in zip(decode_runs, track_runs))
+            ratios[codec] = (ratio, float(np.median(paired)), paired[0], paired[-1])
             print(f"{codec:10s} {path.stat().st_size / 1e6:6.0f} {args.frames / decode_s:11.0f} "
                   f"{args.frames / track_s:17.0f} {ratio:6.2f} {cpu_ratio:9.2f} {found.sum():4d}/{len(found):<4d}"
                   f"{math.sqrt(float(np.mean(error ** 2))):7.3f} {speed_error:11.3f}")
-        for codec, ratio in ratios.items():
+        for codec, (best, median, low, high) in ratios.items():
             goal = THROUGHPUT_GOALS[codec]
-            print(f"{codec} decode+track / decode-only throughput {ratio:.2f}, goal >= {goal}: "
-                  f"{'PASS' if ratio >= goal else 'FAIL'}")
+            print(f"{codec} decode+track / decode-only throughput: best {best:.2f}; per round {median:.2f} median "
+                  f"({low:.2f}-{high:.2f}), goal >= {goal}: {'PASS' if median >= goal else 'FAIL'}")
         print("(tracking runs beside decoding on a second core; the CPU ratio is what it costs on one)")
         coverage(args.runs, Path(folder))
     print(f"tracker alone (frames in memory): {tracker_cost_ms(args.frames):.3f} ms/frame median")
