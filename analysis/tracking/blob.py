@@ -66,8 +66,10 @@ def measure_blob(roi, sign, threshold, low_fraction, pred_x, pred_y, ref_area, d
     out = np.zeros(RESULT_SIZE)
     labels = np.zeros((h, w), np.int32)
     areas = np.empty(h * w + 1, np.int32)  # pixels per label (set for every label made)
-    stack = np.empty(h * w, np.int32)
-    pixels = np.empty(h * w, np.int32)  # every labelled pixel (flat index), for the foreign-object mask
+    stack_y = np.empty(h * w, np.int32)  # rows and columns apart: a flat index costs a division per pixel
+    stack_x = np.empty(h * w, np.int32)
+    pixels_y = np.empty(h * w, np.int32)  # every labelled pixel, for the foreign-object mask
+    pixels_x = np.empty(h * w, np.int32)
     n_pixels = 0
     best_cost = np.inf
     best_label = 0
@@ -85,7 +87,8 @@ def measure_blob(roi, sign, threshold, low_fraction, pred_x, pred_y, ref_area, d
                 continue
             count += 1
             labels[y0, x0] = count
-            stack[0] = y0 * w + x0
+            stack_y[0] = y0
+            stack_x[0] = x0
             top = 1
             area = 0
             sx = 0.0
@@ -96,9 +99,10 @@ def measure_blob(roi, sign, threshold, low_fraction, pred_x, pred_y, ref_area, d
             edges = 0
             while top > 0:
                 top -= 1
-                y = stack[top] // w
-                x = stack[top] - y * w
-                pixels[n_pixels] = stack[top]
+                y = stack_y[top]
+                x = stack_x[top]
+                pixels_y[n_pixels] = y
+                pixels_x[n_pixels] = x
                 n_pixels += 1
                 value = sig[y, x]
                 area += 1
@@ -119,7 +123,8 @@ def measure_blob(roi, sign, threshold, low_fraction, pred_x, pred_y, ref_area, d
                             continue
                         if sig[ny, nx] > threshold:
                             labels[ny, nx] = count
-                            stack[top] = ny * w + nx
+                            stack_y[top] = ny
+                            stack_x[top] = nx
                             top += 1
             areas[count] = area
             if area < min_area:
@@ -207,7 +212,8 @@ def measure_blob(roi, sign, threshold, low_fraction, pred_x, pred_y, ref_area, d
     limit2 = limit * limit
     seen = np.zeros((h, w), np.uint8)
     seen[best_py, best_px] = 1
-    stack[0] = best_py * w + best_px
+    stack_y[0] = best_py
+    stack_x[0] = best_px
     top = 1
     mass = 0.0
     mx = 0.0
@@ -216,8 +222,8 @@ def measure_blob(roi, sign, threshold, low_fraction, pred_x, pred_y, ref_area, d
     edges = best_edges
     while top > 0:
         top -= 1
-        y = stack[top] // w
-        x = stack[top] - y * w
+        y = stack_y[top]
+        x = stack_x[top]
         weight = sig[y, x] - low
         mass += weight
         mx += weight * x
@@ -234,7 +240,8 @@ def measure_blob(roi, sign, threshold, low_fraction, pred_x, pred_y, ref_area, d
                     continue
                 seen[ny, nx] = 1
                 if sig[ny, nx] > low and (nx - best_cx) ** 2 + (ny - best_cy) ** 2 <= limit2:
-                    stack[top] = ny * w + nx
+                    stack_y[top] = ny
+                    stack_x[top] = nx
                     top += 1
     if mass <= 0:
         return out
@@ -247,7 +254,8 @@ def measure_blob(roi, sign, threshold, low_fraction, pred_x, pred_y, ref_area, d
     ref_radius = math.sqrt(ref_area / math.pi) if ref_area > 0 else radius
     window = max(ref_radius + 2.5, math.sqrt(area_low / math.pi) + 2.0)
     x, y, masked, ok = _symmetric_centre(sig, 1.0, labels, areas, best_label, mx / mass, my / mass, ref_radius, window,
-                                         out[PLATEAU] + plateau_margin, pixels[:n_pixels], threshold)
+                                         out[PLATEAU] + plateau_margin, pixels_y[:n_pixels], pixels_x[:n_pixels],
+                                         threshold)
     out[X] = x
     out[Y] = y
     out[MASKED] = masked
@@ -312,14 +320,15 @@ def _bright_pair(roi, sign, x, y, limit):
 
 
 @jit(nogil=True, error_model="numpy")
-def _foreign_mask(roi, sign, labels, areas, label, cx, cy, radius, plateau_limit, reach, pixels, threshold):
+def _foreign_mask(roi, sign, labels, areas, label, cx, cy, radius, plateau_limit, reach, pixels_y, pixels_x,
+                  threshold):
     """Pixels within `reach` of (cx, cy) that are not the dot, grown by the margin: other components (of
     more than `_SPECK_PX` pixels; smaller ones are noise on the dot's edge),
     over-bright pixels, and parts of the dot's component beyond its radius whose mirror image through the
     centre is not in the component (a glint touching the dot is a one-sided bump; motion blur stretches the
     dot symmetrically and is kept). Returns (mask, any pixel masked).
 
-    `pixels` are the labelled pixels (above `threshold`). With `plateau_limit` at or above the threshold an
+    `pixels_y`, `pixels_x` are the labelled pixels (above `threshold`). With `plateau_limit` at or above the threshold an
     over-bright pixel is labelled too, so only they can be seeds and only they are visited (in any order: the
     mask is their union); otherwise every pixel of the box is.
     """
@@ -330,10 +339,10 @@ def _foreign_mask(roi, sign, labels, areas, label, cx, cy, radius, plateau_limit
     seeds = np.empty(max(1, (y1 - y0) * (x1 - x0)), np.int32)
     n_seeds = 0
     only_labelled = plateau_limit >= threshold
-    for k in range(len(pixels) if only_labelled else (y1 - y0) * (x1 - x0)):
+    for k in range(len(pixels_y) if only_labelled else (y1 - y0) * (x1 - x0)):
         if only_labelled:
-            y = pixels[k] // w
-            x = pixels[k] - y * w
+            y = pixels_y[k]
+            x = pixels_x[k]
             if y < y0 or y >= y1 or x < x0 or x >= x1:
                 continue
         else:
@@ -392,7 +401,7 @@ def _plane(roi, sign, mask, any_mask, cx, cy, r_in, r_out):
 
 @jit(nogil=True, error_model="numpy")
 def _symmetric_centre(roi, sign, labels, areas, label, cx, cy, radius, window, plateau_limit,  # noqa: C901
-                      pixels, threshold):
+                      pixels_y, pixels_x, threshold):
     """Background-subtracted centroid over a disk of radius `window`, iterated, with foreign pixels masked.
 
     The background is a plane fitted to a ring outside the window; its relative slope is taken as the
@@ -404,8 +413,8 @@ def _symmetric_centre(roi, sign, labels, areas, label, cx, cy, radius, window, p
     x, y = cx, cy
     masked_fraction = 0.0
     # one mask for all iterations: its disk rule has 1.5 px of slack and the centre moves far less
-    mask, any_mask = _foreign_mask(roi, sign, labels, areas, label, x, y, radius, plateau_limit, window + 6.0, pixels,
-                                   threshold)
+    mask, any_mask = _foreign_mask(roi, sign, labels, areas, label, x, y, radius, plateau_limit, window + 6.0, pixels_y,
+                                   pixels_x, threshold)
     # one background plane too, about the first centre: re-centring moves the ring by far less than its width
     ok, p0, bx, by = _plane(roi, sign, mask, any_mask, x, y, window + 1.0, window + 4.0)
     if not ok:
