@@ -7,7 +7,8 @@ folder, then times (best of several interleaved runs, warm page cache):
 and prints frames/s side by side with their ratio (wall time: the throughput goal; and CPU time, what tracking
 costs in all), the tracker's own cost per frame, and the RMS error against the sub-pixel ground truth.
 The throughput verdict uses the median over rounds of each round's ratio (decode-only and decode + track run
-back to back), which this machine's drifting speed disturbs less than the ratio of the two best times.
+back to back, each repeated to last at least 0.5 s), which this machine's drifting speed disturbs less than
+the ratio of the two best times.
 Run: `python bench/tracking.py [--frames 600] [--repeats 9]`.
 """
 
@@ -32,6 +33,7 @@ STYLE = SceneStyle(noise_sigma=10.0, blur_px=6.0, defocus_px=1.0, glint=True, il
 
 
 THROUGHPUT_GOALS = {"MJPG": 0.95, "raw": 0.9}  # decode+track over decode-only frames/s (issue 11)
+ROUND_S = 0.5  # each timing repeats its pass until it lasts about this long
 SPEED_MM_S = 10.0  # 600 frames at 60 fps cross 1000 px of the field at 10 px/mm
 
 
@@ -50,11 +52,12 @@ def decode_only(path: Path) -> int:
     return count
 
 
-def timed(action) -> tuple[float, float]:  # type: ignore[no-untyped-def]
-    """(wall, CPU) seconds of one run; CPU time is less disturbed by other work on a shared machine."""
+def timed(action, passes: int = 1) -> tuple[float, float]:  # type: ignore[no-untyped-def]
+    """(wall, CPU) seconds per pass of `action` (which runs `passes` passes); CPU time is less disturbed by
+    other work on a shared machine."""
     wall, cpu = time.perf_counter(), time.process_time()
     action()
-    return time.perf_counter() - wall, time.process_time() - cpu
+    return (time.perf_counter() - wall) / passes, (time.process_time() - cpu) / passes
 
 
 def tracker_cost_ms(frames: int) -> float:
@@ -144,10 +147,12 @@ def main() -> None:
             path = write_synthetic_video(Path(folder) / f"bench_{codec}.avi", poses, FPS, STYLE, codec)
             decode_only(path)  # warm the page cache and the kernel cache
             analysis = analyze_video(path, options)
+            # passes per timing, so that one lasts at least ROUND_S: a 0.1-s timing is at the mercy of moments
+            passes = max(1, math.ceil(ROUND_S / timed(lambda: decode_only(path))[0]))
             decode_runs, track_runs = [], []
             for _ in range(args.repeats):  # interleave so background load hits both alike
-                decode_runs.append(timed(lambda: decode_only(path)))
-                track_runs.append(timed(lambda: analyze_video(path, options)))
+                decode_runs.append(timed(lambda: [decode_only(path) for _ in range(passes)], passes))
+                track_runs.append(timed(lambda: [analyze_video(path, options) for _ in range(passes)], passes))
             decode_s, track_s = min(r[0] for r in decode_runs), min(r[0] for r in track_runs)
             cpu_ratio = min(r[1] for r in decode_runs) / min(r[1] for r in track_runs)
             track = analysis.track
@@ -163,7 +168,7 @@ def main() -> None:
                   f"{math.sqrt(float(np.mean(error ** 2))):7.3f} {speed_error:11.3f}")
         for codec, (best, median, low, high) in ratios.items():
             goal = THROUGHPUT_GOALS[codec]
-            print(f"{codec} decode+track / decode-only throughput: best {best:.2f}; per round {median:.2f} median "
+            print(f"{codec} decode+track / decode-only throughput: best {best:.2f}; per round {median:.3f} median "
                   f"({low:.2f}-{high:.2f}), goal >= {goal}: {'PASS' if median >= goal else 'FAIL'}")
         print("(tracking runs beside decoding on a second core; the CPU ratio is what it costs on one)")
         coverage(args.runs, Path(folder))
