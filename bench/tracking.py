@@ -53,10 +53,11 @@ def decode_only(path: Path) -> int:
 
 
 def timed(action, passes: int = 1) -> tuple[float, float]:  # type: ignore[no-untyped-def]
-    """(wall, CPU) seconds per pass of `action` (which runs `passes` passes); CPU time is less disturbed by
-    other work on a shared machine."""
+    """(wall, CPU) seconds per call of `action`, called `passes` times; CPU time is less disturbed by other work
+    on a shared machine."""
     wall, cpu = time.perf_counter(), time.process_time()
-    action()
+    for _ in range(passes):
+        action()
     return (time.perf_counter() - wall) / passes, (time.process_time() - cpu) / passes
 
 
@@ -141,7 +142,7 @@ def main() -> None:
           f"{args.repeats} rounds (best of them in the table)")
     print(f"{'video':10s} {'MB':>6s} {'decode fps':>11s} {'decode+track fps':>17s} {'ratio':>6s} {'CPU ratio':>9s} "
           f"{'found':>8s} {'RMS px':>7s} {'speed err %':>11s}")
-    ratios: dict[str, float] = {}
+    ratios: dict[str, tuple[float, float, float, float]] = {}  # best-of, per-round median, min, max
     with tempfile.TemporaryDirectory(prefix="labrig-bench-") as folder:
         for codec in ("MJPG", "raw"):
             path = write_synthetic_video(Path(folder) / f"bench_{codec}.avi", poses, FPS, STYLE, codec)
@@ -151,8 +152,8 @@ def main() -> None:
             passes = max(1, math.ceil(ROUND_S / timed(lambda: decode_only(path))[0]))
             decode_runs, track_runs = [], []
             for _ in range(args.repeats):  # interleave so background load hits both alike
-                decode_runs.append(timed(lambda: [decode_only(path) for _ in range(passes)], passes))
-                track_runs.append(timed(lambda: [analyze_video(path, options) for _ in range(passes)], passes))
+                decode_runs.append(timed(lambda: decode_only(path), passes))
+                track_runs.append(timed(lambda: analyze_video(path, options), passes))
             decode_s, track_s = min(r[0] for r in decode_runs), min(r[0] for r in track_runs)
             cpu_ratio = min(r[1] for r in decode_runs) / min(r[1] for r in track_runs)
             track = analysis.track

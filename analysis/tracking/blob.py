@@ -29,11 +29,14 @@ RESULT_SIZE = 17
 _SPECK_PX = 3  # components this small are sensor noise, not objects to mask
 _COUNTED_LEVELS = 1024  # `_median` counts whole-number data spanning at most this many levels, else sorts
 _MARGIN_PX = 1  # masked pixels are grown by this much (Chebyshev) to drop their soft edges too
+# numba options of the tracking kernels: no GIL (the video is decoded on another thread meanwhile) and numpy's
+# error model (no zero-division checks in the inner loops; every division here is guarded).
+KERNEL = {"nogil": True, "error_model": "numpy"}
 # Bits of result[EDGES]: which window borders the blob touches.
 LEFT, RIGHT, TOP, BOTTOM = 1, 2, 4, 8
 
 
-@jit(nogil=True, error_model="numpy")
+@jit(**KERNEL)
 def _edge_bits(y: int, x: int, h: int, w: int) -> int:
     bits = 0
     if x == 0:
@@ -47,7 +50,7 @@ def _edge_bits(y: int, x: int, h: int, w: int) -> int:
     return bits
 
 
-@jit(nogil=True, error_model="numpy")
+@jit(**KERNEL)
 def measure_blob(roi, sign, threshold, low_fraction, pred_x, pred_y, ref_area, distance_scale, min_area,  # noqa: C901
                  plateau_margin=np.inf):
     """Locate the blob in `roi` (2-D, any numeric dtype) whose signal `sign * roi` exceeds `threshold`.
@@ -263,7 +266,7 @@ def measure_blob(roi, sign, threshold, low_fraction, pred_x, pred_y, ref_area, d
     return out
 
 
-@jit(nogil=True, error_model="numpy")
+@jit(**KERNEL)
 def _median(values, n):
     """np.median of values[:n], by counting when they are whole numbers over at most _COUNTED_LEVELS levels
     (8-bit pixels, and twice their deviations from a median): exact, and linear rather than a sort."""
@@ -294,7 +297,7 @@ def _median(values, n):
     return np.nan
 
 
-@jit(nogil=True, error_model="numpy")
+@jit(**KERNEL)
 def _mirror_in(labels, label, mx, my):
     """Whether a pixel within one of (mx, my) belongs to component `label` (rounding slack of the mirror)."""
     h, w = labels.shape
@@ -306,7 +309,7 @@ def _mirror_in(labels, label, mx, my):
     return False
 
 
-@jit(nogil=True, error_model="numpy")
+@jit(**KERNEL)
 def _bright_pair(roi, sign, x, y, limit):
     """Whether pixel (x, y) and one of its 8 neighbours are both above `limit`: an object, not one noisy pixel."""
     if sign * roi[y, x] <= limit:
@@ -319,7 +322,7 @@ def _bright_pair(roi, sign, x, y, limit):
     return False
 
 
-@jit(nogil=True, error_model="numpy")
+@jit(**KERNEL)
 def _foreign_mask(roi, sign, labels, areas, label, cx, cy, radius, plateau_limit, reach, pixels_y, pixels_x,
                   threshold):
     """Pixels within `reach` of (cx, cy) that are not the dot, grown by the margin: other components (of
@@ -328,9 +331,9 @@ def _foreign_mask(roi, sign, labels, areas, label, cx, cy, radius, plateau_limit
     centre is not in the component (a glint touching the dot is a one-sided bump; motion blur stretches the
     dot symmetrically and is kept). Returns (mask, any pixel masked).
 
-    `pixels_y`, `pixels_x` are the labelled pixels (above `threshold`). With `plateau_limit` at or above the threshold an
-    over-bright pixel is labelled too, so only they can be seeds and only they are visited (in any order: the
-    mask is their union); otherwise every pixel of the box is.
+    `pixels_y`, `pixels_x` are the labelled pixels (above `threshold`). With `plateau_limit` at or above the
+    threshold an over-bright pixel is labelled too, so only they can be seeds and only they are visited (in any
+    order: the mask is their union); otherwise every pixel of the box is.
     """
     h, w = roi.shape
     limit2 = (radius + 1.5) ** 2
@@ -364,7 +367,7 @@ def _foreign_mask(roi, sign, labels, areas, label, cx, cy, radius, plateau_limit
     return mask, n_seeds > 0
 
 
-@jit(nogil=True, error_model="numpy")
+@jit(**KERNEL)
 def _plane(roi, sign, mask, any_mask, cx, cy, r_in, r_out):
     """Least-squares plane b0 + bx (x - cx) + by (y - cy) through the unmasked ring r_in..r_out; None if too few."""
     h, w = roi.shape
@@ -399,7 +402,7 @@ def _plane(roi, sign, mask, any_mask, cx, cy, r_in, r_out):
     return True, b0, bx, by
 
 
-@jit(nogil=True, error_model="numpy")
+@jit(**KERNEL)
 def _symmetric_centre(roi, sign, labels, areas, label, cx, cy, radius, window, plateau_limit,  # noqa: C901
                       pixels_y, pixels_x, threshold):
     """Background-subtracted centroid over a disk of radius `window`, iterated, with foreign pixels masked.

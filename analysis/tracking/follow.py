@@ -44,7 +44,7 @@ def new_state(sign: float, low_fraction: float, search_px: int | None, min_quali
     return state
 
 
-@jit(nogil=True, error_model="numpy")
+@jit(**blob.KERNEL)
 def plateau_margin(state, saturation):
     """How far above the dot's plateau a pixel is a foreign, brighter object; inf without a reference or for a
     near-saturated dot (`saturation` of the frame's type; a dark dot's signal saturates at 0)."""
@@ -55,7 +55,7 @@ def plateau_margin(state, saturation):
     return np.inf if state[PLATEAU] + margin >= limit - 1.0 else margin
 
 
-@jit(nogil=True, error_model="numpy")
+@jit(**blob.KERNEL)
 def quality(result, state):
     """Quality in [0, 1]: signal-to-noise, and agreement of size and contrast with the reference."""
     contrast = result[blob.PEAK] - result[blob.BACK]
@@ -70,14 +70,14 @@ def quality(result, state):
     return value
 
 
-@jit(nogil=True, error_model="numpy")
+@jit(**blob.KERNEL)
 def predicted(state):
     """Where the motion so far puts the dot in the next frame."""
     steps = state[SINCE_FIX] + 1
     return state[LAST_X] + state[VEL_X] * steps, state[LAST_Y] + state[VEL_Y] * steps
 
 
-@jit(nogil=True, error_model="numpy")
+@jit(**blob.KERNEL)
 def verdict(result, state, check_motion):
     """Status of a measured blob: OK only if it is the dot -- size, contrast, an uncovered edge, the motion."""
     masked = result[blob.MASKED]
@@ -97,7 +97,7 @@ def verdict(result, state, check_motion):
     return OK
 
 
-@jit(nogil=True, error_model="numpy")
+@jit(**blob.KERNEL)
 def learn(state, result, first):
     """Follow slow changes of illumination and size; thresholds stay half-way between dot and surround."""
     contrast = result[blob.PEAK] - result[blob.BACK]
@@ -117,7 +117,7 @@ def learn(state, result, first):
     state[RADIUS] = math.sqrt(state[AREA] / math.pi)
 
 
-@jit(nogil=True, error_model="numpy")
+@jit(**blob.KERNEL)
 def advance(state, found, x, y):
     """Take a frame's outcome into the motion: velocity from the last fix (if recent), or one more miss."""
     if not found:
@@ -131,7 +131,7 @@ def advance(state, found, x, y):
     state[LAST_X], state[LAST_Y], state[HAS_LAST], state[SINCE_FIX] = x, y, 1.0, 0.0
 
 
-@jit(nogil=True, error_model="numpy")
+@jit(**blob.KERNEL)
 def half_window(state):
     """Half the side of the search window: from the dot's size (or the option), growing while the dot is lost."""
     if state[SEARCH_HALF] > 0:
@@ -141,7 +141,7 @@ def half_window(state):
     return int(half * min(1.0 + 0.5 * state[SINCE_FIX], 4.0))
 
 
-@jit(nogil=True, error_model="numpy")
+@jit(**blob.KERNEL)
 def record(log, row, found, x, y, value, masked, status):
     """Write one frame's outcome into the log (position NaN unless found)."""
     log[row, LOG_X] = x if found else np.nan
@@ -151,7 +151,7 @@ def record(log, row, found, x, y, value, masked, status):
     log[row, LOG_STATUS] = status
 
 
-@jit(nogil=True, error_model="numpy")
+@jit(**blob.KERNEL)
 def follow(frame, state, saturation, log, row):
     """The steady case of one frame: measure the dot in its predicted window; when the blob lies wholly inside
     and is judged OK (then learnt from) or covered, update the state and the log's `row` and return the status;

@@ -138,7 +138,8 @@ def analyze_video(path: str | Path, options: TrackOptions | None = None,
     calibration = options.resolved_calibration()
     fixes = tracker.fixes()
     x_px, y_px, status = fixes.x, fixes.y, fixes.status
-    flags = np.where(fixes.found & (fixes.masked > 0), MASKED_FLAG, "").tolist()
+    masked = fixes.found & (fixes.masked > 0)
+    flags = np.where(masked, MASKED_FLAG, "").tolist()
     if calibration is not None:
         x_mm, y_mm = calibration.to_mm(x_px, y_px)
     else:
@@ -147,7 +148,7 @@ def analyze_video(path: str | Path, options: TrackOptions | None = None,
     columns = {"frame": np.array(frames, dtype=np.int64), "t_s": np.array(times), "x_px": x_px, "y_px": y_px,
                "x_mm": x_mm, "y_mm": y_mm, "found": found, "quality": fixes.quality}
     track = pd.DataFrame({**columns, "status": status, "flags": flags})
-    columns["masked"] = fixes.found & (fixes.masked > 0)
+    columns["masked"] = masked
     warnings = source_warnings + tracker.notes + _lost_warnings(status, tracker.reacquisitions)
     if decode_problem:
         warnings.append(decode_problem)
