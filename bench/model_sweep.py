@@ -13,7 +13,8 @@ For both robot profiles at 75 V (A = 1e-8 m), drive +A cos(omega t), 2 ms runs, 
   4. the fast engine on the same grid: median, 90th percentile and max relative error against the rtol-1e-13
      reference over the other points (targets: max <= 1e-3, median <= 1e-5), and the points its own
      resolution check (`check_grazing`) marks;
-  5. the speed-up of the fast engine over the reference, both on the same number of worker processes;
+  5. the speed-up of the fast engine over the reference, both on the same number of workers (threads for the
+     fast engine, whose compiled loop releases the GIL; processes for the reference);
   6. physics figures docs/model.md quotes: transient against steady state with and without damping, lift-off.
 `--quick` shrinks the full sweep to 9,001 frequencies and the grid to 19 points, to try the script out.
 """
@@ -133,7 +134,7 @@ def physics() -> None:
 
 
 def _cpu_seconds() -> float:
-    """User + system CPU time of this process and its finished children (the worker pools)."""
+    """User + system CPU time of this process (all its threads) and its finished children (process pools)."""
     own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
     return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
 
@@ -148,8 +149,8 @@ def main() -> None:
     step_hz, grid_step = (10.0, 5e3) if args.quick else (1.0, 1e3)
     full = np.arange(10e3, 100e3 + step_hz / 2, step_hz)
     grid = np.arange(10e3, 100e3 + 1.0, grid_step)
-    print(f"A = 1e-08 m, {args.processes} worker processes, {os.cpu_count()} CPUs, load average "
-          f"{os.getloadavg()[0]:.2f} (other jobs share the machine: wall times are upper bounds)")
+    print(f"A = 1e-08 m, {args.processes} workers (fast engine: threads, reference: processes), {os.cpu_count()} "
+          f"CPUs, load average {os.getloadavg()[0]:.2f} (other jobs share the machine: wall times are upper bounds)")
     compile_s, import_s = cold_compile_seconds()
     print(f"compile (empty numba cache, fresh process): {compile_s:.1f} s  [import {import_s:.2f} s]")
     p60 = load_robot("60deg").params
@@ -159,7 +160,7 @@ def main() -> None:
     fast_wall, fast_cpu = time.perf_counter() - began, _cpu_seconds() - cpu0
     print(f"full sweep 60deg: {full.size:,} frequencies in {fast_wall:.1f} s wall "
           f"({fast_wall / full.size * 1e3:.3f} ms per frequency), target <= 30 s: "
-          f"{'PASS' if fast_wall <= 30.0 else 'FAIL'}; CPU {fast_cpu:.1f} s over all processes, i.e. "
+          f"{'PASS' if fast_wall <= 30.0 else 'FAIL'}; CPU {fast_cpu:.1f} s over all workers, i.e. "
           f"{fast_cpu / args.processes:.1f} s wall on {args.processes} idle cores")
     physics()
     walls = [accuracy(name, args.normal, grid, args.processes) for name in ("60deg", "45deg")]

@@ -48,14 +48,14 @@ def test_diagnostics_agree_with_the_reference() -> None:
 
 def test_more_steps_converge_to_the_reference() -> None:
     """steps_per_cycle counts steps per period of the current regime's own resonance (and its quarter per drive
-    period): more converge (8th order), and the default is within 1e-5 (from 16 on the error is the reference's own,
-    about 4e-7 here)."""
-    freqs = [50e3]
-    reference = _reference(ROBOT_60, freqs, duration=1e-3)[0]
-    errors = [abs(sweep(ROBOT_60, freqs, 1e-8, 1e-3, 0.5e-3, steps_per_cycle=m)[0] / reference - 1)
-              for m in (6, 8, 10)]
-    assert errors[0] > errors[1] > errors[2]
-    assert abs(sweep(ROBOT_60, freqs, 1e-8, 1e-3, 0.5e-3)[0] / reference - 1) < 1e-5
+    period): the worst error over three frequencies falls as steps are added (8th order; at a single frequency the
+    coarse errors need not be monotone), and the default is within 1e-5 (about 2e-6 here)."""
+    freqs = [30e3, 50e3, 70e3]
+    reference = _reference(ROBOT_60, freqs, duration=1e-3)
+    errors = [np.max(np.abs(sweep(ROBOT_60, freqs, 1e-8, 1e-3, 0.5e-3, steps_per_cycle=m) / reference - 1))
+              for m in (6, 8, 12, 24)]
+    assert errors[0] > errors[1] > errors[2] > errors[3]
+    assert np.max(np.abs(sweep(ROBOT_60, freqs, 1e-8, 1e-3, 0.5e-3) / reference - 1)) < 1e-5
 
 
 @pytest.mark.parametrize("omega", [10.0, 30.0])

@@ -25,12 +25,18 @@ from labrig.analysis.model._dop853_step import (INTERPOLATOR_POWER, STAGE_TIMES,
 from labrig.analysis.model._dop853_step import dop853_step as _step
 from labrig.analysis.model.fast_flight import _A_EVENTS, _A_FIRST, _A_FLIGHT, _A_LIFT, _A_NEG, _A_NMIN, _A_XW, flight
 from labrig.analysis.model.fast_laws import (
+    _AW2,
+    _CB,
+    _G,
+    _MUK,
     _OM,
+    _PH,
     _R,
     _S0,
     _SB,
     _TB,
     EV_NONE,
+    EV_NORMAL_ZERO,
     EV_TIP_STOPS,
     FLIGHT,
     STICK,
@@ -42,6 +48,9 @@ from labrig.analysis.model.fast_laws import (
     rhs,
     rhs_ext,
     slip_sign,
+    stick_margins,
+    torque_rm,
+    trig,
     watched,
 )
 
@@ -58,6 +67,8 @@ STATUS_CHATTER = 2  # more switches than max_events (Zeno-like chattering)
 _NS = STAGES
 _STAGE_TIMES = np.array(STAGE_TIMES)  # fractions of the step where G is needed (after t)
 _POWER = INTERPOLATOR_POWER
+#: Points of a step's continuous extension searched for a switch the detector saw inside a step whose end is clear.
+DIP_SAMPLES = 16
 
 
 @jit(fastmath=_FAST)
@@ -68,7 +79,7 @@ def _substep(r, sig, t, h, q, k1, K, Gw, C):
     return _step(r, sig, h, Gw, q, k1, K, C)
 
 
-@jit(fastmath=_FAST)
+@jit(fastmath=_FAST, inline="always")
 def _hermite(s, h, ya, da, yb, db):
     """Cubic Hermite interpolant at fraction s of a step h between (ya, da) and (yb, db): the cheap detector."""
     s2 = s * s
@@ -77,14 +88,16 @@ def _hermite(s, h, ya, da, yb, db):
             + (3.0 * s2 - 2.0 * s3) * yb + (s3 - s2) * h * db)
 
 
-
-@jit(fastmath=_FAST)
+@jit(fastmath=_FAST, inline="always")
 def _hermite_event(kind, s, t, h, qa, ka, qb, kb, r, sig, C):
-    """Event function on the step's cubic Hermite interpolant at fraction s."""
-    vl = _hermite(s, h, qa[2], ka[2], qb[2], kb[2])
+    """Event function on the step's cubic Hermite interpolant at fraction s (only the components it needs)."""
+    if kind == EV_TIP_STOPS:
+        return r * _hermite(s, h, qa[2], ka[2], qb[2], kb[2])
     phi = _hermite(s, h, qa[1], ka[1], qb[1], kb[1])
     w = _hermite(s, h, qa[3], ka[3], qb[3], kb[3])
-    return event_of(kind, gravity(t + s * h, C), vl, phi, w, r, sig, C)
+    if kind == EV_NORMAL_ZERO:
+        return -sig * torque_rm(phi, w, C)
+    return event_of(kind, gravity(t + s * h, C), _hermite(s, h, qa[2], ka[2], qb[2], kb[2]), phi, w, r, sig, C)
 
 
 @jit(fastmath=_FAST)
@@ -102,17 +115,32 @@ def _dense_event(kind, s, t, h, q, k1, F, r, sig, from_zero, C):
 
 @jit(fastmath=_FAST)
 def _bracket(kind, t, h, q, k1, F, r, sig, from_zero, C):
-    """Where event `kind` first turns non-positive on the step's continuous extension F, as a fraction of the step:
-    Illinois' regula falsi to 1e-9 of the step, at most 14 evaluations (the last 4 bisections; about 8 are used)."""
+    """Where event `kind` first turns non-positive on the step's continuous extension F, as a fraction of the step;
+    2.0 if it does not (the dip the detector saw was its cubic interpolant's, not the step's).
+
+    When the step's end is clear, the first of DIP_SAMPLES evenly spaced points where the event is not bounds the
+    root (a root-finder started on [0, 1] would land on the end and skip the switch). Illinois' regula falsi to
+    1e-12 of the step in at most 40 evaluations, the last 4 bisections (about 10 are used).
+    """
     a = 0.0
     fa = _dense_event(kind, 0.0, t, h, q, k1, F, r, sig, from_zero, C)
     if fa <= 0.0:
         return 0.0
     b = 1.0
     fb = _dense_event(kind, 1.0, t, h, q, k1, F, r, sig, from_zero, C)
+    if fb > 0.0:
+        for j in range(1, DIP_SAMPLES + 1):
+            if j == DIP_SAMPLES:
+                return 2.0
+            x = j / DIP_SAMPLES
+            fx = _dense_event(kind, x, t, h, q, k1, F, r, sig, from_zero, C)
+            if fx <= 0.0:
+                b, fb = x, fx
+                break
+            a, fa = x, fx
     side = 0  # which end moved last (Illinois halves the value kept at the other)
-    for it in range(14):
-        x = (a * fb - b * fa) / (fb - fa) if it < 10 else 0.5 * (a + b)
+    for it in range(40):
+        x = (a * fb - b * fa) / (fb - fa) if it < 36 else 0.5 * (a + b)
         if not (a < x < b):
             x = 0.5 * (a + b)
         fx = _dense_event(kind, x, t, h, q, k1, F, r, sig, from_zero, C)
@@ -126,7 +154,7 @@ def _bracket(kind, t, h, q, k1, F, r, sig, from_zero, C):
             if side == -1:
                 fa *= 0.5
             side = -1
-        if b - a <= 1e-9:
+        if b - a <= 1e-12 or fx == 0.0:
             break
     return b
 
@@ -142,24 +170,32 @@ def _start(C):
 
 
 @jit(fastmath=_FAST)
-def _gravity_table(period, steps, C):
-    """G at the five non-trivial stage times of each step of a drive period, for each grid of `steps`.
+def _phase_table(steps):
+    """cos and sin of 2 pi (j + c_i) / M at the stage times c_i of step j of a grid of M steps per drive period,
+    for each grid's M = steps[k]; grid k's rows start at offsets[k] (returned alongside).
 
-    Grid k has steps[k] steps per period; its rows start at offsets[k] (returned alongside).
+    On a grid anchored at t0, G at stage i of step j is g + A w^2 cos(w t0 + phase + 2 pi (j + c_i) / M): one
+    rotation of these by the anchor's phase. Rows come from the angle-addition recurrence (relative error
+    about M * 1e-16), so a run pays 11 sincos per grid instead of one cos per stage and step.
     """
     offsets = np.zeros(steps.size + 1, dtype=np.int64)
     for k in range(steps.size):
         offsets[k + 1] = offsets[k] + steps[k]
-    table = np.empty((offsets[-1], _NS - 1))
+    tc = np.empty((offsets[-1], _NS - 1))
+    ts = np.empty((offsets[-1], _NS - 1))
     for k in range(steps.size):
-        h = period / steps[k]
-        for j in range(steps[k]):
-            for i in range(_NS - 1):
-                table[offsets[k] + j, i] = gravity((j + _STAGE_TIMES[i]) * h, C)
-    return table, offsets
+        turn = 2.0 * math.pi / steps[k]
+        cd, sd = math.cos(turn), math.sin(turn)
+        for i in range(_NS - 1):
+            c, s = math.cos(turn * _STAGE_TIMES[i]), math.sin(turn * _STAGE_TIMES[i])
+            for j in range(steps[k]):
+                tc[offsets[k] + j, i] = c
+                ts[offsets[k] + j, i] = s
+                c, s = c * cd - s * sd, s * cd + c * sd
+    return tc, ts, offsets
 
 
-@jit(fastmath=_FAST)
+@jit(fastmath=_FAST, inline="always")
 def _grid_of(r, sig):
     """Which step grid regime r uses: 0 stick (and flight), 1 slip with mu > 0, 2 slip with mu < 0."""
     if r == STICK or r == FLIGHT:
@@ -167,18 +203,16 @@ def _grid_of(r, sig):
     return 1 if r * sig > 0.0 else 2
 
 
-@jit(fastmath=_FAST)
-def _dips(kind, e0, e1, t, dt, q, k1, qb, kb, r, sig, C):
-    """Whether event `kind` (value e0 at the step's start, e1 at its end) reaches <= 0 within the step.
+@jit(fastmath=_FAST, inline="always")
+def _dips(kind, e0, em, e1, t, dt, q, k1, qb, kb, r, sig, C):
+    """Whether event `kind` (value e0 at the step's start, em at its midpoint, e1 at its end) reaches <= 0 within
+    the step.
 
-    Checks the end, the midpoint and, when the parabola through the three values has its minimum inside
-    the step at under half the smallest of them, that minimum (all on the step's cubic Hermite
-    interpolant): a brief, shallow dip between the samples is not missed.
+    Besides the end and the midpoint, checks the minimum of the parabola through the three values when it lies
+    inside the step at under half the smallest of them (on the step's cubic Hermite interpolant, like the
+    midpoint): a brief, shallow dip between the samples is not missed.
     """
-    if e1 <= 0.0:
-        return True
-    em = _hermite_event(kind, 0.5, t, dt, q, k1, qb, kb, r, sig, C)
-    if em <= 0.0:
+    if e1 <= 0.0 or em <= 0.0:
         return True
     if not e0 > 0.0:
         return False
@@ -192,14 +226,40 @@ def _dips(kind, e0, e1, t, dt, q, k1, qb, kb, r, sig, C):
     return _hermite_event(kind, s, t, dt, q, k1, qb, kb, r, sig, C) <= 0.0
 
 
-@jit(fastmath=_FAST)
-def _fired(r, e0a, e0b, ea, eb, ec, t, dt, q, k1, qb, kb, sig, C):
-    """The watched events of regime r that fired in the step (see `_dips`); e0* are the values at its start."""
+@jit(fastmath=_FAST, inline="always")
+def _midpoint_values(r, t, dt, q, k1, qb, kb, sig, C):
+    """The step's midpoint phi, phi' on its cubic Hermite interpolant and the values there of regime r's first two
+    watched events."""
+    phi = 0.5 * (q[1] + qb[1]) + 0.125 * dt * (k1[1] - kb[1])
+    w = 0.5 * (q[3] + qb[3]) + 0.125 * dt * (k1[3] - kb[3])
+    torque = torque_rm(phi, w, C)
+    if r != STICK:  # the tip stops; N reaches 0 (not watched under the signed law)
+        vl = 0.5 * (q[2] + qb[2]) + 0.125 * dt * (k1[2] - kb[2])
+        return phi, w, r * vl, -sig * torque
+    c, s = trig(phi, C[_CB], C[_SB])
+    backward, forward, _normal = stick_margins(c, s, torque, gravity(t + 0.5 * dt, C) * s - C[_R] * w * w, C)
+    return phi, w, backward, forward
+
+
+@jit(fastmath=_FAST, inline="always")
+def _contact_at(r, sig, G, phi, w, C):
+    """N / m and sin theta in contact regime r at (phi, phi')."""
+    c, s = trig(phi, C[_CB], C[_SB])
+    torque = torque_rm(phi, w, C)
+    if r == STICK:
+        return s * (G * s - C[_R] * w * w) - c * torque, s
+    return -torque / (c + C[_MUK] * r * sig * s), s
+
+
+@jit(fastmath=_FAST, inline="always")
+def _fired(r, e0a, e0b, ma, mb, ea, eb, ec, t, dt, q, k1, qb, kb, sig, C):
+    """The watched events of regime r that fired in the step (see `_dips`); e0*, m* are the values at its start
+    and midpoint."""
     kinds = watched(r, C)
     a, b, c = EV_NONE, EV_NONE, EV_NONE
-    if kinds[0] != EV_NONE and _dips(kinds[0], e0a, ea, t, dt, q, k1, qb, kb, r, sig, C):
+    if kinds[0] != EV_NONE and _dips(kinds[0], e0a, ma, ea, t, dt, q, k1, qb, kb, r, sig, C):
         a = kinds[0]
-    if kinds[1] != EV_NONE and _dips(kinds[1], e0b, eb, t, dt, q, k1, qb, kb, r, sig, C):
+    if kinds[1] != EV_NONE and _dips(kinds[1], e0b, mb, eb, t, dt, q, k1, qb, kb, r, sig, C):
         b = kinds[1]
     if kinds[2] != EV_NONE and ec <= 0.0:
         c = kinds[2]
@@ -208,7 +268,8 @@ def _fired(r, e0a, e0b, ea, eb, ec, t, dt, q, k1, qb, kb, sig, C):
 
 @jit(fastmath=_FAST)
 def _locate(fired, t, dt, q, k1, qb, kb, r, sig, from_zero, K, F, C):
-    """(time, state, kind) of the earliest fired event, located on the step's 7th-order continuous extension."""
+    """(time, state, kind) of the earliest fired event, located on the step's 7th-order continuous extension;
+    kind EV_NONE when none of them is real (see `_bracket`)."""
     dop853_dense(r, sig, t, dt, q, qb, kb, K, F, C)
     s_event = 2.0
     kind = EV_NONE
@@ -217,7 +278,9 @@ def _locate(fired, t, dt, q, k1, qb, kb, r, sig, from_zero, K, F, C):
             s_c = _bracket(candidate, t, dt, q, k1, F, r, sig, from_zero, C)
             if s_c < s_event:
                 s_event, kind = s_c, candidate
-    if s_event >= 1.0:
+    if s_event > 1.0:  # no fired event is real
+        return t + dt, qb, EV_NONE
+    if s_event == 1.0:
         return t + dt, qb, kind
     if s_event <= 0.0:
         return t, q, kind
@@ -225,29 +288,32 @@ def _locate(fired, t, dt, q, k1, qb, kb, r, sig, from_zero, K, F, C):
     return (t + s_event * dt if s_event < 1.0 else t + dt), qe, kind
 
 
-@jit(fastmath=_FAST)
-def _record(acc, normal, sin_theta, dt, C):
-    """Diagnostics over a stretch of contact of length dt ending with N / m = normal."""
-    acc[_A_NMIN] = min(acc[_A_NMIN], normal)
-    if normal < 0.0:
-        acc[_A_NEG] += dt
-    acc[_A_LIFT] = max(acc[_A_LIFT], C[_R] * (sin_theta - C[_S0]))
+@jit(fastmath=_FAST, inline="always")
+def _record(acc, n0, nm, n1, sm, s1, dt, C):
+    """Diagnostics over a step of length dt with N / m = n0, nm, n1 and sin theta = sm, s1 at its start, midpoint
+    and end: min N from the parabola through the three, time with N < 0 by Simpson's weights, the lift."""
+    low = min(min(n0, nm), n1)
+    curve = 2.0 * (n0 - 2.0 * nm + n1)
+    if curve > 0.0:
+        slope = n1 - n0 - curve
+        if 0.0 < -slope < 2.0 * curve:
+            low = min(low, n0 - slope * slope / (4.0 * curve))
+    acc[_A_NMIN] = min(acc[_A_NMIN], low)
+    acc[_A_NEG] += dt * ((n0 < 0.0) + 4.0 * (nm < 0.0) + (n1 < 0.0)) * (1.0 / 6.0)
+    acc[_A_LIFT] = max(acc[_A_LIFT], C[_R] * (max(sm, s1) - C[_S0]))
 
 
-@jit(fastmath=_FAST)
-def _at_grid(n, M, q, x_periods, C):
-    """Store the body x when step n ends a drive period."""
-    if n % M == 0 and n // M < x_periods.size:
-        x_periods[n // M] = body_x(q, C)
-
-
-@jit(fastmath=_FAST)
-def _grid_index(t, h):
-    """Index of the grid step that contains t (t == n h starts step n)."""
-    n = int(t / h)
-    if (n + 1) * h <= t:
-        n += 1
-    return n
+@jit(fastmath=_FAST, inline="always")
+def _record_step(acc, r, sig, t, dt, phi, w, n0, n1, s0, s1, C):
+    """`_record` for a whole step; N and sin theta at its midpoint (phi, phi') are only worked out when the step
+    could hold a new extreme or a sign change of N (both ends within half the record's size of it)."""
+    nmin, lift = acc[_A_NMIN], acc[_A_LIFT]
+    if (min(n0, n1) - nmin < 0.5 * abs(nmin) or (n0 < 0.0) != (n1 < 0.0) or not nmin < math.inf
+            or C[_R] * (max(s0, s1) - C[_S0]) > lift - 0.5 * abs(lift)):
+        nm, sm = _contact_at(r, sig, gravity(t + 0.5 * dt, C) if r == STICK else 0.0, phi, w, C)
+        _record(acc, n0, nm, n1, sm, s1, dt, C)
+    else:
+        _record(acc, n0, 0.5 * (n0 + n1), n1, s1, s1, dt, C)
 
 
 @jit(fastmath=_FAST)
@@ -261,66 +327,84 @@ def _new_acc(q, r, t_window, C):
     return acc
 
 
-@jit(fastmath=_FAST)
+@jit(fastmath=_FAST, nogil=True)
 def run_speed(C, duration, t_window, steps, max_events, x_periods):
     """Integrate one drive frequency from rest at equilibrium (tip at 0) and measure the body's mean speed.
 
-    `steps` holds the whole steps per drive period of each regime's grid (see `_grid_of`): a regime steps on
-    its own drive-locked grid, fine enough for its own linear resonance and the drive; after a switch the
-    run joins the new regime's grid at its next point. Fills x_periods[k] with the body x at t = k T (as
-    many as it holds and the run reaches). Returns (mean body speed over [t_window, duration] in m/s,
-    min N / m, max(y - R sin theta0) in m, fraction of time with N < 0, status, first slip time in s (-1 if
-    none), number of switches, time reached in s, flight fraction).
+    `steps` holds the whole steps per drive period of each regime's grid (see `_grid_of`): a regime steps
+    h = T / M on its own grid, fine enough for its own linear resonance and the drive, anchored where the
+    regime began (G at the stages by rotating `_phase_table`). Fills x_periods[k] with the body x at t = k T
+    (as many as it holds and the run reaches; a step that would cross such a time is cut there and the grid
+    re-anchored). Returns (mean body speed over [t_window, duration] in m/s, min N / m,
+    max(y - R sin theta0) in m, fraction of time with N < 0, status, first slip time in s (-1 if none),
+    number of switches, time reached in s, flight fraction).
     """
     period = 2.0 * math.pi / C[_OM]
-    table, offsets = _gravity_table(period, steps, C)
+    tc, ts, offsets = _phase_table(steps)
     K = np.empty((_NS, 4))
-    Gw = np.empty(_NS - 1)
+    Gs = np.empty(_NS - 1)
     F = np.empty((_POWER, 4))
     q, r, sig, from_zero, k1 = _start(C)
-    _k, _n, _s, e0a, e0b, _e, _d = rhs_ext(r, sig, gravity(0.0, C), q, C)
+    _k, normal_a, sin_a, e0a, e0b, _e, _d = rhs_ext(r, sig, gravity(0.0, C), q, C)
     acc = _new_acc(q, r, t_window, C)
     x_periods[0] = body_x(q, C)
     status = STATUS_OK
     t = 0.0
     g = _grid_of(r, sig)
-    M = steps[g]
-    h = period / M
-    n_steps = int(math.ceil(duration / h - 1e-9))
-    n = 0
-    while n < n_steps:
-        last = n + 1 >= n_steps
-        tb = duration if last else (n + 1) * h
+    h = period / steps[g]
+    t0, n, j = 0.0, 0, 0  # the grid's anchor, steps taken on it, and the step's row in the grid's period
+    ga, gb = C[_AW2] * math.cos(C[_PH]), C[_AW2] * math.sin(C[_PH])  # A w^2 (cos, sin) of the anchor's phase
+    k_next = 1  # the next drive period whose body x is wanted
+    while t < duration:
+        tb = t0 + (n + 1) * h
+        on_grid = tb < duration * (1.0 - 1e-12)
+        if not on_grid:
+            tb = duration
+        if k_next < x_periods.size and k_next * period < tb:
+            tb, on_grid = k_next * period, False
         dt = tb - t
-        if t == n * h and not last:
-            j = offsets[g] + n % M
-            Gb = table[j, _NS - 2]
-            qb = _step(r, sig, dt, table[j], q, k1, K, C)
+        if on_grid:
+            row = offsets[g] + j
+            for i in range(_NS - 1):
+                Gs[i] = C[_G] + ga * tc[row, i] - gb * ts[row, i]
+            Gb = Gs[_NS - 2]
+            qb = _step(r, sig, dt, Gs, q, k1, K, C)
         else:
             Gb = gravity(tb, C)
-            qb = _substep(r, sig, t, dt, q, k1, K, Gw, C)
+            qb = _substep(r, sig, t, dt, q, k1, K, Gs, C)
         kb, normal_b, sin_b, ea, eb, ec, denominator = rhs_ext(r, sig, Gb, qb, C)
         if denominator <= 0.0:
             status = STATUS_BREAKDOWN
             break
-        fired = _fired(r, e0a, e0b, ea, eb, ec, t, dt, q, k1, qb, kb, sig, C)
-        if fired[0] == EV_NONE and fired[1] == EV_NONE and fired[2] == EV_NONE:
+        phi_m, w_m, ma, mb = _midpoint_values(r, t, dt, q, k1, qb, kb, sig, C)
+        fired = _fired(r, e0a, e0b, ma, mb, ea, eb, ec, t, dt, q, k1, qb, kb, sig, C)
+        te, qe, kind = tb, qb, EV_NONE
+        if fired[0] != EV_NONE or fired[1] != EV_NONE or fired[2] != EV_NONE:
+            te, qe, kind = _locate(fired, t, dt, q, k1, qb, kb, r, sig, from_zero, K, F, C)
+        if kind == EV_NONE:
             if t < t_window <= tb:
-                acc[_A_XW] = body_x(_substep(r, sig, t, t_window - t, q, k1, K, Gw, C), C)
-            _record(acc, normal_b, sin_b, dt, C)
-            q, k1, from_zero, t, e0a, e0b = qb, kb, False, tb, ea, eb
-            n += 1
-            _at_grid(n, M, q, x_periods, C)
+                acc[_A_XW] = body_x(_substep(r, sig, t, t_window - t, q, k1, K, Gs, C), C)
+            _record_step(acc, r, sig, t, dt, phi_m, w_m, normal_a, normal_b, sin_a, sin_b, C)
+            q, k1, from_zero, t, e0a, e0b, normal_a, sin_a = qb, kb, False, tb, ea, eb, normal_b, sin_b
+            if on_grid:
+                n += 1
+                j = j + 1 if j + 1 < steps[g] else 0
+            elif k_next < x_periods.size and t == k_next * period:  # re-anchor at the period boundary
+                x_periods[k_next] = body_x(q, C)
+                k_next += 1
+                t0, n, j = t, 0, 0
+                ga, gb = C[_AW2] * math.cos(C[_PH]), C[_AW2] * math.sin(C[_PH])
             if not (0.0 < C[_TB] + q[1] < 0.5 * math.pi):
                 status = STATUS_BREAKDOWN
                 break
             continue
-        te, qe, kind = _locate(fired, t, dt, q, k1, qb, kb, r, sig, from_zero, K, F, C)
         if t < t_window <= te:
-            acc[_A_XW] = body_x(qe if t_window == te else _substep(r, sig, t, t_window - t, q, k1, K, Gw, C), C)
-        Ge = gravity(te, C)
+            acc[_A_XW] = body_x(qe if t_window == te else _substep(r, sig, t, t_window - t, q, k1, K, Gs, C), C)
+        phase = C[_OM] * te + C[_PH]
+        ga, gb = C[_AW2] * math.cos(phase), C[_AW2] * math.sin(phase)  # the next grid is anchored at te
+        Ge = C[_G] + ga
         _k, normal_e, sin_e, _a, _b, _c, _d = rhs_ext(r, sig, Ge, qe, C)
-        _record(acc, normal_e, sin_e, te - t, C)
+        _record(acc, normal_a, 0.5 * (normal_a + normal_e), normal_e, sin_e, sin_e, te - t, C)
         t = te
         acc[_A_EVENTS] += 1
         if acc[_A_EVENTS] > max_events:
@@ -329,19 +413,23 @@ def run_speed(C, duration, t_window, steps, max_events, x_periods):
         r, sig, q, from_zero = after_event(kind, r, sig, Ge, qe, C)
         if r != STICK and r != FLIGHT and acc[_A_FIRST] < 0.0:
             acc[_A_FIRST] = t
-        if t >= tb:
-            _at_grid(n + 1, M, q, x_periods, C)
+        if k_next < x_periods.size and t >= k_next * period:
+            x_periods[k_next] = body_x(q, C)
+            k_next += 1
         if r == FLIGHT:
             t, q, r, sig, from_zero = flight(t, q, duration, period / steps.max(), period, t_window, acc,
                                              x_periods, C)
+            while k_next < x_periods.size and k_next * period <= t:
+                k_next += 1
+            phase = C[_OM] * t + C[_PH]
+            ga, gb = C[_AW2] * math.cos(phase), C[_AW2] * math.sin(phase)
+            Ge = C[_G] + ga
         if t >= duration:
             break
-        g = _grid_of(r, sig)
-        M = steps[g]
-        h = period / M
-        n_steps = int(math.ceil(duration / h - 1e-9))
-        n = _grid_index(t, h)
-        k1, _n, _s, e0a, e0b, _e, _d = rhs_ext(r, sig, gravity(t, C), q, C)
+        g = _grid_of(r, sig)  # the new regime's grid, anchored here
+        h = period / steps[g]
+        t0, n, j = t, 0, 0
+        k1, normal_a, sin_a, e0a, e0b, _e, _d = rhs_ext(r, sig, Ge, q, C)
     flown = acc[_A_FLIGHT] / duration
     if status != STATUS_OK:
         return (math.nan, acc[_A_NMIN], acc[_A_LIFT], acc[_A_NEG] / duration, status, acc[_A_FIRST],

@@ -132,7 +132,6 @@ def flight(t, q, duration, step, period, t_window, acc, x_periods, C):
     """
     R = C[_R]
     c_l, s_l = trig(q[1], C[_CB], C[_SB])
-    w_l = q[3] if C[_ZM] > 0.0 else 0.0
     xd = q[2] - R * s_l * q[3]  # body velocity at lift-off (the mass's velocity is continuous)
     yd = R * c_l * q[3]
     xb_l = q[0] + R * c_l

@@ -1,7 +1,7 @@
 """Speed-versus-frequency sweeps with the paper's protocol: drive +A cos(omega t), speed over the last window.
 
-The fast engine runs compiled, in chunks, in this process (it releases the GIL) or on spawned worker processes
-for large sweeps; the reference engine runs the event-driven scipy integrator per frequency, optionally on
+The fast engine runs compiled, in chunks, in this process or on worker threads for large sweeps (the compiled
+loop releases the GIL); the reference engine runs the event-driven scipy integrator per frequency, optionally on
 worker processes too. Both return the same `SweepResult`.
 """
 
@@ -11,7 +11,7 @@ import math
 import multiprocessing
 import os
 from collections.abc import Callable, Sequence
-from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
+from concurrent.futures import Executor, ProcessPoolExecutor, ThreadPoolExecutor, as_completed
 from dataclasses import dataclass
 from functools import partial
 from typing import TYPE_CHECKING
@@ -36,15 +36,19 @@ if TYPE_CHECKING:
 #: f_yp or f_yn), with at least a quarter as many per drive period, per contact law: the fewest that keep every
 #: converged point of the paper's 1-kHz grid within 1e-3 of the reference for both profiles (bench/model_sweep.py
 #: prints the figures; docs/model.md says why the laws differ).
-STEPS_PER_CYCLE = {"signed": 16, "abs": 24, "unilateral": 32}
+STEPS_PER_CYCLE = {"signed": 14, "abs": 24, "unilateral": 32}
 DEFAULT_STEPS_PER_CYCLE = STEPS_PER_CYCLE["signed"]
+#: The same for steady-state runs (up to 50x the paper's 2 ms), per contact law: at the sweep's resolution the
+#: per-period speeds of a sensitive response (60deg at 80 kHz) wander off the converged ones within a few ms;
+#: from 32 steps on they agree with 40 to four digits (docs/model.md).
+STEADY_STEPS_PER_CYCLE = {"signed": 32, "abs": 48, "unilateral": 64}
 #: Relative change between the default and twice the resolution above which a point is "grazing": a
 #: trajectory whose switching sequence depends on rounding (the reference's value moves with its tolerance).
 GRAZING_RTOL = 1e-4
 STATUS_GRAZING = 3
 #: Frequencies per compiled call: small enough for a lively progress bar, large enough to amortise dispatch.
 CHUNK_SIZE = 1024
-#: From this many frequencies on, the fast engine uses worker processes by default (start-up ~2 s).
+#: From this many frequencies on, the fast engine uses one worker thread per CPU by default.
 POOL_THRESHOLD = 2000
 _MAX_EVENTS_PER_CYCLE = 200
 
@@ -113,6 +117,11 @@ def resolved_steps(normal: str, per_cycle: int | None) -> int:
     return STEPS_PER_CYCLE.get(normal, DEFAULT_STEPS_PER_CYCLE) if per_cycle is None else int(per_cycle)
 
 
+def steady_steps(normal: str, per_cycle: int | None) -> int:
+    """The steps per resonance period of a steady-state run: `per_cycle`, or the law's STEADY_STEPS_PER_CYCLE."""
+    return STEADY_STEPS_PER_CYCLE.get(normal, 2 * DEFAULT_STEPS_PER_CYCLE) if per_cycle is None else int(per_cycle)
+
+
 def steps_per_cycle(p: RobotParams, omegas: np.ndarray, per_cycle: int = DEFAULT_STEPS_PER_CYCLE) -> np.ndarray:
     """Whole steps per drive period of each regime's grid, shape (n, 3): stick, slip with mu > 0, mu < 0.
 
@@ -163,10 +172,11 @@ def sweep_chunk(p: RobotParams, freqs_hz: np.ndarray, amplitude: float, duration
 
 def periods_run(p: RobotParams, drive: Drive, duration: float, normal: str,
                 per_cycle: int | None = None) -> tuple[np.ndarray, float, int]:
-    """Fast engine for one drive: (body x at every drive period (NaN where not reached), time reached, status)."""
+    """Fast engine for one drive: (body x at every drive period (NaN where not reached), time reached, status);
+    `per_cycle` None is the steady-state default (`steady_steps`)."""
     _check_protocol(drive.amplitude, duration, duration, normal, "fast")
     omega = np.array([drive.omega])
-    steps = steps_per_cycle(p, omega, resolved_steps(normal, per_cycle))[0]
+    steps = steps_per_cycle(p, omega, steady_steps(normal, per_cycle))[0]
     C = run_constants(_base_constants(p, normal), drive.amplitude, drive.omega, float(drive.sign), drive.phase)
     x = np.full(int(math.floor(duration / drive.period * (1 + 1e-12))) + 1, np.nan)
     max_ev = int(_MAX_EVENTS_PER_CYCLE * duration / drive.period) + 1000
@@ -216,16 +226,26 @@ def _resolve_processes(processes: int | None, count: int) -> int:
 
 
 def run_chunks(work: Callable[[np.ndarray], np.ndarray], items: np.ndarray, width: int, chunk: int,
-               executor: Executor | None, processes: int, progress: Progress | None) -> np.ndarray:
+               executor: Executor | None, processes: int, progress: Progress | None,
+               threads: bool = False) -> np.ndarray:
     """Rows of `work(items[idx])` over deterministic chunks, on `executor`, a local pool or this process.
 
-    `work` must be picklable (a partial of a top-level function) for process pools and Dask clients.
+    The local pool has `processes` workers: threads when `threads` (for work that releases the GIL: no start-up,
+    nothing pickled), else spawned processes. `work` must be picklable (a partial of a top-level function) for
+    process pools and Dask clients.
     """
     rows = np.empty((items.size, width))
     chunks = _balanced_chunks(items.size, chunk)
     if executor is None and processes > 1 and len(chunks) > 1:
-        with _pool(min(processes, len(chunks))) as pool:
+        workers = min(processes, len(chunks))
+        if not threads:
+            with _pool(workers) as pool:
+                return run_chunks(work, items, width, chunk, pool, 1, progress)
+        pool = ThreadPoolExecutor(workers, thread_name_prefix="labrig-sweep")
+        try:
             return run_chunks(work, items, width, chunk, pool, 1, progress)
+        finally:  # on Ctrl-C, drop the queued chunks instead of finishing them
+            pool.shutdown(wait=True, cancel_futures=True)
     done = 0
     if executor is None:
         for idx in chunks:
@@ -294,8 +314,9 @@ def sweep_details(p: RobotParams, freqs_hz: Sequence[float] | np.ndarray, amplit
 
     `progress(n)` is called with the number of frequencies done. `executor` (any concurrent.futures
     Executor, e.g. a Dask client's) runs the chunks; without one, `processes`: None runs in this process
-    below POOL_THRESHOLD frequencies and on one spawned worker per CPU above it; 1 always stays in this
-    process; N > 1 uses N spawned workers (about 2 s of start-up). Results are bit-identical either way.
+    below POOL_THRESHOLD frequencies and on one worker per CPU above it; 1 always stays in this process; N > 1
+    uses N workers: threads for the fast engine (its compiled loop releases the GIL), spawned processes for the
+    reference (about 2 s of start-up). Results are bit-identical either way.
     `check_grazing` (fast engine) reruns at twice the resolution and marks points whose speed moves by more
     than GRAZING_RTOL "grazing" (status 3), keeping the finer value: about 3x the cost.
     """
@@ -312,12 +333,13 @@ def sweep_details(p: RobotParams, freqs_hz: Sequence[float] | np.ndarray, amplit
         work = partial(reference_chunk, p, amplitude=float(amplitude), duration=float(duration),
                        window=float(window), normal=normal, sign=sign)
         size = 1
+    threads = engine == "fast"  # the compiled loop releases the GIL; the reference (scipy) does not
     rows = run_chunks(work, freqs, 6, _chunk_for(freqs.size, workers, executor, size), executor, workers,
-                      progress)
+                      progress, threads)
     if check_grazing and engine == "fast":
         rows = _mark_grazing(rows, run_chunks(partial(work, per_cycle=2 * per_cycle), freqs, 6,
                                               _chunk_for(freqs.size, workers, executor, size), executor, workers,
-                                              None))
+                                              None, threads))
     first = rows[:, 5].copy()
     first[first < 0.0] = math.nan
     return SweepResult(freq_hz=freqs, speed=rows[:, 0].copy(), normal_force_min=rows[:, 1].copy(),
@@ -379,8 +401,9 @@ def steady_sweep(p: RobotParams, freqs_hz: Sequence[float] | np.ndarray, amplitu
         _check(float(max_duration), Drive.from_hz(float(amplitude), float(f)))
     workers = _resolve_processes(processes, int(freqs.size * max_duration / 2e-3))
     work = partial(steady_chunk, p, amplitude=float(amplitude), max_duration=float(max_duration), normal=normal,
-                   per_cycle=resolved_steps(normal, steps_per_cycle), sign=sign)
-    rows = run_chunks(work, freqs, 5, _chunk_for(freqs.size, workers, executor, 16), executor, workers, progress)
+                   per_cycle=steady_steps(normal, steps_per_cycle), sign=sign)
+    rows = run_chunks(work, freqs, 5, _chunk_for(freqs.size, workers, executor, 16), executor, workers, progress,
+                      threads=True)
     status = np.array([STEADY_STATUSES[int(k)] for k in rows[:, 1]], dtype=object)
     return SteadySweep(freqs, rows[:, 0].copy(), status, rows[:, 2].copy(), rows[:, 3].copy(), rows[:, 4].copy(),
                        float(max_duration))
