@@ -11,7 +11,7 @@ STAGE_TIMES = (0.05260015195876773, 0.0789002279381516, 0.1183503419072274, 0.28
 INTERPOLATOR_POWER = 7  # rows of `dop853_dense`'s F
 
 
-@jit(fastmath=_FAST)
+@jit(fastmath=_FAST, error_model="numpy")
 def dop853_step(r, sig, h, Gs, q, k1, K, C):
     """The 8th-order solution after a step h from state q (rhs k1) in regime r; Gs[i] is G at stage i + 2.
 
@@ -126,7 +126,7 @@ def dop853_step(r, sig, h, Gs, q, k1, K, C):
                + 0.20136540080403034 * k11[3] + 0.04471061572777259 * k12[3]))
 
 
-@jit(fastmath=_FAST)
+@jit(fastmath=_FAST, error_model="numpy")
 def dop853_dense(r, sig, t, h, q, qb, kb, K, F, C):
     """Fill F (7 x 4) with the continuous extension of the step t -> t + h from q to qb that `dop853_step`
     just took (its stages in K; kb is the rhs at qb): the state at fraction x is `dense_state(F, q, x)`."""
@@ -201,14 +201,14 @@ def dop853_dense(r, sig, t, h, q, qb, kb, K, F, C):
                + 96.32455395918828 * k14[c] + -39.17726167561544 * k15[c] + -149.72683625798564 * k16[c])
 
 
-@jit(fastmath=_FAST)
+@jit(fastmath=_FAST, inline="always", error_model="numpy")
 def dense_state(F, q, x):
     """The state at fraction x of the step from the continuous extension F."""
     return (dense_component(F, q, 0, x), dense_component(F, q, 1, x), dense_component(F, q, 2, x),
             dense_component(F, q, 3, x))
 
 
-@jit(fastmath=_FAST)
+@jit(fastmath=_FAST, inline="always", error_model="numpy")
 def dense_component(F, q, c, x):
     """Component c of the state at fraction x: q[c] + x(F0 + (1-x)(F1 + x(F2 + (1-x)(F3 + ...))))."""
     y = x * F[6, c]

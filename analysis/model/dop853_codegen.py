@@ -51,7 +51,7 @@ STAGE_TIMES = ({times})
 INTERPOLATOR_POWER = {power}  # rows of `dop853_dense`'s F
 
 
-@jit(fastmath=_FAST)
+@jit(fastmath=_FAST, error_model="numpy")
 def dop853_step(r, sig, h, Gs, q, k1, K, C):
     """The 8th-order solution after a step h from state q (rhs k1) in regime r; Gs[i] is G at stage i + 2.
 
@@ -83,7 +83,7 @@ def _dense_lines() -> list[str]:
     stages, extended = tableau.N_STAGES, tableau.N_STAGES_EXTENDED
     names = [f"k{i + 1}" for i in range(extended)]
     out = [
-        "@jit(fastmath=_FAST)",
+        '@jit(fastmath=_FAST, error_model="numpy")',
         "def dop853_dense(r, sig, t, h, q, qb, kb, K, F, C):",
         '    """Fill F (7 x 4) with the continuous extension of the step t -> t + h from q to qb that `dop853_step`',
         '    just took (its stages in K; kb is the rhs at qb): the state at fraction x is `dense_state(F, q, x)`."""',
@@ -103,14 +103,14 @@ def _dense_lines() -> list[str]:
     out += [
         "",
         "",
-        "@jit(fastmath=_FAST)",
+        '@jit(fastmath=_FAST, inline="always", error_model="numpy")',
         "def dense_state(F, q, x):",
         '    """The state at fraction x of the step from the continuous extension F."""',
         "    return (dense_component(F, q, 0, x), dense_component(F, q, 1, x), dense_component(F, q, 2, x),",
         "            dense_component(F, q, 3, x))",
         "",
         "",
-        "@jit(fastmath=_FAST)",
+        '@jit(fastmath=_FAST, inline="always", error_model="numpy")',
         "def dense_component(F, q, c, x):",
         '    """Component c of the state at fraction x: q[c] + x(F0 + (1-x)(F1 + x(F2 + (1-x)(F3 + ...))))."""',
         "    y = x * F[6, c]",

@@ -36,7 +36,7 @@ _FAST = {"contract", "arcp", "nsz"}
 _A_XW, _A_NMIN, _A_LIFT, _A_NEG, _A_EVENTS, _A_FIRST, _A_FLIGHT = range(7)
 
 
-@jit(fastmath=_FAST)
+@jit(fastmath=_FAST, error_model="numpy")
 def _sin_minus_x(u):
     """sin(u) - u without cancellation."""
     if abs(u) < 0.1:
@@ -45,7 +45,7 @@ def _sin_minus_x(u):
     return math.sin(u) - u
 
 
-@jit(fastmath=_FAST)
+@jit(fastmath=_FAST, error_model="numpy")
 def _fly(tl, tau, yd, C):
     """(y - y_l, y') after flying tau seconds from lift-off at tl with vertical speed yd: y'' = -G(t)."""
     om = C[_OM]
@@ -59,7 +59,7 @@ def _fly(tl, tau, yd, C):
     return dy, vy
 
 
-@jit(fastmath=_FAST)
+@jit(fastmath=_FAST, error_model="numpy")
 def _leg(phi_l, tau, C):
     """phi = theta - theta_bar and phi' of the unloaded leg tau seconds after lift-off at phi_l."""
     if C[_ZM] <= 0.0:
@@ -70,7 +70,7 @@ def _leg(phi_l, tau, C):
     return delta - C[_DB], -rate * delta
 
 
-@jit(fastmath=_FAST)
+@jit(fastmath=_FAST, error_model="numpy")
 def _height(phi_l, tl, tau, yd, C):
     """Tip height above the ground tau seconds into the flight."""
     dy, _vy = _fly(tl, tau, yd, C)
@@ -81,7 +81,7 @@ def _height(phi_l, tl, tau, yd, C):
 
 
 
-@jit(fastmath=_FAST)
+@jit(fastmath=_FAST, error_model="numpy")
 def _touchdown(phi_l, tl, yd, step, t_stop, C):
     """Seconds from lift-off to touchdown (or to t_stop if the tip is still up then)."""
     height0 = yd  # h(tau) / tau at tau -> 0
@@ -113,7 +113,7 @@ def _touchdown(phi_l, tl, yd, step, t_stop, C):
     return hi
 
 
-@jit(fastmath=_FAST)
+@jit(fastmath=_FAST, error_model="numpy")
 def _tip_state(xl_l, phi_l, c_l, xd, tau, phi, w, vy, C):
     """Tip-coordinate state (x_l, phi, x_l', phi') of the flying robot; phi' is the leg's (not y'/R cos)."""
     c, s = trig(phi, C[_CB], C[_SB])
@@ -123,7 +123,7 @@ def _tip_state(xl_l, phi_l, c_l, xd, tau, phi, w, vy, C):
     return (xl, phi, xd + C[_R] * s * w, w), c, s, vy
 
 
-@jit(fastmath=_FAST)
+@jit(fastmath=_FAST, error_model="numpy")
 def flight(t, q, duration, step, period, t_window, acc, x_periods, C):
     """Fly from lift-off at (t, q) to touchdown or `duration`; returns (t, q, regime, sig, tip from rest).
 

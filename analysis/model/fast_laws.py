@@ -35,7 +35,7 @@ LAW_CODES = {name: spec.code for name, spec in LAWS.items()}
 _R, _KM, _ZM, _DB, _CB, _SB, _MUK, _MUS, _TOL, _G, _AW2, _OM, _PH, _LAW, _S0, _TB, _IR = range(17)
 
 
-@jit(fastmath=_FAST, inline="always")
+@jit(fastmath=_FAST, inline="always", error_model="numpy")
 def trig(phi, cb, sb):
     """cos and sin of theta_bar + phi; short series for the (usual) tiny phi avoid two libm calls."""
     p2 = phi * phi
@@ -51,25 +51,25 @@ def trig(phi, cb, sb):
     return cb * cp - sb * sp, sb * cp + cb * sp
 
 
-@jit(fastmath=_FAST, inline="always")
+@jit(fastmath=_FAST, inline="always", error_model="numpy")
 def gravity(t, C):
     """G(t) = g + eta''(t)."""
     return C[_G] + C[_AW2] * math.cos(C[_OM] * t + C[_PH])
 
 
-@jit(fastmath=_FAST, inline="always")
+@jit(fastmath=_FAST, inline="always", error_model="numpy")
 def torque_rm(phi, w, C):
     """Joint torque / (m R)."""
     return C[_KM] * (phi + C[_DB]) + C[_ZM] * w
 
 
-@jit(fastmath=_FAST, inline="always")
+@jit(fastmath=_FAST, inline="always", error_model="numpy")
 def body_x(q, C):
     """Joint x (m) of state q."""
     return q[0] + C[_R] * trig(q[1], C[_CB], C[_SB])[0]
 
 
-@jit(fastmath=_FAST, inline="always")
+@jit(fastmath=_FAST, inline="always", error_model="numpy")
 def rhs(r, sig, G, q, C):
     """Time derivative of q in contact regime r; sig is sign(N) for the "abs" law (1 otherwise)."""
     vl, phi, w = q[2], q[1], q[3]
@@ -87,7 +87,7 @@ def rhs(r, sig, G, q, C):
     return vl, w, (-mu * normal - f_stick) * inv_c * inv_c, (normal - G + s * rw2) * inv_c * C[_IR]
 
 
-@jit(fastmath=_FAST, inline="always")
+@jit(fastmath=_FAST, inline="always", error_model="numpy")
 def stick_margins(c, s, torque, load, C):
     """Stick -> slip event functions (backward, forward) and the stick normal force / m.
 
@@ -111,14 +111,14 @@ def stick_margins(c, s, torque, load, C):
     return backward + C[_TOL], forward + C[_TOL], normal
 
 
-@jit(fastmath=_FAST, inline="always")
+@jit(fastmath=_FAST, inline="always", error_model="numpy")
 def margins(G, phi, w, C):
     """`stick_margins` at a state."""
     c, s = trig(phi, C[_CB], C[_SB])
     return stick_margins(c, s, torque_rm(phi, w, C), G * s - C[_R] * w * w, C)
 
 
-@jit(fastmath=_FAST, inline="always")
+@jit(fastmath=_FAST, inline="always", error_model="numpy")
 def watched(r, C):
     """The (up to three) event kinds contact regime r watches under the law in C, as `laws.LAWS` lists them;
     EV_NONE fills unused slots. Flight watches none (`fast_flight` integrates it to touchdown)."""
@@ -128,7 +128,7 @@ def watched(r, C):
     return EV_TIP_STOPS, EV_NORMAL_ZERO if law != LAW_SIGNED else EV_NONE, EV_NONE
 
 
-@jit(fastmath=_FAST, inline="always")
+@jit(fastmath=_FAST, inline="always", error_model="numpy")
 def rhs_ext(r, sig, G, q, C):
     """rhs at a step's end plus what the step check needs, sharing one trig evaluation.
 
@@ -153,7 +153,7 @@ def rhs_ext(r, sig, G, q, C):
     return k, normal, s, r * vl, -sig * torque, 1.0, denominator
 
 
-@jit(fastmath=_FAST, inline="always")
+@jit(fastmath=_FAST, inline="always", error_model="numpy")
 def event_of(kind, G, vl, phi, w, r, sig, C):
     """Event function `kind` at (x_l', phi, phi') and G; positive means "no switch yet"."""
     if kind == EV_TIP_STOPS:
@@ -168,7 +168,7 @@ def event_of(kind, G, vl, phi, w, r, sig, C):
     return normal
 
 
-@jit(fastmath=_FAST)
+@jit(fastmath=_FAST, error_model="numpy")
 def decide(G, phi, w, ended, C):
     """Regime from rest (tip velocity zero) at this state; `ended` is the slip that just stopped."""
     backward, forward, _normal = margins(G, phi, w, C)
@@ -178,7 +178,7 @@ def decide(G, phi, w, ended, C):
     return STICK if choice == ended else choice
 
 
-@jit(fastmath=_FAST)
+@jit(fastmath=_FAST, error_model="numpy")
 def slip_sign(phi, w, C):
     """sign(N) at the start of a slip: N has the sign of -tau under "abs"; 1 for the other laws."""
     if C[_LAW] != LAW_ABS:
@@ -186,7 +186,7 @@ def slip_sign(phi, w, C):
     return -1.0 if torque_rm(phi, w, C) > 0.0 else 1.0
 
 
-@jit(fastmath=_FAST)
+@jit(fastmath=_FAST, error_model="numpy")
 def after_event(kind, r, sig, G, qe, C):
     """(new regime, sig, state, tip starts from rest) once event `kind` fired in regime r at state qe: the
     `laws.Effect` of that kind under the law in C (flip sigma, lift off, slip, decide from rest)."""

@@ -137,7 +137,7 @@ def steps_per_cycle(p: RobotParams, omegas: np.ndarray, per_cycle: int = DEFAULT
     return np.maximum(drive, np.ceil(per_cycle * own[None, :] / omegas[:, None])).astype(np.int64)
 
 
-@jit(nogil=True)
+@jit(nogil=True, error_model="numpy")
 def _chunk_kernel(base, amplitude, sign, omegas, steps, duration, t_window, max_events, out):
     for i in range(omegas.size):
         omega = omegas[i]
