@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import signal
+import subprocess
+import sys
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 
@@ -12,6 +14,23 @@ from labrig.drivers.agilent33220a import Agilent33220A
 from labrig.drivers.scpi import RetryPolicy, SCPIConnection
 from labrig.drivers.sim.emulator33220a import Emulator33220A
 from labrig.drivers.sim.scpi_server import SCPIServer
+
+_WARM_MODEL_CACHE = ("import numpy as np; from labrig.analysis.model import Drive, RobotParams, sweep; "
+                     "from labrig.analysis.model.sweeps import periods_run; "
+                     "p = RobotParams(mass=2.7e-4, leg_length=2.7e-3, theta0=1.0, kappa=25.58, mu_s=0.36, mu_k=0.32); "
+                     "sweep(p, [30e3], 1e-8, processes=1); periods_run(p, Drive.from_hz(1e-8, 30e3), 1e-3, 'signed')")
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """Compile the model's kernels into numba's on-disk cache in a child process before any test runs.
+
+    A kernel numba has just compiled can differ in the last bit from the same kernel loaded from its cache (seen
+    here in the fraction of time with N < 0: 2.2e-16 at one of 50 frequencies). Tests compare local runs with runs
+    in worker processes, which load the cache, bit for bit; with the cache warm, every process runs the same cached
+    code. A no-op when the cache is current.
+    """
+    subprocess.run([sys.executable, "-c", _WARM_MODEL_CACHE], check=False, capture_output=True)
+
 
 # A run started in the background of a non-interactive shell inherits SIGINT ignored, and then neither Ctrl-C
 # tests in this process nor `labrig` subprocesses (which inherit the ignore) can be interrupted: give it back.
