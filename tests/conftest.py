@@ -36,6 +36,10 @@ def pytest_configure(config: pytest.Config) -> None:
 # tests in this process nor `labrig` subprocesses (which inherit the ignore) can be interrupted: give it back.
 if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
     signal.signal(signal.SIGINT, signal.default_int_handler)
+# Likewise SIGHUP under nohup: labrig then rightly keeps ignoring it (a closed terminal must not stop a sweep), so
+# the signal tests' `labrig` subprocesses need the default disposition back to be tested at all.
+if signal.getsignal(signal.SIGHUP) == signal.SIG_IGN:
+    signal.signal(signal.SIGHUP, signal.SIG_DFL)
 
 #: Client timeout for tests through pyvisa: short so that fault tests stay fast.
 TEST_TIMEOUT_S = 0.3
