@@ -13,9 +13,8 @@ import math
 
 import cv2
 import numpy as np
-from pydantic import BaseModel, ConfigDict, field_validator
-
 from labrig.analysis.errors import AnalysisError
+from pydantic import BaseModel, ConfigDict, field_validator
 
 Matrix3 = tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]]
 

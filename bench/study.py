@@ -29,7 +29,6 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
-
 from labrig.analysis.model.sweeps import default_processes
 
 
@@ -37,6 +36,7 @@ def _warm() -> int:
     """Import and compile what the tasks use, on a worker (not timed)."""
     from labrig.analysis.model import sweep_details
     from labrig.analysis.tracking import DotTracker
+
     from labrig.robot import load_robot
 
     profile = load_robot("60deg")

@@ -17,10 +17,10 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from labrig.bench_file import load_bench
-from labrig.plan import SweepPlan
-from labrig.robot import load_robot
 from labrig.events import EventBus
 from labrig.integrity import DamagedRecording
+from labrig.plan import SweepPlan
+from labrig.robot import load_robot
 from labrig.runner import RunnerHooks
 from labrig.sweep import create_session, make_bench, predictions_table, run_session, tracking_options
 
@@ -93,8 +93,9 @@ def live_view(session, bus: EventBus, live: bool):
     if not live:
         yield
         return
-    from labrig.live.link import reserve, serve_run
     from live_page import PageClient
+
+    from labrig.live.link import reserve, serve_run
 
     sock = reserve(True, "127.0.0.1", 0)
     url = f"http://127.0.0.1:{sock.getsockname()[1]}/"

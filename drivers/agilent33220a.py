@@ -9,14 +9,14 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable, Literal
-
-from pydantic import BaseModel, ConfigDict
+from typing import Literal
 
 from labrig.drivers.controls import Control, in_range, keywords, on_off, parse_bool, parse_count, parse_word
 from labrig.drivers.errors import BadReply, LimitExceeded, ReadbackMismatch, WrongInstrument
 from labrig.drivers.scpi import RetryPolicy, SCPIConnection, reply_bool, reply_float
+from pydantic import BaseModel, ConfigDict
 
 log = logging.getLogger("labrig.drivers.agilent33220a")
 
@@ -76,7 +76,7 @@ class GeneratorIdentity(BaseModel):
     firmware: str
 
     @classmethod
-    def parse(cls, reply: str) -> "GeneratorIdentity":
+    def parse(cls, reply: str) -> GeneratorIdentity:
         """Parse `Agilent Technologies,33220A,<serial>,<firmware>`; BadReply if it has not four fields."""
         fields = [field.strip() for field in reply.strip().split(",")]
         if len(fields) != 4 or not all(fields[:2]):
@@ -201,7 +201,7 @@ class Agilent33220A:
         max_vpp: float | None = None,
         backend: str = "@py",
         retry: RetryPolicy | None = None,
-    ) -> "Agilent33220A":
+    ) -> Agilent33220A:
         """Connect to `resource` (e.g. `TCPIP0::10.0.0.5::5025::SOCKET`), check it is a 33220A, send nothing else."""
         connection = SCPIConnection.open(resource, timeout_s, backend=backend, retry=retry)
         try:
@@ -222,7 +222,7 @@ class Agilent33220A:
         """The SCPI link (for protocol logs and raw queries)."""
         return self._conn
 
-    def __enter__(self) -> "Agilent33220A":
+    def __enter__(self) -> Agilent33220A:
         return self
 
     def __exit__(self, *exc: object) -> None:

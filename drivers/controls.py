@@ -7,7 +7,8 @@ instrument's checked write (error queue drained), reading through a typed query.
 from __future__ import annotations
 
 import math
-from typing import Any, Callable, Protocol
+from collections.abc import Callable
+from typing import Any, Protocol
 
 from labrig.drivers.errors import BadReply, LimitExceeded
 

@@ -12,13 +12,10 @@ import re
 import socket
 import threading
 import time
-from collections.abc import Sequence
-from typing import Callable, Literal, Protocol
+from collections.abc import Callable, Sequence
+from typing import Literal, Protocol
 
 import pyvisa
-from pydantic import BaseModel, ConfigDict, Field
-from pyvisa import constants, errors as visa_errors, rname
-
 from labrig.drivers.errors import (
     BadReply,
     ConnectionFailed,
@@ -29,6 +26,9 @@ from labrig.drivers.errors import (
     SCPIError,
     WrongInstrument,
 )
+from pydantic import BaseModel, ConfigDict, Field
+from pyvisa import constants, rname
+from pyvisa import errors as visa_errors
 
 log = logging.getLogger("labrig.drivers.scpi")
 
@@ -155,7 +155,7 @@ class SCPIConnection:
         *,
         backend: str = "@py",
         retry: RetryPolicy | None = None,
-    ) -> "SCPIConnection":
+    ) -> SCPIConnection:
         """Open a VISA resource (LF terminations, `timeout_s`) and probe it with `*IDN?`."""
         if not timeout_s > 0:
             raise DriverError(f"timeout_s must be positive, got {timeout_s}", "give a timeout such as 2.0 seconds")
@@ -500,14 +500,14 @@ def _raise_if_missing_transport(resource: str, exc: ValueError) -> None:
             ) from None
 
 
-def reply_float(reply: str, command: str, connection: "SCPIConnection") -> float:
+def reply_float(reply: str, command: str, connection: SCPIConnection) -> float:
     """An NR1/NR2/NR3 reply as a float, or BadReply naming the query."""
     if not _NRF.fullmatch(reply.strip()):
         raise connection._bad_reply(command, reply, "a number")
     return float(reply)
 
 
-def reply_bool(reply: str, command: str, connection: "SCPIConnection") -> bool:
+def reply_bool(reply: str, command: str, connection: SCPIConnection) -> bool:
     """A `0`/`1` (or `OFF`/`ON`) reply as a bool, or BadReply naming the query."""
     word = reply.strip().upper()
     if word in _TRUE:

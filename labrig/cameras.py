@@ -12,8 +12,7 @@ from importlib import import_module
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from labrig.bench_file import (BaslerCameraConfig, CameraConfig, FolderCameraConfig, OpenCVCameraConfig,
-                               SimCameraConfig)
+from labrig.bench_file import BaslerCameraConfig, CameraConfig, FolderCameraConfig, OpenCVCameraConfig, SimCameraConfig
 from labrig.drivers.camera.base import Camera, CameraSettings
 from labrig.errors import ConfigError
 

@@ -17,19 +17,18 @@ import signal
 import threading
 import uuid
 from collections.abc import Callable
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from enum import Enum
-from typing import Annotated, Any, Literal, Union
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, TypeAdapter
 
 from labrig.errors import LabrigError
 
-
 log = logging.getLogger(__name__)
 
 def utc_now() -> datetime:
-    return datetime.now(timezone.utc)
+    return datetime.now(UTC)
 
 
 NON_FINITE = {"NaN": math.nan, "Infinity": math.inf, "-Infinity": -math.inf}
@@ -193,8 +192,7 @@ class RunFinished(_Event):
     safe_state: SafeState
 
 
-Event = Annotated[Union[RunStarted, StepStarted, PhaseChanged, OutputOn, OutputOff, RecordingSaved, StepJournaled,
-                        AnalysisDone, Prompt, PromptAnswered, RunWarning, RunError, RunFinished],
+Event = Annotated[RunStarted | StepStarted | PhaseChanged | OutputOn | OutputOff | RecordingSaved | StepJournaled | AnalysisDone | Prompt | PromptAnswered | RunWarning | RunError | RunFinished,
                   Field(discriminator="kind")]
 EVENT_ADAPTER: TypeAdapter[Any] = TypeAdapter(Event)
 Subscriber = Callable[[Any], None]

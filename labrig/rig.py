@@ -14,11 +14,11 @@ from types import TracebackType
 
 import numpy as np
 
+from labrig.bench_file import BenchConfig, SimConfig
 from labrig.drivers.agilent33220a import Agilent33220A
 from labrig.drivers.amplifier import KrohnHite7602M
 from labrig.drivers.camera.base import Camera, Recording
 from labrig.drivers.errors import ConnectionFailed, DriverError, LimitExceeded
-from labrig.bench_file import BenchConfig, SimConfig
 from labrig.errors import ConfigError, LabrigError
 from labrig.plan import SweepPlan
 from labrig.safety.genlock import GeneratorLock
@@ -145,8 +145,8 @@ class Rig:
         from labrig.simworld.world import SimWorld
 
         if self._sim_robot is None:
-            from labrig.simworld.robot import SimRobot
             from labrig.robot import load_robot
+            from labrig.simworld.robot import SimRobot
 
             profile = load_robot("60deg")
             self._sim_robot = SimRobot(profile.params, profile.drive_amplitude_per_volt,

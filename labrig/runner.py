@@ -11,10 +11,10 @@ import errno
 import logging
 import threading
 import time
-from datetime import datetime
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
+from datetime import datetime
 from typing import Any, Literal
 
 from labrig import events as ev
@@ -24,8 +24,8 @@ from labrig.plan import PlannedStep, SweepPlan
 from labrig.reanalysis import track_video
 from labrig.rig import FRONT_PANEL, Rig
 from labrig.safety.signals import Terminated, deferred, describe, shielded, termination_guard
-from labrig.session.manifest import StepRecord, utc_now
 from labrig.session.derived import refresh_derived
+from labrig.session.manifest import StepRecord, utc_now
 from labrig.session.store import Session
 from labrig.worker import AnalysisWorker, StepAnalyzer
 

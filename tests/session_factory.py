@@ -12,15 +12,15 @@ import itertools
 import math
 import os
 from collections.abc import Callable
-from datetime import datetime, timedelta, timezone
+from datetime import UTC, datetime, timedelta
 from pathlib import Path
 from typing import ParamSpec, TypeVar
 from unittest import mock
 
 import numpy as np
 import pandas as pd
-
 from labrig.analysis.model import sweep
+
 from labrig.bench_file import load_bench
 from labrig.plan import SweepPlan
 from labrig.provenance import collect
@@ -64,7 +64,7 @@ def make_session(sessions_dir: Path, robot: str = "60deg", *, kappa_factor: floa
     bench = load_bench("sim")
     plan = SweepPlan(start_hz=start_hz, stop_hz=stop_hz, step_hz=step_hz, repeats=repeats, settle_s=0.5,
                      record_s=record_s)
-    created = datetime(2025, 1, 1, tzinfo=timezone.utc) + timedelta(minutes=next(_ids))
+    created = datetime(2025, 1, 1, tzinfo=UTC) + timedelta(minutes=next(_ids))
     manifest = SessionManifest(
         session_id=new_session_id(profile.name, created), created_utc=created, updated_utc=created, robot_name=robot,
         robot=profile.model_dump(mode="json"), bench=bench, plan=plan,

@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import pytest
-
+from bench_files import loopback_bench
 from labrig.drivers.sim.emulator33220a import Emulator33220A
 from labrig.drivers.sim.scpi_server import SCPIServer
-from bench_files import loopback_bench
+
 from labrig.cli.main import run
+
 
 def _bench_file(tmp_path, resource):
     return loopback_bench(tmp_path / "bench.toml", resource, tmp_path)

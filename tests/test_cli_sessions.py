@@ -11,14 +11,14 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
+from runner_helpers import new_session
+from runner_helpers import run as run_runner
 
 from labrig.cli.main import run
 from labrig.reanalysis import reanalyze
 from labrig.runner import RunnerHooks
 from labrig.session.check import QUARANTINE, check_session
 from labrig.session.store import MANIFEST_COPY, Session
-from runner_helpers import new_session
-from runner_helpers import run as run_runner
 
 SHORT = ["--start", "30k", "--stop", "40k", "--step", "5k", "--repeats", "1", "--settle", "0.1s", "--record", "0.5s"]
 

@@ -8,7 +8,6 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
-
 from labrig.drivers.sim.synthvideo import rest_poses, steady_poses, write_synthetic_video
 from video_fixtures import FPS, small_style
 

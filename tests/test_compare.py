@@ -7,9 +7,14 @@ import pandas as pd
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
-from labrig.analysis.compare import (RegionOptions, aggregate_repeats, compare_regions, curve_from_model,
-                              curve_residuals, detect_regions)
+from labrig.analysis.compare import (
+    RegionOptions,
+    aggregate_repeats,
+    compare_regions,
+    curve_from_model,
+    curve_residuals,
+    detect_regions,
+)
 from labrig.analysis.errors import AnalysisError
 
 FREQS = np.arange(10e3, 100e3 + 1, 1e3)

@@ -6,9 +6,9 @@ import math
 import time
 
 import pytest
-from hypothesis import HealthCheck, given, settings, strategies as st
-
 from emulator_helpers import SettableClock
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from labrig.drivers.sim.emulator33220a import ERROR_QUEUE_DEPTH, Emulator33220A
 
 ERR = "SYST:ERR?"

@@ -6,7 +6,6 @@ from __future__ import annotations
 import math
 
 import pytest
-
 from emulator_helpers import SettableClock
 from labrig.drivers.sim.e33220a import Emulator33220A, TimelineEvent
 

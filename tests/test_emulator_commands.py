@@ -8,8 +8,8 @@ that the rows reach every handler of the emulator's tree, so a new command canno
 from __future__ import annotations
 
 import pytest
-from hypothesis import HealthCheck, given, settings, strategies as st
-
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from labrig.drivers.sim.e33220a import Emulator33220A
 from labrig.drivers.sim.e33220a.common import COMMON
 from labrig.drivers.sim.e33220a.parsing import split_header

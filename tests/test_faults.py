@@ -6,7 +6,6 @@ import math
 import time
 
 import pytest
-
 from labrig.drivers.agilent33220a import Agilent33220A
 from labrig.drivers.errors import BadReply, ConnectionFailed, DriverError, InstrumentTimeout
 from labrig.drivers.sim.emulator33220a import Emulator33220A
@@ -132,6 +131,7 @@ def test_labrig_safe_from_another_terminal_switches_off_while_a_client_holds_the
     import socket
 
     from bench_files import loopback_bench
+
     from labrig.cli.main import run
 
     emulator = Emulator33220A()

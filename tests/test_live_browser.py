@@ -20,8 +20,9 @@ import pytest
 pytest.importorskip("uvicorn", reason="the live view needs the live extra: pip install -e '.[live]'")
 sync_api = pytest.importorskip("playwright.sync_api", reason="pip install playwright (uses Debian's chromium)")
 
-from labrig.session.store import Session  # noqa: E402
 from live_helpers import REAL_PLAN, RealBench, wait_for_live_url  # noqa: E402
+
+from labrig.session.store import Session  # noqa: E402
 
 CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                   "--disable-background-networking", "--disable-component-update", "--disable-sync"]

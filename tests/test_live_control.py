@@ -11,13 +11,14 @@ import pytest
 
 pytest.importorskip("uvicorn", reason="the live view needs the live extra: pip install -e '.[live]'")
 
+from live_helpers import finished_sim_session, get, post, strict_json  # noqa: E402
+
 from labrig.events import EventBus, OutputOff, OutputOn, RunFinished, RunWarning, StepStarted  # noqa: E402
 from labrig.live.app import create_app  # noqa: E402
 from labrig.live.feed import LiveFeed  # noqa: E402
 from labrig.live.folder import SessionFolder, output_from_protocol  # noqa: E402
 from labrig.live.server import LiveServer, bind, is_loopback  # noqa: E402
 from labrig.runner import prompt_answerer  # noqa: E402
-from live_helpers import finished_sim_session, get, post, strict_json  # noqa: E402
 
 TOKEN = "s3cret-token"
 

@@ -12,11 +12,12 @@ import pytest
 
 pytest.importorskip("uvicorn", reason="the live view needs the live extra: pip install -e '.[live]'")
 
+from live_helpers import REAL_PLAN, RealBench, get, open_prompt, post, strict_json, wait_for_live_url  # noqa: E402
+
 from labrig.live.app import create_app  # noqa: E402
 from labrig.live.folder import SessionFolder  # noqa: E402
 from labrig.live.server import LiveServer, bind  # noqa: E402
 from labrig.session.store import Session  # noqa: E402
-from live_helpers import REAL_PLAN, RealBench, get, open_prompt, post, strict_json, wait_for_live_url  # noqa: E402
 
 
 @pytest.fixture

@@ -13,12 +13,13 @@ import pytest
 
 pytest.importorskip("uvicorn", reason="the live view needs the live extra: pip install -e '.[live]'")
 
+from live_helpers import EventReader, finished_sim_session, get, post, strict_json  # noqa: E402
+
 from labrig.cli.main import run as cli  # noqa: E402
 from labrig.events import Prompt, encode  # noqa: E402
 from labrig.live.app import create_app  # noqa: E402
 from labrig.live.folder import SessionFolder  # noqa: E402
 from labrig.live.server import LiveServer, bind  # noqa: E402
-from live_helpers import EventReader, finished_sim_session, get, post, strict_json  # noqa: E402
 
 
 @pytest.fixture(scope="module")

@@ -6,13 +6,20 @@ import itertools
 import math
 
 import pytest
-
 from labrig.analysis.errors import AnalysisError
-from labrig.analysis.model import Drive, RobotParams, simulate
-from labrig.analysis.model import fast_laws
+from labrig.analysis.model import Drive, RobotParams, fast_laws, simulate
 from labrig.analysis.model.fast import run_constants
-from labrig.analysis.model.laws import (LAWS, NO_EVENT, NORMAL_MODES, SLIPS, ContactForces, Effect, EventKind, LawSpec,
-                                        Transition)
+from labrig.analysis.model.laws import (
+    LAWS,
+    NO_EVENT,
+    NORMAL_MODES,
+    SLIPS,
+    ContactForces,
+    Effect,
+    EventKind,
+    LawSpec,
+    Transition,
+)
 from labrig.analysis.model.reference import ReferenceIntegrator
 from labrig.analysis.model.regimes import Regime
 from labrig.analysis.model.sweeps import _base_constants

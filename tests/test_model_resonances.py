@@ -5,7 +5,6 @@ from __future__ import annotations
 import math
 
 import pytest
-
 from labrig.analysis.model import RobotParams, resonances, speed_bound
 from labrig.analysis.model.equilibrium import equilibrium_deflection
 

@@ -15,12 +15,12 @@ from pathlib import Path
 import pandas as pd
 import pytest
 from PIL import Image
+from session_factory import make_session
 
 from labrig.cli.main import run
 from labrig.errors import SessionError
 from labrig.report import build_report, fit_session, load_fits
 from labrig.robot import load_robot
-from session_factory import make_session
 
 KAPPA_FACTOR = 0.9
 NOMINAL_KAPPA = load_robot("60deg").kappa

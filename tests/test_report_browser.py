@@ -10,10 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 from PIL import Image
-
-from labrig.report import build_report
 from session_factory import make_session
 from test_report import ReportPage, decode_image
+
+from labrig.report import build_report
 
 WIDTH, HEIGHT = 1280, 4500
 

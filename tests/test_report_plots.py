@@ -6,12 +6,11 @@ import io
 import xml.etree.ElementTree as ET
 
 import numpy as np
-import pytest
 import pandas as pd
-from PIL import Image
-
+import pytest
 from labrig.analysis.compare import aggregate_repeats, detect_regions
 from labrig.analysis.plots import ModelCurve, PathThumb, SpeedSeries, figure_bytes, path_mosaic, speed_figure
+from PIL import Image
 
 FREQS = np.arange(20e3, 60e3 + 1, 1e3)
 

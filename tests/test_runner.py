@@ -9,14 +9,23 @@ import threading
 
 import numpy as np
 import pytest
-
 from labrig.drivers.camera.base import CameraError
 from labrig.drivers.errors import DriverError
+from runner_helpers import (
+    SHORT_PLAN,
+    assert_complete_and_consistent,
+    at_phase,
+    fails_then_resumes,
+    new_session,
+    output_is_off,
+    raise_in,
+    run,
+    sim_bench,
+)
+
 from labrig.runner import DiskFull, RunnerHooks, Terminated
 from labrig.session.store import Session
 from labrig.worker import AnalysisCrashed
-from runner_helpers import (SHORT_PLAN, assert_complete_and_consistent, at_phase, fails_then_resumes, new_session,
-                            output_is_off, raise_in, run, sim_bench)
 
 
 def crash_analyzer(video, options, step_id):
@@ -144,9 +153,8 @@ def test_analysis_worker_crash_switches_off(tmp_path):
 
 
 def test_robot_is_repositioned_before_it_walks_out_of_view(tmp_path):
-    from labrig.plan import SweepPlan
-
     from labrig.bench_file import load_bench
+    from labrig.plan import SweepPlan
     from labrig.robot import load_robot
     from labrig.sweep import create_session, predictions_table, tracking_options
 

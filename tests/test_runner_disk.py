@@ -7,11 +7,11 @@ import subprocess
 import time
 
 import pytest
+from runner_helpers import assert_complete_and_consistent, journal_lines, labrig_cmd, wait_until
 
 from labrig.integrity import frames_in_file
 from labrig.session.store import Session
 from labrig.testing import fill_disk
-from runner_helpers import assert_complete_and_consistent, journal_lines, labrig_cmd, wait_until
 
 PLAN = ["--start", "30k", "--stop", "45k", "--step", "3k", "--repeats", "1", "--settle", "0.2s", "--record", "0.5s",
         "--realtime"]

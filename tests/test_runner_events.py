@@ -7,12 +7,12 @@ import json
 import threading
 
 import pytest
+from runner_helpers import assert_complete_and_consistent, new_session, output_is_off, run, sim_bench
 
 from labrig import events as ev
 from labrig.plan import SweepPlan
 from labrig.runner import RunnerHooks
 from labrig.session.store import Session
-from runner_helpers import assert_complete_and_consistent, new_session, output_is_off, run, sim_bench
 
 
 def _strict_json(text: str):

@@ -10,11 +10,11 @@ import time
 from pathlib import Path
 
 import pytest
-
 from bench_files import loopback_bench
+from runner_helpers import GeneratorProcess, labrig_cmd, wait_until
+
 from labrig.rig import FRONT_PANEL
 from labrig.session.store import Session
-from runner_helpers import GeneratorProcess, labrig_cmd, wait_until
 
 PLAN = ["--start", "30k", "--stop", "40k", "--step", "5k", "--repeats", "1", "--settle", "0.1s", "--record", "0.5s"]
 

@@ -8,14 +8,21 @@ import shutil
 from importlib import resources
 
 import pytest
+from runner_helpers import (
+    assert_complete_and_consistent,
+    at_phase,
+    fails_then_resumes,
+    new_session,
+    raise_in,
+    run,
+    sim_bench,
+)
 
 from labrig.cli.main import run as cli
 from labrig.integrity import DamagedRecording, frames_in_file
 from labrig.rig import ForeignChange
 from labrig.runner import RunnerHooks
 from labrig.session.store import Session
-from runner_helpers import (assert_complete_and_consistent, at_phase, fails_then_resumes, new_session, raise_in, run,
-                            sim_bench)
 
 
 def _interrupted(tmp_path, at_step: int = 4, **kwargs) -> Session:

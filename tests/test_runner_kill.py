@@ -10,9 +10,9 @@ import time
 from pathlib import Path
 
 import pytest
+from runner_helpers import assert_complete_and_consistent, journal_lines, labrig_cmd
 
 from labrig.session.store import Session
-from runner_helpers import assert_complete_and_consistent, journal_lines, labrig_cmd
 
 PLAN_ARGS = ["--start", "30k", "--stop", "40k", "--step", "5k", "--repeats", "2", "--settle", "0.3s",
              "--record", "0.4s", "--realtime"]

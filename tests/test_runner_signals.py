@@ -11,11 +11,10 @@ import time
 from pathlib import Path
 
 import pytest
+from runner_helpers import alive, assert_complete_and_consistent, children_of, journal_lines, labrig_cmd, wait_until
 
 from labrig.safety.liveness import PROCESS_DIED, displayed_status, session_process_alive
 from labrig.session.store import Session
-from runner_helpers import (alive, assert_complete_and_consistent, children_of, journal_lines, labrig_cmd,
-                            wait_until)
 
 PLAN = ["--start", "30k", "--stop", "45k", "--step", "3k", "--repeats", "1", "--settle", "0.3s", "--record", "0.5s",
         "--realtime"]

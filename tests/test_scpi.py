@@ -6,9 +6,6 @@ import logging
 import socket
 
 import pytest
-from pyvisa import constants
-from pyvisa.errors import VisaIOError
-
 from labrig.drivers.errors import (
     BadReply,
     ConnectionFailed,
@@ -18,6 +15,8 @@ from labrig.drivers.errors import (
     WrongInstrument,
 )
 from labrig.drivers.scpi import MAX_ERROR_READS, RetryPolicy, SCPIConnection, parse_error_entry
+from pyvisa import constants
+from pyvisa.errors import VisaIOError
 
 IDN = "Agilent Technologies,33220A,MY44012345,2.02-2.02-22-2"
 NO_ERROR = '+0,"No error"'

@@ -39,8 +39,8 @@ def test_missing_then_first_error_with_user_facing_names():
 
 
 def test_nominal_and_fitted_tables_share_one_grid():
-    from labrig.report import session_fit
     from labrig import sweep
+    from labrig.report import session_fit
 
     assert not hasattr(session_fit, "FINE_GRID_HZ") and not hasattr(sweep, "FINE_GRID_HZ")
     plan = np.arange(10e3, 20e3 + 1, 1e3)

@@ -12,28 +12,26 @@ import shutil
 import stat
 import threading
 import time
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from importlib import resources
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
+from bench_files import loopback_bench
+from labrig.drivers.camera import CameraError, CameraSettings, FolderCamera
+from labrig.drivers.camera.writer import partial_path, write_timestamps_csv
 
 from labrig.atomic import append_line_durable, open_append_text, write_text_atomic
 from labrig.bench_file import load_bench
 from labrig.cli.main import run
-from labrig.drivers.camera import CameraError, CameraSettings, FolderCamera
-from labrig.drivers.camera.writer import partial_path, write_timestamps_csv
 from labrig.errors import ConfigError, SessionError, UnsafePath
 from labrig.report.build import _slug
 from labrig.robot import load_robot
-from labrig.session import Session
-from labrig.session import paths
+from labrig.session import Session, paths
 from labrig.session.store import list_sessions
 from labrig.sweep import create_session, tracking_options
-
-from bench_files import loopback_bench
 
 TWO_STEPS = ["--start", "30k", "--stop", "35k", "--step", "5k", "--repeats", "1", "--settle", "0.1s",
              "--record", "0.3s"]
@@ -206,7 +204,7 @@ def test_robot_argument_with_dots_stays_inside_the_sessions_dir(tmp_path, capsys
 def test_two_sessions_in_the_same_second_get_distinct_ids(tmp_path, monkeypatch):
     import labrig.sweep
 
-    fixed = datetime(2026, 1, 2, 3, 4, 5, tzinfo=timezone.utc)
+    fixed = datetime(2026, 1, 2, 3, 4, 5, tzinfo=UTC)
     monkeypatch.setattr(labrig.sweep, "utc_now", lambda: fixed)
     profile, bench = load_robot("60deg"), load_bench("sim")
     from labrig.plan import SweepPlan
@@ -221,7 +219,7 @@ def test_two_sessions_in_the_same_second_get_distinct_ids(tmp_path, monkeypatch)
 def test_concurrent_creation_never_shares_a_folder(tmp_path, monkeypatch):
     import labrig.sweep
 
-    fixed = datetime(2026, 1, 2, 3, 4, 5, tzinfo=timezone.utc)
+    fixed = datetime(2026, 1, 2, 3, 4, 5, tzinfo=UTC)
     monkeypatch.setattr(labrig.sweep, "utc_now", lambda: fixed)
     profile, bench = load_robot("60deg"), load_bench("sim")
     from labrig.plan import SweepPlan

@@ -14,14 +14,14 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import pytest
-from hypothesis import HealthCheck, event, given, settings, strategies as st
+from hypothesis import HealthCheck, event, given, settings
+from hypothesis import strategies as st
+from test_security import _tree, recorded  # noqa: F401 - the module-scoped recorded session fixture
 
 import labrig.cli.session_cmds
 import labrig.sweep
 from labrig.cli.main import run
 from labrig.errors import LabrigError
-
-from test_security import _tree, recorded  # noqa: F401 - the module-scoped recorded session fixture
 
 HOSTILE_NAMES = ["/tmp/labrig-fuzz-evil", "../../outside/evil", "..", "", ".", "videos/../../outside/x.avi",
                  "r01_0030000Hz", "r01_0035000Hz", "videos/r01_0030000Hz.a1.avi", "videos/r01_0035000Hz.a1.avi",

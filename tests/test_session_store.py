@@ -1,7 +1,7 @@
 """The session store: durable journal, torn-line tolerance, never-overwritten raw names, derived speeds."""
 
 import json
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 
 import pandas as pd
 import pytest
@@ -13,7 +13,7 @@ from labrig.session import Session, SessionManifest, StepRecord
 
 
 def _manifest(session_id="20260101T000000Z_60deg"):
-    now = datetime.now(timezone.utc)
+    now = datetime.now(UTC)
     return SessionManifest(session_id=session_id, created_utc=now, updated_utc=now, robot_name="60deg",
                            robot={"name": "60deg"}, bench=load_bench("sim"),
                            plan=SweepPlan(start_hz=10e3, stop_hz=12e3, repeats=1))
@@ -21,7 +21,7 @@ def _manifest(session_id="20260101T000000Z_60deg"):
 
 def _record(step_id="r01_0010000Hz", freq=10e3, video=None):
     video = video or f"videos/{step_id}.a1.avi"
-    now = datetime.now(timezone.utc)
+    now = datetime.now(UTC)
     return StepRecord(step_id=step_id, run=1, index=0, freq_hz=freq, volts=75, generator_vpp=7.5,
                       readback_freq_hz=freq, readback_vpp=7.5, readback_load_ohm=float("inf"), output_on_utc=now,
                       output_off_utc=now, drive_on_s=1.5, output_off_confirmed=True, video=video,
@@ -106,7 +106,7 @@ def test_ids_and_names_are_plain_folder_names(tmp_path):
         _manifest(session_id="../escape")
     from labrig.session.ids import new_session_id
 
-    now = datetime(2026, 1, 2, 3, 4, 5, tzinfo=timezone.utc)
+    now = datetime(2026, 1, 2, 3, 4, 5, tzinfo=UTC)
     assert new_session_id("../../.my 60°/x", now) == "20260102T030405Z_my-60-x"
     assert new_session_id("...", now) == "20260102T030405Z_robot"
 

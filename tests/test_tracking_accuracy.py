@@ -7,7 +7,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from labrig.analysis.kinematics import along_axis, signed_velocity
 from labrig.analysis.tracking import DotTracker, TrackOptions, analyze_video
 from labrig.drivers.sim.scene import SceneStyle

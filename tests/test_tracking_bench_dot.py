@@ -12,8 +12,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from labrig.analysis.tracking import DotTracker, TrackOptions
+from tracking_scenes import Glint, TestScene, steady_track, write_video
+
 from labrig.bench_file import load_bench
 from labrig.errors import ConfigError
 from labrig.integrity import verify_hash
@@ -22,7 +23,6 @@ from labrig.reanalysis import track_video
 from labrig.robot import load_robot
 from labrig.session.store import Session
 from labrig.sweep import create_session, tracking_options
-from tracking_scenes import Glint, TestScene, steady_track, write_video
 
 FPS = 60.0
 PX_PER_MM = 10.0

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from labrig.analysis.tracking import DotTracker, TrackOptions, follow
 from tracking_scenes import Glint, TestScene, steady_track
 

@@ -6,10 +6,15 @@ import math
 
 import numpy as np
 import pytest
-
 from labrig.drivers.errors import DriverError
 from labrig.drivers.sim.scene import SceneRenderer, SceneStyle
-from labrig.drivers.sim.synthvideo import poses_from_speed, rest_poses, reversal_poses, steady_poses, write_synthetic_video
+from labrig.drivers.sim.synthvideo import (
+    poses_from_speed,
+    rest_poses,
+    reversal_poses,
+    steady_poses,
+    write_synthetic_video,
+)
 
 PLAIN = dict(background_texture=0.0, grid_mm=0.0, specks=0)
 

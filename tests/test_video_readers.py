@@ -7,7 +7,6 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-
 from labrig.analysis.video import VideoError, open_video
 from labrig.drivers.sim.synthvideo import steady_poses, write_synthetic_video, write_timestamps_sidecar
 from video_fixtures import FPS, render_frames, small_style, write_cih, write_photron

@@ -2,8 +2,13 @@
 
 from labrig.analysis.compare.aggregate import SpeedCurve, aggregate_repeats, curve_from_model
 from labrig.analysis.compare.regions import Gap, Region, RegionOptions, RegionSet, detect_regions
-from labrig.analysis.compare.residuals import (ComparisonRow, CurveResiduals, compare_regions, curve_residuals,
-                                       predicted_at)
+from labrig.analysis.compare.residuals import (
+                                       ComparisonRow,
+                                       CurveResiduals,
+                                       compare_regions,
+                                       curve_residuals,
+                                       predicted_at,
+)
 
 __all__ = [
     "ComparisonRow", "CurveResiduals", "Gap", "Region", "RegionOptions", "RegionSet", "SpeedCurve",

@@ -16,9 +16,8 @@ from statistics import NormalDist
 from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
-
 from labrig.analysis.compare.aggregate import SpeedCurve
+from pydantic import BaseModel, ConfigDict, Field
 
 Direction = Literal["forward", "backward"]
 

@@ -20,8 +20,15 @@ from labrig.analysis.model.resonances import Resonances, resonances, speed_bound
 from labrig.analysis.model.result import Diagnostics, SimulationResult, SwitchEvent
 from labrig.analysis.model.simulation import simulate
 from labrig.analysis.model.steady import SteadyState, steady_state
-from labrig.analysis.model.sweeps import (DEFAULT_STEPS_PER_CYCLE, STEPS_PER_CYCLE, SteadySweep, SweepResult,
-                                          steady_sweep, sweep, sweep_details)
+from labrig.analysis.model.sweeps import (
+                                          DEFAULT_STEPS_PER_CYCLE,
+                                          STEPS_PER_CYCLE,
+                                          SteadySweep,
+                                          SweepResult,
+                                          steady_sweep,
+                                          sweep,
+                                          sweep_details,
+)
 
 __all__ = [
     "DEFAULT_STEPS_PER_CYCLE",

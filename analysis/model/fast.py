@@ -18,10 +18,15 @@ from __future__ import annotations
 import math
 
 import numpy as np
-
 from labrig.analysis._jit import jit
-from labrig.analysis.model._dop853_step import (INTERPOLATOR_POWER, STAGE_TIMES, STAGES, dense_component, dense_state,
-                                                dop853_dense)
+from labrig.analysis.model._dop853_step import (
+    INTERPOLATOR_POWER,
+    STAGE_TIMES,
+    STAGES,
+    dense_component,
+    dense_state,
+    dop853_dense,
+)
 from labrig.analysis.model._dop853_step import dop853_step as _step
 from labrig.analysis.model.fast_flight import _A_EVENTS, _A_FIRST, _A_FLIGHT, _A_LIFT, _A_NEG, _A_NMIN, _A_XW, flight
 from labrig.analysis.model.fast_laws import (

@@ -10,9 +10,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.optimize import brentq
-
 from labrig.analysis.model.params import RobotParams
+from scipy.optimize import brentq
 
 
 class Flight:

@@ -17,13 +17,18 @@ from functools import partial
 from typing import TYPE_CHECKING
 
 import numpy as np
-
-from labrig.analysis.errors import AnalysisError
 from labrig.analysis._jit import jit
+from labrig.analysis.errors import AnalysisError
 from labrig.analysis.model.drive import Drive
 from labrig.analysis.model.equilibrium import equilibrium_deflection
-from labrig.analysis.model.fast import (STATUS_BREAKDOWN, STATUS_CHATTER, STATUS_OK, base_constants, run_constants,
-                                        run_speed)
+from labrig.analysis.model.fast import (
+    STATUS_BREAKDOWN,
+    STATUS_CHATTER,
+    STATUS_OK,
+    base_constants,
+    run_constants,
+    run_speed,
+)
 from labrig.analysis.model.fast_laws import LAW_CODES
 from labrig.analysis.model.laws import NORMAL_MODES, unknown_law
 from labrig.analysis.model.params import RobotParams

@@ -4,8 +4,14 @@ from labrig.analysis.tracking.detect import Candidate, find_candidates
 from labrig.analysis.tracking.files import json_safe, write_step_files
 from labrig.analysis.tracking.options import TrackOptions
 from labrig.analysis.tracking.overlay import plot_overlay
-from labrig.analysis.tracking.pipeline import (TRACK_COLUMNS, TrackSummary, VideoAnalysis, analyze_video, format_track_csv,
-                                       write_track_csv)
+from labrig.analysis.tracking.pipeline import (
+                                       TRACK_COLUMNS,
+                                       TrackSummary,
+                                       VideoAnalysis,
+                                       analyze_video,
+                                       format_track_csv,
+                                       write_track_csv,
+)
 from labrig.analysis.tracking.tracker import AmbiguousDot, DotTracker, Fix
 
 __all__ = ["TRACK_COLUMNS", "AmbiguousDot", "Candidate", "DotTracker", "Fix", "TrackOptions", "TrackSummary", "VideoAnalysis",

@@ -19,7 +19,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-
 from labrig.analysis._jit import jit
 
 # Layout of the result vector.

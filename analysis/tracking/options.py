@@ -5,9 +5,8 @@ from __future__ import annotations
 import math
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
-
 from labrig.analysis.calibration import Calibration
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 AXIS_NAMES = ("+x", "-x", "+y", "-y", "auto")
 

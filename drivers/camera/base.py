@@ -17,10 +17,8 @@ from types import TracebackType
 from typing import ClassVar, Literal, Self
 
 import numpy as np
-
-from pydantic import BaseModel, ConfigDict, Field
-
 from labrig.drivers.errors import DriverError
+from pydantic import BaseModel, ConfigDict, Field
 
 Codec = Literal["MJPG", "FFV1", "raw"]
 RecordingFormat = Literal["MJPG", "FFV1", "raw", "mraw", "video", "images"]

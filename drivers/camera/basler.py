@@ -30,11 +30,17 @@ from typing import Any, Literal
 
 import cv2
 import numpy as np
-from pydantic import Field
-
-from labrig.drivers.camera.base import (ArmedRecording, Camera, CameraError, CameraSettings, CameraWarning,
-                                        Recording, frame_count)
+from labrig.drivers.camera.base import (
+    ArmedRecording,
+    Camera,
+    CameraError,
+    CameraSettings,
+    CameraWarning,
+    Recording,
+    frame_count,
+)
 from labrig.drivers.camera.writer import ImageSequenceWriter, VideoFileWriter
+from pydantic import Field
 
 ImageFeed = Callable[[np.ndarray], Sequence[np.ndarray]]
 #: Feature names, newest (SFNC 2.0) first.

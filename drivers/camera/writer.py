@@ -12,14 +12,13 @@ import os
 import secrets
 import shutil
 import threading
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from types import TracebackType
-from typing import Callable, Self, TypeVar
+from typing import Self, TypeVar
 
 import cv2
 import numpy as np
-
 from labrig.drivers.camera.base import CameraError, CameraSettings, ClockKind, Codec, FrameCallback, Recording
 
 SUFFIX_FOR_CODEC: dict[Codec, str] = {"MJPG": ".avi", "FFV1": ".mkv", "raw": ".avi"}

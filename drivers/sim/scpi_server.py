@@ -16,8 +16,9 @@ import select
 import socket
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable, Protocol
+from typing import Protocol
 
 log = logging.getLogger("labrig.drivers.sim.scpi_server")
 
@@ -81,7 +82,7 @@ class SCPIServer:
 
     # ----- lifecycle -----------------------------------------------------------------------------
 
-    def start(self) -> "SCPIServer":
+    def start(self) -> SCPIServer:
         """Bind, listen and start accepting; returns self so `SCPIServer(emu).start()` reads well."""
         self._stopped.clear()
         self._open_listener()
@@ -107,7 +108,7 @@ class SCPIServer:
             _shutdown(conn)
         return len(connections)
 
-    def __enter__(self) -> "SCPIServer":
+    def __enter__(self) -> SCPIServer:
         return self.start()
 
     def __exit__(self, *exc: object) -> None:

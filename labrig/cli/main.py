@@ -42,8 +42,18 @@ def _register() -> None:
     global _registered
     if _registered:
         return
-    from labrig.cli import (bench_cmds, cluster_cmds, emulate_cmds, live_cmds, model_cmds, paper_cmds, report_cmds,
-                            session_cmds, sweep_cmds, track_cmds)
+    from labrig.cli import (
+        bench_cmds,
+        cluster_cmds,
+        emulate_cmds,
+        live_cmds,
+        model_cmds,
+        paper_cmds,
+        report_cmds,
+        session_cmds,
+        sweep_cmds,
+        track_cmds,
+    )
 
     for module in (bench_cmds, sweep_cmds, session_cmds, track_cmds, model_cmds, report_cmds, emulate_cmds,
                    cluster_cmds, live_cmds, paper_cmds):

@@ -20,7 +20,6 @@ if TYPE_CHECKING:  # heavy imports wait until a command runs, so --help starts f
     import numpy as np
 
     from labrig.robot import RobotProfile
-    from labrig.analysis.model import SweepResult
 
 model_app = typer.Typer(help="Inspect the dry-friction model of a robot.", no_args_is_help=True)
 

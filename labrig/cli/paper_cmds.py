@@ -19,7 +19,8 @@ def paper(
     from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
 
     from labrig.atomic import write_text_atomic
-    from labrig.paper.page import build_page, markdown as to_markdown
+    from labrig.paper.page import build_page
+    from labrig.paper.page import markdown as to_markdown
     from labrig.paper.reproduction import reproduce
 
     with Progress(SpinnerColumn(), TextColumn("{task.description}"), TimeElapsedColumn(),

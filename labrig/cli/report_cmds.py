@@ -71,12 +71,11 @@ def fit(
     scheduler_file: Path | None = scheduler_file_option(),
 ) -> None:
     """Fit model parameters to the measured speeds, with uncertainties; stored under analyses/<name>/."""
+    from labrig.executor import open_executor, parse_scheduler
     from labrig.report import fit_session
     from labrig.report import format as fmt
     from labrig.session.find import resolve_session
     from labrig.session.store import Session
-
-    from labrig.executor import open_executor, parse_scheduler
 
     params = parse_params(param)
     freq_range = parse_range(range_) if range_ else None

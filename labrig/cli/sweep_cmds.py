@@ -11,12 +11,23 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import typer
+from rich.markup import escape
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-from rich.markup import escape
-
-from labrig.cli.common import (SESSION_HELP, SESSIONS_DIR_HELP, USER_ERRORS, VISA_LIBRARY_HELP, console, err_console, hz,
-                               open_session, plural, seconds, visa_library, volts)
+from labrig.cli.common import (
+    SESSION_HELP,
+    SESSIONS_DIR_HELP,
+    USER_ERRORS,
+    VISA_LIBRARY_HELP,
+    console,
+    err_console,
+    hz,
+    open_session,
+    plural,
+    seconds,
+    visa_library,
+    volts,
+)
 from labrig.errors import ConfigError
 from labrig.units import format_hz
 from labrig.validation import one_line

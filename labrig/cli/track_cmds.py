@@ -9,10 +9,10 @@ from typing import TYPE_CHECKING
 
 import typer
 
-from labrig.validation import one_line
 from labrig.analysis.errors import AnalysisError
 from labrig.cli.common import console, err_console
 from labrig.errors import LabrigError
+from labrig.validation import one_line
 
 if TYPE_CHECKING:  # the tracker (cv2, numba) loads when a video is tracked, so --help starts fast
     from labrig.analysis.calibration import Calibration

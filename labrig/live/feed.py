@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import threading
 from collections.abc import Callable
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from typing import Any, Protocol
 
 from labrig.live.fold import RunView
@@ -42,7 +42,7 @@ class LiveFeed:
 
     def log(self, level: str, message: str) -> None:
         with self._lock:
-            self._view.note({"t_utc": datetime.now(timezone.utc).isoformat()}, level, message)
+            self._view.note({"t_utc": datetime.now(UTC).isoformat()}, level, message)
             self.version += 1
 
     # ---- the page side (the app checks the token first) ----------------------------------------

@@ -24,8 +24,8 @@ _INTRO = (
 def sim_curves(findings: Findings) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """The calibrated sim robots' mean speeds on the paper's 1-kHz grid at 75 V (the sim bench's truth)."""
     from labrig.bench_file import load_bench
-    from labrig.simworld.robot import SimRobot
     from labrig.robot import load_robot
+    from labrig.simworld.robot import SimRobot
 
     gap = load_bench("sim").sim
     assert gap is not None

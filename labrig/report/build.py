@@ -14,9 +14,9 @@ from pathlib import Path
 
 from matplotlib.figure import Figure
 
+from labrig import __version__
 from labrig.analysis.compare import ComparisonRow, CurveResiduals
 from labrig.analysis.plots import figure_bytes, measured_label, path_mosaic, speed_figure
-from labrig import __version__
 from labrig.atomic import write_bytes_atomic, write_text_atomic
 from labrig.errors import SessionError
 from labrig.report import format as fmt

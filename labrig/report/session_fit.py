@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import io
 import sys
-from concurrent.futures import Executor
 from collections.abc import Sequence
+from concurrent.futures import Executor
 from datetime import datetime
 from functools import partial
 from pathlib import Path

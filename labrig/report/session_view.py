@@ -11,8 +11,17 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from labrig.analysis.compare import (ComparisonRow, CurveResiduals, RegionSet, SpeedCurve, aggregate_repeats,
-                              compare_regions, curve_from_model, curve_residuals, detect_regions)
+from labrig.analysis.compare import (
+    ComparisonRow,
+    CurveResiduals,
+    RegionSet,
+    SpeedCurve,
+    aggregate_repeats,
+    compare_regions,
+    curve_from_model,
+    curve_residuals,
+    detect_regions,
+)
 from labrig.analysis.model import resonances
 from labrig.analysis.plots import ModelCurve, PathThumb, SpeedSeries
 from labrig.predictions import STEADY_MAX_DURATION_S, read_steady_predictions

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import re
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 
 #: Longest robot label kept in a session id.
 MAX_LABEL = 48
@@ -17,5 +17,5 @@ def robot_label(profile_name: str) -> str:
 
 def new_session_id(profile_name: str, now: datetime | None = None) -> str:
     """The id of a session started at `now`; `Session.create` appends `-2`, `-3`... if it is taken."""
-    stamp = (now or datetime.now(timezone.utc)).strftime("%Y%m%dT%H%M%SZ")
+    stamp = (now or datetime.now(UTC)).strftime("%Y%m%dT%H%M%SZ")
     return f"{stamp}_{robot_label(profile_name)}"

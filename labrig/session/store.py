@@ -16,8 +16,8 @@ from pydantic import ValidationError
 
 from labrig.atomic import append_line_durable, open_nofollow, read_bytes_nofollow, write_text_atomic
 from labrig.errors import SessionError, UnsafePath
-from labrig.session import paths
 from labrig.events import decode_nonfinite
+from labrig.session import paths
 from labrig.session.manifest import SessionManifest, Status, StepRecord, utc_now
 
 MANIFEST = "session.json"

@@ -4,8 +4,16 @@ from __future__ import annotations
 
 from labrig.drivers.sim.e33220a import source
 from labrig.drivers.sim.e33220a.core import Core
-from labrig.drivers.sim.e33220a.parsing import FREQUENCY, VOLTS, CommandError, limit_word, number, nr3, split_number
-from labrig.drivers.sim.e33220a.parsing import LEVEL_SUFFIXES
+from labrig.drivers.sim.e33220a.parsing import (
+    FREQUENCY,
+    LEVEL_SUFFIXES,
+    VOLTS,
+    CommandError,
+    limit_word,
+    nr3,
+    number,
+    split_number,
+)
 from labrig.drivers.sim.e33220a.spec import Handler, Node, no_params
 
 DEFAULT_APPLY_VPP = 0.2  # DEF amplitude: 100 mVpp into 50 Ω

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Callable
+from collections.abc import Callable
 
 from labrig.drivers.sim.e33220a.parsing import ERROR_TEXT
 from labrig.drivers.sim.e33220a.state import Settings

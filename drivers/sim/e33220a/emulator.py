@@ -10,17 +10,24 @@ from __future__ import annotations
 import math
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 from labrig.drivers.sim.e33220a import trigger
 from labrig.drivers.sim.e33220a.common import COMMON
 from labrig.drivers.sim.e33220a.core import SOURCE_IMPEDANCE_OHM, Core, ErrorQueue
-from labrig.drivers.sim.e33220a.parsing import MAX_MNEMONIC, MNEMONIC, CommandError, split_commands, split_header, upper
+from labrig.drivers.sim.e33220a.output import set_output
+from labrig.drivers.sim.e33220a.parsing import (
+    MAX_MNEMONIC,
+    MNEMONIC,
+    CommandError,
+    boolean,
+    split_commands,
+    split_header,
+    upper,
+)
 from labrig.drivers.sim.e33220a.spec import Node, resolve
 from labrig.drivers.sim.e33220a.timeline import TimelineEvent
-from labrig.drivers.sim.e33220a.output import set_output
-from labrig.drivers.sim.e33220a.parsing import boolean
 from labrig.drivers.sim.e33220a.tree import ROOT
 
 
@@ -60,7 +67,7 @@ class EmulatorSnapshot:
 class Session:
     """One client's view: its error queue and, for a bus, its unread reply."""
 
-    def __init__(self, emulator: "Emulator33220A", controller: bool) -> None:
+    def __init__(self, emulator: Emulator33220A, controller: bool) -> None:
         self.emulator = emulator
         self.controller = controller
         self.errors = emulator.errors if controller else ErrorQueue()

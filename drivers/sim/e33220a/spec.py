@@ -8,9 +8,10 @@ whole tree (called by the tests and at import of the emulator).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from operator import attrgetter
-from typing import TYPE_CHECKING, Callable, Union
+from typing import TYPE_CHECKING, Union
 
 from labrig.drivers.sim.e33220a.parsing import (
     MNEMONIC,
@@ -28,7 +29,7 @@ from labrig.drivers.sim.e33220a.parsing import (
 if TYPE_CHECKING:
     from labrig.drivers.sim.e33220a.core import Core
 
-Handler = Callable[["Core", list[str]], Union[str, None]]
+Handler = Callable[["Core", list[str]], str | None]
 Bound = Union[float, Callable[["Core"], float]]
 
 
@@ -37,7 +38,7 @@ class Node:
     """One node of the SCPI header tree; `set`/`get` are the handlers of the command and its query."""
 
     keyword: str
-    children: tuple["Node", ...] = ()
+    children: tuple[Node, ...] = ()
     optional: bool = False
     set: Handler | None = None
     get: Handler | None = None
@@ -101,11 +102,11 @@ def keyword(text: str | None, keywords: list[str] | tuple[str, ...]) -> str:
     raise CommandError(-224)
 
 
-def bound(value: Bound, inst: "Core") -> float:
+def bound(value: Bound, inst: Core) -> float:
     return value(inst) if callable(value) else value
 
 
-def numeric_value(inst: "Core", text: str, units: dict[str, float], low: float, high: float,
+def numeric_value(inst: Core, text: str, units: dict[str, float], low: float, high: float,
                   default: float) -> float:
     """A number with an allowed suffix or MIN/MAX/DEF, clipped to [low, high] with -222."""
     word = limit_word(text)
@@ -143,12 +144,12 @@ def _setter_of(path: str) -> Callable[[object, object], None]:
 
 
 def numeric(path: str, units: dict[str, float], low: Bound, high: Bound, default: Bound, *,
-            digits: int | None = None, integer: bool = False, after: Callable[["Core"], None] | None = None,
+            digits: int | None = None, integer: bool = False, after: Callable[[Core], None] | None = None,
             allow_inf: bool = False) -> dict[str, Handler]:
     """`set`/`get` handlers for a numeric field of the settings (`path` like `burst.period_s`)."""
     read, write = attrgetter(path), _setter_of(path)
 
-    def set_value(inst: "Core", params: list[str]) -> None:
+    def set_value(inst: Core, params: list[str]) -> None:
         text = single(params)
         if allow_inf and upper(text) in ("INF", "INFINITY"):
             value = math.inf
@@ -163,7 +164,7 @@ def numeric(path: str, units: dict[str, float], low: Bound, high: Bound, default
         if after is not None:
             after(inst)
 
-    def get_value(inst: "Core", params: list[str]) -> str:
+    def get_value(inst: Core, params: list[str]) -> str:
         asked = limit_query(params, bound(low, inst), bound(high, inst))
         value = read(inst.state) if asked is None else asked
         if math.isinf(value):
@@ -173,38 +174,38 @@ def numeric(path: str, units: dict[str, float], low: Bound, high: Bound, default
     return {"set": set_value, "get": get_value}
 
 
-def choice(path: str, options: tuple[str, ...], *, after: Callable[["Core"], None] | None = None,
+def choice(path: str, options: tuple[str, ...], *, after: Callable[[Core], None] | None = None,
            ) -> dict[str, Handler]:
     """`set`/`get` handlers for a keyword field; the query answers the short form."""
     read, write = attrgetter(path), _setter_of(path)
 
-    def set_value(inst: "Core", params: list[str]) -> None:
+    def set_value(inst: Core, params: list[str]) -> None:
         write(inst.state, keyword(single(params), options))
         if after is not None:
             after(inst)
 
-    def get_value(inst: "Core", params: list[str]) -> str:
+    def get_value(inst: Core, params: list[str]) -> str:
         no_params(params)
         return str(read(inst.state))
 
     return {"set": set_value, "get": get_value}
 
 
-def _holder(inst: "Core", core: bool) -> object:
+def _holder(inst: Core, core: bool) -> object:
     """Where a field lives: the stored settings (`inst.state`, saved by *SAV) or the core itself (registers)."""
     return inst if core else inst.state
 
 
-def flag(path: str, *, after: Callable[["Core"], None] | None = None, core: bool = False) -> dict[str, Handler]:
+def flag(path: str, *, after: Callable[[Core], None] | None = None, core: bool = False) -> dict[str, Handler]:
     """`set`/`get` handlers for an ON/OFF field; the query answers 0 or 1."""
     read, write = attrgetter(path), _setter_of(path)
 
-    def set_value(inst: "Core", params: list[str]) -> None:
+    def set_value(inst: Core, params: list[str]) -> None:
         write(_holder(inst, core), boolean(single(params)))
         if after is not None:
             after(inst)
 
-    def get_value(inst: "Core", params: list[str]) -> str:
+    def get_value(inst: Core, params: list[str]) -> str:
         no_params(params)
         return "1" if read(_holder(inst, core)) else "0"
 
@@ -213,7 +214,7 @@ def flag(path: str, *, after: Callable[["Core"], None] | None = None, core: bool
 
 def register(attr: str, maximum: int, *, mask: int = -1) -> dict[str, Handler]:
     """`set`/`get` handlers for an enable register of the core (0..maximum, -222 outside; `mask` drops bits)."""
-    def set_value(inst: "Core", params: list[str]) -> None:
+    def set_value(inst: Core, params: list[str]) -> None:
         text = single(params)
         try:
             value = round(float(text))
@@ -223,24 +224,24 @@ def register(attr: str, maximum: int, *, mask: int = -1) -> dict[str, Handler]:
             raise CommandError(-222)
         setattr(inst, attr, value & mask)
 
-    def get_value(inst: "Core", params: list[str]) -> str:
+    def get_value(inst: Core, params: list[str]) -> str:
         no_params(params)
         return f"{getattr(inst, attr):+d}"
 
     return {"set": set_value, "get": get_value}
 
 
-def answer(reply: str | Callable[["Core"], str]) -> Handler:
+def answer(reply: str | Callable[[Core], str]) -> Handler:
     """Query handler of a query without parameters: a fixed reply, or one read from the core."""
-    def get_value(inst: "Core", params: list[str]) -> str:
+    def get_value(inst: Core, params: list[str]) -> str:
         no_params(params)
         return reply(inst) if callable(reply) else reply
     return get_value
 
 
-def action(do: Callable[["Core"], None]) -> Handler:
+def action(do: Callable[[Core], None]) -> Handler:
     """Handler of a command without parameters that does `do(inst)`."""
-    def run(inst: "Core", params: list[str]) -> None:
+    def run(inst: Core, params: list[str]) -> None:
         no_params(params)
         do(inst)
     return run
@@ -248,7 +249,7 @@ def action(do: Callable[["Core"], None]) -> Handler:
 
 def event_register(attr: str) -> Handler:
     """Query handler of an event register of the core: answers its value and clears it (reading is destructive)."""
-    def get_value(inst: "Core", params: list[str]) -> str:
+    def get_value(inst: Core, params: list[str]) -> str:
         no_params(params)
         value = getattr(inst, attr)
         setattr(inst, attr, 0)

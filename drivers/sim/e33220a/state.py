@@ -118,5 +118,5 @@ class Settings:
         """Sum of the groups' change counters: differs whenever any setting changed."""
         return sum(getattr(self, f.name).version for f in fields(self))
 
-    def copy(self) -> "Settings":
+    def copy(self) -> Settings:
         return copy.deepcopy(self)
