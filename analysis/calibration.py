@@ -13,8 +13,9 @@ import math
 
 import cv2
 import numpy as np
-from labrig.analysis.errors import AnalysisError
 from pydantic import BaseModel, ConfigDict, field_validator
+
+from labrig.analysis.errors import AnalysisError
 
 Matrix3 = tuple[tuple[float, float, float], tuple[float, float, float], tuple[float, float, float]]
 

@@ -31,12 +31,13 @@ from concurrent.futures import Executor
 from typing import Literal
 
 import numpy as np
-from labrig.analysis.compare import SpeedCurve
-from labrig.analysis.errors import AnalysisError
-from labrig.analysis.model import RobotParams
 from pydantic import BaseModel, ConfigDict, Field
 from scipy.optimize import least_squares
 from scipy.stats import t as student_t
+
+from labrig.analysis.compare import SpeedCurve
+from labrig.analysis.errors import AnalysisError
+from labrig.analysis.model import RobotParams
 
 FitParam = Literal["kappa", "amplitude", "damping", "mu_k", "mu_s"]
 FIT_PARAMS: tuple[str, ...] = ("kappa", "amplitude", "damping", "mu_k", "mu_s")

@@ -10,11 +10,12 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
-from labrig.analysis.compare import RegionSet, SpeedCurve, predicted_at
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Rectangle
+
+from labrig.analysis.compare import RegionSet, SpeedCurve, predicted_at
 
 #: How resonances are labelled on the plot (the keys are those of `Resonances.frequencies_hz()`).
 RESONANCE_LABELS = {"f_theta": r"$f_\theta$", "f_y": r"$f_y$", "f_yp": r"$f_{y+}$", "f_yn": r"$f_{y-}$"}

@@ -19,10 +19,10 @@ import argparse
 import time
 
 import numpy as np
+
 from labrig.analysis.model import Drive, steady_state
 from labrig.analysis.model.laws import LAWS
 from labrig.analysis.model.sweeps import STEADY_STEPS_PER_CYCLE, STEPS_PER_CYCLE, sweep_chunk
-
 from labrig.robot import load_robot
 
 GRAZING = 1e-4

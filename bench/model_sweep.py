@@ -30,10 +30,10 @@ import tempfile
 import time
 
 import numpy as np
+
 from labrig.analysis.model import sweep, sweep_details
 from labrig.analysis.model.laws import LAWS
 from labrig.analysis.model.sweeps import default_processes, reference_chunk, run_chunks
-
 from labrig.robot import load_robot
 
 _COMPILE_SNIPPET = (

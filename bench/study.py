@@ -29,6 +29,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
+
 from labrig.analysis.model.sweeps import default_processes
 
 
@@ -36,7 +37,6 @@ def _warm() -> int:
     """Import and compile what the tasks use, on a worker (not timed)."""
     from labrig.analysis.model import sweep_details
     from labrig.analysis.tracking import DotTracker
-
     from labrig.robot import load_robot
 
     profile = load_robot("60deg")

@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+
 from labrig.analysis.tracking import DotTracker, TrackOptions, analyze_video
 from labrig.analysis.video import open_video
 from labrig.drivers.sim.scene import SceneRenderer, SceneStyle

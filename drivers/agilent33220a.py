@@ -13,10 +13,11 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
 
+from pydantic import BaseModel, ConfigDict
+
 from labrig.drivers.controls import Control, in_range, keywords, on_off, parse_bool, parse_count, parse_word
 from labrig.drivers.errors import BadReply, LimitExceeded, ReadbackMismatch, WrongInstrument
 from labrig.drivers.scpi import RetryPolicy, SCPIConnection, reply_bool, reply_float
-from pydantic import BaseModel, ConfigDict
 
 log = logging.getLogger("labrig.drivers.agilent33220a")
 

@@ -16,6 +16,10 @@ from collections.abc import Callable, Sequence
 from typing import Literal, Protocol
 
 import pyvisa
+from pydantic import BaseModel, ConfigDict, Field
+from pyvisa import constants, rname
+from pyvisa import errors as visa_errors
+
 from labrig.drivers.errors import (
     BadReply,
     ConnectionFailed,
@@ -26,9 +30,6 @@ from labrig.drivers.errors import (
     SCPIError,
     WrongInstrument,
 )
-from pydantic import BaseModel, ConfigDict, Field
-from pyvisa import constants, rname
-from pyvisa import errors as visa_errors
 
 log = logging.getLogger("labrig.drivers.scpi")
 

@@ -9,6 +9,7 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 
 import pytest
+
 from labrig.drivers.agilent33220a import Agilent33220A
 from labrig.drivers.scpi import RetryPolicy, SCPIConnection
 from labrig.drivers.sim.emulator33220a import Emulator33220A

@@ -17,10 +17,10 @@ from typing import Any
 
 import pytest
 from bench_files import loopback_bench
-from labrig.drivers.sim.scene import SceneStyle
-from labrig.drivers.sim.synthvideo import steady_poses, write_synthetic_video
 from runner_helpers import GeneratorProcess, new_session, run
 
+from labrig.drivers.sim.scene import SceneStyle
+from labrig.drivers.sim.synthvideo import steady_poses, write_synthetic_video
 from labrig.plan import SweepPlan
 
 TINY_PLAN = SweepPlan(start_hz=33e3, stop_hz=35e3, step_hz=1e3, repeats=1, settle_s=0.2, record_s=0.4)

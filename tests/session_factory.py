@@ -19,8 +19,8 @@ from unittest import mock
 
 import numpy as np
 import pandas as pd
-from labrig.analysis.model import sweep
 
+from labrig.analysis.model import sweep
 from labrig.bench_file import load_bench
 from labrig.plan import SweepPlan
 from labrig.provenance import collect

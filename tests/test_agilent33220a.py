@@ -6,6 +6,7 @@ import math
 import time
 
 import pytest
+
 from labrig.drivers.agilent33220a import Agilent33220A, GeneratorIdentity, amplitude_range_vpp, max_level_v
 from labrig.drivers.errors import BadReply, LimitExceeded, ReadbackMismatch, SCPIError, WrongInstrument
 from labrig.drivers.scpi import SCPIConnection

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import pytest
+
 from labrig.drivers.amplifier import Amplifier, KrohnHite7602M
 from labrig.drivers.errors import DriverError, LimitExceeded
 

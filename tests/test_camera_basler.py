@@ -17,12 +17,11 @@ import pytest
 pytest.importorskip("pypylon", reason="the basler extra is not installed (pip install -e '.[basler]')")
 
 from labrig.analysis.tracking import TrackOptions, analyze_video  # noqa: E402
+from labrig.bench_file import load_bench  # noqa: E402
 from labrig.drivers.camera.base import CameraError, CameraWarning  # noqa: E402
 from labrig.drivers.camera.basler import BaslerCamera, BaslerSettings, GrabbedFrame  # noqa: E402
 from labrig.drivers.camera.writer import read_timestamps_csv  # noqa: E402
 from labrig.drivers.sim.scene import SceneRenderer, SceneStyle  # noqa: E402
-
-from labrig.bench_file import load_bench  # noqa: E402
 from labrig.plan import SweepPlan  # noqa: E402
 from labrig.robot import load_robot  # noqa: E402
 from labrig.sweep import create_session, predictions_table, run_session, tracking_options  # noqa: E402

@@ -11,6 +11,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+
 from labrig.drivers.camera import CameraError, CameraSettings, CameraWarning, FolderCamera
 from labrig.drivers.camera.folder import read_photron_header
 from labrig.drivers.camera.writer import read_timestamps_csv, sha256_file, sha256_listing

@@ -10,6 +10,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+
 from labrig.drivers.camera import CameraError, CameraSettings, CameraWarning, OpenCVCamera
 from labrig.drivers.camera.writer import read_timestamps_csv, sha256_file
 

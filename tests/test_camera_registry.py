@@ -6,11 +6,11 @@ import builtins
 from pathlib import Path
 
 import pytest
-from labrig.drivers.camera.base import Camera, CameraError
-from labrig.drivers.camera.folder import FolderCamera
 
 from labrig.bench_file import CAMERA_CONFIGS, BaslerCameraConfig, FolderCameraConfig, SimCameraConfig
 from labrig.cameras import CAMERA_BACKENDS, CameraContext, bytes_per_frame, make_camera
+from labrig.drivers.camera.base import Camera, CameraError
+from labrig.drivers.camera.folder import FolderCamera
 from labrig.errors import ConfigError
 
 

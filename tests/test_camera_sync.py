@@ -8,12 +8,12 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+
+from labrig.bench_file import load_bench
 from labrig.drivers.camera.base import CameraError, CameraSettings
 from labrig.drivers.camera.folder import FolderCamera
 from labrig.drivers.camera.sim import SimCamera
 from labrig.drivers.sim.emulator33220a import Emulator33220A
-
-from labrig.bench_file import load_bench
 from labrig.plan import SweepPlan
 from labrig.robot import load_robot
 from labrig.sweep import create_session, make_bench, predictions_table, run_session, tracking_options

@@ -8,6 +8,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+
 from labrig.drivers.camera.base import CameraError, CameraSettings, Recording
 from labrig.drivers.camera.writer import (
     VideoFileWriter,

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import pytest
 from bench_files import loopback_bench
-from labrig.drivers.sim.emulator33220a import Emulator33220A
-from labrig.drivers.sim.scpi_server import SCPIServer
 
 from labrig.cli.main import run
+from labrig.drivers.sim.emulator33220a import Emulator33220A
+from labrig.drivers.sim.scpi_server import SCPIServer
 
 
 def _bench_file(tmp_path, resource):

@@ -8,8 +8,9 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
-from labrig.drivers.sim.synthvideo import rest_poses, steady_poses, write_synthetic_video
 from video_fixtures import FPS, small_style
+
+from labrig.drivers.sim.synthvideo import rest_poses, steady_poses, write_synthetic_video
 
 POSES = steady_poses(45, FPS, 20.0, 10.0, start_px=(100.0, 120.0))
 

@@ -124,7 +124,6 @@ def test_study_on_the_cluster_equals_the_local_run_and_the_model(tmp_path, clien
     assert len(local.table) == 6 * len(spec.freq_hz) and cluster.ran == 3
 
     from labrig.analysis.model import sweep_details
-
     from labrig.robot import load_robot
 
     profile = load_robot("60deg", ["kappa=29.0", "mu_k=0.28"])

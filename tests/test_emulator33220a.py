@@ -9,6 +9,7 @@ import pytest
 from emulator_helpers import SettableClock
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+
 from labrig.drivers.sim.emulator33220a import ERROR_QUEUE_DEPTH, Emulator33220A
 
 ERR = "SYST:ERR?"

@@ -7,6 +7,7 @@ import math
 
 import pytest
 from emulator_helpers import SettableClock
+
 from labrig.drivers.sim.e33220a import Emulator33220A, TimelineEvent
 
 

@@ -83,10 +83,9 @@ def test_fault_plan_parsing():
 
 
 def test_timed_faults_vanish_and_front_panel_reset():
+    from labrig.cli.emulate_cmds import _arm
     from labrig.drivers.sim.e33220a import Emulator33220A
     from labrig.drivers.sim.scpi_server import SCPIServer
-
-    from labrig.cli.emulate_cmds import _arm
 
     emulator = Emulator33220A(command_delay_s=0.0)
     with SCPIServer(emulator) as server:

@@ -8,6 +8,7 @@ import time
 
 import pytest
 import pyvisa
+
 from labrig.drivers.sim.e33220a import Emulator33220A
 from labrig.drivers.sim.scpi_server import MAX_LINE_BYTES, SCPIServer
 

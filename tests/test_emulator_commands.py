@@ -10,6 +10,7 @@ from __future__ import annotations
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+
 from labrig.drivers.sim.e33220a import Emulator33220A
 from labrig.drivers.sim.e33220a.common import COMMON
 from labrig.drivers.sim.e33220a.parsing import split_header

@@ -6,6 +6,7 @@ import math
 import time
 
 import pytest
+
 from labrig.drivers.agilent33220a import Agilent33220A
 from labrig.drivers.errors import BadReply, ConnectionFailed, DriverError, InstrumentTimeout
 from labrig.drivers.sim.emulator33220a import Emulator33220A

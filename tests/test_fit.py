@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pandas as pd
 import pytest
+
 from labrig.analysis.compare import aggregate_repeats
 from labrig.analysis.errors import AnalysisError
 from labrig.analysis.fit import FitOptions, fit_speed_curve

@@ -7,12 +7,13 @@ import math
 import cv2
 import numpy as np
 import pytest
+from pydantic import ValidationError
+
 from labrig.analysis import kinematics as k
 from labrig.analysis.calibration import Calibration, CalibrationError
 from labrig.analysis.tracking import TrackOptions
 from labrig.analysis.tracking.heading import body_axis_deg
 from labrig.drivers.sim.scene import SceneRenderer, SceneStyle
-from pydantic import ValidationError
 
 DT = 1 / 60
 

@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+
 from labrig.analysis.model import RobotParams, simulate, sweep, sweep_details
 from labrig.analysis.model.drive import Drive
 

@@ -6,6 +6,7 @@ import itertools
 import math
 
 import pytest
+
 from labrig.analysis.errors import AnalysisError
 from labrig.analysis.model import Drive, RobotParams, fast_laws, simulate
 from labrig.analysis.model.fast import run_constants

@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+
 from labrig.analysis.errors import AnalysisError
 from labrig.analysis.model import Drive, Regime, RobotParams, SimulationResult, simulate, speed_bound
 

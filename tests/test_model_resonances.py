@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import pytest
+
 from labrig.analysis.model import RobotParams, resonances, speed_bound
 from labrig.analysis.model.equilibrium import equilibrium_deflection
 

@@ -7,6 +7,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 import pytest
+
 from labrig.analysis.errors import AnalysisError
 from labrig.analysis.model import Drive, RobotParams, steady_state, steady_sweep
 from labrig.analysis.model.steady import BLOCK_PERIODS, classify

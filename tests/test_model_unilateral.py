@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+
 from labrig.analysis.model import STEPS_PER_CYCLE, Drive, RobotParams, steady_state, sweep, sweep_details
 from labrig.analysis.model.fast import run_constants
 from labrig.analysis.model.fast_flight import _fly, _leg

@@ -8,6 +8,7 @@ import time
 from collections.abc import Iterator
 
 import pytest
+
 from labrig.analysis.video.read_ahead import DEFAULT_DEPTH, ReadAhead, depth_for
 
 

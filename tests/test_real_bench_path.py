@@ -12,12 +12,12 @@ import numpy as np
 import pandas as pd
 import pytest
 from bench_files import loopback_bench
+
+from labrig.bench_file import load_bench
 from labrig.drivers.sim.emulator33220a import Emulator33220A
 from labrig.drivers.sim.scene import SceneStyle
 from labrig.drivers.sim.scpi_server import SCPIServer
 from labrig.drivers.sim.synthvideo import steady_poses, write_synthetic_video
-
-from labrig.bench_file import load_bench
 from labrig.plan import SweepPlan
 from labrig.rig import Rig
 from labrig.robot import load_robot

@@ -8,9 +8,10 @@ import xml.etree.ElementTree as ET
 import numpy as np
 import pandas as pd
 import pytest
+from PIL import Image
+
 from labrig.analysis.compare import aggregate_repeats, detect_regions
 from labrig.analysis.plots import ModelCurve, PathThumb, SpeedSeries, figure_bytes, path_mosaic, speed_figure
-from PIL import Image
 
 FREQS = np.arange(20e3, 60e3 + 1, 1e3)
 

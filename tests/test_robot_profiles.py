@@ -6,8 +6,8 @@ import math
 from pathlib import Path
 
 import pytest
-from labrig.analysis.model import RobotParams
 
+from labrig.analysis.model import RobotParams
 from labrig.errors import LabrigError
 from labrig.robot import RobotProfile, builtin_profiles, load_robot
 

@@ -9,8 +9,6 @@ import threading
 
 import numpy as np
 import pytest
-from labrig.drivers.camera.base import CameraError
-from labrig.drivers.errors import DriverError
 from runner_helpers import (
     SHORT_PLAN,
     assert_complete_and_consistent,
@@ -23,6 +21,8 @@ from runner_helpers import (
     sim_bench,
 )
 
+from labrig.drivers.camera.base import CameraError
+from labrig.drivers.errors import DriverError
 from labrig.runner import DiskFull, RunnerHooks, Terminated
 from labrig.session.store import Session
 from labrig.worker import AnalysisCrashed

@@ -6,6 +6,9 @@ import logging
 import socket
 
 import pytest
+from pyvisa import constants
+from pyvisa.errors import VisaIOError
+
 from labrig.drivers.errors import (
     BadReply,
     ConnectionFailed,
@@ -15,8 +18,6 @@ from labrig.drivers.errors import (
     WrongInstrument,
 )
 from labrig.drivers.scpi import MAX_ERROR_READS, RetryPolicy, SCPIConnection, parse_error_entry
-from pyvisa import constants
-from pyvisa.errors import VisaIOError
 
 IDN = "Agilent Technologies,33220A,MY44012345,2.02-2.02-22-2"
 NO_ERROR = '+0,"No error"'

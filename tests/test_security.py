@@ -20,12 +20,12 @@ import cv2
 import numpy as np
 import pytest
 from bench_files import loopback_bench
-from labrig.drivers.camera import CameraError, CameraSettings, FolderCamera
-from labrig.drivers.camera.writer import partial_path, write_timestamps_csv
 
 from labrig.atomic import append_line_durable, open_append_text, write_text_atomic
 from labrig.bench_file import load_bench
 from labrig.cli.main import run
+from labrig.drivers.camera import CameraError, CameraSettings, FolderCamera
+from labrig.drivers.camera.writer import partial_path, write_timestamps_csv
 from labrig.errors import ConfigError, SessionError, UnsafePath
 from labrig.report.build import _slug
 from labrig.robot import load_robot

@@ -7,11 +7,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from video_fixtures import FPS, position_errors, render_frames, rms, small_style, write_photron
+
 from labrig.analysis.kinematics import along_axis, signed_velocity
 from labrig.analysis.tracking import DotTracker, TrackOptions, analyze_video
 from labrig.drivers.sim.scene import SceneStyle
 from labrig.drivers.sim.synthvideo import rest_poses, reversal_poses, steady_poses, write_synthetic_video
-from video_fixtures import FPS, position_errors, render_frames, rms, small_style, write_photron
 
 FRAMES = 60
 REVERSAL_FRAMES = 90

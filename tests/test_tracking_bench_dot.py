@@ -12,9 +12,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from labrig.analysis.tracking import DotTracker, TrackOptions
 from tracking_scenes import Glint, TestScene, steady_track, write_video
 
+from labrig.analysis.tracking import DotTracker, TrackOptions
 from labrig.bench_file import load_bench
 from labrig.errors import ConfigError
 from labrig.integrity import verify_hash

@@ -11,8 +11,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from labrig.analysis.tracking import DotTracker, TrackOptions, follow
 from tracking_scenes import Glint, TestScene, steady_track
+
+from labrig.analysis.tracking import DotTracker, TrackOptions, follow
 
 SCENES = {
     "glint passing over": (TestScene(dot_radius=7.0, seed=4, glints=(

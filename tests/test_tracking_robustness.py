@@ -7,11 +7,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from video_fixtures import FPS, position_errors, render_frames, rms, small_style
+
 from labrig.analysis.tracking import DotTracker, TrackOptions, analyze_video
 from labrig.analysis.video import VideoError
 from labrig.drivers.sim.scene import SceneRenderer, SceneStyle
 from labrig.drivers.sim.synthvideo import rest_poses, steady_poses, write_synthetic_video
-from video_fixtures import FPS, position_errors, render_frames, rms, small_style
 
 STYLE = SceneStyle(noise_sigma=6.0, blur_px=4.0)
 

@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+
 from labrig.drivers.errors import DriverError
 from labrig.drivers.sim.scene import SceneRenderer, SceneStyle
 from labrig.drivers.sim.synthvideo import (

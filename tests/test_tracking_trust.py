@@ -13,10 +13,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 import typer
-from labrig.analysis.tracking import AmbiguousDot, DotTracker, TrackOptions, analyze_video, write_step_files
 from tracking_scenes import Glint, TestScene, steady_track, write_video
 from typer.testing import CliRunner
 
+from labrig.analysis.tracking import AmbiguousDot, DotTracker, TrackOptions, analyze_video, write_step_files
 from labrig.cli import track_cmds
 
 FPS = 60.0

@@ -7,9 +7,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from video_fixtures import FPS, render_frames, small_style, write_cih, write_photron
+
 from labrig.analysis.video import VideoError, open_video
 from labrig.drivers.sim.synthvideo import steady_poses, write_synthetic_video, write_timestamps_sidecar
-from video_fixtures import FPS, render_frames, small_style, write_cih, write_photron
 
 POSES = steady_poses(20, FPS, 20.0, start_px=(120.0, 120.0))
 

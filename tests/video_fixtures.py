@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+
 from labrig.drivers.sim.scene import SceneRenderer, SceneStyle
 from labrig.drivers.sim.synthvideo import pose_velocities
 

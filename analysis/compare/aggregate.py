@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
+
 from labrig.analysis.errors import AnalysisError
 
 _NEEDED = ("run", "freq_hz", "speed_mm_s")

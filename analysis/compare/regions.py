@@ -16,8 +16,9 @@ from statistics import NormalDist
 from typing import Literal
 
 import numpy as np
-from labrig.analysis.compare.aggregate import SpeedCurve
 from pydantic import BaseModel, ConfigDict, Field
+
+from labrig.analysis.compare.aggregate import SpeedCurve
 
 Direction = Literal["forward", "backward"]
 

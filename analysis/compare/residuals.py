@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import numpy as np
+from pydantic import BaseModel
+
 from labrig.analysis.compare.aggregate import SpeedCurve
 from labrig.analysis.compare.regions import RegionSet
-from pydantic import BaseModel
 
 _REGION_QUANTITIES = (("lower bound", "Hz", "lo_hz", None), ("upper bound", "Hz", "hi_hz", None),
                       ("peak frequency", "Hz", "peak_hz", "peak_hz_err"),

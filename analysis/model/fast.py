@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
 from labrig.analysis._jit import jit
 from labrig.analysis.model._dop853_step import (
     INTERPOLATOR_POWER,

@@ -5,13 +5,14 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from matplotlib.collections import LineCollection
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+
 from labrig.analysis.model.regimes import REGIME_COLOURS, Regime
 from labrig.analysis.model.resonances import Resonances
 from labrig.analysis.model.result import SimulationResult
 from labrig.analysis.model.sweeps import SweepResult
-from matplotlib.collections import LineCollection
-from matplotlib.figure import Figure
-from matplotlib.lines import Line2D
 
 _RESONANCE_LINES = (("f_theta", r"$f_\theta$", "tab:green"), ("f_y", r"$f_y$", "tab:purple"),
                     ("f_yp", r"$f_{y_p}$", "tab:blue"), ("f_yn", r"$f_{y_n}$", "tab:red"))

@@ -13,6 +13,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.integrate import solve_ivp
+
 from labrig.analysis.errors import AnalysisError
 from labrig.analysis.model.contact import ContactModel
 from labrig.analysis.model.drive import Drive
@@ -23,7 +25,6 @@ from labrig.analysis.model.reference_flight import Flight
 from labrig.analysis.model.regimes import Regime
 from labrig.analysis.model.resonances import resonances
 from labrig.analysis.model.result import Diagnostics, SimulationResult, SwitchEvent
-from scipy.integrate import solve_ivp
 
 #: Relative tolerance of the reference; 1e-10 is ~1 % off at some experimental frequencies (research notes).
 REFERENCE_RTOL = 1e-12

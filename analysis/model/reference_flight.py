@@ -10,8 +10,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from labrig.analysis.model.params import RobotParams
 from scipy.optimize import brentq
+
+from labrig.analysis.model.params import RobotParams
 
 
 class Flight:

@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
+
 from labrig.analysis.errors import AnalysisError
 from labrig.analysis.model.drive import Drive
 from labrig.analysis.model.params import RobotParams

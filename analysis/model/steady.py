@@ -20,6 +20,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+
 from labrig.analysis.errors import AnalysisError
 from labrig.analysis.model.drive import Drive
 from labrig.analysis.model.params import RobotParams

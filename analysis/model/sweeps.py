@@ -17,6 +17,7 @@ from functools import partial
 from typing import TYPE_CHECKING
 
 import numpy as np
+
 from labrig.analysis._jit import jit
 from labrig.analysis.errors import AnalysisError
 from labrig.analysis.model.drive import Drive

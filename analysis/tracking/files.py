@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 import pandas as pd
+
 from labrig.analysis.tracking.pipeline import format_track_csv
 
 

@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
 from labrig.analysis._jit import jit
 from labrig.analysis.tracking import blob
 

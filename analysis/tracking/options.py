@@ -5,8 +5,9 @@ from __future__ import annotations
 import math
 from typing import Literal
 
-from labrig.analysis.calibration import Calibration
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from labrig.analysis.calibration import Calibration
 
 AXIS_NAMES = ("+x", "-x", "+y", "-y", "auto")
 

@@ -15,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from pydantic import BaseModel
+
 from labrig.analysis import kinematics
 from labrig.analysis.calibration import Calibration
 from labrig.analysis.tracking.heading import body_axis_deg
@@ -22,7 +24,6 @@ from labrig.analysis.tracking.options import TrackOptions
 from labrig.analysis.tracking.tracker import AT_EDGE, FOUND_STATUSES, MASKED_FLAG, NOT_FOUND, DotTracker
 from labrig.analysis.video import VideoError, VideoSource, open_video
 from labrig.analysis.video.read_ahead import ReadAhead, depth_for
-from pydantic import BaseModel
 
 TRACK_COLUMNS = ["frame", "t_s", "x_px", "y_px", "x_mm", "y_mm", "found", "quality", "status", "flags"]
 # Largest bias of the position against the dot's sub-pixel phase, as tests/test_tracking_phase.py bounds it

@@ -13,6 +13,7 @@ from typing import NamedTuple
 
 import cv2
 import numpy as np
+
 from labrig.analysis.errors import AnalysisError
 from labrig.analysis.tracking import blob, follow
 from labrig.analysis.tracking.detect import Candidate, find_candidates

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
 from labrig.analysis.video.errors import VideoError
 from labrig.analysis.video.source import VideoSource
 

@@ -15,6 +15,7 @@ from pathlib import Path
 from types import TracebackType
 
 import numpy as np
+
 from labrig.analysis.video.errors import VideoError
 
 Frame = tuple[int, float, np.ndarray]

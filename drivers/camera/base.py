@@ -17,8 +17,9 @@ from types import TracebackType
 from typing import ClassVar, Literal, Self
 
 import numpy as np
-from labrig.drivers.errors import DriverError
 from pydantic import BaseModel, ConfigDict, Field
+
+from labrig.drivers.errors import DriverError
 
 Codec = Literal["MJPG", "FFV1", "raw"]
 RecordingFormat = Literal["MJPG", "FFV1", "raw", "mraw", "video", "images"]

@@ -30,6 +30,8 @@ from typing import Any, Literal
 
 import cv2
 import numpy as np
+from pydantic import Field
+
 from labrig.drivers.camera.base import (
     ArmedRecording,
     Camera,
@@ -40,7 +42,6 @@ from labrig.drivers.camera.base import (
     frame_count,
 )
 from labrig.drivers.camera.writer import ImageSequenceWriter, VideoFileWriter
-from pydantic import Field
 
 ImageFeed = Callable[[np.ndarray], Sequence[np.ndarray]]
 #: Feature names, newest (SFNC 2.0) first.

@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Literal
 
 import cv2
+
 from labrig.drivers.camera.base import (
     Camera,
     CameraError,

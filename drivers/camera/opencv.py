@@ -23,6 +23,7 @@ from typing import Any, Protocol
 
 import cv2
 import numpy as np
+
 from labrig.drivers.camera.base import Camera, CameraError, CameraSettings, CameraWarning, Recording, frame_count
 from labrig.drivers.camera.writer import VideoFileWriter
 

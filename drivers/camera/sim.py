@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Literal, Protocol
 
 import numpy as np
+
 from labrig.drivers.camera.base import ArmedRecording, Camera, CameraError, CameraSettings, Recording, frame_count
 from labrig.drivers.camera.writer import VideoFileWriter
 

@@ -19,6 +19,7 @@ from typing import Self, TypeVar
 
 import cv2
 import numpy as np
+
 from labrig.drivers.camera.base import CameraError, CameraSettings, ClockKind, Codec, FrameCallback, Recording
 
 SUFFIX_FOR_CODEC: dict[Codec, str] = {"MJPG": ".avi", "FFV1": ".mkv", "raw": ".avi"}

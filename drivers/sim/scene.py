@@ -12,9 +12,10 @@ import math
 
 import cv2
 import numpy as np
-from labrig.drivers.errors import DriverError
 from pydantic import BaseModel, ConfigDict, Field
 from scipy.special import erfc
+
+from labrig.drivers.errors import DriverError
 
 
 class SceneStyle(BaseModel):

@@ -14,6 +14,7 @@ from typing import Literal
 
 import cv2
 import numpy as np
+
 from labrig.drivers.errors import DriverError
 from labrig.drivers.sim.scene import SceneRenderer, SceneStyle
 
