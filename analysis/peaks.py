@@ -37,10 +37,10 @@ class PeakOptions(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    max_points: int = Field(5, ge=3, le=15, description="largest number of points fitted around an extreme")
-    min_fraction: float = Field(0.5, ge=0, lt=1, description="points beyond the first three must reach this "
+    max_points: int = Field(default=5, ge=3, le=15, description="largest number of points fitted around an extreme")
+    min_fraction: float = Field(default=0.5, ge=0, lt=1, description="points beyond the first three must reach this "
                                 "fraction of the extreme's speed")
-    lorentz_min_snr: float = Field(3.0, gt=0, description="the Lorentzian form is used when every point of the "
+    lorentz_min_snr: float = Field(default=3.0, gt=0, description="the Lorentzian form is used when every point of the "
                                    "window is this many standard errors from zero")
     method: Literal["auto", "lorentzian", "parabola"] = "auto"
     regions: RegionOptions = Field(default_factory=lambda: RegionOptions(bootstrap=0),

@@ -24,7 +24,7 @@ def parabola(f: np.ndarray, f0: float = TRUE_F0, height: float = HEIGHT) -> np.n
 
 def table(freqs: np.ndarray, truth: np.ndarray, repeats: int, sigma: float, rng: np.random.Generator) -> pd.DataFrame:
     rows = [{"run": run, "freq_hz": f, "speed_mm_s": v + sigma * rng.standard_normal()}
-            for run in range(1, repeats + 1) for f, v in zip(freqs, truth)]
+            for run in range(1, repeats + 1) for f, v in zip(freqs, truth, strict=True)]
     return pd.DataFrame(rows)
 
 
