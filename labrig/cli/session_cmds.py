@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
 
@@ -50,9 +51,18 @@ def sessions_list(
 def sessions_show(
     session_ref: str = typer.Argument("latest", metavar="SESSION", help=SESSION_HELP),
     sessions_dir: Path = typer.Option(Path("sessions"), "--sessions-dir", help=SESSIONS_DIR_HELP),
+    as_json: bool = typer.Option(False, "--json", help="print the summary (steps, forward_peak, backward_peak, "
+                                 "...) as JSON"),
 ) -> None:
-    """Summarise one session (the latest by default): provenance, instruments, plan, progress, measured speeds."""
+    """Summarise one session (the latest by default): provenance, instruments, plan, progress, measured peaks."""
+    from labrig.session.summary import describe_peak, measured_peaks, session_summary
+
     session = open_session(session_ref, sessions_dir)
+    if as_json:
+        from labrig.live.jsonsafe import finite
+
+        typer.echo(json.dumps(finite(session_summary(session)), indent=2, allow_nan=False))
+        return
     manifest = session.manifest
     plan = manifest.plan
     info = Table(show_header=False, title=escape(session.path.name))  # the session's texts are shown, not styled
@@ -84,6 +94,11 @@ def sessions_show(
         bwd = grouped["mean"].idxmin()
         console.print(f"fastest forward: {grouped.loc[fwd, 'mean']:+.2f} mm/s at {fwd / 1e3:g} kHz; "
                       f"fastest backward: {grouped.loc[bwd, 'mean']:+.2f} mm/s at {bwd / 1e3:g} kHz")
+        found = measured_peaks(speeds)
+        console.print(f"forward peak: {describe_peak(found.peaks.forward)}")
+        console.print(f"backward peak: {describe_peak(found.peaks.backward)}")
+        if found.se_kind:
+            console.print(f"(± are standard errors: {found.se_kind}, propagated through the peak fit)")
 
 
 def analyze(
