@@ -2,7 +2,8 @@
 
 Method (docs/sweeps.md "Peak estimates"): the direction's extreme point is found among the points that are
 significantly moving that way (`detect_regions`, so a peak here is a peak of the report's region). A curve is
-fitted through it and its highest neighbours, 3 to `max_points` points on whatever grid the sweep used:
+fitted through it, its two neighbours and the contiguous points beyond them that reach `min_fraction` of its
+speed, up to `max_points` (the top of the peak, so a rough plateau is fitted as a whole), on any grid:
 - "lorentzian": 1/v is a parabola in f for a Lorentzian resonance v = A / (1 + ((f - f0)/g)^2), so a weighted
   parabola through 1/v (weights v^4 / sem^2) has its vertex at f0 and 1/vertex as the peak speed. Used when
   every point of the window is clearly moving (|v| > `lorentz_min_snr` sem), as near a resonance peak.
@@ -37,7 +38,7 @@ class PeakOptions(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    max_points: int = Field(default=5, ge=3, le=15, description="largest number of points fitted around an extreme")
+    max_points: int = Field(default=9, ge=3, le=25, description="largest number of points fitted around an extreme")
     min_fraction: float = Field(default=0.5, ge=0, lt=1, description="points beyond the first three must reach this "
                                 "fraction of the extreme's speed")
     lorentz_min_snr: float = Field(default=3.0, gt=0, description="the Lorentzian form is used when every point of the "
@@ -60,6 +61,8 @@ class PeakEstimate(BaseModel):
     n_points: int = Field(description="points of the curve fitted")
     method: PeakMethod
     spacing_hz: float = Field(description="largest gap between the fitted points (the grid's resolution there)")
+    lo_hz: float = Field(description="lowest frequency of the fitted points")
+    hi_hz: float = Field(description="highest frequency of the fitted points")
 
     def summary(self) -> dict[str, Any]:
         """The JSON form used by `labrig sessions show --json` (stable keys)."""
@@ -218,7 +221,7 @@ def _vertex_fit(direction: PeakDirection, freqs: np.ndarray, signed: np.ndarray,
     return PeakEstimate(direction=direction, freq_hz=centre + x0 * scale, freq_se_hz=x0_se * scale,
                         speed_mm_s=sign * speed, speed_se_mm_s=speed_se, n_points=int(freqs.size),
                         method="lorentzian" if inverse else "parabola",
-                        spacing_hz=float(np.max(np.diff(freqs))))
+                        spacing_hz=float(np.max(np.diff(freqs))), lo_hz=float(freqs[0]), hi_hz=float(freqs[-1]))
 
 
 def _grid_estimate(direction: PeakDirection, freqs: np.ndarray, values: np.ndarray, errors: np.ndarray,
@@ -228,7 +231,7 @@ def _grid_estimate(direction: PeakDirection, freqs: np.ndarray, values: np.ndarr
     spacing = float(gaps.max()) if gaps.size else 0.0
     return PeakEstimate(direction=direction, freq_hz=float(freqs[top]), freq_se_hz=spacing / math.sqrt(12),
                         speed_mm_s=float(values[top]), speed_se_mm_s=float(errors[top]), n_points=1,
-                        method="grid", spacing_hz=spacing)
+                        method="grid", spacing_hz=spacing, lo_hz=float(freqs[top]), hi_hz=float(freqs[top]))
 
 
 def peaks_summary(peaks: PeakSet) -> dict[str, Any]:

@@ -185,6 +185,15 @@ class RunError(_MessageEvent):
     error_type: str
 
 
+class StepsPlanned(_Event):
+    """An adaptive sweep placed a round of frequencies (journaled in plan.jsonl before any of them runs)."""
+
+    kind: Literal["steps_planned"] = "steps_planned"
+    round: int
+    placements: list[dict[str, Any]] = Field(description="[{freq_hz, rule}, ...] of this round")
+    total: int = Field(description="steps planned so far, every round and repeat")
+
+
 class RunFinished(_Event):
     kind: Literal["run_finished"] = "run_finished"
     status: Literal["complete", "interrupted", "failed"]
@@ -192,7 +201,8 @@ class RunFinished(_Event):
     safe_state: SafeState
 
 
-Event = Annotated[RunStarted | StepStarted | PhaseChanged | OutputOn | OutputOff | RecordingSaved | StepJournaled | AnalysisDone | Prompt | PromptAnswered | RunWarning | RunError | RunFinished,
+Event = Annotated[RunStarted | StepStarted | PhaseChanged | OutputOn | OutputOff | RecordingSaved | StepJournaled
+                  | AnalysisDone | Prompt | PromptAnswered | RunWarning | RunError | StepsPlanned | RunFinished,
                   Field(discriminator="kind")]
 EVENT_ADAPTER: TypeAdapter[Any] = TypeAdapter(Event)
 Subscriber = Callable[[Any], None]
@@ -375,4 +385,4 @@ class EventLog:
 __all__ = ["AnalysisDone", "Cancelled", "CancelToken", "Declined", "Event", "EventBus", "EventLog", "OutputOff",
            "OutputOn", "Phase", "PhaseChanged", "Prompt", "PromptAnswered", "PromptReply", "RecordingSaved",
            "RunError", "RunFinished", "RunStarted", "RunWarning", "SafeState", "StepJournaled", "StepStarted",
-           "decode", "decode_nonfinite", "dumps_safe", "encode", "json_safe"]
+           "StepsPlanned", "decode", "decode_nonfinite", "dumps_safe", "encode", "json_safe"]

@@ -14,7 +14,7 @@ from labrig.bench_file import BenchConfig
 from labrig.drivers.camera.base import Recording, frame_count
 from labrig.drivers.camera.writer import sha256_file, sha256_listing
 from labrig.errors import LabrigError, SessionError
-from labrig.plan import SweepPlan
+from labrig.plan import PlannedStep, SweepPlan
 from labrig.session.manifest import StepRecord
 
 log = logging.getLogger(__name__)
@@ -32,7 +32,10 @@ class DamagedRecording(LabrigError):
 
 def plan_hash(plan: SweepPlan, bench: BenchConfig) -> str:
     """SHA-256 of the plan and the bench as stored in session.json, so resume can tell they were not edited."""
-    canonical = json.dumps({"plan": plan.model_dump(mode="json"), "bench": bench.model_dump(mode="json")},
+    plan_data = plan.model_dump(mode="json")
+    if plan_data.get("adaptive") is None:  # a fixed grid hashes as before adaptive plans existed
+        plan_data.pop("adaptive", None)
+    canonical = json.dumps({"plan": plan_data, "bench": bench.model_dump(mode="json")},
                            sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(canonical.encode()).hexdigest()
 
@@ -147,9 +150,10 @@ def set_aside(session_path: Path, record: StepRecord) -> Path | None:
     return target
 
 
-def check_journal(records: list[StepRecord], plan: SweepPlan) -> None:
-    """Every journal line must be a step of the plan with the plan's run, frequency and voltage."""
-    planned = {step.step_id: step for step in plan.steps()}
+def check_journal(records: list[StepRecord], plan: SweepPlan, steps: list[PlannedStep] | None = None) -> None:
+    """Every journal line must be a step of the plan (`steps`: an adaptive plan's steps decided so far) with the
+    plan's run, frequency and voltage."""
+    planned = {step.step_id: step for step in (plan.steps() if steps is None else steps)}
     for record in records:
         step = planned.get(record.step_id)
         if step is None:

@@ -32,8 +32,10 @@ def resumable(session: Session) -> Session:
 def verified_manifest(session: Session) -> SessionManifest:
     """The manifest, after checking its plan hash and every journal line against its plan."""
     manifest = session.manifest
+    from labrig.adaptive_plan import session_steps
+
     verify_hash(manifest.plan_sha256, manifest.plan, manifest.bench, session.path / "session.json")
-    check_journal(session.steps(), manifest.plan)
+    check_journal(session.steps(), manifest.plan, session_steps(session.path, manifest.plan))
     return manifest
 
 

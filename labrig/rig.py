@@ -79,7 +79,7 @@ def check_plan(config: BenchConfig, plan: SweepPlan) -> PlanCheck:
                           f"safety.max_drive_on_s = {safety.max_drive_on_s:g} s",
                           "shorten --settle/--record or raise the limit in the bench file")
     amplifier = make_amplifier(config)
-    freqs = plan.frequencies()
+    freqs = plan.possible_frequencies()  # an adaptive plan: every frequency it may still place, checked now
     for freq in freqs:
         amplifier.check_drive(float(freq), plan.volts, config.pzt.capacitance_f)
     vpp = amplifier.generator_vpp_for(plan.volts)

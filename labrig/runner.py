@@ -15,7 +15,7 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import datetime
-from typing import Any, Literal
+from typing import Any, Literal, Protocol
 
 from labrig import events as ev
 from labrig.errors import LabrigError
@@ -72,8 +72,10 @@ class RunnerHooks:
             on_step = self.on_step
 
             def step_done(event: Any) -> None:
-                if isinstance(event, ev.StepJournaled):
-                    on_step(StepEvent(steps[event.step_id], event.done, event.total))
+                if isinstance(event, ev.StepJournaled):  # an adaptive plan's later rounds are not in plan.steps()
+                    step = steps.get(event.step_id) or PlannedStep(run=event.run, index=-1, freq_hz=event.freq_hz,
+                                                                   volts=plan.volts)
+                    on_step(StepEvent(step, event.done, event.total))
 
             bus.subscribe(step_done)
         if self.on_analysis is not None:
@@ -105,12 +107,23 @@ def prompt_answerer(ask: Callable[[str], Any], source: str) -> ev.Subscriber:
     return on_event
 
 
+class StepSource(Protocol):
+    """Where an adaptive plan's steps come from (`labrig.adaptive_plan.AdaptiveSource`)."""
+
+    def steps(self) -> list[PlannedStep]: ...
+
+    def extend(self) -> tuple[Any, list[PlannedStep]] | None: ...
+
+
 class SweepRunner:
-    """Runs the steps of `plan` that the session's journal does not hold yet (or holds with a damaged video)."""
+    """Runs the steps of `plan` that the session's journal does not hold yet (or holds with a damaged video).
+
+    With a `source` (an adaptive plan), once every decided step is recorded and analysed the source decides
+    the next round from the data (journaled before it runs), until it says the plan is complete."""
 
     def __init__(self, session: Session, bench: Rig, plan: SweepPlan, tracking: dict[str, Any],
                  reposition: Reposition = "auto", hooks: RunnerHooks | None = None,
-                 bus: ev.EventBus | None = None) -> None:
+                 bus: ev.EventBus | None = None, source: StepSource | None = None) -> None:
         self.session = session
         self.bench = bench
         self.plan = plan
@@ -123,13 +136,18 @@ class SweepRunner:
         self._repositioned_at = -1
         self._predicted: dict[float, float] | None = None
         self._lock = threading.Lock()
-        self._steps = {step.step_id: step for step in plan.steps()}
+        self.source = source
+        self._steps = {step.step_id: step for step in self.planned()}
         self.bus.subscribe(self._on_event)
 
     # ---- what is left to do -------------------------------------------------------------
+    def planned(self) -> list[PlannedStep]:
+        """Every step decided so far (the fixed plan's, or the adaptive rounds journaled in plan.jsonl)."""
+        return self.plan.steps() if self.source is None else self.source.steps()
+
     def remaining(self) -> list[PlannedStep]:
         done = {record.step_id for record in self.session.steps()}
-        return [step for step in self.plan.steps() if step.step_id not in done]
+        return [step for step in self.planned() if step.step_id not in done]
 
     def unanalysed(self) -> list[StepRecord]:
         summaries = self.session.step_summaries(self.session.path)
@@ -177,11 +195,30 @@ class SweepRunner:
             with deferred():
                 worker.submit(record.step_id, self.session.video_path(record), self.session.tracks_dir())
         todo = self.remaining()
-        total = self.plan.n_steps
-        done = total - len(todo)
+        total = self.plan.n_steps  # an adaptive plan's most (its budget in every repeat)
+        done = len(self.session.steps())
         self.bus.publish(ev.RunStarted(total=total, done=done, volts=self.plan.volts, start_hz=self.plan.start_hz,
                                        stop_hz=self.plan.stop_hz))
-        for position, step in enumerate(todo):
+        position = 0
+        while True:
+            done, position = self._run_todo(worker, todo, done, total, position)
+            if self.source is None:
+                return
+            worker.drain()  # every step analysed: the next round is decided on all the data so far
+            self.bus.cancel.raise_if_cancelled()
+            added = self.source.extend()  # output off meanwhile; a torn journal line is decided again on resume
+            if added is None:
+                return
+            entry, new_steps = added
+            self._steps.update({step.step_id: step for step in new_steps})
+            self.bus.publish(ev.StepsPlanned(round=entry.round, placements=[
+                {"freq_hz": p.freq_hz, "rule": p.rule} for p in entry.placements], total=len(self._steps)))
+            todo = self.remaining()
+
+    def _run_todo(self, worker: AnalysisWorker, todo: list[PlannedStep], done: int, total: int,
+                  position: int) -> tuple[int, int]:
+        """Record `todo` in order; returns the steps done and the next position in this run."""
+        for step in todo:
             worker.check()
             self.bus.cancel.raise_if_cancelled()
             self._order[step.step_id] = position
@@ -190,10 +227,12 @@ class SweepRunner:
             repositioned = self._maybe_reposition(step, position)
             record = self._record_step(step, repositioned)
             done += 1
+            position += 1
             self.bus.publish(ev.StepJournaled(step_id=step.step_id, run=step.run, freq_hz=step.freq_hz, done=done,
                                               total=total))
             with deferred():
                 worker.submit(step.step_id, self.session.video_path(record), self.session.tracks_dir())
+        return done, position
 
     def _phase(self, phase: ev.Phase, step: PlannedStep) -> None:
         self.bus.publish(ev.PhaseChanged(step_id=step.step_id, phase=phase))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import sys
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 from labrig.bench_file import BenchConfig, SimConfig
 from labrig.events import Declined, EventBus, EventLog
@@ -16,6 +17,9 @@ from labrig.runner import Reposition, RunnerHooks, SweepRunner, finish, mark_sta
 from labrig.safety.signals import Terminated, describe, shielded, termination_guard
 from labrig.session.manifest import Invocation, SessionManifest, utc_now
 from labrig.session.store import Session
+
+if TYPE_CHECKING:
+    from labrig.adaptive_plan import AdaptiveSource
 
 #: The event stream of every run of the session, one JSON line per event (no NaN/Infinity).
 EVENTS = "events.jsonl"
@@ -73,7 +77,7 @@ def run_session(session: Session, *, realtime: bool = False, reposition: Reposit
                 manifest.instruments = bench.identities()
                 session.save_manifest(manifest)
                 SweepRunner(session, bench, manifest.plan, manifest.tracking, reposition=reposition,
-                            hooks=hooks, bus=bus).run()
+                            hooks=hooks, bus=bus, source=step_source(session, manifest)).run()
             except Declined as exc:
                 with shielded():
                     bench.close()
@@ -93,6 +97,17 @@ def run_session(session: Session, *, realtime: bool = False, reposition: Reposit
                     bench.close()
     bus.close()
     return session
+
+
+def step_source(session: Session, manifest: SessionManifest) -> AdaptiveSource | None:
+    """An adaptive plan's planner (with the model-guided rule fitted to the session's robot); None for a grid."""
+    if manifest.plan.adaptive is None:
+        return None
+    from labrig.adaptive_plan import AdaptiveSource, kappa_guess
+
+    profile = RobotProfile.model_validate(manifest.robot)
+    guess = kappa_guess(profile.params, profile.amplitude_for(manifest.plan.volts))
+    return AdaptiveSource(session.path, manifest.plan, session.rebuild_speeds, model=guess)
 
 
 def _open(session: Session, bench: Rig, bus: EventBus) -> None:

@@ -55,7 +55,7 @@ def sessions_show(
                                  "...) as JSON"),
 ) -> None:
     """Summarise one session (the latest by default): provenance, instruments, plan, progress, measured peaks."""
-    from labrig.session.summary import describe_peak, measured_peaks, session_summary
+    from labrig.session.summary import describe_peak, measured_peaks, planned_steps, session_summary
 
     session = open_session(session_ref, sessions_dir)
     if as_json:
@@ -72,9 +72,14 @@ def sessions_show(
     info.add_row("bench", f"{escape(manifest.bench.name)} ({'simulated' if manifest.bench.is_simulated else 'real'})")
     for name, ident in manifest.instruments.items():
         info.add_row(escape(name), escape(ident))
-    info.add_row("plan", f"{plan.start_hz / 1e3:g}–{plan.stop_hz / 1e3:g} kHz step {plan.step_hz / 1e3:g} kHz, "
+    grid = (f"adaptive (coarse step {plan.step_hz / 1e3:g} kHz, budget {plan.adaptive.budget} frequencies, "
+            f"min step {plan.adaptive.min_step_hz / 1e3:g} kHz)" if plan.adaptive is not None
+            else f"step {plan.step_hz / 1e3:g} kHz")
+    info.add_row("plan", f"{plan.start_hz / 1e3:g}–{plan.stop_hz / 1e3:g} kHz {grid}, "
                          f"{plan.volts:g} V, {plural(plan.repeats, 'repeat')}, {plan.order}")
-    info.add_row("steps", f"{len(session.steps())} of {plan.n_steps} recorded")
+    planned = planned_steps(session)
+    more = f" (decided so far; at most {plan.n_steps})" if plan.adaptive is not None else ""
+    info.add_row("steps", f"{len(session.steps())} of {planned} recorded{more}")
     if manifest.invocations:
         prov = manifest.invocations[0].provenance
         info.add_row("labrig", escape(f"{prov.labrig_version} (git {prov.git_commit or 'n/a'}) on {prov.host}, "

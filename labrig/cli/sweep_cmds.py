@@ -35,6 +35,7 @@ from labrig.validation import one_line
 if TYPE_CHECKING:  # the bench, model and session modules load when a command runs, so --help starts fast
     from collections.abc import Callable
 
+    from labrig.analysis.adaptive import AdaptiveSettings
     from labrig.bench_file import BenchConfig
     from labrig.events import EventBus, Prompt, PromptAnswered, RunFinished
     from labrig.plan import SweepPlan
@@ -44,7 +45,8 @@ REPOSITION = ("prompt", "auto", "never")
 #: The CLI option behind each plan field, so a bad value is reported under the name the user typed.
 PLAN_OPTIONS = {"start_hz": "--start", "stop_hz": "--stop", "step_hz": "--step", "volts": "--volts",
                 "repeats": "--repeats", "order": "--order", "settle_s": "--settle", "record_s": "--record",
-                "seed": "--seed"}
+                "seed": "--seed", "adaptive": "--adaptive"}
+ADAPTIVE_OPTIONS = {"budget": "--budget", "min_step_hz": "--min-step", "batch": "--batch"}
 
 
 def run_sweep(
@@ -52,13 +54,19 @@ def run_sweep(
     bench: str = typer.Option("sim", "--bench", help="built-in bench (sim) or a bench TOML file"),
     start: str = typer.Option("10k", "--start", help="first frequency"),
     stop: str = typer.Option("100k", "--stop", help="last frequency"),
-    step: str = typer.Option("1k", "--step", help="frequency step"),
+    step: str | None = typer.Option(None, "--step", help="frequency step [default: 1k; with --adaptive the coarse "
+                                    "pass's, 4k]"),
     volts_text: str = typer.Option("75", "--volts", help="peak volts at the PZT"),
     repeats: int = typer.Option(3, "--repeats", help="repeats of the whole sweep (error bars)"),
     order: str = typer.Option("ascending", "--order", help="ascending, descending, shuffled or alternating"),
     settle: str = typer.Option("0.5s", "--settle", help="time with the drive on before recording"),
     record: str = typer.Option("1s", "--record", help="recording time per step"),
-    seed: int = typer.Option(0, "--seed", help="seed of the shuffled order"),
+    seed: int = typer.Option(0, "--seed", help="seed of the shuffled order (and of the adaptive planner's ties)"),
+    adaptive: bool = typer.Option(False, "--adaptive", help="a coarse pass, then steps added where the data call "
+                                  "for them: peaks, reversals, unresolved features (docs/sweeps.md)"),
+    budget: int = typer.Option(45, "--budget", help="--adaptive: most frequencies per repeat, coarse pass included"),
+    min_step: str = typer.Option("0.1k", "--min-step", help="--adaptive: intervals this narrow are not split"),
+    batch: int = typer.Option(4, "--batch", help="--adaptive: frequencies added per round"),
     realtime: bool = typer.Option(False, "--realtime", help="sim bench: run on the wall clock instead of a virtual one"),
     reposition: str = typer.Option("auto", "--reposition", help="prompt, auto (sim resets itself) or never"),
     dry_run: bool = typer.Option(False, "--dry-run", help="check and print the plan; switch nothing on"),
@@ -81,9 +89,11 @@ def run_sweep(
     profile = load_robot(robot, overrides)
     config = load_bench(bench)
     library_path = visa_library(library)
-    plan = _plan(start=hz(start, "--start"), stop=hz(stop, "--stop"), step=hz(step, "--step"),
+    adaptive_settings = _adaptive(budget, hz(min_step, "--min-step"), batch) if adaptive else None
+    step_text = step or ("4k" if adaptive else "1k")
+    plan = _plan(start=hz(start, "--start"), stop=hz(stop, "--stop"), step=hz(step_text, "--step"),
                  volts=volts(volts_text, "--volts"), repeats=repeats, order=order, settle=seconds(settle, "--settle"),
-                 record=seconds(record, "--record"), seed=seed)
+                 record=seconds(record, "--record"), seed=seed, adaptive=adaptive_settings)
     check_pzt_volts(config, plan.volts)
     _check_sessions_dir(sessions_dir)
     dry = estimate(config, plan, sessions_dir)
@@ -91,6 +101,10 @@ def run_sweep(
     if dry_run:
         for run_number, line in _step_lines(plan):
             console.print(f"      run {run_number}: {line}")
+        if plan.adaptive is not None:
+            console.print(f"      then rounds of up to {plan.adaptive.batch} frequencies placed from the data, up to "
+                          f"{plan.adaptive.budget} per repeat; limits checked for all "
+                          f"{plan.possible_frequencies().size} frequencies it may place")
         console.print("[green]dry run: every limit checked for the whole plan; nothing was switched on[/]")
         return
     require_space(dry, sessions_dir)
@@ -130,8 +144,9 @@ def resume(
         pass
     manifest = session.manifest
     done = len(session.steps())
-    console.print(f"resuming [bold]{session.path}[/]: {done} of {plural(manifest.plan.n_steps, 'step')} already "
-                  "recorded")
+    at_most = "at most " if manifest.plan.adaptive is not None else ""
+    console.print(f"resuming [bold]{session.path}[/]: {done} of {at_most}{plural(manifest.plan.n_steps, 'step')} "
+                  "already recorded")
     _confirm_manual_settings(manifest.bench, manifest.plan.volts, yes, live)
     from labrig.live.link import reserve
 
@@ -140,16 +155,27 @@ def resume(
 
 
 def _plan(*, start: float, stop: float, step: float, volts: float, repeats: int, order: str, settle: float,
-          record: float, seed: int) -> SweepPlan:
+          record: float, seed: int, adaptive: AdaptiveSettings | None = None) -> SweepPlan:
     from pydantic import ValidationError
 
     from labrig.plan import SweepPlan
 
     try:
         return SweepPlan(start_hz=start, stop_hz=stop, step_hz=step, volts=volts, repeats=repeats, order=order,
-                         settle_s=settle, record_s=record, seed=seed)
+                         settle_s=settle, record_s=record, seed=seed, adaptive=adaptive)
     except ValidationError as exc:
         raise ConfigError(one_line(exc, PLAN_OPTIONS), "check the values given to run-sweep") from None
+
+
+def _adaptive(budget: int, min_step_hz: float, batch: int) -> AdaptiveSettings:
+    from pydantic import ValidationError
+
+    from labrig.analysis.adaptive import AdaptiveSettings
+
+    try:
+        return AdaptiveSettings(budget=budget, min_step_hz=min_step_hz, batch=batch)
+    except ValidationError as exc:
+        raise ConfigError(one_line(exc, ADAPTIVE_OPTIONS), "check the --adaptive options") from None
 
 
 def _check_sessions_dir(sessions_dir: Path) -> None:
@@ -230,13 +256,18 @@ def _step_lines(plan: SweepPlan) -> list[tuple[int, str]]:
 
 
 def _print_plan(plan: SweepPlan, bench_name: str, robot_name: str, dry) -> None:
+    grid = (f"adaptive: a coarse pass in {format_hz(plan.step_hz)} steps ({plan.n_grid} frequencies), then up to "
+            f"{plan.n_frequencies} frequencies down to {format_hz(plan.adaptive.min_step_hz)} apart"
+            if plan.adaptive is not None else
+            f"{format_hz(plan.step_hz)} steps ({plan.n_frequencies} frequencies)")
     console.print(
         f"plan: {robot_name} on bench {bench_name}: {format_hz(plan.start_hz)} → {format_hz(plan.stop_hz)} in "
-        f"{format_hz(plan.step_hz)} steps ({plan.n_frequencies} frequencies) × {plural(plan.repeats, 'repeat')}, "
+        f"{grid} × {plural(plan.repeats, 'repeat')}, "
         f"{plan.order}, {plan.volts:g} V at the PZT (generator {dry.check.generator_vpp:.4g} Vpp, ceiling "
         f"{dry.check.vpp_ceiling:.4g} Vpp), settle {plan.settle_s:g} s + record {plan.record_s:g} s per step")
     console.print(
-        f"      {plural(dry.n_steps, 'step')}, about {dry.duration_s / 60:.1f} min on a real bench, about "
+        f"      {'at most ' if plan.adaptive is not None else ''}{plural(dry.n_steps, 'step')}, about "
+        f"{dry.duration_s / 60:.1f} min on a real bench, about "
         f"{dry.disk_bytes / 2**20:.0f} MiB of video ({dry.free_bytes / 2**30:.1f} GiB free), peak PZT current "
         f"{dry.check.max_current_a * 1e3:.0f} mA")
 

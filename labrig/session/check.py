@@ -185,7 +185,9 @@ def _check_journal(session: Session, repair: bool) -> list[Finding]:
     harmful = harmful_lines(bad, records, manifest.status == "complete")
     findings = [Finding(f"{JOURNAL} line {b.number}", "unreadable" + (f" (step {b.step_id})" if b.step_id else ""),
                         f"moved to {QUARANTINE}; labrig resume records the step again") for b in harmful]
-    missing = [s.step_id for s in manifest.plan.steps() if s.step_id not in records]
+    from labrig.adaptive_plan import session_steps
+
+    missing = [s.step_id for s in session_steps(session.path, manifest.plan) if s.step_id not in records]
     if manifest.status == "complete" and missing:
         findings.append(Finding(MANIFEST, f"status complete but {len(missing)} planned step(s) have no record "
                                           f"(first {missing[0]})", "status set to interrupted so resume records them"))

@@ -49,7 +49,9 @@ def speed_curve(speeds: pd.DataFrame) -> SpeedCurve | None:
 
 def planned_steps(session: Session) -> int:
     """Steps the session's plan holds (for an adaptive plan: those decided so far)."""
-    return session.manifest.plan.n_steps
+    from labrig.adaptive_plan import session_steps
+
+    return len(session_steps(session.path, session.manifest.plan))
 
 
 def session_summary(session: Session) -> dict[str, Any]:
