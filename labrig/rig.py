@@ -80,8 +80,14 @@ def check_plan(config: BenchConfig, plan: SweepPlan) -> PlanCheck:
                           "shorten --settle/--record or raise the limit in the bench file")
     amplifier = make_amplifier(config)
     freqs = plan.possible_frequencies()  # an adaptive plan: every frequency it may still place, checked now
-    for freq in freqs:
-        amplifier.check_drive(float(freq), plan.volts, config.pzt.capacitance_f)
+    try:
+        for freq in freqs:
+            amplifier.check_drive(float(freq), plan.volts, config.pzt.capacitance_f)
+    except LimitExceeded as exc:
+        if plan.adaptive is None:
+            raise
+        raise LimitExceeded(f"the adaptive plan may place steps anywhere in {plan.start_hz:g}-{plan.stop_hz:g} Hz, "
+                            f"and {exc.problem}", f"{exc.fix}; or narrow --start/--stop") from None
     vpp = amplifier.generator_vpp_for(plan.volts)
     ceiling = amplifier.generator_vpp_for(safety.max_pzt_volts)
     for freq in (float(freqs.min()), float(freqs.max())):
