@@ -44,6 +44,8 @@ class SpeedSeries:
     models: Sequence[ModelCurve] = ()
     resonances_hz: Mapping[str, float] = field(default_factory=dict)
     regions: RegionSet | None = None
+    rules: Mapping[float, str] = field(default_factory=dict)  # frequency -> rule that placed it (adaptive sweeps)
+    peaks: Sequence[tuple[float, float]] = ()  # (frequency, standard error) of the measured peaks, in Hz
 
 
 @dataclass(frozen=True)
@@ -117,6 +119,13 @@ def _draw_series(top, bottom, item: SpeedSeries, colour: str, index: int,  # noq
             residual = measured.mean_mm_s - predicted_at(measured.freq_hz, reference.freq_hz, reference.speed_mm_s)
             bottom.errorbar(measured.freq_hz * _KHZ, residual, yerr=spread, fmt="o", ms=2.5, color=colour,
                             elinewidth=0.7, capsize=1.5)
+    placed_by = sorted(set(item.rules.values()) - {"grid"})
+    for n, rule in enumerate(placed_by):  # an adaptive sweep: a rug of ticks, one row per rule that placed points
+        freqs = np.array([f for f, r in item.rules.items() if r == rule], dtype=float)
+        top.plot(freqs * _KHZ, np.full(freqs.size, 0.02 + 0.035 * n), "|", ms=7, mew=1.2,
+                 transform=top.get_xaxis_transform(), label=f"{item.label}: placed by {rule}")
+    for freq, se in item.peaks:  # the measured peaks ± 2 standard errors (labrig.analysis.peaks)
+        top.axvspan((freq - 2 * se) * _KHZ, (freq + 2 * se) * _KHZ, color=colour, alpha=0.3, lw=0)
     for name, freq in item.resonances_hz.items():
         if name not in RESONANCE_LABELS or not np.isfinite(freq) or not span[0] <= freq <= span[1]:
             continue

@@ -13,6 +13,7 @@ which takes seconds instead of minutes. Prints PASS when every adaptive run is w
 peak and 0.3 kHz of the true backward peak with at most 45 frequencies per repeat, else FAIL.
 
     .venv/bin/python bench/adaptive.py [--engine sim|direct] [--repeats 3] [--budget 45] [--figure PATH]
+        [--only ROBOT] [--sweeps grid,adaptive] [--settle 0.5] [--record 1.0]
 """
 
 from __future__ import annotations
@@ -78,18 +79,24 @@ def sim_robot(profile: RobotProfile, bench: BenchConfig) -> SimRobot:
     return SimRobot(profile.params, profile.drive_amplitude_per_volt, bench.sim, profile.name)
 
 
-def true_peaks(robot: SimRobot) -> tuple[float, float]:
-    """The robot's forward and backward peak frequencies: its mean speed on a 0.05-kHz grid around the peaks of a
-    0.25-kHz scan."""
+def true_peaks(robot: SimRobot) -> tuple[float, float, float]:
+    """The robot's forward and backward peak frequencies: the extremes of its mean speed on a 0.05-kHz grid around
+    the extremes of a 0.25-kHz scan; and the backward one of that fine scan smoothed by a 0.5-kHz running mean
+    (the backward band is rough: its speed jumps by more than the repeat scatter from one 0.05-kHz step to the
+    next, so its raw extreme can be a single spike)."""
     coarse = np.arange(10e3, 100e3 + 1, 250.0)
     speeds = np.array([robot.mean_speed_mm_s(f, VOLTS) for f in coarse])
     out = []
+    smoothed = float("nan")
     for sign in (1, -1):
         centre = coarse[int(np.argmax(sign * speeds))]
-        fine = np.arange(centre - 1e3, centre + 1e3 + 1, 50.0)
+        fine = np.arange(centre - 2e3, centre + 2e3 + 1, 50.0)
         fine_speeds = np.array([robot.mean_speed_mm_s(f, VOLTS) for f in fine])
         out.append(float(fine[int(np.argmax(sign * fine_speeds))]))
-    return out[0], out[1]
+        if sign < 0:
+            mean = np.convolve(fine_speeds, np.ones(11) / 11, mode="valid")
+            smoothed = float(fine[5:-5][int(np.argmin(mean))])
+    return out[0], out[1], smoothed
 
 
 def truth_curve(robot: SimRobot) -> tuple[np.ndarray, np.ndarray]:
@@ -167,30 +174,40 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--min-step", type=float, default=100.0)
     parser.add_argument("--batch", type=int, default=4)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--figure", type=Path, default=None, help="write the 60deg kappa+3% figure (PNG) here")
+    parser.add_argument("--figure", type=Path, default=None, help="write the 60deg kappa+3%% figure (PNG) here")
+    parser.add_argument("--only", default=None, help="run only this robot (60deg, 45deg or '60deg kappa+3%%')")
+    parser.add_argument("--sweeps", default="grid,adaptive", help="which sweeps to run (grid, adaptive or both)")
+    parser.add_argument("--settle", type=float, default=0.5, help="--engine sim: settle time per step, s")
+    parser.add_argument("--record", type=float, default=1.0, help="--engine sim: recording time per step, s")
     args = parser.parse_args(argv)
     settings = AdaptiveSettings(budget=args.budget, min_step_hz=args.min_step, batch=args.batch)
-    grid_plan = SweepPlan(repeats=args.repeats, settle_s=0.5, record_s=1.0, volts=VOLTS, seed=args.seed)
+    grid_plan = SweepPlan(repeats=args.repeats, settle_s=args.settle, record_s=args.record, volts=VOLTS,
+                          seed=args.seed)
     adaptive_plan = grid_plan.model_copy(update={"step_hz": args.coarse_step, "adaptive": settings})
     SweepPlan.model_validate(adaptive_plan.model_dump())  # the coarse pass fits the budget
     print(f"bench/adaptive.py --engine {args.engine}: {args.repeats} repeats at {VOLTS:g} V; adaptive: coarse "
           f"{args.coarse_step / 1e3:g} kHz, budget {args.budget}, min step {args.min_step / 1e3:g} kHz, batch "
           f"{args.batch}; grid: 10-100 kHz in 1-kHz steps (91)")
-    print("peak errors are estimate - truth in kHz (truth: the sim robot's mean speed on a 0.05-kHz grid)")
+    print("peak errors are estimate - truth in kHz (truth: the extreme of the sim robot's mean speed on a 0.05-kHz "
+          "grid; 'smoothed': of that backward scan after a 0.5-kHz running mean); ± SE: the estimate's standard "
+          "error; curve RMS in mm/s")
     header = (f"{'robot':<16} {'sweep':<9} {'freqs/rep':>9} {'fwd true':>9} {'fwd err':>8} {'± SE':>6} "
-              f"{'bwd true':>9} {'bwd err':>8} {'± SE':>6} {'curve RMS':>10} {'time s':>7}")
+              f"{'bwd true':>9} {'bwd err':>8} {'± SE':>6} {'smoothed':>9} {'err':>7} {'curve RMS':>10} {'time s':>7}")
     print(header)
     failures = []
     figure_data = None
     with tempfile.TemporaryDirectory(prefix="labrig-adaptive-") as scratch:
         for case in CASES:
+            if args.only is not None and case.label != args.only:
+                continue
             profile = load_robot(case.robot)
             bench = bench_for(case)
             robot = sim_robot(profile, bench)
-            fwd_true, bwd_true = true_peaks(robot)
+            fwd_true, bwd_true, bwd_smooth = true_peaks(robot)
             truth_f, truth_v = truth_curve(robot)
             results = {}
-            for name, plan in (("grid", grid_plan), ("adaptive", adaptive_plan)):
+            chosen = [(n, p) for n, p in (("grid", grid_plan), ("adaptive", adaptive_plan)) if n in args.sweeps]
+            for name, plan in chosen:
                 if args.engine == "sim":
                     outcome = run_sim(profile, bench, plan, Path(scratch) / "sessions")
                 else:
@@ -201,7 +218,8 @@ def main(argv: list[str] | None = None) -> int:
                       f"{error_text(fwd.freq_hz if fwd else None, fwd_true):>8} "
                       f"{(fwd.freq_se_hz / 1e3 if fwd else float('nan')):>6.3f} {bwd_true / 1e3:>9.3f} "
                       f"{error_text(bwd.freq_hz if bwd else None, bwd_true):>8} "
-                      f"{(bwd.freq_se_hz / 1e3 if bwd else float('nan')):>6.3f} "
+                      f"{(bwd.freq_se_hz / 1e3 if bwd else float('nan')):>6.3f} {bwd_smooth / 1e3:>9.3f} "
+                      f"{error_text(bwd.freq_hz if bwd else None, bwd_smooth):>7} "
                       f"{curve_rms(outcome, truth_f, truth_v):>10.3f} {outcome.seconds:>7.1f}")
                 if name == "adaptive":
                     ok = (fwd is not None and abs(fwd.freq_hz - fwd_true) <= FORWARD_TOL_HZ and bwd is not None
@@ -210,7 +228,7 @@ def main(argv: list[str] | None = None) -> int:
                         failures.append(case.label)
                     counts = pd.Series(list(outcome.rules.values())).value_counts().to_dict()
                     print(f"{'':<16} rules: " + ", ".join(f"{rule} {n}" for rule, n in sorted(counts.items())))
-            if case.kappa_raise != 1.0:
+            if case.kappa_raise != 1.0 and len(results) == 2:
                 figure_data = (case, results, truth_f, truth_v, fwd_true, bwd_true)
     if args.figure is not None and figure_data is not None:
         draw(args.figure, *figure_data)
@@ -242,6 +260,9 @@ def draw(path: Path, case: Case, results: dict[str, Outcome], truth_f: np.ndarra
             pick = rule_of == rule
             ax.plot(adaptive.curve_freqs[pick] / 1e3, adaptive.curve_mean[pick], "o", ms=4, label=f"adaptive: {rule}")
         ax.set_xlim(lo / 1e3, hi / 1e3)
+        inside = truth_v[(truth_f >= lo) & (truth_f <= hi)]
+        pad = 0.08 * (inside.max() - inside.min())
+        ax.set_ylim(min(inside.min(), 0) - pad, max(inside.max(), 0) + pad)
         ax.set_xlabel("frequency (kHz)")
         ax.axhline(0, color="0.85", lw=0.6)
     axes[0].set_ylabel("speed (mm/s)")
@@ -255,7 +276,9 @@ def draw(path: Path, case: Case, results: dict[str, Outcome], truth_f: np.ndarra
             ax.axvspan((peak.freq_hz - 2 * peak.freq_se_hz) / 1e3, (peak.freq_hz + 2 * peak.freq_se_hz) / 1e3,
                        color="tab:red", alpha=0.25, label="adaptive estimate ±2 SE")
     axes[0].legend(fontsize=7, loc="upper right")
-    axes[1].legend(fontsize=7, loc="upper right")
+    handles = [h for h, label in zip(*axes[2].get_legend_handles_labels(), strict=True)
+               if label in ("true peak", "adaptive estimate ±2 SE")]
+    axes[2].legend(handles=handles, fontsize=7, loc="lower left")
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)

@@ -201,3 +201,17 @@ def test_sigkill_mid_refinement_then_resume_gives_the_same_plan_and_result(unint
     b = whole.speeds().set_index("step_id")["speed_mm_s"]
     assert np.allclose(a.sort_index(), b.sort_index(), atol=0.05)  # the same robot, re-filmed: tracking noise only
     assert run(["sessions", "show", str(folder), "--json"]) == 0
+
+
+def test_live_page_and_report_show_the_points_where_they_were_placed(uninterrupted, tmp_path) -> None:  # noqa: ANN001
+    from labrig.live.folder import SessionFolder
+    from labrig.report.build import build_report
+
+    state = SessionFolder(uninterrupted).state()
+    rules = {round(p["freq_hz"], 3): p["rule"] for p in state["points"]}
+    placed = {f: rule for r in _rounds(uninterrupted) for f, rule in r}
+    assert rules == placed  # every point at its own frequency, with the rule that placed it
+    assert state["planned"] == []  # complete: nothing decided is left unmeasured
+    assert state["peaks"]["forward_peak"]["freq_hz"] > 29e3 and state["plan"]["adaptive"]["budget"] == 7
+    html = build_report([Session.open(uninterrupted)], out=tmp_path / "report.html").read_text()
+    assert "Peak estimates between grid points" in html and "frequencies placed by rule: coarse 3" in html

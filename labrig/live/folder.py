@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from labrig.adaptive_plan import PLAN_JOURNAL, rules_by_frequency
 from labrig.errors import SessionError
 from labrig.events import decode_nonfinite
 from labrig.live.fold import RunView
@@ -58,14 +59,15 @@ class SessionFolder:
 
         The run's events (and the protocol log) count only for the read-only view: in-process, the bus has them.
         """
-        names = (MANIFEST, JOURNAL, PREDICTIONS, "tracks") + ((EVENTS, PROTOCOL_LOG) if self.with_events else ())
+        names = (MANIFEST, JOURNAL, PREDICTIONS, "tracks", PLAN_JOURNAL) + ((EVENTS, PROTOCOL_LOG) if self.with_events
+                                                                         else ())
         return tuple(_stat(self.path / name) for name in names)
 
     def state(self) -> dict[str, Any]:
         """The folder's part of the page state (see docs/live.md for the fields)."""
         with self._lock:
             signature = self.signature()
-            if signature[:4] != self._cache.signature[:4] or not self._cache.state:
+            if signature[:5] != self._cache.signature[:5] or not self._cache.state:
                 self._cache.state = self._read() or self._cache.state
             self._cache.signature = signature
             state = dict(self._cache.state)
@@ -109,6 +111,10 @@ class SessionFolder:
         except (SessionError, OSError):  # being replaced, or the folder went away: keep what we had
             return None
         summaries = self._summaries()
+        try:
+            rules = rules_by_frequency(self.path, manifest.plan)
+        except SessionError:  # a damaged plan.jsonl: the points are still shown, without their rules
+            rules = {}
         return {
             "session": manifest.session_id,
             "status": manifest.status,
@@ -119,7 +125,9 @@ class SessionFolder:
             "done": len(records),
             "total": manifest.plan.n_steps,
             "eta_s": _eta_s(manifest, records),
-            "points": _points(records, summaries),
+            "points": _points(records, summaries, rules),
+            "planned": _planned(rules, summaries, records),
+            "peaks": _peaks(records, summaries),
             "latest": _latest(records, summaries),
             "journal_log": _journal_log(manifest, records),
             **_last_drive(records),
@@ -246,11 +254,14 @@ def _journal_log(manifest: SessionManifest, records: list[StepRecord]) -> list[d
 def _plan(manifest: SessionManifest) -> dict[str, Any]:
     plan = manifest.plan
     return {"start_hz": plan.start_hz, "stop_hz": plan.stop_hz, "step_hz": plan.step_hz, "volts": plan.volts,
-            "repeats": plan.repeats, "order": plan.order, "settle_s": plan.settle_s, "record_s": plan.record_s}
+            "repeats": plan.repeats, "order": plan.order, "settle_s": plan.settle_s, "record_s": plan.record_s,
+            "adaptive": plan.adaptive.model_dump() if plan.adaptive is not None else None}
 
 
-def _points(records: list[StepRecord], summaries: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
-    """Every analysed step as a plotted point (speed None when the dot was lost)."""
+def _points(records: list[StepRecord], summaries: dict[str, dict[str, Any]],
+            rules: dict[float, str] | None = None) -> list[dict[str, Any]]:
+    """Every analysed step as a plotted point (speed None when the dot was lost), with the rule that placed its
+    frequency (an adaptive plan's; "grid" for a fixed one)."""
     points = []
     for record in records:
         summary = summaries.get(record.step_id)
@@ -258,8 +269,33 @@ def _points(records: list[StepRecord], summaries: dict[str, dict[str, Any]]) -> 
             continue
         points.append({"run": record.run, "freq_hz": record.freq_hz, "speed_mm_s": summary.get("speed_mm_s"),
                        "speed_se_mm_s": summary.get("speed_se_mm_s"), "step_id": record.step_id,
-                       "direction": summary.get("direction"), "lost_reason": summary.get("lost_reason")})
+                       "direction": summary.get("direction"), "lost_reason": summary.get("lost_reason"),
+                       "rule": (rules or {}).get(round(record.freq_hz, 3), "")})
     return points
+
+
+def _planned(rules: dict[float, str], summaries: dict[str, dict[str, Any]],
+             records: list[StepRecord]) -> list[dict[str, Any]]:
+    """Frequencies decided (journaled in plan.jsonl) but not measured in any repeat yet: the refinement to come."""
+    measured = {round(r.freq_hz, 3) for r in records if r.step_id in summaries}
+    return [{"freq_hz": f, "rule": rule} for f, rule in sorted(rules.items()) if f not in measured]
+
+
+def _peaks(records: list[StepRecord], summaries: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """The measured forward and backward peaks (labrig.analysis.peaks) of the steps analysed so far."""
+    import pandas as pd
+
+    from labrig.analysis.peaks import peaks_summary
+    from labrig.session.summary import measured_peaks
+
+    rows = [{"run": r.run, "freq_hz": r.freq_hz, "speed_mm_s": summaries[r.step_id].get("speed_mm_s"),
+             "speed_se_mm_s": summaries[r.step_id].get("speed_se_mm_s")} for r in records if r.step_id in summaries]
+    if not rows:
+        return peaks_summary(measured_peaks(pd.DataFrame(columns=["run", "freq_hz", "speed_mm_s"])).peaks)
+    table = pd.DataFrame(rows)
+    table["speed_mm_s"] = pd.to_numeric(table["speed_mm_s"], errors="coerce")
+    table["speed_se_mm_s"] = pd.to_numeric(table["speed_se_mm_s"], errors="coerce")
+    return peaks_summary(measured_peaks(table).peaks)
 
 
 def _latest(records: list[StepRecord], summaries: dict[str, dict[str, Any]]) -> dict[str, Any] | None:

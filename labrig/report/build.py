@@ -158,6 +158,7 @@ def _session_section(view: SessionView, label: str) -> tuple[str, list[_Figure]]
              f"status {esc(view.manifest.status)})</span></h2>", _figure_html(speed)]
     figures = [speed]
     parts.append("<h3>Regions and peaks: measured against predicted</h3>" + _regions_table(view))
+    parts.append("<h3>Peak estimates between grid points</h3>" + _peaks_table(view))
     parts.append("<h3>Whole-curve residuals</h3>" + _residuals_table(view))
     if view.fits:
         parts.append("<h3>Fitted model</h3>" + _fits_table(view))
@@ -194,6 +195,32 @@ def _regions_table(view: SessionView) -> str:
                       (_residual(other) if other else "—", "num")]
         rows.append(cells)
     return table(headers, rows, table_id=f"regions-{_slug(view.session_id)}") + _regions_note(view)
+
+
+def _peaks_table(view: SessionView) -> str:
+    """Forward and backward peak from the points around each extreme (labrig.analysis.peaks), and how the
+    session's frequencies were placed."""
+    rows = []
+    for name, peak in (("forward", view.peaks.forward), ("backward", view.peaks.backward)):
+        if peak is None:
+            rows.append([name, ("none", "muted"), "", "", "", ""])
+            continue
+        rows.append([name, (f"{peak.freq_hz / 1e3:.3f} ± {peak.freq_se_hz / 1e3:.3f}", "num"),
+                     (f"{peak.speed_mm_s:+.2f} ± {peak.speed_se_mm_s:.2f}", "num"), peak.method,
+                     (str(peak.n_points), "num"), (f"{peak.spacing_hz / 1e3:g}", "num")])
+    html = table(["peak", "frequency (kHz)", "speed (mm/s)", "fit", "points", "spacing (kHz)"], rows,
+                 table_id=f"peaks-{_slug(view.session_id)}")
+    kind = view.curve.sem_kind if view.curve is not None else "no measured speed"
+    counts: dict[str, int] = {}
+    for rule in view.rules.values():
+        counts[rule] = counts.get(rule, 0) + 1
+    placed = ", ".join(f"{rule} {n}" for rule, n in sorted(counts.items()))
+    adaptive = view.manifest.plan.adaptive
+    how = (f"Adaptive sweep (docs/sweeps.md): frequencies placed by rule: {placed}; shown as ticks under the "
+           "speed plot." if adaptive is not None else f"Fixed grid of {counts.get('grid', 0)} frequencies.")
+    return html + (f'<p class="note">± are standard errors ({esc(kind)}), propagated through a Lorentzian '
+                   "(1/v parabola) or parabola fit of the points at the top of each peak; they exclude the shape "
+                   f"error of a grid coarser than the peak (see the spacing). {esc(how)}</p>")
 
 
 def _regions_note(view: SessionView) -> str:

@@ -23,6 +23,7 @@ from labrig.analysis.compare import (
     detect_regions,
 )
 from labrig.analysis.model import resonances
+from labrig.analysis.peaks import PeakSet, find_peaks
 from labrig.analysis.plots import ModelCurve, PathThumb, SpeedSeries
 from labrig.predictions import STEADY_MAX_DURATION_S, read_steady_predictions
 from labrig.report.session_fit import StoredFit, load_fits, session_profile
@@ -78,6 +79,8 @@ class SessionView:
     resonances_hz: dict[str, float]
     steady: SteadyView | None = None
     fits: list[FitView] = field(default_factory=list)
+    peaks: PeakSet = field(default_factory=PeakSet)  # measured peaks between grid points (labrig.analysis.peaks)
+    rules: dict[float, str] = field(default_factory=dict)  # frequency -> the rule that placed it
     unreadable_fits: list[str] = field(default_factory=list)
     steps: list[StepView] = field(default_factory=list)
 
@@ -96,9 +99,11 @@ class SessionView:
     def series(self, label: str | None = None) -> SpeedSeries:
         """This session on the speed plot: measured points, nominal and fitted curves, resonances, regions."""
         steady = [self.steady.curve] if self.steady is not None else []
+        peaks = [(p.freq_hz, p.freq_se_hz) for p in (self.peaks.forward, self.peaks.backward) if p is not None]
         return SpeedSeries(label=label or self.label, measured=self.curve,
                            models=[self.nominal] + steady + [f.curve for f in self.fits],
-                           resonances_hz=self.resonances_hz, regions=self.measured_regions)
+                           resonances_hz=self.resonances_hz, regions=self.measured_regions, rules=self.rules,
+                           peaks=peaks)
 
 
 def load_view(session: Session) -> SessionView:
@@ -120,8 +125,20 @@ def load_view(session: Session) -> SessionView:
         predicted_regions=predicted_regions, measured_regions=measured_regions, comparison=comparison,
         residuals=residuals, resonances_hz=resonances(profile.params).frequencies_hz(), steady=_steady_view(session, curve),
         fits=fits, unreadable_fits=unreadable,
-        steps=_steps(session),
+        steps=_steps(session), peaks=find_peaks(curve) if curve is not None else PeakSet(),
+        rules=_rules(session),
     )
+
+
+def _rules(session: Session) -> dict[float, str]:
+    """Which rule placed each frequency (an adaptive plan's plan.jsonl); empty when it cannot be read."""
+    from labrig.adaptive_plan import rules_by_frequency
+    from labrig.errors import SessionError
+
+    try:
+        return rules_by_frequency(session.path, session.manifest.plan)
+    except SessionError:
+        return {}
 
 
 def _nominal_predictions(session: Session, profile: RobotProfile) -> tuple[np.ndarray, ...]:

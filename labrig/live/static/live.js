@@ -116,7 +116,16 @@ function plotTraces(s) {
     const pts = s.points.filter((p) => p.run === run && p.speed_mm_s != null);
     traces.push({x: pts.map((p) => p.freq_hz / 1e3), y: pts.map((p) => p.speed_mm_s), mode: "markers",
                  name: `run ${run}`, meta: "measured", marker: {color: RUN_COLOURS[(run - 1) % RUN_COLOURS.length], size: 7},
+                 text: pts.map((p) => p.rule ? `placed by: ${p.rule}` : ""),
+                 hovertemplate: "%{x:.3f} kHz, %{y:.2f} mm/s<br>%{text}<extra>run " + run + "</extra>",
                  error_y: {type: "data", array: pts.map((p) => p.speed_se_mm_s ?? 0), visible: true}});
+  }
+  const planned = s.planned || [];
+  if (planned.length) {  // an adaptive sweep's decided frequencies not measured yet: the refinement to come
+    traces.push({x: planned.map((p) => p.freq_hz / 1e3), y: planned.map(() => 0), mode: "markers", meta: "planned",
+                 name: "planned next", marker: {symbol: "line-ns-open", size: 14, color: "#9467bd"},
+                 text: planned.map((p) => `placed by: ${p.rule}`),
+                 hovertemplate: "%{x:.3f} kHz planned<br>%{text}<extra></extra>"});
   }
   return traces;
 }
@@ -129,6 +138,16 @@ function plotLayout(s) {
     shapes.push({type: "line", xref: "x", yref: "paper", x0: hz / 1e3, x1: hz / 1e3, y0: 0, y1: 1,
                  line: {dash: "dot", width: 1, color: "#888"}});
     annotations.push({x: hz / 1e3, y: 1, xref: "x", yref: "paper", text: name, showarrow: false, yanchor: "bottom", font: {size: 10}});
+  }
+  for (const [key, colour] of [["forward_peak", "#2ca02c"], ["backward_peak", "#d62728"]]) {
+    const peak = (s.peaks || {})[key];
+    if (!peak) continue;  // the measured peak ± 2 standard errors (labrig.analysis.peaks)
+    const lo = (peak.freq_hz - 2 * peak.freq_se_hz) / 1e3, hi = (peak.freq_hz + 2 * peak.freq_se_hz) / 1e3;
+    shapes.push({type: "rect", xref: "x", yref: "paper", x0: lo, x1: hi, y0: 0, y1: 1, line: {width: 0},
+                 layer: "below", fillcolor: colour, opacity: 0.25});
+    annotations.push({x: peak.freq_hz / 1e3, y: 0, xref: "x", yref: "paper", yanchor: "top", showarrow: false,
+                      font: {size: 10, color: colour},
+                      text: `${(peak.freq_hz / 1e3).toFixed(2)} ± ${(peak.freq_se_hz / 1e3).toFixed(2)} kHz`});
   }
   return {margin: {l: 50, r: 10, t: 20, b: 40}, xaxis: {title: {text: "frequency (kHz)"}},
           yaxis: {title: {text: "speed (mm/s)"}, zeroline: true}, legend: {orientation: "h", y: -0.25},
