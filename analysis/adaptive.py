@@ -3,7 +3,8 @@
 A pure function of its inputs (settings, range, the curve so far, the frequencies already placed, and a seed for
 ties), so that a resumed session takes the same decisions as an uninterrupted one. How points are chosen
 (docs/sweeps.md): a coarse pass over the range, then rounds of at most `batch` frequencies, each placed by the
-rules in turn (`PEAK_WEIGHT` placements per peak rule, one per other rule, then round again), so exploring is
+rules in turn (`PEAK_WEIGHT` placements per peak rule while its top is coarse, one per other rule, then round
+again), so exploring is
 never starved by the peaks:
 - "forward-peak" / "backward-peak": the fitted peak (`labrig.analysis.peaks`) and the midpoints of the two
   intervals beside the extreme point, while they are wider than `min_step_hz`;
@@ -34,8 +35,10 @@ from labrig.analysis.peaks import PeakEstimate, find_peaks
 
 Rule = Literal["coarse", "forward-peak", "backward-peak", "model", "reversal", "roughness", "range-end"]
 RULES: tuple[str, ...] = ("coarse", "forward-peak", "backward-peak", "model", "reversal", "roughness", "range-end")
-#: Placements a peak rule makes per turn, against one for each other rule (the peaks are what is asked for).
+#: Placements a peak rule makes per turn while its top is still coarse (points further apart than
+#: `UNRESOLVED_STEPS` minimum steps), against one for each other rule: an unresolved peak is worth the most.
 PEAK_WEIGHT = 1
+UNRESOLVED_STEPS = 4
 #: (frequencies in Hz) -> model speeds in mm/s, e.g. a fitted model; None when no fit is possible.
 ModelGuess = Callable[[SpeedCurve], Callable[[np.ndarray], np.ndarray] | None]
 
@@ -96,11 +99,14 @@ def next_round(settings: AdaptiveSettings, start_hz: float, stop_hz: float, plac
     freqs, values, errors = _points(curve)
     peaks = find_peaks(curve)
     queues: list[tuple[str, list[float]]] = []
+    weights: dict[str, int] = {}
     for direction in ("forward", "backward"):
         peak = peaks.get(direction)  # type: ignore[arg-type]
         if peak is not None:
             sign = 1 if direction == "forward" else -1
             queues.append((f"{direction}-peak", _peak_candidates(peak, freqs, values, settings, sign)))
+            coarse_top = peak.method == "grid" or peak.spacing_hz > UNRESOLVED_STEPS * settings.min_step_hz
+            weights[f"{direction}-peak"] = PEAK_WEIGHT if coarse_top else 1
     if round_number == 1 and settings.model_guided and model is not None:
         predictor = model(curve)
         if predictor is not None:
@@ -111,7 +117,7 @@ def next_round(settings: AdaptiveSettings, start_hz: float, stop_hz: float, plac
     # one placement per rule in turn, so that exploring (roughness, reversals) is never starved by the peaks
     while len(chooser.chosen) < room and any(candidates for _, candidates in queues):
         for rule, candidates in queues:
-            for _ in range(PEAK_WEIGHT if rule.endswith("-peak") else 1):
+            for _ in range(weights.get(rule, 1)):
                 while candidates and not chooser.offer(candidates.pop(0), rule):
                     pass
     return chooser.chosen

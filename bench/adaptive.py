@@ -63,9 +63,11 @@ class Outcome:
     seconds: float
 
 
-def bench_for(case: Case) -> BenchConfig:
-    """The sim bench, with the robot's kappa raised for the off-grid case."""
+def bench_for(case: Case, sim_seed: int | None = None) -> BenchConfig:
+    """The sim bench, with the robot's kappa raised for the off-grid case (and another scatter seed if given)."""
     bench = load_bench("sim")
+    if sim_seed is not None and bench.sim is not None:
+        bench = bench.model_copy(update={"sim": bench.sim.model_copy(update={"seed": sim_seed})})
     if case.kappa_raise == 1.0 or bench.sim is None:
         return bench
     gap = bench.sim.robots.get(case.robot) or SimRobotGap()
@@ -173,7 +175,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--coarse-step", type=float, default=4e3)
     parser.add_argument("--min-step", type=float, default=100.0)
     parser.add_argument("--batch", type=int, default=4)
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=0, help="the plans' seed (the planner's ties)")
+    parser.add_argument("--sim-seeds", default=None, help="comma-separated scatter seeds of the sim robot, each a "
+                        "full run (e.g. 1,2,3,4) [the bench's own, 1]")
     parser.add_argument("--figure", type=Path, default=None, help="write the 60deg kappa+3%% figure (PNG) here")
     parser.add_argument("--only", default=None, help="run only this robot (60deg, 45deg or '60deg kappa+3%%')")
     parser.add_argument("--sweeps", default="grid,adaptive", help="which sweeps to run (grid, adaptive or both)")
@@ -195,13 +199,18 @@ def main(argv: list[str] | None = None) -> int:
               f"{'bwd true':>9} {'bwd err':>8} {'± SE':>6} {'smoothed':>9} {'err':>7} {'curve RMS':>10} {'time s':>7}")
     print(header)
     failures = []
+    smooth_failures = []
+    runs = 0
     figure_data = None
+    seeds: list[int | None] = [int(x) for x in args.sim_seeds.split(",")] if args.sim_seeds else [None]
     with tempfile.TemporaryDirectory(prefix="labrig-adaptive-") as scratch:
-        for case in CASES:
+        for sim_seed, case in ((seed, case) for seed in seeds for case in CASES):
             if args.only is not None and case.label != args.only:
                 continue
+            if len(seeds) > 1 and case == CASES[0] or args.only and len(seeds) > 1:
+                print(f"-- sim robot scatter seed {sim_seed}")
             profile = load_robot(case.robot)
-            bench = bench_for(case)
+            bench = bench_for(case, sim_seed)
             robot = sim_robot(profile, bench)
             fwd_true, bwd_true, bwd_smooth = true_peaks(robot)
             truth_f, truth_v = truth_curve(robot)
@@ -222,10 +231,14 @@ def main(argv: list[str] | None = None) -> int:
                       f"{error_text(bwd.freq_hz if bwd else None, bwd_smooth):>7} "
                       f"{curve_rms(outcome, truth_f, truth_v):>10.3f} {outcome.seconds:>7.1f}")
                 if name == "adaptive":
-                    ok = (fwd is not None and abs(fwd.freq_hz - fwd_true) <= FORWARD_TOL_HZ and bwd is not None
-                          and abs(bwd.freq_hz - bwd_true) <= BACKWARD_TOL_HZ and outcome.freqs_per_repeat <= MAX_STEPS)
-                    if not ok:
-                        failures.append(case.label)
+                    runs += 1
+                    forward_ok = (fwd is not None and abs(fwd.freq_hz - fwd_true) <= FORWARD_TOL_HZ
+                                  and outcome.freqs_per_repeat <= MAX_STEPS)
+                    label = case.label if sim_seed is None else f"{case.label} (seed {sim_seed})"
+                    if not (forward_ok and bwd is not None and abs(bwd.freq_hz - bwd_true) <= BACKWARD_TOL_HZ):
+                        failures.append(label)
+                    if not (forward_ok and bwd is not None and abs(bwd.freq_hz - bwd_smooth) <= BACKWARD_TOL_HZ):
+                        smooth_failures.append(label)
                     counts = pd.Series(list(outcome.rules.values())).value_counts().to_dict()
                     print(f"{'':<16} rules: " + ", ".join(f"{rule} {n}" for rule, n in sorted(counts.items())))
             if case.kappa_raise != 1.0 and len(results) == 2:
@@ -233,9 +246,13 @@ def main(argv: list[str] | None = None) -> int:
     if args.figure is not None and figure_data is not None:
         draw(args.figure, *figure_data)
         print(f"figure: {args.figure}")
+    smoothed = "PASS" if not smooth_failures else "FAIL (" + ", ".join(smooth_failures) + ")"
+    print(f"against the smoothed backward truth: {runs - len(smooth_failures)} of {runs} adaptive runs within "
+          f"±{FORWARD_TOL_HZ / 1e3:g} kHz (forward) and ±{BACKWARD_TOL_HZ / 1e3:g} kHz (backward): {smoothed}")
     verdict = "PASS" if not failures else "FAIL (" + ", ".join(failures) + ")"
-    print(f"adaptive within ±{FORWARD_TOL_HZ / 1e3:g} kHz (forward) and ±{BACKWARD_TOL_HZ / 1e3:g} kHz (backward) of "
-          f"the true peaks with at most {MAX_STEPS} frequencies per repeat: {verdict}")
+    print(f"{runs - len(failures)} of {runs} adaptive runs within ±{FORWARD_TOL_HZ / 1e3:g} kHz (forward) and "
+          f"±{BACKWARD_TOL_HZ / 1e3:g} kHz (backward) of the true peaks with at most {MAX_STEPS} frequencies per "
+          f"repeat: {verdict}")
     return 0 if not failures else 1
 
 
