@@ -112,6 +112,8 @@ def load_view(session: Session) -> SessionView:
     profile = session_profile(session)
     plan_freqs, plan_speeds, fine_freqs, fine_speeds = _nominal_predictions(session, profile)
     nominal = ModelCurve("model (nominal): paper's 2-ms transient", fine_freqs, fine_speeds, kind="nominal")
+    if manifest.plan.adaptive is not None:  # the plan's own grid is only the coarse pass: compare on the fine one
+        plan_freqs, plan_speeds = fine_freqs, fine_speeds
     predicted_regions = detect_regions(curve_from_model(plan_freqs, plan_speeds))
     speeds = session.speeds()
     curve = aggregate_repeats(speeds) if speeds["speed_mm_s"].notna().any() else None
