@@ -87,7 +87,8 @@ class Calibration(BaseModel):
         mapped = cv2.perspectiveTransform(image_px.reshape(-1, 1, 2), matrix).reshape(-1, 2)
         rms = float(np.sqrt(np.mean(np.sum((mapped - floor_mm) ** 2, axis=1))))
         extent = float(np.max(np.ptp(floor_mm, axis=0)))
-        # the scale over the extent is fitted from n points with scatter rms: relative error ~ rms / extent / sqrt(n / 2)
+        # the scale over the extent is fitted from n points with scatter rms:
+        # relative error ~ rms / extent / sqrt(n / 2)
         rel = rms / extent / math.sqrt(len(image_px) / 2.0) if extent > 0 else 0.0
         return cls(homography=_as_matrix(matrix), source=f"homography from {len(image_px)} points", rms_mm=rms,
                    scale_rel_se=rel)
@@ -128,7 +129,8 @@ class Calibration(BaseModel):
         shrink = np.array([[k, 0.0, (1 - k) * cx], [0.0, k, (1 - k) * cy], [0.0, 0.0, 1.0]])
         matrix = shrink @ np.asarray(self.homography)
         return self.model_copy(update={"homography": _as_matrix(matrix),
-                                       "source": f"{self.source}, dot {dot_height_mm:g} mm up / lens {camera_height_mm:g} mm"})
+                                       "source": f"{self.source}, dot {dot_height_mm:g} mm up / lens "
+                                                 f"{camera_height_mm:g} mm"})
 
     def to_mm(self, x_px: np.ndarray, y_px: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Floor positions in mm of image points (NaN in, NaN out)."""

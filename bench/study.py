@@ -7,8 +7,9 @@ scheduling overhead per task (the round trip of an empty task) and the 1-worker 
 The CPU cores the workers obtained (their CPU seconds / wall time) say how much of the machine they got.
 Times are the best of --repeats interleaved rounds (workers are warmed up first: compiled kernels and imports
 are not timed); the speed-up is also given as the median over rounds of each round's own 1-worker / 2-worker
-ratio, which a drifting machine speed (a shared VM's) disturbs less than a ratio of bests taken at other moments. Only the cluster being timed is alive (an idle cluster's housekeeping would take CPU from it), and
-the clusters are the ones `--scheduler local:N` starts (`labrig.executor.local_cluster_client`).
+ratio, which a drifting machine speed (a shared VM's) disturbs less than a ratio of bests taken at other moments.
+Only the cluster being timed is alive (an idle cluster's housekeeping would take CPU from it), and the clusters
+are the ones `--scheduler local:N` starts (`labrig.executor.local_cluster_client`).
 The machine's load average is printed: on a machine loaded beyond its cores the speed-up measures the queue.
 The machine's own ceiling is measured in the same run: a fixed pure-Python CPU loop run alone and then twice at
 once in two processes (no Dask); on a shared virtual machine two busy vCPUs may deliver less than twice one, and

@@ -149,11 +149,11 @@ def main() -> None:
             decode_only(path)  # warm the page cache and the kernel cache
             analysis = analyze_video(path, options)
             # passes per timing, so that one lasts at least ROUND_S: a 0.1-s timing is at the mercy of moments
-            passes = max(1, math.ceil(ROUND_S / timed(lambda: decode_only(path))[0]))
+            passes = max(1, math.ceil(ROUND_S / timed(lambda path=path: decode_only(path))[0]))
             decode_runs, track_runs = [], []
             for _ in range(args.repeats):  # interleave so background load hits both alike
-                decode_runs.append(timed(lambda: decode_only(path), passes))
-                track_runs.append(timed(lambda: analyze_video(path, options), passes))
+                decode_runs.append(timed(lambda path=path: decode_only(path), passes))
+                track_runs.append(timed(lambda path=path: analyze_video(path, options), passes))
             decode_s, track_s = min(r[0] for r in decode_runs), min(r[0] for r in track_runs)
             cpu_ratio = min(r[1] for r in decode_runs) / min(r[1] for r in track_runs)
             track = analysis.track

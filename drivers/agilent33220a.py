@@ -133,11 +133,25 @@ class Readbacks:
     def __init__(self) -> None:
         self._values: dict[str, object] = {}
 
-    def get(self, key: str, read: Callable[[], object]) -> float | str:
+    def _get(self, key: str, read: Callable[[], object]) -> object:
         """The cached value of `key`, reading it from the unit first if unknown."""
         if key not in self._values:
             read()
-        return self._values[key]  # type: ignore[return-value]
+        return self._values[key]
+
+    def number(self, key: str, read: Callable[[], object]) -> float:
+        """A cached numeric readback (load, offset, amplitude); a non-number here is a driver bug, never sent on."""
+        value = self._get(key, read)
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise TypeError(f"readback {key!r} is {value!r}, not a number")
+        return float(value)
+
+    def text(self, key: str, read: Callable[[], object]) -> str:
+        """A cached word readback (function, unit)."""
+        value = self._get(key, read)
+        if not isinstance(value, str):
+            raise TypeError(f"readback {key!r} is {value!r}, not a word")
+        return value
 
     def peek(self, key: str) -> object | None:
         return self._values.get(key)
@@ -317,7 +331,7 @@ class Agilent33220A:
 
     def set_frequency(self, hz: float) -> float:
         """Set the frequency in Hz after checking the function's range; returns the value read back."""
-        function = self._readbacks.get("function", self.function)
+        function = self._readbacks.text("function", self.function)
         low, high = FUNCTIONS.get(function, FUNCTIONS["SIN"])[1]
         self._check_range("frequency", hz, low, high, "Hz", f"for the {function} function")
         self._set("frequency", f"FREQ {_fmt(hz)}")
@@ -331,19 +345,19 @@ class Agilent33220A:
 
     # ----- amplitude and offset ------------------------------------------------------------------
 
-    def set_amplitude_unit(self, unit: Literal["VPP", "VRMS", "DBM"] = "VPP") -> None:
+    def set_amplitude_unit(self, unit: Literal["VPP", "VRMS", "DBM"] | str = "VPP") -> None:
         """Set `VOLT:UNIT`; this driver's amplitudes are in Vpp, so it switches back to VPP when needed."""
-        unit = unit.upper()
-        if unit not in AMPLITUDE_UNITS:
-            raise LimitExceeded(f"amplitude unit {unit!r} is not one of {', '.join(AMPLITUDE_UNITS)}",
+        word = unit.upper()
+        if word not in AMPLITUDE_UNITS:
+            raise LimitExceeded(f"amplitude unit {word!r} is not one of {', '.join(AMPLITUDE_UNITS)}",
                                 "use VPP")
-        if unit == "DBM" and math.isinf(self._readbacks.get("load", self.output_load)):
+        if word == "DBM" and math.isinf(self._readbacks.number("load", self.output_load)):
             raise LimitExceeded("the dBm unit needs a finite OUTP:LOAD, but the load is INF",
                                 "use VPP, or set a finite output load first")
-        self._set("unit", f"VOLT:UNIT {unit}")
+        self._set("unit", f"VOLT:UNIT {word}")
         actual = self.amplitude_unit()
-        if actual != unit:
-            raise ReadbackMismatch(f"amplitude unit read back as {actual} after setting {unit}",
+        if actual != word:
+            raise ReadbackMismatch(f"amplitude unit read back as {actual} after setting {word}",
                                    "check the instrument's error queue and front panel")
 
     def amplitude_unit(self) -> str:
@@ -356,8 +370,8 @@ class Agilent33220A:
         """Set the amplitude in Vpp (as displayed for the load setting); returns the value read back."""
         self._check_ceiling(vpp, 0.0)
         self._check_range("amplitude", vpp, *ANY_LOAD_AMPLITUDE_RANGE_VPP, "Vpp", "on a 33220A")
-        load = self._readbacks.get("load", self.output_load)
-        offset = self._readbacks.get("offset", self.offset)
+        load = self._readbacks.number("load", self.output_load)
+        offset = self._readbacks.number("offset", self.offset)
         self._check_amplitude(vpp, offset, load)
         self._check_ceiling(vpp, offset)
         self._ensure_vpp_unit()
@@ -377,10 +391,10 @@ class Agilent33220A:
         """Set the DC offset in V (as displayed for the load setting); returns the value read back."""
         if not math.isfinite(volts):
             raise LimitExceeded(f"offset {volts} V is not a finite number", "give the offset in volts")
-        load = self._readbacks.get("load", self.output_load)
+        load = self._readbacks.number("load", self.output_load)
         if volts != 0.0:  # |0| + Vpp/2 <= Vmax holds for every amplitude the unit accepts
             self._ensure_vpp_unit()
-            vpp = self._readbacks.get("amplitude", self.amplitude)
+            vpp = self._readbacks.number("amplitude", self.amplitude)
             self._check_amplitude(vpp, volts, load)
             self._check_ceiling(vpp, volts)
         self._set("offset", f"VOLT:OFFS {_fmt(volts)}")
@@ -408,12 +422,12 @@ class Agilent33220A:
     def configure_sine(self, freq_hz: float, vpp: float, offset_v: float = 0.0) -> SineReadback:
         """Set a sine of `freq_hz`, `vpp` and `offset_v`; everything is checked before anything is set."""
         _check_sine_alone(freq_hz, vpp, offset_v, self.max_vpp)  # before the load is even read
-        load = self._readbacks.get("load", self.output_load)
+        load = self._readbacks.number("load", self.output_load)
         self.validate_sine(freq_hz, vpp, offset_v, load_ohm=load, max_vpp=self.max_vpp)
         if self._readbacks.peek("function") != "SIN":
             self.set_function("SIN")
         frequency = self.set_frequency(freq_hz)
-        present_offset = self._readbacks.get("offset", self.offset)
+        present_offset = self._readbacks.number("offset", self.offset)
         # Order the two so that the intermediate state is legal too (else the unit would clip it).
         if abs(offset_v) < abs(present_offset):
             offset = self._level("offset", offset_v, self.set_offset)
@@ -624,7 +638,7 @@ class Agilent33220A:
         return self._conn.query(command)
 
     def _ensure_vpp_unit(self) -> None:
-        if self._readbacks.get("unit", self.amplitude_unit) != "VPP":
+        if self._readbacks.text("unit", self.amplitude_unit) != "VPP":
             self.set_amplitude_unit("VPP")
 
     @staticmethod

@@ -55,7 +55,8 @@ class InstrumentError(SCPIError):
 def _fix_for(code: int) -> str:
     """Advice for the commonest SCPI error classes (-1xx command, -2xx execution, -3xx device)."""
     if code == -222:
-        return "the value is outside the instrument's range for the present settings (it was clipped); use a value within the limits"
+        return ("the value is outside the instrument's range for the present settings (it was clipped); "
+                "use a value within the limits")
     if code == -221:
         return "the setting conflicts with another one (function, load or unit); change that setting first"
     if -199 <= code <= -100:

@@ -13,7 +13,7 @@ import socket
 import threading
 import time
 from collections.abc import Callable, Sequence
-from typing import Literal, Protocol
+from typing import Any, Literal, Protocol
 
 import pyvisa
 from pydantic import BaseModel, ConfigDict, Field
@@ -106,6 +106,10 @@ class VisaOpener:
                 timeout=max(1, round(self.timeout_s * 1000)),
                 encoding="latin-1",  # junk bytes then show up in the error instead of a UnicodeDecodeError
             )
+            if not isinstance(resource, pyvisa.resources.MessageBasedResource):
+                resource.close()
+                raise ConnectionFailed(f"{self.resource} is not a message-based instrument",
+                                       "give the generator's INSTR or SOCKET resource")
         except visa_errors.VisaIOError as exc:
             raise _LinkFailure("refused", _one_line(exc)) from None
         except ValueError as exc:
@@ -269,8 +273,8 @@ class SCPIConnection:
                 return ""
             reply = resource.read()
         except visa_errors.VisaIOError as exc:
-            kind = "timeout" if exc.error_code == constants.StatusCode.error_timeout else "dropped"
-            raise _LinkFailure(kind, _one_line(exc)) from None
+            timed_out = exc.error_code == constants.StatusCode.error_timeout
+            raise _LinkFailure("timeout" if timed_out else "dropped", _one_line(exc)) from None
         except ConnectionRefusedError as exc:
             raise _LinkFailure("refused", _one_line(exc)) from None
         except TimeoutError as exc:
@@ -469,7 +473,7 @@ class SCPIConnection:
         )
 
 
-def _disable_nagle(resource: object) -> None:
+def _disable_nagle(resource: Any) -> None:
     """Set TCP_NODELAY, as NI-VISA does by default: without it a setting followed by `SYST:ERR?` (two
     writes in a row) waits ~40 ms for the instrument's delayed ACK.  pyvisa-py 0.8.1 rejects the VISA
     attribute, so fall back to its session's socket."""

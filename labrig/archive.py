@@ -48,7 +48,7 @@ def prepare(session: Session, options: dict[str, Any], name: str | None, skip_co
     """
     records = session.steps()
     root = session.analysis_root(name) if name else None
-    if root is not None and (root / "analysis.json").is_file():
+    if name and root is not None and (root / "analysis.json").is_file():
         stored = json.loads((root / "analysis.json").read_text())
         if stored.get("tracking") != json.loads(json.dumps(options, default=str)):
             raise SessionError(f"analysis {name!r} in {session.path.name} was made with other tracking options",

@@ -34,7 +34,7 @@ def utc_now() -> datetime:
 NON_FINITE = {"NaN": math.nan, "Infinity": math.inf, "-Infinity": -math.inf}
 
 
-class Phase(str, Enum):
+class Phase(str, Enum):  # noqa: UP042 (StrEnum would change str(), which events and messages print)
     """Where a step is; the order of a step's phases is the order listed."""
 
     CONFIGURE = "configure"
@@ -192,7 +192,8 @@ class RunFinished(_Event):
     safe_state: SafeState
 
 
-Event = Annotated[RunStarted | StepStarted | PhaseChanged | OutputOn | OutputOff | RecordingSaved | StepJournaled | AnalysisDone | Prompt | PromptAnswered | RunWarning | RunError | RunFinished,
+Event = Annotated[RunStarted | StepStarted | PhaseChanged | OutputOn | OutputOff | RecordingSaved | StepJournaled
+                  | AnalysisDone | Prompt | PromptAnswered | RunWarning | RunError | RunFinished,
                   Field(discriminator="kind")]
 EVENT_ADAPTER: TypeAdapter[Any] = TypeAdapter(Event)
 Subscriber = Callable[[Any], None]

@@ -41,7 +41,7 @@ def track_video(video: str, options: dict[str, Any], step_id: str) -> TrackedSte
     try:
         result = analyze_video(Path(video), TrackOptions(**options))
     except AnalysisError as exc:
-        summary = {"speed_mm_s": math.nan, "speed_se_mm_s": math.nan, "paper_speed_mm_s": math.nan,
+        summary: dict[str, object] = {"speed_mm_s": math.nan, "speed_se_mm_s": math.nan, "paper_speed_mm_s": math.nan,
                    "frames": 0, "frames_found": 0, "direction": None, "lost_reason": str(exc), "warnings": []}
         track = None
     else:

@@ -11,6 +11,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -23,6 +24,9 @@ from labrig.errors import ConfigError, LabrigError
 from labrig.plan import SweepPlan
 from labrig.safety.genlock import GeneratorLock
 from labrig.surroundings import Lab, Surroundings
+
+if TYPE_CHECKING:
+    from labrig.simworld.world import SimWorld
 
 log = logging.getLogger(__name__)
 #: Time a step's drive-on may take beyond settle + record (switching, read-backs, closing the video file).
@@ -108,7 +112,7 @@ class Rig:
         self._sim_robot = sim_robot
         self._realtime = realtime
         self._open_camera = open_camera
-        self.world = None
+        self.world: SimWorld | None = None
         self.surroundings: Surroundings = Lab()
         self._safe_lock = threading.RLock()
         self._off_confirmed = False
@@ -124,8 +128,8 @@ class Rig:
         try:
             resource = self.config.generator.resource
             if self.config.is_simulated:
-                resource = self._start_world()  # a private emulator: nothing to share, nothing to lock
-                self.surroundings = self.world
+                world, resource = self._start_world()  # a private emulator: nothing to share, nothing to lock
+                self.world = self.surroundings = world
             else:
                 self._lock = GeneratorLock(resource)
                 self._lock.acquire()
@@ -141,7 +145,8 @@ class Rig:
             raise
         return self
 
-    def _start_world(self) -> str:
+    def _start_world(self) -> tuple[SimWorld, str]:
+        """Start the sim world; returns it and its emulator's VISA resource."""
         from labrig.simworld.world import SimWorld
 
         if self._sim_robot is None:
@@ -151,8 +156,8 @@ class Rig:
             profile = load_robot("60deg")
             self._sim_robot = SimRobot(profile.params, profile.drive_amplitude_per_volt,
                                        self.config.sim or SimConfig(), profile.name)
-        self.world = SimWorld(self.config, self._sim_robot, realtime=self._realtime)
-        return self.world.start()
+        world = SimWorld(self.config, self._sim_robot, realtime=self._realtime)
+        return world, world.start()
 
     def _make_camera(self) -> Camera:
         from labrig.cameras import CameraContext, make_camera

@@ -389,7 +389,7 @@ def finish(session: Session, bus: ev.EventBus, safe_state: str, status: str, det
     try:
         mark_status(session, status, full)
     finally:
-        bus.publish(ev.RunFinished(status=status, detail=full, safe_state=safe_state))  # type: ignore[arg-type]
+        bus.publish(ev.RunFinished(status=status, detail=full, safe_state=safe_state))
         bus.flush()
 
 

@@ -11,7 +11,7 @@ import time
 from collections.abc import Callable, Iterable
 from typing import Protocol
 
-Ask = Callable[[str], None]
+Ask = Callable[[str], object]  # asks the operator and waits; what it returns is not used
 
 
 class Surroundings(Protocol):

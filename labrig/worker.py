@@ -7,6 +7,7 @@ identical whichever executor tracked it.
 
 from __future__ import annotations
 
+import functools
 import os
 import threading
 import time
@@ -87,7 +88,10 @@ class AnalysisWorker:
         with self._lock:
             self._futures[step_id] = future
             self._written[step_id] = written
-        future.add_done_callback(lambda f, sid=step_id: self._done(sid, Path(tracks_dir), f, written))
+        future.add_done_callback(functools.partial(self._done_callback, step_id, Path(tracks_dir), written))
+
+    def _done_callback(self, step_id: str, tracks_dir: Path, written: threading.Event, future: Future) -> None:
+        self._done(step_id, tracks_dir, future, written)
 
     def _done(self, step_id: str, tracks_dir: Path, future: Future, written: threading.Event) -> None:
         """Write the step's track files here (one writer), then report its summary."""

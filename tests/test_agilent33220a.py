@@ -380,7 +380,7 @@ def test_controls_read_and_write(expected_protocol):
         gen.trigger_source = "external"
         assert gen.trigger_source == "EXT"
         with pytest.raises(BadReply, match="not a valid burst_mode"):
-            gen.burst_mode
+            _ = gen.burst_mode
 
 
 def test_n_cycle_bus_burst_against_the_emulator(generator, emulator):

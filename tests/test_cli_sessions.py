@@ -138,7 +138,7 @@ def test_missing_files_and_misspelt_keys_are_named(tmp_path, capsys):
     assert "unknown field(s) amplifier.gain_v_per_vv" in _err(capsys)
 
 
-# ---- item 5 and item 8: limits and messages -----------------------------------------------------------------------------
+# ---- item 5 and item 8: limits and messages -----------------------------------------------------------------------
 
 def test_bench_check_volts_checks_the_plan_wide_limits(capsys):
     assert run(["bench", "check", "--volts", "500"]) == 2

@@ -31,7 +31,8 @@ def test_track_prints_one_line_and_writes_csv_and_overlay(labrig, video: Path, t
     assert len(lines) == 1 and "mm/s forward" in lines[0] and "45/45 frames" in lines[0]
     assert float(re.search(r"([+-]\d+\.\d+) ± ", lines[0]).group(1)) == pytest.approx(20.0, rel=0.005)
     table = pd.read_csv(out)
-    assert list(table.columns) == ["frame", "t_s", "x_px", "y_px", "x_mm", "y_mm", "found", "quality", "status", "flags"]
+    assert list(table.columns) == ["frame", "t_s", "x_px", "y_px", "x_mm", "y_mm", "found", "quality", "status",
+                                   "flags"]
     assert len(table) == 45 and table["found"].eq(1).all()
     assert table["x_mm"].iloc[0] == pytest.approx(table["x_px"].iloc[0] / 10.0)
     assert overlay.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -23,7 +23,8 @@ from labrig.reanalysis import reanalyze
 from labrig.session.store import Session
 from labrig.study import StudySpec, Vary, read_table, run_study, summary_path
 
-distributed = pytest.importorskip("distributed", reason="the cluster extra is not installed: pip install -e '.[cluster]'")
+distributed = pytest.importorskip("distributed",
+                                  reason="the cluster extra is not installed: pip install -e '.[cluster]'")
 
 SHORT = ["--start", "30k", "--stop", "40k", "--step", "5k", "--repeats", "1", "--settle", "0.1s", "--record", "0.4s"]
 

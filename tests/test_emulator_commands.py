@@ -190,7 +190,7 @@ def _reached(command: str) -> tuple[str, str]:
 def test_the_summary_reaches_every_handler_of_the_tree():
     tree = _handlers(ROOT)
     reached = set()
-    for setup, valid, _, _ in SUMMARY:
+    for _setup, valid, _, _ in SUMMARY:
         for part in valid.split(";"):
             if not part.lstrip(":").startswith("*"):
                 reached.add(_reached(part.lstrip(":")))

@@ -60,7 +60,8 @@ def test_own_analysis_and_drivers_files_do_not_shadow_labrig(tmp_path: Path) -> 
         "    importlib.import_module(name)\n"
         "import labrig.report.build\n"
         "from labrig.session.store import Session\n"
-        "from labrig.analysis.model import RobotParams, Drive, resonances, speed_bound, simulate, sweep, sweep_details\n"
+        "from labrig.analysis.model import (RobotParams, Drive, resonances, speed_bound, simulate, sweep,\n"
+        "    sweep_details)\n"
         "print('ok', len(sys.modules))\n"
     )
     env = {**os.environ, "MPLBACKEND": "Agg"}

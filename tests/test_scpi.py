@@ -155,7 +155,8 @@ def test_a_missing_transport_package_names_the_extra(resource, extra, monkeypatc
 
     def refuse(*args, **kwargs):
         raise ValueError("Please install PyUSB to use this resource type.\nNo module named 'usb'"
-                         if extra == "usb" else "Please install linux-gpib (Linux) or gpib-ctypes.\nNo module named 'gpib'")
+                         if extra == "usb"
+                         else "Please install linux-gpib (Linux) or gpib-ctypes.\nNo module named 'gpib'")
 
     monkeypatch.setattr(pyvisa.highlevel.ResourceManager, "open_resource", refuse)
     with pytest.raises(ConnectionFailed) as caught:

@@ -17,7 +17,8 @@ from labrig.analysis.tracking import DotTracker, TrackOptions, follow
 
 SCENES = {
     "glint passing over": (TestScene(dot_radius=7.0, seed=4, glints=(
-        Glint(-20.0, -1.0, 3.0, follows_dot=True, velocity=(0.7, 0.03)),)), steady_track(60, (120.3, 110.7), 0.5, 20.0)),
+        Glint(-20.0, -1.0, 3.0, follows_dot=True, velocity=(0.7, 0.03)),)),
+        steady_track(60, (120.3, 110.7), 0.5, 20.0)),
     "glint nearby, MJPEG": (TestScene(dot_radius=7.0, seed=3, jpeg_quality=90, glints=(
         Glint(14.0, 0.0, 3.0, follows_dot=True),)), steady_track(40, (100.2, 118.6), 0.8)),
     "leaves the frame": (TestScene(noise_sigma=3.0, seed=1), steady_track(50, (250.0, 120.0), 2.5)),

@@ -191,8 +191,8 @@ def test_unreadable_inputs_give_one_line_errors(tmp_path: Path) -> None:
     writer.release()
     no_images = tmp_path / "nothing"
     no_images.mkdir()
-    cases = [(text, "not a video"), (empty, "empty"), (image, "single image"), (tmp_path / "gone.avi", "does not exist"),
-             (no_images, "no .tif/.tiff/.png")]
+    cases = [(text, "not a video"), (empty, "empty"), (image, "single image"),
+             (tmp_path / "gone.avi", "does not exist"), (no_images, "no .tif/.tiff/.png")]
     for path, message in cases:
         with pytest.raises(VideoError, match=message) as caught:
             open_video(path)

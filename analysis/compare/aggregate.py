@@ -89,9 +89,9 @@ def aggregate_repeats(speeds: pd.DataFrame) -> SpeedCurve:
         raise AnalysisError("speed table is empty — the session has no analysed steps yet; run the analysis first")
     table = speeds.assign(freq_hz=speeds["freq_hz"].astype(float).round(3),
                           speed_mm_s=pd.to_numeric(speeds["speed_mm_s"], errors="coerce"))
-    samples = table.pivot_table(index="run", columns="freq_hz", values="speed_mm_s", aggfunc="mean", dropna=False)
+    wide = table.pivot_table(index="run", columns="freq_hz", values="speed_mm_s", aggfunc="mean", dropna=False)
     freqs = np.array(sorted(table["freq_hz"].unique()), dtype=float)
-    samples = samples.reindex(columns=freqs).to_numpy(dtype=float)
+    samples = wide.reindex(columns=freqs).to_numpy(dtype=float)
     n = np.sum(np.isfinite(samples), axis=0)
     with warnings.catch_warnings():  # a frequency where every repeat was lost has an empty mean
         warnings.simplefilter("ignore", category=RuntimeWarning)

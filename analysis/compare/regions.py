@@ -89,7 +89,8 @@ def detect_regions(curve: SpeedCurve, options: RegionOptions | None = None) -> R
     labels = _classify(curve.mean_mm_s, curve.sem_mm_s, options)
     regions: dict[str, Region | None] = {}
     spans: dict[str, tuple[int, int]] = {}
-    for direction, sign in (("forward", 1), ("backward", -1)):
+    directions: tuple[tuple[Direction, int], ...] = (("forward", 1), ("backward", -1))
+    for direction, sign in directions:
         members = np.flatnonzero(labels == sign)
         if members.size == 0:
             regions[direction] = None

@@ -96,7 +96,8 @@ def _dense_lines() -> list[str]:
     for i in range(stages + 1, extended):
         parts = ",\n        ".join(_sum(tableau.A[i, :i], names, c, indent) for c in range(4))
         out.append(f"    {names[i]} = rhs(r, sig, gravity(t + {float(tableau.C[i])!r} * h, C), (\n        {parts}), C)")
-    out += ["    for c in range(4):", "        dy = qb[c] - q[c]", "        F[0, c] = dy", "        F[1, c] = h * k1[c] - dy",
+    out += ["    for c in range(4):", "        dy = qb[c] - q[c]", "        F[0, c] = dy",
+            "        F[1, c] = h * k1[c] - dy",
             f"        F[2, c] = 2.0 * dy - h * (k{stages + 1}[c] + k1[c])"]
     for row in range(tableau.D.shape[0]):
         out.append(f"        F[{3 + row}, c] = {_sum(tableau.D[row], names, 'c', ' ' * 12, start='0.0')}")

@@ -102,6 +102,8 @@ class LawSpec:
 def _afters(transition: Transition, regime: Regime) -> tuple[Regime, ...]:
     """The regimes `transition` may lead to from `regime`."""
     if transition.effect is Effect.SLIP:
+        if transition.to is None:
+            raise ValueError("a SLIP transition needs the slip direction it leads to")
         return (transition.to,)
     if transition.effect is Effect.DECIDE:  # stick, or the slip other than the one that ended
         return tuple(r for r in (Regime.STICK, *SLIPS) if r != regime)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import BinaryIO
 
 import numpy as np
 from matplotlib.collections import LineCollection
@@ -43,11 +44,11 @@ def _coloured(ax, x: np.ndarray, y: np.ndarray, regime: np.ndarray) -> None:
     points = np.column_stack([x, y])
     segments = np.stack([points[:-1], points[1:]], axis=1)
     colours = [REGIME_COLOURS[Regime(int(r))] for r in regime[:-1]]
-    ax.add_collection(LineCollection(segments, colors=colours, linewidths=0.8))
+    ax.add_collection(LineCollection(list(segments), colors=colours, linewidths=0.8))
     ax.autoscale_view()
 
 
-def plot_phase_portraits(sim: SimulationResult, path: str | Path, title: str = "") -> None:
+def plot_phase_portraits(sim: SimulationResult, path: str | Path | BinaryIO, title: str = "") -> None:
     """Time traces and phase portraits coloured by regime: black stick, blue tip forward, red tip backward."""
     fig = Figure(figsize=(11, 7.5), layout="constrained")
     axes = fig.subplots(2, 3)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from scipy.integrate import solve_ivp
@@ -40,7 +41,7 @@ class _Segment:
     regime: Regime
     sigma: float
     tip: float  # tip position during stick (unused in slip)
-    sol: object  # scipy OdeSolution, or None for a zero-length segment
+    sol: Any  # scipy OdeSolution (contact), Flight (flight), or None for a zero-length segment
     state0: np.ndarray
 
     def states(self, t: np.ndarray) -> np.ndarray:
@@ -59,7 +60,7 @@ def _armed(watched: tuple[EventKind, ...], functions: dict[EventKind, Callable[[
     """(kinds, terminal event functions) for solve_ivp: the watched kinds' functions, then the breakdown."""
     events = [functions[kind] for kind in watched] + [breakdown]
     for event in events:
-        event.terminal = True
+        event.terminal = True  # type: ignore[attr-defined]  # solve_ivp reads event options from the function's attributes
     return [*watched, _BREAKDOWN], events
 
 
@@ -75,6 +76,12 @@ class _Walk:
     slip_state: np.ndarray | None
     segments: list[_Segment] = field(default_factory=list)
     events: list[SwitchEvent] = field(default_factory=list)
+
+    def slip(self) -> np.ndarray:
+        """The slip coordinates, which every slip and flight segment starts from."""
+        if self.slip_state is None:
+            raise AnalysisError(f"internal: no slip coordinates at t = {self.t:.6g} s in regime {self.regime.name}")
+        return self.slip_state
 
     def switch(self, new: Regime) -> None:
         """Record the change to regime `new` at the current time and take it."""
@@ -233,7 +240,7 @@ class ReferenceIntegrator:
         functions = {EventKind.SLIP_BACKWARD: backward, EventKind.SLIP_FORWARD: forward,
                      EventKind.STICK_LIFTS: lifts}
         for event in (*functions.values(), breakdown):
-            event.direction = -1
+            event.direction = -1  # type: ignore[attr-defined]  # solve_ivp reads event options from the function's attributes
         return _armed(self.contact.spec.watched[Regime.STICK], functions, breakdown)
 
     def _slip_events(self, direction: int, sigma: float) -> tuple[list, list]:
@@ -254,8 +261,9 @@ class ReferenceIntegrator:
                 margin = min(margin, math.cos(theta) - self.p.mu_k * math.sin(theta))
             return margin
 
-        stops.direction = -direction
-        normal_zero.direction = breakdown.direction = -1
+        stops.direction = -direction  # type: ignore[attr-defined]  # solve_ivp reads event options from the function's attributes
+        normal_zero.direction = -1  # type: ignore[attr-defined]  # solve_ivp reads event options from the function's attributes
+        breakdown.direction = -1  # type: ignore[attr-defined]  # solve_ivp reads event options from the function's attributes
         functions = {EventKind.TIP_STOPS: stops, EventKind.NORMAL_ZERO: normal_zero}
         return _armed(self.contact.spec.watched[Regime(direction)], functions, breakdown)
 
@@ -293,8 +301,11 @@ class ReferenceIntegrator:
         else:
             direction, sigma = int(walk.regime), walk.sigma
             kinds, events = self._slip_events(direction, sigma)
-            rhs = (lambda tt, uu: self._slip_rhs(tt, uu, direction, sigma))
-            sol = self._solve(rhs, walk.t, walk.slip_state, self.atol_slip, events, micro)
+
+            def rhs(tt: float, uu: np.ndarray) -> np.ndarray:
+                return self._slip_rhs(tt, uu, direction, sigma)
+
+            sol = self._solve(rhs, walk.t, walk.slip(), self.atol_slip, events, micro)
         if sol.status < 0:
             raise AnalysisError(f"the reference integrator failed at t = {walk.t:.6g} s ({sol.message})"
                                 " — shorten the run or report this parameter set")
@@ -320,6 +331,8 @@ class ReferenceIntegrator:
             _check_theta(theta, walk.t)
             if kind is _BREAKDOWN:
                 raise ModelBreakdown(walk.t, "the slip normal force diverges")
+        if not isinstance(kind, EventKind):
+            raise AnalysisError(f"internal: unknown event {kind!r} at t = {walk.t:.6g} s")
         self._apply(walk, self.contact.spec.transitions[kind], u_end)
 
     def _apply(self, walk: _Walk, transition: Transition, u_end: np.ndarray) -> None:
@@ -333,10 +346,13 @@ class ReferenceIntegrator:
             walk.switch(Regime.FLIGHT)
             return
         if transition.effect is Effect.SLIP:
+            if transition.to is None:
+                raise AnalysisError("internal: a SLIP transition without a direction")
             new = transition.to
         else:  # Effect.DECIDE: the sliding tip stopped
             walk.tip, walk.stick_state = self._to_stick(u_end)
-            new = self.contact.decide(walk.t, *walk.stick_state, ended=walk.regime)
+            delta, theta_dot = walk.stick_state
+            new = self.contact.decide(walk.t, delta, theta_dot, ended=walk.regime)
         if new != Regime.STICK:
             walk.sigma = self.contact.slip_sigma(*walk.stick_state)
             walk.slip_state = self._to_slip(walk.tip, walk.stick_state)
@@ -347,16 +363,16 @@ class ReferenceIntegrator:
         reference has that test for NORMAL_ZERO (`_pulls`), another kind would need its own here."""
         past_zero = {EventKind.NORMAL_ZERO: self._pulls}
         for kind in self.contact.spec.checked_at_slip_start:
-            if past_zero[kind](walk.slip_state):
-                self._apply(walk, self.contact.spec.transitions[kind], walk.slip_state)
+            if past_zero[kind](walk.slip()):
+                self._apply(walk, self.contact.spec.transitions[kind], walk.slip())
                 return True
         return False
 
     # --- flight (a law that lifts off) -----------------------------------------------------------------
     def _flight(self, walk: _Walk) -> None:
         """Fly from lift-off to touchdown (or the run's end) in closed form; touchdown picks the regime."""
-        flight, t_end = self._fly(walk.t, walk.slip_state)
-        walk.segments.append(_Segment(walk.t, t_end, Regime.FLIGHT, 1.0, 0.0, flight, walk.slip_state.copy()))
+        flight, t_end = self._fly(walk.t, walk.slip())
+        walk.segments.append(_Segment(walk.t, t_end, Regime.FLIGHT, 1.0, 0.0, flight, walk.slip().copy()))
         walk.t = min(t_end, self.duration)
         if t_end >= self.duration:
             return
@@ -394,7 +410,7 @@ class ReferenceIntegrator:
         starts = np.array([s.t0 for s in segments])
         return np.clip(np.searchsorted(starts, t, side="right") - 1, 0, len(segments) - 1)
 
-    def _kinematics(self, seg: _Segment, tt: np.ndarray) -> tuple[np.ndarray, ...]:
+    def _kinematics(self, seg: _Segment, tt: np.ndarray) -> tuple[Any, ...]:
         """(body dx, dy, x', y', theta - theta0, theta', tip x, tip x') of one segment at times tt."""
         p = self.p
         if seg.regime == Regime.FLIGHT:
@@ -402,7 +418,8 @@ class ReferenceIntegrator:
             delta = seg.sol.delta(tt)
             theta_dot = seg.sol.delta_dot(tt)
             tip = body - self.geometry.offsets(delta)[0]
-            return body, dy, x_dot, y_dot, delta, theta_dot, tip, x_dot + p.leg_length * np.sin(p.theta0 + delta) * theta_dot
+            tip_dot = x_dot + p.leg_length * np.sin(p.theta0 + delta) * theta_dot
+            return body, dy, x_dot, y_dot, delta, theta_dot, tip, tip_dot
         u = seg.states(tt)
         if seg.regime == Regime.STICK:
             delta, theta_dot = u
@@ -423,7 +440,7 @@ class ReferenceIntegrator:
         p = self.p
         names = ("x", "y", "theta", "x_l", "x_dot", "y_dot", "theta_dot", "x_l_dot", "normal_force",
                  "friction_force")
-        out = {name: np.zeros(t.size) for name in names}
+        out: dict[str, np.ndarray] = {name: np.zeros(t.size) for name in names}
         regime = np.empty(t.size, dtype=np.int8)
         which = self._segment_of(segments, t)
         for k in np.unique(which):

@@ -14,6 +14,6 @@ from labrig.analysis.tracking.pipeline import (
 )
 from labrig.analysis.tracking.tracker import AmbiguousDot, DotTracker, Fix
 
-__all__ = ["TRACK_COLUMNS", "AmbiguousDot", "Candidate", "DotTracker", "Fix", "TrackOptions", "TrackSummary", "VideoAnalysis",
-           "analyze_video", "find_candidates", "format_track_csv", "json_safe", "plot_overlay", "write_step_files",
-           "write_track_csv"]
+__all__ = ["TRACK_COLUMNS", "AmbiguousDot", "Candidate", "DotTracker", "Fix", "TrackOptions", "TrackSummary",
+           "VideoAnalysis", "analyze_video", "find_candidates", "format_track_csv", "json_safe", "plot_overlay",
+           "write_step_files", "write_track_csv"]

@@ -408,8 +408,9 @@ def _symmetric_centre(roi, sign, labels, areas, label, cx, cy, radius, window, p
     """Background-subtracted centroid over a disk of radius `window`, iterated, with foreign pixels masked.
 
     The background is a plane fitted to a ring outside the window; its relative slope is taken as the
-    illumination's (vignetting), which scales the dot too, so the weights are divided by it. Masked pixels outside the dot (background, no weight) are skipped; a mask reaching into the dot
-    itself (within radius + 0.5) fails the measurement, since no centroid is unbiased then.
+    illumination's (vignetting), which scales the dot too, so the weights are divided by it. Masked pixels outside
+    the dot (background, no weight) are skipped; a mask reaching into the dot itself (within radius + 0.5) fails
+    the measurement, since no centroid is unbiased then.
     Returns (x, y, masked fraction, converged).
     """
     h, w = roi.shape

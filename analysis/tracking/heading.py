@@ -23,8 +23,8 @@ def body_axis_deg(frame: np.ndarray, dot_x: float, dot_y: float, dot_radius_px: 
     crop = frame[y0:y1, x0:x1]
     if crop.size == 0:
         return None
-    crop8 = cv2.normalize(crop.astype(np.float32), None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
-    crop8 = cv2.GaussianBlur(crop8, (5, 5), 0)
+    scaled = cv2.normalize(crop.astype(np.float32), None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+    crop8 = cv2.GaussianBlur(scaled, (5, 5), 0)
     level, binary = cv2.threshold(crop8, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
     cx, cy = dot_x - x0, dot_y - y0
     ys, xs = np.mgrid[0:crop.shape[0], 0:crop.shape[1]]

@@ -57,7 +57,8 @@ class TrackOptions(BaseModel):
             try:
                 angle = float(str(value).strip().removesuffix("deg"))
             except ValueError:
-                raise ValueError(f"forward must be +x, -x, +y, -y, auto or an angle in degrees, not {value!r}")
+                raise ValueError(
+                    f"forward must be +x, -x, +y, -y, auto or an angle in degrees, not {value!r}") from None
         if not math.isfinite(angle):
             raise ValueError("forward angle must be finite")
         return angle % 360.0

@@ -53,7 +53,8 @@ def plot_overlay(video: str | Path | np.ndarray, track: pd.DataFrame, out_png: s
     if lost and "status" in track:
         counts = track.loc[rejected, "status"].value_counts()
         reasons = " (" + ", ".join(f"{n} {reason}" for reason, n in counts.items()) + ")"
-    label = title or f"{len(found)} of {len(track)} frames found" + (f", {lost} rejected{reasons} (magenta x)" if lost else "")
+    rejected_note = f", {lost} rejected{reasons} (magenta x)" if lost else ""
+    label = title or f"{len(found)} of {len(track)} frames found" + rejected_note
     axes.text(8, 20, label, color="yellow", fontsize=max(5.0, min(11.0, width / 55.0)), va="top",
               bbox={"facecolor": "black", "alpha": 0.5, "edgecolor": "none"})
     axes.set_xlim(-0.5, width - 0.5)

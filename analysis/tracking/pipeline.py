@@ -278,7 +278,8 @@ def _summarize(path: Path, options: TrackOptions, track: Columns, status: list[s
         warnings=warnings, frames_rejected=int((~found).sum()),
         rejected=dict(sorted(Counter(s for s in status if s not in FOUND_STATUSES).items())),
         frames_masked=int(track["masked"].sum()),
-        speed_se_noise_mm_s=_finite(mm.se_noise if mm else None), speed_se_bias_mm_s=_finite(mm.se_bias if mm else None),
+        speed_se_noise_mm_s=_finite(mm.se_noise if mm else None),
+        speed_se_bias_mm_s=_finite(mm.se_bias if mm else None),
         speed_se_calibration_mm_s=_finite(mm.se_calibration if mm else None), bias_floor_px=bias_floor_px)
 
 

@@ -99,7 +99,7 @@ class VideoSource(ABC):
         if self.frames_read == 0:
             raise VideoError(f"{self.path.name} contains no frames that can be decoded — check the recording")
 
-    def close(self) -> None:
+    def close(self) -> None:  # noqa: B027 (an optional hook: a no-op unless the subclass needs it)
         """Release the file; safe to call twice."""
 
     @abstractmethod

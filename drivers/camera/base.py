@@ -278,17 +278,17 @@ class Camera(ABC):
             ) from err
         return dest_stem
 
-    def _arm(self, armed: ArmedRecording) -> None:
+    def _arm(self, armed: ArmedRecording) -> None:  # noqa: B027 (an optional hook: a no-op unless the subclass needs it)
         """Backend-specific preparation before the drive goes on; most backends need none."""
 
-    def _trigger(self, armed: ArmedRecording) -> None:
+    def _trigger(self, armed: ArmedRecording) -> None:  # noqa: B027 (an optional hook: a no-op unless the subclass needs it)
         """Backend-specific start; backends that record in `_finish` need none."""
 
     def _finish(self, armed: ArmedRecording) -> Recording:
         """Record the armed recording whole (the default for backends without a separate trigger)."""
         return self._record(armed.duration_s, armed.dest_stem)
 
-    def _disarm(self, armed: ArmedRecording) -> None:
+    def _disarm(self, armed: ArmedRecording) -> None:  # noqa: B027 (an optional hook: a no-op unless the subclass needs it)
         """Backend-specific release of an armed recording."""
 
     @abstractmethod

@@ -265,7 +265,8 @@ class FolderCamera(Camera):
         while True:
             now = time.monotonic()
             candidates = [c for c in self._candidates(before) if c.signature()]
-            stable, waiting = [], []
+            stable: list[_Candidate] = []
+            waiting: list[_Candidate] = []
             for c in candidates:
                 sig = c.signature()
                 seen = first_seen.get(c.entry)

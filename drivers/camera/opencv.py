@@ -68,12 +68,13 @@ class OpenCVCamera(Camera):
         open_timeout_s: float = 5.0,
         min_rate_fraction: float = 0.8,
         api_preference: int = cv2.CAP_ANY,
-        capture_factory: CaptureFactory = cv2.VideoCapture,
+        capture_factory: CaptureFactory = cv2.VideoCapture,  # type: ignore[assignment]  # cv2.VideoCapture is overloaded; its (source, api) form is the one used
     ) -> None:
         super().__init__()
         if capture_fourcc is not None and len(capture_fourcc) != 4:
             raise CameraError(f"capture fourcc {capture_fourcc!r} is not four characters", "use e.g. 'MJPG' or 'YUYV'")
-        self.source: int | str = int(source) if isinstance(source, str) and source.isascii() and source.isdigit() else source
+        numbered = isinstance(source, str) and source.isascii() and source.isdigit()
+        self.source: int | str = int(source) if numbered else source
         self._requested = settings
         self._actual: CameraSettings | None = None
         self._fps_tolerance = fps_tolerance
@@ -142,7 +143,7 @@ class OpenCVCamera(Camera):
 
     def _request(self, capture: Capture) -> None:
         if self._capture_fourcc:
-            capture.set(cv2.CAP_PROP_FOURCC, cv2.VideoWriter_fourcc(*self._capture_fourcc))
+            capture.set(cv2.CAP_PROP_FOURCC, cv2.VideoWriter.fourcc(*self._capture_fourcc))
         capture.set(cv2.CAP_PROP_FRAME_WIDTH, self._requested.width)
         capture.set(cv2.CAP_PROP_FRAME_HEIGHT, self._requested.height)
         capture.set(cv2.CAP_PROP_FPS, self._requested.fps)

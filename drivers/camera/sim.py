@@ -27,7 +27,8 @@ class FrameRenderer(Protocol):
     """What the sim camera needs from a renderer: one uint8 H×W frame per pose."""
 
     def render(
-        self, x_px: float, y_px: float, heading_rad: float, t_s: float, velocity_px_s: np.ndarray
+        self, x_px: float, y_px: float, heading_rad: float = 0.0, t_s: float = 0.0,
+        velocity_px_s: tuple[float, float] = (0.0, 0.0),
     ) -> np.ndarray: ...
 
 
@@ -167,7 +168,7 @@ class SimCamera(Camera):
         return poses
 
     def _render(self, x: float, y: float, heading: float, t_s: float, velocity: np.ndarray) -> np.ndarray:
-        return self._renderer.render(float(x), float(y), float(heading), t_s, velocity)
+        return self._renderer.render(float(x), float(y), float(heading), t_s, (float(velocity[0]), float(velocity[1])))
 
 
 def _default_renderer(settings: CameraSettings) -> FrameRenderer:

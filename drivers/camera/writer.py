@@ -24,8 +24,8 @@ from labrig.drivers.camera.base import CameraError, CameraSettings, ClockKind, C
 
 SUFFIX_FOR_CODEC: dict[Codec, str] = {"MJPG": ".avi", "FFV1": ".mkv", "raw": ".avi"}
 FOURCC_FOR_CODEC: dict[Codec, int] = {
-    "MJPG": cv2.VideoWriter_fourcc(*"MJPG"),
-    "FFV1": cv2.VideoWriter_fourcc(*"FFV1"),
+    "MJPG": cv2.VideoWriter.fourcc(*"MJPG"),
+    "FFV1": cv2.VideoWriter.fourcc(*"FFV1"),
     "raw": 0,  # fourcc 0 with the FFMPEG backend = uncompressed rawvideo in AVI
 }
 R = TypeVar("R")

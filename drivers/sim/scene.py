@@ -65,7 +65,7 @@ class SceneRenderer:
         if self.style.noise_sigma > 0:
             self._noise = np.empty(self.style.width * self.style.height + _NOISE_SPARE, np.int16)
             cv2.setRNGSeed(self.style.seed)
-            cv2.randn(self._noise, 0.0, self.style.noise_sigma)
+            cv2.randn(self._noise, np.array([0.0]), np.array([self.style.noise_sigma]))
 
     @property
     def background(self) -> np.ndarray:
@@ -139,7 +139,7 @@ class SceneRenderer:
         if style.glint:
             gx = x + style.glint_offset_px[0] * cos_h - style.glint_offset_px[1] * sin_h
             gy = y + style.glint_offset_px[0] * sin_h + style.glint_offset_px[1] * cos_h
-            glint = _disk(gx, gy, int(math.ceil(style.glint_radius_px + 3)), style.glint_radius_px, 0.5,
+            glint = _disk(float(gx), float(gy), int(math.ceil(style.glint_radius_px + 3)), style.glint_radius_px, 0.5,
                           (rows, cols))
             if glint is not None:
                 window, coverage = glint

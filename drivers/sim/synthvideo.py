@@ -19,7 +19,7 @@ from labrig.drivers.errors import DriverError
 from labrig.drivers.sim.scene import SceneRenderer, SceneStyle
 
 Codec = Literal["MJPG", "FFV1", "raw", "png-seq", "tif-seq"]
-_FOURCC = {"MJPG": cv2.VideoWriter_fourcc(*"MJPG"), "FFV1": cv2.VideoWriter_fourcc(*"FFV1"), "raw": 0}
+_FOURCC = {"MJPG": cv2.VideoWriter.fourcc(*"MJPG"), "FFV1": cv2.VideoWriter.fourcc(*"FFV1"), "raw": 0}
 
 
 def write_synthetic_video(path: str | Path, poses: np.ndarray, fps: float, style: SceneStyle | None = None,

@@ -251,7 +251,9 @@ def _bad_count(result, steady: bool) -> str:  # noqa: ANN001
     if steady:
         counts = {k: int(np.sum(result.status == k)) for k in ("breakdown", "unsettled")}
         parts = [f"{n} {k}" for k, n in counts.items() if n]
-        return f"no steady speed at {' and '.join(parts)} frequencies (speed NaN, see the status column)" if parts else ""
+        if not parts:
+            return ""
+        return f"no steady speed at {' and '.join(parts)} frequencies (speed NaN, see the status column)"
     broken = int(np.sum((result.status == 1) | (result.status == 2)))
     grazing = int(np.sum(result.status == 3))
     lines = []

@@ -92,7 +92,8 @@ def analyze(
     name: str | None = typer.Option(None, "--name", help="analysis name (folder under analyses/); default: a "
                                     "timestamp for one session, archive-<hash of the options> for several"),
     px_per_mm: float | None = typer.Option(None, "--px-per-mm", help="override the bench calibration"),
-    forward: str | None = typer.Option(None, "--forward", help="override the forward direction (+x, -x, +y, -y, degrees)"),
+    forward: str | None = typer.Option(None, "--forward",
+                                       help="override the forward direction (+x, -x, +y, -y, degrees)"),
     fps: float | None = typer.Option(None, "--fps", help="override the frame rate of the videos"),
     method: str | None = typer.Option(None, "--method", help="sub-pixel method: centroid or template"),
     dot_radius: float | None = typer.Option(None, "--dot-radius", help="expected dot radius in px"),

@@ -19,17 +19,16 @@ if TYPE_CHECKING:  # the tracker (cv2, numba) loads when a video is tracked, so 
     from labrig.analysis.tracking import TrackOptions, TrackSummary
 
 
-def _numbers(text: str | None, count: int, option: str, example: str) -> tuple[float, ...] | None:
+def _numbers(text: str, count: int, option: str, example: str) -> tuple[float, ...]:
     """Parse "a,b[,c...]" with exactly `count` numbers, or raise a one-line LabrigError."""
-    if text is None:
-        return None
     parts = [p.strip() for p in text.split(",")]
     try:
         values = tuple(float(p) for p in parts)
     except ValueError:
         values = ()
     if len(values) != count or not all(math.isfinite(v) for v in values):
-        raise LabrigError(f"cannot read {option} {text!r}", f"give {count} comma-separated numbers, e.g. {option} {example}")
+        raise LabrigError(f"cannot read {option} {text!r}",
+                          f"give {count} comma-separated numbers, e.g. {option} {example}")
     return values
 
 
@@ -60,9 +59,9 @@ def _options(px_per_mm: float | None, fps: float | None, forward: str, seed: str
              window: str | None, method: str, dot_radius: float | None, dark: bool,
              calibration: Calibration | None = None, camera_height_mm: float | None = None,
              dot_height_mm: float = 0.0) -> TrackOptions:
-    seed_xy = _numbers(seed, 2, "--seed", "640,360")
-    roi_box = _numbers(roi, 4, "--roi", "400,200,480,320")
-    span = _numbers(window, 2, "--window", "0.5,2.5")
+    seed_xy = None if seed is None else _numbers(seed, 2, "--seed", "640,360")
+    roi_box = None if roi is None else _numbers(roi, 4, "--roi", "400,200,480,320")
+    span = None if window is None else _numbers(window, 2, "--window", "0.5,2.5")
     from pydantic import ValidationError
 
     from labrig.analysis.tracking import TrackOptions
@@ -112,7 +111,8 @@ def _one_line(summary: TrackSummary, out: Path) -> str:
 
 
 def track(
-    video: Path = typer.Argument(..., help="Video file (AVI/MP4/MKV), folder of TIFF/PNG frames, or Photron .cih/.cihx."),
+    video: Path = typer.Argument(
+        ..., help="Video file (AVI/MP4/MKV), folder of TIFF/PNG frames, or Photron .cih/.cihx."),
     px_per_mm: float | None = typer.Option(None, "--px-per-mm", help="Image scale; without it speeds are in px/s."),
     px_per_mm_se: float = typer.Option(0.0, "--px-per-mm-se", help="Standard uncertainty of --px-per-mm (same unit)."),
     fps: float | None = typer.Option(None, "--fps", help="Frame rate, overriding the file's."),

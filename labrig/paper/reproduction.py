@@ -5,13 +5,16 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 from labrig.analysis.model.equilibrium import equilibrium_deflection
 from labrig.paper import examples, theory
 from labrig.paper.calibration import RobotCalibration, calibrate
 from labrig.paper.findings import Findings, load_findings
 from labrig.robot import load_robot
+
+if TYPE_CHECKING:
+    from labrig.analysis.model.steady import SteadyState
 
 Status = Literal["reproduced", "differs", "not reproduced", "reproduced with a stated start"]
 ROBOTS = ("60deg", "45deg")
@@ -44,7 +47,7 @@ class Reproduction:
     nominal: dict[str, theory.SweepFeatures]
     stated: dict[str, tuple[theory.SweepFeatures, dict[str, float]]]
     calibrations: dict[str, RobotCalibration]
-    steady: dict[str, object] = field(default_factory=dict)
+    steady: dict[str, SteadyState] = field(default_factory=dict)
     rows: list[Row] = field(default_factory=list)
 
 
@@ -80,13 +83,10 @@ def reproduce(progress: Callable[[str], None] | None = None) -> Reproduction:
     return result
 
 
-def _steady_states(r: Reproduction) -> dict[str, object]:
-    """The steady state at each robot's forward peak, when the model offers one (`steady_state`)."""
-    try:
-        from labrig.analysis.model import Drive, steady_state  # type: ignore[attr-defined]
-    except ImportError:
-        return {}
-    out: dict[str, object] = {}
+def _steady_states(r: Reproduction) -> dict[str, SteadyState]:
+    """The steady state at each robot's forward peak (`steady_state`)."""
+    from labrig.analysis.model import Drive, steady_state
+    out: dict[str, SteadyState] = {}
     for name in ROBOTS:
         prof = load_robot(name)
         freq = r.nominal[name].forward_peak_hz
@@ -177,7 +177,8 @@ def _resonance_rows(r: Reproduction) -> list[Row]:
                 f"{value:.{d}f} rad/s (printed formula); {exact:.{d}f} exact linearisation",
                 _match(value, paper, d),
                 "The paper prints 'Hz' but the values are rad/s. Its printed formula gives the printed number; the "
-                f"exact linearisation of its own slip equation gives {exact:.{d}f} ({100 * (exact / value - 1):+.2f} %)."))
+                f"exact linearisation of its own slip equation gives {exact:.{d}f} "
+                f"({100 * (exact / value - 1):+.2f} %)."))
     rows.append(Row("resonance pair (mu_s = 0)", f"mu_k = {non.mu_k}: response", "non-resonant, bounded",
                     f"y in [{non.y_min:.4f}, {non.y_max:.4f}] m for 20 s, inside the slip equilibria "
                     f"[{non.y_bar_p:.4f}, {non.y_bar_n:.4f}]" if non.breakdown_s is None else
@@ -196,11 +197,12 @@ def _sweep_rows(r: Reproduction) -> list[Row]:
     for name in ROBOTS:
         stated, freqs = r.stated[name]
         top = max(freqs.values())
+        backward = ("no backward band" if math.isnan(stated.backward_peak_hz)
+                    else "backward at " + _khz(stated.backward_peak_hz))
         rows.append(Row("theoretical sweep", f"{name}, stated kappa = {r.findings.sweep.stated_kappa} N m/rad",
                         "forward peak near f_y, backward band above it",
                         f"all resonances below {top / 1e3:.1f} kHz; forward peak at the sweep's edge "
-                        f"{stated.forward_peak_hz / 1e3:.0f} kHz, "
-                        f"{'no backward band' if math.isnan(stated.backward_peak_hz) else 'backward at ' + _khz(stated.backward_peak_hz)}",
+                        f"{stated.forward_peak_hz / 1e3:.0f} kHz, {backward}",
                         "not reproduced",
                         "With the stated kappa every resonance lies at 1-3.4 kHz, below the sweep. The supplement's "
                         "sqrt(kappa/(m R^2)) ~ 1.14e5 1/s implies kappa = 25.58 N m/rad (256x), the profiles' value."))
@@ -224,12 +226,10 @@ def _steady_row(r: Reproduction, name: str) -> Row:
     state = r.steady.get(name)
     if state is None:
         return Row("theoretical sweep", item, "(the paper shows only the 2-ms value)",
-                   "steady state not available in this build", "differs",
-                   "The 2-ms speed is a transient (docs/model.md); labrig's model lacks steady_state here.")
-    status = getattr(state, "status", "?")
-    speed = getattr(state, "speed", math.nan)
-    text = (f"steady {speed * 1e3:+.1f} mm/s" if status == "steady" else
-            f"{status}" + (f" at {state.breakdown_at * 1e3:.1f} ms" if getattr(state, "breakdown_at", None) else ""))
+                   "steady state not computed", "differs",
+                   "The 2-ms speed is a transient (docs/model.md).")
+    text = (f"steady {state.speed * 1e3:+.1f} mm/s" if state.status == "steady" else
+            f"{state.status}" + (f" at {state.breakdown_at * 1e3:.1f} ms" if state.breakdown_at else ""))
     return Row("theoretical sweep", item, "(the paper shows only the 2-ms value)",
                f"2-ms {r.nominal[name].forward_peak_mm_s:+.1f} mm/s; {text}", "differs",
                "Undamped, the paper's 2-ms speed is a transient, not the robot's steady speed.")

@@ -37,9 +37,11 @@ def figure(data: bytes, mime: str, alt: str, caption: str, figure_id: str) -> st
 
 
 Cell = str | tuple[str, str]  # text, or (text, css class)
+#: What a row's cells are inferred as where texts and (text, class) pairs mix in one list literal.
+AnyCell = Cell | Sequence[str]
 
 
-def table(headers: Sequence[str], rows: Iterable[Sequence[Cell]], table_id: str | None = None,
+def table(headers: Sequence[str], rows: Iterable[Sequence[AnyCell]], table_id: str | None = None,
           caption: str | None = None) -> str:
     """A plain table; a cell given as (text, class) gets that class (e.g. 'num' for right-aligned numbers)."""
     head = "".join(f"<th>{esc(h)}</th>" for h in headers)
@@ -49,10 +51,12 @@ def table(headers: Sequence[str], rows: Iterable[Sequence[Cell]], table_id: str 
     return f"<table{ident}>{cap}<thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
 
 
-def _cell(cell: Cell) -> str:
+def _cell(cell: AnyCell) -> str:
     if isinstance(cell, tuple):
         text, cls = cell
         return f'<td class="{esc(cls)}">{esc(text)}</td>'
+    if not isinstance(cell, str):
+        raise TypeError(f"a table cell is a text or a (text, class) pair, not {cell!r}")
     return f"<td>{esc(cell)}</td>"
 
 

@@ -118,7 +118,8 @@ def load_view(session: Session) -> SessionView:
     return SessionView(
         session=session, manifest=manifest, profile=profile, curve=curve, nominal=nominal,
         predicted_regions=predicted_regions, measured_regions=measured_regions, comparison=comparison,
-        residuals=residuals, resonances_hz=resonances(profile.params).frequencies_hz(), steady=_steady_view(session, curve),
+        residuals=residuals, resonances_hz=resonances(profile.params).frequencies_hz(),
+        steady=_steady_view(session, curve),
         fits=fits, unreadable_fits=unreadable,
         steps=_steps(session),
     )

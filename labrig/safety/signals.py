@@ -87,8 +87,8 @@ def termination_guard() -> Iterator[None]:
     finally:
         _state.installed -= 1
         if _state.installed == 0:
-            for signum, previous in _state.previous.items():
-                signal.signal(signum, previous if previous is not None else signal.SIG_DFL)
+            for caught, previous in _state.previous.items():
+                signal.signal(caught, previous if previous is not None else signal.SIG_DFL)
             _state.previous.clear()
 
 

@@ -167,7 +167,7 @@ def _check_manifest(folder: Path, repair: bool) -> list[Finding]:
             (folder / MANIFEST).replace(damaged)
         write_text_atomic(folder / MANIFEST, copy.read_text(encoding="utf-8"))
         finding.repaired = True
-        finding.repair += f" (the damaged file kept as {damaged.name})"
+        finding.repair = f"{finding.repair or 'restored'} (the damaged file kept as {damaged.name})"
     return [finding]
 
 

@@ -15,6 +15,7 @@ from labrig.drivers.sim.emulator33220a import Emulator33220A
 from labrig.drivers.sim.scene import SceneRenderer, SceneStyle
 from labrig.drivers.sim.scpi_server import SCPIServer
 from labrig.simworld.robot import SimRobot
+from labrig.surroundings import Ask
 
 #: Where the robot is put down, as a fraction of the frame width (it may walk either way).
 START_FRACTION = 0.5
@@ -117,7 +118,7 @@ class SimWorld:
     def wait(self, seconds: float) -> None:
         self.camera.advance(seconds)
 
-    def put_back(self, ask: Callable[[str], None], message: str, always_ask: bool) -> None:
+    def put_back(self, ask: Ask, message: str, always_ask: bool) -> None:
         """The sim bench's "operator" always puts the robot back; with `always_ask` it also asks the real one."""
         if always_ask:
             ask(message)

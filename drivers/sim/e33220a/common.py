@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from labrig.drivers.sim.e33220a import memory, trigger
 from labrig.drivers.sim.e33220a.core import ESR_OPC, Core
-from labrig.drivers.sim.e33220a.spec import Handler, action, answer, event_register, flag, no_params, register
+from labrig.drivers.sim.e33220a.spec import Handlers, action, answer, event_register, flag, no_params, register
 from labrig.drivers.sim.e33220a.state import Settings
 
 #: How long *OPC?/*WAI wait at most for a burst under way (the client would time out anyway).
@@ -48,7 +48,7 @@ def get_opc(inst: Core, params: list[str]) -> str:
 
 
 #: Common command -> its handlers ("set" for the command, "get" for the query), as a tree node takes them.
-COMMON: dict[str, dict[str, Handler]] = {
+COMMON: dict[str, Handlers] = {
     "*IDN": {"get": answer(lambda inst: f"{inst.identity}")}, "*RST": {"set": reset}, "*CLS": {"set": clear_status},
     "*OPC": {"set": set_opc, "get": get_opc}, "*WAI": {"set": action(wait_pending)},
     "*ESE": register("ese", 255), "*ESR": {"get": event_register("esr")},

@@ -52,6 +52,14 @@ class ErrorQueue:
 class Core:
     """State shared by all subsystems; handlers receive it as `inst`."""
 
+    state: Settings
+    errors: ErrorQueue
+
+    @property
+    def identity(self) -> str:
+        """The `*IDN?` reply; the emulator names its unit."""
+        raise NotImplementedError
+
     def __init__(self, clock: Callable[[], float], attached_load_ohm: float) -> None:
         self.clock = clock
         self.sleep: Callable[[float], None] = time.sleep

@@ -70,7 +70,7 @@ class Session:
     def __init__(self, emulator: Emulator33220A, controller: bool) -> None:
         self.emulator = emulator
         self.controller = controller
-        self.errors = emulator.errors if controller else ErrorQueue()
+        self.errors: ErrorQueue = emulator.errors if controller else ErrorQueue()
         self._unread: str | None = None
 
     def handle(self, line: str) -> str | None:
@@ -127,7 +127,8 @@ class Emulator33220A(Core):
         return self._controller if controller else Session(self, controller=False)
 
     def queue_error_in(self, session: Session, code: int) -> None:
-        saved, self.errors = self.errors, session.errors
+        saved = self.errors
+        self.errors = session.errors
         try:
             self.queue_error(code)
         finally:
@@ -136,7 +137,8 @@ class Emulator33220A(Core):
     def execute(self, line: str, session: Session) -> str | None:
         with self.lock:
             before = (id(self.state), self.state.version(), self.attached_load_ohm_value)
-            saved, self.errors = self.errors, session.errors
+            saved = self.errors
+            self.errors = session.errors
             try:
                 replies = self._execute_message(line, session.controller)
             finally:
@@ -243,7 +245,7 @@ class Emulator33220A(Core):
         header, params = split_header(command)
         query = header.endswith("?")
         entry = COMMON.get(upper(header[:-1] if query else header))
-        handler = None if entry is None else entry.get("get" if query else "set")
+        handler = None if entry is None else (entry.get("get") if query else entry.get("set"))
         if handler is None:
             raise CommandError(-113)
         if not query and not controller:

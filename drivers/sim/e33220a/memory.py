@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import re
 import struct
+from collections.abc import Sequence
 
 from labrig.drivers.sim.e33220a.core import (
     BUILT_IN_ARBS,
@@ -118,6 +119,7 @@ def data_float(inst: Core, params: list[str]) -> None:
 def data_dac(inst: Core, params: list[str]) -> None:
     """DATA:DAC VOLATILE, <binary block> | <n1>, <n2>, …: integers from -8191 to +8191."""
     rest = _target(params)
+    codes: Sequence[float]
     if len(rest) == 1 and rest[0].startswith("#"):
         codes = _block_codes(rest[0], inst.state.system.byte_order)
     else:

@@ -23,7 +23,8 @@ from labrig.drivers.sim.e33220a.parsing import (
     number,
 )
 from labrig.drivers.sim.e33220a.spec import (
-    Handler,
+    Bound,
+    Handlers,
     Node,
     choice,
     flag,
@@ -64,9 +65,9 @@ def mode_switch(mode: str):
     return {"set": set_state, "get": get_state}
 
 
-def _modulation(keyword: str, group: str, spec: tuple[str, dict, object, object, float],
+def _modulation(keyword: str, group: str, spec: tuple[str, dict[str, float], Bound, Bound, float],
                 rate_range: tuple[float, float], rate_default: float, rate_keyword: str = "FREQuency",
-                extra: tuple[Node, ...] = (), amount: dict[str, Handler] | None = None) -> Node:
+                extra: tuple[Node, ...] = (), amount: Handlers | None = None) -> Node:
     """The node of one modulation subsystem (its amount, internal shape/rate, source and state)."""
     amount_keyword, units, low, high, default = spec
     handlers = amount or numeric(f"{group}.amount", units, low, high, default)
@@ -188,7 +189,7 @@ def check_infinite(inst: Core) -> None:
 
 
 def angle(path_group: str, field_name: str, low_deg: float, high_deg: float,
-          default_deg: float) -> dict[str, Handler]:
+          default_deg: float) -> Handlers:
     """`set`/`get` handlers for an angle stored in degrees and exchanged in the UNIT:ANGL unit."""
     def scale(inst: Core) -> float:
         return math.pi / 180 if inst.state.system.angle_unit == "RAD" else 1.0

@@ -20,6 +20,7 @@ from labrig.drivers.sim.e33220a.parsing import (
     upper,
 )
 from labrig.drivers.sim.e33220a.spec import (
+    Handlers,
     Node,
     choice,
     flag,
@@ -383,5 +384,5 @@ FUNCTION = Node("FUNCtion", set=set_function, get=get_function, children=(
     Node("USER", set=set_user, get=get_user),
 ))
 
-FREQUENCY_NODE_HANDLERS = {"set": set_frequency, "get": get_frequency}
+FREQUENCY_NODE_HANDLERS: Handlers = {"set": set_frequency, "get": get_frequency}
 PULSE = Node("PULSe", children=(Node("PERiod", set=set_pulse_period, get=get_pulse_period),))

@@ -11,7 +11,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from operator import attrgetter
-from typing import TYPE_CHECKING, Union
+from typing import TYPE_CHECKING, Literal, TypedDict, overload
 
 from labrig.drivers.sim.e33220a.parsing import (
     MNEMONIC,
@@ -30,7 +30,14 @@ if TYPE_CHECKING:
     from labrig.drivers.sim.e33220a.core import Core
 
 Handler = Callable[["Core", list[str]], str | None]
-Bound = Union[float, Callable[["Core"], float]]
+Bound = float | Callable[["Core"], float]
+
+
+class Handlers(TypedDict, total=False):
+    """The `set`/`get` handlers a factory makes for one node (spread into `Node(...)`)."""
+
+    set: Handler
+    get: Handler
 
 
 @dataclass(frozen=True)
@@ -78,6 +85,10 @@ def resolve(node: Node, tokens: list[str]) -> list[tuple[Node, bool]] | None:
 
 # ----- parameter helpers used by every subsystem -------------------------------------------------
 
+@overload
+def single(params: list[str], required: Literal[True] = True) -> str: ...
+@overload
+def single(params: list[str], required: bool) -> str | None: ...
 def single(params: list[str], required: bool = True) -> str | None:
     """The one parameter of a command (-108 for more, -109 if required and missing)."""
     if len(params) > 1:
@@ -145,7 +156,7 @@ def _setter_of(path: str) -> Callable[[object, object], None]:
 
 def numeric(path: str, units: dict[str, float], low: Bound, high: Bound, default: Bound, *,
             digits: int | None = None, integer: bool = False, after: Callable[[Core], None] | None = None,
-            allow_inf: bool = False) -> dict[str, Handler]:
+            allow_inf: bool = False) -> Handlers:
     """`set`/`get` handlers for a numeric field of the settings (`path` like `burst.period_s`)."""
     read, write = attrgetter(path), _setter_of(path)
 
@@ -175,7 +186,7 @@ def numeric(path: str, units: dict[str, float], low: Bound, high: Bound, default
 
 
 def choice(path: str, options: tuple[str, ...], *, after: Callable[[Core], None] | None = None,
-           ) -> dict[str, Handler]:
+           ) -> Handlers:
     """`set`/`get` handlers for a keyword field; the query answers the short form."""
     read, write = attrgetter(path), _setter_of(path)
 
@@ -196,7 +207,7 @@ def _holder(inst: Core, core: bool) -> object:
     return inst if core else inst.state
 
 
-def flag(path: str, *, after: Callable[[Core], None] | None = None, core: bool = False) -> dict[str, Handler]:
+def flag(path: str, *, after: Callable[[Core], None] | None = None, core: bool = False) -> Handlers:
     """`set`/`get` handlers for an ON/OFF field; the query answers 0 or 1."""
     read, write = attrgetter(path), _setter_of(path)
 
@@ -212,7 +223,7 @@ def flag(path: str, *, after: Callable[[Core], None] | None = None, core: bool =
     return {"set": set_value, "get": get_value}
 
 
-def register(attr: str, maximum: int, *, mask: int = -1) -> dict[str, Handler]:
+def register(attr: str, maximum: int, *, mask: int = -1) -> Handlers:
     """`set`/`get` handlers for an enable register of the core (0..maximum, -222 outside; `mask` drops bits)."""
     def set_value(inst: Core, params: list[str]) -> None:
         text = single(params)
