@@ -365,6 +365,10 @@ def _read_bench_text(name_or_path: str) -> tuple[str, str]:
     if name_or_path in BUILTIN_BENCHES:
         return resources.files("labrig.bench_files").joinpath(f"{name_or_path}.toml").read_text(), name_or_path
     path = Path(name_or_path)
+    if path.is_dir():
+        raise ConfigError(f"bench file {name_or_path!r} is a folder, not a file",
+                          "give the path of a .toml bench file inside it, or a built-in bench "
+                          f"({', '.join(BUILTIN_BENCHES)})")
     if not path.is_file() and (path.suffix.lower() == ".toml" or "/" in name_or_path):
         raise ConfigError(f"no such file: bench file {name_or_path!r}",
                           f"check the path, or use a built-in bench ({', '.join(BUILTIN_BENCHES)})")

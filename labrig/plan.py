@@ -30,6 +30,17 @@ def step_id(run: int, freq_hz: float) -> str:
     return f"r{run:02d}_{whole:07d}Hz" + (f"{frac:03d}" if frac else "")
 
 
+def grid_problem(start_hz: float, stop_hz: float, step_hz: float) -> str | None:
+    """What is wrong with a start/stop/step grid, or None: a step wider than a non-empty range would plan the start
+    alone, which is never what a range was given for."""
+    if stop_hz < start_hz:
+        return f"stop ({stop_hz:g} Hz) is below start ({start_hz:g} Hz)"
+    if stop_hz > start_hz and step_hz > stop_hz - start_hz + 1e-9 * step_hz:
+        return (f"the step ({step_hz:g} Hz) is wider than the range {start_hz:g}-{stop_hz:g} Hz, so only "
+                f"{start_hz:g} Hz would be planned; give a step no wider than the range (or --stop = --start)")
+    return None
+
+
 class SweepPlan(BaseModel):
     """A stepped-sine sweep repeated `repeats` times; defaults are the paper's protocol."""
 
@@ -47,8 +58,9 @@ class SweepPlan(BaseModel):
 
     @model_validator(mode="after")
     def _range(self) -> SweepPlan:
-        if self.stop_hz < self.start_hz:
-            raise ValueError(f"stop ({self.stop_hz:g} Hz) is below start ({self.start_hz:g} Hz)")
+        problem = grid_problem(self.start_hz, self.stop_hz, self.step_hz)
+        if problem is not None:
+            raise ValueError(problem)
         if self.n_frequencies > 100_000:
             raise ValueError(f"{self.n_frequencies} frequencies per repeat is more than 100000")
         return self

@@ -81,6 +81,8 @@ def parse_vary(text: str) -> Vary:
     try:
         parts = raw.split(":")
         if len(parts) == 3:
+            if not parts[2].strip().isdigit():
+                raise ValueError(f"COUNT {parts[2].strip()!r} is not a whole number")
             count = int(parts[2])
             if count < 1:
                 raise ValueError("COUNT must be at least 1")

@@ -63,8 +63,8 @@ def test_seed_selects_the_dot(labrig, video: Path, tmp_path: Path, capsys) -> No
 
 @pytest.mark.parametrize("args, message", [
     (["--seed", "1,2,3"], "cannot read --seed"),
-    (["--forward", "sideways"], "invalid forward"),
-    (["--px-per-mm", "-3"], "invalid px_per_mm"),
+    (["--forward", "sideways"], "invalid --forward"),
+    (["--px-per-mm", "-3"], "invalid --px-per-mm"),
 ])
 def test_bad_options_are_one_line_errors(labrig, video: Path, capsys, args: list[str], message: str) -> None:  # type: ignore[no-untyped-def]
     code = labrig(["track", str(video), *args])

@@ -19,7 +19,17 @@ class RobotParams(BaseModel):
     mu_s: float = Field(ge=0, description="static friction coefficient")
     mu_k: float = Field(ge=0, description="kinetic friction coefficient")
     g: float = Field(default=9.8, gt=0, description="gravity in m/s²")
-    damping: float = Field(default=0.0, ge=0, description="joint damping zeta in N·m·s/rad")
+    damping: float = Field(default=0.0, ge=0,
+                           description="torsional damping coefficient zeta of the leg joint in N·m·s/rad")
+
+    def doubts(self) -> list[str]:
+        """Parameter choices the model computes but a researcher would want to hear about (one line each)."""
+        found = []
+        if self.mu_k > self.mu_s:
+            found.append(f"mu_k {self.mu_k:g} is above mu_s {self.mu_s:g}: kinetic friction above static friction is "
+                         "not the dry friction the paper models (a slip would need more force to go on than to "
+                         "start); the model runs it, but check the values")
+        return found
 
     @model_validator(mode="after")
     def _backward_slip_is_defined(self) -> RobotParams:

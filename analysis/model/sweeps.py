@@ -271,9 +271,10 @@ def run_chunks(work: Callable[[np.ndarray], np.ndarray], items: np.ndarray, widt
 
 
 def _chunk_for(count: int, processes: int, executor: Executor | None, size: int) -> int:
-    """Chunk size: CHUNK_SIZE, or small enough that every local worker gets a chunk."""
+    """Chunk size: CHUNK_SIZE, or smaller so that every local worker gets a chunk. Never larger: a running chunk is
+    not interrupted, so its size bounds how long Ctrl-C waits (and how often progress moves)."""
     if executor is None and processes > 1:
-        return max(1, min(size, math.ceil(count / processes)))
+        return max(1, min(size, CHUNK_SIZE, math.ceil(count / processes)))
     return size
 
 

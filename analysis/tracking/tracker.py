@@ -288,6 +288,7 @@ class DotTracker:
 
     def _acquire(self, frame: np.ndarray) -> Fix:
         opts = self.options
+        _check_inside(frame, opts.roi, opts.seed)
         if opts.seed is not None and self._last is None:
             radius = opts.dot_radius_px or 8.0
             return self._try_acquire_at(frame, opts.seed[0], opts.seed[1], max(24, int(3 * radius + 8)))
@@ -408,3 +409,17 @@ def _parabola_peak(left: float, centre: float, right: float) -> float:
     if denominator >= 0:
         return 0.0
     return float(np.clip(0.5 * (left - right) / denominator, -0.5, 0.5))
+
+
+def _check_inside(frame: np.ndarray, roi: tuple[int, int, int, int] | None,
+                  seed: tuple[float, float] | None) -> None:
+    """A region of interest or seed point off the frame is the user's slip, not a lost dot: say so."""
+    height, width = frame.shape[:2]
+    if roi is not None:
+        x, y, w, h = roi
+        if w <= 0 or h <= 0 or x >= width or y >= height or x + w <= 0 or y + h <= 0:
+            raise AnalysisError(f"the ROI {x},{y},{w},{h} (x, y, width, height) lies outside the {width}×{height} "
+                                f"frame; give one inside it, e.g. --roi 0,0,{width},{height}")
+    if seed is not None and not (0 <= seed[0] < width and 0 <= seed[1] < height):
+        raise AnalysisError(f"the seed point {seed[0]:g},{seed[1]:g} lies outside the {width}×{height} frame; "
+                            "give the dot's pixel position in the first frame")

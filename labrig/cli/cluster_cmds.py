@@ -7,7 +7,7 @@ from pathlib import Path
 
 import typer
 
-from labrig.cli.common import console, hz, seconds, volts
+from labrig.cli.common import console, hz, on_interrupt, seconds, volts
 from labrig.errors import ConfigError
 from labrig.executor import SCHEDULER_FILE_HELP, SCHEDULER_HELP
 
@@ -40,7 +40,8 @@ def study(
     normal: str = typer.Option("signed", "--normal", help="signed, abs or unilateral (see labrig predict)."),
     steady: bool = typer.Option(False, "--steady", help="steady-state speeds instead of the paper's 2-ms transient"),
     max_duration: str = typer.Option("100ms", "--max-duration", help="Longest run per frequency with --steady."),
-    chunk: int = typer.Option(0, "--chunk", help="parameter sets per task [default: about 2000 frequency points]"),
+    chunk: int | None = typer.Option(None, "--chunk", min=1,
+                                     help="parameter sets per task [default: about 2000 frequency points]"),
     scheduler: str = scheduler_option(),
     scheduler_file: Path | None = scheduler_file_option(),
     out: Path = typer.Option(..., "--out", help="tidy CSV (one row per parameter set and frequency); the summary "
@@ -48,6 +49,8 @@ def study(
     plot: Path | None = typer.Option(None, "--plot", help="draw maps of the summary to this PNG"),
 ) -> None:
     """Model sweeps over every combination of --vary values; an interrupted study resumes from its chunks."""
+    on_interrupt(f"study stopped; every finished chunk is kept in {out}.parts/: run the same command again to "
+                 "resume from there")
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     from labrig.analysis.model.sweeps import default_processes
@@ -56,12 +59,10 @@ def study(
     from labrig.study import StudySpec, parse_vary, run_study, summary_path
 
     normal = model_normal(normal)  # the one list of contact laws the CLI knows (checked against laws.LAWS)
-    if chunk < 0:
-        raise ConfigError(f"--chunk {chunk} is negative", "give a number of parameter sets per task, or 0")
     where = parse_scheduler(scheduler, scheduler_file)
     spec = StudySpec(robot=robot, sets=list(sets), vary=[parse_vary(v) for v in vary],
                      freq_hz=_grid(start, stop, step), volts=volts(drive_volts, "--volts"), normal=normal,
-                     steady=steady, max_duration_s=seconds(max_duration, "--max-duration"), chunk=chunk)
+                     steady=steady, max_duration_s=seconds(max_duration, "--max-duration"), chunk=chunk or 0)
     if out.suffix.lower() != ".csv":
         raise ConfigError(f"--out {out} is not a .csv file", "give a path ending in .csv")
     out.parent.mkdir(parents=True, exist_ok=True)

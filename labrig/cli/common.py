@@ -6,6 +6,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from rich.console import Console
+from rich.markup import escape
 
 from labrig.analysis.errors import AnalysisError
 from labrig.drivers.errors import DriverError
@@ -15,8 +16,47 @@ from labrig.units import parse_quantity, plural  # noqa: F401 - plural is shared
 if TYPE_CHECKING:
     from labrig.session.store import Session
 
-console = Console(soft_wrap=True)
-err_console = Console(stderr=True)
+console = Console(soft_wrap=True, emoji=False)  # ":b:" in a user's value is text, never an emoji
+err_console = Console(stderr=True, emoji=False)
+
+
+def warn_doubts(params: object) -> None:
+    """Print a robot's doubtful-but-computable parameter choices (`RobotParams.doubts`) as warnings."""
+    for doubt in getattr(params, "doubts", lambda: [])():
+        err_console.print(f"[yellow]warning:[/] {escape(doubt)}", highlight=False, soft_wrap=True)
+
+
+class _Interrupt:
+    """What the running command says when Ctrl-C lands: what was kept and how to go on (`on_interrupt`)."""
+
+    note: str | None = None
+    said: bool = False
+
+
+def on_interrupt(note: str) -> None:
+    """Register the line this command prints the moment Ctrl-C lands (what was kept, how to continue); the CLI's
+    entry point prints it if the handler could not (and exits 130). A sweep's own signal guard takes over while it
+    runs, so this is for commands that drive no hardware."""
+    import signal
+    import threading
+
+    _Interrupt.note, _Interrupt.said = note, False
+    if threading.current_thread() is not threading.main_thread():
+        return
+
+    def handler(signum: int, frame: object) -> None:
+        say_interrupted()
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGINT, handler)
+
+
+def say_interrupted() -> None:
+    """Print the registered Ctrl-C line once (nothing when no command registered one)."""
+    if _Interrupt.note is not None and not _Interrupt.said:
+        _Interrupt.said = True
+        err_console.print(f"[bold yellow]interrupted:[/] {escape(_Interrupt.note)}", highlight=False, soft_wrap=True)
+
 
 #: Exceptions that mean "the user can fix this": printed as one line, exit code 2, no traceback.
 USER_ERRORS: tuple[type[Exception], ...] = (LabrigError, DriverError, AnalysisError)

@@ -82,6 +82,22 @@ def _arm(server: SCPIServer, emulator: Emulator33220A, plan: FaultPlan) -> list[
     return timers
 
 
+def _listen_fix(host: str, exc: OSError) -> str:
+    """The advice for a failed listen: a bad or foreign --host is not cured by another port."""
+    import errno
+    import socket
+
+    try:
+        socket.getaddrinfo(host, None)
+    except (socket.gaierror, UnicodeError):
+        return f"--host {host!r} is not an address or a known name: give one of this machine's, e.g. 127.0.0.1"
+    if exc.errno == errno.EADDRNOTAVAIL:
+        return f"--host {host} is not an address of this machine: give one of its own, e.g. 127.0.0.1"
+    if exc.errno in (errno.EACCES, errno.EPERM):
+        return "ports below 1024 need privileges: choose another --port (or --port 0 for any free one)"
+    return "choose another --port (or --port 0 for any free one)"
+
+
 @emulate_app.command("33220a")
 def emulate_33220a(
     port: int = typer.Option(5025, "--port", min=0, max=65535, help="TCP port (0: any free port)"),
@@ -95,8 +111,7 @@ def emulate_33220a(
     try:
         server.start()
     except OSError as exc:
-        raise LabrigError(f"cannot listen on {host}:{port} ({exc.strerror or exc})",
-                          "choose another --port (or --port 0 for any free one)") from None
+        raise LabrigError(f"cannot listen on {host}:{port} ({exc.strerror or exc})", _listen_fix(host, exc)) from None
     timers = _arm(server, emulator, plan)
     console.print(f"simulated 33220A (no hardware) serving on {server.resource}", highlight=False)
     console.print(f"resource: {server.resource}", highlight=False, soft_wrap=True)

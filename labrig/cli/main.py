@@ -9,7 +9,7 @@ import typer
 from rich.markup import escape
 
 from labrig import __version__
-from labrig.cli.common import USER_ERRORS, err_console
+from labrig.cli.common import USER_ERRORS, _Interrupt, err_console, say_interrupted
 
 app = typer.Typer(
     name="labrig",
@@ -74,11 +74,22 @@ def _name_arguments(command) -> None:  # noqa: ANN001 - a click command of any k
         _name_arguments(sub)
 
 
+def quiet_third_party_logs() -> None:
+    """OpenCV's and FFmpeg's own stderr lines ("[ WARN:0@…]", "[mjpeg @ 0x…] overread 8") would come before and
+    between labrig's messages; labrig checks videos itself (frame counts against headers, decodable frames) and
+    names what is wrong in its own line. Set before cv2 is imported; a user's own setting wins (for debugging)."""
+    import os
+
+    os.environ.setdefault("OPENCV_LOG_LEVEL", "ERROR")
+    os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")  # AV_LOG_QUIET
+
+
 def run(argv: list[str] | None = None) -> int:
     """Run the CLI with `argv` and return its exit code; user errors print one line and give 2."""
     if (sys.argv[1:] if argv is None else argv) == ["--version"]:  # answered before any command module loads
         typer.echo(f"labrig {__version__}")
         return 0
+    quiet_third_party_logs()
     _register()
     command = typer.main.get_command(app)
     _name_arguments(command)
@@ -86,6 +97,11 @@ def run(argv: list[str] | None = None) -> int:
         command(args=argv, prog_name="labrig")  # standalone: usage errors print themselves and exit 2
     except SystemExit as exc:
         return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+    except KeyboardInterrupt:
+        if _Interrupt.note is None:
+            raise
+        say_interrupted()
+        return 130
     except USER_ERRORS as exc:
         err_console.print(f"[bold red]error:[/] {escape(str(exc))}", highlight=False, soft_wrap=True)
         return 2

@@ -13,7 +13,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from labrig.cli.cluster_cmds import scheduler_file_option, scheduler_option
-from labrig.cli.common import console, hz, seconds, volts
+from labrig.cli.common import console, hz, on_interrupt, seconds, volts, warn_doubts
 from labrig.errors import LabrigError
 
 if TYPE_CHECKING:  # heavy imports wait until a command runs, so --help starts fast
@@ -32,7 +32,9 @@ _NORMAL_HELP = "signed (paper: bilateral contact), abs (|N| in friction) or unil
 def _robot(name: str, sets: list[str]) -> RobotProfile:
     from labrig.robot import load_robot
 
-    return load_robot(name, sets)
+    profile = load_robot(name, sets)
+    warn_doubts(profile.params)
+    return profile
 
 
 def _normal(value: str) -> str:
@@ -115,9 +117,15 @@ def info(
 
 # --- predict -------------------------------------------------------------------------------------------------
 def _grid(start: float, stop: float, step: float) -> np.ndarray:
+    from labrig.plan import grid_problem
+
     if not (start > 0 and stop >= start and step > 0):
         raise LabrigError(f"bad frequency range {start:g}..{stop:g} Hz step {step:g} Hz",
                           "give 0 < --start <= --stop and --step > 0, e.g. --start 10k --stop 100k --step 1k")
+    problem = grid_problem(start, stop, step)
+    if problem is not None:
+        head, _, fix = problem.partition("; ")
+        raise LabrigError(head, fix.replace("give a step", "give a --step"))
     count = int(math.floor((stop - start) / step + 1e-9)) + 1
     if count > 2_000_000:
         raise LabrigError(f"{count} frequencies is too many", "use a coarser --step or a narrower range")
@@ -198,6 +206,8 @@ def predict(
     scheduler_file: Path | None = scheduler_file_option(),
 ) -> None:
     """Predict mean speed against drive frequency: the paper's 2-ms transient (default) or the steady state."""
+    on_interrupt("predict stopped; nothing was written (--out and --plot are written at the end): run it again, "
+                 "or narrow the range")
     from labrig.analysis.model import resonances, steady_sweep, sweep_details
     from labrig.executor import open_executor, parse_scheduler
 
@@ -302,6 +312,7 @@ def simulate(
     plot: Path | None = typer.Option(None, "--plot", help="Draw time traces and phase portraits to this PNG."),
 ) -> None:
     """Run the accurate reference integrator at one frequency; report speed, switches and diagnostics."""
+    on_interrupt("simulate stopped; nothing was written: run it again, or shorten --duration")
     from labrig.analysis.model import Drive
     from labrig.analysis.model import simulate as run_model
     from labrig.analysis.model.reference import ModelBreakdown

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from labrig.cli.common import console
+from labrig.cli.common import console, on_interrupt
 
 
 def paper(
@@ -16,6 +16,7 @@ def paper(
                                                                    "(docs/paper.md is made this way)"),
 ) -> None:
     """Rerun the paper's examples and sweeps; one self-contained page with every figure and number (~1 min)."""
+    on_interrupt("paper stopped; nothing was written: run it again")
     from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
 
     from labrig.atomic import write_text_atomic

@@ -9,7 +9,7 @@ import typer
 from rich.table import Table
 
 from labrig.cli.cluster_cmds import scheduler_file_option, scheduler_option
-from labrig.cli.common import SESSION_HELP, console, hz
+from labrig.cli.common import SESSION_HELP, console, hz, on_interrupt
 from labrig.errors import LabrigError
 
 FIT_PARAMS = ("kappa", "amplitude", "damping", "mu_k", "mu_s")
@@ -27,6 +27,7 @@ def report(
                                 "predictions-steady.csv; the report shows it beside the paper's 2-ms transient"),
 ) -> None:
     """Write a self-contained HTML report: measured speed against the model, regions, peaks, fits, provenance."""
+    on_interrupt("report stopped; no report was written and the sessions are untouched: run it again")
     from labrig.report import build_report
     from labrig.session.find import resolve_session
 
@@ -71,6 +72,7 @@ def fit(
     scheduler_file: Path | None = scheduler_file_option(),
 ) -> None:
     """Fit model parameters to the measured speeds, with uncertainties; stored under analyses/<name>/."""
+    on_interrupt("fit stopped; no fit was stored and the session is untouched: run it again")
     from labrig.executor import open_executor, parse_scheduler
     from labrig.report import fit_session
     from labrig.report import format as fmt

@@ -10,7 +10,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from labrig.cli.cluster_cmds import scheduler_file_option, scheduler_option
-from labrig.cli.common import SESSION_HELP, SESSIONS_DIR_HELP, console, open_session, plural
+from labrig.cli.common import SESSION_HELP, SESSIONS_DIR_HELP, console, on_interrupt, open_session, plural
 from labrig.errors import ConfigError
 from labrig.validation import one_line
 
@@ -19,12 +19,21 @@ sessions_app = typer.Typer(help="List, inspect and check sessions.", no_args_is_
 
 @sessions_app.command("list")
 def sessions_list(
-    sessions_dir: Path = typer.Option(Path("sessions"), "--sessions-dir", help=SESSIONS_DIR_HELP),
+    given_dir: Path | None = typer.Option(None, "--sessions-dir", help=SESSIONS_DIR_HELP + " [default: sessions]"),
 ) -> None:
     """One line per session: id, robot, bench, status, steps recorded of planned."""
     from labrig.errors import SessionError
     from labrig.session.store import list_sessions
 
+    sessions_dir = given_dir or Path("sessions")
+    if sessions_dir.exists() and not sessions_dir.is_dir():
+        raise SessionError(f"{sessions_dir} is a file, not a folder of sessions", "give the folder with --sessions-dir")
+    if not sessions_dir.exists():
+        if given_dir is not None:
+            raise SessionError(f"the sessions folder {sessions_dir} does not exist",
+                               "check the path given to --sessions-dir")
+        console.print(f"no sessions yet: {sessions_dir}/ does not exist (labrig run-sweep creates it)")
+        return
     listed = list_sessions(sessions_dir)
     if not listed:
         console.print(f"no sessions under {sessions_dir}")
@@ -97,12 +106,14 @@ def analyze(
     fps: float | None = typer.Option(None, "--fps", help="override the frame rate of the videos"),
     method: str | None = typer.Option(None, "--method", help="sub-pixel method: centroid or template"),
     dot_radius: float | None = typer.Option(None, "--dot-radius", help="expected dot radius in px"),
-    jobs: int = typer.Option(max(1, min(2, os.cpu_count() or 1)), "--jobs", help="parallel tracking processes"),
+    jobs: int = typer.Option(max(1, min(2, os.cpu_count() or 1)), "--jobs", min=1, help="parallel tracking processes"),
     scheduler: str = scheduler_option(),
     scheduler_file: Path | None = scheduler_file_option(),
     sessions_dir: Path = typer.Option(Path("sessions"), "--sessions-dir", help=SESSIONS_DIR_HELP),
 ) -> None:
     """Re-track every recorded video into analyses/<name>/ — the raw data and the live analysis stay untouched."""
+    on_interrupt("analyze stopped; the steps tracked so far are kept under analyses/<name>/ (raw data untouched): "
+                 "run the same command with the same --name to continue")
     from contextlib import ExitStack
 
     from rich.progress import Progress

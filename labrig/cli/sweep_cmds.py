@@ -27,6 +27,7 @@ from labrig.cli.common import (
     seconds,
     visa_library,
     volts,
+    warn_doubts,
 )
 from labrig.errors import ConfigError
 from labrig.units import format_hz
@@ -80,6 +81,7 @@ def run_sweep(
     if reposition not in REPOSITION:
         raise ConfigError(f"--reposition {reposition!r} is not known", f"use one of {', '.join(REPOSITION)}")
     profile = load_robot(robot, overrides)
+    warn_doubts(profile.params)
     config = load_bench(bench)
     library_path = visa_library(library)
     plan = _plan(start=hz(start, "--start"), stop=hz(stop, "--stop"), step=hz(step, "--step"),

@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import typer
+from rich.markup import escape
 
 from labrig.analysis.errors import AnalysisError
 from labrig.cli.common import console, err_console
@@ -73,7 +74,25 @@ def _options(px_per_mm: float | None, fps: float | None, forward: str, seed: str
                             polarity="dark" if dark else "bright", calibration=calibration,
                             camera_height_mm=camera_height_mm, dot_height_mm=dot_height_mm)
     except ValidationError as exc:
-        raise LabrigError(f"invalid {one_line(exc)}", "see `labrig track --help`") from None
+        if any(error["loc"] for error in exc.errors()):  # one option's value: name it as typed
+            problem = f"invalid {one_line(exc, _OPTION_NAMES)}"
+        else:  # a rule between options ("give px_per_mm or calibration, not both"): in the options' names
+            problem = _cli_words(one_line(exc))
+        raise LabrigError(problem, "see `labrig track --help`") from None
+
+
+#: TrackOptions' field names as `labrig track` spells them, for its validation messages.
+_OPTION_NAMES = {"px_per_mm": "--px-per-mm", "calibration": "--scale-points/--checkerboard", "fps": "--fps",
+                 "forward": "--forward", "seed": "--seed", "roi": "--roi", "window": "--window",
+                 "dot_radius_px": "--dot-radius", "camera_height_mm": "--camera-height-mm",
+                 "dot_height_mm": "--dot-height-mm", "method": "--method"}
+
+
+def _cli_words(message: str) -> str:
+    """A model-level message ("give px_per_mm or calibration, not both") in the options' own names."""
+    import re
+
+    return re.sub(r"(?<![-\w])(" + "|".join(_OPTION_NAMES) + r")\b", lambda m: _OPTION_NAMES[m.group(1)], message)
 
 
 def _with_se(value: float, se: float | None, unit: str) -> str:
@@ -163,9 +182,13 @@ def track(
         if rejected:
             console.print(rejected, highlight=False, soft_wrap=True)
         for note in summary.warnings:
-            err_console.print(f"[yellow]warning:[/] {note}", highlight=False, soft_wrap=True)
+            err_console.print(f"[yellow]warning:[/] {escape(note)}", highlight=False, soft_wrap=True)
     if summary.frames_found == 0:
         raise AnalysisError(f"{summary.lost_reason} (trajectory written to {out})")
+    if summary.speed_mm_s is None and summary.speed_px_s is None:
+        why = "; ".join(summary.warnings) or "too few usable frames for a fit"
+        raise AnalysisError(f"no speed measured from {summary.frames_found} of {summary.frames} frames ({why}); "
+                            f"the trajectory is in {out} — check the recording, or widen --window")
 
 
 def register(app: typer.Typer) -> None:

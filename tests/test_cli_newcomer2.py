@@ -1,0 +1,176 @@
+"""The newcomer's second run (issue 32): nonsense refused with exit 2, messages that point the right way, and a
+Ctrl-C line for the long commands. Each case failed before: it exited 0, or named the wrong fix."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import psutil
+import pytest
+
+from labrig.cli.main import run
+from tests.runner_helpers import labrig_cmd
+
+
+def _dot_video(path: Path, frames: int = 30, size: tuple[int, int] = (320, 240)) -> Path:
+    """A small MJPG video of a dark dot moving right on a bright floor."""
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter.fourcc(*"MJPG"), 60, size, False)
+    for i in range(frames):
+        frame = np.full((size[1], size[0]), 200, np.uint8)
+        cv2.circle(frame, (100 + i, 120), 8, 30, -1)
+        writer.write(frame)
+    writer.release()
+    return path
+
+
+# ---- item 2: exit 0 on nonsense ---------------------------------------------------------------------------------
+def test_a_step_wider_than_the_range_is_refused_by_predict(capsys: pytest.CaptureFixture[str]) -> None:
+    assert run(["predict", "--robot", "60deg", "--step", "1M"]) == 2
+    err = capsys.readouterr().err
+    assert "wider than the range" in err and "--step" in err and "Traceback" not in err
+
+
+def test_a_step_wider_than_the_range_is_refused_by_run_sweep(tmp_path: Path,
+                                                             capsys: pytest.CaptureFixture[str]) -> None:
+    code = run(["run-sweep", "--robot", "60deg", "--start", "30k", "--stop", "31k", "--step", "5k", "--dry-run",
+                "--sessions-dir", str(tmp_path)])
+    assert code == 2
+    assert "only 30000 Hz would be planned" in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())
+
+
+def test_a_start_equal_to_stop_is_still_one_frequency(capsys: pytest.CaptureFixture[str]) -> None:
+    from labrig.plan import SweepPlan, grid_problem
+
+    assert grid_problem(35e3, 35e3, 1e3) is None
+    assert SweepPlan(start_hz=30e3, stop_hz=31e3, step_hz=1e3).n_frequencies == 2
+
+
+def test_kinetic_friction_above_static_is_warned_about(capsys: pytest.CaptureFixture[str]) -> None:
+    assert run(["model", "info", "--robot", "60deg", "--set", "mu_k=0.5"]) == 0
+    err = capsys.readouterr().err
+    assert "warning:" in err and "mu_k 0.5 is above mu_s 0.36" in err
+    assert len([line for line in err.splitlines() if "mu_k" in line]) == 1  # one line, not wrapped
+
+
+@pytest.mark.parametrize("argv", [
+    ["analyze", "nowhere", "--jobs", "0"],
+    ["study", "--robot", "60deg", "--vary", "kappa=20:30:3", "--chunk", "0", "--out", "x.csv"],
+])
+def test_counts_below_one_are_refused(argv: list[str], capsys: pytest.CaptureFixture[str]) -> None:
+    assert run(argv) == 2
+    assert "greater than or equal to 1" in capsys.readouterr().err
+
+
+def test_sessions_list_of_a_missing_folder_or_a_file_is_an_error(tmp_path: Path,
+                                                                 capsys: pytest.CaptureFixture[str]) -> None:
+    assert run(["sessions", "list", "--sessions-dir", str(tmp_path / "nope")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    a_file = tmp_path / "file.txt"
+    a_file.write_text("x")
+    assert run(["sessions", "list", "--sessions-dir", str(a_file)]) == 2
+    assert "is a file, not a folder" in capsys.readouterr().err
+
+
+def test_sessions_list_with_no_default_folder_yet_says_so(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                                          capsys: pytest.CaptureFixture[str]) -> None:
+    monkeypatch.chdir(tmp_path)
+    assert run(["sessions", "list"]) == 0
+    assert "no sessions yet" in capsys.readouterr().out
+
+
+def test_track_without_a_speed_exits_2(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                       capsys: pytest.CaptureFixture[str]) -> None:
+    video = _dot_video(tmp_path / "short.avi", frames=2)
+    monkeypatch.chdir(tmp_path)
+    assert run(["track", str(video), "--dark"]) == 2
+    err = capsys.readouterr().err
+    assert "no speed measured" in err and "Traceback" not in err
+
+
+# ---- item 4: messages that point the wrong way ------------------------------------------------------------------
+def test_emulate_with_a_bad_host_blames_the_host(capsys: pytest.CaptureFixture[str]) -> None:
+    assert run(["emulate", "33220a", "--host", "999.1.1.1", "--port", "0"]) == 2
+    err = capsys.readouterr().err
+    assert "--host" in err and "another --port" not in err
+
+
+def test_bench_check_of_a_folder_says_folder(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert run(["bench", "check", "--bench", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "is a folder" in err and "no such file" not in err
+
+
+def test_track_with_a_roi_off_the_frame_names_the_frame(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                                        capsys: pytest.CaptureFixture[str]) -> None:
+    video = _dot_video(tmp_path / "dot.avi")
+    monkeypatch.chdir(tmp_path)
+    assert run(["track", str(video), "--roi", "5000,5000,10,10"]) == 2
+    err = capsys.readouterr().err
+    assert "outside the 320×240 frame" in err and "seed point" not in err
+
+
+def test_track_option_conflicts_use_the_options_names(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                                      capsys: pytest.CaptureFixture[str]) -> None:
+    video = _dot_video(tmp_path / "dot.avi")
+    monkeypatch.chdir(tmp_path)
+    assert run(["track", str(video), "--px-per-mm", "10", "--scale-points", "0,0,10,0,1"]) == 2
+    err = capsys.readouterr().err
+    assert "give --px-per-mm or --scale-points/--checkerboard, not both" in err and "invalid give" not in err
+    assert run(["track", str(video), "--px-per-mm", "10", "--camera-height-mm", "5", "--dot-height-mm", "10"]) == 2
+    assert "--dot-height-mm must be below --camera-height-mm" in capsys.readouterr().err
+
+
+def test_study_vary_text_is_never_an_emoji(capsys: pytest.CaptureFixture[str]) -> None:
+    assert run(["study", "--robot", "60deg", "--vary", "kappa=a:b:c", "--out", "x.csv"]) == 2
+    err = capsys.readouterr().err
+    assert "kappa=a:b:c" in err and "\N{NEGATIVE SQUARED LATIN CAPITAL LETTER B}" not in err
+    assert "not a whole number" in err and "invalid literal" not in err
+
+
+def test_ffmpeg_lines_do_not_leak_before_labrigs_own(tmp_path: Path) -> None:
+    whole = _dot_video(tmp_path / "whole.avi", frames=30)
+    cut = tmp_path / "cut.avi"
+    cut.write_bytes(whole.read_bytes()[: int(whole.stat().st_size * 0.87)])
+    env = {k: v for k, v in os.environ.items() if not k.startswith("OPENCV_")}
+    done = subprocess.run(labrig_cmd("track", str(cut), "--dark"), cwd=tmp_path, env=env, capture_output=True,
+                          text=True, timeout=120)
+    assert "@ 0x" not in done.stderr and "[ WARN" not in done.stderr, done.stderr
+    assert "truncated or corrupt" in done.stderr  # labrig's own summary of the damage
+
+
+# ---- item 5: a Ctrl-C line for the long commands ------------------------------------------------------------------
+def test_ctrl_c_on_predict_says_what_was_kept_within_seconds(tmp_path: Path) -> None:
+    proc = subprocess.Popen(labrig_cmd("predict", "--robot", "60deg", "--step", "10", "--out",
+                                       str(tmp_path / "p.csv")),
+                            cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
+    try:
+        watched = psutil.Process(proc.pid)
+        deadline = time.monotonic() + 240
+        while time.monotonic() < deadline:  # wait until the sweep computes (imports take ~2 s of CPU)
+            time.sleep(0.2)
+            if proc.poll() is not None:
+                break
+            times = watched.cpu_times()
+            if times.user + times.system > 6.0:
+                break
+        assert proc.poll() is None, "predict ended before it could be interrupted"
+        sent = time.monotonic()
+        proc.send_signal(signal.SIGINT)
+        _out, err = proc.communicate(timeout=60)
+        took = time.monotonic() - sent
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 130
+    assert "interrupted: predict stopped; nothing was written" in err
+    assert "Traceback" not in err
+    assert took < 15, f"{took:.1f} s to stop"
+    assert not (tmp_path / "p.csv").exists()
