@@ -174,3 +174,85 @@ def test_ctrl_c_on_predict_says_what_was_kept_within_seconds(tmp_path: Path) -> 
     assert "Traceback" not in err
     assert took < 15, f"{took:.1f} s to stop"
     assert not (tmp_path / "p.csv").exists()
+
+
+# ---- item 6: progress when the output is not a terminal ------------------------------------------------------------
+def test_predict_shows_plain_progress_with_time_left_when_piped(capsys: pytest.CaptureFixture[str]) -> None:
+    assert run(["predict", "--robot", "60deg", "--start", "30k", "--stop", "31k", "--step", "100"]) == 0
+    out = capsys.readouterr().out
+    lines = [line for line in out.splitlines() if line.startswith("sweeping 60deg:")]
+    assert lines and lines[-1].startswith("sweeping 60deg: 11/11 (100 %)")
+    assert all("s left" in line for line in lines[:-1])
+
+
+def test_plain_progress_says_stages_and_is_quiet_on_a_terminal(capsys: pytest.CaptureFixture[str],
+                                                                monkeypatch: pytest.MonkeyPatch) -> None:
+    from labrig.cli import common
+
+    common.PlainProgress("reproducing the paper").say("sling examples")
+    assert "reproducing the paper: sling examples (0 s)" in capsys.readouterr().out
+    monkeypatch.setattr(type(common.console), "is_terminal", property(lambda self: True))
+    quiet = common.PlainProgress("x", 10)
+    quiet.update(10)
+    quiet.say("y")
+    assert capsys.readouterr().out == ""
+
+
+# ---- item 7 (one --out rule): predict makes a missing output folder, as track, report, paper and study do ----------
+def test_predict_out_makes_missing_folders(tmp_path: Path) -> None:
+    out = tmp_path / "new" / "deeper" / "p.csv"
+    assert run(["predict", "--robot", "60deg", "--start", "35k", "--stop", "35k", "--out", str(out)]) == 0
+    assert out.is_file()
+    blocker = tmp_path / "afile"
+    blocker.write_text("x")
+    assert run(["predict", "--robot", "60deg", "--start", "35k", "--stop", "35k",
+                "--out", str(blocker / "p.csv")]) == 2
+
+
+# ---- the README's command lines parse ----------------------------------------------------------------------------
+def _readme_commands() -> list[str]:
+    import re
+
+    text = (Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8")
+    found = [span for span in re.findall(r"`(labrig [^`]+)`", text)]
+    found += [line.split("bin/labrig", 1)[1].strip() and "labrig " + line.split("bin/labrig", 1)[1].strip()
+              for line in text.splitlines() if "bin/labrig " in line]
+    return sorted(set(found))
+
+
+def _words(command: str) -> list[str]:
+    """A README command as words: optional brackets dropped, the first of `a|b` alternatives taken."""
+    import re
+
+    command = command.replace("\\|", "|")
+    command = re.sub(r"\[([^\[\]]*)\]", r" \1 ", command)
+    command = re.sub(r"\[([^\[\]]*)\]", r" \1 ", command)  # nested brackets
+    words = []
+    for word in command.replace("[", " ").replace("]", " ").split():
+        words.append(word.split("|")[0] if "|" in word and not word.startswith("|") else word)
+    return [w for w in words if w not in ("|", "...")]
+
+
+def test_every_readme_command_names_real_commands_and_options() -> None:
+    import typer
+
+    from labrig.cli import main as cli_main
+
+    cli_main._register()
+    root = typer.main.get_command(cli_main.app)
+    commands = _readme_commands()
+    assert len(commands) > 25
+    wrong = []
+    for command in commands:
+        words = _words(command)[1:]
+        node = root  # typer's own click classes: walk by their `commands`, not by isinstance
+        while words and words[0] in getattr(node, "commands", {}):
+            node = node.commands[words.pop(0)]
+        names = {opt for param in node.params for opt in (*param.opts, *param.secondary_opts)} | {"--help"}
+        if hasattr(node, "commands"):
+            names |= {"--version"}
+        options = [w.split("=")[0] for w in words if w.startswith("--")]
+        unknown = [o for o in options if o not in names]
+        if unknown:
+            wrong.append(f"`{command[:60]}…` names {unknown}, which `labrig {node.name}` does not take")
+    assert not wrong, "README: " + "; ".join(wrong)

@@ -26,6 +26,43 @@ def warn_doubts(params: object) -> None:
         err_console.print(f"[yellow]warning:[/] {escape(doubt)}", highlight=False, soft_wrap=True)
 
 
+class PlainProgress:
+    """Progress as plain lines when the output is not a terminal (a log file, a pipe), where rich's bar shows
+    nothing: one line per tenth of the work, with the time so far and an estimate of the time left."""
+
+    def __init__(self, label: str, total: int | None = None, step: float = 0.1) -> None:
+        import time
+
+        self.label, self.total, self.step = label, total, step
+        self.enabled = not console.is_terminal
+        self._began = time.monotonic()
+        self._next = step
+
+    def update(self, done: int) -> None:
+        import time
+
+        if not self.enabled or not self.total:
+            return
+        fraction = done / self.total
+        if fraction + 1e-12 < self._next and done < self.total:
+            return
+        while self._next <= fraction + 1e-12:
+            self._next += self.step
+        elapsed = time.monotonic() - self._began
+        left = elapsed * (1 - fraction) / fraction if fraction > 0 else float("nan")
+        tail = "" if done >= self.total else f", about {left:.0f} s left"
+        console.print(f"{self.label}: {done}/{self.total} ({100 * fraction:.0f} %), {elapsed:.0f} s{tail}",
+                      highlight=False, markup=False)
+
+    def say(self, message: str) -> None:
+        """A stage's name (work without a count), printed when not on a terminal."""
+        import time
+
+        if self.enabled:
+            console.print(f"{self.label}: {message} ({time.monotonic() - self._began:.0f} s)", highlight=False,
+                          markup=False)
+
+
 class _Interrupt:
     """What the running command says when Ctrl-C lands: what was kept and how to go on (`on_interrupt`)."""
 

@@ -9,11 +9,11 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import typer
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
 from labrig.cli.cluster_cmds import scheduler_file_option, scheduler_option
-from labrig.cli.common import console, hz, on_interrupt, seconds, volts, warn_doubts
+from labrig.cli.common import PlainProgress, console, hz, on_interrupt, seconds, volts, warn_doubts
 from labrig.errors import LabrigError
 
 if TYPE_CHECKING:  # heavy imports wait until a command runs, so --help starts fast
@@ -50,13 +50,18 @@ def _output(path: Path | None, suffix: str) -> Path | None:
         return None
     if path.suffix.lower() != suffix:
         raise LabrigError(f"output file {str(path)!r} does not end in {suffix}", f"give a {suffix} file name")
-    if not path.parent.exists():
-        raise LabrigError(f"folder {str(path.parent)!r} does not exist", "create it or choose another path")
+    existing = path.parent
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    if not existing.is_dir():  # missing folders are made, as for track, report, paper and study
+        raise LabrigError(f"cannot make the folder {str(path.parent)!r}: {str(existing)!r} is a file",
+                          "choose another path")
     return path
 
 
 def _write(path: Path, write) -> None:
     try:
+        path.parent.mkdir(parents=True, exist_ok=True)
         write(path)
     except OSError as exc:
         raise LabrigError(f"cannot write {str(path)!r} ({exc.strerror or exc})",
@@ -167,7 +172,7 @@ GRAZING_CHECK_MAX = 20_000
 
 def _progress_bar() -> Progress:
     return Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                    console=console, transient=True)
+                    TimeRemainingColumn(), console=console, transient=True)
 
 
 def _print_rows(frame, steady: bool) -> None:  # noqa: ANN001
@@ -225,8 +230,14 @@ def predict(
     where = parse_scheduler(scheduler, scheduler_file)
     began = time.perf_counter()
     with _progress_bar() as bar, open_executor(where) as executor:
-        task = bar.add_task(f"{'steady states' if steady else 'sweeping'} {profile.name}", total=freqs.size)
-        tick = lambda done: bar.update(task, completed=done)  # noqa: E731
+        label = f"{'steady states' if steady else 'sweeping'} {profile.name}"
+        task = bar.add_task(label, total=freqs.size)
+        plain = PlainProgress(label, freqs.size)
+
+        def tick(done: int) -> None:
+            bar.update(task, completed=done)
+            plain.update(done)
+
         if steady:
             result = steady_sweep(profile.params, freqs, amplitude, max_duration=long_s, normal=normal, progress=tick,
                                   executor=executor)

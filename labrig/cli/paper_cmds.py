@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from labrig.cli.common import console, on_interrupt
+from labrig.cli.common import PlainProgress, console, on_interrupt
 
 
 def paper(
@@ -27,9 +27,11 @@ def paper(
     with Progress(SpinnerColumn(), TextColumn("{task.description}"), TimeElapsedColumn(),
                   console=console, transient=True) as bar:
         task = bar.add_task("reproducing the paper", total=None)
+        plain = PlainProgress("reproducing the paper")
 
         def say(message: str) -> None:
             bar.update(task, description=f"reproducing the paper: {message}")
+            plain.say(message)
 
         result = reproduce(say)
         path = build_page(result, out, figures, say)
