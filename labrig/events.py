@@ -34,7 +34,7 @@ def utc_now() -> datetime:
 NON_FINITE = {"NaN": math.nan, "Infinity": math.inf, "-Infinity": -math.inf}
 
 
-class Phase(str, Enum):
+class Phase(str, Enum):  # noqa: UP042 (StrEnum would change str(), which events and messages print)
     """Where a step is; the order of a step's phases is the order listed."""
 
     CONFIGURE = "configure"

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from labrig.cli.common import console
+from labrig.cli.common import PlainProgress, console, on_interrupt
 
 
 def paper(
@@ -16,6 +16,7 @@ def paper(
                                                                    "(docs/paper.md is made this way)"),
 ) -> None:
     """Rerun the paper's examples and sweeps; one self-contained page with every figure and number (~1 min)."""
+    on_interrupt("paper stopped; nothing was written: run it again")
     from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
 
     from labrig.atomic import write_text_atomic
@@ -26,9 +27,11 @@ def paper(
     with Progress(SpinnerColumn(), TextColumn("{task.description}"), TimeElapsedColumn(),
                   console=console, transient=True) as bar:
         task = bar.add_task("reproducing the paper", total=None)
+        plain = PlainProgress("reproducing the paper")
 
         def say(message: str) -> None:
             bar.update(task, description=f"reproducing the paper: {message}")
+            plain.say(message)
 
         result = reproduce(say)
         path = build_page(result, out, figures, say)

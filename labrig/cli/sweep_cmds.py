@@ -27,6 +27,7 @@ from labrig.cli.common import (
     seconds,
     visa_library,
     volts,
+    warn_doubts,
 )
 from labrig.errors import ConfigError
 from labrig.units import format_hz
@@ -67,7 +68,8 @@ def run_sweep(
     budget: int = typer.Option(45, "--budget", help="--adaptive: most frequencies per repeat, coarse pass included"),
     min_step: str = typer.Option("0.1k", "--min-step", help="--adaptive: intervals this narrow are not split"),
     batch: int = typer.Option(4, "--batch", help="--adaptive: frequencies added per round"),
-    realtime: bool = typer.Option(False, "--realtime", help="sim bench: run on the wall clock instead of a virtual one"),
+    realtime: bool = typer.Option(False, "--realtime",
+                                  help="sim bench: run on the wall clock instead of a virtual one"),
     reposition: str = typer.Option("auto", "--reposition", help="prompt, auto (sim resets itself) or never"),
     dry_run: bool = typer.Option(False, "--dry-run", help="check and print the plan; switch nothing on"),
     sessions_dir: Path = typer.Option(Path("sessions"), "--sessions-dir", help="where session folders go"),
@@ -87,6 +89,7 @@ def run_sweep(
     if reposition not in REPOSITION:
         raise ConfigError(f"--reposition {reposition!r} is not known", f"use one of {', '.join(REPOSITION)}")
     profile = load_robot(robot, overrides)
+    warn_doubts(profile.params)
     config = load_bench(bench)
     library_path = visa_library(library)
     adaptive_settings = _adaptive(budget, hz(min_step, "--min-step"), batch) if adaptive else None
