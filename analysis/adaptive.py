@@ -31,7 +31,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from labrig.analysis.compare.aggregate import SpeedCurve
 from labrig.analysis.compare.regions import RegionOptions, detect_regions
-from labrig.analysis.peaks import PeakEstimate, find_peaks
+from labrig.analysis.peaks import PeakDirection, PeakEstimate, find_peaks
 
 Rule = Literal["coarse", "forward-peak", "backward-peak", "model", "reversal", "roughness", "range-end"]
 RULES: tuple[str, ...] = ("coarse", "forward-peak", "backward-peak", "model", "reversal", "roughness", "range-end")
@@ -100,8 +100,9 @@ def next_round(settings: AdaptiveSettings, start_hz: float, stop_hz: float, plac
     peaks = find_peaks(curve)
     queues: list[tuple[str, list[float]]] = []
     weights: dict[str, int] = {}
-    for direction in ("forward", "backward"):
-        peak = peaks.get(direction)  # type: ignore[arg-type]
+    directions: tuple[PeakDirection, ...] = ("forward", "backward")
+    for direction in directions:
+        peak = peaks.get(direction)
         if peak is not None:
             sign = 1 if direction == "forward" else -1
             queues.append((f"{direction}-peak", _peak_candidates(peak, freqs, values, settings, sign)))

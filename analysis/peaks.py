@@ -86,11 +86,11 @@ def find_peaks(curve: SpeedCurve, options: PeakOptions | None = None) -> PeakSet
     options = options or PeakOptions()
     regions = detect_regions(curve, options.regions)
     found: dict[str, PeakEstimate | None] = {}
-    for direction in ("forward", "backward"):
-        region = regions.region(direction)  # type: ignore[arg-type]
+    directions: tuple[PeakDirection, ...] = ("forward", "backward")
+    for direction in directions:
+        region = regions.region(direction)
         found[direction] = None if region is None else estimate_peak(
-            curve.freq_hz, curve.mean_mm_s, curve.sem_mm_s, region.peak_hz, direction,  # type: ignore[arg-type]
-            options)
+            curve.freq_hz, curve.mean_mm_s, curve.sem_mm_s, region.peak_hz, direction, options)
     return PeakSet(forward=found["forward"], backward=found["backward"])
 
 

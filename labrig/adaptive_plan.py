@@ -14,6 +14,7 @@ import logging
 import math
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
@@ -24,6 +25,9 @@ from labrig.atomic import append_line_durable, read_bytes_nofollow
 from labrig.errors import SessionError
 from labrig.events import utc_now
 from labrig.plan import PlannedStep, SweepPlan
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 log = logging.getLogger(__name__)
 PLAN_JOURNAL = "plan.jsonl"
@@ -129,7 +133,7 @@ ModelGuessFactory = Callable[[SpeedCurve], Callable[[np.ndarray], np.ndarray] | 
 class AdaptiveSource:
     """The runner's steps for an adaptive plan: what is decided, and the next round from the data so far."""
 
-    def __init__(self, session_path: Path, plan: SweepPlan, speeds: Callable[[], object],
+    def __init__(self, session_path: Path, plan: SweepPlan, speeds: Callable[[], pd.DataFrame],
                  model: ModelGuessFactory | None = None) -> None:
         if plan.adaptive is None:
             raise ValueError("an adaptive source needs an adaptive plan")
@@ -160,7 +164,7 @@ class AdaptiveSource:
         placed = [p.freq_hz for entry in rounds for p in entry.placements]
         table = self._speeds()
         try:
-            curve = aggregate_repeats(table)  # type: ignore[arg-type]
+            curve = aggregate_repeats(table)
         except AnalysisError:
             curve = None
         number = len(rounds)
