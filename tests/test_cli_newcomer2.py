@@ -256,3 +256,19 @@ def test_every_readme_command_names_real_commands_and_options() -> None:
         if unknown:
             wrong.append(f"`{command[:60]}…` names {unknown}, which `labrig {node.name}` does not take")
     assert not wrong, "README: " + "; ".join(wrong)
+
+
+# ---- item 3: a direction is named only where the sign says so and the speed is significant --------------------------
+def test_live_model_bands_follow_the_reports_rule() -> None:
+    from labrig.live.folder import regions
+
+    freqs = [float(f) for f in np.arange(20e3, 100e3 + 1, 250.0)]
+    speeds = [38.0 * np.exp(-(((f - 35e3) / 600.0) ** 2)) - 6.0 * np.exp(-(((f - 80e3) / 2e3) ** 2))
+              - 1.2 * np.exp(-(((f - 31e3) / 300.0) ** 2)) for f in freqs]
+    spans = regions(freqs, speeds)
+    assert [s["direction"] for s in spans] == ["forward", "backward"]
+    backward = spans[1]
+    assert 75e3 < backward["from_hz"] < 80e3 < backward["to_hz"] < 85e3  # the real band, not the -1.2 dip at 31 kHz
+    only_forward = [38.0 * np.exp(-(((f - 35e3) / 600.0) ** 2)) - 1.5 * np.exp(-(((f - 60e3) / 1e3) ** 2))
+                    for f in freqs]
+    assert [s["direction"] for s in regions(freqs, only_forward)] == ["forward"]

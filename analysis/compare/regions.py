@@ -7,6 +7,9 @@ passes anywhere on the curve with 1 % probability only.
 A region is the run of such frequencies around the direction's peak, bridging holes of up to `max_hole`
 frequencies (a lost step or one noisy dip) but never a frequency moving the other way. The peak frequency's
 uncertainty is the spread of the peak over bootstrap resamples of whole repeats.
+A noiseless curve (a model prediction: one row, no scatter) has no standard error to be significant against, so
+a direction is named there only where it reaches `rel_floor` of the curve's largest |speed| (a -0.5 mm/s wiggle
+beside a +38 mm/s peak is not a backward band).
 """
 
 from __future__ import annotations
@@ -87,6 +90,9 @@ def detect_regions(curve: SpeedCurve, options: RegionOptions | None = None) -> R
         tail = options.single_repeat_false_band / (2 * max(1, int(np.sum(curve.valid))))
         options = options.model_copy(update={"sigma": max(options.sigma, NormalDist().inv_cdf(1 - tail))})
     labels = _classify(curve.mean_mm_s, curve.sem_mm_s, options)
+    if curve.repeats < 2 and not np.any(np.nan_to_num(curve.sem_mm_s) > 0):  # noiseless: against the whole curve
+        magnitude = np.where(np.isfinite(curve.mean_mm_s), np.abs(curve.mean_mm_s), 0.0)
+        labels[magnitude < options.rel_floor * float(np.max(magnitude, initial=0.0))] = 0
     regions: dict[str, Region | None] = {}
     spans: dict[str, tuple[int, int]] = {}
     directions: tuple[tuple[Direction, int], ...] = (("forward", 1), ("backward", -1))

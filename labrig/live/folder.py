@@ -191,23 +191,22 @@ def _stat(path: Path) -> tuple[int, int] | None:
     return stat.st_mtime_ns, stat.st_size
 
 
-def regions(freqs: list[float], speeds: list[float], still: float = 0.02) -> list[dict[str, Any]]:
-    """Runs of the curve where the robot moves forward (speed > 0) or backward (< 0), as frequency spans.
+def regions(freqs: list[float], speeds: list[float]) -> list[dict[str, Any]]:
+    """The model's forward and backward bands as frequency spans, by the rule the report and `sessions show` use
+    (`analysis.compare.regions.detect_regions`: a direction is named only where the speed has that sign, clears
+    the absolute floor and reaches a fraction of that direction's peak), so the page never paints a band the
+    report would not name."""
+    import numpy as np
 
-    Speeds within `still` × the largest |speed| count as standing still, so a curve hovering about zero does not
-    paint a band per grid point."""
-    finite = [abs(v) for v in speeds if math.isfinite(v)]
-    floor = still * max(finite, default=0.0)
-    spans: list[dict[str, Any]] = []
-    for freq, speed in zip(freqs, speeds):
-        if not math.isfinite(speed) or abs(speed) <= floor:
-            continue
-        direction = "forward" if speed > 0 else "backward"
-        if spans and spans[-1]["direction"] == direction:
-            spans[-1]["to_hz"] = freq
-        else:
-            spans.append({"direction": direction, "from_hz": freq, "to_hz": freq})
-    return spans
+    from labrig.analysis.compare import curve_from_model, detect_regions
+
+    finite = [(f, v) for f, v in zip(freqs, speeds) if math.isfinite(f) and math.isfinite(v)]
+    if not finite:
+        return []
+    found = detect_regions(curve_from_model(np.array([f for f, _ in finite]), np.array([v for _, v in finite])))
+    spans = [{"direction": region.direction, "from_hz": region.lo_hz, "to_hz": region.hi_hz}
+             for region in (found.forward, found.backward) if region is not None]
+    return sorted(spans, key=lambda span: span["from_hz"])
 
 
 def _resonances(manifest: SessionManifest, freqs: list[float]) -> dict[str, float]:
