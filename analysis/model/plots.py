@@ -13,28 +13,44 @@ from matplotlib.lines import Line2D
 from labrig.analysis.model.regimes import REGIME_COLOURS, Regime
 from labrig.analysis.model.resonances import Resonances
 from labrig.analysis.model.result import SimulationResult
-from labrig.analysis.model.sweeps import SweepResult
+from labrig.analysis.model.sweeps import STATUS_TEXT, SteadySweep, SweepResult
 
 _RESONANCE_LINES = (("f_theta", r"$f_\theta$", "tab:green"), ("f_y", r"$f_y$", "tab:purple"),
                     ("f_yp", r"$f_{y_p}$", "tab:blue"), ("f_yn", r"$f_{y_n}$", "tab:red"))
 
 
-def plot_sweep(result: SweepResult, path: str | Path, res: Resonances | None = None, title: str = "") -> None:
-    """Speed (mm/s) against frequency (kHz), with the linear resonances marked as in the paper's sweep figure."""
+def plot_sweep(result: SweepResult | SteadySweep, path: str | Path, res: Resonances | None = None,
+               title: str = "") -> None:
+    """Speed (mm/s) against frequency (kHz), with the linear resonances marked as in the paper's sweep figure.
+
+    Frequencies without a speed (a breakdown, an unsettled steady run) are marked on the axis with their status,
+    so a gap in the curve is never left unexplained."""
+    import textwrap
+
     fig = Figure(figsize=(8, 4.5), layout="constrained")
     ax = fig.add_subplot()
     khz = result.freq_hz / 1e3
-    ax.plot(khz, result.speed * 1e3, color="black", lw=1.2, marker="." if khz.size <= 200 else None)
+    speed = result.speed * 1e3
+    ax.plot(khz, speed, color="black", lw=1.2, marker="." if khz.size <= 200 else None)
     ax.axhline(0.0, color="grey", lw=0.6)
+    missing = ~np.isfinite(speed)
+    if missing.any():
+        words = [STATUS_TEXT.get(int(s), str(s)) if isinstance(s, int | np.integer) else str(s)
+                 for s in np.asarray(result.status)[missing]]
+        for word, colour in zip(sorted(set(words)), ("tab:orange", "tab:grey", "tab:brown", "tab:pink")):
+            at = khz[missing][np.array(words) == word]
+            ax.plot(at, np.zeros_like(at), ls="none", marker="|", ms=14, mew=1.5, color=colour,
+                    label=f"no speed: {word} ({at.size})")
     if res is not None:
         for attr, label, colour in _RESONANCE_LINES:
             f = getattr(res, attr) / 1e3
             if khz.min() <= f <= khz.max():
                 ax.axvline(f, color=colour, ls="--", lw=0.9, label=f"{label} = {f:.2f} kHz")
+    if ax.get_legend_handles_labels()[0]:
         ax.legend(loc="best", fontsize="small")
     ax.set_xlabel("drive frequency (kHz)")
     ax.set_ylabel("mean speed (mm/s)")
-    ax.set_title(title or "model speed vs frequency")
+    ax.set_title(textwrap.fill(title or "model speed vs frequency", 90), fontsize="medium")
     ax.grid(alpha=0.3)
     fig.savefig(path, dpi=120)
 
