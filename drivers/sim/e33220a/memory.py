@@ -239,7 +239,8 @@ DATA = Node("DATA", set=data_float, children=(
         Node("AVERage", get=_attribute(lambda p: nr3(sum(p) / len(p)))),
         Node("CFACtor", get=_attribute(_crest)),
         Node("POINts", get=_attribute(lambda p: f"{len(p):+d}")),
-        Node("PTPeak", get=_attribute(lambda p: nr3(max(p) - min(p)))),
+        # on the Guide's 0 to +1.0 scale (+1.0: the waveform spans the full ±1 DAC range)
+        Node("PTPeak", get=_attribute(lambda p: nr3((max(p) - min(p)) / 2))),
     )),
 ))
 FORMAT = Node("FORMat", children=(Node("BORDer", **choice("system.byte_order", ("NORMal", "SWAPped"))),))

@@ -253,8 +253,9 @@ def get_low(inst: Core, params: list[str]) -> str:
 
 
 def set_range_auto(inst: Core, params: list[str]) -> None:
+    """`ONCE` autoranges now and then turns autoranging off (the Guide), so `VOLT:RANG:AUTO?` reads 0."""
     word = single(params)
-    inst.state.source.range_auto = True if upper(word) == "ONCE" else boolean(word)
+    inst.state.source.range_auto = False if upper(word) == "ONCE" else boolean(word)
 
 
 def get_unit(inst: Core, params: list[str]) -> str:
@@ -284,13 +285,19 @@ def pulse_width_limits(inst: Core) -> tuple[float, float]:
 
 
 def _fit_pulse(inst: Core) -> None:
-    """Width ≤ period − 1.6 × edge and edge ≤ 0.625 × width: adjusted with -221 when violated."""
+    """Width ≤ period − 1.6 × edge and edge ≤ 0.625 × width: adjusted with -221 when violated.
+
+    Only while the pulse function is selected: another function's frequency (a 15 MHz square) must not
+    clip the stored pulse width, which the Guide says the unit remembers for when pulses are selected
+    again; selecting PULS runs this check against the frequency then in force.
+    """
     source = inst.state.source
+    if source.function != "PULS":
+        return
     low, high = pulse_width_limits(inst)
     if not low <= source.pulse_width_s <= high:
         source.pulse_width_s = min(max(source.pulse_width_s, low), high)
-        if source.function == "PULS":
-            inst.queue_error(-221)
+        inst.queue_error(-221)
     edge_high = max(EDGE_RANGE_S[0], min(EDGE_RANGE_S[1], 0.625 * source.pulse_width_s))
     if source.pulse_edge_s > edge_high:
         source.pulse_edge_s = edge_high
