@@ -282,6 +282,10 @@ class SCPIConnection:
                 f"{self.name} answered {command!r} with bytes that are not text",
                 "check that the resource is the right instrument and that nothing else talks to it",
             ) from None
+        except ValueError as exc:
+            # pyvisa-py's USBTMC write turns a failed transfer (a pipe error, an unplugged device) into a
+            # bare ValueError: on that link it is a dropped transfer, not a programming error.
+            raise _LinkFailure("dropped", _one_line(exc)) from None
         except BaseException:
             # Interrupted mid-exchange (e.g. Ctrl-C): a late reply could be read as the answer to the
             # next query, so drop this link; the next call opens a fresh one.
@@ -435,11 +439,7 @@ class SCPIConnection:
                 "check the resource string, that the instrument is on and connected, and raise the timeout "
                 "if the link is slow",
             )
-        return ConnectionFailed(
-            f"cannot connect to {self.name} ({failure.detail})",
-            "check that the instrument is on and that the address and port are right "
-            "(a 33220A's raw SCPI socket is port 5025)",
-        )
+        return ConnectionFailed(f"cannot connect to {self.name} ({failure.detail})", _connect_fix(self.name))
 
     def _query_error(self, failure: _LinkFailure, command: str) -> LinkError:
         if failure.kind == "timeout":
@@ -467,6 +467,21 @@ class SCPIConnection:
             f"{self.name} answered {command!r} with {_clip(reply)!r}, which is not {expected}",
             "check that the resource is the right instrument and that nothing else talks to it, then retry",
         )
+
+
+def _connect_fix(resource: str) -> str:
+    """What to check when a link cannot be opened, by transport."""
+    kind = resource.upper()
+    if kind.startswith("USB"):
+        return ("check that the instrument is on and its USB cable plugged in, and that the serial number in the "
+                "resource string is the unit's (python -m pyvisa info / list_resources shows it)")
+    if kind.startswith("GPIB"):
+        return "check that the instrument is on, its GPIB cable seated and its address the one in the resource string"
+    if kind.endswith("::INSTR"):
+        return ("check that the instrument is on and its IP address right; VXI-11 (inst0) needs the unit's "
+                "portmapper on TCP port 111 to be reachable")
+    return ("check that the instrument is on and that the address and port are right "
+            "(a 33220A's raw SCPI socket is port 5025)")
 
 
 def _disable_nagle(resource: object) -> None:
