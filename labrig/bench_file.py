@@ -274,6 +274,9 @@ class SimConfig(_Strict):
     scatter_abs_mm_s: float = Field(0.3, ge=0, description="absolute speed scatter between repeats (1 sigma)")
     noise_sigma: float = Field(4.0, ge=0, description="camera noise, grey levels")
     seed: int = 1
+    link: Literal["socket", "vxi11", "usb"] = Field(
+        "socket", description="how the sim world's emulated generator is reached through pyvisa-py: a raw SCPI "
+                              "socket, VXI-11 (portmapper-free host,port form) or USBTMC on an emulated USB bus")
     robots: dict[str, SimRobotGap] = Field(default_factory=dict,
                                            description="per-robot overrides, keyed by the profile's name")
 

@@ -13,7 +13,7 @@ from labrig.drivers.camera.base import CameraSettings
 from labrig.drivers.camera.sim import SimCamera
 from labrig.drivers.sim.emulator33220a import Emulator33220A
 from labrig.drivers.sim.scene import SceneRenderer, SceneStyle
-from labrig.drivers.sim.scpi_server import SCPIServer
+from labrig.drivers.sim.links import serve
 from labrig.simworld.robot import SimRobot
 
 #: Where the robot is put down, as a fraction of the frame width (it may walk either way).
@@ -43,7 +43,7 @@ class SimWorld:
                                 clock="realtime" if realtime else "virtual")
         self.emulator = Emulator33220A(attached_load_ohm=bench.amplifier.input_impedance_ohm,
                                        clock=self.camera.now_s)
-        self.server = SCPIServer(self.emulator)
+        self.server = serve(self.emulator, bench.sim.link if bench.sim else "socket")
         self._lock = threading.Lock()
         self._visits: Counter[float] = Counter()
         self._seen_on_at: float | None = None
