@@ -178,6 +178,7 @@ def test_labrig_safe_over_usb(usb_unit, tmp_path, capsys):
     assert "front panel" in capsys.readouterr().err.lower()
 
 
+@pytest.mark.slow
 def test_a_short_sim_sweep_over_usb_ends_with_the_output_off(tmp_path):
     rig, speeds = sim_sweep_over("usb", tmp_path)
     assert rig.world is not None and rig.world.server.resource.startswith("USB0::0x0957::0x0407::")
