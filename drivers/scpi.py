@@ -12,6 +12,7 @@ import re
 import socket
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Sequence
 from typing import Literal, Protocol
 
@@ -147,6 +148,8 @@ class SCPIConnection:
         self._lock = threading.RLock()
         #: How many times the link was opened; a change during a step means it was lost and re-opened.
         self.opens = 0
+        #: Seconds from sending each query to its reply (the last 200), for "replies are slow" warnings.
+        self.reply_times_s: deque[float] = deque(maxlen=200)
 
     @classmethod
     def open(
@@ -264,10 +267,12 @@ class SCPIConnection:
             raise _LinkFailure("dropped", "the link is closed")
         try:
             log.debug("%s >> %s", self.name, command)
+            sent = time.perf_counter()
             resource.write(command)
             if not expect_reply:
                 return ""
             reply = resource.read()
+            self.reply_times_s.append(time.perf_counter() - sent)
         except visa_errors.VisaIOError as exc:
             kind = "timeout" if exc.error_code == constants.StatusCode.error_timeout else "dropped"
             raise _LinkFailure(kind, _one_line(exc)) from None
@@ -350,6 +355,14 @@ class SCPIConnection:
                         raise self._query_error(failure, command) from None
                     failures += 1
                     log.warning("%s: re-sending query %r after %s", self.name, command, failure.kind)
+
+    def median_reply_s(self) -> float | None:
+        """Median time of the recent replies (None before the first)."""
+        times = sorted(self.reply_times_s)
+        if not times:
+            return None
+        middle = len(times) // 2
+        return times[middle] if len(times) % 2 else (times[middle - 1] + times[middle]) / 2
 
     def _raise_if_refused(self, command: str) -> None:
         """After a query timed out: if the instrument queued an error for it, raise InstrumentError.

@@ -117,6 +117,8 @@ class Rig:
         self._lock: GeneratorLock | None = None
         self.operator_message = operator_message or _print_to_operator
         self.generator: Agilent33220A | None = None
+        #: The generator last opened, kept after close() so its link statistics can still be read.
+        self.last_generator: Agilent33220A | None = None
         self.camera: Camera | None = None
 
     # ---- lifecycle ------------------------------------------------------------------------
@@ -132,6 +134,7 @@ class Rig:
             self.generator = Agilent33220A.open(resource, timeout_s=self.config.generator.timeout_s,
                                                 max_vpp=self.vpp_ceiling, backend=self.visa_backend)
             self._ever_connected = True
+            self.last_generator = self.generator
             self.generator.prepare_safe(self.config.amplifier.generator_load_ohm)
             if self._open_camera:
                 self.camera = self._make_camera()

@@ -129,3 +129,78 @@ def test_real_bench_needs_the_gain_confirmed(tmp_path, capsys, monkeypatch):
     err = _one_line_error(capsys, ["run-sweep", "--robot", "60deg", "--bench", str(bench), "--sessions-dir",
                                    str(tmp_path / "s")], "gain was not confirmed")
     assert "gain_v_per_v" in err and not (tmp_path / "s").exists()
+
+
+class _Recorder:
+    """Passes messages to the emulator and remembers them (to find where *RST falls in bench check)."""
+
+    def __init__(self, emulator: Emulator33220A) -> None:
+        self.emulator, self.lines = emulator, []
+
+    def handle(self, line: str) -> str | None:
+        self.lines.append(line)
+        return self.emulator.handle(line)
+
+
+def test_bench_check_that_fails_at_a_dropped_rst_still_ends_with_the_output_state(tmp_path, capsys):
+    recorder = _Recorder(Emulator33220A(command_delay_s=0.0, reset_delay_s=0.0))
+    with SCPIServer(recorder) as server:
+        bench = str(_bench_file(tmp_path, server.resource))
+        assert run(["bench", "check", "--bench", bench]) == 0
+        capsys.readouterr()
+        position = next(i for i, line in enumerate(recorder.lines) if line.startswith("*RST")) + 1
+        server.faults.drop_at_command = position  # *RST executes, then the link is cut before anything else
+        recorder.emulator.handle("OUTP ON")
+        assert run(["bench", "check", "--bench", bench]) == 2
+        assert not recorder.emulator.snapshot().output_on
+    captured = capsys.readouterr()
+    assert "'*RST'" in captured.err and "may or may not have taken effect" in captured.err
+    assert captured.out.strip().splitlines()[-1] == "output: OFF (confirmed)"
+
+
+def test_bench_check_that_never_reaches_the_generator_says_so_last(tmp_path, capsys):
+    bench = str(_bench_file(tmp_path, "TCPIP0::127.0.0.1::9::SOCKET"))
+    assert run(["bench", "check", "--bench", bench]) == 2
+    assert capsys.readouterr().out.strip().splitlines()[-1].startswith("output: never switched on")
+
+
+def test_bench_check_that_cannot_confirm_off_says_so_loudly_last(tmp_path, capsys):
+    recorder = _Recorder(Emulator33220A(command_delay_s=0.0, reset_delay_s=0.0))
+    with SCPIServer(recorder) as server:
+        bench = str(loopback_bench(tmp_path / "bench.toml", server.resource, tmp_path, timeout_s=0.3))
+        assert run(["bench", "check", "--bench", bench]) == 0
+        position = next(i for i, line in enumerate(recorder.lines) if line.startswith("*RST")) + 1
+        server.faults.drop_at_command = position
+        original = recorder.handle
+
+        def vanish_at_reset(line: str) -> str | None:
+            if line.startswith("*RST"):
+                server.faults.refuse = True  # the unit drops off the network at *RST: no reconnect
+            return original(line)
+
+        recorder.handle = vanish_at_reset  # type: ignore[method-assign]
+        capsys.readouterr()
+        assert run(["bench", "check", "--bench", bench]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[0].startswith("error:") and "'*RST'" in err[0]
+    assert err[-1].startswith("output: OFF not confirmed") and "front panel" in err[-1]
+
+
+def test_bench_check_reports_slow_replies_against_the_timeout(tmp_path, capsys):
+    emulator = Emulator33220A(command_delay_s=0.0, reset_delay_s=0.0)
+    with SCPIServer(emulator) as server:
+        server.faults.delay_s = 0.15  # every reply 150 ms late, 15 % of the 1 s timeout
+        bench = loopback_bench(tmp_path / "bench.toml", server.resource, tmp_path, timeout_s=1.0)
+        assert run(["bench", "check", "--bench", str(bench)]) == 0
+    captured = capsys.readouterr()
+    assert "slow replies" in captured.err and "of the 1 s timeout" in captured.err
+    assert "reply time" in captured.out and "median 15" in captured.out
+    assert captured.out.strip().splitlines()[-1] == "output: OFF (confirmed)"
+
+
+def test_bench_check_with_prompt_replies_says_nothing_about_slowness(tmp_path, capsys):
+    emulator = Emulator33220A(command_delay_s=0.0, reset_delay_s=0.0)
+    with SCPIServer(emulator) as server:
+        assert run(["bench", "check", "--bench", str(_bench_file(tmp_path, server.resource))]) == 0
+    captured = capsys.readouterr()
+    assert "slow" not in captured.err and captured.out.strip().splitlines()[-1] == "output: OFF (confirmed)"

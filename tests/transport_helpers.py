@@ -20,8 +20,8 @@ import pytest
 
 from labrig.bench_file import load_bench
 from labrig.plan import SweepPlan
-from labrig.robot import load_robot
 from labrig.rig import Rig
+from labrig.robot import load_robot
 from labrig.sweep import create_session, predictions_table, run_session, tracking_options
 
 T = TypeVar("T")

@@ -12,8 +12,8 @@ from labrig.bench_file import BenchConfig
 from labrig.drivers.camera.base import CameraSettings
 from labrig.drivers.camera.sim import SimCamera
 from labrig.drivers.sim.emulator33220a import Emulator33220A
-from labrig.drivers.sim.scene import SceneRenderer, SceneStyle
 from labrig.drivers.sim.links import serve
+from labrig.drivers.sim.scene import SceneRenderer, SceneStyle
 from labrig.simworld.robot import SimRobot
 
 #: Where the robot is put down, as a fraction of the frame width (it may walk either way).
