@@ -44,17 +44,17 @@ class Unpacker:
         self.pos += count
         return chunk
 
-    def uint(self) -> int:
+    def u32(self) -> int:
         return int(struct.unpack(">I", self._take(4))[0])
 
-    def int(self) -> int:
+    def i32(self) -> int:
         return int(struct.unpack(">i", self._take(4))[0])
 
-    def bool(self) -> bool:
-        return self.uint() != 0
+    def boolean(self) -> bool:
+        return self.u32() != 0
 
     def opaque(self, limit: int = MAX_RECORD_BYTES) -> bytes:
-        size = self.uint()
+        size = self.u32()
         if size > limit:
             raise XDRError(f"opaque of {size} bytes exceeds {limit}")
         data = self._take(size)
@@ -71,20 +71,20 @@ class Packer:
     def __init__(self) -> None:
         self.parts: list[bytes] = []
 
-    def uint(self, value: int) -> Packer:
+    def u32(self, value: int) -> Packer:
         self.parts.append(struct.pack(">I", value & 0xFFFFFFFF))
         return self
 
-    def int(self, value: int) -> Packer:
+    def i32(self, value: int) -> Packer:
         self.parts.append(struct.pack(">i", value))
         return self
 
     def opaque(self, data: bytes) -> Packer:
-        self.uint(len(data))
+        self.u32(len(data))
         self.parts.append(data + b"\0" * ((4 - len(data) % 4) % 4))
         return self
 
-    def bytes(self) -> bytes:
+    def encoded(self) -> bytes:
         return b"".join(self.parts)
 
 
@@ -217,32 +217,33 @@ class RPCServer:
 
     def _dispatch(self, record: bytes, connection: Connection) -> bytes | None:
         call = Unpacker(record)
-        xid, msg_type = call.uint(), call.uint()
+        xid, msg_type = call.u32(), call.u32()
         if msg_type != CALL:
             raise XDRError(f"message type {msg_type} is not a CALL")
-        rpcvers, prog, vers, proc = call.uint(), call.uint(), call.uint(), call.uint()
-        call.uint(); call.opaque(400)  # credentials (flavour, body): AUTH_NONE or AUTH_SYS, not checked
-        call.uint(); call.opaque(400)  # verifier
-        head = Packer().uint(xid).uint(REPLY).uint(MSG_ACCEPTED).uint(0).opaque(b"")  # verifier AUTH_NONE
+        rpcvers, prog, vers, proc = call.u32(), call.u32(), call.u32(), call.u32()
+        for _ in ("credentials", "verifier"):  # (flavour, body): AUTH_NONE or AUTH_SYS, not checked
+            call.u32()
+            call.opaque(400)
+        head = Packer().u32(xid).u32(REPLY).u32(MSG_ACCEPTED).u32(0).opaque(b"")  # verifier AUTH_NONE
         if rpcvers != RPC_VERSION:
             raise XDRError(f"RPC version {rpcvers}")
         program = self.programs.get((prog, vers))
         if program is None:
             versions = sorted(v for p, v in self.programs if p == prog)
             if versions:
-                return head.uint(PROG_MISMATCH).uint(versions[0]).uint(versions[-1]).bytes()
-            return head.uint(PROG_UNAVAIL).bytes()
+                return head.u32(PROG_MISMATCH).u32(versions[0]).u32(versions[-1]).encoded()
+            return head.u32(PROG_UNAVAIL).encoded()
         procedure = program.procedures.get(proc)
         if procedure is None:
-            return head.uint(PROC_UNAVAIL).bytes()
+            return head.u32(PROC_UNAVAIL).encoded()
         try:
             results = procedure(call, connection)
         except XDRError as exc:
             log.warning("garbage arguments to program %#x procedure %d: %s", prog, proc, exc)
-            return head.uint(GARBAGE_ARGS).bytes()
+            return head.u32(GARBAGE_ARGS).encoded()
         if self.before_reply is not None and not self.before_reply(connection, prog, proc):
             return None
-        return head.uint(SUCCESS).bytes() + results
+        return head.u32(SUCCESS).encoded() + results
 
 
 def portmapper(ports: Callable[[], dict[tuple[int, int], int]]) -> Program:
@@ -252,10 +253,10 @@ def portmapper(ports: Callable[[], dict[tuple[int, int], int]]) -> Program:
         return b""
 
     def getport(args: Unpacker, connection: Connection) -> bytes:
-        prog, vers, prot = args.uint(), args.uint(), args.uint()
-        args.uint()
+        prog, vers, prot = args.u32(), args.u32(), args.u32()
+        args.u32()
         port = ports().get((prog, vers), 0) if prot == IPPROTO_TCP else 0
-        return Packer().uint(port).bytes()
+        return Packer().u32(port).encoded()
 
     return Program(PMAP_PROG, PMAP_VERS, {PMAPPROC_NULL: null, PMAPPROC_GETPORT: getport})
 

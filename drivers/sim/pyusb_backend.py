@@ -122,7 +122,7 @@ def _timeout_ms(timeout: int | None) -> float | None:
     return None if not timeout else timeout / 1000.0
 
 
-class EmulatedUSB(usb.backend.IBackend):  # type: ignore[misc]
+class EmulatedUSB(usb.backend.IBackend):
     """pyusb backend serving the emulated devices; install it with `installed()` (or `install()`)."""
 
     def __init__(self) -> None:

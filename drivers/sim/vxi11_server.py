@@ -16,6 +16,7 @@ from __future__ import annotations
 import itertools
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from labrig.drivers.sim.oncrpc import Connection, Packer, Program, RPCServer, Unpacker, portmapper
@@ -131,7 +132,8 @@ class VXI11Server:
     def _core_program(self) -> Program:
         return Program(CORE_PROG, CORE_VERS, {
             CREATE_LINK: self._create_link, DEVICE_WRITE: self._device_write, DEVICE_READ: self._device_read,
-            DEVICE_READSTB: self._device_readstb, DEVICE_TRIGGER: self._generic(lambda link: self._execute(link, "*TRG")),
+            DEVICE_READSTB: self._device_readstb,
+            DEVICE_TRIGGER: self._generic(lambda link: self._execute(link, "*TRG")),
             DEVICE_CLEAR: self._generic(self._clear), DEVICE_REMOTE: self._generic(lambda link: None),
             DEVICE_LOCAL: self._generic(lambda link: self._execute(link, "SYST:COMM:RLST LOC", reply=False)),
             DEVICE_LOCK: self._device_lock, DEVICE_UNLOCK: self._device_unlock,
@@ -141,32 +143,32 @@ class VXI11Server:
         })
 
     def _create_link(self, args: Unpacker, connection: Connection) -> bytes:
-        args.int()  # clientId
-        lock_device, lock_timeout_ms, device = args.bool(), args.uint(), args.string(64)
+        args.i32()  # clientId
+        lock_device, lock_timeout_ms, device = args.boolean(), args.u32(), args.string(64)
         reply = Packer()
         if device.lower() not in DEVICE_NAMES:
-            return reply.int(DEVICE_NOT_ACCESSIBLE).int(0).uint(0).uint(0).bytes()
+            return reply.i32(DEVICE_NOT_ACCESSIBLE).i32(0).u32(0).u32(0).encoded()
         with self._device:
             if len(self._links) >= MAX_LINKS:
-                return reply.int(OUT_OF_RESOURCES).int(0).uint(0).uint(0).bytes()
+                return reply.i32(OUT_OF_RESOURCES).i32(0).u32(0).u32(0).encoded()
             link = Link(next(self._next_lid), connection, device)
             self._links[link.lid] = link
         if lock_device and not self._acquire(link, lock_timeout_ms):
             with self._device:
                 del self._links[link.lid]
-            return reply.int(DEVICE_LOCKED).int(0).uint(0).uint(0).bytes()
-        return reply.int(NO_ERROR).int(link.lid).uint(self.abort.port).uint(MAX_RECV_SIZE).bytes()
+            return reply.i32(DEVICE_LOCKED).i32(0).u32(0).u32(0).encoded()
+        return reply.i32(NO_ERROR).i32(link.lid).u32(self.abort.port).u32(MAX_RECV_SIZE).encoded()
 
     def _device_write(self, args: Unpacker, connection: Connection) -> bytes:
-        lid, io_timeout_ms, lock_timeout_ms, flags = args.int(), args.uint(), args.uint(), args.int()
-        data = args.opaque(MAX_RECV_SIZE)
+        lid, _io_timeout_ms, lock_timeout_ms, flags = args.i32(), args.u32(), args.u32(), args.i32()
+        data = args.opaque(MAX_RECV_SIZE)  # taken at once: the io_timeout never runs out here
         link, error = self._usable(lid, connection, flags, lock_timeout_ms)
         if link is None:
-            return Packer().int(error).uint(0).bytes()
+            return Packer().i32(error).u32(0).encoded()
         with self._device:
             link.incoming += data
             if not flags & OP_FLAG_END:
-                return Packer().int(NO_ERROR).uint(len(data)).bytes()
+                return Packer().i32(NO_ERROR).u32(len(data)).encoded()
             message, link.incoming = bytes(link.incoming), bytearray()
         if self._should_drop():
             self._drop_next_reply.add(connection)
@@ -174,14 +176,14 @@ class VXI11Server:
         if text.endswith("\n"):
             text = text[:-1]
         self._execute(link, text.rstrip("\r"))
-        return Packer().int(NO_ERROR).uint(len(data)).bytes()
+        return Packer().i32(NO_ERROR).u32(len(data)).encoded()
 
     def _device_read(self, args: Unpacker, connection: Connection) -> bytes:
-        lid, request_size, io_timeout_ms, lock_timeout_ms = args.int(), args.uint(), args.uint(), args.uint()
-        flags, term_char = args.int(), args.int() & 0xFF
+        lid, request_size, io_timeout_ms, lock_timeout_ms = args.i32(), args.u32(), args.u32(), args.u32()
+        flags, term_char = args.i32(), args.i32() & 0xFF
         link, error = self._usable(lid, connection, flags, lock_timeout_ms)
         if link is None:
-            return Packer().int(error).int(0).opaque(b"").bytes()
+            return Packer().i32(error).i32(0).opaque(b"").encoded()
         deadline = time.monotonic() + io_timeout_ms / 1000
         with self._device:
             if link.unread is None:
@@ -189,7 +191,7 @@ class VXI11Server:
             while link.unread is None or link.ready_at > time.monotonic():
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
-                    return Packer().int(IO_TIMEOUT).int(0).opaque(b"").bytes()
+                    return Packer().i32(IO_TIMEOUT).i32(0).opaque(b"").encoded()
                 wake = remaining if link.unread is None else min(remaining, link.ready_at - time.monotonic())
                 self._device.wait(max(0.0, wake))
             data = link.unread
@@ -204,80 +206,80 @@ class VXI11Server:
                 reason |= RX_END
             elif not reason & RX_CHR:
                 reason |= RX_REQCNT
-        return Packer().int(NO_ERROR).int(reason).opaque(chunk).bytes()
+        return Packer().i32(NO_ERROR).i32(reason).opaque(chunk).encoded()
 
     def _device_readstb(self, args: Unpacker, connection: Connection) -> bytes:
-        lid, flags, lock_timeout_ms = args.int(), args.int(), args.uint()
-        args.uint()
+        lid, flags, lock_timeout_ms = args.i32(), args.i32(), args.u32()
+        args.u32()
         link, error = self._usable(lid, connection, flags, lock_timeout_ms)
         if link is None:
-            return Packer().int(error).uint(0).bytes()
+            return Packer().i32(error).u32(0).encoded()
         status = getattr(self.handler, "status_byte", None)
         lock = getattr(self.handler, "lock", None)
         stb = 0
         if status is not None and lock is not None:
             with lock:
                 stb = int(status())
-        return Packer().int(NO_ERROR).uint(stb).bytes()
+        return Packer().i32(NO_ERROR).u32(stb).encoded()
 
-    def _generic(self, action):  # type: ignore[no-untyped-def]
+    def _generic(self, action: Callable[[Link], object]) -> Callable[[Unpacker, Connection], bytes]:
         """A Device_GenericParms procedure (lid, flags, lock_timeout, io_timeout) -> Device_Error."""
 
         def procedure(args: Unpacker, connection: Connection) -> bytes:
-            lid, flags, lock_timeout_ms = args.int(), args.int(), args.uint()
-            args.uint()
+            lid, flags, lock_timeout_ms = args.i32(), args.i32(), args.u32()
+            args.u32()
             link, error = self._usable(lid, connection, flags, lock_timeout_ms)
             if link is None:
-                return Packer().int(error).bytes()
+                return Packer().i32(error).encoded()
             action(link)
-            return Packer().int(NO_ERROR).bytes()
+            return Packer().i32(NO_ERROR).encoded()
 
         return procedure
 
     def _device_lock(self, args: Unpacker, connection: Connection) -> bytes:
-        lid, flags, lock_timeout_ms = args.int(), args.int(), args.uint()
+        lid, flags, lock_timeout_ms = args.i32(), args.i32(), args.u32()
         link = self._own_link(lid, connection)
         if link is None:
-            return Packer().int(INVALID_LINK).bytes()
+            return Packer().i32(INVALID_LINK).encoded()
         wait = lock_timeout_ms if flags & OP_FLAG_WAIT_LOCK else 0
-        return Packer().int(NO_ERROR if self._acquire(link, wait) else DEVICE_LOCKED).bytes()
+        return Packer().i32(NO_ERROR if self._acquire(link, wait) else DEVICE_LOCKED).encoded()
 
     def _device_unlock(self, args: Unpacker, connection: Connection) -> bytes:
-        link = self._own_link(args.int(), connection)
+        link = self._own_link(args.i32(), connection)
         if link is None:
-            return Packer().int(INVALID_LINK).bytes()
+            return Packer().i32(INVALID_LINK).encoded()
         with self._device:
             if self._lock_holder != link.lid:
-                return Packer().int(NO_LOCK_HELD).bytes()
+                return Packer().i32(NO_LOCK_HELD).encoded()
             self._lock_holder = None
             self._device.notify_all()
-        return Packer().int(NO_ERROR).bytes()
+        return Packer().i32(NO_ERROR).encoded()
 
     def _enable_srq(self, args: Unpacker, connection: Connection) -> bytes:
-        link = self._own_link(args.int(), connection)
-        args.bool()
+        link = self._own_link(args.i32(), connection)
+        args.boolean()
         args.opaque(40)
-        return Packer().int(NO_ERROR if link is not None else INVALID_LINK).bytes()
+        return Packer().i32(NO_ERROR if link is not None else INVALID_LINK).encoded()
 
     def _not_supported(self, args: Unpacker, connection: Connection) -> bytes:
-        return Packer().int(OPERATION_NOT_SUPPORTED).bytes()
+        return Packer().i32(OPERATION_NOT_SUPPORTED).encoded()
 
     def _destroy_link(self, args: Unpacker, connection: Connection) -> bytes:
-        link = self._own_link(args.int(), connection)
+        link = self._own_link(args.i32(), connection)
         if link is None:
-            return Packer().int(INVALID_LINK).bytes()
+            return Packer().i32(INVALID_LINK).encoded()
         self._forget(link)
-        return Packer().int(NO_ERROR).bytes()
+        return Packer().i32(NO_ERROR).encoded()
 
     def _device_abort(self, args: Unpacker, connection: Connection) -> bytes:
         with self._device:
-            link = self._links.get(args.int())
+            link = self._links.get(args.i32())
             if link is None:
-                return Packer().int(INVALID_LINK).bytes()
+                return Packer().i32(INVALID_LINK).encoded()
             link.incoming.clear()
             link.unread = None
             self._device.notify_all()
-        return Packer().int(NO_ERROR).bytes()
+        return Packer().i32(NO_ERROR).encoded()
 
     # ----- helpers -------------------------------------------------------------------------------
 
