@@ -55,7 +55,8 @@ class Link:
 class VXI11Server:
     """Serves `handler` over VXI-11 on loopback: `start()`, `resource`, `faults`, `stop()`."""
 
-    def __init__(self, handler: LineHandler, host: str = "127.0.0.1", portmap_port: int | None = 111) -> None:
+    def __init__(self, handler: LineHandler, host: str = "127.0.0.1", portmap_port: int | None = 111,
+                 core_port: int = 0) -> None:
         self.handler = handler
         make = getattr(handler, "session", None)
         self._session: LineHandler = make(controller=True) if make is not None else handler
@@ -67,7 +68,7 @@ class VXI11Server:
         self._next_lid = itertools.count(1)
         self._messages_since_drop_armed = 0
         self.messages_received = 0
-        self.core = RPCServer([self._core_program()], host, 0, on_close=self._connection_closed,
+        self.core = RPCServer([self._core_program()], host, core_port, on_close=self._connection_closed,
                               before_reply=self._before_reply)
         self.abort = RPCServer([Program(ABORT_PROG, ABORT_VERS, {DEVICE_ABORT: self._device_abort})], host, 0)
         self.portmap = (RPCServer([portmapper(self._ports)], host, portmap_port)

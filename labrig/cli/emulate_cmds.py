@@ -11,7 +11,9 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from labrig.cli.common import console
 from labrig.drivers.sim.e33220a import Emulator33220A
+from labrig.drivers.sim.links import ServedLink
 from labrig.drivers.sim.scpi_server import SCPIServer
+from labrig.drivers.sim.vxi11_server import VXI11Server
 from labrig.errors import LabrigError
 
 emulate_app = typer.Typer(help="Serve a simulated instrument on a socket (no hardware).", no_args_is_help=True)
@@ -57,7 +59,7 @@ def parse_faults(specs: list[str]) -> FaultPlan:
                           "delays 0–60 s, drop ≥ 1, vanish/reset ≥ 0 s") from None
 
 
-def _arm(server: SCPIServer, emulator: Emulator33220A, plan: FaultPlan) -> list[threading.Timer]:
+def _arm(server: ServedLink, emulator: Emulator33220A, plan: FaultPlan) -> list[threading.Timer]:
     """Set the wire faults now and schedule the timed ones; returns the timers to cancel on exit."""
     if plan.delay:
         server.faults.delay_s = plan.delay
@@ -67,8 +69,12 @@ def _arm(server: SCPIServer, emulator: Emulator33220A, plan: FaultPlan) -> list[
     timers = []
     if plan.vanish is not None:
         def vanish() -> None:
-            server.faults.refuse = True
-            server.drop_connections()
+            if isinstance(server, VXI11Server):
+                server.refuse(True)
+                server.drop_connections()
+            elif isinstance(server, SCPIServer):
+                server.faults.refuse = True
+                server.drop_connections()
             console.print("fault: the instrument vanished (connections cut, new ones refused)")
         timers.append(threading.Timer(plan.vanish, vanish))
     if plan.reset is not None:
@@ -84,19 +90,35 @@ def _arm(server: SCPIServer, emulator: Emulator33220A, plan: FaultPlan) -> list[
 
 @emulate_app.command("33220a")
 def emulate_33220a(
-    port: int = typer.Option(5025, "--port", min=0, max=65535, help="TCP port (0: any free port)"),
+    port: int = typer.Option(5025, "--port", min=0, max=65535,
+                             help="TCP port of the raw SCPI socket (0: any free port); with --vxi11 the core "
+                                  "channel's port (default: any free port)"),
     host: str = typer.Option("127.0.0.1", "--host", help="address to listen on (loopback by default)"),
+    vxi11: bool = typer.Option(False, "--vxi11", help="serve VXI-11 (TCPIP0::<host>::inst0::INSTR) instead of "
+                                                      "a raw SCPI socket"),
+    portmap_port: int = typer.Option(111, "--portmap-port", min=0, max=65535,
+                                     help="with --vxi11: the portmapper's port (111, which needs root or a network "
+                                          "namespace such as `unshare -rn`; 0: no portmapper, clients use "
+                                          "TCPIP0::<host>,<port>::inst0::INSTR)"),
     fault: list[str] = typer.Option([], "--fault", help=FAULT_HELP),
 ) -> None:
     """Serve a simulated Agilent 33220A until Ctrl-C and print its VISA resource string."""
     plan = parse_faults(fault)
     emulator = Emulator33220A()
-    server = SCPIServer(emulator, host=host, port=port)
+    server: ServedLink
+    if vxi11:
+        server = VXI11Server(emulator, host=host, portmap_port=portmap_port or None,
+                             core_port=0 if port == 5025 else port)
+        where = f"{host}:{portmap_port} (portmapper)" if portmap_port else f"{host} (core channel, no portmapper)"
+        fix = ("run it as root or inside a network namespace (unshare -rn), or give --portmap-port 0 to go "
+               "without a portmapper" if portmap_port else "choose another --port")
+    else:
+        server = SCPIServer(emulator, host=host, port=port)
+        where, fix = f"{host}:{port}", "choose another --port (or --port 0 for any free one)"
     try:
         server.start()
     except OSError as exc:
-        raise LabrigError(f"cannot listen on {host}:{port} ({exc.strerror or exc})",
-                          "choose another --port (or --port 0 for any free one)") from None
+        raise LabrigError(f"cannot listen on {where} ({exc.strerror or exc})", fix) from None
     timers = _arm(server, emulator, plan)
     console.print(f"simulated 33220A (no hardware) serving on {server.resource}", highlight=False)
     console.print(f"resource: {server.resource}", highlight=False, soft_wrap=True)
