@@ -167,3 +167,105 @@ def test_a_binary_block_with_line_feeds_inside_arrives_whole(served):
         assert _ask(sock, "DATA:ATTR:POIN? VOLATILE") == f"+{len(codes)}"
         assert _ask(sock, "SYST:ERR?") == '+0,"No error"'
     assert emulator.arb.volatile == tuple(code / 8191 for code in codes)
+
+
+# ----- other people's drivers over every link a 33220A has ------------------------------------------------
+
+
+@pytest.fixture(params=["socket", "vxi11", "usb"])
+def served_link(request):
+    """The emulator on a raw SCPI socket, VXI-11 (portmapper-free form) or USBTMC (emulated pyusb bus)."""
+    from labrig.drivers.sim.links import serve
+
+    if request.param == "usb":
+        pytest.importorskip("usb", reason="pyusb is in the test extra")
+    emulator = Emulator33220A(command_delay_s=0.0, reset_delay_s=0.0)
+    link = serve(emulator, request.param)
+    link.start()
+    try:
+        yield request.param, emulator, link
+    finally:
+        link.stop()
+
+
+@pytest.mark.filterwarnings("ignore:It is not known whether this device support SCPI:FutureWarning")
+@pytest.mark.filterwarnings("ignore:.*hislip resource discovery:UserWarning")
+def test_pymeasure_over_each_link_identifies_drives_and_switches_off(served_link):
+    """PyMeasure's Agilent33220A: id, reset, clear, shape, frequency, amplitude, offset, output on, errors,
+    output off and shutdown, each checked against the emulator's real state."""
+    agilent = pytest.importorskip("pymeasure.instruments.agilent", reason="PyMeasure is in the test extra")
+    kind, emulator, link = served_link
+    gen = agilent.Agilent33220A(link.resource, read_termination="\n", write_termination="\n", timeout=2000)
+    try:
+        assert gen.id.startswith("Agilent Technologies,33220A")
+        gen.reset()
+        gen.clear()
+        gen.shape = "SIN"
+        gen.frequency = 31e3
+        gen.amplitude = 1.2
+        gen.offset = 0.1
+        gen.output = True
+        assert gen.check_errors() == []
+        snap = emulator.snapshot()
+        assert snap.output_on and snap.function == "SIN" and snap.frequency_hz == 31e3
+        assert gen.frequency == pytest.approx(31e3) and gen.amplitude == pytest.approx(1.2)
+        gen.output = False
+        assert gen.output is False and not emulator.snapshot().output_on
+    finally:
+        gen.shutdown()
+    assert not emulator.snapshot().output_on and emulator.error_queue() == []
+
+
+@pytest.mark.filterwarnings("ignore:.*hislip resource discovery:UserWarning")
+def test_instrumentkit_over_each_link_with_its_own_bugs_named(served_link, monkeypatch):
+    """InstrumentKit's Agilent33220a (0.6.0, the last release). It imports the old `visa` module name, so a
+    shim maps it to pyvisa; it opens resources without a read termination, which works over VXI-11 and USB
+    (their END marks the reply) but times out on a raw socket (the shim sets LF there). What works: name,
+    reset, clear, frequency, amplitude, offset, duty cycle and ramp symmetry settings, output polarity,
+    sync, load and output ON/OFF. InstrumentKit's own bugs, asserted as they are: `function = ...` sends
+    `FUNC:SIN` (an undefined header, -113, see docs/instruments.md), and `duty_cycle`, `ramp_symmetry`,
+    `load_resistance` and `output` read back with int()/ON-OFF parsers that a 33220A's NR3 and 0/1 replies
+    break (`output` reads False while the output is on)."""
+    import sys
+
+    import pyvisa
+
+    monkeypatch.setitem(sys.modules, "visa", sys.modules.get("visa", pyvisa))
+    ik = pytest.importorskip("instruments", reason="InstrumentKit 0.6.0 does not install on Python 3.11 with "
+                                                   "its pinned dependencies; pip install --no-deps it to run this")
+    pq = pytest.importorskip("quantities")
+    kind, emulator, link = served_link
+    gen = ik.agilent.Agilent33220a.open_visa(link.resource)
+    if kind == "socket":
+        gen._file._conn.read_termination = "\n"  # InstrumentKit leaves it unset (a socket has no END)
+    try:
+        assert gen.name.startswith("Agilent Technologies,33220A")
+        gen.reset()
+        gen.clear()
+        gen.frequency = 12.5 * pq.kHz
+        gen.amplitude = (1.5, gen.VoltageMode.peak_to_peak)
+        gen.offset = 0.2 * pq.V
+        assert float(gen.frequency.magnitude) == pytest.approx(12.5e3)
+        assert float(gen.amplitude[0]) == pytest.approx(1.5) and float(gen.offset.magnitude) == pytest.approx(0.2)
+        gen.function = gen.Function.square  # InstrumentKit sends FUNC:SQU (colon form)
+        assert emulator.error_queue() == [(-113, "Undefined header")] and emulator.snapshot().function == "SIN"
+        emulator.handle("*CLS;:FUNC SQU")
+        gen.duty_cycle = 40
+        gen.output_sync = True
+        gen.output_polarity = gen.OutputPolarity.inverted
+        gen.load_resistance = 1000 * pq.ohm
+        assert gen.output_polarity == gen.OutputPolarity.inverted
+        with pytest.raises(ValueError):
+            _ = gen.duty_cycle  # int('+4.000000000000000E+01')
+        with pytest.raises(ValueError):
+            _ = gen.load_resistance  # int() of an NR3 reply
+        gen.output = True
+        assert emulator.snapshot().output_on
+        assert gen.output is False  # compares the reply with "ON"; the 33220A answers 1: reads OFF while ON
+        gen.output = False
+        assert not emulator.snapshot().output_on
+        snap = emulator.snapshot()
+        assert snap.load_ohm == 1000 and emulator.handle("FUNC:SQU:DCYC?") == "+4.000000000000000E+01"
+        assert emulator.error_queue() == []
+    finally:
+        gen._file._conn.close()

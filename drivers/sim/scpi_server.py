@@ -328,6 +328,20 @@ def _message_end(buffer: bytearray, start: int) -> tuple[int, int]:
             return -1, block
 
 
+def split_messages(data: bytes) -> list[str]:
+    """The program messages in one END-terminated transfer (USBTMC EOM, VXI-11 END): a line feed also ends a
+    message (IEEE 488.2: NL, END or both), except inside a definite-length binary block; CR before LF and
+    empty messages are dropped."""
+    buffer, messages = bytearray(data), []
+    while buffer:
+        end, _ = _message_end(buffer, 0)
+        if end < 0:
+            end = len(buffer)
+        messages.append(bytes(buffer[:end]).decode("latin-1").rstrip("\r"))
+        del buffer[:end + 1]
+    return [message for message in messages if message.strip()]
+
+
 def _alive(sock: socket.socket) -> bool:
     """False once the peer has closed `sock` (peeked without consuming data)."""
     try:

@@ -19,7 +19,7 @@ import threading
 import time
 from dataclasses import dataclass
 
-from labrig.drivers.sim.scpi_server import GARBAGE_REPLY, Faults, LineHandler
+from labrig.drivers.sim.scpi_server import GARBAGE_REPLY, Faults, LineHandler, split_messages
 
 HEADER = struct.Struct("<BBBxIB3x")  # MsgID, bTag, bTagInverse, reserved, TransferSize, attributes, reserved
 #: bulk endpoints' wMaxPacketSize (the 33220A is a full-speed USB 2.0 device)
@@ -156,10 +156,8 @@ class USBTMCFunction:
                 return
             message, self._incoming = bytes(self._incoming), bytearray()
         drop = self._should_drop()
-        text = message.decode("latin-1")
-        if text.endswith("\n"):
-            text = text[:-1]
-        self._execute(text.rstrip("\r"))
+        for text in split_messages(message):
+            self._execute(text)
         if drop:
             with self._lock:
                 self._unread = None

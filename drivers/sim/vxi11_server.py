@@ -20,7 +20,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from labrig.drivers.sim.oncrpc import Connection, Packer, Program, RPCServer, Unpacker, portmapper
-from labrig.drivers.sim.scpi_server import GARBAGE_REPLY, Faults, LineHandler
+from labrig.drivers.sim.scpi_server import GARBAGE_REPLY, Faults, LineHandler, split_messages
 
 CORE_PROG, CORE_VERS = 0x0607AF, 1
 ABORT_PROG, ABORT_VERS = 0x0607B0, 1
@@ -173,10 +173,8 @@ class VXI11Server:
             message, link.incoming = bytes(link.incoming), bytearray()
         if self._should_drop():
             self._drop_next_reply.add(connection)
-        text = message.decode("latin-1")
-        if text.endswith("\n"):
-            text = text[:-1]
-        self._execute(link, text.rstrip("\r"))
+        for text in split_messages(message):
+            self._execute(link, text)
         return Packer().i32(NO_ERROR).u32(len(data)).encoded()
 
     def _device_read(self, args: Unpacker, connection: Connection) -> bytes:
