@@ -248,6 +248,7 @@ def test_instrumentkit_over_each_link_with_its_own_bugs_named(served_link, monke
         assert float(gen.frequency.magnitude) == pytest.approx(12.5e3)
         assert float(gen.amplitude[0]) == pytest.approx(1.5) and float(gen.offset.magnitude) == pytest.approx(0.2)
         gen.function = gen.Function.square  # InstrumentKit sends FUNC:SQU (colon form)
+        assert gen.query("*OPC?").strip() == "1"  # a socket write returns before the unit has executed it
         assert emulator.error_queue() == [(-113, "Undefined header")] and emulator.snapshot().function == "SIN"
         emulator.handle("*CLS;:FUNC SQU")
         gen.duty_cycle = 40
@@ -260,9 +261,10 @@ def test_instrumentkit_over_each_link_with_its_own_bugs_named(served_link, monke
         with pytest.raises(ValueError):
             _ = gen.load_resistance  # int() of an NR3 reply
         gen.output = True
-        assert emulator.snapshot().output_on
         assert gen.output is False  # compares the reply with "ON"; the 33220A answers 1: reads OFF while ON
+        assert emulator.snapshot().output_on
         gen.output = False
+        assert gen.query("*OPC?").strip() == "1"
         assert not emulator.snapshot().output_on
         snap = emulator.snapshot()
         assert snap.load_ohm == 1000 and emulator.handle("FUNC:SQU:DCYC?") == "+4.000000000000000E+01"
