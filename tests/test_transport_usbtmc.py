@@ -91,7 +91,8 @@ def test_usbtmc_framing_rules_are_enforced(usb_unit):
 
 def test_device_clear_and_status_byte_on_the_control_endpoint(usb_unit):
     """pyvisa-py 0.8.1 implements neither viClear nor viReadSTB for USB INSTR (it returns NSUP_OPER), so
-    INITIATE_CLEAR/CHECK_CLEAR_STATUS and READ_STATUS_BYTE go through the pyusb device pyvisa-py opened."""
+    INITIATE_CLEAR/CHECK_CLEAR_STATUS and READ_STATUS_BYTE go through the pyusb device pyvisa-py opened;
+    the status byte arrives on the Interrupt-IN endpoint as USB488 requires (and Linux's usbtmc waits for)."""
     emulator, device = usb_unit
     manager, gen = open_plain(device.resource)
     try:
@@ -103,7 +104,11 @@ def test_device_clear_and_status_byte_on_the_control_endpoint(usb_unit):
                                                usb.util.CTRL_RECIPIENT_INTERFACE)
         gen.write("NO:SUCH:HEADER")  # queues -113: the status byte's error-queue bit (4) is set
         stb = dev.ctrl_transfer(class_in, Request.READ_STATUS_BYTE, 0x02, 0, 3)
-        assert list(stb[:2]) == [Status.SUCCESS, 2] and stb[2] & 0x04
+        assert list(stb) == [Status.SUCCESS, 2, 0]  # with an Interrupt-IN endpoint the byte comes there:
+        notify = dev.read(0x83, 2, 1000)
+        assert notify[0] == 0x82 and notify[1] & 0x04  # bNotify1 = 0x80 | bTag, bNotify2 = STB (error queue)
+        with pytest.raises(usb.core.USBTimeoutError):
+            dev.read(0x83, 2, 50)  # one notification per request
         gen.write("FREQ?")  # a reply is waiting unread ...
         assert dev.ctrl_transfer(class_in, Request.INITIATE_CLEAR, 0, 0, 1)[0] == Status.SUCCESS
         assert list(dev.ctrl_transfer(class_in, Request.CHECK_CLEAR_STATUS, 0, 0, 2)) == [Status.SUCCESS, 0]

@@ -217,8 +217,14 @@ class EmulatedUSB(usb.backend.IBackend):
         return len(data)
 
     def intr_read(self, dev_handle: _Handle, ep: int, intf: int, buff: array.array, timeout: int) -> int:
-        self._live(dev_handle)
-        raise usb.core.USBTimeoutError("Operation timed out", -7, errno.ETIMEDOUT)  # no service requests
+        device = self._live(dev_handle)
+        if ep != INTERRUPT_IN_EP:
+            raise _usb_error(errno.EPIPE, "Pipe error")
+        size = len(buff) * buff.itemsize
+        data = self._transfer(lambda: device.function.interrupt_in(size, _timeout_ms(timeout)))
+        view = memoryview(buff).cast("B")
+        view[:len(data)] = data
+        return len(data)
 
     def ctrl_transfer(self, dev_handle: _Handle, bmRequestType: int, bRequest: int, wValue: int,  # noqa: N803
                       wIndex: int, data: array.array, timeout: int) -> int:

@@ -122,6 +122,7 @@ class USBTMCFunction:
         self.messages_received = 0
         self.remote_enabled = False
         self.protocol_errors = 0
+        self._notifications: list[bytes] = []  # Interrupt-IN notifications not yet read by the host
 
     # ----- bulk OUT ------------------------------------------------------------------------------
 
@@ -238,6 +239,19 @@ class USBTMCFunction:
         out, self._packets = bytes(self._packets[:size]), self._packets[size:]
         return out
 
+    def interrupt_in(self, size: int, timeout_s: float | None) -> bytes:
+        """One Interrupt-IN read: the oldest notification (READ_STATUS_BYTE's), or a timeout."""
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        with self._lock:
+            while True:
+                self._check_plugged()
+                if self._notifications:
+                    return self._notifications.pop(0)[:size]
+                now = time.monotonic()
+                if deadline is not None and now >= deadline:
+                    raise TransferError("timeout", "no Interrupt-IN notification within the timeout")
+                self._lock.wait(None if deadline is None else deadline - now)
+
     # ----- control endpoint ----------------------------------------------------------------------
 
     def control_in(self, request: int, value: int, index: int, length: int) -> bytes:
@@ -258,11 +272,16 @@ class USBTMCFunction:
         elif request == Request.CHECK_ABORT_BULK_OUT_STATUS:
             reply = bytes([Status.SUCCESS, 0, 0, 0]) + (0).to_bytes(4, "little")
         elif request == Request.READ_STATUS_BYTE:
+            # USB488 4.3.1: with an Interrupt-IN endpoint (this device has one) the control reply's status
+            # byte field is 0 and the byte itself comes as a notification: bNotify1 = 0x80 | bTag, bNotify2 = STB
             btag = value & 0x7F
             if not 2 <= btag <= 127:
                 reply = bytes([Status.FAILED, btag, 0])
             else:
-                reply = bytes([Status.SUCCESS, btag, self.status_byte()])
+                with self._lock:
+                    self._notifications.append(bytes([0x80 | btag, self.status_byte()]))
+                    self._lock.notify_all()
+                reply = bytes([Status.SUCCESS, btag, 0])
         elif request in (Request.REN_CONTROL, Request.GO_TO_LOCAL, Request.LOCAL_LOCKOUT):
             if request == Request.REN_CONTROL:
                 self.remote_enabled = bool(value & 0xFF)
