@@ -191,3 +191,23 @@ def test_a_short_sim_sweep_over_usb_ends_with_the_output_off(tmp_path):
     emulator = rig.world.emulator
     assert not emulator.snapshot().output_on
     assert [on for _, on in emulator.output_log][-1] is False
+
+
+def test_an_overlong_usb_message_is_discarded_with_too_much_data(usb_unit):
+    """Everything read from a device link is hostile: a message over 1 MiB (no EOM yet) is dropped up to
+    its EOM with -223, as on the socket, and the link keeps working."""
+    from labrig.drivers.sim.scpi_server import MAX_LINE_BYTES
+
+    emulator, device = usb_unit
+    dev = usb.core.find(idVendor=AGILENT_VID, idProduct=PRODUCT_33220A)
+    chunk = b"x" * (MAX_LINE_BYTES // 2 + 4)
+    for btag, eom in ((1, 0), (2, 0), (3, 0), (4, 1)):
+        payload = chunk if not eom else b"tail\n"
+        dev.write(0x02, HEADER.pack(MsgID.DEV_DEP_MSG_OUT, btag, ~btag & 0xFF, len(payload), eom) + payload
+                  + b"\0" * ((4 - len(payload)) % 4), 5000)
+    assert emulator.error_queue() == [(-223, "Too much data")]
+    message = b"*IDN?\n"
+    dev.write(0x02, HEADER.pack(MsgID.DEV_DEP_MSG_OUT, 5, ~5 & 0xFF, len(message), 1) + message + b"\0\0")
+    dev.write(0x02, HEADER.pack(MsgID.REQUEST_DEV_DEP_MSG_IN, 6, ~6 & 0xFF, 1024, 0))
+    reply = bytes(dev.read(0x86, 1024, 1000))
+    assert reply[12:].startswith(b"Agilent Technologies,33220A")

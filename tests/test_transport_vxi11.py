@@ -201,3 +201,33 @@ def test_a_short_sim_sweep_over_vxi11_ends_with_the_output_off(tmp_path):
     assert rig.world is not None and "::inst0::INSTR" in rig.world.server.resource
     assert len(speeds) == 2 and speeds["speed_mm_s"].notna().all()
     assert not rig.world.emulator.snapshot().output_on
+
+
+def test_hostile_rpc_input_closes_only_that_connection(vxi11_unit):
+    """Everything read from a socket is hostile: a record claiming 2 GiB, a non-CALL message, an unknown
+    program and a device_write that never ends are refused without taking the server down."""
+    import socket
+    import struct
+
+    from labrig.drivers.sim.scpi_server import MAX_LINE_BYTES
+    from labrig.drivers.sim.vxi11_server import CORE_PROG
+
+    emulator, server = vxi11_unit
+    with socket.create_connection(("127.0.0.1", server.core.port), timeout=5) as sock:
+        sock.sendall(struct.pack(">I", 0x80000000 | 0x7FFFFFFF))  # a 2 GiB record: the connection is closed
+        assert sock.recv(16) == b""
+    with socket.create_connection(("127.0.0.1", server.core.port), timeout=5) as sock:
+        call = struct.pack(">IIIIII", 7, 0, 2, CORE_PROG + 1, 1, 0) + struct.pack(">IIII", 0, 0, 0, 0)
+        sock.sendall(struct.pack(">I", 0x80000000 | len(call)) + call)
+        reply = sock.recv(64)
+        assert struct.unpack(">IIIIII", reply[4:28])[5] == 1  # PROG_UNAVAIL
+    other = OtherProgram(server)
+    try:
+        chunk = b"x" * 65536
+        for _ in range(MAX_LINE_BYTES // len(chunk) + 2):  # never an END: over the cap, then discarded
+            assert other.client.device_write(other.link, 1000, 0, 0, chunk)[0] == 0
+        other.client.device_write(other.link, 1000, 0, 8, b"tail of the long message\n")
+        assert other.query("SYST:ERR?") == '-223,"Too much data"'
+        assert other.query("*IDN?").startswith("Agilent")  # the link still works
+    finally:
+        other.close()

@@ -19,7 +19,7 @@ import threading
 import time
 from dataclasses import dataclass
 
-from labrig.drivers.sim.scpi_server import GARBAGE_REPLY, Faults, LineHandler, split_messages
+from labrig.drivers.sim.scpi_server import GARBAGE_REPLY, MAX_LINE_BYTES, Faults, LineHandler, split_messages
 
 HEADER = struct.Struct("<BBBxIB3x")  # MsgID, bTag, bTagInverse, reserved, TransferSize, attributes, reserved
 #: bulk endpoints' wMaxPacketSize (the 33220A is a full-speed USB 2.0 device)
@@ -123,6 +123,7 @@ class USBTMCFunction:
         self.remote_enabled = False
         self.protocol_errors = 0
         self._notifications: list[bytes] = []  # Interrupt-IN notifications not yet read by the host
+        self._discarding = False  # an over-long message is being dropped until its EOM
 
     # ----- bulk OUT ------------------------------------------------------------------------------
 
@@ -152,10 +153,20 @@ class USBTMCFunction:
     def _message_part(self, btag: int, payload: bytes, eom: bool) -> None:
         with self._lock:
             self._last_btag_out = btag
-            self._incoming += payload
-            if not eom:
-                return
-            message, self._incoming = bytes(self._incoming), bytearray()
+            discarding = self._discarding
+            if not discarding:
+                self._incoming += payload
+            too_long = not discarding and len(self._incoming) > MAX_LINE_BYTES
+            if too_long:  # as the socket server does: the message is discarded up to its end, -223
+                self._incoming.clear()
+            self._discarding = (discarding or too_long) and not eom
+            message = bytes(self._incoming) if eom and not (discarding or too_long) else None
+            if eom:
+                self._incoming = bytearray()
+        if too_long:
+            self._queue_error(-223)
+        if message is None:
+            return
         drop = self._should_drop()
         for text in split_messages(message):
             self._execute(text)

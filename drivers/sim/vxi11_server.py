@@ -20,7 +20,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from labrig.drivers.sim.oncrpc import Connection, Packer, Program, RPCServer, Unpacker, portmapper
-from labrig.drivers.sim.scpi_server import GARBAGE_REPLY, Faults, LineHandler, split_messages
+from labrig.drivers.sim.scpi_server import GARBAGE_REPLY, MAX_LINE_BYTES, Faults, LineHandler, split_messages
 
 CORE_PROG, CORE_VERS = 0x0607AF, 1
 ABORT_PROG, ABORT_VERS = 0x0607B0, 1
@@ -50,6 +50,7 @@ class Link:
     incoming: bytearray = field(default_factory=bytearray)
     unread: bytes | None = None
     ready_at: float = 0.0
+    discarding: bool = False  # an over-long message is being dropped until its END
 
 
 class VXI11Server:
@@ -166,11 +167,22 @@ class VXI11Server:
         link, error = self._usable(lid, connection, flags, lock_timeout_ms)
         if link is None:
             return Packer().i32(error).u32(0).encoded()
+        end = bool(flags & OP_FLAG_END)
         with self._device:
-            link.incoming += data
-            if not flags & OP_FLAG_END:
-                return Packer().i32(NO_ERROR).u32(len(data)).encoded()
-            message, link.incoming = bytes(link.incoming), bytearray()
+            discarding = link.discarding
+            if not discarding:
+                link.incoming += data
+            too_long = not discarding and len(link.incoming) > MAX_LINE_BYTES
+            if too_long:  # as the socket server does: the message is discarded up to its end, -223
+                link.incoming.clear()
+            link.discarding = (discarding or too_long) and not end
+            message = bytes(link.incoming) if end and not (discarding or too_long) else None
+            if end:
+                link.incoming = bytearray()
+        if too_long:
+            self._queue_error(-223)
+        if message is None:
+            return Packer().i32(NO_ERROR).u32(len(data)).encoded()
         if self._should_drop():
             self._drop_next_reply.add(connection)
         for text in split_messages(message):
