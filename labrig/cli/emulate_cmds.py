@@ -88,6 +88,22 @@ def _arm(server: ServedLink, emulator: Emulator33220A, plan: FaultPlan) -> list[
     return timers
 
 
+def _listen_fix(host: str, exc: OSError) -> str:
+    """The advice for a failed listen: a bad or foreign --host is not cured by another port."""
+    import errno
+    import socket
+
+    try:
+        socket.getaddrinfo(host, None)
+    except (socket.gaierror, UnicodeError):
+        return f"--host {host!r} is not an address or a known name: give one of this machine's, e.g. 127.0.0.1"
+    if exc.errno == errno.EADDRNOTAVAIL:
+        return f"--host {host} is not an address of this machine: give one of its own, e.g. 127.0.0.1"
+    if exc.errno in (errno.EACCES, errno.EPERM):
+        return "ports below 1024 need privileges: choose another --port (or --port 0 for any free one)"
+    return "choose another --port (or --port 0 for any free one)"
+
+
 @emulate_app.command("33220a")
 def emulate_33220a(
     port: int = typer.Option(5025, "--port", min=0, max=65535,
@@ -114,11 +130,14 @@ def emulate_33220a(
                "without a portmapper" if portmap_port else "choose another --port")
     else:
         server = SCPIServer(emulator, host=host, port=port)
-        where, fix = f"{host}:{port}", "choose another --port (or --port 0 for any free one)"
+        where, fix = f"{host}:{port}", ""
     try:
         server.start()
     except OSError as exc:
-        raise LabrigError(f"cannot listen on {where} ({exc.strerror or exc})", fix) from None
+        advice = _listen_fix(host, exc)
+        if vxi11 and not advice.startswith("--host"):
+            advice = fix  # the portmapper's port 111 is the usual reason
+        raise LabrigError(f"cannot listen on {where} ({exc.strerror or exc})", advice) from None
     timers = _arm(server, emulator, plan)
     console.print(f"simulated 33220A (no hardware) serving on {server.resource}", highlight=False)
     console.print(f"resource: {server.resource}", highlight=False, soft_wrap=True)
