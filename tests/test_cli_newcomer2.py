@@ -272,3 +272,33 @@ def test_live_model_bands_follow_the_reports_rule() -> None:
     only_forward = [38.0 * np.exp(-(((f - 35e3) / 600.0) ** 2)) - 1.5 * np.exp(-(((f - 60e3) / 1e3) ** 2))
                     for f in freqs]
     assert [s["direction"] for s in regions(freqs, only_forward)] == ["forward"]
+
+
+def test_study_maps_give_the_varied_parameters_units(tmp_path: Path) -> None:
+    import pandas as pd
+
+    from labrig import study_plot
+
+    assert study_plot.axis_label("kappa") == "κ (N·m/rad)"
+    assert "N·m·s/rad" in study_plot.axis_label("damping")
+    labels: list[str] = []
+    real = study_plot.__dict__.get("plot_study")
+    summary = pd.DataFrame({"kappa": [20.0, 25.0, 30.0], "fwd_peak_hz": [30e3, 32e3, 34e3],
+                            "fwd_peak_mm_s": [20.0, 25.0, 30.0], "bwd_peak_hz": [70e3, 75e3, 80e3],
+                            "bwd_peak_mm_s": [-5.0, -6.0, -7.0]})
+    from matplotlib.axes import Axes
+
+    original = Axes.set_xlabel
+
+    def spy(self, label, *args, **kwargs):  # noqa: ANN001, ANN002, ANN003, ANN202
+        labels.append(str(label))
+        return original(self, label, *args, **kwargs)
+
+    Axes.set_xlabel = spy  # type: ignore[method-assign]
+    try:
+        assert real is not None
+        real(summary, ["kappa"], tmp_path / "s.png", "study")
+    finally:
+        Axes.set_xlabel = original  # type: ignore[method-assign]
+    assert labels and all(label == "κ (N·m/rad)" for label in labels)
+    assert (tmp_path / "s.png").stat().st_size > 0
