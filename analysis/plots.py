@@ -46,6 +46,9 @@ class SpeedSeries:
     regions: RegionSet | None = None
 
 
+Quality = Literal["ok", "warn", "lost"]
+
+
 @dataclass(frozen=True)
 class PathThumb:
     """One step's tracked dot path (mm), which frames were found, and the step's quality flags."""
@@ -54,7 +57,7 @@ class PathThumb:
     x_mm: np.ndarray
     y_mm: np.ndarray
     found: np.ndarray
-    quality: Literal["ok", "warn", "lost"] = "ok"
+    quality: Quality = "ok"
     flags: Sequence[str] = ()
     note: str = ""  # e.g. the step's speed, printed under the path
 

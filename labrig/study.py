@@ -124,14 +124,14 @@ def study_chunk(params: Sequence, amplitudes: Sequence[float], freqs: np.ndarray
     speeds, statuses = [], []
     for p, amplitude in zip(params, amplitudes):
         if protocol["steady"]:
-            result = steady_sweep(p, freqs, amplitude, max_duration=protocol["max_duration_s"],
+            steady = steady_sweep(p, freqs, amplitude, max_duration=protocol["max_duration_s"],
                                   normal=protocol["normal"], processes=1)
-            status = [str(s) for s in result.status]
+            status, speed = [str(s) for s in steady.status], steady.speed
         else:
-            result = sweep_details(p, freqs, amplitude, protocol["duration_s"], protocol["window_s"],
-                                   protocol["normal"], processes=1)
-            status = [STATUS_TEXT.get(int(s), str(s)) for s in result.status]
-        speeds.append(result.speed * 1e3)
+            transient = sweep_details(p, freqs, amplitude, protocol["duration_s"], protocol["window_s"],
+                                      protocol["normal"], processes=1)
+            status, speed = [STATUS_TEXT.get(int(s), str(s)) for s in transient.status], transient.speed
+        speeds.append(speed * 1e3)
         statuses.append(status)
     return np.vstack(speeds), statuses
 

@@ -69,7 +69,7 @@ def test_simulate_writes_time_series_and_phase_portraits(tmp_path: Path, capsys)
     ["predict", "--robot", "60deg", "--normal", "both"],
     ["predict", "--robot", "60deg", "--start", "50k", "--stop", "40k"],
     ["predict", "--robot", "60deg", "--step", "fast"],
-    ["predict", "--robot", "60deg", "--out", "/nonexistent/folder/speeds.csv"],
+    ["predict", "--robot", "60deg", "--out", "/etc/hostname/folder/speeds.csv"],  # a file where a folder must be
     ["predict", "--robot", "60deg", "--plot", "speeds.jpg"],
     ["simulate", "--robot", "60deg", "--freq", "-3k"],
 ])

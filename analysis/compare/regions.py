@@ -77,8 +77,11 @@ class RegionSet(BaseModel):
     backward: Region | None = None
     gap: Gap | None = None
 
-    def region(self, direction: Direction) -> Region | None:
-        return self.forward if direction == "forward" else self.backward
+    def region(self, direction: str) -> Region | None:
+        """The region of a direction; None for another feature name (the gap) or when there is none."""
+        if direction == "forward":
+            return self.forward
+        return self.backward if direction == "backward" else None
 
 
 def detect_regions(curve: SpeedCurve, options: RegionOptions | None = None) -> RegionSet:

@@ -19,6 +19,7 @@ from labrig.errors import LabrigError
 if TYPE_CHECKING:  # heavy imports wait until a command runs, so --help starts fast
     import numpy as np
 
+    from labrig.analysis.model.sweeps import SteadySweep, SweepResult
     from labrig.robot import RobotProfile
 
 model_app = typer.Typer(help="Inspect the dry-friction model of a robot.", no_args_is_help=True)
@@ -238,6 +239,7 @@ def predict(
             bar.update(task, completed=done)
             plain.update(done)
 
+        result: SteadySweep | SweepResult
         if steady:
             result = steady_sweep(profile.params, freqs, amplitude, max_duration=long_s, normal=normal, progress=tick,
                                   executor=executor)
@@ -301,7 +303,7 @@ def _steady_note(profile: RobotProfile, amplitude: float, freq_hz: float, normal
     from labrig.analysis.model import Drive, steady_state
 
     state = steady_state(profile.params, Drive.from_hz(amplitude, freq_hz), normal=normal)
-    if state.status == "breakdown":
+    if state.status == "breakdown" and state.breakdown_at is not None:
         return (f"not steady: run longer, the model breaks down at {state.breakdown_at * 1e3:.4g} ms "
                 "(undamped slip resonance; add damping with --set damping=...)")
     if state.status == "unsettled":

@@ -8,7 +8,7 @@ import socket
 import tempfile
 import threading
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, cast
 
 import typer
 from rich.markup import escape
@@ -39,6 +39,7 @@ if TYPE_CHECKING:  # the bench, model and session modules load when a command ru
     from labrig.bench_file import BenchConfig
     from labrig.events import EventBus, Prompt, PromptAnswered, RunFinished
     from labrig.plan import SweepPlan
+    from labrig.runner import Reposition
     from labrig.session.store import Session
 
 REPOSITION = ("prompt", "auto", "never")
@@ -78,8 +79,7 @@ def run_sweep(
     from labrig.robot import load_robot
     from labrig.sweep import create_session, estimate, predictions_table, require_space, tracking_options
 
-    if reposition not in REPOSITION:
-        raise ConfigError(f"--reposition {reposition!r} is not known", f"use one of {', '.join(REPOSITION)}")
+    mode = _reposition(reposition)
     profile = load_robot(robot, overrides)
     warn_doubts(profile.params)
     config = load_bench(bench)
@@ -107,7 +107,7 @@ def run_sweep(
                              bench_source=bench_source(bench))
     session.write_predictions(predictions)
     console.print(f"session [bold]{session.path}[/]")
-    _run(session, realtime=realtime, reposition=reposition, visa_library=library_path, live=live_socket,
+    _run(session, realtime=realtime, reposition=mode, visa_library=library_path, live=live_socket,
          ask_gain=live and not yes)
 
 
@@ -125,8 +125,7 @@ def resume(
     """Complete an interrupted session: only the steps its journal lacks are run; nothing is redone or lost."""
     from labrig.sweep import resumable
 
-    if reposition not in REPOSITION:
-        raise ConfigError(f"--reposition {reposition!r} is not known", f"use one of {', '.join(REPOSITION)}")
+    mode = _reposition(reposition)
     library_path = visa_library(library)
     session = resumable(open_session(session_ref, sessions_dir))
     with session.exclusive():  # refuse a session in use before any prompt or progress bar
@@ -138,7 +137,7 @@ def resume(
     _confirm_manual_settings(manifest.bench, manifest.plan.volts, yes, live)
     from labrig.live.link import reserve
 
-    _run(session, realtime=realtime, reposition=reposition, visa_library=library_path,
+    _run(session, realtime=realtime, reposition=mode, visa_library=library_path,
          live=reserve(live, host, port), ask_gain=live and not yes)
 
 
@@ -244,7 +243,14 @@ def _print_plan(plan: SweepPlan, bench_name: str, robot_name: str, dry) -> None:
         f"{dry.check.max_current_a * 1e3:.0f} mA")
 
 
-def _run(session: Session, *, realtime: bool, reposition: str, visa_library: str | None = None,
+def _reposition(value: str) -> Reposition:
+    """The --reposition mode, checked."""
+    if value not in REPOSITION:
+        raise ConfigError(f"--reposition {value!r} is not known", f"use one of {', '.join(REPOSITION)}")
+    return cast("Reposition", value)
+
+
+def _run(session: Session, *, realtime: bool, reposition: Reposition, visa_library: str | None = None,
          live: socket.socket | None = None, ask_gain: bool = False) -> None:
     """Run with a progress bar subscribed to the event stream; the last line says what is known of the output.
     Signals stay handled until that line is printed (late ones are absorbed, never a traceback). `ask_gain`:

@@ -11,6 +11,7 @@ import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
 
 from matplotlib.figure import Figure
 
@@ -37,12 +38,12 @@ class _Figure:
 
     name: str
     fig: Figure
-    embed: str  # "svg" or "png"
+    embed: Literal["svg", "png"]
     caption: str
     alt: str
     _encoded: dict[str, bytes] = field(default_factory=dict, compare=False, repr=False)
 
-    def data(self, fmt_name: str) -> bytes:
+    def data(self, fmt_name: Literal["png", "svg"]) -> bytes:
         """The figure as PNG or SVG, rendered once per format."""
         if fmt_name not in self._encoded:
             self._encoded[fmt_name] = figure_bytes(self.fig, fmt_name)
@@ -385,7 +386,8 @@ def _figure_html(item: _Figure) -> str:
 def _export(figures: Sequence[_Figure], folder: Path) -> None:
     folder.mkdir(parents=True, exist_ok=True)
     for item in figures:
-        for fmt_name in ("png", "svg"):
+        formats: tuple[Literal["png", "svg"], ...] = ("png", "svg")
+        for fmt_name in formats:
             write_bytes_atomic(folder / f"{item.name}.{fmt_name}", item.data(fmt_name))
 
 

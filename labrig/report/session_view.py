@@ -23,7 +23,7 @@ from labrig.analysis.compare import (
     detect_regions,
 )
 from labrig.analysis.model import resonances
-from labrig.analysis.plots import ModelCurve, PathThumb, SpeedSeries
+from labrig.analysis.plots import ModelCurve, PathThumb, Quality, SpeedSeries
 from labrig.predictions import STEADY_MAX_DURATION_S, read_steady_predictions
 from labrig.report.session_fit import StoredFit, load_fits, session_profile
 from labrig.robot import RobotProfile
@@ -192,7 +192,7 @@ def _thumb(session: Session, step_id: str, freq_hz: float, summary: dict[str, An
                      track["found"].to_numpy(bool), quality, flags, note)
 
 
-def step_quality(summary: dict[str, Any] | None, has_track: bool) -> tuple[str, list[str]]:
+def step_quality(summary: dict[str, Any] | None, has_track: bool) -> tuple[Quality, list[str]]:
     """'ok', 'warn' or 'lost' and the flags behind it, from a step's tracking summary."""
     if summary is None:
         return "lost", ["not analysed"]
