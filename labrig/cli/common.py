@@ -55,8 +55,7 @@ SESSIONS_DIR_HELP = "where session folders are (session ids are looked up here)"
 
 
 def open_session(ref: str | Path | None, sessions_dir: Path = Path("sessions")) -> Session:
-    """The session a command names by folder, id or `latest`, opened and checked for damage."""
-    from labrig.session.find import resolve_session
-    from labrig.session.store import Session
+    """The session a command names by folder, id or `latest`, opened and checked for damage (one resolver for all)."""
+    from labrig.session.find import open_session as open_named
 
-    return Session.open(resolve_session(ref, sessions_dir))
+    return open_named(ref, sessions_dir)

@@ -7,14 +7,15 @@ from pathlib import Path
 
 import typer
 
-from labrig.cli.common import console
+from labrig.cli.common import SESSION_HELP, SESSIONS_DIR_HELP, console
 from labrig.errors import ConfigError
 
 
 def live(
-    session_path: Path = typer.Argument(..., help="the session folder to show (running or finished)"),
+    session_ref: str = typer.Argument(..., metavar="SESSION", help=SESSION_HELP + " (running or finished)"),
     port: int = typer.Option(8765, "--port", help="TCP port of the page (0: any free port)"),
     host: str = typer.Option("127.0.0.1", "--host", help="address to listen on; not loopback exposes the page"),
+    sessions_dir: Path = typer.Option(Path("sessions"), "--sessions-dir", help=SESSIONS_DIR_HELP),
 ) -> None:
     """Serve a read-only live page of a session: progress, speeds against the model, latest frame, log."""
     try:
@@ -24,7 +25,9 @@ def live(
     except ImportError as exc:
         raise ConfigError(f"labrig live needs the live extra ({exc.name} is not installed)",
                           "install it with: pip install 'labrig[live]'") from None
-    folder = SessionFolder(session_path)
+    from labrig.session.find import resolve_session
+
+    folder = SessionFolder(resolve_session(session_ref, sessions_dir))
     server = LiveServer(create_app(folder), bind(host, port))
     with server:
         if not is_loopback(host):

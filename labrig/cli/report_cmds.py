@@ -9,7 +9,7 @@ import typer
 from rich.table import Table
 
 from labrig.cli.cluster_cmds import scheduler_file_option, scheduler_option
-from labrig.cli.common import SESSION_HELP, console, hz
+from labrig.cli.common import SESSION_HELP, SESSIONS_DIR_HELP, console, hz
 from labrig.errors import LabrigError
 
 FIT_PARAMS = ("kappa", "amplitude", "damping", "mu_k", "mu_s")
@@ -25,12 +25,13 @@ def report(
     steady: bool = typer.Option(False, "--steady", help="first compute the nominal model's steady-state curve "
                                 "(fast engine, up to 100 ms per frequency) and store it in each session as "
                                 "predictions-steady.csv; the report shows it beside the paper's 2-ms transient"),
+    sessions_dir: Path = typer.Option(Path("sessions"), "--sessions-dir", help=SESSIONS_DIR_HELP),
 ) -> None:
     """Write a self-contained HTML report: measured speed against the model, regions, peaks, fits, provenance."""
     from labrig.report import build_report
     from labrig.session.find import resolve_session
 
-    paths = [resolve_session(ref) for ref in sessions]
+    paths = [resolve_session(ref, sessions_dir) for ref in sessions]
     if steady:
         for folder in paths:
             _store_steady(folder)
@@ -69,6 +70,7 @@ def fit(
                                 "paper's 2-ms transient"),
     scheduler: str = scheduler_option(),
     scheduler_file: Path | None = scheduler_file_option(),
+    sessions_dir: Path = typer.Option(Path("sessions"), "--sessions-dir", help=SESSIONS_DIR_HELP),
 ) -> None:
     """Fit model parameters to the measured speeds, with uncertainties; stored under analyses/<name>/."""
     from labrig.executor import open_executor, parse_scheduler
@@ -79,7 +81,7 @@ def fit(
 
     params = parse_params(param)
     freq_range = parse_range(range_) if range_ else None
-    opened = Session.open(resolve_session(session))
+    opened = Session.open(resolve_session(session, sessions_dir))
     with opened.exclusive(doing="fitting"), open_executor(parse_scheduler(scheduler, scheduler_file)) as executor:
         stored = fit_session(opened, params=params, freq_range=freq_range, name=name, steady=steady,
                              executor=executor)

@@ -18,6 +18,7 @@ from labrig import __version__
 from labrig.analysis.compare import ComparisonRow, CurveResiduals
 from labrig.analysis.plots import figure_bytes, measured_label, path_mosaic, speed_figure
 from labrig.atomic import write_bytes_atomic, write_text_atomic
+from labrig.data.session import SessionData
 from labrig.errors import SessionError
 from labrig.report import format as fmt
 from labrig.report.html import esc, figure, key_values, page, table
@@ -49,18 +50,18 @@ class _Figure:
         return self._encoded[fmt_name]
 
 
-def default_report_path(sessions: Sequence[Session]) -> Path:
+def default_report_path(sessions: Sequence[Session | SessionData]) -> Path:
     """One session: `<session>/report.html`; several: `report.html` in the current folder."""
     return sessions[0].path / REPORT_FILE if len(sessions) == 1 else Path(REPORT_FILE)
 
 
-def build_report(sessions: Sequence[Session | Path | str], out: Path | None = None,
+def build_report(sessions: Sequence[Session | SessionData | Path | str], out: Path | None = None,
                  figures_dir: Path | None = None) -> Path:
     """Write the HTML report of `sessions` to `out` (and every figure to `figures_dir`); return the page's path."""
     if not sessions:
         raise SessionError("no session given", "name at least one session folder (see labrig sessions list)")
-    opened = [s if isinstance(s, Session) else Session.open(Path(s)) for s in sessions]
-    ids = [s.manifest.session_id for s in opened]
+    opened = [_data(s) for s in sessions]
+    ids = [s.session_id for s in opened]
     if len(set(ids)) != len(ids):
         raise SessionError("the same session is given twice", "name each session once")
     views = [load_view(s) for s in opened]
@@ -68,8 +69,8 @@ def build_report(sessions: Sequence[Session | Path | str], out: Path | None = No
     figures: list[_Figure] = []
     body = [_header(views, labels), _summary(views, labels)]
     if len(views) > 1:
-        comparison = _Figure("comparison-speed", speed_figure([v.series(label) for v, label in zip(views, labels)],
-                                                              title="Speed against frequency"),
+        series = [v.series(label) for v, label in zip(views, labels, strict=True)]
+        comparison = _Figure("comparison-speed", speed_figure(series, title="Speed against frequency"),
                              "svg", "Speed against frequency of every session: mean with error bars as the legend "
                                     "states (std between repeats, or tracking-only SE for one repeat), "
                                     "nominal model: the paper's 2-ms transient (solid), its steady state and "
@@ -78,7 +79,7 @@ def build_report(sessions: Sequence[Session | Path | str], out: Path | None = No
                              "speed against frequency, all sessions")
         figures.append(comparison)
         body.append(_figure_html(comparison))
-    for view, label in zip(views, labels):
+    for view, label in zip(views, labels, strict=True):
         section, section_figures = _session_section(view, label)
         figures += section_figures
         body.append(section)
@@ -99,6 +100,13 @@ def build_report(sessions: Sequence[Session | Path | str], out: Path | None = No
     return out
 
 
+def _data(session: Session | SessionData | Path | str) -> SessionData:
+    """The session read through the notebook API (one implementation of every statistic the page shows)."""
+    if isinstance(session, SessionData):
+        return session
+    return SessionData(session if isinstance(session, Session) else Session.open(Path(session)))
+
+
 # ---- page parts -------------------------------------------------------------------------------------------------
 
 def _header(views: Sequence[SessionView], labels: Sequence[str]) -> str:
@@ -110,7 +118,7 @@ def _header(views: Sequence[SessionView], labels: Sequence[str]) -> str:
 
 def _summary(views: Sequence[SessionView], labels: Sequence[str]) -> str:
     rows = []
-    for view, label in zip(views, labels):
+    for view, label in zip(views, labels, strict=True):
         meas, pred = view.measured_regions, view.predicted_regions
         rows.append([
             label, view.session_id, (f"{math.degrees(view.profile.params.theta0):.1f}", "num"),
@@ -185,7 +193,7 @@ def _regions_table(view: SessionView) -> str:
         cells = [row.feature, row.quantity + (" (kHz)" if row.unit == "Hz" else f" ({row.unit})"),
                  (_value(row.measured, row.unit, row.measured_err), "num"), (_value(row.predicted, row.unit), "num"),
                  (_residual(row), "num")]
-        for fit, by_key in zip(view.fits, fit_rows):
+        for fit, by_key in zip(view.fits, fit_rows, strict=True):
             other = by_key.get((row.feature, row.quantity))
             if not _inside_fit(view, row, fit.stored):
                 cells += [("outside the fit's range", "muted"), ("—", "num")]
@@ -392,7 +400,7 @@ def _export(figures: Sequence[_Figure], folder: Path) -> None:
 def _labels(views: Sequence[SessionView]) -> list[str]:
     """Robot names, or session ids where two sessions share a robot name."""
     names = [v.label for v in views]
-    return [v.session_id if names.count(n) > 1 else n for v, n in zip(views, names)]
+    return [v.session_id if names.count(n) > 1 else n for v, n in zip(views, names, strict=True)]
 
 
 def _slug(text: str) -> str:

@@ -3,10 +3,8 @@ regions and residuals, stored fits, resonances, per-step path thumbnails with th
 
 from __future__ import annotations
 
-import io
 import math
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -16,7 +14,6 @@ from labrig.analysis.compare import (
     CurveResiduals,
     RegionSet,
     SpeedCurve,
-    aggregate_repeats,
     compare_regions,
     curve_from_model,
     curve_residuals,
@@ -24,14 +21,16 @@ from labrig.analysis.compare import (
 )
 from labrig.analysis.model import resonances
 from labrig.analysis.plots import ModelCurve, PathThumb, SpeedSeries
-from labrig.predictions import STEADY_MAX_DURATION_S, read_steady_predictions
-from labrig.report.session_fit import StoredFit, load_fits, session_profile
+from labrig.data.session import SessionData
+from labrig.data.tables import MIN_FOUND_SHARE, step_quality
+from labrig.errors import SessionError
+from labrig.predictions import STEADY_MAX_DURATION_S
+from labrig.report.session_fit import StoredFit
 from labrig.robot import RobotProfile
 from labrig.session.manifest import SessionManifest
 from labrig.session.store import Session
 
-#: Shown as a flag when fewer than this share of a step's frames had the dot.
-MIN_FOUND_SHARE = 0.9
+__all__ = ["MIN_FOUND_SHARE", "FitView", "SessionView", "SteadyView", "StepView", "load_view", "step_quality"]
 
 
 @dataclass(frozen=True)
@@ -101,36 +100,37 @@ class SessionView:
                            resonances_hz=self.resonances_hz, regions=self.measured_regions)
 
 
-def load_view(session: Session) -> SessionView:
-    """Read the session's manifest, speeds, predictions, fits and tracks, and compare them."""
-    manifest = session.manifest
-    profile = session_profile(session)
-    plan_freqs, plan_speeds, fine_freqs, fine_speeds = _nominal_predictions(session, profile)
+def load_view(session: Session | SessionData) -> SessionView:
+    """The session's manifest, speeds, predictions, fits and tracks compared, all read through `SessionData` (the
+    notebook API), so the report's statistics are the API's."""
+    data = session if isinstance(session, SessionData) else SessionData(session)
+    store = data._session  # noqa: SLF001 - the report is labrig's own reader of the same session
+    manifest = data.manifest
+    profile = data.robot
+    plan_freqs, plan_speeds, fine_freqs, fine_speeds = _nominal_predictions(data, profile)
     nominal = ModelCurve("model (nominal): paper's 2-ms transient", fine_freqs, fine_speeds, kind="nominal")
     predicted_regions = detect_regions(curve_from_model(plan_freqs, plan_speeds))
-    speeds = session.speeds()
-    curve = aggregate_repeats(speeds) if speeds["speed_mm_s"].notna().any() else None
-    measured_regions = detect_regions(curve) if curve is not None else None
+    curve = data.curve
+    measured_regions = data.regions
     comparison = compare_regions(measured_regions or RegionSet(), predicted_regions)
     residuals = curve_residuals(curve, plan_freqs, plan_speeds) if curve is not None else None
-    unreadable: list[str] = []
-    fits = [_fit_view(stored, table, curve) for stored, table in load_fits(session, unreadable)]
+    fits = [_fit_view(fit.stored, fit.predictions, curve) for fit in data.fits.values()]
     return SessionView(
-        session=session, manifest=manifest, profile=profile, curve=curve, nominal=nominal,
+        session=store, manifest=manifest, profile=profile, curve=curve, nominal=nominal,
         predicted_regions=predicted_regions, measured_regions=measured_regions, comparison=comparison,
-        residuals=residuals, resonances_hz=resonances(profile.params).frequencies_hz(), steady=_steady_view(session, curve),
-        fits=fits, unreadable_fits=unreadable,
-        steps=_steps(session),
+        residuals=residuals, resonances_hz=resonances(profile.params).frequencies_hz(),
+        steady=_steady_view(data, curve), fits=fits, unreadable_fits=data.unreadable_fits, steps=_steps(data),
     )
 
 
-def _nominal_predictions(session: Session, profile: RobotProfile) -> tuple[np.ndarray, ...]:
+def _nominal_predictions(data: SessionData, profile: RobotProfile) -> tuple[np.ndarray, ...]:
     """The stored nominal predictions (plan grid, fine grid); computed afresh if the session has none."""
-    table = session.predictions()
+    stored = data.predictions
+    table = stored[stored["model"] == "nominal"]
     if table.empty:
         from labrig.sweep import predictions_table
 
-        table = predictions_table(profile, session.manifest.plan)
+        table = predictions_table(profile, data.plan)
     plan = table[table["grid"] == "plan"].sort_values("freq_hz")
     fine = table[table["grid"] == "fine"].sort_values("freq_hz")
     fine = plan if fine.empty else fine
@@ -138,10 +138,11 @@ def _nominal_predictions(session: Session, profile: RobotProfile) -> tuple[np.nd
             fine["freq_hz"].to_numpy(float), fine["speed_mm_s"].to_numpy(float))
 
 
-def _steady_view(session: Session, measured: SpeedCurve | None) -> SteadyView | None:
+def _steady_view(data: SessionData, measured: SpeedCurve | None) -> SteadyView | None:
     """The stored steady-state prediction as a curve with residuals, or None when it was not computed."""
-    table = read_steady_predictions(session.path)
-    if table is None:
+    stored = data.predictions
+    table = stored[stored["model"] == "steady"]
+    if table.empty:
         return None
     plan = table[table["grid"] == "plan"].sort_values("freq_hz")
     fine = table[table["grid"] == "fine"].sort_values("freq_hz")
@@ -172,51 +173,31 @@ def _fit_view(stored: StoredFit, table: pd.DataFrame, measured: SpeedCurve | Non
                    residuals=residuals)
 
 
-def _steps(session: Session) -> list[StepView]:
-    summaries = session.step_summaries(session.path)
-    records = sorted(session.steps(), key=lambda r: (r.run, r.freq_hz))
-    return [StepView(r.run, r.freq_hz, r.step_id,
-                     _thumb(session, r.step_id, r.freq_hz, summaries.get(r.step_id))) for r in records]
+def _steps(data: SessionData) -> list[StepView]:
+    """Every step in force, with its path thumbnail; quality and flags as `SessionData.speeds` has them."""
+    speeds = data.speeds.set_index("step_id") if len(data.speeds) else None
+    records = data.steps
+    records = records[records["in_force"]].sort_values(["run", "freq_hz"], kind="stable")
+    return [StepView(int(r.run), float(r.freq_hz), str(r.step_id), _thumb(data, str(r.step_id), float(r.freq_hz),
+                                                                          speeds))
+            for r in records.itertuples()]
 
 
-def _thumb(session: Session, step_id: str, freq_hz: float, summary: dict[str, Any] | None) -> PathThumb:
+def _thumb(data: SessionData, step_id: str, freq_hz: float, speeds: pd.DataFrame | None) -> PathThumb:
     label = f"{freq_hz / 1e3:g} kHz"
-    track = _read_track(session.read_track(session.path, step_id))
-    quality, flags = step_quality(summary, track is not None)
-    speed = (summary or {}).get("speed_mm_s")
+    row = speeds.loc[step_id] if speeds is not None and step_id in speeds.index else None
+    if row is None:
+        quality, flags = step_quality(None, False)
+        speed = None
+    else:
+        quality, flags = str(row["quality"]), [f for f in str(row["flags"] or "").split("; ") if f]
+        speed = row["speed_mm_s"]
     note = f"{speed:+.1f} mm/s" if isinstance(speed, (int, float)) and math.isfinite(speed) else ""
+    try:
+        track = data.track(step_id) if row is not None else None
+    except SessionError:
+        track = None
     if track is None:
         return PathThumb(label, np.empty(0), np.empty(0), np.empty(0, bool), quality, flags, note)
     return PathThumb(label, track["x_mm"].to_numpy(float), track["y_mm"].to_numpy(float),
                      track["found"].to_numpy(bool), quality, flags, note)
-
-
-def step_quality(summary: dict[str, Any] | None, has_track: bool) -> tuple[str, list[str]]:
-    """'ok', 'warn' or 'lost' and the flags behind it, from a step's tracking summary."""
-    if summary is None:
-        return "lost", ["not analysed"]
-    flags = [str(w) for w in summary.get("warnings") or []]
-    speed = summary.get("speed_mm_s")
-    lost = summary.get("lost_reason")
-    if lost or speed is None or (isinstance(speed, float) and math.isnan(speed)):
-        return "lost", [str(lost or "no speed")] + flags
-    frames, found = summary.get("frames") or 0, summary.get("frames_found") or 0
-    if frames and found / frames < MIN_FOUND_SHARE:
-        flags.append(f"dot found in {100 * found / frames:.0f} % of frames")
-    if not has_track:
-        flags.append("no track file")
-    flags = list(dict.fromkeys(flags))
-    return ("warn" if flags else "ok"), flags
-
-
-def _read_track(data: bytes | None) -> pd.DataFrame | None:
-    if data is None:
-        return None
-    try:
-        track = pd.read_csv(io.BytesIO(data))
-    except (OSError, ValueError):
-        return None
-    if not {"x_mm", "y_mm", "found"} <= set(track.columns):
-        return None
-    track["found"] = track["found"].astype(str).str.lower().isin(["true", "1", "1.0"])
-    return track

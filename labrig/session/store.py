@@ -17,7 +17,7 @@ from pydantic import ValidationError
 from labrig.atomic import append_line_durable, open_nofollow, read_bytes_nofollow, write_text_atomic
 from labrig.errors import SessionError, UnsafePath
 from labrig.events import decode_nonfinite
-from labrig.session import paths
+from labrig.session import journal, paths
 from labrig.session.manifest import SessionManifest, Status, StepRecord, utc_now
 
 MANIFEST = "session.json"
@@ -185,6 +185,10 @@ class Session:
     def steps(self) -> list[StepRecord]:
         """Every complete journal line not voided later; a line cut short by a crash is skipped (its step is
         redone). A void line (`{"void": step_id, "attempt": n, ...}`, see `void_step`) drops that attempt."""
+        return journal.in_force(self.attempts())
+
+    def attempts(self) -> list[journal.Attempt]:
+        """Every readable attempt in the journal, in journal order, each marked in force, voided or shadowed."""
         path = self.journal_path
         if not path.exists() and not path.is_symlink():
             return []
@@ -192,28 +196,7 @@ class Session:
             text = read_bytes_nofollow(path).decode("utf-8", errors="replace")
         except OSError as exc:
             raise SessionError(f"cannot read {path} ({exc.strerror})", "check the file's permissions (ls -l)") from None
-        records: dict[str, StepRecord] = {}
-        voided: set[tuple[str, int]] = set()
-        for number, line in enumerate(text.splitlines(), start=1):
-            if not line.strip():
-                continue
-            if line.startswith('{"void"'):
-                void = _void_line(line)
-                if void is not None:
-                    voided.add(void)
-                    if void[0] in records and records[void[0]].attempt == void[1]:
-                        del records[void[0]]
-                continue
-            try:
-                record = StepRecord.model_validate_json(line)
-            except ValidationError as exc:
-                _raise_if_unsafe(exc, f"{path} line {number}")
-                continue
-            except ValueError:
-                continue
-            if (record.step_id, record.attempt) not in voided:
-                records.setdefault(record.step_id, record)
-        return list(records.values())
+        return journal.read_attempts(text, str(path))
 
     def void_step(self, record: StepRecord, reason: str) -> None:
         """Journal that this attempt of a step is not to be trusted (e.g. its video was damaged): it is redone."""
@@ -361,14 +344,6 @@ class Session:
         return _read_table(path, "speeds")
 
 
-def _void_line(line: str) -> tuple[str, int] | None:
-    try:
-        data = json.loads(line)
-        return str(data["void"]), int(data["attempt"])
-    except (ValueError, KeyError, TypeError):
-        return None
-
-
 def _read_table(path: Path, what: str) -> pd.DataFrame:
     """A derived CSV of the session; a damaged one is a one-line error (it can be rebuilt from the journal)."""
     import pandas as pd
@@ -378,15 +353,6 @@ def _read_table(path: Path, what: str) -> pd.DataFrame:
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError, OSError) as exc:
         raise SessionError(f"{path} is damaged ({type(exc).__name__})",
                            f"run labrig sessions check {path.parent} --repair to rebuild the {what} table") from None
-
-
-def _raise_if_unsafe(exc: ValidationError, where: str) -> None:
-    """A journal line whose names would leave the session is an error, not a line to skip silently."""
-    for error in exc.errors():
-        if error["type"] == paths.UNSAFE_ERROR:
-            field = ".".join(str(p) for p in error["loc"]) or "video"
-            raise UnsafePath(f"{where}: field {field}: {error['msg']}",
-                             paths.JOURNAL_FIX)
 
 
 @dataclass(frozen=True)
