@@ -52,10 +52,12 @@ def sessions_show(
     sessions_dir: Path = typer.Option(Path("sessions"), "--sessions-dir", help=SESSIONS_DIR_HELP),
 ) -> None:
     """Summarise one session (the latest by default): provenance, instruments, plan, progress, measured speeds."""
-    session = open_session(session_ref, sessions_dir)
-    manifest = session.manifest
+    from labrig.data import open_session as open_data
+
+    data = open_data(session_ref, sessions_dir)  # the notebook API: the same statistics as the report
+    manifest = data.manifest
     plan = manifest.plan
-    info = Table(show_header=False, title=escape(session.path.name))  # the session's texts are shown, not styled
+    info = Table(show_header=False, title=escape(data.path.name))  # the session's texts are shown, not styled
     detail = f" ({escape(manifest.status_detail)})" if manifest.status_detail else ""
     info.add_row("status", _status(manifest.status) + detail)
     info.add_row("robot", escape(manifest.robot_name))
@@ -64,26 +66,23 @@ def sessions_show(
         info.add_row(escape(name), escape(ident))
     info.add_row("plan", f"{plan.start_hz / 1e3:g}–{plan.stop_hz / 1e3:g} kHz step {plan.step_hz / 1e3:g} kHz, "
                          f"{plan.volts:g} V, {plural(plan.repeats, 'repeat')}, {plan.order}")
-    info.add_row("steps", f"{len(session.steps())} of {plan.n_steps} recorded")
+    steps = data.steps
+    info.add_row("steps", f"{int(steps['in_force'].sum())} of {plan.n_steps} recorded")
     if manifest.invocations:
         prov = manifest.invocations[0].provenance
         info.add_row("labrig", escape(f"{prov.labrig_version} (git {prov.git_commit or 'n/a'}) on {prov.host}, "
                                       f"Python {prov.python}"))
-    analyses_dir = session.path / "analyses"
-    is_real = analyses_dir.is_dir() and not analyses_dir.is_symlink()
-    analyses = sorted(p.name for p in analyses_dir.iterdir()) if is_real else []
-    info.add_row("analyses", escape(", ".join(analyses)) or "none")
+    info.add_row("analyses", escape(", ".join(data.analyses)) or "none")
     console.print(info)
-    speeds = session.speeds()
-    grouped = speeds.groupby("freq_hz")["speed_mm_s"].mean().dropna() if len(speeds) else speeds
+    speeds = data.speeds
     console.print(f"measured: {speeds['speed_mm_s'].notna().sum()} of {plural(len(speeds), 'analysed step')} "
                   "have a speed")
-    if len(grouped):
-        grouped = grouped.to_frame("mean")
-        fwd = grouped["mean"].idxmax()
-        bwd = grouped["mean"].idxmin()
-        console.print(f"fastest forward: {grouped.loc[fwd, 'mean']:+.2f} mm/s at {fwd / 1e3:g} kHz; "
-                      f"fastest backward: {grouped.loc[bwd, 'mean']:+.2f} mm/s at {bwd / 1e3:g} kHz")
+    summary = data.summary.dropna(subset=["mean_mm_s"]).set_index("freq_hz")
+    if len(summary):
+        fwd = summary["mean_mm_s"].idxmax()
+        bwd = summary["mean_mm_s"].idxmin()
+        console.print(f"fastest forward: {summary.loc[fwd, 'mean_mm_s']:+.2f} mm/s at {fwd / 1e3:g} kHz; "
+                      f"fastest backward: {summary.loc[bwd, 'mean_mm_s']:+.2f} mm/s at {bwd / 1e3:g} kHz")
 
 
 def analyze(
