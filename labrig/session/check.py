@@ -15,6 +15,7 @@ from pathlib import Path
 
 from labrig.atomic import write_text_atomic
 from labrig.errors import SessionError
+from labrig.session.journal import is_void_line
 from labrig.session.manifest import SessionManifest, StepRecord, utc_now
 from labrig.session.store import JOURNAL, MANIFEST, MANIFEST_COPY, SPEEDS, Session
 
@@ -56,7 +57,7 @@ def scan_journal(path: Path) -> tuple[dict[str, StepRecord], list[BadLine]]:
     if not path.exists():
         return records, bad
     for number, line in enumerate(path.read_text(encoding="utf-8", errors="replace").splitlines(), start=1):
-        if not line.strip():
+        if not line.strip() or is_void_line(line):  # a voided attempt is journaled, not damage
             continue
         try:
             record = StepRecord.model_validate_json(line)

@@ -79,7 +79,8 @@ def _folder(path: Path, text: str) -> Path:
     if path.is_symlink() and not path.exists():
         raise SessionError(f"{text} does not exist (a link to a missing folder)", "check the path")
     if not path.is_dir():
-        raise SessionError(f"{text} is a file, not a session folder",
+        what = "a file" if path.is_file() else "not a folder (a pipe, socket or device)"
+        raise SessionError(f"{text} is {what}, not a session folder",
                            "give the session's folder (the one holding session.json), its id or 'latest'")
     return path
 

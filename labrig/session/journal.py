@@ -83,6 +83,11 @@ def in_force(attempts: list[Attempt]) -> list[StepRecord]:
     return [a.record for a in attempts if a.in_force]
 
 
+def is_void_line(line: str) -> bool:
+    """True for a well-formed void line (`Session.void_step`): part of the journal, not damage."""
+    return line.startswith('{"void"') and _void_line(line) is not None
+
+
 def _void_line(line: str) -> tuple[tuple[str, int], str] | None:
     try:
         data = json.loads(line)

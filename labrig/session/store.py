@@ -332,7 +332,8 @@ class Session:
     def predicted_by_frequency(self) -> dict[float, float]:
         table = self.predictions()
         plan_rows = table[table["grid"] == "plan"] if "grid" in table else table
-        return {round(float(f), 3): float(v) for f, v in zip(plan_rows["freq_hz"], plan_rows["speed_mm_s"])}
+        pairs = zip(plan_rows["freq_hz"], plan_rows["speed_mm_s"], strict=True)
+        return {round(float(f), 3): float(v) for f, v in pairs}
 
     def speeds(self, name: str | None = None) -> pd.DataFrame:
         """The measured speeds of the live analysis, or of the named re-analysis."""
