@@ -400,3 +400,26 @@ def test_a_voided_attempt_is_journal_not_damage(resumed, capsys):
     assert run(["sessions", "check", str(resumed)]) == 0
     assert "is intact" in capsys.readouterr().out
     assert (resumed / "steps.jsonl").read_bytes() == before
+
+
+@pytest.mark.parametrize("which", ["resumed", "single"])
+def test_peaks_are_the_estimator_of_sessions_show(which, request, capsys):
+    import json
+
+    folder = request.getfixturevalue(which)
+    peaks = labrig.open_session(folder).peaks
+    assert list(peaks.index) == ["forward", "backward"]
+    assert list(peaks.columns[:4]) == ["freq_hz", "freq_se_hz", "speed_mm_s", "speed_se_mm_s"]
+    assert run(["sessions", "show", str(folder), "--json"]) == 0
+    shown = json.loads(capsys.readouterr().out)
+    for direction in ("forward", "backward"):
+        expected = shown[f"{direction}_peak"]
+        if expected is None:
+            assert peaks.loc[direction].drop(["method"]).isna().all()
+            continue
+        for name in ("freq_hz", "freq_se_hz", "speed_mm_s", "speed_se_mm_s"):
+            assert peaks.loc[direction, name] == pytest.approx(expected[name], rel=1e-12), (direction, name)
+    if which == "resumed":  # two repeats, a clear forward peak near 31 kHz between the grid points
+        forward = peaks.loc["forward"]
+        assert 30.5e3 < forward["freq_hz"] < 31.5e3 and forward["freq_se_hz"] > 0 and forward["speed_se_mm_s"] > 0
+        assert peaks.attrs["se_kind"] == "standard error between 2 repeats"

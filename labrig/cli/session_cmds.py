@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
 
@@ -50,11 +51,20 @@ def sessions_list(
 def sessions_show(
     session_ref: str = typer.Argument("latest", metavar="SESSION", help=SESSION_HELP),
     sessions_dir: Path = typer.Option(Path("sessions"), "--sessions-dir", help=SESSIONS_DIR_HELP),
+    as_json: bool = typer.Option(False, "--json", help="print the summary (steps, forward_peak, backward_peak, "
+                                 "...) as JSON"),
 ) -> None:
-    """Summarise one session (the latest by default): provenance, instruments, plan, progress, measured speeds."""
-    from labrig.data import open_session as open_data
+    """Summarise one session (the latest by default): provenance, instruments, plan, progress, measured peaks."""
+    from labrig.data import SessionData
+    from labrig.session.summary import describe_peak, session_summary
 
-    data = open_data(session_ref, sessions_dir)  # the notebook API: the same statistics as the report
+    session = open_session(session_ref, sessions_dir)
+    if as_json:
+        from labrig.live.jsonsafe import finite
+
+        typer.echo(json.dumps(finite(session_summary(session)), indent=2, allow_nan=False))
+        return
+    data = SessionData(session)  # the notebook API: the same statistics as the report
     manifest = data.manifest
     plan = manifest.plan
     info = Table(show_header=False, title=escape(data.path.name))  # the session's texts are shown, not styled
@@ -66,8 +76,7 @@ def sessions_show(
         info.add_row(escape(name), escape(ident))
     info.add_row("plan", f"{plan.start_hz / 1e3:g}–{plan.stop_hz / 1e3:g} kHz step {plan.step_hz / 1e3:g} kHz, "
                          f"{plan.volts:g} V, {plural(plan.repeats, 'repeat')}, {plan.order}")
-    steps = data.steps
-    info.add_row("steps", f"{int(steps['in_force'].sum())} of {plan.n_steps} recorded")
+    info.add_row("steps", f"{int(data.steps['in_force'].sum())} of {plan.n_steps} recorded")
     if manifest.invocations:
         prov = manifest.invocations[0].provenance
         info.add_row("labrig", escape(f"{prov.labrig_version} (git {prov.git_commit or 'n/a'}) on {prov.host}, "
@@ -83,6 +92,11 @@ def sessions_show(
         bwd = summary["mean_mm_s"].idxmin()
         console.print(f"fastest forward: {summary.loc[fwd, 'mean_mm_s']:+.2f} mm/s at {fwd / 1e3:g} kHz; "
                       f"fastest backward: {summary.loc[bwd, 'mean_mm_s']:+.2f} mm/s at {bwd / 1e3:g} kHz")
+        found = data.peak_set
+        console.print(f"forward peak: {describe_peak(found.peaks.forward)}")
+        console.print(f"backward peak: {describe_peak(found.peaks.backward)}")
+        if found.se_kind:
+            console.print(f"(± are standard errors: {found.se_kind}, propagated through the peak fit)")
 
 
 def analyze(

@@ -30,8 +30,10 @@ if TYPE_CHECKING:
     from labrig.bench_file import BenchConfig
     from labrig.plan import SweepPlan
     from labrig.robot import RobotProfile
+    from labrig.session.summary import MeasuredPeaks
 
 _MISSING = object()
+_PEAK_COLUMNS = ("freq_hz", "freq_se_hz", "speed_mm_s", "speed_se_mm_s", "method", "n_points", "spacing_hz")
 
 
 class SessionData:
@@ -159,6 +161,37 @@ class SessionData:
                                                    plan["speed_mm_s"].to_numpy(float)))
 
         return self._cached("predicted_regions", compute)
+
+    @property
+    def peaks(self) -> pd.DataFrame:
+        """Forward and backward peak (rows): freq_hz, freq_se_hz, speed_mm_s, speed_se_mm_s (standard errors, see
+        `attrs["se_kind"]`), method, n_points, spacing_hz — the estimator of `sessions show` (analysis/peaks.py);
+        NaN where the session moves significantly in no such direction."""
+
+        def compute() -> pd.DataFrame:
+            found = self.peak_set
+            rows = {}
+            for direction in ("forward", "backward"):
+                peak = found.peaks.get(direction)
+                rows[direction] = {name: getattr(peak, name) if peak is not None else None for name in _PEAK_COLUMNS}
+            table = pd.DataFrame.from_dict(rows, orient="index", columns=list(_PEAK_COLUMNS))
+            table.index.name = "direction"
+            table = table.astype({c: float for c in _PEAK_COLUMNS if c not in ("method", "n_points")})
+            table["n_points"] = table["n_points"].astype("Int64")
+            table.attrs.update(se_kind=found.se_kind, repeats=found.repeats)
+            return table
+
+        table = self._cached("peaks", compute)
+        copy = table.copy()
+        copy.attrs = dict(table.attrs)
+        return copy
+
+    @property
+    def peak_set(self) -> MeasuredPeaks:
+        """The peak estimates as `labrig.session.summary.MeasuredPeaks` (the objects behind `peaks`)."""
+        from labrig.session.summary import measured_peaks
+
+        return self._cached("peak_set", lambda: measured_peaks(self._speed_table()))
 
     # ---- model and fits -------------------------------------------------------------------------------------
     @property
