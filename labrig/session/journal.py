@@ -8,6 +8,7 @@ force, and a line whose names would leave the session is an error, not a line to
 from __future__ import annotations
 
 import json
+from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Literal
 
@@ -36,14 +37,15 @@ class Attempt:
         return self.state == "in force"
 
 
-def read_attempts(text: str, where: str) -> list[Attempt]:
-    """Every readable attempt in journal `text` (from the file `where`), in journal order, each with its state."""
+def read_attempts(lines: Iterable[tuple[int, str]], where: str) -> list[Attempt]:
+    """Every readable attempt in the journal's `(line number, text)` lines (from the file `where`), in journal
+    order, each with its state."""
     records: list[tuple[int, StepRecord]] = []
     in_force: dict[str, int] = {}  # step id -> index into records
     voided: dict[tuple[str, int], str] = {}
     shadowed: set[int] = set()
     voided_now: set[int] = set()
-    for number, line in enumerate(text.splitlines(), start=1):
+    for number, line in lines:
         if not line.strip():
             continue
         if line.startswith('{"void"'):

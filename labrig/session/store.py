@@ -196,7 +196,7 @@ class Session:
             text = read_bytes_nofollow(path).decode("utf-8", errors="replace")
         except OSError as exc:
             raise SessionError(f"cannot read {path} ({exc.strerror})", "check the file's permissions (ls -l)") from None
-        return journal.read_attempts(text, str(path))
+        return journal.read_attempts(enumerate(text.splitlines(), start=1), str(path))
 
     def void_step(self, record: StepRecord, reason: str) -> None:
         """Journal that this attempt of a step is not to be trusted (e.g. its video was damaged): it is redone."""
