@@ -228,6 +228,13 @@ def test_open_sessions_one_tidy_frame_and_xarray(resumed, single):
     assert list(frame.columns[:4]) == ["robot", "session", "run", "freq_hz"] and len(frame) == 6 + 3
     assert set(frame["session"]) == {resumed.name, single.name} and set(frame["robot"]) == {"60deg"}
     assert len(many.summary) == 6 and len(many) == 2 and many[single.name].path == single
+    assert many[0].session_id == resumed.name and list(many) == [many[0], many[1]]
+
+
+def test_to_xarray_over_session_run_and_frequency(resumed, single):
+    pytest.importorskip("xarray", reason="the xarray extra is not installed: pip install -e '.[xarray]'")
+    many = labrig.open_sessions([resumed, single])
+    frame = many.frame
     data = many.to_xarray()
     assert dict(data.sizes) == {"session": 2, "run": 2, "freq_hz": 3}
     assert np.isnan(data["speed_mm_s"].sel(session=single.name, run=2)).all()
@@ -235,6 +242,14 @@ def test_open_sessions_one_tidy_frame_and_xarray(resumed, single):
     assert float(data["speed_mm_s"].sel(session=resumed.name, run=1, freq_hz=31e3)) == first["speed_mm_s"].iloc[0]
     assert list(data["robot"].values) == ["60deg", "60deg"]
     assert dict(labrig.open_session(single).to_xarray().sizes) == {"session": 1, "run": 1, "freq_hz": 3}
+
+
+def test_to_xarray_without_xarray_says_how_to_install_it(single, monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "xarray", None)  # import xarray now raises ImportError
+    with pytest.raises(LabrigError, match=r"to_xarray needs xarray.*pip install 'labrig\[xarray\]'"):
+        labrig.open_session(single).to_xarray()
 
 
 def test_open_sessions_of_a_folder_skips_or_raises_on_damage(tmp_path, resumed, single):
