@@ -86,12 +86,12 @@ def sessions_show(
     speeds = data.speeds
     console.print(f"measured: {speeds['speed_mm_s'].notna().sum()} of {plural(len(speeds), 'analysed step')} "
                   "have a speed")
-    summary = data.summary.dropna(subset=["mean_mm_s"]).set_index("freq_hz")
+    summary = data.summary.dropna(subset=["mean_mm_s"])
     if len(summary):
-        fwd = summary["mean_mm_s"].idxmax()
-        bwd = summary["mean_mm_s"].idxmin()
-        console.print(f"fastest forward: {summary.loc[fwd, 'mean_mm_s']:+.2f} mm/s at {fwd / 1e3:g} kHz; "
-                      f"fastest backward: {summary.loc[bwd, 'mean_mm_s']:+.2f} mm/s at {bwd / 1e3:g} kHz")
+        freqs, means = summary["freq_hz"].to_numpy(float), summary["mean_mm_s"].to_numpy(float)
+        fwd, bwd = int(means.argmax()), int(means.argmin())
+        console.print(f"fastest forward: {means[fwd]:+.2f} mm/s at {freqs[fwd] / 1e3:g} kHz; "
+                      f"fastest backward: {means[bwd]:+.2f} mm/s at {freqs[bwd] / 1e3:g} kHz")
         found = data.peak_set
         console.print(f"forward peak: {describe_peak(found.peaks.forward)}")
         console.print(f"backward peak: {describe_peak(found.peaks.backward)}")

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import pandas as pd
@@ -25,9 +25,16 @@ SPEED_COLUMNS = ["run", "freq_hz", "speed_mm_s", "speed_se_mm_s", "quality", "fl
 SUMMARY_COLUMNS = ["freq_hz", "n", "mean_mm_s", "std_mm_s", "sem_mm_s", "tracking_se_mm_s", "bar_mm_s",
                    "nominal_mm_s"]
 _STEP_FIELDS = ["step_id", "run", "index", "freq_hz", "volts", "attempt"]
+#: How a step's tracking went: usable, usable with warnings, or no speed.
+Quality = Literal["ok", "warn", "lost"]
 
 
-def step_quality(summary: Mapping[str, Any] | None, has_track: bool) -> tuple[str, list[str]]:
+def as_quality(text: object) -> Quality:
+    """A quality read back from a table; anything unknown counts as lost."""
+    return text if text in ("ok", "warn", "lost") else "lost"
+
+
+def step_quality(summary: Mapping[str, Any] | None, has_track: bool) -> tuple[Quality, list[str]]:
     """'ok', 'warn' or 'lost' and the flags behind it, from a step's tracking summary."""
     if summary is None:
         return "lost", ["not analysed"]

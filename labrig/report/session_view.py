@@ -22,7 +22,7 @@ from labrig.analysis.compare import (
 from labrig.analysis.model import resonances
 from labrig.analysis.plots import ModelCurve, PathThumb, SpeedSeries
 from labrig.data.session import SessionData
-from labrig.data.tables import MIN_FOUND_SHARE, step_quality
+from labrig.data.tables import MIN_FOUND_SHARE, as_quality, step_quality
 from labrig.errors import SessionError
 from labrig.predictions import STEADY_MAX_DURATION_S
 from labrig.report.session_fit import StoredFit
@@ -178,9 +178,9 @@ def _steps(data: SessionData) -> list[StepView]:
     speeds = data.speeds.set_index("step_id") if len(data.speeds) else None
     records = data.steps
     records = records[records["in_force"]].sort_values(["run", "freq_hz"], kind="stable")
-    return [StepView(int(r.run), float(r.freq_hz), str(r.step_id), _thumb(data, str(r.step_id), float(r.freq_hz),
-                                                                          speeds))
-            for r in records.itertuples()]
+    rows = zip(records["run"].astype(int).tolist(), records["freq_hz"].astype(float).tolist(),
+               records["step_id"].astype(str).tolist(), strict=True)
+    return [StepView(run, freq_hz, step_id, _thumb(data, step_id, freq_hz, speeds)) for run, freq_hz, step_id in rows]
 
 
 def _thumb(data: SessionData, step_id: str, freq_hz: float, speeds: pd.DataFrame | None) -> PathThumb:
@@ -190,7 +190,7 @@ def _thumb(data: SessionData, step_id: str, freq_hz: float, speeds: pd.DataFrame
         quality, flags = step_quality(None, False)
         speed = None
     else:
-        quality, flags = str(row["quality"]), [f for f in str(row["flags"] or "").split("; ") if f]
+        quality, flags = as_quality(row["quality"]), [f for f in str(row["flags"] or "").split("; ") if f]
         speed = row["speed_mm_s"]
     note = f"{speed:+.1f} mm/s" if isinstance(speed, (int, float)) and math.isfinite(speed) else ""
     try:
