@@ -438,3 +438,42 @@ def test_peaks_are_the_estimator_of_sessions_show(which, request, capsys):
         forward = peaks.loc["forward"]
         assert 30.5e3 < forward["freq_hz"] < 31.5e3 and forward["freq_se_hz"] > 0 and forward["speed_se_mm_s"] > 0
         assert peaks.attrs["se_kind"] == "standard error between 2 repeats"
+
+
+# ---- export -------------------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("fmt", ["parquet", "csv"])
+def test_export_writes_the_api_tables(resumed, tmp_path, fmt, capsys):
+    if fmt == "parquet":
+        pytest.importorskip("pyarrow", reason="the parquet extra is not installed: pip install -e '.[parquet]'")
+    before = _tree(resumed)
+    out = tmp_path / "store"
+    assert run(["export", str(resumed), "--format", fmt, "--out", str(out)]) == 0
+    assert f"exported {resumed.name}: 7 files ({fmt})" in " ".join(capsys.readouterr().out.split())
+    assert _tree(resumed) == before  # the session is only read
+    read = pd.read_parquet if fmt == "parquet" else pd.read_csv
+    data = labrig.open_session(resumed)
+    speeds = read(out / f"speeds.{fmt}")
+    assert set(speeds["session"]) == {resumed.name} and len(speeds) == len(data.speeds)
+    assert np.allclose(speeds["speed_mm_s"], data.speeds["speed_mm_s"])
+    summary = read(out / f"summary.{fmt}")
+    assert np.allclose(summary["sem_mm_s"], data.summary["sem_mm_s"])
+    steps = read(out / f"steps.{fmt}")
+    assert len(steps) == 7 and steps["in_force"].sum() == 6
+    params = read(out / f"fit_params.{fmt}")
+    assert list(params["fit"]) == ["fit-kappa"] and params["value"].iloc[0] == pytest.approx(
+        data.fits["fit-kappa"].params.loc["kappa", "value"])
+    peaks = read(out / f"peaks.{fmt}")
+    assert peaks.loc[0, "freq_hz"] == pytest.approx(data.peaks.loc["forward", "freq_hz"])
+    assert '"session_id"' in (out / "manifest.json").read_text()
+
+
+def test_export_refuses_the_session_itself_and_names_a_missing_pyarrow(resumed, tmp_path, monkeypatch, capsys):
+    import labrig.data.export
+
+    assert run(["export", str(resumed), "--out", str(resumed / "analyses" / "x")]) == 2
+    assert "is inside the session" in capsys.readouterr().err
+    assert not (resumed / "analyses" / "x").exists()
+    monkeypatch.setattr(labrig.data.export, "have_pyarrow", lambda: False)
+    assert run(["export", str(resumed), "--out", str(tmp_path / "x")]) == 2
+    assert "needs pyarrow" in " ".join(capsys.readouterr().err.split()) and not (tmp_path / "x").exists()

@@ -65,6 +65,7 @@ COMMANDS = {
     "analyze": (["analyze"], ["--method", "nosuch"], "err:--method 'nosuch' is not known"),
     "resume": (["resume"], [], "err:is already complete"),
     "live": (["live"], ["--port", "{busy}"], "err:--port"),
+    "export": (["export"], ["--format", "xls"], "err:--format 'xls' is not known"),
 }
 
 
@@ -150,6 +151,6 @@ def test_resolver_cases(tmp_path, recorded):
 def test_readme_rows_of_session_commands_offer_sessions_dir():
     readme = (Path(__file__).parents[1] / "README.md").read_text()
     rows = [line for line in readme.splitlines() if line.startswith("| `labrig ") and "SESSION" in line.split("|")[1]]
-    assert len(rows) >= 7  # resume, sessions show, sessions check, analyze, report, fit, live
+    assert len(rows) >= 8  # resume, sessions show, sessions check, analyze, report, fit, live, export
     for row in rows:
         assert "--sessions-dir" in row, row

@@ -46,6 +46,7 @@ def _register() -> None:
         bench_cmds,
         cluster_cmds,
         emulate_cmds,
+        export_cmds,
         live_cmds,
         model_cmds,
         paper_cmds,
@@ -56,7 +57,7 @@ def _register() -> None:
     )
 
     for module in (bench_cmds, sweep_cmds, session_cmds, track_cmds, model_cmds, report_cmds, emulate_cmds,
-                   cluster_cmds, live_cmds, paper_cmds):
+                   cluster_cmds, live_cmds, paper_cmds, export_cmds):
         module.register(app)
     _registered = True
 
