@@ -477,3 +477,37 @@ def test_export_refuses_the_session_itself_and_names_a_missing_pyarrow(resumed, 
     monkeypatch.setattr(labrig.data.export, "have_pyarrow", lambda: False)
     assert run(["export", str(resumed), "--out", str(tmp_path / "x")]) == 2
     assert "needs pyarrow" in " ".join(capsys.readouterr().err.split()) and not (tmp_path / "x").exists()
+
+
+def _untrusted_reader() -> None:
+    pytest.importorskip("labrig.session.untrusted", reason="FIFOs and oversized files are refused by the session "
+                        "reader of issue 28 (labrig.session.untrusted), not merged here yet")
+
+
+@pytest.mark.parametrize("planted", ["steps.jsonl", "speeds.csv", "session.json"])
+def test_a_fifo_is_refused_like_the_cli_refuses_it(tmp_path, single, planted, capsys):
+    import shutil
+
+    _untrusted_reader()
+    copy = tmp_path / single.name
+    shutil.copytree(single, copy)
+    (copy / planted).unlink()
+    os.mkfifo(copy / planted)
+    message = _api_error(copy)
+    assert "FIFO" in message and message == _cli_error(copy, capsys)
+
+
+@pytest.mark.parametrize("planted", ["session.json", "speeds.csv"])
+def test_a_huge_file_is_refused_before_it_is_read(tmp_path, single, planted, capsys):
+    import resource
+    import shutil
+
+    _untrusted_reader()
+    copy = tmp_path / single.name
+    shutil.copytree(single, copy)
+    with open(copy / planted, "r+b") as handle:
+        handle.truncate(40 * 1024**3)  # a sparse 40 GiB file: reading it whole would exhaust memory
+    peak_before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    message = _api_error(copy)
+    assert "more than the" in message and message == _cli_error(copy, capsys)
+    assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - peak_before < 200 * 1024  # KiB: nothing slurped
