@@ -494,7 +494,8 @@ def test_a_fifo_is_refused_like_the_cli_refuses_it(tmp_path, single, planted, ca
     (copy / planted).unlink()
     os.mkfifo(copy / planted)
     message = _api_error(copy)
-    assert "FIFO" in message and message == _cli_error(copy, capsys)
+    kind = "is not a regular file (a pipe" if planted == "session.json" else "FIFO"
+    assert kind in message and message == _cli_error(copy, capsys)
 
 
 @pytest.mark.parametrize("planted", ["session.json", "speeds.csv"])

@@ -95,6 +95,9 @@ class Session:
         if is_link:
             raise UnsafePath(f"{session.path / MANIFEST} is a symbolic link",
                              "labrig never follows links inside a session; replace it by the real file")
+        if not is_file and (session.path / MANIFEST).exists():  # a FIFO, socket, device or folder by that name
+            raise UnsafePath(f"{session.path / MANIFEST} is not a regular file (a pipe, socket, device or folder)",
+                             "restore the session's session.json from its origin")
         if not is_file:
             raise SessionError(f"{session.path} is not a labrig session (no {MANIFEST})",
                                "give a folder under sessions/ made by labrig run-sweep (see labrig sessions list)")
