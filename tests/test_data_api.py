@@ -512,3 +512,16 @@ def test_a_huge_file_is_refused_before_it_is_read(tmp_path, single, planted, cap
     message = _api_error(copy)
     assert "more than the" in message and message == _cli_error(copy, capsys)
     assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - peak_before < 200 * 1024  # KiB: nothing slurped
+
+
+def test_import_labrig_stays_light_and_offers_the_api():
+    import subprocess
+    import sys
+
+    probe = ("import sys, labrig\nassert 'open_session' in dir(labrig) and 'open_sessions' in dir(labrig)\n"
+             "print(sorted(m for m in ('pandas', 'numba', 'cv2', 'matplotlib', 'labrig.data') if m in sys.modules))\n"
+             "labrig.open_sessions\nprint('labrig.data' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, check=True).stdout.split("\n")
+    assert out[0] == "[]" and out[1] == "True"  # nothing heavy until the API is first used
+    with pytest.raises(AttributeError, match="no attribute 'nosuch'"):
+        labrig.nosuch  # noqa: B018
