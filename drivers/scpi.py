@@ -12,6 +12,7 @@ import re
 import socket
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Sequence
 from typing import Any, Literal, Protocol
 
@@ -151,6 +152,8 @@ class SCPIConnection:
         self._lock = threading.RLock()
         #: How many times the link was opened; a change during a step means it was lost and re-opened.
         self.opens = 0
+        #: Seconds from sending each query to its reply (the last 200), for "replies are slow" warnings.
+        self.reply_times_s: deque[float] = deque(maxlen=200)
 
     @classmethod
     def open(
@@ -268,10 +271,12 @@ class SCPIConnection:
             raise _LinkFailure("dropped", "the link is closed")
         try:
             log.debug("%s >> %s", self.name, command)
+            sent = time.perf_counter()
             resource.write(command)
             if not expect_reply:
                 return ""
             reply = resource.read()
+            self.reply_times_s.append(time.perf_counter() - sent)
         except visa_errors.VisaIOError as exc:
             timed_out = exc.error_code == constants.StatusCode.error_timeout
             raise _LinkFailure("timeout" if timed_out else "dropped", _one_line(exc)) from None
@@ -286,6 +291,10 @@ class SCPIConnection:
                 f"{self.name} answered {command!r} with bytes that are not text",
                 "check that the resource is the right instrument and that nothing else talks to it",
             ) from None
+        except ValueError as exc:
+            # pyvisa-py's USBTMC write turns a failed transfer (a pipe error, an unplugged device) into a
+            # bare ValueError: on that link it is a dropped transfer, not a programming error.
+            raise _LinkFailure("dropped", _one_line(exc)) from None
         except BaseException:
             # Interrupted mid-exchange (e.g. Ctrl-C): a late reply could be read as the answer to the
             # next query, so drop this link; the next call opens a fresh one.
@@ -350,6 +359,14 @@ class SCPIConnection:
                         raise self._query_error(failure, command) from None
                     failures += 1
                     log.warning("%s: re-sending query %r after %s", self.name, command, failure.kind)
+
+    def median_reply_s(self) -> float | None:
+        """Median time of the recent replies (None before the first)."""
+        times = sorted(self.reply_times_s)
+        if not times:
+            return None
+        middle = len(times) // 2
+        return times[middle] if len(times) % 2 else (times[middle - 1] + times[middle]) / 2
 
     def _raise_if_refused(self, command: str) -> None:
         """After a query timed out: if the instrument queued an error for it, raise InstrumentError.
@@ -439,11 +456,7 @@ class SCPIConnection:
                 "check the resource string, that the instrument is on and connected, and raise the timeout "
                 "if the link is slow",
             )
-        return ConnectionFailed(
-            f"cannot connect to {self.name} ({failure.detail})",
-            "check that the instrument is on and that the address and port are right "
-            "(a 33220A's raw SCPI socket is port 5025)",
-        )
+        return ConnectionFailed(f"cannot connect to {self.name} ({failure.detail})", _connect_fix(self.name))
 
     def _query_error(self, failure: _LinkFailure, command: str) -> LinkError:
         if failure.kind == "timeout":
@@ -471,6 +484,21 @@ class SCPIConnection:
             f"{self.name} answered {command!r} with {_clip(reply)!r}, which is not {expected}",
             "check that the resource is the right instrument and that nothing else talks to it, then retry",
         )
+
+
+def _connect_fix(resource: str) -> str:
+    """What to check when a link cannot be opened, by transport."""
+    kind = resource.upper()
+    if kind.startswith("USB"):
+        return ("check that the instrument is on and its USB cable plugged in, and that the serial number in the "
+                "resource string is the unit's (python -m pyvisa info / list_resources shows it)")
+    if kind.startswith("GPIB"):
+        return "check that the instrument is on, its GPIB cable seated and its address the one in the resource string"
+    if kind.endswith("::INSTR"):
+        return ("check that the instrument is on and its IP address right; VXI-11 (inst0) needs the unit's "
+                "portmapper on TCP port 111 to be reachable")
+    return ("check that the instrument is on and that the address and port are right "
+            "(a 33220A's raw SCPI socket is port 5025)")
 
 
 def _disable_nagle(resource: Any) -> None:
