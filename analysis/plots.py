@@ -48,6 +48,9 @@ class SpeedSeries:
     peaks: Sequence[tuple[float, float]] = ()  # (frequency, standard error) of the measured peaks, in Hz
 
 
+Quality = Literal["ok", "warn", "lost"]
+
+
 @dataclass(frozen=True)
 class PathThumb:
     """One step's tracked dot path (mm), which frames were found, and the step's quality flags."""
@@ -56,7 +59,7 @@ class PathThumb:
     x_mm: np.ndarray
     y_mm: np.ndarray
     found: np.ndarray
-    quality: Literal["ok", "warn", "lost"] = "ok"
+    quality: Quality = "ok"
     flags: Sequence[str] = ()
     note: str = ""  # e.g. the step's speed, printed under the path
 

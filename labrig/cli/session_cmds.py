@@ -64,7 +64,8 @@ def sessions_show(
                                  "...) as JSON"),
 ) -> None:
     """Summarise one session (the latest by default): provenance, instruments, plan, progress, measured peaks."""
-    from labrig.session.summary import describe_peak, measured_peaks, planned_steps, session_summary
+    from labrig.data import SessionData
+    from labrig.session.summary import describe_peak, planned_steps, session_summary
 
     session = open_session(session_ref, sessions_dir)
     if as_json:
@@ -72,9 +73,10 @@ def sessions_show(
 
         typer.echo(json.dumps(finite(session_summary(session)), indent=2, allow_nan=False))
         return
-    manifest = session.manifest
+    data = SessionData(session)  # the notebook API: the same statistics as the report
+    manifest = data.manifest
     plan = manifest.plan
-    info = Table(show_header=False, title=escape(session.path.name))  # the session's texts are shown, not styled
+    info = Table(show_header=False, title=escape(data.path.name))  # the session's texts are shown, not styled
     detail = f" ({escape(manifest.status_detail)})" if manifest.status_detail else ""
     info.add_row("status", _status(manifest.status) + detail)
     info.add_row("robot", escape(manifest.robot_name))
@@ -88,27 +90,23 @@ def sessions_show(
                          f"{plan.volts:g} V, {plural(plan.repeats, 'repeat')}, {plan.order}")
     planned = planned_steps(session)
     more = f" (decided so far; at most {plan.n_steps})" if plan.adaptive is not None else ""
-    info.add_row("steps", f"{len(session.steps())} of {planned} recorded{more}")
+    info.add_row("steps", f"{int(data.steps['in_force'].sum())} of {planned} recorded{more}")
     if manifest.invocations:
         prov = manifest.invocations[0].provenance
         info.add_row("labrig", escape(f"{prov.labrig_version} (git {prov.git_commit or 'n/a'}) on {prov.host}, "
                                       f"Python {prov.python}"))
-    analyses_dir = session.path / "analyses"
-    is_real = analyses_dir.is_dir() and not analyses_dir.is_symlink()
-    analyses = sorted(p.name for p in analyses_dir.iterdir()) if is_real else []
-    info.add_row("analyses", escape(", ".join(analyses)) or "none")
+    info.add_row("analyses", escape(", ".join(data.analyses)) or "none")
     console.print(info)
-    speeds = session.speeds()
-    grouped = speeds.groupby("freq_hz")["speed_mm_s"].mean().dropna() if len(speeds) else speeds
+    speeds = data.speeds
     console.print(f"measured: {speeds['speed_mm_s'].notna().sum()} of {plural(len(speeds), 'analysed step')} "
                   "have a speed")
-    if len(grouped):
-        grouped = grouped.to_frame("mean")
-        fwd = grouped["mean"].idxmax()
-        bwd = grouped["mean"].idxmin()
-        console.print(f"fastest forward: {grouped.loc[fwd, 'mean']:+.2f} mm/s at {fwd / 1e3:g} kHz; "
-                      f"fastest backward: {grouped.loc[bwd, 'mean']:+.2f} mm/s at {bwd / 1e3:g} kHz")
-        found = measured_peaks(speeds)
+    summary = data.summary.dropna(subset=["mean_mm_s"])
+    if len(summary):
+        freqs, means = summary["freq_hz"].to_numpy(float), summary["mean_mm_s"].to_numpy(float)
+        fwd, bwd = int(means.argmax()), int(means.argmin())
+        console.print(f"fastest forward: {means[fwd]:+.2f} mm/s at {freqs[fwd] / 1e3:g} kHz; "
+                      f"fastest backward: {means[bwd]:+.2f} mm/s at {freqs[bwd] / 1e3:g} kHz")
+        found = data.peak_set
         console.print(f"forward peak: {describe_peak(found.peaks.forward)}")
         console.print(f"backward peak: {describe_peak(found.peaks.backward)}")
         if found.se_kind:
