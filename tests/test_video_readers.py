@@ -51,8 +51,12 @@ def test_fps_override_and_sidecar_timestamps(tmp_path: Path) -> None:
     _, times, _, source = read_all(path)
     assert source.timestamps_from == "timestamps sidecar"
     assert times == pytest.approx(jittered)
+    with pytest.raises(VideoError, match=r"--fps 30 disagrees with the timestamps sidecar clip.avi.timestamps.csv"):
+        read_all(path, fps=30.0)  # issue 29: a given rate never silently replaces the recorded times
+    Path(f"{path}.timestamps.csv").unlink()
     _, times, _, source = read_all(path, fps=30.0)
     assert source.fps == 30.0 and times == pytest.approx(np.arange(len(POSES)) / 30.0)
+    assert any("replaces the 60 fps" in w for w in source.warnings)
 
 
 def test_short_sidecar_extends_with_frame_rate_and_warns(tmp_path: Path) -> None:
@@ -86,10 +90,12 @@ def test_sequence_uses_natural_order_and_needs_a_rate(tmp_path: Path) -> None:
         cv2.imwrite(str(folder / f"img{number}.tif"), np.full((16, 16), number * 10, np.uint16))
     with pytest.raises(VideoError, match="frame rate"):
         open_video(folder)
-    _, times, frames, source = read_all(folder, fps=25.0)
+    numbers, times, frames, source = read_all(folder, fps=25.0)
     assert [int(f[0, 0]) for f in frames] == [10, 20, 100]
     assert source.bit_depth == 16 and frames[0].dtype == np.uint16
-    assert times == pytest.approx([0.0, 0.04, 0.08])
+    # the names say frames 3..9 are missing (issue 29): timed by their numbers, and listed
+    assert numbers == [0, 1, 9] and times == pytest.approx([0.0, 0.04, 0.36])
+    assert source.missing_frames == list(range(2, 9))
 
 
 def test_sequence_takes_the_rate_from_a_photron_header(tmp_path: Path) -> None:

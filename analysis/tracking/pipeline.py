@@ -66,6 +66,8 @@ class TrackSummary(BaseModel):
     speed_se_bias_mm_s: float | None = None
     speed_se_calibration_mm_s: float | None = None
     bias_floor_px: float | None = None
+    frames_missing: list[int] = []  # frame numbers absent from the recording (at most MISSING_LISTED listed)
+    frames_missing_count: int = 0
 
 
 @dataclass
@@ -127,13 +129,18 @@ def analyze_video(path: str | Path, options: TrackOptions | None = None,
                 frames.append(index)
                 times.append(t_s)
                 if progress is not None:
-                    progress(index + 1, total)
+                    progress(len(frames), total)
         except VideoError as exc:
             if not frames:
                 raise
             decode_problem = str(exc)
         fps, timestamps_from, lossy = source.fps, source.timestamps_from, source.lossy
         source_warnings = list(source.warnings)
+        missing, missing_count = list(source.missing_frames), source.missing_count
+    if missing_count:
+        shown = ", ".join(str(n) for n in missing[:8]) + (", ..." if missing_count > 8 else "")
+        source_warnings.append(f"{missing_count} frame(s) missing from the recording (frame numbers {shown}); "
+                               f"the others are timed by {timestamps_from}")
 
     calibration = options.resolved_calibration()
     fixes = tracker.fixes()
@@ -157,6 +164,7 @@ def analyze_video(path: str | Path, options: TrackOptions | None = None,
     frame_size = None if first_frame is None else (first_frame.shape[1], first_frame.shape[0])
     summary = _summarize(path, options, columns, status, fps, timestamps_from, calibration, forward_deg,
                          forward_from, tracker, decode_problem, warnings, frame_size, BIAS_FLOOR_PX[lossy])
+    summary = summary.model_copy(update={"frames_missing": missing, "frames_missing_count": missing_count})
     return VideoAnalysis(track=track, summary=summary, status=status, first_frame=first_frame)
 
 

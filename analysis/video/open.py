@@ -12,7 +12,7 @@ from labrig.analysis.video.source import VideoSource
 
 
 def open_video(path: str | Path, fps: float | None = None) -> VideoSource:
-    """Open `path` for sequential reading; `fps` overrides the file's frame rate and timestamps."""
+    """Open `path` for sequential reading; `fps` is the frame rate when the file has none, checked against its own."""
     path = Path(path)
     if not path.exists():
         raise VideoError(f"{path} does not exist — check the path")

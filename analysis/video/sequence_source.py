@@ -44,17 +44,49 @@ def header_fps(folder: Path) -> float | None:
     return float(read_cih(headers[0])["Record Rate(fps)"])
 
 
+def frame_numbers(files: list[Path]) -> list[int] | None:
+    """Each file's frame number from the digits ending its name, counted from the first file's; None unless every
+    name has them and they increase (then the files are simply taken in order)."""
+    numbers = []
+    for path in files:
+        match = re.search(r"(\d+)$", path.stem)
+        if match is None:
+            return None
+        numbers.append(int(match.group(1)))
+    if any(b <= a for a, b in zip(numbers, numbers[1:])):
+        return None
+    return [n - numbers[0] for n in numbers]
+
+
 class ImageSequenceSource(VideoSource):
     """A folder of single-frame images read one after another."""
 
     def __init__(self, folder: Path, fps: float | None = None) -> None:
         self._files = list_frames(folder)
-        super().__init__(folder, fps, header_fps(folder) if fps is None else None, "Photron header")
+        super().__init__(folder, fps, header_fps(folder), "Photron header")
+        self._numbers = frame_numbers(self._files)
+        if self._numbers is not None and self._numbers[-1] != len(self._files) - 1:
+            self._check_sidecar_gaps()
         first = self._read(0)
         self.size = (first.shape[1], first.shape[0])
         self.bit_depth = 16 if first.dtype == np.uint16 else 8
         self.frame_count = len(self._files)
         self._first = first
+
+    def _check_sidecar_gaps(self) -> None:
+        """A sidecar that times the frames on both sides of a numbering gap one period apart contradicts the
+        file names (which frames exist): a one-line error naming both, never a silent choice."""
+        numbers, sidecar = self._numbers, self._sidecar
+        if numbers is None or sidecar is None:
+            return
+        for index in range(len(numbers) - 1):
+            skipped = numbers[index + 1] - numbers[index]
+            if skipped > 1 and index in sidecar and index + 1 in sidecar:
+                periods = (sidecar[index + 1] - sidecar[index]) * self.fps
+                if abs(periods - skipped) > 0.5:
+                    raise VideoError(f"{self.path.name}: {skipped - 1} frame(s) missing after "
+                                     f"{self._files[index].name} by the file numbers, but the timestamps sidecar "
+                                     f"puts the next frame {periods:.2f} periods later — fix or delete the sidecar")
 
     def _read(self, index: int) -> np.ndarray:
         path = self._files[index]

@@ -250,6 +250,7 @@ class BaslerCamera(Camera):
             frames = self._grab(n_frames, timeout_s)
         finally:
             self._stop_grabbing()
+        self._captured()  # every frame is in memory: the drive may stop while the file is written
         return self._write(frames, armed.dest_stem)
 
     def _record(self, duration_s: float, dest_stem: Path) -> Recording:

@@ -21,6 +21,7 @@ from __future__ import annotations
 import contextlib
 import fnmatch
 import os
+import re
 import shutil
 import time
 import warnings
@@ -158,6 +159,7 @@ class _Facts:
     fps: float
     width: int
     height: int
+    numbers: tuple[int, ...] | None = None  # an image sequence's frame numbers (from 0), which show missing files
 
 
 class FolderCamera(Camera):
@@ -381,7 +383,7 @@ class FolderCamera(Camera):
         height, width = shapes.pop()
         headers = [f for f in candidate.files if f.suffix.lower() in HEADER_SUFFIXES]
         fps = read_photron_header(headers[0]).fps if headers else self._settings.fps
-        return _Facts(len(images), fps, width, height)
+        return _Facts(len(images), fps, width, height, _frame_numbers(images))
 
     def _check_facts(self, candidate: _Candidate, facts: _Facts, duration_s: float) -> None:
         want = self._settings
@@ -421,7 +423,8 @@ class FolderCamera(Camera):
         for _, final in moves:
             ensure_not_taken(final)
         sidecar = timestamps_path_for(path)
-        timestamps_s = [i / facts.fps for i in range(facts.frames)]
+        numbers = facts.numbers or range(facts.frames)  # a missing file of a sequence leaves its time out
+        timestamps_s = [n / facts.fps for n in numbers]
         staged: list[tuple[Path, Path, Path]] = []  # (source, temp, final)
         temps = [partial_path(final) for _, final in moves]  # random names: nothing can be planted there
         try:
@@ -521,6 +524,18 @@ def _sibling_mraw(header: Path) -> Path | None:
         if mraw.is_file():
             return mraw
     return None
+
+
+def _frame_numbers(images: list[Path]) -> tuple[int, ...] | None:
+    """The sequence's frame numbers from the digits ending the file names (from 0, in number order); None unless
+    every name has distinct ones."""
+    found = [re.search(r"(\d+)$", f.stem) for f in images]
+    if not all(found):
+        return None
+    numbers = sorted(int(m.group(1)) for m in found if m is not None)
+    if len(set(numbers)) != len(numbers):
+        return None
+    return tuple(n - numbers[0] for n in numbers)
 
 
 def _video_facts(path: Path) -> _Facts:

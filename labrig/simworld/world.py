@@ -51,6 +51,7 @@ class SimWorld:
         self._y_px = cam.height * 0.5
         self._t_last = 0.0
         self.last_true_speed_mm_s: float | None = None
+        self._walking_mm_s = 0.0  # the robot's speed since the last pose
         self.repositions = 0
 
     # ---- lifecycle ------------------------------------------------------------------------
@@ -76,13 +77,25 @@ class SimWorld:
             self._visits[freq] += 1
         return self.robot.speed_mm_s(freq, pzt_volts, self._visits[freq])
 
-    def _motion(self, times_s: np.ndarray) -> np.ndarray:
+    def _motion(self, times_s: np.ndarray, filmed: bool = True) -> np.ndarray:
+        """Poses at `times_s` (after any earlier call); `filmed`: frames are taken, so their speed is the truth."""
         with self._lock:
+            times_s = np.asarray(times_s, dtype=float)
             snap = self.emulator.snapshot()
+            previous = self._walking_mm_s
             speed = self.drive_speed_mm_s()
-            self.last_true_speed_mm_s = speed
-            px_s = speed * self.bench.camera.px_per_mm
-            x = self._x_px + px_s * self._driven_time(np.asarray(times_s, dtype=float), snap.changed_at, speed)
+            self._walking_mm_s = speed
+            if filmed:
+                self.last_true_speed_mm_s = speed
+            px_per_mm = self.bench.camera.px_per_mm
+            # Until the generator's last change the robot walked at the speed it had then (the output may have
+            # stayed on after the last frame, e.g. while a real-time camera wrote its file), only after it at
+            # the new one: a drive change never moves the robot retroactively.
+            if self._t_last < snap.changed_at < times_s[0] and previous:
+                start = np.array([snap.changed_at])
+                self._x_px += previous * px_per_mm * float(self._driven_time(start, snap.changed_at, previous)[-1])
+                self._t_last = snap.changed_at
+            x = self._x_px + speed * px_per_mm * self._driven_time(times_s, snap.changed_at, speed)
             self._x_px = float(x[-1])
             self._t_last = float(times_s[-1])
             poses = np.column_stack([x, np.full_like(x, self._y_px), np.zeros_like(x)])
@@ -112,6 +125,10 @@ class SimWorld:
 
     # ---- the operator's hands -------------------------------------------------------------
     def dot_x_px(self) -> float:
+        """Where the dot is now: the robot keeps walking while the output carries the drive between recordings."""
+        now = self.camera.now_s()
+        if now > self._t_last:
+            self._motion(np.array([now]), filmed=False)
         return self._x_px
 
     def wait(self, seconds: float) -> None:
