@@ -126,10 +126,29 @@ def test_sim_sweep_filmed_by_the_emulated_basler_matches_the_sim_robot(tmp_path:
     assert max(abs(r.sim_true_speed_mm_s) for r in session.steps()) > 5.0
 
 
-def _basler_sim_bench(tmp_path: Path) -> Path:
+@pytest.mark.slow
+def test_basler_sim_sweep_tracks_the_fastest_step_at_31_khz(tmp_path: Path) -> None:
+    """Issue 29: after a slow step the output stayed on while the Basler file was written, and the sim world then
+    moved the robot over that whole span at the next step's speed (29.4 mm/s): it left the field, no dot found."""
+    bench = load_bench(_basler_sim_bench(tmp_path, calibrated_robots=True))
+    plan = SweepPlan(start_hz=30e3, stop_hz=31e3, step_hz=1e3, repeats=1, settle_s=0.2, record_s=0.5)
+    profile = load_robot("60deg")
+    session = create_session(tmp_path, "60deg", profile, bench, plan, tracking_options(bench))
+    session.write_predictions(predictions_table(profile, plan))
+    run_session(session, command="test")
+    speeds = pd.read_csv(session.path / "speeds.csv").set_index("step_id")
+    fastest = max(session.steps(), key=lambda r: abs(r.sim_true_speed_mm_s))
+    assert fastest.freq_hz == 31e3 and fastest.sim_true_speed_mm_s > 25.0  # the profile's peak
+    for record in session.steps():
+        assert speeds.loc[record.step_id, "frames_found"] == 30
+        assert speeds.loc[record.step_id, "speed_mm_s"] == pytest.approx(record.sim_true_speed_mm_s, rel=0.01)
+
+
+def _basler_sim_bench(tmp_path: Path, calibrated_robots: bool = False) -> Path:
     text = (Path(__file__).resolve().parents[1] / "labrig" / "bench_files" / "sim.toml").read_text()
-    # the bench-wide gap only: the paper-calibrated robots walk fast only in a 1-kHz band, this test wants 35 kHz
-    text = text.split("\n[sim.robots.")[0]
+    if not calibrated_robots:
+        # the bench-wide gap only: the paper-calibrated robots walk fast only in a 1-kHz band, this test wants 35 kHz
+        text = text.split("\n[sim.robots.")[0]
     bench_file = tmp_path / "basler-sim.toml"
     bench_file.write_text(text.replace('backend = "sim"', 'backend = "basler"\nexposure_us = 1000.0\n'
                                                           f'serial = "{EMULATED_SERIAL}"'))

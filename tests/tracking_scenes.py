@@ -27,10 +27,46 @@ class Glint:
     level: float = 255.0
     follows_dot: bool = False
     velocity: tuple[float, float] = (0.0, 0.0)  # px per frame, for a glint that passes over the dot
+    period: int = 1  # shown only in frames whose index is a multiple of this (2: a glint flickering on and off)
 
     def centre(self, dot_x: float, dot_y: float, index: int) -> tuple[float, float]:
         x, y = self.x + self.velocity[0] * index, self.y + self.velocity[1] * index
         return (dot_x + x, dot_y + y) if self.follows_dot else (x, y)
+
+
+@dataclass(frozen=True)
+class Occluder:
+    """A body-coloured disk (a bristle, debris) covering `cover` of the dot's area in frames `first`..`last`,
+    from the side `angle_deg` points to."""
+
+    first: int
+    last: int
+    cover: float = 0.4
+    radius: float = 10.0
+    angle_deg: float = 0.0
+
+    def centre(self, dot_x: float, dot_y: float, dot_radius: float) -> tuple[float, float]:
+        distance = _distance_for_overlap(dot_radius, self.radius, self.cover)
+        a = math.radians(self.angle_deg)
+        return dot_x + distance * math.cos(a), dot_y + distance * math.sin(a)
+
+
+def _distance_for_overlap(r1: float, r2: float, fraction: float) -> float:
+    """Centre distance at which a disk of radius r2 covers `fraction` of a disk of radius r1 (bisection)."""
+    def covered(d: float) -> float:
+        if d >= r1 + r2:
+            return 0.0
+        if d <= abs(r2 - r1):
+            return min(1.0, (r2 / r1) ** 2)
+        a1 = r1 * r1 * math.acos((d * d + r1 * r1 - r2 * r2) / (2 * d * r1))
+        a2 = r2 * r2 * math.acos((d * d + r2 * r2 - r1 * r1) / (2 * d * r2))
+        a3 = 0.5 * math.sqrt((-d + r1 + r2) * (d + r1 - r2) * (d - r1 + r2) * (d + r1 + r2))
+        return (a1 + a2 - a3) / (math.pi * r1 * r1)
+    low, high = abs(r2 - r1), r1 + r2
+    for _ in range(60):
+        middle = 0.5 * (low + high)
+        low, high = (middle, high) if covered(middle) > fraction else (low, middle)
+    return 0.5 * (low + high)
 
 
 @dataclass(frozen=True)
@@ -49,6 +85,7 @@ class TestScene:
     noise_sigma: float = 2.0
     vignetting: float = 0.0  # gain falls to 1 - vignetting at the frame corners (cos^4-like, quadratic)
     glints: tuple[Glint, ...] = ()
+    occluders: tuple[Occluder, ...] = ()
     jpeg_quality: int | None = None
     seed: int = 0
     _rng: np.random.Generator = field(init=False, repr=False, compare=False)
@@ -67,7 +104,12 @@ class TestScene:
         image = np.full((self.height, self.width), self.floor_level, np.float64)
         _paint_disk(image, x, y, self.body_radius, self.body_level)
         _paint_disk(image, x, y, self.dot_radius, self.dot_level)
+        for occluder in self.occluders:
+            if occluder.first <= index <= occluder.last:
+                _paint_disk(image, *occluder.centre(x, y, self.dot_radius), occluder.radius, self.body_level)
         for glint in self.glints:
+            if index % glint.period:
+                continue
             gx, gy = glint.centre(x, y, index)
             _paint_disk(image, gx, gy, glint.radius, glint.level)
         if self.vignetting:

@@ -6,7 +6,9 @@ or a frame rate more than `fps_tolerance` (relative) off, raises CameraError; a 
 (0, as many streams do) warns and the requested rate is used as the nominal one; the measured frame
 times in the sidecar are the truth either way. Frames are grabbed on a background thread (so encoding
 never stalls the device) and stamped with `time.monotonic()` right after each grab. A video file
-source is read as fast as it decodes (useful for tests), so its timestamps are read times.
+source plays at its own frame rate: each frame is delivered and stamped at the recording's start plus the
+file's own time stamp for it (as a camera would deliver it), so a step recorded from a file lasts as long as
+planned and its timestamps are the file's.
 """
 
 from __future__ import annotations
@@ -233,7 +235,7 @@ class OpenCVCamera(Camera):
         drain_s = None if self.is_file else 0.5 / self._actual.fps
         self._grabber = threading.Thread(
             target=_grab_frames,
-            args=(self._capture, n_frames, items, stop, drain_s),
+            args=(self._capture, n_frames, items, stop, drain_s, self._actual.fps if self.is_file else None),
             name="opencv-grabber",
             daemon=True,
         )
@@ -289,11 +291,13 @@ def _grab_frames(
     items: queue.Queue[tuple[str, Any, float]],
     stop: threading.Event,
     drain_s: float | None,
+    file_fps: float | None = None,
 ) -> None:
     """Grabber thread body: drop buffered frames, then grab, stamp, retrieve and queue `n_frames`.
 
     With `drain_s` set, frames are grabbed and dropped until one grab waited at least `drain_s`
-    (the driver's buffer is empty) or `_BUFFER_DRAIN_GRABS` were dropped.
+    (the driver's buffer is empty) or `_BUFFER_DRAIN_GRABS` were dropped. With `file_fps` (a video file) each
+    frame waits for its moment, the start plus its time in the file (its time stamp, else its index / file_fps).
     """
     try:
         if drain_s is not None:
@@ -303,11 +307,20 @@ def _grab_frames(
                     break
                 if time.monotonic() - started >= drain_s:
                     break
-        for _ in range(n_frames):
+        start_s: float | None = None
+        first_in_file_s = 0.0
+        for index in range(n_frames):
             if stop.is_set():
                 return
             ok = capture.grab()
             t_s = time.monotonic()
+            if file_fps is not None and ok:
+                in_file_s = _file_time_s(capture, index, file_fps)
+                if start_s is None:
+                    start_s, first_in_file_s = t_s, in_file_s
+                t_s = start_s + max(0.0, in_file_s - first_in_file_s)
+                while not stop.is_set() and (wait_s := t_s - time.monotonic()) > 0:
+                    time.sleep(min(wait_s, 0.1))
             frame = capture.retrieve()[1] if ok else None
             item = ("frame", frame, t_s) if frame is not None else ("end", None, t_s)
             while not stop.is_set():
@@ -320,6 +333,12 @@ def _grab_frames(
                 return
     except Exception as err:  # noqa: BLE001 - handed to the recording thread, which raises CameraError
         items.put(("error", err, time.monotonic()))
+
+
+def _file_time_s(capture: Capture, index: int, fps: float) -> float:
+    """A file frame's own time stamp (s) once grabbed, or its index / fps where the file gives none."""
+    position_ms = capture.get(cv2.CAP_PROP_POS_MSEC)
+    return position_ms / 1e3 if math.isfinite(position_ms) and position_ms >= 0 else index / fps
 
 
 def _drain(items: queue.Queue[Any]) -> None:
