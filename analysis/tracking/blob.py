@@ -24,11 +24,14 @@ from labrig.analysis._jit import jit
 
 # Layout of the result vector.
 (FOUND, X, Y, AREA, PEAK, BACK, NOISE, EDGES, COMPONENTS, AREA_LOW, MASS, CX, CY, MASKED, RADIAL, PLATEAU,
- PLATEAU_SIGMA) = range(17)
-RESULT_SIZE = 17
+ PLATEAU_SIGMA, DOT_MASKED) = range(18)
+SECTORS = 16  # the dot's edge is judged in this many angular sectors (`edge_profile`)
+EDGE = 18  # result[EDGE:EDGE + SECTORS]: each sector's edge contrast / the dot's contrast (NaN: not measurable)
+RESULT_SIZE = EDGE + SECTORS
+MAX_DOT_MASKED = 0.2  # a larger masked share of the dot's own disk leaves too little of it to measure
 _SPECK_PX = 3  # components this small are sensor noise, not objects to mask
 _COUNTED_LEVELS = 1024  # `_median` counts whole-number data spanning at most this many levels, else sorts
-_MARGIN_PX = 1  # masked pixels are grown by this much (Chebyshev) to drop their soft edges too
+_MARGIN_PX = 2  # masked pixels are grown by this much (Chebyshev) to drop their soft edges too
 # numba options of the tracking kernels: no GIL (the video is decoded on another thread meanwhile) and numpy's
 # error model (no zero-division checks in the inner loops; every division here is guarded).
 KERNEL = {"nogil": True, "error_model": "numpy"}
@@ -256,13 +259,15 @@ def measure_blob(roi, sign, threshold, low_fraction, pred_x, pred_y, ref_area, d
     out[MASS] = mass
     ref_radius = math.sqrt(ref_area / math.pi) if ref_area > 0 else radius
     window = max(ref_radius + 2.5, math.sqrt(area_low / math.pi) + 2.0)
-    x, y, masked, ok = _symmetric_centre(sig, 1.0, labels, areas, best_label, mx / mass, my / mass, ref_radius, window,
-                                         out[PLATEAU] + plateau_margin, pixels_y[:n_pixels], pixels_x[:n_pixels],
-                                         threshold)
+    x, y, masked, ok, dot_masked = _symmetric_centre(sig, 1.0, labels, areas, best_label, mx / mass, my / mass,
+                                                     ref_radius, window, out[PLATEAU] + plateau_margin,
+                                                     pixels_y[:n_pixels], pixels_x[:n_pixels], threshold, contrast,
+                                                     out[EDGE:EDGE + SECTORS])
     out[X] = x
     out[Y] = y
     out[MASKED] = masked
     out[RADIAL] = ok
+    out[DOT_MASKED] = dot_masked
     return out
 
 
@@ -403,60 +408,129 @@ def _plane(roi, sign, mask, any_mask, cx, cy, r_in, r_out):
 
 
 @jit(**KERNEL)
+def _excluded(mask, any_mask, i, j, x, y):
+    """Whether pixel (i, j) is left out of a centroid about (x, y): it, or its mirror image through (x, y), is
+    masked. Leaving out mirror pairs keeps the measured region point-symmetric about the centre, so a masked
+    bit of the dot's rim (a glint touching it) takes out as much on the far side and biases nothing."""
+    if not any_mask:
+        return False
+    h, w = mask.shape
+    if mask[j, i]:
+        return True
+    mi, mj = int(round(2.0 * x - i)), int(round(2.0 * y - j))
+    return 0 <= mi < w and 0 <= mj < h and mask[mj, mi] != 0
+
+
+@jit(**KERNEL)
+def edge_profile(sig, mask, any_mask, x, y, radius, contrast, profile):
+    """Each sector's edge contrast: the mean signal just inside the dot's rim (radius - 3 .. radius - 1) minus
+    just outside it (radius + 1.5 .. radius + 3.5), over `contrast`, into `profile` (NaN where masked pixels
+    leave fewer than 2 of either). A dot partly covered or touched by something unmasked changes it in a few
+    sectors, which the tracker compares with the dot's own running template."""
+    h, w = sig.shape
+    inner = np.zeros(SECTORS)
+    outer = np.zeros(SECTORS)
+    n_inner = np.zeros(SECTORS, np.int32)
+    n_outer = np.zeros(SECTORS, np.int32)
+    r_lo, r_mid_lo, r_mid_hi, r_hi = max(0.0, radius - 3.0), radius - 1.0, radius + 1.5, radius + 3.5
+    reach = r_hi + 1.0
+    for j in range(max(0, int(y - reach)), min(h, int(y + reach) + 2)):
+        for i in range(max(0, int(x - reach)), min(w, int(x + reach) + 2)):
+            dx, dy = i - x, j - y
+            r = math.sqrt(dx * dx + dy * dy)
+            if r < r_lo or r > r_hi or (r_mid_lo < r < r_mid_hi) or _excluded(mask, any_mask, i, j, x, y):
+                continue
+            k = int((math.atan2(dy, dx) + math.pi) / (2.0 * math.pi) * SECTORS) % SECTORS
+            if r <= r_mid_lo:
+                inner[k] += sig[j, i]
+                n_inner[k] += 1
+            else:
+                outer[k] += sig[j, i]
+                n_outer[k] += 1
+    for k in range(SECTORS):
+        if n_inner[k] < 2 or n_outer[k] < 2 or contrast <= 0:
+            profile[k] = np.nan
+        else:
+            profile[k] = (inner[k] / n_inner[k] - outer[k] / n_outer[k]) / contrast
+
+
+@jit(**KERNEL)
 def _symmetric_centre(roi, sign, labels, areas, label, cx, cy, radius, window, plateau_limit,  # noqa: C901
-                      pixels_y, pixels_x, threshold):
+                      pixels_y, pixels_x, threshold, contrast, profile):
     """Background-subtracted centroid over a disk of radius `window`, iterated, with foreign pixels masked.
 
     The background is a plane fitted to a ring outside the window; its relative slope is taken as the
-    illumination's (vignetting), which scales the dot too, so the weights are divided by it. Masked pixels outside the dot (background, no weight) are skipped; a mask reaching into the dot
-    itself (within radius + 0.5) fails the measurement, since no centroid is unbiased then.
-    Returns (x, y, masked fraction, converged).
+    illumination's (vignetting), which scales the dot too, so the weights are divided by it. A masked pixel
+    and its mirror image through the centre are both left out (`_excluded`), so the region measured stays
+    point-symmetric and a mask touching the dot's rim biases nothing; a mask taking more than
+    `MAX_DOT_MASKED` of the dot's own disk fails the measurement. Returns (x, y, masked fraction of the
+    window, converged, masked fraction of the dot's disk) and fills `profile` (`edge_profile`).
     """
     h, w = roi.shape
     x, y = cx, cy
     masked_fraction = 0.0
+    dot_fraction = 0.0
+    profile[:] = np.nan
     # one mask for all iterations: its disk rule has 1.5 px of slack and the centre moves far less
     mask, any_mask = _foreign_mask(roi, sign, labels, areas, label, x, y, radius, plateau_limit, window + 6.0, pixels_y,
                                    pixels_x, threshold)
     # one background plane too, about the first centre: re-centring moves the ring by far less than its width
     ok, p0, bx, by = _plane(roi, sign, mask, any_mask, x, y, window + 1.0, window + 4.0)
     if not ok:
-        return cx, cy, 1.0, 0.0
+        return cx, cy, 1.0, 0.0, 1.0
     kx, ky = (bx / p0, by / p0) if abs(p0) > 1e-9 else (0.0, 0.0)
-    for _ in range(4):
+    prev_x = prev_y = 0.0
+    for _ in range(12 if any_mask else 4):  # a mask slows convergence: mirror pairs move with the centre
         b0 = p0 + bx * (x - cx) + by * (y - cy)
         mass = mx = my = 0.0
         n_all = 0
         n_masked = 0
-        n_inner = 0
+        n_dot = 0
+        n_dot_masked = 0
         w2 = window * window
         inner2 = (radius + 0.5) ** 2
         for j in range(max(0, int(y - window) - 1), min(h, int(y + window) + 2)):
             for i in range(max(0, int(x - window) - 1), min(w, int(x + window) + 2)):
                 dx, dy = i - x, j - y
-                if dx * dx + dy * dy > w2:
+                d2 = dx * dx + dy * dy
+                if d2 > w2:
                     continue
                 n_all += 1
-                if any_mask and mask[j, i]:
+                if d2 <= inner2:
+                    n_dot += 1
+                if _excluded(mask, any_mask, i, j, x, y):
                     n_masked += 1
-                    if dx * dx + dy * dy <= inner2:
-                        n_inner += 1
-                    continue  # outside the dot this pixel is background, of no weight: skipping it biases nothing
+                    if d2 <= inner2:
+                        n_dot_masked += 1
+                    continue
                 # the surround's slope is read as illumination (vignetting) that scales the dot as well
                 weight = (sign * roi[j, i] - (b0 + bx * dx + by * dy)) / max(0.5, 1.0 + kx * dx + ky * dy)
                 mass += weight
                 mx += weight * dx
                 my += weight * dy
         masked_fraction = n_masked / n_all if n_all > 0 else 1.0
-        if n_inner > 0:
-            return cx, cy, masked_fraction, 0.0  # something covers the dot itself: no unbiased measurement
+        dot_fraction = n_dot_masked / n_dot if n_dot > 0 else 1.0
+        if dot_fraction > MAX_DOT_MASKED:
+            return cx, cy, masked_fraction, 0.0, dot_fraction  # too much of the dot itself is covered
         if mass <= 0 or masked_fraction > 0.75:
-            return cx, cy, masked_fraction, 0.0
-        nx, ny = x + mx / mass, y + my / mass
+            return cx, cy, masked_fraction, 0.0, dot_fraction
+        sx, sy = mx / mass, my / mass
+        if any_mask:
+            # Leaving out mirror pairs across the dot's rim takes away the edges that tell where it is, so each
+            # step only goes part of the way (a fraction g): the steps shrink geometrically, by (1 - g), and the
+            # rest of the way is that series' sum, taken at once (per axis, when two steps agree in direction).
+            rx, ry = sx / prev_x if prev_x != 0 else 0.0, sy / prev_y if prev_y != 0 else 0.0
+            prev_x, prev_y = sx, sy
+            if 0.0 < rx < 0.95:
+                sx /= 1.0 - rx
+            if 0.0 < ry < 0.95:
+                sy /= 1.0 - ry
+        nx, ny = x + sx, y + sy
         if math.hypot(nx - cx, ny - cy) > 0.5 * radius + 1.0:
-            return cx, cy, masked_fraction, 0.0
+            return cx, cy, masked_fraction, 0.0, dot_fraction
         step = math.hypot(nx - x, ny - y)
         x, y = nx, ny
         if step < 1e-3:  # the next step would be ~10x smaller still
             break
-    return x, y, masked_fraction, 1.0
+    edge_profile(roi, mask, any_mask, x, y, radius, contrast, profile)
+    return x, y, masked_fraction, 1.0, dot_fraction

@@ -19,8 +19,9 @@ from labrig.analysis.tracking import blob
 # Layout of the state vector: the reference (what the dot looked like when last seen well), the motion so
 # far, and the options the compiled step needs.
 (AREA, CONTRAST, THRESHOLD, RADIUS, PLATEAU, NOISE, PLATEAU_NOISE, HAS_REF, LAST_X, LAST_Y, HAS_LAST, VEL_X, VEL_Y,
- SINCE_FIX, SIGN, LOW_FRACTION, SEARCH_HALF, MIN_QUALITY) = range(18)
-STATE_SIZE = 18
+ SINCE_FIX, SIGN, LOW_FRACTION, SEARCH_HALF, MIN_QUALITY, TEMPLATE_N, BRIGHT_FRACTION) = range(20)
+TEMPLATE = 20  # state[TEMPLATE:TEMPLATE + blob.SECTORS]: the dot's running edge-contrast template, per sector
+STATE_SIZE = TEMPLATE + blob.SECTORS
 REFERENCE = slice(AREA, HAS_REF)  # the reference's fields, in `_Reference` order
 
 # Per-frame status codes, indexing STATUS_NAMES; FALLBACK means "left to the Python tracker".
@@ -31,14 +32,27 @@ FALLBACK = -1
 LOG_X, LOG_Y, LOG_QUALITY, LOG_MASKED, LOG_STATUS = range(5)
 LOG_SIZE = 5
 
-MAX_MASKED = 0.3  # a larger masked share of the edge annulus rejects the frame
+MAX_MASKED = 0.5  # a larger masked share of the measuring window rejects the frame (and see blob.MAX_DOT_MASKED)
+# The edge test: a sector whose edge contrast (blob.edge_profile, in units of the dot's contrast) is this far
+# from the dot's running template is covered or touched by something. Measured (bench/tracking_hard.py): JPEG
+# quality 20 moves a sector by up to ~0.2, 40 % of the dot covered by a body-coloured object by ~1.
+EDGE_TOLERANCE = 0.4
+TEMPLATE_FRAMES = 10  # the template is the mean of the first fixes, then an exponential average with 1 / this
 SNR_FULL = 10.0  # contrast / noise at which the signal-to-noise part of the quality saturates
 MIN_AREA = 3
 
 
-def new_state(sign: float, low_fraction: float, search_px: int | None, min_quality: float) -> np.ndarray:
-    """A state vector with no reference and no motion yet."""
+# Over-bright pixels (a glint) are those above the dot's plateau by this share of its contrast at least: JPEG
+# ringing at quality 20 overshoots the plateau by up to ~15 % of the contrast, lossless noise by far less.
+BRIGHT_FRACTION_LOSSLESS, BRIGHT_FRACTION_LOSSY = 0.1, 0.2
+
+
+def new_state(sign: float, low_fraction: float, search_px: int | None, min_quality: float,
+              lossy: bool = False) -> np.ndarray:
+    """A state vector with no reference and no motion yet (`lossy`: the frames were compressed with loss)."""
     state = np.zeros(STATE_SIZE)
+    state[BRIGHT_FRACTION] = BRIGHT_FRACTION_LOSSY if lossy else BRIGHT_FRACTION_LOSSLESS
+    state[TEMPLATE:TEMPLATE + blob.SECTORS] = np.nan
     state[SIGN], state[LOW_FRACTION], state[MIN_QUALITY] = sign, low_fraction, min_quality
     state[SEARCH_HALF] = search_px // 2 if search_px else 0
     return state
@@ -51,7 +65,7 @@ def plateau_margin(state, saturation):
     if state[HAS_REF] == 0:
         return np.inf
     limit = saturation if state[SIGN] > 0 else 0.0
-    margin = max(6.0 * state[NOISE], 6.0 * state[PLATEAU_NOISE], 0.1 * state[CONTRAST])
+    margin = max(6.0 * state[NOISE], 6.0 * state[PLATEAU_NOISE], state[BRIGHT_FRACTION] * state[CONTRAST])
     return np.inf if state[PLATEAU] + margin >= limit - 1.0 else margin
 
 
@@ -83,6 +97,8 @@ def verdict(result, state, check_motion):
     masked = result[blob.MASKED]
     if masked > MAX_MASKED or result[blob.RADIAL] == 0:
         return COVERED
+    if state[TEMPLATE_N] > 0 and not edge_matches(result, state):
+        return COVERED
     if state[HAS_REF] != 0:
         area_ratio = result[blob.AREA] / state[AREA]
         contrast_ratio = (result[blob.PEAK] - result[blob.BACK]) / state[CONTRAST]
@@ -98,11 +114,40 @@ def verdict(result, state, check_motion):
 
 
 @jit(**blob.KERNEL)
+def edge_matches(result, state):
+    """Whether every measurable sector of the dot's edge is within EDGE_TOLERANCE of its running template."""
+    for k in range(blob.SECTORS):
+        value, template = result[blob.EDGE + k], state[TEMPLATE + k]
+        if math.isfinite(value) and math.isfinite(template) and abs(value - template) > EDGE_TOLERANCE:
+            return False
+    return True
+
+
+@jit(**blob.KERNEL)
+def _learn_edge(state, result, first):
+    """Fold this fix's edge profile into the template: a plain mean over the first TEMPLATE_FRAMES, then an
+    exponential average, so that slow changes (yaw, drift, defocus) are followed and a sudden one is not."""
+    if first:
+        state[TEMPLATE_N] = 0.0
+    n = state[TEMPLATE_N]
+    weight = 1.0 / min(n + 1.0, TEMPLATE_FRAMES)
+    for k in range(blob.SECTORS):
+        value = result[blob.EDGE + k]
+        if not math.isfinite(value):
+            continue
+        template = state[TEMPLATE + k]
+        state[TEMPLATE + k] = value if (n == 0 or not math.isfinite(template)) else \
+            template + weight * (value - template)
+    state[TEMPLATE_N] = n + 1.0
+
+
+@jit(**blob.KERNEL)
 def learn(state, result, first):
     """Follow slow changes of illumination and size; thresholds stay half-way between dot and surround."""
     contrast = result[blob.PEAK] - result[blob.BACK]
     area = result[blob.AREA]
     state[THRESHOLD] = result[blob.BACK] + 0.5 * contrast
+    _learn_edge(state, result, first or state[HAS_REF] == 0)
     if first or state[HAS_REF] == 0:
         state[AREA], state[CONTRAST], state[RADIUS] = area, contrast, math.sqrt(area / math.pi)
         state[PLATEAU], state[NOISE], state[PLATEAU_NOISE] = result[blob.PLATEAU], result[blob.NOISE], \

@@ -109,7 +109,6 @@ def analyze_video(path: str | Path, options: TrackOptions | None = None,
     """Track the dot through the video at `path` and summarise its motion; see the module docstring."""
     options = options or TrackOptions()
     path = Path(path)
-    tracker = DotTracker(options)
     frames: list[int] = []
     times: list[float] = []
     want_heading = options.forward == "auto"
@@ -118,6 +117,7 @@ def analyze_video(path: str | Path, options: TrackOptions | None = None,
     decode_problem: str | None = None
     with open_video(path, fps=options.fps) as source, ReadAhead(source, _read_ahead_depth(source)) as decoded:
         total = source.frame_count
+        tracker = DotTracker(options, lossy=source.lossy)
         try:
             for index, t_s, frame in decoded:
                 if first_frame is None:

@@ -77,13 +77,14 @@ _LOST = Fix(False, math.nan, math.nan, 0.0, NOT_FOUND)
 
 class DotTracker:
     """Stateful tracker of one dot; `update(frame)` returns a `Fix` for each frame in order (`feed(frame)` only
-    records it, for `fixes()` at the end: the steady case then makes no Python object per frame)."""
+    records it, for `fixes()` at the end: the steady case then makes no Python object per frame). `lossy`: the
+    frames were compressed with loss, whose ringing is not taken for a glint on the dot."""
 
-    def __init__(self, options: TrackOptions | None = None) -> None:
+    def __init__(self, options: TrackOptions | None = None, lossy: bool = False) -> None:
         self.options = options or TrackOptions()
         self.sign = 1.0 if self.options.polarity == "bright" else -1.0
         self._state = follow.new_state(self.sign, self.options.low_fraction, self.options.search_px,
-                                       self.options.min_quality)
+                                       self.options.min_quality, lossy)
         self._log = np.empty((1024, follow.LOG_SIZE))
         self._steady = False  # whether `follow.follow` may try the next frame
         self._dtype: np.dtype | None = None
