@@ -32,7 +32,8 @@ def painted(frame: np.ndarray, x: float, y: float, radius: float, level: float) 
 def track(frames: list[np.ndarray], poses: np.ndarray) -> tuple[list[Fix], np.ndarray]:
     tracker = DotTracker(TrackOptions())
     fixes = [tracker.update(frame) for frame in frames]
-    errors = np.array([math.hypot(f.x - x, f.y - y) if f.found else np.nan for f, (x, y, _) in zip(fixes, poses)])
+    errors = np.array([math.hypot(f.x - x, f.y - y) if f.found else np.nan
+                       for f, (x, y, _) in zip(fixes, poses, strict=True)])
     return fixes, errors
 
 
@@ -72,7 +73,7 @@ def test_a_static_glint_crossed_by_the_dot_never_leaves_a_biased_fix(offset_y: f
     found = np.array([f.found for f in fixes])
     assert found.sum() >= 40
     assert np.nanmax(errors) <= 0.5
-    assert {f.status for f, ok in zip(fixes, found) if not ok} <= {"covered", "not-the-dot", "jump"}
+    assert {f.status for f, ok in zip(fixes, found, strict=True) if not ok} <= {"covered", "not-the-dot", "jump"}
 
 
 def test_a_glint_flickering_on_the_body_next_to_the_dot_is_masked_and_the_frames_measured() -> None:

@@ -214,7 +214,8 @@ def measure_blob(roi, sign, threshold, low_fraction, pred_x, pred_y, ref_area, d
         return out
 
     low = back + low_fraction * contrast
-    limit = 1.5 * radius + 3.0
+    # the first estimate's reach: blur stretches the dot, but a glint beyond it must not pull the start
+    limit = min(1.5 * radius + 3.0, math.sqrt(ref_area / math.pi) + 4.0) if ref_area > 0 else 1.5 * radius + 3.0
     limit2 = limit * limit
     seen = np.zeros((h, w), np.uint8)
     seen[best_py, best_px] = 1
@@ -432,16 +433,17 @@ def edge_profile(sig, mask, any_mask, x, y, radius, contrast, profile):
     outer = np.zeros(SECTORS)
     n_inner = np.zeros(SECTORS, np.int32)
     n_outer = np.zeros(SECTORS, np.int32)
-    r_lo, r_mid_lo, r_mid_hi, r_hi = max(0.0, radius - 3.0), radius - 1.0, radius + 1.5, radius + 3.5
-    reach = r_hi + 1.0
+    lo2, mid_lo2 = max(0.0, radius - 3.0) ** 2, (radius - 1.0) ** 2  # squared radii: no square root per pixel
+    mid_hi2, hi2 = (radius + 1.5) ** 2, (radius + 3.5) ** 2
+    reach = radius + 4.5
     for j in range(max(0, int(y - reach)), min(h, int(y + reach) + 2)):
         for i in range(max(0, int(x - reach)), min(w, int(x + reach) + 2)):
             dx, dy = i - x, j - y
-            r = math.sqrt(dx * dx + dy * dy)
-            if r < r_lo or r > r_hi or (r_mid_lo < r < r_mid_hi) or _excluded(mask, any_mask, i, j, x, y):
+            d2 = dx * dx + dy * dy
+            if d2 < lo2 or d2 > hi2 or (mid_lo2 < d2 < mid_hi2) or _excluded(mask, any_mask, i, j, x, y):
                 continue
             k = int((math.atan2(dy, dx) + math.pi) / (2.0 * math.pi) * SECTORS) % SECTORS
-            if r <= r_mid_lo:
+            if d2 <= mid_lo2:
                 inner[k] += sig[j, i]
                 n_inner[k] += 1
             else:

@@ -231,7 +231,9 @@ def _lost_reason(status: list[str], track: Columns, decode_problem: str | None,
     last_found = int(np.flatnonzero(found)[-1])
     tail = status[last_found + 1:]
     x, y = track["x_px"], track["y_px"]
-    step = float(np.nanmedian(np.hypot(np.diff(x), np.diff(y)))) if found.sum() > 1 else 0.0
+    steps = np.hypot(np.diff(x), np.diff(y))
+    steps = steps[np.isfinite(steps)]  # none when no two found frames are consecutive
+    step = float(np.median(steps)) if steps.size else 0.0
     margin = 3.0 * (dot_radius_px or 8.0) + 3.0 * (step if math.isfinite(step) else 0.0)
     exited = AT_EDGE in status[last_found + 1:last_found + 4] or _near_border(track, last_found, frame_size, margin)
     if tail and all(s in (AT_EDGE, NOT_FOUND) for s in tail) and exited:
