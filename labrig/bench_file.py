@@ -274,6 +274,9 @@ class SimConfig(_Strict):
     scatter_abs_mm_s: float = Field(0.3, ge=0, description="absolute speed scatter between repeats (1 sigma)")
     noise_sigma: float = Field(4.0, ge=0, description="camera noise, grey levels")
     seed: int = 1
+    link: Literal["socket", "vxi11", "usb"] = Field(
+        "socket", description="how the sim world's emulated generator is reached through pyvisa-py: a raw SCPI "
+                              "socket, VXI-11 (portmapper-free host,port form) or USBTMC on an emulated USB bus")
     robots: dict[str, SimRobotGap] = Field(default_factory=dict,
                                            description="per-robot overrides, keyed by the profile's name")
 
@@ -365,6 +368,10 @@ def _read_bench_text(name_or_path: str) -> tuple[str, str]:
     if name_or_path in BUILTIN_BENCHES:
         return resources.files("labrig.bench_files").joinpath(f"{name_or_path}.toml").read_text(), name_or_path
     path = Path(name_or_path)
+    if path.is_dir():
+        raise ConfigError(f"bench file {name_or_path!r} is a folder, not a file",
+                          "give the path of a .toml bench file inside it, or a built-in bench "
+                          f"({', '.join(BUILTIN_BENCHES)})")
     if not path.is_file() and (path.suffix.lower() == ".toml" or "/" in name_or_path):
         raise ConfigError(f"no such file: bench file {name_or_path!r}",
                           f"check the path, or use a built-in bench ({', '.join(BUILTIN_BENCHES)})")

@@ -9,11 +9,11 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import typer
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
 from labrig.cli.cluster_cmds import scheduler_file_option, scheduler_option
-from labrig.cli.common import console, hz, seconds, volts
+from labrig.cli.common import PlainProgress, console, hz, on_interrupt, seconds, volts, warn_doubts
 from labrig.errors import LabrigError
 
 if TYPE_CHECKING:  # heavy imports wait until a command runs, so --help starts fast
@@ -32,7 +32,9 @@ _NORMAL_HELP = "signed (paper: bilateral contact), abs (|N| in friction) or unil
 def _robot(name: str, sets: list[str]) -> RobotProfile:
     from labrig.robot import load_robot
 
-    return load_robot(name, sets)
+    profile = load_robot(name, sets)
+    warn_doubts(profile.params)
+    return profile
 
 
 def _normal(value: str) -> str:
@@ -48,13 +50,18 @@ def _output(path: Path | None, suffix: str) -> Path | None:
         return None
     if path.suffix.lower() != suffix:
         raise LabrigError(f"output file {str(path)!r} does not end in {suffix}", f"give a {suffix} file name")
-    if not path.parent.exists():
-        raise LabrigError(f"folder {str(path.parent)!r} does not exist", "create it or choose another path")
+    existing = path.parent
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    if not existing.is_dir():  # missing folders are made, as for track, report, paper and study
+        raise LabrigError(f"cannot make the folder {str(path.parent)!r}: {str(existing)!r} is a file",
+                          "choose another path")
     return path
 
 
 def _write(path: Path, write) -> None:
     try:
+        path.parent.mkdir(parents=True, exist_ok=True)
         write(path)
     except OSError as exc:
         raise LabrigError(f"cannot write {str(path)!r} ({exc.strerror or exc})",
@@ -115,9 +122,15 @@ def info(
 
 # --- predict -------------------------------------------------------------------------------------------------
 def _grid(start: float, stop: float, step: float) -> np.ndarray:
+    from labrig.plan import grid_problem
+
     if not (start > 0 and stop >= start and step > 0):
         raise LabrigError(f"bad frequency range {start:g}..{stop:g} Hz step {step:g} Hz",
                           "give 0 < --start <= --stop and --step > 0, e.g. --start 10k --stop 100k --step 1k")
+    problem = grid_problem(start, stop, step)
+    if problem is not None:
+        head, _, fix = problem.partition("; ")
+        raise LabrigError(head, fix.replace("give a step", "give a --step"))
     count = int(math.floor((stop - start) / step + 1e-9)) + 1
     if count > 2_000_000:
         raise LabrigError(f"{count} frequencies is too many", "use a coarser --step or a narrower range")
@@ -159,7 +172,7 @@ GRAZING_CHECK_MAX = 20_000
 
 def _progress_bar() -> Progress:
     return Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                    console=console, transient=True)
+                    TimeRemainingColumn(), console=console, transient=True)
 
 
 def _print_rows(frame, steady: bool) -> None:  # noqa: ANN001
@@ -198,6 +211,8 @@ def predict(
     scheduler_file: Path | None = scheduler_file_option(),
 ) -> None:
     """Predict mean speed against drive frequency: the paper's 2-ms transient (default) or the steady state."""
+    on_interrupt("predict stopped; nothing was written (--out and --plot are written at the end): run it again, "
+                 "or narrow the range")
     from labrig.analysis.model import resonances, steady_sweep, sweep_details
     from labrig.executor import open_executor, parse_scheduler
 
@@ -215,8 +230,14 @@ def predict(
     where = parse_scheduler(scheduler, scheduler_file)
     began = time.perf_counter()
     with _progress_bar() as bar, open_executor(where) as executor:
-        task = bar.add_task(f"{'steady states' if steady else 'sweeping'} {profile.name}", total=freqs.size)
-        tick = lambda done: bar.update(task, completed=done)  # noqa: E731
+        label = f"{'steady states' if steady else 'sweeping'} {profile.name}"
+        task = bar.add_task(label, total=freqs.size)
+        plain = PlainProgress(label, freqs.size)
+
+        def tick(done: int) -> None:
+            bar.update(task, completed=done)
+            plain.update(done)
+
         if steady:
             result = steady_sweep(profile.params, freqs, amplitude, max_duration=long_s, normal=normal, progress=tick,
                                   executor=executor)
@@ -251,7 +272,9 @@ def _bad_count(result, steady: bool) -> str:  # noqa: ANN001
     if steady:
         counts = {k: int(np.sum(result.status == k)) for k in ("breakdown", "unsettled")}
         parts = [f"{n} {k}" for k, n in counts.items() if n]
-        return f"no steady speed at {' and '.join(parts)} frequencies (speed NaN, see the status column)" if parts else ""
+        if not parts:
+            return ""
+        return f"no steady speed at {' and '.join(parts)} frequencies (speed NaN, see the status column)"
     broken = int(np.sum((result.status == 1) | (result.status == 2)))
     grazing = int(np.sum(result.status == 3))
     lines = []
@@ -300,6 +323,7 @@ def simulate(
     plot: Path | None = typer.Option(None, "--plot", help="Draw time traces and phase portraits to this PNG."),
 ) -> None:
     """Run the accurate reference integrator at one frequency; report speed, switches and diagnostics."""
+    on_interrupt("simulate stopped; nothing was written: run it again, or shorten --duration")
     from labrig.analysis.model import Drive
     from labrig.analysis.model import simulate as run_model
     from labrig.analysis.model.reference import ModelBreakdown

@@ -27,6 +27,7 @@ from labrig.cli.common import (
     seconds,
     visa_library,
     volts,
+    warn_doubts,
 )
 from labrig.errors import ConfigError
 from labrig.units import format_hz
@@ -59,7 +60,8 @@ def run_sweep(
     settle: str = typer.Option("0.5s", "--settle", help="time with the drive on before recording"),
     record: str = typer.Option("1s", "--record", help="recording time per step"),
     seed: int = typer.Option(0, "--seed", help="seed of the shuffled order"),
-    realtime: bool = typer.Option(False, "--realtime", help="sim bench: run on the wall clock instead of a virtual one"),
+    realtime: bool = typer.Option(False, "--realtime",
+                                  help="sim bench: run on the wall clock instead of a virtual one"),
     reposition: str = typer.Option("auto", "--reposition", help="prompt, auto (sim resets itself) or never"),
     dry_run: bool = typer.Option(False, "--dry-run", help="check and print the plan; switch nothing on"),
     sessions_dir: Path = typer.Option(Path("sessions"), "--sessions-dir", help="where session folders go"),
@@ -79,6 +81,7 @@ def run_sweep(
     if reposition not in REPOSITION:
         raise ConfigError(f"--reposition {reposition!r} is not known", f"use one of {', '.join(REPOSITION)}")
     profile = load_robot(robot, overrides)
+    warn_doubts(profile.params)
     config = load_bench(bench)
     library_path = visa_library(library)
     plan = _plan(start=hz(start, "--start"), stop=hz(stop, "--stop"), step=hz(step, "--step"),
