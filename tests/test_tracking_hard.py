@@ -8,14 +8,15 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
-from tracking_scenes import _distance_for_overlap, _paint_disk, write_video
+from tracking_scenes import _distance_for_overlap, _paint_disk
 from video_fixtures import FPS, render_frames, small_style
 
-from labrig.analysis.tracking import DotTracker, Fix, TrackOptions, analyze_video
+from labrig.analysis.tracking import DotTracker, Fix, TrackOptions
+from labrig.drivers.sim.scene import SceneStyle
 from labrig.drivers.sim.synthvideo import steady_poses
 
 STYLE = small_style(noise_sigma=4.0)
@@ -53,15 +54,25 @@ def test_a_dot_forty_percent_covered_for_ten_frames_is_flagged(side_deg: float) 
     assert np.nanmax(errors) < 0.15
 
 
+def jpeg(frame: np.ndarray, quality: int) -> np.ndarray:
+    """A frame through JPEG at `quality` (colour, 4:2:0, as a webcam's MJPEG stream), back to grey."""
+    ok, data = cv2.imencode(".jpg", cv2.cvtColor(frame, cv2.COLOR_GRAY2BGR), [cv2.IMWRITE_JPEG_QUALITY, quality])
+    assert ok
+    return cv2.cvtColor(cv2.imdecode(data, cv2.IMREAD_COLOR), cv2.COLOR_BGR2GRAY)
+
+
 @pytest.mark.parametrize("seed", [3, 4, 5])
-def test_jpeg_quality_20_slow_video_keeps_its_good_frames(tmp_path: Path, seed: int) -> None:
-    poses = steady_poses(120, FPS, 0.3, 10.0, start_px=(START[0] + 0.37 * seed, START[1] + 0.21 * seed))
-    frames = render_frames(poses, STYLE.model_copy(update={"seed": seed}))
-    video = write_video(tmp_path / "q20.avi", frames, FPS, mjpeg_quality=20)
-    result = analyze_video(video, TrackOptions(px_per_mm=10.0))
-    summary = result.summary
-    assert summary.frames_rejected <= 0.05 * summary.frames, summary.rejected  # the old rule: up to 119 of 120
-    assert abs(summary.speed_mm_s - 0.3) <= 3 * summary.speed_se_mm_s
+def test_jpeg_quality_20_slow_video_keeps_its_good_frames(seed: int) -> None:
+    # full frames here: JPEG's blocks fall differently on a 1280 x 720 frame's robot than on the small scene's.
+    # The old rule (ringing above the plateau taken for a glint) rejected 3, 13 and 10 of these 120 as covered.
+    poses = steady_poses(120, FPS, 0.3, 10.0, start_px=(600.0 + 0.37 * seed, 360.3 + 0.21 * seed))
+    frames = [jpeg(frame, 20) for frame in render_frames(poses, SceneStyle(noise_sigma=4.0, seed=seed))]
+    tracker = DotTracker(TrackOptions(), lossy=True)  # as analyze_video makes it for an MJPEG file
+    fixes = [tracker.update(frame) for frame in frames]
+    lost = [f.status for f in fixes if not f.found]
+    assert len(lost) <= 0.05 * len(fixes), Counter(lost)
+    errors = [math.hypot(f.x - x, f.y - y) for f, (x, y, _) in zip(fixes, poses, strict=True) if f.found]
+    assert max(errors) < 0.3
 
 
 @pytest.mark.parametrize("offset_y", [0.0, 4.0, 9.0])
