@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 from pathlib import Path
 
@@ -59,12 +60,23 @@ def sessions_list(
 def sessions_show(
     session_ref: str = typer.Argument("latest", metavar="SESSION", help=SESSION_HELP),
     sessions_dir: Path = typer.Option(Path("sessions"), "--sessions-dir", help=SESSIONS_DIR_HELP),
+    as_json: bool = typer.Option(False, "--json", help="print the summary (steps, forward_peak, backward_peak, "
+                                 "...) as JSON"),
 ) -> None:
-    """Summarise one session (the latest by default): provenance, instruments, plan, progress, measured speeds."""
+    """Summarise one session (the latest by default): provenance, instruments, plan, progress, measured peaks."""
+    from labrig.data import SessionData
+    from labrig.session.summary import describe_peak, session_summary
+
     session = open_session(session_ref, sessions_dir)
-    manifest = session.manifest
+    if as_json:
+        from labrig.live.jsonsafe import finite
+
+        typer.echo(json.dumps(finite(session_summary(session)), indent=2, allow_nan=False))
+        return
+    data = SessionData(session)  # the notebook API: the same statistics as the report
+    manifest = data.manifest
     plan = manifest.plan
-    info = Table(show_header=False, title=escape(session.path.name))  # the session's texts are shown, not styled
+    info = Table(show_header=False, title=escape(data.path.name))  # the session's texts are shown, not styled
     detail = f" ({escape(manifest.status_detail)})" if manifest.status_detail else ""
     info.add_row("status", _status(manifest.status) + detail)
     info.add_row("robot", escape(manifest.robot_name))
@@ -73,26 +85,27 @@ def sessions_show(
         info.add_row(escape(name), escape(ident))
     info.add_row("plan", f"{plan.start_hz / 1e3:g}–{plan.stop_hz / 1e3:g} kHz step {plan.step_hz / 1e3:g} kHz, "
                          f"{plan.volts:g} V, {plural(plan.repeats, 'repeat')}, {plan.order}")
-    info.add_row("steps", f"{len(session.steps())} of {plan.n_steps} recorded")
+    info.add_row("steps", f"{int(data.steps['in_force'].sum())} of {plan.n_steps} recorded")
     if manifest.invocations:
         prov = manifest.invocations[0].provenance
         info.add_row("labrig", escape(f"{prov.labrig_version} (git {prov.git_commit or 'n/a'}) on {prov.host}, "
                                       f"Python {prov.python}"))
-    analyses_dir = session.path / "analyses"
-    is_real = analyses_dir.is_dir() and not analyses_dir.is_symlink()
-    analyses = sorted(p.name for p in analyses_dir.iterdir()) if is_real else []
-    info.add_row("analyses", escape(", ".join(analyses)) or "none")
+    info.add_row("analyses", escape(", ".join(data.analyses)) or "none")
     console.print(info)
-    speeds = session.speeds()
-    grouped = speeds.groupby("freq_hz")["speed_mm_s"].mean().dropna() if len(speeds) else speeds
+    speeds = data.speeds
     console.print(f"measured: {speeds['speed_mm_s'].notna().sum()} of {plural(len(speeds), 'analysed step')} "
                   "have a speed")
-    if len(grouped):
-        grouped = grouped.to_frame("mean")
-        fwd = grouped["mean"].idxmax()
-        bwd = grouped["mean"].idxmin()
-        console.print(f"fastest forward: {grouped.loc[fwd, 'mean']:+.2f} mm/s at {fwd / 1e3:g} kHz; "
-                      f"fastest backward: {grouped.loc[bwd, 'mean']:+.2f} mm/s at {bwd / 1e3:g} kHz")
+    summary = data.summary.dropna(subset=["mean_mm_s"])
+    if len(summary):
+        freqs, means = summary["freq_hz"].to_numpy(float), summary["mean_mm_s"].to_numpy(float)
+        fwd, bwd = int(means.argmax()), int(means.argmin())
+        console.print(f"fastest forward: {means[fwd]:+.2f} mm/s at {freqs[fwd] / 1e3:g} kHz; "
+                      f"fastest backward: {means[bwd]:+.2f} mm/s at {freqs[bwd] / 1e3:g} kHz")
+        found = data.peak_set
+        console.print(f"forward peak: {describe_peak(found.peaks.forward)}")
+        console.print(f"backward peak: {describe_peak(found.peaks.backward)}")
+        if found.se_kind:
+            console.print(f"(± are standard errors: {found.se_kind}, propagated through the peak fit)")
 
 
 def analyze(
