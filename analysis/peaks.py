@@ -84,9 +84,9 @@ def find_peaks(curve: SpeedCurve, options: PeakOptions | None = None) -> PeakSet
     regions = detect_regions(curve, options.regions)
     found: dict[str, PeakEstimate | None] = {}
     for direction in ("forward", "backward"):
-        region = regions.region(direction)  # type: ignore[arg-type]
+        region = regions.region(direction)
         found[direction] = None if region is None else estimate_peak(
-            curve.freq_hz, curve.mean_mm_s, curve.sem_mm_s, region.peak_hz, direction,  # type: ignore[arg-type]
+            curve.freq_hz, curve.mean_mm_s, curve.sem_mm_s, region.peak_hz, direction,
             options)
     return PeakSet(forward=found["forward"], backward=found["backward"])
 

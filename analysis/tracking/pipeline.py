@@ -151,9 +151,8 @@ def analyze_video(path: str | Path, options: TrackOptions | None = None,
         x_mm, y_mm = calibration.to_mm(x_px, y_px)
     else:
         x_mm = y_mm = np.full(len(x_px), np.nan)
-    found = fixes.found
-    columns = {"frame": np.array(frames, dtype=np.int64), "t_s": np.array(times), "x_px": x_px, "y_px": y_px,
-               "x_mm": x_mm, "y_mm": y_mm, "found": found, "quality": fixes.quality}
+    columns: Columns = {"frame": np.array(frames, dtype=np.int64), "t_s": np.array(times), "x_px": x_px,
+                        "y_px": y_px, "x_mm": x_mm, "y_mm": y_mm, "found": fixes.found, "quality": fixes.quality}
     track = pd.DataFrame({**columns, "status": status, "flags": flags})
     columns["masked"] = masked
     warnings = source_warnings + tracker.notes + _lost_warnings(status, tracker.reacquisitions)
@@ -193,7 +192,7 @@ def _forward_axis(options: TrackOptions, track: pd.DataFrame, heading_frame: tup
     x, y = (found["x_mm"], found["y_mm"]) if calibration is not None else (found["x_px"], found["y_px"])
     warnings = []
     if axis is None:
-        axis = kinematics.principal_axis_deg(x, y)
+        axis = kinematics.principal_axis_deg(np.asarray(x, float), np.asarray(y, float))
         origin = "auto (direction of motion)"
         warnings.append("forward 'auto': no elongated body found around the dot; using the direction of motion")
     if axis is None:
@@ -265,8 +264,8 @@ def _summarize(path: Path, options: TrackOptions, track: Columns, status: list[s
             image_forward = calibration.image_angle_deg(*middle, forward_deg)
         # Without a scale there is no mm/s threshold for "stationary"; only the 3 SE test applies.
         stationary_px_s = options.stationary_mm_s * calibration.px_per_mm_at(*middle) if calibration else 0.0
-        px = kinematics.summarize_motion(frame, t, track["x_px"], track["y_px"], image_forward, options.window,
-                                         stationary_px_s, bias_floor_px, 1.0)
+        px = kinematics.summarize_motion(frame, t, track["x_px"], track["y_px"], forward_deg if image_forward is None
+                                         else image_forward, options.window, stationary_px_s, bias_floor_px, 1.0)
     if calibration is None:
         warnings.append("no calibration: mm columns and mm/s figures are empty — give px_per_mm")
     if options.window is not None and px is not None and px.points < 3:
@@ -279,7 +278,7 @@ def _summarize(path: Path, options: TrackOptions, track: Columns, status: list[s
         paper_speed_mm_s=_finite(mm.paper_speed if mm else None),
         path_length_mm=_finite(mm.path_length if mm else None),
         speed_px_s=_finite(px.speed if px else None), speed_se_px_s=_finite(px.speed_se if px else None),
-        direction=(mm or px).direction if (mm or px) else None,
+        direction=mm.direction if mm else (px.direction if px else None),
         forward_deg=None if forward_deg is None else round(forward_deg, 3), forward_from=forward_from,
         calibration=calibration.source if calibration else None,
         dot_radius_px=None if tracker.dot_radius_px is None else round(tracker.dot_radius_px, 3),

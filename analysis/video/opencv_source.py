@@ -46,7 +46,7 @@ class OpenCVSource(VideoSource):
         self.bit_depth = 8
         fourcc = (int(capture.get(cv2.CAP_PROP_FOURCC)) & 0xFFFFFFFF).to_bytes(4, "little")
         self.lossy = fourcc.upper() not in _LOSSLESS_FOURCC
-        self._capture = capture
+        self._capture: cv2.VideoCapture | None = capture
         self._exact_count = path.suffix.lower() == ".avi"
 
     def close(self) -> None:

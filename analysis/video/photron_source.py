@@ -7,7 +7,7 @@ its complete frames.
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -76,6 +76,7 @@ class PhotronSource(VideoSource):
         self.bit_depth = min(depth, bits) if bits == 16 else bits
         self.size = (width, height)
         self.frame_count = total
+        self._announced = total  # the header's count, always known for an MRAW
         self._bits = bits
         self._frame_bytes = width * height * bits // 8
         self._mraw = mraw
@@ -86,11 +87,12 @@ class PhotronSource(VideoSource):
 
     def _frames(self) -> Iterator[tuple[int, np.ndarray, float | None]]:
         width, height = self.size
-        usable = min(self._complete, self.frame_count)
+        usable = min(self._complete, self._announced)
         if usable > 0:
-            raw = np.memmap(self._mraw, dtype=np.uint8, mode="r", shape=(usable * self._frame_bytes,))
-            unpack = _uint12_unpacker() if self._bits == 12 else None
+            raw = np.memmap(str(self._mraw), dtype=np.uint8, mode="r", shape=(usable * self._frame_bytes,))
+            unpack = _uint12_unpacker() if self._bits == 12 else _not_packed
             for index in range(usable):
+                frame: np.ndarray
                 chunk = raw[index * self._frame_bytes:(index + 1) * self._frame_bytes]
                 if self._bits == 8:
                     frame = np.asarray(chunk).reshape(height, width)
@@ -101,13 +103,17 @@ class PhotronSource(VideoSource):
                 else:
                     frame = unpack(np.asarray(chunk)).reshape(height, width)
                 yield index, frame, None
-        if usable < self.frame_count:
+        if usable < self._announced:
             raise VideoError(f"{self._mraw.name} holds {usable} complete frames of the {self.frame_count} its "
                              "header announces — the file is truncated; the good frames were kept",
                              good_frames=usable)
 
 
-def _uint12_unpacker():  # type: ignore[no-untyped-def]
+def _not_packed(chunk: np.ndarray) -> np.ndarray:
+    raise VideoError("internal: only 12-bit MRAW frames are unpacked")
+
+
+def _uint12_unpacker() -> Callable[[np.ndarray], np.ndarray]:
     """pyMRAW's numba kernel turning packed 12-bit bytes (3 per 2 pixels) into uint16 values."""
     import pyMRAW
 
