@@ -13,7 +13,7 @@ from pathlib import Path
 from labrig.bench_file import BenchConfig
 from labrig.drivers.camera.base import Recording, frame_count
 from labrig.drivers.camera.writer import sha256_file, sha256_listing
-from labrig.errors import LabrigError, SessionError
+from labrig.errors import LabrigError, SessionError, UnsafePath
 from labrig.plan import SweepPlan
 from labrig.session.manifest import StepRecord
 
@@ -116,12 +116,17 @@ def verify_recording(recording: Recording, plan: SweepPlan, width: int, height: 
 
 def check_record(session_path: Path, record: StepRecord) -> str | None:
     """Why a journaled step's video cannot be trusted (missing, or checksum mismatch), or None if it is fine."""
+    from labrig.session import untrusted
+
     path = session_path / record.video
-    if not path.exists():
+    if not path.exists() and not path.is_symlink():
         return "its video is missing"
     try:
+        untrusted.check_video(session_path, path)
         if recording_sha256(path) != record.video_sha256:
             return "its video does not match the journaled checksum"
+    except UnsafePath as exc:
+        return f"its video is not usable ({exc.problem})"
     except OSError as exc:
         return f"its video cannot be read ({exc.strerror})"
     return None

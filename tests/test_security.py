@@ -301,16 +301,16 @@ def test_atomic_writes_get_the_umask_mode(tmp_path):
 def test_an_unreadable_session_is_listed_as_unreadable(session_copy, tmp_path, capsys, monkeypatch):
     second = session_copy.parent / "20260101T000000Z_other"
     shutil.copytree(session_copy, second)
-    import labrig.session.store as store
+    from labrig.session import untrusted
 
-    real = store.read_bytes_nofollow
+    real = untrusted.read_bytes
 
-    def denied(path):
+    def denied(path, **limits):
         if Path(path) == second / "session.json":
             raise PermissionError(13, "Permission denied", str(path))
-        return real(path)
+        return real(path, **limits)
 
-    monkeypatch.setattr(store, "read_bytes_nofollow", denied)  # root reads a chmod-000 file, so deny it here
+    monkeypatch.setattr(untrusted, "read_bytes", denied)  # root reads a chmod-000 file, so deny it here
     listed = list_sessions(session_copy.parent)
     assert [(item.folder.name, item.session is None) for item in listed] == [(second.name, True),
                                                                              (session_copy.name, False)]

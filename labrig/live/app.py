@@ -23,6 +23,7 @@ from starlette.routing import Mount, Route
 from starlette.staticfiles import StaticFiles
 
 from labrig.analysis.video import VideoError
+from labrig.errors import SessionError
 from labrig.live import frame
 from labrig.live.feed import LiveFeed
 from labrig.live.folder import SessionFolder
@@ -110,9 +111,10 @@ class Endpoints:
         key = (step_id, track.is_file())
         if key not in self.frames:
             try:
-                self.frames[key] = await run_in_threadpool(frame.render, self.folder.path / record.video,
-                                                           track if key[1] else None)
-            except (VideoError, OSError) as exc:
+                video = self.folder.session.video_path(record)  # no link at any depth, no FIFO, not sparse
+                self.frames[key] = await run_in_threadpool(frame.render, video, self.folder.path if key[1] else None,
+                                                           step_id)
+            except (VideoError, OSError, SessionError) as exc:
                 return SafeJSON({"error": f"cannot show step {step_id}: {exc}"}, status_code=404)
             while len(self.frames) > FRAMES_KEPT:
                 self.frames.popitem(last=False)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import re
 import statistics
 import threading
@@ -19,11 +20,14 @@ from typing import Any
 from labrig.errors import SessionError
 from labrig.events import decode_nonfinite
 from labrig.live.fold import RunView
+from labrig.session import untrusted
 from labrig.session.manifest import SessionManifest, StepRecord
 from labrig.session.store import JOURNAL, MANIFEST, PREDICTIONS, Session
 
 PROTOCOL_LOG = "protocol.log"
 EVENTS = "events.jsonl"
+#: How much of the end of protocol.log is read for the output state.
+LOG_TAIL_BYTES = 256 * 1024
 #: How many event-log lines the page shows.
 LOG_LINES = 60
 _SWITCH = re.compile(r">> OUTP (?P<state>ON|OFF)\s*$", re.MULTILINE)
@@ -84,20 +88,22 @@ class SessionFolder:
         """Apply the lines appended to events.jsonl since the last call (a line still being written waits)."""
         path = self.path / EVENTS
         try:
-            size = path.stat().st_size
+            size = untrusted.check_regular(path, root=self.path).st_size
             if size < self._events_offset:  # replaced: start over
                 self._events, self._events_offset = RunView(), 0
-            with open(path, "rb") as handle:
-                handle.seek(self._events_offset)
-                chunk = handle.read(size - self._events_offset)
-        except OSError:
+            lines = list(untrusted.read_lines(path, max_bytes=None, root=self.path, offset=self._events_offset,
+                                              what="event log"))
+        except (OSError, SessionError):  # missing, or not a regular file (a FIFO, a link): nothing to follow
             return
-        complete = chunk[:chunk.rfind(b"\n") + 1]
-        self._events_offset += len(complete)
-        for line in complete.decode("utf-8", errors="replace").splitlines():
+        for line in lines:
+            if not line.terminated:  # still being written: wait for its newline
+                break
+            self._events_offset += line.length + 1
+            if line.text is None:  # longer than a real event: skipped, never held
+                continue
             try:
-                event = json.loads(line)
-            except ValueError:
+                event = json.loads(line.text)
+            except (ValueError, RecursionError):
                 continue
             if isinstance(event, dict):
                 self._events.apply(event)
@@ -135,8 +141,10 @@ class SessionFolder:
             try:
                 mtime = file.stat().st_mtime_ns
                 if file.stem not in cache or cache[file.stem][0] != mtime:
-                    cache[file.stem] = (mtime, decode_nonfinite(json.loads(file.read_text(encoding="utf-8"))))
-            except (OSError, ValueError):
+                    text = untrusted.read_text(file, max_bytes=untrusted.SUMMARY_BYTES, root=self.path,
+                                               what="tracking summary")
+                    cache[file.stem] = (mtime, decode_nonfinite(json.loads(text)))
+            except (OSError, ValueError, RecursionError, SessionError):
                 continue
             seen[file.stem] = cache[file.stem][1]
         return seen
@@ -148,10 +156,11 @@ class SessionFolder:
     def _log_tail(self) -> str:
         path = self.path / PROTOCOL_LOG
         try:
-            with open(path, "rb") as handle:
-                handle.seek(max(0, path.stat().st_size - 256 * 1024))
-                return handle.read().decode("utf-8", errors="replace")
-        except OSError:
+            with untrusted.open_regular(path, max_bytes=None, root=self.path) as handle:
+                size = os.fstat(handle.fileno()).st_size
+                handle.seek(max(0, size - LOG_TAIL_BYTES))
+                return handle.read(LOG_TAIL_BYTES).decode("utf-8", errors="replace")
+        except (OSError, SessionError):
             return ""
 
     def _model(self, manifest: SessionManifest) -> dict[str, Any]:
@@ -199,7 +208,7 @@ def regions(freqs: list[float], speeds: list[float], still: float = 0.02) -> lis
     finite = [abs(v) for v in speeds if math.isfinite(v)]
     floor = still * max(finite, default=0.0)
     spans: list[dict[str, Any]] = []
-    for freq, speed in zip(freqs, speeds):
+    for freq, speed in zip(freqs, speeds, strict=False):
         if not math.isfinite(speed) or abs(speed) <= floor:
             continue
         direction = "forward" if speed > 0 else "backward"
@@ -300,7 +309,7 @@ def _eta_s(manifest: SessionManifest, records: list[StepRecord]) -> float | None
     if manifest.status != "running" or remaining <= 0:
         return None
     starts = sorted(r.output_on_utc for r in records)
-    periods = [(b - a).total_seconds() for a, b in zip(starts, starts[1:])]
+    periods = [(b - a).total_seconds() for a, b in zip(starts, starts[1:], strict=False)]
     periods = [p for p in periods if 0 < p < 10 * (manifest.plan.settle_s + manifest.plan.record_s + 5)]
     per_step = statistics.median(periods) if periods else manifest.plan.settle_s + manifest.plan.record_s
     return remaining * per_step

@@ -7,14 +7,16 @@ the per-step tracks and the derived tables (rebuilt from the journal and `tracks
 
 from __future__ import annotations
 
-import hashlib
+import io
 import json
+import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
 
 from labrig.atomic import write_text_atomic
-from labrig.errors import SessionError
+from labrig.errors import SessionError, UnsafePath
+from labrig.session import untrusted
 from labrig.session.manifest import SessionManifest, StepRecord, utc_now
 from labrig.session.store import JOURNAL, MANIFEST, MANIFEST_COPY, SPEEDS, Session
 
@@ -41,6 +43,7 @@ class BadLine:
     step_id: str | None
     torn: bool  # looks like a record cut short by a crash (its step is simply redone)
     reason: str = "not a step record"  # e.g. "field step_id: 'x' is not a step id such as r01_0010000Hz"
+    overlong: bool = False  # longer than untrusted.LINE_BYTES: its text is not held (see `_quarantine`)
 
 
 def fix_hint(path: Path) -> str:
@@ -53,14 +56,19 @@ def scan_journal(path: Path) -> tuple[dict[str, StepRecord], list[BadLine]]:
     """Readable records by step id, and every unreadable non-blank line."""
     records: dict[str, StepRecord] = {}
     bad: list[BadLine] = []
-    if not path.exists():
+    if not path.exists() and not path.is_symlink():
         return records, bad
-    for number, line in enumerate(path.read_text(encoding="utf-8", errors="replace").splitlines(), start=1):
+    for read in untrusted.read_lines(path, what="journal"):
+        number, line = read.number, read.text
+        if line is None:  # one huge line is never held in memory; --repair keeps the journal's bytes aside
+            bad.append(BadLine(number, "", None, False, f"{read.length:,} bytes long, more than the "
+                               f"{untrusted.LINE_BYTES:,} a step record can be", overlong=True))
+            continue
         if not line.strip():
             continue
         try:
             record = StepRecord.model_validate_json(line)
-        except ValueError as exc:
+        except (ValueError, RecursionError) as exc:
             match = _STEP_ID.search(line)
             torn = line.lstrip().startswith('{"step_id"') and not line.rstrip().endswith("}")
             bad.append(BadLine(number, line, match.group(1) if match else None, torn, _reason(exc)))
@@ -69,7 +77,7 @@ def scan_journal(path: Path) -> tuple[dict[str, StepRecord], list[BadLine]]:
     return records, bad
 
 
-def _reason(exc: ValueError) -> str:
+def _reason(exc: ValueError | RecursionError) -> str:
     """What is wrong with a journal line, naming the field where pydantic can."""
     errors = getattr(exc, "errors", None)
     if not callable(errors) or not errors():
@@ -86,10 +94,24 @@ def harmful_lines(bad: list[BadLine], records: dict[str, StepRecord], complete: 
 
 def manifest_problem(folder: Path) -> str | None:
     try:
-        SessionManifest.model_validate_json((folder / MANIFEST).read_text(encoding="utf-8"))
-    except (OSError, ValueError) as exc:
-        return str(exc).splitlines()[0]
+        SessionManifest.model_validate_json(_manifest_text(folder / MANIFEST))
+    except UnsafePath as exc:
+        return exc.problem
+    except (OSError, ValueError, RecursionError) as exc:
+        return str(exc).splitlines()[0] if str(exc) else type(exc).__name__
     return None
+
+
+def _manifest_text(path: Path) -> str:
+    """A manifest (or its copy) through the one reader: a regular file, not a link, FIFO or 40 GB sparse file."""
+    return untrusted.read_text(path, max_bytes=untrusted.MANIFEST_BYTES, what="manifest")
+
+
+def _readable_manifest_copy(copy: Path) -> bool:
+    try:
+        return _valid_manifest_text(_manifest_text(copy))
+    except (OSError, UnsafePath):
+        return False
 
 
 def speeds_problem(path: Path) -> str | None:
@@ -97,7 +119,9 @@ def speeds_problem(path: Path) -> str | None:
     import pandas as pd
 
     try:
-        table = pd.read_csv(path)
+        table = pd.read_csv(io.BytesIO(untrusted.read_bytes(path, max_bytes=untrusted.TABLE_BYTES, what="table")))
+    except UnsafePath as exc:
+        return f"unreadable ({exc.problem})"
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError, OSError) as exc:
         return f"unreadable ({type(exc).__name__})"
     missing = [c for c in REQUIRED_SPEED_COLUMNS if c not in table.columns]
@@ -149,13 +173,13 @@ def check_session(folder: Path, repair: bool = False) -> list[Finding]:
 def _check_manifest(folder: Path, repair: bool) -> list[Finding]:
     problem = manifest_problem(folder)
     copy = folder / MANIFEST_COPY
-    copy_ok = copy.exists() and _valid_manifest_text(copy.read_text(encoding="utf-8", errors="replace"))
+    copy_ok = (copy.exists() or copy.is_symlink()) and _readable_manifest_copy(copy)
     if problem is None:
         if copy_ok:
             return []
         finding = Finding(MANIFEST_COPY, "missing or damaged", "written from the intact session.json")
         if repair:
-            write_text_atomic(copy, (folder / MANIFEST).read_text(encoding="utf-8"))
+            write_text_atomic(copy, _manifest_text(folder / MANIFEST))
             finding.repaired = True
         return [finding]
     if not copy_ok:
@@ -163,9 +187,9 @@ def _check_manifest(folder: Path, repair: bool) -> list[Finding]:
     finding = Finding(MANIFEST, f"damaged ({problem})", f"restored from {MANIFEST_COPY}")
     if repair:
         damaged = folder / f"{MANIFEST}.damaged-{utc_now().strftime('%Y%m%dT%H%M%SZ')}"
-        if (folder / MANIFEST).exists():
+        if (folder / MANIFEST).exists() or (folder / MANIFEST).is_symlink():
             (folder / MANIFEST).replace(damaged)
-        write_text_atomic(folder / MANIFEST, copy.read_text(encoding="utf-8"))
+        write_text_atomic(folder / MANIFEST, _manifest_text(copy))
         finding.repaired = True
         finding.repair += f" (the damaged file kept as {damaged.name})"
     return [finding]
@@ -174,7 +198,7 @@ def _check_manifest(folder: Path, repair: bool) -> list[Finding]:
 def _valid_manifest_text(text: str) -> bool:
     try:
         SessionManifest.model_validate_json(text)
-    except ValueError:
+    except (ValueError, RecursionError):
         return False
     return True
 
@@ -204,12 +228,20 @@ def _quarantine(session: Session, lines: list[BadLine]) -> None:
         return
     stamp = utc_now().isoformat()
     quarantine = session.path / QUARANTINE
-    kept = quarantine.read_text(encoding="utf-8") if quarantine.exists() else ""
-    kept += "".join(json.dumps({"line": b.number, "quarantined_utc": stamp, "text": b.text}) + "\n" for b in lines)
+    kept = untrusted.read_text(quarantine, max_bytes=untrusted.JOURNAL_BYTES, root=session.path,
+                               what="quarantine file") if quarantine.exists() or quarantine.is_symlink() else ""
+    kept_aside = None
+    if any(b.overlong for b in lines):  # its bytes are not copied into the quarantine: the whole journal is kept
+        kept_aside = f"{JOURNAL}.before-repair-{utc_now().strftime('%Y%m%dT%H%M%SZ')}"
+        os.link(session.journal_path, session.path / kept_aside)  # the same bytes, never overwritten below
+    kept += "".join(json.dumps({"line": b.number, "quarantined_utc": stamp,
+                                **({"text": None, "kept_in": kept_aside} if b.overlong else {"text": b.text})}) + "\n"
+                    for b in lines)
     write_text_atomic(quarantine, kept)
     numbers = {b.number for b in lines}
-    text = session.journal_path.read_text(encoding="utf-8", errors="replace").splitlines()
-    write_text_atomic(session.journal_path, "".join(line + "\n" for n, line in enumerate(text, 1) if n not in numbers))
+    text = [line.text or "" for line in untrusted.read_lines(session.journal_path, what="journal")
+            if line.number not in numbers]
+    write_text_atomic(session.journal_path, "".join(line + "\n" for line in text))
 
 
 def _check_raw_and_tracks(session: Session) -> list[Finding]:
@@ -218,22 +250,22 @@ def _check_raw_and_tracks(session: Session) -> list[Finding]:
     running = session.manifest.status == "running"  # the newest steps may still be in the analysis worker
     for record in session.steps():
         video = session.path / record.video
-        if not video.exists():
+        if not video.exists() and not video.is_symlink():
             findings.append(Finding(record.video, "missing (raw video of a recorded step)", None))
-        elif _sha256(video) != record.video_sha256:
+            continue
+        try:
+            untrusted.check_video(session.path, video)
+        except UnsafePath as exc:
+            findings.append(Finding(record.video, f"not usable ({exc.problem})", None))
+            continue
+        from labrig.integrity import recording_sha256
+
+        if recording_sha256(video) != record.video_sha256:
             findings.append(Finding(record.video, "does not match the checksum in the journal", None))
         if record.step_id not in summaries and not running:
             findings.append(Finding(f"tracks/{record.step_id}.json", "missing or unreadable (step not analysed; "
                                     "labrig analyze SESSION re-tracks every video into a new analysis)"))
     return findings
-
-
-def _sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as handle:
-        for block in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def _check_derived(session: Session, repair: bool) -> list[Finding]:
@@ -258,6 +290,7 @@ def _check_derived(session: Session, repair: bool) -> list[Finding]:
 def _stale(session: Session, root: Path, path: Path) -> bool:
     import pandas as pd
 
-    listed = set(pd.read_csv(path).get("step_id", pd.Series(dtype=str)).dropna().astype(str))
+    table = pd.read_csv(io.BytesIO(untrusted.read_bytes(path, max_bytes=untrusted.TABLE_BYTES, what="table")))
+    listed = set(table.get("step_id", pd.Series(dtype=str)).dropna().astype(str))
     expected = set(session.step_summaries(root)) & {r.step_id for r in session.steps()}
     return listed != expected

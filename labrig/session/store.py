@@ -14,10 +14,10 @@ from typing import TYPE_CHECKING, Any
 
 from pydantic import ValidationError
 
-from labrig.atomic import append_line_durable, open_nofollow, read_bytes_nofollow, write_text_atomic
+from labrig.atomic import append_line_durable, open_nofollow, write_text_atomic
 from labrig.errors import SessionError, UnsafePath
 from labrig.events import decode_nonfinite
-from labrig.session import paths
+from labrig.session import paths, untrusted
 from labrig.session.manifest import SessionManifest, Status, StepRecord, utc_now
 
 MANIFEST = "session.json"
@@ -139,7 +139,7 @@ class Session:
     @property
     def manifest(self) -> SessionManifest:
         try:
-            data = read_bytes_nofollow(self.path / MANIFEST)
+            data = untrusted.read_bytes(self.path / MANIFEST, max_bytes=untrusted.MANIFEST_BYTES, what="manifest")
         except OSError as exc:
             raise SessionError(f"cannot read {self.path / MANIFEST} ({exc.strerror})",
                                "check the file's permissions (ls -l) and that the folder is a labrig session") from None
@@ -188,31 +188,34 @@ class Session:
         path = self.journal_path
         if not path.exists() and not path.is_symlink():
             return []
-        try:
-            text = read_bytes_nofollow(path).decode("utf-8", errors="replace")
-        except OSError as exc:
-            raise SessionError(f"cannot read {path} ({exc.strerror})", "check the file's permissions (ls -l)") from None
         records: dict[str, StepRecord] = {}
         voided: set[tuple[str, int]] = set()
-        for number, line in enumerate(text.splitlines(), start=1):
-            if not line.strip():
-                continue
-            if line.startswith('{"void"'):
-                void = _void_line(line)
-                if void is not None:
-                    voided.add(void)
-                    if void[0] in records and records[void[0]].attempt == void[1]:
-                        del records[void[0]]
-                continue
-            try:
-                record = StepRecord.model_validate_json(line)
-            except ValidationError as exc:
-                _raise_if_unsafe(exc, f"{path} line {number}")
-                continue
-            except ValueError:
-                continue
-            if (record.step_id, record.attempt) not in voided:
-                records.setdefault(record.step_id, record)
+        try:
+            for line in untrusted.read_lines(path, what="journal"):
+                if line.text is None:
+                    raise UnsafePath(f"{path} line {line.number} is {line.length:,} bytes long, more than the "
+                                     f"{untrusted.LINE_BYTES:,} a step record can be", paths.JOURNAL_FIX)
+                text = line.text
+                if not text.strip():
+                    continue
+                if text.startswith('{"void"'):
+                    void = _void_line(text)
+                    if void is not None:
+                        voided.add(void)
+                        if void[0] in records and records[void[0]].attempt == void[1]:
+                            del records[void[0]]
+                    continue
+                try:
+                    record = StepRecord.model_validate_json(text)
+                except ValidationError as exc:
+                    _raise_if_unsafe(exc, f"{path} line {line.number}")
+                    continue
+                except ValueError:
+                    continue
+                if (record.step_id, record.attempt) not in voided:
+                    records.setdefault(record.step_id, record)
+        except OSError as exc:
+            raise SessionError(f"cannot read {path} ({exc.strerror})", "check the file's permissions (ls -l)") from None
         return list(records.values())
 
     def void_step(self, record: StepRecord, reason: str) -> None:
@@ -259,8 +262,11 @@ class Session:
                              "check that videos/ in the session is a real folder, not a link") from None
 
     def video_path(self, record: StepRecord) -> Path:
-        """The video a journal line names, checked to be that step's file under videos/ (no link followed)."""
-        return paths.video_file(self.path, record.video, record.step_id, source=str(self.journal_path))
+        """The video a journal line names, checked to be that step's file under videos/ (no link followed, at any
+        depth; a regular, non-sparse file or a folder of them, see `untrusted.check_video`)."""
+        path = paths.video_file(self.path, record.video, record.step_id, source=str(self.journal_path))
+        untrusted.check_video(self.path, path)
+        return path
 
     def tracks_dir(self, root: Path | None = None) -> Path:
         """`root/tracks/` (the live analysis's by default), a real folder inside the session."""
@@ -294,9 +300,10 @@ class Session:
             if not paths.STEP_ID.fullmatch(file.stem):
                 continue
             try:
-                summary = decode_nonfinite(json.loads(read_bytes_nofollow(file)))
-            except (OSError, ValueError, UnsafePath):
-                continue  # unreadable or a link: the step counts as not analysed
+                summary = decode_nonfinite(json.loads(untrusted.read_bytes(
+                    file, max_bytes=untrusted.SUMMARY_BYTES, root=self.path, what="tracking summary")))
+            except (OSError, ValueError, RecursionError, UnsafePath):
+                continue  # unreadable, too deep, too large, a FIFO or a link: the step counts as not analysed
             if isinstance(summary, dict):
                 out[file.stem] = summary
         return out
@@ -304,7 +311,8 @@ class Session:
     def read_track(self, root: Path, step_id: str) -> bytes | None:
         """A step's trajectory CSV under `root/tracks/` as bytes, or None when missing or unreadable."""
         try:
-            return read_bytes_nofollow(paths.step_file(root, "tracks", step_id, ".csv", source="the journal"))
+            return untrusted.read_bytes(paths.step_file(root, "tracks", step_id, ".csv", source="the journal"),
+                                        max_bytes=untrusted.TABLE_BYTES, root=self.path, what="trajectory")
         except (OSError, UnsafePath):
             return None
 
@@ -349,7 +357,8 @@ class Session:
     def predicted_by_frequency(self) -> dict[float, float]:
         table = self.predictions()
         plan_rows = table[table["grid"] == "plan"] if "grid" in table else table
-        return {round(float(f), 3): float(v) for f, v in zip(plan_rows["freq_hz"], plan_rows["speed_mm_s"])}
+        pairs = zip(plan_rows["freq_hz"], plan_rows["speed_mm_s"], strict=True)
+        return {round(float(f), 3): float(v) for f, v in pairs}
 
     def speeds(self, name: str | None = None) -> pd.DataFrame:
         """The measured speeds of the live analysis, or of the named re-analysis."""
@@ -365,7 +374,7 @@ def _void_line(line: str) -> tuple[str, int] | None:
     try:
         data = json.loads(line)
         return str(data["void"]), int(data["attempt"])
-    except (ValueError, KeyError, TypeError):
+    except (ValueError, KeyError, TypeError, RecursionError):
         return None
 
 
@@ -374,7 +383,7 @@ def _read_table(path: Path, what: str) -> pd.DataFrame:
     import pandas as pd
 
     try:
-        return pd.read_csv(io.BytesIO(read_bytes_nofollow(path)))
+        return pd.read_csv(io.BytesIO(untrusted.read_bytes(path, max_bytes=untrusted.TABLE_BYTES, what="table")))
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError, OSError) as exc:
         raise SessionError(f"{path} is damaged ({type(exc).__name__})",
                            f"run labrig sessions check {path.parent} --repair to rebuild the {what} table") from None
