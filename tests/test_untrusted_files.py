@@ -250,6 +250,6 @@ def test_read_lines_streams_and_marks_overlong_lines(tmp_path):
     path = tmp_path / "lines"
     path.write_bytes(b"one\n" + b"x" * 5000 + b"\nthree\nfour")
     lines = list(untrusted.read_lines(path, max_line_bytes=100))
-    assert [(l.number, l.text, l.terminated) for l in lines] == [
+    assert [(line.number, line.text, line.terminated) for line in lines] == [
         (1, "one", True), (2, None, True), (3, "three", True), (4, "four", False)]
     assert lines[1].length == 5000
