@@ -30,6 +30,7 @@ from labrig.drivers.errors import (
     SCPIError,
     WrongInstrument,
 )
+from labrig.drivers.visa_resource import EXAMPLES, resource_problem, serial_device_problem
 
 log = logging.getLogger("labrig.drivers.scpi")
 
@@ -83,6 +84,9 @@ class VisaOpener:
         self._manager: pyvisa.ResourceManager | None = None
 
     def __call__(self) -> MessageResource:
+        problem = resource_problem(self.resource) or serial_device_problem(self.resource)
+        if problem is not None:  # checked again here: whatever the caller, no URL handler or path reaches pyvisa
+            raise ConnectionFailed(f"VISA resource {self.resource!r} {problem}", f"use e.g. {EXAMPLES}")
         try:
             rname.parse_resource_name(self.resource)
         except ValueError:
@@ -111,7 +115,7 @@ class VisaOpener:
         except ValueError as exc:
             _raise_if_missing_transport(self.resource, exc)
             raise _LinkFailure("refused", _one_line(exc)) from None
-        except OSError as exc:
+        except (OSError, TypeError) as exc:  # TypeError: pyserial's answer to some port settings
             raise _LinkFailure("refused", _one_line(exc)) from None
         if self.resource.upper().endswith("::SOCKET"):
             _disable_nagle(resource)

@@ -20,6 +20,7 @@ from pydantic import (
     model_validator,
 )
 
+from labrig.drivers.visa_resource import check_resource
 from labrig.errors import ConfigError
 from labrig.validation import one_line
 
@@ -50,6 +51,12 @@ class GeneratorConfig(_Strict):
     resource: str = Field(description="VISA resource string, or 'sim' to start the 33220A emulator")
     visa_backend: str = Field("@py", description="pyvisa backend: '@py' (pyvisa-py), '@ivi' or '' (NI-VISA/Keysight)")
     timeout_s: float = Field(2.0, gt=0, le=60)
+
+    @field_validator("resource")
+    @classmethod
+    def _resource_grammar(cls, value: str) -> str:
+        """GPIB, USB, TCPIP or ASRL in the VISA grammar, or `sim`: no URL handler, option or path reaches pyserial."""
+        return value if value == SIM_RESOURCE else check_resource(value)
 
     @field_validator("visa_backend")
     @classmethod
