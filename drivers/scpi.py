@@ -86,7 +86,8 @@ class VisaOpener:
     def __call__(self) -> MessageResource:
         problem = resource_problem(self.resource) or serial_device_problem(self.resource)
         if problem is not None:  # checked again here: whatever the caller, no URL handler or path reaches pyvisa
-            raise ConnectionFailed(f"VISA resource {self.resource!r} {problem}", f"use e.g. {EXAMPLES}")
+            raise ConnectionFailed(f"{self.resource!r} is not a valid VISA resource string for labrig: it {problem}",
+                                   f"use e.g. {EXAMPLES}")
         try:
             rname.parse_resource_name(self.resource)
         except ValueError:

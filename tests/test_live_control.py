@@ -53,7 +53,8 @@ def test_stop_needs_the_token_and_fires_once(live) -> None:
     status, reply = post(server.url + "api/stop", {}, token="wrong")
     assert status == 403 and "token" in reply["error"] and not stops
     assert post(server.url + "api/stop", {}, token=TOKEN) == (200, {"stopping": True})
-    assert post(server.url + "api/stop", {"token": TOKEN}) == (200, {"stopping": False})
+    assert post(server.url + "api/stop", {"token": TOKEN})[0] == 403  # the header only: checked before the body
+    assert post(server.url + "api/stop", {}, token=TOKEN) == (200, {"stopping": False})
     assert stops == ["Stop on the live view"] and _state(server)["stop_requested"] is True
     assert any("Stop pressed" in message for message in _messages(server))
 

@@ -1,12 +1,15 @@
 """The live page's ASGI app (Starlette): the page, its state as JSON, an event stream, the frame, and control.
 
 State = what the session folder says, overlaid (in-process, `--live`) with the runner's feed. Control (Stop,
-answering a prompt) needs the token the terminal printed; the read-only view (no feed) refuses it outright.
+answering a prompt) needs the token the terminal printed, in the `X-Labrig-Token` header: it is checked before
+a byte of the body is read, and a body is at most `limits.MAX_BODY_BYTES` (413 beyond). The read-only view (no
+feed) refuses control outright. Event streams are capped (`limits.stream_cap`, 503 beyond).
 """
 
 from __future__ import annotations
 
 import asyncio
+import json
 import secrets
 import threading
 from collections import OrderedDict
@@ -24,7 +27,7 @@ from starlette.staticfiles import StaticFiles
 
 from labrig.analysis.video import VideoError
 from labrig.errors import SessionError
-from labrig.live import frame
+from labrig.live import frame, limits
 from labrig.live.feed import LiveFeed
 from labrig.live.folder import SessionFolder
 from labrig.live.jsonsafe import dumps
@@ -79,6 +82,9 @@ class Endpoints:
         self.live = LiveState(folder, feed)
         self.closing = threading.Event()  # set by LiveServer.stop: the event streams end, so the server can stop
         self.frames: OrderedDict[tuple[str, bool], bytes] = OrderedDict()  # the last FRAMES_KEPT rendered
+        self.max_streams = limits.stream_cap()
+        self._streams = 0
+        self._streams_lock = threading.Lock()
 
     async def index(self, request: Request) -> Response:
         return FileResponse(STATIC / "index.html", headers={"Cache-Control": "no-store"})
@@ -91,14 +97,24 @@ class Endpoints:
         return SafeJSON(await run_in_threadpool(self.live.build), headers={"Cache-Control": "no-store"})
 
     async def events(self, request: Request) -> Response:
-        async def stream():
-            seen = None
-            while not self.closing.is_set():
-                current = self.live.version()
-                if current != seen:
-                    seen = current
-                    yield {"event": "state", "data": dumps(await run_in_threadpool(self.live.build))}
-                await asyncio.sleep(POLL_S)
+        with self._streams_lock:
+            if self._streams >= self.max_streams:
+                return SafeJSON({"error": f"{self.max_streams} event streams are open already; close a page"},
+                                status_code=503, headers={"Retry-After": "5", "Connection": "close"})
+            self._streams += 1
+
+        async def stream():  # type: ignore[no-untyped-def]
+            try:
+                seen = None
+                while not self.closing.is_set():
+                    current = self.live.version()
+                    if current != seen:
+                        seen = current
+                        yield {"event": "state", "data": dumps(await run_in_threadpool(self.live.build))}
+                    await asyncio.sleep(POLL_S)
+            finally:
+                with self._streams_lock:
+                    self._streams -= 1
 
         return EventSourceResponse(stream(), ping=15)
 
@@ -121,16 +137,21 @@ class Endpoints:
         return Response(self.frames[key], media_type="image/jpeg", headers={"Cache-Control": "no-cache"})
 
     async def stop(self, request: Request) -> Response:
-        refused = self._refused(request, await _body(request))
+        refused = self._refused(request)
         if refused is not None:
             return refused
+        body = await _body(request)
+        if isinstance(body, Response):
+            return body
         return SafeJSON({"stopping": self.feed.request_stop()})
 
     async def answer(self, request: Request) -> Response:
-        body = await _body(request)
-        refused = self._refused(request, body)
+        refused = self._refused(request)
         if refused is not None:
             return refused
+        body = await _body(request)
+        if isinstance(body, Response):
+            return body
         try:
             answered = self.feed.answer(str(body.get("id", "")), str(body.get("answer", "")))
         except ValueError as exc:
@@ -139,21 +160,33 @@ class Endpoints:
             return SafeJSON({"error": "that prompt is no longer open (answered elsewhere?)"}, status_code=409)
         return SafeJSON({"answered": True})
 
-    def _refused(self, request: Request, body: dict[str, Any]) -> Response | None:
-        """403 unless this is the in-process view and the request carries its token."""
+    def _refused(self, request: Request) -> Response | None:
+        """403 unless this is the in-process view and the request's X-Labrig-Token header is its token; decided
+        from the headers alone, before any of the body is read."""
         if self.feed is None or self.token is None:
-            return SafeJSON({"error": READ_ONLY}, status_code=403)
-        given = request.headers.get("x-labrig-token") or str(body.get("token") or "")
+            return SafeJSON({"error": READ_ONLY}, status_code=403, headers={"Connection": "close"})
+        given = request.headers.get("x-labrig-token") or ""
         if not secrets.compare_digest(given.encode(), self.token.encode()):
-            return SafeJSON({"error": "wrong or missing control token: copy it from the terminal that runs the "
-                             "sweep"}, status_code=403)
+            return SafeJSON({"error": "wrong or missing control token (X-Labrig-Token header): copy it from the "
+                             "terminal that runs the sweep"}, status_code=403, headers={"Connection": "close"})
         return None
 
 
-async def _body(request: Request) -> dict[str, Any]:
+async def _body(request: Request) -> dict[str, Any] | Response:
+    """The JSON object of a control request, read at most `limits.MAX_BODY_BYTES` far (413 beyond)."""
+    too_large = SafeJSON({"error": f"a control request's body is at most {limits.MAX_BODY_BYTES} bytes"},
+                         status_code=413, headers={"Connection": "close"})
+    declared = request.headers.get("content-length")
+    if declared is not None and (not declared.isdigit() or int(declared) > limits.MAX_BODY_BYTES):
+        return too_large
+    data = bytearray()
+    async for chunk in request.stream():
+        data += chunk
+        if len(data) > limits.MAX_BODY_BYTES:
+            return too_large
     try:
-        body = await request.json()
-    except ValueError:
+        body = json.loads(bytes(data)) if data else {}
+    except (ValueError, RecursionError):
         return {}
     return body if isinstance(body, dict) else {}
 
