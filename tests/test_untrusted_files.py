@@ -253,3 +253,50 @@ def test_read_lines_streams_and_marks_overlong_lines(tmp_path):
     assert [(line.number, line.text, line.terminated) for line in lines] == [
         (1, "one", True), (2, None, True), (3, "three", True), (4, "four", False)]
     assert lines[1].length == 5000
+
+
+# ---- item 4: terminal escapes from files are never printed raw -------------------------------------------------
+
+ESCAPES = ["\x1b[2J", "\x1b]0;owned\x07", "\x1b]8;;http://evil.example\x1b\\link\x1b]8;;\x1b\\", "\x9b31m",
+           "\u202eevil"]
+
+
+def test_escapes_from_a_session_are_never_printed_raw(copy, capsys):
+    from labrig.cli.common import console, err_console
+
+    manifest = json.loads((copy / "session.json").read_text())
+    manifest["robot_name"] = "bot" + "".join(ESCAPES)
+    manifest["status_detail"] = "detail" + "".join(ESCAPES)
+    manifest["instruments"] = {"generator" + ESCAPES[0]: "AGILENT" + ESCAPES[1]}
+    for name in ("session.json", "session.json.bak"):
+        (copy / name).write_text(json.dumps(manifest))
+    odd = copy.parent / ("odd" + ESCAPES[0] + "name")
+    shutil.copytree(copy, odd)
+    (odd / "speeds.csv").write_text("not,a\n\x1b[2J\n")  # damaged: its problem is printed by check
+    for stream in (console, err_console):
+        stream.force_terminal = True  # as on a real terminal, where rich would pass them through
+    try:
+        outputs = []
+        for argv in (["sessions", "show", str(copy)], ["sessions", "list", "--sessions-dir", str(copy.parent)],
+                     ["sessions", "check", str(copy)], ["sessions", "check", str(odd)],
+                     ["sessions", "show", str(copy.parent / ("nothing" + ESCAPES[1]))]):
+            run(argv)
+            captured = capsys.readouterr()
+            outputs.append(captured.out + captured.err)
+    finally:
+        for stream in (console, err_console):
+            stream.force_terminal = None
+    everything = "".join(outputs)
+    for escape in ESCAPES:
+        assert escape not in everything
+    assert not {c for c in everything if c in "\x07\x9b\u202e"} and "\x1b]" not in everything  # no BEL, CSI, OSC
+    assert "\\x1b[2J" in outputs[0] and "bot" in outputs[0] and "\\x1b]0;owned\\x07" in outputs[0]
+    assert "\\x1b[2J" in outputs[1]  # the odd folder's name, shown escaped
+
+
+def test_printable_escapes_every_control_character():
+    from labrig.terminal_text import printable, shown
+
+    assert printable("a\x1b[2Jb\x07\x9b\u202e\n") == "a\\x1b[2Jb\\x07\\x9b\\u202e\\x0a"
+    assert shown("[red]x\x1b") == "\\[red]x\\x1b"
+    assert printable("µm/s — 30 kHz") == "µm/s — 30 kHz"

@@ -6,10 +6,10 @@ import errno
 import sys
 
 import typer
-from rich.markup import escape
 
 from labrig import __version__
 from labrig.cli.common import USER_ERRORS, err_console
+from labrig.terminal_text import shown
 
 app = typer.Typer(
     name="labrig",
@@ -87,12 +87,12 @@ def run(argv: list[str] | None = None) -> int:
     except SystemExit as exc:
         return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
     except USER_ERRORS as exc:
-        err_console.print(f"[bold red]error:[/] {escape(str(exc))}", highlight=False, soft_wrap=True)
+        err_console.print(f"[bold red]error:[/] {shown(str(exc))}", highlight=False, soft_wrap=True)
         return 2
     except OSError as exc:
         if exc.errno != errno.ENOSPC:
             raise
-        err_console.print(f"[bold red]error:[/] the disk is full ({escape(str(exc.filename or exc))}) — free some "
+        err_console.print(f"[bold red]error:[/] the disk is full ({shown(str(exc.filename or exc))}) — free some "
                           "space, then run labrig resume SESSION (recorded steps are kept)", highlight=False,
                           soft_wrap=True)
         return 2

@@ -6,12 +6,12 @@ import os
 from pathlib import Path
 
 import typer
-from rich.markup import escape
 from rich.table import Table
 
 from labrig.cli.cluster_cmds import scheduler_file_option, scheduler_option
 from labrig.cli.common import SESSION_HELP, SESSIONS_DIR_HELP, console, open_session, plural
 from labrig.errors import ConfigError
+from labrig.terminal_text import shown
 from labrig.validation import one_line
 
 sessions_app = typer.Typer(help="List, inspect and check sessions.", no_args_is_help=True)
@@ -39,9 +39,9 @@ def sessions_list(
             analysed = str(len(session.speeds()))
             steps = f"{len(session.steps())}/{manifest.plan.n_steps}"
         except SessionError as exc:
-            table.add_row(escape(folder.name), "", "", f"[red]unreadable[/] ({escape(exc.problem)})", "", "")
+            table.add_row(shown(folder.name), "", "", f"[red]unreadable[/] ({shown(exc.problem)})", "", "")
             continue
-        table.add_row(escape(folder.name), escape(manifest.robot_name), escape(manifest.bench.name),
+        table.add_row(shown(folder.name), shown(manifest.robot_name), shown(manifest.bench.name),
                       _status(manifest.status, folder), steps, analysed)
     console.print(table)
 
@@ -55,24 +55,24 @@ def sessions_show(
     session = open_session(session_ref, sessions_dir)
     manifest = session.manifest
     plan = manifest.plan
-    info = Table(show_header=False, title=escape(session.path.name))  # the session's texts are shown, not styled
-    detail = f" ({escape(manifest.status_detail)})" if manifest.status_detail else ""
+    info = Table(show_header=False, title=shown(session.path.name))  # the session's texts are shown, not styled
+    detail = f" ({shown(manifest.status_detail)})" if manifest.status_detail else ""
     info.add_row("status", _status(manifest.status) + detail)
-    info.add_row("robot", escape(manifest.robot_name))
-    info.add_row("bench", f"{escape(manifest.bench.name)} ({'simulated' if manifest.bench.is_simulated else 'real'})")
+    info.add_row("robot", shown(manifest.robot_name))
+    info.add_row("bench", f"{shown(manifest.bench.name)} ({'simulated' if manifest.bench.is_simulated else 'real'})")
     for name, ident in manifest.instruments.items():
-        info.add_row(escape(name), escape(ident))
+        info.add_row(shown(name), shown(ident))
     info.add_row("plan", f"{plan.start_hz / 1e3:g}–{plan.stop_hz / 1e3:g} kHz step {plan.step_hz / 1e3:g} kHz, "
                          f"{plan.volts:g} V, {plural(plan.repeats, 'repeat')}, {plan.order}")
     info.add_row("steps", f"{len(session.steps())} of {plan.n_steps} recorded")
     if manifest.invocations:
         prov = manifest.invocations[0].provenance
-        info.add_row("labrig", escape(f"{prov.labrig_version} (git {prov.git_commit or 'n/a'}) on {prov.host}, "
+        info.add_row("labrig", shown(f"{prov.labrig_version} (git {prov.git_commit or 'n/a'}) on {prov.host}, "
                                       f"Python {prov.python}"))
     analyses_dir = session.path / "analyses"
     is_real = analyses_dir.is_dir() and not analyses_dir.is_symlink()
     analyses = sorted(p.name for p in analyses_dir.iterdir()) if is_real else []
-    info.add_row("analyses", escape(", ".join(analyses)) or "none")
+    info.add_row("analyses", shown(", ".join(analyses)) or "none")
     console.print(info)
     speeds = session.speeds()
     grouped = speeds.groupby("freq_hz")["speed_mm_s"].mean().dropna() if len(speeds) else speeds
@@ -133,8 +133,9 @@ def analyze(
             done = run_archive(work, executor, on_done=lambda _: progress.advance(task))
     for job in work:
         for step_id, why in job.damaged.items():
-            console.print(f"[yellow]warning:[/] {job.session.path.name} step {step_id} not analysed: {why} — "
-                          f"labrig resume {job.session.path} records it again (the damaged file is kept aside)")
+            console.print(f"[yellow]warning:[/] {shown(job.session.path.name)} step {step_id} not analysed: "
+                          f"{shown(why)} — labrig resume {job.session.path} records it again (the damaged file is "
+                          "kept aside)")
     for job, result in zip(work, done):
         skipped = result.steps - len(job.todo)
         note = f" ({skipped} already done)" if skipped else ""
@@ -177,13 +178,13 @@ def sessions_check(
     folder = resolve_session(session_ref, sessions_dir)
     findings = check_session(folder, repair=repair)
     if not findings:
-        console.print(f"[green]session {folder.name} is intact[/]: journal, manifest, videos, tracks and "
+        console.print(f"[green]session {shown(folder.name)} is intact[/]: journal, manifest, videos, tracks and "
                       "derived tables agree")
         return
     for item in findings:
         action = (f"[green]repaired[/]: {item.repair}" if item.repaired else
                   f"--repair: {item.repair}" if item.repair else "[red]cannot be repaired here[/]")
-        console.print(f"{item.where}: {item.problem} — {action}", highlight=False)
+        console.print(f"{shown(item.where)}: {shown(item.problem)} — {action}", highlight=False)
     left = [f for f in findings if not f.repaired]
     if left:
         hint = (f"run labrig sessions check {folder} --repair" if any(f.repair for f in left)
@@ -212,7 +213,7 @@ def _status(status: str, folder: Path | None = None) -> str:
         status = displayed_status(folder, status)
     colour = {"complete": "green", "running": "cyan", "interrupted": "yellow", "failed": "red"}.get(
         status.split(" ")[0], "yellow")
-    return f"[{colour}]{escape(status)}[/]"
+    return f"[{colour}]{shown(status)}[/]"
 
 
 def register(app: typer.Typer) -> None:

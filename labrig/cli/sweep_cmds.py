@@ -29,6 +29,7 @@ from labrig.cli.common import (
     volts,
 )
 from labrig.errors import ConfigError
+from labrig.terminal_text import shown
 from labrig.units import format_hz
 from labrig.validation import one_line
 
@@ -282,10 +283,10 @@ def _report(session: Session, bus: EventBus, outcome: BaseException | None) -> N
         _say(f"[yellow]interrupted ({how})[/]: finish with: labrig resume {session.path}")
         code = 130
     elif isinstance(outcome, USER_ERRORS):
-        _say(f"[bold red]error:[/] {escape(str(outcome))}", err=True)
+        _say(f"[bold red]error:[/] {shown(str(outcome))}", err=True)
         code = 2
     elif isinstance(outcome, OSError) and outcome.errno == errno.ENOSPC:
-        _say(f"[bold red]error:[/] the disk is full ({escape(str(outcome.filename or outcome))}) — free some "
+        _say(f"[bold red]error:[/] the disk is full ({shown(str(outcome.filename or outcome))}) — free some "
              f"space, then run labrig resume {session.path} (recorded steps are kept)", err=True)
         code = 2
     else:
