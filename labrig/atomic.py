@@ -55,7 +55,11 @@ def write_bytes_atomic(path: Path, data: bytes) -> None:
             handle.write(data)
             handle.flush()
             os.fsync(handle.fileno())
-        os.replace(tmp, path)
+        try:
+            os.replace(tmp, path)
+        except IsADirectoryError:
+            raise UnsafePath(f"{path} is a folder where labrig writes a file",
+                             "move that folder out of the way (it is not labrig's), then retry") from None
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise

@@ -300,3 +300,30 @@ def test_printable_escapes_every_control_character():
     assert printable("a\x1b[2Jb\x07\x9b\u202e\n") == "a\\x1b[2Jb\\x07\\x9b\\u202e\\x0a"
     assert shown("[red]x\x1b") == "\\[red]x\\x1b"
     assert printable("µm/s — 30 kHz") == "µm/s — 30 kHz"
+
+
+# ---- item 5: one-line errors, not tracebacks ---------------------------------------------------------------------
+
+def test_a_deeply_nested_journal_line_is_one_line(copy, capsys):
+    with open(copy / "steps.jsonl", "a") as handle:
+        handle.write('{"void": ' + "[" * 100_000 + "]" * 100_000 + ', "attempt": 1}\n')
+        handle.write('{"step_id": ' + "[" * 100_000 + "]" * 100_000 + "}\n")
+    for argv in (["sessions", "check", str(copy)], ["sessions", "show", str(copy)],
+                 ["sessions", "check", str(copy), "--repair"]):
+        code = run(argv)
+        captured = capsys.readouterr()
+        assert code in (0, 2) and "Traceback" not in captured.err and "RecursionError" not in captured.err, argv
+    assert run(["sessions", "check", str(copy)]) == 0, capsys.readouterr()
+
+
+@pytest.mark.parametrize("name", ["steps.quarantine.jsonl", "speeds.csv", "session.json.bak"])
+def test_a_folder_where_check_repair_writes_is_one_line(copy, capsys, name):
+    with open(copy / "steps.jsonl", "a") as handle:
+        handle.write("garbage line\n")
+    (copy / "speeds.csv").unlink()
+    (copy / name).unlink(missing_ok=True)
+    (copy / name).mkdir()
+    code = run(["sessions", "check", str(copy), "--repair"])
+    err = capsys.readouterr().err
+    assert code == 2 and err.startswith("error:") and "Traceback" not in err, err
+    assert len(err.strip().splitlines()) == 1 and name in err, err

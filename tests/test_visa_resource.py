@@ -135,3 +135,25 @@ def test_load_bench_names_the_field(tmp_path, victim):
     bench = loopback_bench(tmp_path / "bench.toml", f"ASRL{victim}::INSTR", tmp_path)
     with pytest.raises(ConfigError, match="generator.resource"):
         load_bench(str(bench))
+
+
+def test_a_type_error_from_pyserial_is_a_one_line_connection_failure(monkeypatch):
+    """pyserial raises TypeError for some port settings (spy://?raw did, before the grammar check): one line."""
+    import pyvisa
+
+    from labrig.drivers.scpi import SCPIConnection
+
+    class Manager:
+        def __init__(self, *args):
+            pass
+
+        def open_resource(self, *args, **kwargs):
+            raise TypeError("unsupported operand type(s) for +: 'int' and 'NoneType'")
+
+        def close(self):
+            pass
+
+    monkeypatch.setattr(pyvisa, "ResourceManager", Manager)
+    with pytest.raises(ConnectionFailed) as caught:
+        SCPIConnection.open("ASRL1::INSTR", timeout_s=0.3)
+    assert "\n" not in str(caught.value) and "ASRL1::INSTR" in str(caught.value)
