@@ -7,6 +7,10 @@ without touching the instrument's behaviour: a command that arrives before a dro
 One client controls the instrument at a time: the first to send a message while no other live client holds
 control.  Others are read-only if the handler offers sessions (their settings are refused with -203 in their
 own error queue); a line longer than `MAX_LINE_BYTES` is discarded with -223.
+
+A flood never starves a real client: at most `MAX_CLIENTS` connections (one thread each) are served; a new one
+beyond that pushes out the connection that has been quiet longest (the controlling client last), and a
+connection that sends nothing for `IDLE_TIMEOUT_S` is closed. A driver pushed out reconnects as after a cut cable.
 """
 
 from __future__ import annotations
@@ -27,6 +31,10 @@ GARBAGE_REPLY = b"\xde\xad\xbe\xef#?!\x00junk\n"
 #: Longest accepted message: room for DATA VOLATILE with 65 536 comma-separated points.
 MAX_LINE_BYTES = 1 << 20
 _RECV_BYTES = 65536
+#: Connections served at once (a thread each); more push out the quietest.
+MAX_CLIENTS = 32
+#: A connection that sends nothing for this long is closed (a real 33220A keeps it; labrig reconnects).
+IDLE_TIMEOUT_S = 120.0
 
 
 class LineHandler(Protocol):
@@ -64,8 +72,13 @@ class Faults:
 class SCPIServer:
     """Threaded loopback SCPI socket server: one daemon thread per connection, usable as a context manager."""
 
-    def __init__(self, emulator: LineHandler, host: str = "127.0.0.1", port: int = 0) -> None:
+    def __init__(self, emulator: LineHandler, host: str = "127.0.0.1", port: int = 0,
+                 max_clients: int = MAX_CLIENTS, idle_timeout_s: float = IDLE_TIMEOUT_S) -> None:
         self.emulator = emulator
+        self.max_clients = max(1, max_clients)
+        self.idle_timeout_s = idle_timeout_s
+        self._last_active: dict[socket.socket, float] = {}
+        self.connections_pushed_out = 0
         self.host = host
         self._requested_port = port
         self._port: int | None = None
@@ -105,7 +118,7 @@ class SCPIServer:
         with self._lock:
             connections = list(self._connections)
         for conn in connections:
-            _shutdown(conn)
+            _hang_up(conn)
         return len(connections)
 
     def __enter__(self) -> SCPIServer:
@@ -181,7 +194,7 @@ class SCPIServer:
             listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
             listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
             listener.bind((self.host, self._port if self._port is not None else self._requested_port))
-            listener.listen(16)
+            listener.listen(64)
             self._port = listener.getsockname()[1]
             self._listener = listener
 
@@ -205,15 +218,36 @@ class SCPIServer:
                 conn, _ = listener.accept()
             except (OSError, ValueError):
                 continue  # the listener was closed under us (refuse or stop)
-            conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-            with self._lock:
-                self._connections.add(conn)
-                self.connections_accepted += 1
-            thread = threading.Thread(target=self._serve, args=(conn,), name="scpi-conn", daemon=True)
-            thread.start()
-            with self._lock:
-                self._threads = [alive for alive in self._threads if alive.is_alive()]
-                self._threads.append(thread)
+            self._admit(conn)
+
+    def _admit(self, conn: socket.socket) -> None:
+        """Serve `conn` on its own thread, pushing out the quietest connection when `max_clients` are open."""
+        conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        conn.settimeout(self.idle_timeout_s)
+        with self._lock:
+            pushed_out = self._quietest() if len(self._connections) >= self.max_clients else None
+            if pushed_out is not None:
+                self._connections.discard(pushed_out)
+                self._last_active.pop(pushed_out, None)
+                self.connections_pushed_out += 1
+            self._connections.add(conn)
+            self._last_active[conn] = time.monotonic()
+            self.connections_accepted += 1
+        if pushed_out is not None:
+            log.debug("%d connections open: closing the quietest for a new client", self.max_clients)
+            _hang_up(pushed_out)
+        thread = threading.Thread(target=self._serve, args=(conn,), name="scpi-conn", daemon=True)
+        thread.start()
+        with self._lock:
+            self._threads = [alive for alive in self._threads if alive.is_alive()]
+            self._threads.append(thread)
+
+    def _quietest(self) -> socket.socket | None:
+        """The connection that has sent nothing for longest, the controlling client only if it is the only one
+        (called with the lock held)."""
+        others = [c for c in self._connections if c is not self._controller]
+        candidates = others or list(self._connections)
+        return min(candidates, key=lambda c: self._last_active.get(c, 0.0)) if candidates else None
 
     def _serve(self, conn: socket.socket) -> None:
         """Read LF-terminated messages in linear time; an over-long line is dropped up to its LF."""
@@ -223,10 +257,12 @@ class SCPIServer:
             while not self._stopped.is_set():
                 try:
                     chunk = conn.recv(_RECV_BYTES)
-                except OSError:
+                except OSError:  # closed, cut, pushed out, or quiet for idle_timeout_s
                     return
                 if not chunk:
                     return
+                with self._lock:
+                    self._last_active[conn] = time.monotonic()
                 buffer += chunk
                 while True:
                     end, resume = _message_end(buffer, scanned)
@@ -250,6 +286,7 @@ class SCPIServer:
         finally:
             with self._lock:
                 self._connections.discard(conn)
+                self._last_active.pop(conn, None)
                 if self._controller is conn:
                     self._controller = None
             _shutdown(conn)
@@ -351,6 +388,15 @@ def _wait_unless_hung_up(conn: socket.socket, seconds: float) -> bool:
         if readable:
             time.sleep(min(remaining, 0.02))  # pipelined data: keep waiting
     return True
+
+
+def _hang_up(sock: socket.socket) -> None:
+    """End a connection another thread serves: shut it down (which wakes that thread's recv) but leave the close
+    to that thread, so its descriptor number is never reused under a recv still waiting on it."""
+    try:
+        sock.shutdown(socket.SHUT_RDWR)
+    except OSError:
+        pass
 
 
 def _shutdown(sock: socket.socket) -> None:
