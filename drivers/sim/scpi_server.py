@@ -223,7 +223,6 @@ class SCPIServer:
     def _admit(self, conn: socket.socket) -> None:
         """Serve `conn` on its own thread, pushing out the quietest connection when `max_clients` are open."""
         conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        conn.settimeout(self.idle_timeout_s)
         with self._lock:
             pushed_out = self._quietest() if len(self._connections) >= self.max_clients else None
             if pushed_out is not None:
@@ -253,11 +252,16 @@ class SCPIServer:
         """Read LF-terminated messages in linear time; an over-long line is dropped up to its LF."""
         buffer, scanned, discarding = bytearray(), 0, False
         session: object | None = None
+        poller = select.poll()  # poll, not select: a flood gives descriptor numbers above select's 1024
+        poller.register(conn, select.POLLIN | select.POLLHUP | select.POLLERR)
         try:
             while not self._stopped.is_set():
                 try:
+                    if not poller.poll(self.idle_timeout_s * 1000):
+                        log.debug("closing a connection quiet for %g s", self.idle_timeout_s)
+                        return
                     chunk = conn.recv(_RECV_BYTES)
-                except OSError:  # closed, cut, pushed out, or quiet for idle_timeout_s
+                except OSError:  # closed, cut or pushed out
                     return
                 if not chunk:
                     return

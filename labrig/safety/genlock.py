@@ -1,8 +1,13 @@
 """An exclusive lock per generator resource on this host: two labrig processes never drive one generator.
 
-The lock is an `flock` on a file named after the normalised VISA resource in a host-wide folder
-(`LABRIG_LOCK_DIR`, default `<tmp>/labrig-locks`); the kernel drops it when the process dies, so a crash never
-leaves a stale lock. The file holds the owner's pid for the error message only.
+The lock is an `flock` on a file named after the normalised VISA resource in a lock folder; the kernel drops it
+when the process dies, so a crash never leaves a stale lock. The file holds the owner's pid for the error message.
+
+The folder is the user's own (`$XDG_RUNTIME_DIR/labrig/locks`, else `~/.cache/labrig/locks`), mode 0700 and
+checked to be a real folder owned by the user, so no other account can squat it, plant a link there, or read
+the lock files. Several users sharing one bench PC set `LABRIG_LOCK_DIR` to one folder an administrator made for
+them (e.g. group-owned, mode 2770): it is used as it is (never chmod-ed), and a lock file another user created is
+locked through a read-only descriptor (`flock` needs no write access).
 """
 
 from __future__ import annotations
@@ -10,7 +15,7 @@ from __future__ import annotations
 import fcntl
 import hashlib
 import os
-import tempfile
+import stat
 from pathlib import Path
 
 from labrig.errors import LabrigError
@@ -21,13 +26,36 @@ class GeneratorBusy(LabrigError):
 
 
 def lock_dir() -> Path:
-    folder = Path(os.environ.get("LABRIG_LOCK_DIR") or Path(tempfile.gettempdir()) / "labrig-locks")
-    folder.mkdir(parents=True, exist_ok=True)
-    try:
-        os.chmod(folder, 0o1777)  # shared by every user of the bench PC, like /tmp
-    except OSError:
-        pass
+    """`LABRIG_LOCK_DIR` as the operator set it, else the user's private lock folder (made 0700 if missing)."""
+    shared = os.environ.get("LABRIG_LOCK_DIR")
+    if shared:
+        folder = Path(shared)
+        folder.mkdir(parents=True, exist_ok=True)
+        return folder
+    runtime = os.environ.get("XDG_RUNTIME_DIR")
+    base = Path(runtime) if runtime and _own_private_folder(Path(runtime)) else Path.home() / ".cache"
+    folder = base / "labrig" / "locks"
+    folder.mkdir(mode=0o700, parents=True, exist_ok=True)
+    if not _own_private_folder(folder):
+        raise LabrigError(f"the lock folder {folder} is a link, not a folder, or not yours alone",
+                          "remove it (labrig makes its own, mode 0700) or set LABRIG_LOCK_DIR")
     return folder
+
+
+def _own_private_folder(folder: Path) -> bool:
+    """True if `folder` is a real folder (not a link) owned by this user; group/other access is removed."""
+    try:
+        st = os.lstat(folder)
+    except OSError:
+        return False
+    if not stat.S_ISDIR(st.st_mode) or st.st_uid != os.getuid():
+        return False
+    if st.st_mode & 0o077:
+        try:
+            os.chmod(folder, 0o700, follow_symlinks=False)
+        except (OSError, NotImplementedError):
+            return False
+    return True
 
 
 def normalise(resource: str) -> str:
@@ -45,7 +73,10 @@ class GeneratorLock:
         self._fd: int | None = None
 
     def acquire(self) -> None:
-        fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o666)
+        try:
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o666)
+        except PermissionError:  # another user's lock file in a shared LABRIG_LOCK_DIR: flock needs no write access
+            fd = os.open(self.path, os.O_RDONLY | os.O_NOFOLLOW)
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -57,8 +88,11 @@ class GeneratorLock:
         except BaseException:
             os.close(fd)
             raise
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        try:
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        except OSError:  # opened read-only: the lock holds, only the pid for the message is missing
+            pass
         self._fd = fd
 
     def release(self) -> None:
