@@ -9,6 +9,7 @@ cluster is asked for.
 
 from __future__ import annotations
 
+import os
 import re
 from collections.abc import Callable, Iterator
 from concurrent.futures import Executor
@@ -55,6 +56,7 @@ def parse_scheduler(scheduler: str = "local", scheduler_file: Path | None = None
         if not Path(scheduler_file).is_file():
             raise ConfigError(f"--scheduler-file {scheduler_file} does not exist",
                               "start the scheduler first (dask scheduler --scheduler-file FILE) or fix the path")
+        _refuse_untrusted_address(_file_address(Path(scheduler_file)), f"--scheduler-file {scheduler_file}")
         return Where("file", address=str(scheduler_file))
     text = scheduler.strip()
     if text == "local":
@@ -66,9 +68,53 @@ def parse_scheduler(scheduler: str = "local", scheduler_file: Path | None = None
             raise ConfigError(f"--scheduler {scheduler} has no workers", "use local:1 or more, e.g. local:2")
         return Where("localcluster", workers=workers)
     if re.fullmatch(r"(tcp|tls|ucx|inproc)://\S+", text):
+        _refuse_untrusted_address(text, f"--scheduler {text}")
         return Where("address", address=text)
     raise ConfigError(f"--scheduler {scheduler!r} is not understood",
                       "use local, local:N (e.g. local:2) or tcp://HOST:8786")
+
+
+#: Set to 1 to join an unencrypted (tcp://, ucx://) scheduler on another machine: see docs/cluster.md.
+TRUST_ENV = "LABRIG_TRUST_SCHEDULER"
+
+
+def _refuse_untrusted_address(address: str | None, given: str) -> None:
+    """Dask pickles tasks and results: whoever runs the scheduler, or sits on an unencrypted link to it, runs code
+    in labrig. A plain-text scheduler off this machine is refused unless the operator says the network is trusted."""
+    if not address or os.environ.get(TRUST_ENV) == "1":
+        return
+    match = re.fullmatch(r"(tcp|ucx)://(\[[^\]]+\]|[^:/]+)(?::\d+)?/?", address.strip())
+    if match is None:
+        return  # tls:// (Dask's own TLS settings apply), inproc://, or a form Dask will reject itself
+    host = match.group(2).strip("[]")
+    if host == "localhost" or _is_loopback_ip(host):
+        return
+    raise ConfigError(f"{given}: {address} is an unencrypted, unauthenticated Dask connection to another machine, "
+                      "and Dask unpickles what the scheduler sends (whoever runs it, or can reach the link, runs "
+                      "code here)", f"use tls:// with Dask's TLS settings (docs/cluster.md), or set {TRUST_ENV}=1 if "
+                      "the scheduler and the network are yours")
+
+
+def _is_loopback_ip(host: str) -> bool:
+    import ipaddress
+
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def _file_address(path: Path) -> str | None:
+    """The `address` a Dask scheduler file holds (None if it cannot be read: Dask then says why)."""
+    import json
+
+    try:
+        with open(path, "rb") as handle:
+            data = json.loads(handle.read(1 << 20))
+    except (OSError, ValueError, RecursionError):
+        return None
+    address = data.get("address") if isinstance(data, dict) else None
+    return address if isinstance(address, str) else None
 
 
 def _import_distributed():  # noqa: ANN202

@@ -184,9 +184,10 @@ def test_a_different_study_does_not_reuse_chunks(tmp_path):
 
 # ---- the executor choice -------------------------------------------------------------------------------------
 
-def test_scheduler_values_are_parsed_and_bad_ones_are_one_line(tmp_path):
+def test_scheduler_values_are_parsed_and_bad_ones_are_one_line(tmp_path, monkeypatch):
     assert not parse_scheduler("local").is_cluster
     assert parse_scheduler("local:3").workers == 3
+    monkeypatch.setenv("LABRIG_TRUST_SCHEDULER", "1")  # another machine over tcp:// (tests/test_dask_trust.py)
     assert parse_scheduler("tcp://10.0.0.5:8786").address == "tcp://10.0.0.5:8786"
     for bad, words in (("local:0", "no workers"), ("cluster", "not understood"), ("local:two", "not understood")):
         with pytest.raises(ConfigError, match=words):
