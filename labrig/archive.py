@@ -9,6 +9,7 @@ restarted with the same command (same `--name`) tracks only what is missing.
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 from collections.abc import Callable
 from concurrent.futures import Executor, as_completed
@@ -18,6 +19,7 @@ from typing import Any
 
 from labrig.errors import SessionError
 from labrig.reanalysis import Reanalysis, TrackedStep, start_reanalysis, track_video, write_tracked
+from labrig.session import untrusted
 from labrig.session.manifest import StepRecord
 from labrig.session.store import Session
 
@@ -49,7 +51,8 @@ def prepare(session: Session, options: dict[str, Any], name: str | None, skip_co
     records = session.steps()
     root = session.analysis_root(name) if name else None
     if root is not None and (root / "analysis.json").is_file():
-        stored = json.loads((root / "analysis.json").read_text())
+        stored = json.loads(untrusted.read_bytes(root / "analysis.json", max_bytes=untrusted.SUMMARY_BYTES,
+                                                 root=session.path, what="analysis record"))
         if stored.get("tracking") != json.loads(json.dumps(options, default=str)):
             raise SessionError(f"analysis {name!r} in {session.path.name} was made with other tracking options",
                                "choose another --name; analyses are never overwritten")
@@ -90,7 +93,8 @@ def _finish(job: ArchiveJob) -> Reanalysis:
     import pandas as pd
 
     done = job.root / "speeds.csv"
-    table = pd.read_csv(done) if not job.todo and done.is_file() else job.session.rebuild_speeds(job.root)
+    table = (pd.read_csv(io.BytesIO(untrusted.read_bytes(done, max_bytes=untrusted.TABLE_BYTES, root=job.session.path)))
+             if not job.todo and done.is_file() else job.session.rebuild_speeds(job.root))
     measured = int(table["speed_mm_s"].map(lambda v: isinstance(v, float) and math.isfinite(v)).sum())
     return Reanalysis(name=job.name, root=job.root, steps=job.steps, measured=measured)
 

@@ -29,10 +29,12 @@ def open_nofollow(path: Path, flags: int, mode: int = 0o666) -> int:
         raise
 
 
-def read_bytes_nofollow(path: Path) -> bytes:
-    """A whole file's bytes, refusing a link as its last part."""
-    with os.fdopen(open_nofollow(Path(path), os.O_RDONLY), "rb") as handle:
-        return handle.read()
+def read_bytes_nofollow(path: Path, max_bytes: int | None = None) -> bytes:
+    """A whole file's bytes, refusing a link as its last part, and anything but a regular file (a FIFO, a device)
+    or a file above `max_bytes` (default: the table cap): see `labrig.session.untrusted`."""
+    from labrig.session import untrusted  # imported here: the session package itself imports this module
+
+    return untrusted.read_bytes(Path(path), max_bytes=untrusted.TABLE_BYTES if max_bytes is None else max_bytes)
 
 
 def temp_name(final: Path, tag: str = "tmp") -> Path:
