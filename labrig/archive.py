@@ -50,7 +50,7 @@ def prepare(session: Session, options: dict[str, Any], name: str | None, skip_co
     """
     records = session.steps()
     root = session.analysis_root(name) if name else None
-    if root is not None and (root / "analysis.json").is_file():
+    if name and root is not None and (root / "analysis.json").is_file():
         stored = json.loads(untrusted.read_bytes(root / "analysis.json", max_bytes=untrusted.SUMMARY_BYTES,
                                                  root=session.path, what="analysis record"))
         if stored.get("tracking") != json.loads(json.dumps(options, default=str)):

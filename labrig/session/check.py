@@ -191,7 +191,7 @@ def _check_manifest(folder: Path, repair: bool) -> list[Finding]:
             (folder / MANIFEST).replace(damaged)
         write_text_atomic(folder / MANIFEST, _manifest_text(copy))
         finding.repaired = True
-        finding.repair += f" (the damaged file kept as {damaged.name})"
+        finding.repair = f"{finding.repair or 'restored'} (the damaged file kept as {damaged.name})"
     return [finding]
 
 

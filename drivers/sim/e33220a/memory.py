@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import re
 import struct
+from collections.abc import Sequence
 
 from labrig.drivers.sim.e33220a.core import (
     BUILT_IN_ARBS,
@@ -118,6 +119,7 @@ def data_float(inst: Core, params: list[str]) -> None:
 def data_dac(inst: Core, params: list[str]) -> None:
     """DATA:DAC VOLATILE, <binary block> | <n1>, <n2>, …: integers from -8191 to +8191."""
     rest = _target(params)
+    codes: Sequence[float]
     if len(rest) == 1 and rest[0].startswith("#"):
         codes = _block_codes(rest[0], inst.state.system.byte_order)
     else:
@@ -239,7 +241,8 @@ DATA = Node("DATA", set=data_float, children=(
         Node("AVERage", get=_attribute(lambda p: nr3(sum(p) / len(p)))),
         Node("CFACtor", get=_attribute(_crest)),
         Node("POINts", get=_attribute(lambda p: f"{len(p):+d}")),
-        Node("PTPeak", get=_attribute(lambda p: nr3(max(p) - min(p)))),
+        # on the Guide's 0 to +1.0 scale (+1.0: the waveform spans the full ±1 DAC range)
+        Node("PTPeak", get=_attribute(lambda p: nr3((max(p) - min(p)) / 2))),
     )),
 ))
 FORMAT = Node("FORMat", children=(Node("BORDer", **choice("system.byte_order", ("NORMal", "SWAPped"))),))
