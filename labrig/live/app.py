@@ -13,6 +13,7 @@ import json
 import secrets
 import threading
 from collections import OrderedDict
+from collections.abc import AsyncIterator
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -103,7 +104,7 @@ class Endpoints:
                                 status_code=503, headers={"Retry-After": "5", "Connection": "close"})
             self._streams += 1
 
-        async def stream():  # type: ignore[no-untyped-def]
+        async def stream() -> AsyncIterator[dict[str, str]]:
             try:
                 seen = None
                 while not self.closing.is_set():
@@ -143,6 +144,7 @@ class Endpoints:
         body = await _body(request)
         if isinstance(body, Response):
             return body
+        assert self.feed is not None  # `_refused` answered 403 without one
         return SafeJSON({"stopping": self.feed.request_stop()})
 
     async def answer(self, request: Request) -> Response:
@@ -152,6 +154,7 @@ class Endpoints:
         body = await _body(request)
         if isinstance(body, Response):
             return body
+        assert self.feed is not None  # `_refused` answered 403 without one
         try:
             answered = self.feed.answer(str(body.get("id", "")), str(body.get("answer", "")))
         except ValueError as exc:

@@ -8,6 +8,7 @@ another site that rebinds its DNS name to 127.0.0.1 is refused (400), and so is 
 
 from __future__ import annotations
 
+import asyncio
 import ipaddress
 import logging
 import socket
@@ -86,7 +87,7 @@ class CappedH11Protocol(H11Protocol):
     first_request_s = limits.FIRST_REQUEST_S
     _refused = False
 
-    def connection_made(self, transport) -> None:  # type: ignore[no-untyped-def,override]
+    def connection_made(self, transport: asyncio.Transport) -> None:  # type: ignore[override]
         if len(self.connections) >= self.max_connections:
             self._refused = True
             body = b"the live view is serving as many connections as it may; close another page and retry\n"
