@@ -215,10 +215,13 @@ class Flood:
     """`count` connections kept open at once, each asking for the event stream; one the server closes is opened
     again at once (non-blocking connects, so a full listen queue slows the flood but never stops it)."""
 
+    REOPEN_PER_ROUND = 20
+
     def __init__(self, address: tuple[str, int], count: int) -> None:
         self.address, self.count = address, count
         self.attempts = self.established = self.closed_by_server = 0
         self._selector = selectors.DefaultSelector()
+        self._closed: list[None] = []  # connections the server closed, to open again
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
 
@@ -236,7 +239,10 @@ class Flood:
 
     def _run(self) -> None:
         while not self._stop.is_set():
-            for key, _ in self._selector.select(timeout=0.2):
+            for _ in range(min(len(self._closed), self.REOPEN_PER_ROUND)):  # throttled: the flood must not take
+                self._open()  # the CPU the sweep needs (the sim bench's virtual clock keeps its timing anyway)
+                self._closed.pop()
+            for key, _ in self._selector.select(timeout=0.05):
                 sock = key.fileobj
                 assert isinstance(sock, socket.socket)
                 if key.data == "connecting":
@@ -264,8 +270,7 @@ class Flood:
     def _replace(self, sock: socket.socket) -> None:
         self._selector.unregister(sock)
         sock.close()
-        if not self._stop.is_set():
-            self._open()
+        self._closed.append(None)
 
     def stop(self) -> None:
         self._stop.set()
@@ -278,14 +283,15 @@ class Flood:
 @pytest.mark.slow
 def test_a_sweep_completes_under_a_connection_flood(tmp_path: Path):
     """1,100 event-stream connections to the page of a sweep whose process may open 256 files: before the caps
-    the sweep died at its first video writer ('too many open files'); now it completes, OFF confirmed."""
+    the sweep died ('too many open files', at its first import or video writer); now it completes, OFF confirmed.
+    The sim bench runs on its virtual clock, so the machine's load cannot make a recording 'too long'."""
     own = _raise_own_fd_limit(FLOOD + 200)
     flood = min(FLOOD, own - 100)
     assert flood >= 4 * SWEEP_SOFT_LIMIT, f"this test needs {4 * SWEEP_SOFT_LIMIT + 100} descriptors, has {own}"
     out = tmp_path / "out.txt"
     argv = [str(Path(sys.executable).with_name("labrig")), "run-sweep", "--robot", "60deg", "--bench", "sim",
             "--sessions-dir", str(tmp_path / "sessions"), "--start", "30k", "--stop", "34k", "--step", "1k",
-            "--repeats", "1", "--settle", "0.3s", "--record", "0.5s", "--realtime", "--live", "--port", "0"]
+            "--repeats", "1", "--settle", "0.3s", "--record", "0.5s", "--live", "--port", "0"]
     process = subprocess.Popen(argv, cwd=tmp_path, stdin=subprocess.DEVNULL, stdout=out.open("w"),
                                stderr=subprocess.STDOUT, preexec_fn=_low_fd_limit,
                                env=dict(os.environ, LABRIG_LOCK_DIR=str(tmp_path / "locks")))
