@@ -17,6 +17,7 @@ from pathlib import Path
 from labrig.atomic import write_text_atomic
 from labrig.errors import SessionError, UnsafePath
 from labrig.session import untrusted
+from labrig.session.journal import is_void_line
 from labrig.session.manifest import SessionManifest, StepRecord, utc_now
 from labrig.session.store import JOURNAL, MANIFEST, MANIFEST_COPY, SPEEDS, Session
 
@@ -64,7 +65,7 @@ def scan_journal(path: Path) -> tuple[dict[str, StepRecord], list[BadLine]]:
             bad.append(BadLine(number, "", None, False, f"{read.length:,} bytes long, more than the "
                                f"{untrusted.LINE_BYTES:,} a step record can be", overlong=True))
             continue
-        if not line.strip():
+        if not line.strip() or is_void_line(line):  # a voided attempt is journaled, not damage
             continue
         try:
             record = StepRecord.model_validate_json(line)
