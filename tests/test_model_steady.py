@@ -27,7 +27,7 @@ def test_80_khz_settles_to_a_speed_other_than_the_transient() -> None:
     from labrig.analysis.model.sweeps import periods_run
 
     drive = Drive.from_hz(1e-8, 80e3)
-    finer = _from_run(*periods_run(ROBOT_60, drive, 0.1, "signed", 160), drive.period, 0.1)
+    finer = _from_run(*periods_run(ROBOT_60, drive, 0.1, "signed", 160), drive.period)
     assert finer.status == "steady" and finer.speed == pytest.approx(state.speed, rel=1e-3)
     assert abs(state.transient_speed - state.speed) > 0.5e-3  # the 2-ms value is a different number
 
@@ -74,3 +74,23 @@ def test_steady_sweep_is_the_same_on_any_executor() -> None:
 def test_too_short_a_run_is_refused() -> None:
     with pytest.raises(AnalysisError, match="drive periods"):
         steady_state(ROBOT_60, Drive.from_hz(1e-8, 10e3), max_duration=2e-3)
+
+
+@pytest.mark.parametrize(("freq_hz", "duration", "damping"), [(31.37e3, 0.1, 0.0), (35e3, 0.03, 8.98e-6)])
+def test_a_run_of_a_whole_number_of_periods_keeps_its_last_period(freq_hz: float, duration: float,
+                                                                    damping: float) -> None:
+    """0.1 s at 31.37 kHz is 3137.0000000000005 periods by float division: every period, the last included, has a
+    finite speed, and the damped 35-kHz run (blocks agreeing to 1e-11) is steady, not "unsettled"."""
+    drive = Drive.from_hz(1e-8, freq_hz)
+    state = steady_state(ROBOT_60.model_copy(update={"damping": damping}), drive, max_duration=duration)
+    assert state.status != "breakdown" and state.period_speeds.size == round(duration * freq_hz)
+    assert np.all(np.isfinite(state.period_speeds))
+    if damping:
+        assert state.status == "steady" and math.isfinite(state.speed)
+        assert state.spread < 1e-9
+
+
+def test_whole_periods_rounds_only_within_its_tolerance() -> None:
+    drive = Drive.from_hz(1e-8, 1e3)
+    assert drive.whole_periods(0.0105) == 10 and drive.whole_periods(0.0099999999) == 10
+    assert drive.whole_periods(0.00999) == 9

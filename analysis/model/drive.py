@@ -7,6 +7,9 @@ import math
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
+#: A duration within this fraction of a period of a whole number of periods counts as that whole number.
+WHOLE_PERIOD_TOL = 1e-6
+
 
 class Drive(BaseModel):
     """Sinusoidal surface (or on-board actuator) displacement; the paper's sweep uses sign=+1, its figures -1."""
@@ -36,6 +39,16 @@ class Drive(BaseModel):
     @property
     def period(self) -> float:
         return 2.0 * math.pi / self.omega
+
+    def whole_periods(self, duration: float) -> int:
+        """Whole drive periods in `duration` s, counted on the drive's own clock.
+
+        A duration that is a whole number of periods up to WHOLE_PERIOD_TOL of a period (0.1 s at 31.37 kHz is
+        3137.0000000000005 periods by float division) counts that number, not one fewer or one more.
+        """
+        periods = duration / self.period
+        nearest = round(periods)
+        return int(nearest) if abs(periods - nearest) <= WHOLE_PERIOD_TOL else int(math.floor(periods))
 
     def eta(self, t: float | np.ndarray) -> float | np.ndarray:
         """Displacement eta(t) in m."""

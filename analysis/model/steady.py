@@ -91,7 +91,7 @@ def block_periods(period: float) -> int:
 def _check(max_duration: float, drive: Drive) -> None:
     if not (math.isfinite(max_duration) and max_duration > 0.0):
         raise AnalysisError(f"max_duration {max_duration!r} s is not positive — give a run length above 0")
-    periods = max_duration / drive.period
+    periods = drive.whole_periods(max_duration)
     least = 2 * MIN_BLOCKS * block_periods(drive.period)
     if periods < least:
         raise AnalysisError(f"max_duration {max_duration:g} s holds only {periods:.0f} drive periods — give at "
@@ -107,12 +107,12 @@ def steady_state(p: RobotParams, drive: Drive, *, max_duration: float = 0.1, nor
 
     _check(max_duration, drive)
     x, reached, status = periods_run(p, drive, max_duration, normal, steps_per_cycle)
-    return _from_run(x, reached, status, drive.period, max_duration)
+    return _from_run(x, reached, status, drive.period)
 
 
-def _from_run(x: np.ndarray, reached: float, status: int, period: float, duration: float) -> SteadyState:
-    n_full = int(math.floor(duration / period * (1 + 1e-12)))
-    x = x[: n_full + 1]
+def _from_run(x: np.ndarray, reached: float, status: int, period: float) -> SteadyState:
+    """Classify a `periods_run`: x holds the body x at every whole period of the run (its last is the run's end)."""
+    duration = (x.size - 1) * period
     speeds = np.diff(x) / period
     broken = None if status == 0 else float(reached)
     if broken is not None:

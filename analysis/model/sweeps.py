@@ -178,15 +178,24 @@ def sweep_chunk(p: RobotParams, freqs_hz: np.ndarray, amplitude: float, duration
 
 def periods_run(p: RobotParams, drive: Drive, duration: float, normal: str,
                 per_cycle: int | None = None) -> tuple[np.ndarray, float, int]:
-    """Fast engine for one drive: (body x at every drive period (NaN where not reached), time reached, status);
-    `per_cycle` None is the steady-state default (`steady_steps`)."""
+    """Fast engine for one drive over the whole drive periods within `duration` (`Drive.whole_periods`): (body x
+    at t = k T for k = 0..n (NaN where not reached), time reached, status); `per_cycle` None is the steady-state
+    default (`steady_steps`).
+
+    The run ends at n T as the engine's clock computes it (k T with k = n), so its last period boundary is the
+    end of the run and is always recorded.
+    """
     _check_protocol(drive.amplitude, duration, duration, normal, "fast")
     omega = np.array([drive.omega])
     steps = steps_per_cycle(p, omega, steady_steps(normal, per_cycle))[0]
     C = run_constants(_base_constants(p, normal), drive.amplitude, drive.omega, float(drive.sign), drive.phase)
-    x = np.full(int(math.floor(duration / drive.period * (1 + 1e-12))) + 1, np.nan)
-    max_ev = int(_MAX_EVENTS_PER_CYCLE * duration / drive.period) + 1000
-    result = run_speed(C, float(duration), 0.0, steps, max_ev, x)
+    n_periods = drive.whole_periods(duration)
+    if n_periods < 1:
+        raise AnalysisError(f"run of {duration:g} s is shorter than one drive period — lengthen it")
+    x = np.full(n_periods + 1, np.nan)
+    run_s = n_periods * (2.0 * math.pi / drive.omega)  # the engine's own k * period at k = n
+    max_ev = int(_MAX_EVENTS_PER_CYCLE * n_periods) + 1000
+    result = run_speed(C, float(run_s), 0.0, steps, max_ev, x)
     return x, float(result[7]), int(result[4])
 
 
@@ -203,7 +212,7 @@ def steady_chunk(p: RobotParams, freqs_hz: np.ndarray, amplitude: float, max_dur
     for i, f in enumerate(np.asarray(freqs_hz, dtype=float)):
         drive = Drive.from_hz(amplitude, f, sign)
         x, reached, status = periods_run(p, drive, max_duration, normal, per_cycle)
-        state = _from_run(x, reached, status, drive.period, max_duration)
+        state = _from_run(x, reached, status, drive.period)
         out[i] = (state.speed, STEADY_STATUSES.index(state.status), state.settled_at,
                   math.nan if state.breakdown_at is None else state.breakdown_at, state.spread)
     return out
