@@ -24,7 +24,7 @@ from labrig.errors import ConfigError
 from labrig.validation import one_line
 
 #: Built-in bench names, shipped in `labrig/bench_files/<name>.toml`.
-BUILTIN_BENCHES = ("sim",)
+BUILTIN_BENCHES = ("sim", "sim-exact")
 SIM_RESOURCE = "sim"
 #: `scheme:` at the start of a camera source (two letters at least, so a Windows drive letter `C:` stays a path).
 URL_SCHEME = re.compile(r"[A-Za-z][A-Za-z0-9+.-]+:")
@@ -282,7 +282,7 @@ class SimConfig(_Strict):
     def _increasing_knots(cls, knots: list[tuple[float, float]]) -> list[tuple[float, float]]:
         if any(not (math.isfinite(a) and math.isfinite(b)) for a, b in knots):
             raise ValueError("freq_map_hz knots must be finite numbers of Hz")
-        if any(b[0] <= a[0] or b[1] <= a[1] for a, b in zip(knots, knots[1:])):
+        if any(b[0] <= a[0] or b[1] <= a[1] for a, b in zip(knots, knots[1:], strict=False)):
             raise ValueError("freq_map_hz knots must increase in both bench and model frequency")
         return knots
 

@@ -58,8 +58,11 @@ def run_sweep(
     order: str = typer.Option("ascending", "--order", help="ascending, descending, shuffled or alternating"),
     settle: str = typer.Option("0.5s", "--settle", help="time with the drive on before recording"),
     record: str = typer.Option("1s", "--record", help="recording time per step"),
-    seed: int = typer.Option(0, "--seed", help="seed of the shuffled order"),
-    realtime: bool = typer.Option(False, "--realtime", help="sim bench: run on the wall clock instead of a virtual one"),
+    seed: int | None = typer.Option(None, "--seed", help="seed of the shuffled order and, on a sim bench, of its "
+                                    "scatter and camera noise (the session stores it as [sim] seed) [default: "
+                                    "order 0, the bench file's [sim] seed]"),
+    realtime: bool = typer.Option(False, "--realtime",
+                                  help="sim bench: run on the wall clock instead of a virtual one"),
     reposition: str = typer.Option("auto", "--reposition", help="prompt, auto (sim resets itself) or never"),
     dry_run: bool = typer.Option(False, "--dry-run", help="check and print the plan; switch nothing on"),
     sessions_dir: Path = typer.Option(Path("sessions"), "--sessions-dir", help="where session folders go"),
@@ -79,11 +82,11 @@ def run_sweep(
     if reposition not in REPOSITION:
         raise ConfigError(f"--reposition {reposition!r} is not known", f"use one of {', '.join(REPOSITION)}")
     profile = load_robot(robot, overrides)
-    config = load_bench(bench)
+    config = seeded_bench(load_bench(bench), seed)
     library_path = visa_library(library)
     plan = _plan(start=hz(start, "--start"), stop=hz(stop, "--stop"), step=hz(step, "--step"),
                  volts=volts(volts_text, "--volts"), repeats=repeats, order=order, settle=seconds(settle, "--settle"),
-                 record=seconds(record, "--record"), seed=seed)
+                 record=seconds(record, "--record"), seed=0 if seed is None else seed)
     check_pzt_volts(config, plan.volts)
     _check_sessions_dir(sessions_dir)
     dry = estimate(config, plan, sessions_dir)
@@ -137,6 +140,14 @@ def resume(
 
     _run(session, realtime=realtime, reposition=reposition, visa_library=library_path,
          live=reserve(live, host, port), ask_gain=live and not yes)
+
+
+def seeded_bench(config: BenchConfig, seed: int | None) -> BenchConfig:
+    """The bench with `--seed` as its sim robot's and camera's seed (sessions that differ only in their noise);
+    unchanged without a seed or on a real bench (there it seeds only the shuffled order)."""
+    if seed is None or config.sim is None:
+        return config
+    return config.model_copy(update={"sim": config.sim.model_copy(update={"seed": seed})})
 
 
 def _plan(*, start: float, stop: float, step: float, volts: float, repeats: int, order: str, settle: float,
