@@ -1,25 +1,32 @@
 """Model parameters (any of kappa, amplitude, damping, mu_k, mu_s) that best match a measured speed curve.
 
-Method (weighted least squares, documented in docs/model.md "Fits"):
-- residuals r_i(theta) = sqrt(w_i) (mean_i - v_i(theta)) over the measured frequencies. With >= 2 repeats
-  w_i = n_i / var(v_i), var(v) = a + b v² a scatter model pooled over all frequencies (maximum likelihood on
-  the per-point sample variances between repeats): a single point's own variance from 2 or 3 repeats is too
-  uncertain to weigh it by (`_pooled_weights`); with 1 repeat every point weighs the same (the tracking error
-  is no measure of the scatter).
-- Parameters are searched as log(kappa / nominal), log(amplitude / nominal), damping in units of 1 % of
-  critical damping of the stick mode, and mu_k, mu_s as they are. When kappa is fitted, a grid over kappa (even
-  in resonance frequency) first finds the basin, profiling a linear speed scale when the amplitude is fitted
-  too; scipy's bounded trust-region least squares then refines every fitted parameter together.
-- Uncertainty, stated in `FitResult.uncertainty`:
-  - "bootstrap over repeats" (>= 2 repeats): whole repeats are resampled with replacement, the mean curve
-    rebuilt and the fit re-solved to first order (one Gauss-Newton step from the optimum with the optimum's
-    Jacobian); the covariance of those solutions times n/(n-1) (the bootstrap's small-sample bias), inflated
-    by s² = max(1, chi²/dof) when the model misses the data by more than their scatter; each error is the
-    larger of that and the chi² surface's (below), widened by Student's t (68 %, n - 1 dof) for few repeats.
-  - "residual scatter" (1 repeat): cov = s² (JᵀJ)⁻¹ with s² = chi²/dof of the unit-weight residuals.
-  - "unknown": no degrees of freedom left.
-- A parameter the data cannot determine (its 1-sigma error exceeds half its search range, or the Jacobian has
-  no independent column for it) is reported as undetermined, without an error bar.
+Method (weighted least squares; docs/model.md "Fits" gives the reasons and the coverage figures):
+- Measurement variance of each mean speed: with >= 2 repeats a scatter model pooled over all frequencies,
+  var(v) = a + b v² (an absolute and a relative part, maximum likelihood on the per-point sample variances
+  between repeats), divided by the point's number of repeats (`_pooled_weights`): one point's own variance from
+  2 or 3 repeats is too uncertain to weigh it by. With 1 repeat every point weighs the same.
+- Search units: log(kappa / nominal), log(amplitude / nominal), damping in % of critical damping of the stick
+  mode, mu_k and mu_s as they are.
+- Basin: when kappa is fitted, a profile scan over the whole kappa range in 1 % steps (the chi² of the raw model
+  with the best linear speed scale, so that a fit and its nested smaller fit start alike) picks the basin.
+- Nested stages, one parameter more each (kappa, then amplitude, damping, mu_k, mu_s in that order): every stage
+  evaluates the model on a design of points in a box around the optimum so far, fits a smooth surface to each
+  frequency's speeds (`labrig.analysis.fit_surface`), and minimises chi² on it globally over the box. The model's
+  scatter about the surface at each frequency (chaotic and grazing frequencies jump between nearby parameter
+  values) is the model's own prediction variance and is added to the measurement variance (the largest seen
+  over the stages; a frequency where it exceeds the measurement error is left out, CHAOS_RATIO). A stage's
+  surface adds only terms that vanish at the smaller fit's value of the new parameter, its weights are never
+  larger, and it starts from the smaller fit's optimum, so freeing a parameter can never raise chi²; the boxes
+  move and grow until the optimum and its intervals lie inside.
+- Uncertainty ("profile likelihood"): each parameter's 1-sigma interval is where its profile chi² (minimised
+  over the other fitted parameters) rises by Δ = t² s² above the minimum: s² = max(1, chi²/dof), t Student's 68 %
+  point for the scatter model's degrees of freedom; asymmetric when the valley is. With 1 repeat s² = chi²/dof
+  ("residual scatter"). "unknown": no degrees of freedom left.
+- Goodness of fit: p = P(chi²_dof > chi²). Below GOF_P the model form does not fit the data: the numbers are the
+  best parameters of a wrong form, and their ± (already scaled by s) are not a confidence interval.
+- Check: the chi² of every scanned design point on the final objective is compared with the reported optimum
+  (`chi2_scan_min` >= `chi2`).
+- A parameter whose profile does not rise by Δ within its search range is undetermined, without an error bar.
 """
 
 from __future__ import annotations
@@ -32,22 +39,42 @@ from typing import Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
-from scipy.optimize import least_squares
+from scipy.optimize import minimize, minimize_scalar
+from scipy.stats import chi2 as chi2_dist
 from scipy.stats import t as student_t
 
 from labrig.analysis.compare import SpeedCurve
 from labrig.analysis.errors import AnalysisError
+from labrig.analysis.fit_surface import (
+    Objective,
+    Surface,
+    design_points,
+    fit_layer,
+    hessian,
+    minimise,
+    monomials,
+    profile_crossing,
+)
 from labrig.analysis.model import RobotParams
 
 FitParam = Literal["kappa", "amplitude", "damping", "mu_k", "mu_s"]
 FIT_PARAMS: tuple[str, ...] = ("kappa", "amplitude", "damping", "mu_k", "mu_s")
-Uncertainty = Literal["bootstrap over repeats", "residual scatter", "unknown"]
+#: "bootstrap over repeats" is read from fits stored by earlier versions.
+Uncertainty = Literal["profile likelihood", "bootstrap over repeats", "residual scatter", "unknown"]
 #: A model speed curve: (params, drive amplitude in m, frequencies in Hz) -> speeds in mm/s.
 Predictor = Callable[[RobotParams, float, np.ndarray], np.ndarray]
-#: Refinements started from the best basin-search points (distinct basins of a multi-parameter fit).
-REFINED_STARTS = 3
-#: A parameter whose 1-sigma error exceeds this fraction of its search range is undetermined.
-UNDETERMINED_FRACTION = 0.5
+#: Below this goodness-of-fit p-value the model form is said not to fit the data.
+GOF_P = 1e-3
+#: First half-width of a stage's box, in search units (1 % in kappa, 8 % in amplitude, 2 % of critical damping).
+HALF_WIDTH = {"kappa": 0.01, "amplitude": 0.08, "damping": 2.0, "mu_k": 0.03, "mu_s": 0.03}
+#: Step of the kappa basin scan (search units: 1 %).
+BASIN_STEP = 0.01
+#: Most boxes one stage tries before it reports its parameter at the box edge.
+MAX_PASSES = 4
+#: A frequency whose model scatter exceeds this multiple of its measurement error is left out of the fit.
+CHAOS_RATIO = 1.0
+#: Damping values (in % of critical) the basin search tries when damping is the first fitted parameter.
+DAMPING_STARTS = (0.0, 1.0, 3.0, 10.0)
 
 
 class FitOptions(BaseModel):
@@ -59,11 +86,9 @@ class FitOptions(BaseModel):
     amplitude_span: tuple[float, float] = Field((0.2, 5.0), description="amplitude within nominal × this range")
     damping_max: float = Field(50.0, gt=0, description="damping up to this many % of critical (stick mode)")
     mu_range: tuple[float, float] = Field((0.02, 1.2), description="mu_k and mu_s searched within this range")
-    grid_points: int = Field(25, ge=5, le=400, description="kappa grid points that locate the basin")
-    rel_step: float = Field(0.01, gt=0, lt=0.2, description="finite-difference step (in search units)")
-    xtol: float = Field(1e-4, gt=0, description="convergence in search units")
-    bootstrap: int = Field(400, ge=20, le=100_000, description="bootstrap resamples of the repeats")
-    seed: int = Field(0, description="seed of the bootstrap")
+    design_points: int = Field(41, ge=12, le=2000, description="model evaluations per box of the first stage")
+    gof_p: float = Field(GOF_P, gt=0, lt=1, description="goodness-of-fit p below which the form is rejected")
+    seed: int = Field(0, description="seed of the design points of multi-parameter stages")
 
 
 class ProfilePoint(BaseModel):
@@ -72,7 +97,10 @@ class ProfilePoint(BaseModel):
 
 
 class ParamEstimate(BaseModel):
-    """One fitted parameter: value, 1-sigma error (None when undetermined or unknown), nominal value."""
+    """One fitted parameter: value, 1-sigma error (None when undetermined or unknown), nominal value.
+
+    `err_lo` / `err_hi` are the profile interval's distances below and above the value (1 sigma); `err` their
+    mean."""
 
     name: str
     value: float
@@ -80,6 +108,15 @@ class ParamEstimate(BaseModel):
     nominal: float
     determined: bool
     unit: str
+    err_lo: float | None = None
+    err_hi: float | None = None
+
+
+class NestedFit(BaseModel):
+    """The optimum of one nested stage (the first k fitted parameters free), on the final objective."""
+
+    fitted: list[str]
+    chi2: float
 
 
 class FitResult(BaseModel):
@@ -106,7 +143,17 @@ class FitResult(BaseModel):
     evaluations: int = Field(description="model sweeps the fit computed")
     at_search_edge: bool = Field(False, description="the best kappa lies at an end of the search range")
     profile: list[ProfilePoint] = Field(default_factory=list, description=(
-        "chi² along the kappa grid (with the best linear speed scale when the amplitude is fitted)"))
+        "chi² along kappa around the optimum (minimised over the other fitted parameters)"))
+    p_value: float | None = Field(None, description="goodness of fit: P(chi² of dof degrees of freedom > chi²)")
+    gof_p: float = Field(GOF_P, description="p below which the model form is said not to fit")
+    chi2_scan_min: float | None = Field(None, description="lowest chi² of the scanned design points")
+    scan_points: int = 0
+    nested: list[NestedFit] = Field(default_factory=list, description="optimum of each nested stage")
+    model_scatter_mm_s: float | None = Field(None, description=(
+        "median over frequencies of the model's own scatter about its smooth surface (1 sigma)"))
+    chi2_reference: float | None = Field(None, description="chi² at a given reference point (e.g. a known truth)")
+    chaotic_hz: list[float] = Field(default_factory=list, description=(
+        "frequencies left out: the model's own scatter there exceeds the measurement error"))
 
     @property
     def chi2_reduced(self) -> float:
@@ -117,13 +164,38 @@ class FitResult(BaseModel):
         return self.kappa / self.kappa_nominal
 
     @property
+    def model_form_rejected(self) -> bool:
+        """The chi² is too large for the scatter: the model form does not fit these data."""
+        return self.p_value is not None and self.p_value < self.gof_p
+
+    @property
+    def scan_ok(self) -> bool:
+        """No scanned point beats the reported optimum."""
+        return self.chi2_scan_min is None or self.chi2_scan_min >= self.chi2 - 1e-9 * max(1.0, abs(self.chi2))
+
+    @property
     def uncertainty_note(self) -> str:
         """What the ± means, in words."""
+        if self.uncertainty == "profile likelihood":
+            return (f"1 sigma, profile likelihood (Δχ² on the scatter pooled over {self.repeats} repeats and the "
+                    "model's own scatter)")
         if self.uncertainty == "bootstrap over repeats":
             return f"1 sigma, bootstrap over {self.repeats} repeats"
         if self.uncertainty == "residual scatter":
             return f"1 sigma from the residual scatter; {self.repeats} repeat (no scatter between repeats)"
         return "uncertainty unknown (no degrees of freedom left)"
+
+    @property
+    def verdict(self) -> str:
+        """The goodness of fit in words: whether the ± can be read as uncertainties."""
+        if self.p_value is None:
+            return ("goodness of fit unknown (one repeat: the scatter is estimated from the residuals, so any "
+                    "misfit of the model's form is counted as noise)")
+        if self.model_form_rejected:
+            return (f"the model form does not fit these data: χ²/dof = {self.chi2_reduced:.3g} "
+                    f"(p = {self.p_value:.1e} < {self.gof_p:g}); the values are the best parameters of a wrong "
+                    "form and the ± (already scaled by √(χ²/dof)) are not confidence intervals")
+        return f"the model form fits within the scatter (χ²/dof = {self.chi2_reduced:.3g}, p = {self.p_value:.2g})"
 
     def estimate(self, name: str) -> ParamEstimate | None:
         return next((e for e in self.estimates if e.name == name), None)
@@ -175,7 +247,7 @@ class _Space:
 
     def values(self, z: np.ndarray) -> dict[str, float]:
         out = {}
-        for name, v in zip(self.names, z):
+        for name, v in zip(self.names, z, strict=True):
             if name == "kappa":
                 out[name] = self.nominal.kappa * math.exp(v)
             elif name == "amplitude":
@@ -186,12 +258,17 @@ class _Space:
                 out[name] = float(v)
         return out
 
-    def errors(self, z: np.ndarray, sigma: np.ndarray) -> list[float]:
-        """1-sigma errors in physical units from those in search units (first order)."""
-        values = self.values(z)
-        scale = {"kappa": values.get("kappa", 0.0), "amplitude": values.get("amplitude", 0.0),
-                 "damping": self.damping_unit, "mu_k": 1.0, "mu_s": 1.0}
-        return [float(s * scale[n]) for n, s in zip(self.names, sigma)]
+    def search(self, values: dict[str, float]) -> np.ndarray:
+        """The search vector of physical values (names missing from `values` keep their start)."""
+        z = self.start()
+        for i, name in enumerate(self.names):
+            if name not in values:
+                continue
+            v = float(values[name])
+            z[i] = {"kappa": lambda x: math.log(x / self.nominal.kappa),
+                    "amplitude": lambda x: math.log(x / self.amplitude_m),
+                    "damping": lambda x: x / self.damping_unit}.get(name, lambda x: x)(v)
+        return z
 
 
 class _Problem:
@@ -213,17 +290,13 @@ class _Problem:
         except (AnalysisError, ValueError):
             return np.full(self.freqs.size, np.nan)  # the model breaks down here: not a candidate
 
-    def residuals(self, z: np.ndarray) -> np.ndarray:
-        """Weighted residuals; where the model broke down (NaN) they count as an average residual."""
+    def chi2(self, z: np.ndarray) -> float:
+        """chi² of the raw model; where it broke down (NaN) a point counts as an average residual."""
         r = np.sqrt(self.weights) * (self.measured - self.speeds(z))
         finite = np.isfinite(r)
         if finite.sum() < 0.5 * r.size:
-            return np.full(r.size, 1e6)
-        r[~finite] = math.sqrt(float(np.mean(r[finite] ** 2)))
-        return r
-
-    def chi2(self, z: np.ndarray) -> float:
-        return float(np.sum(self.residuals(z) ** 2))
+            return math.inf
+        return float(np.sum(r[finite] ** 2) * r.size / finite.sum())
 
     def chi2_scaled(self, z: np.ndarray) -> tuple[float, float]:
         """chi² with the best linear speed scale (closed form), and that scale: locates the basin cheaply."""
@@ -231,215 +304,352 @@ class _Problem:
         if np.isfinite(model).sum() < 0.5 * model.size:
             return math.inf, 1.0
         model = np.nan_to_num(model)
-        denominator = float(np.sum(self.weights * model**2))
-        if not math.isfinite(denominator) or denominator <= 0:
-            return math.inf, 1.0
-        scale = max(float(np.sum(self.weights * model * self.measured)) / denominator, 1e-3)
-        return float(np.sum(self.weights * (self.measured - scale * model) ** 2)), scale
+        return _scaled(model, self.measured, self.weights)
+
+
+def _scaled(model: np.ndarray, measured: np.ndarray, weights: np.ndarray) -> tuple[float, float]:
+    denominator = float(np.sum(weights * model**2))
+    if not math.isfinite(denominator) or denominator <= 0:
+        return math.inf, 1.0
+    scale = max(float(np.sum(weights * model * measured)) / denominator, 1e-3)
+    return float(np.sum(weights * (measured - scale * model) ** 2)), scale
 
 
 def fit_speed_curve(curve: SpeedCurve, nominal: RobotParams, amplitude_m: float,
                     fit: Sequence[str] = ("kappa",), options: FitOptions | None = None,
-                    predict: Predictor = model_speeds_mm_s, curve_kind: str = "transient") -> FitResult:
-    """Fit the named parameters of `nominal` (and the drive amplitude) to `curve`; see the module docstring."""
+                    predict: Predictor = model_speeds_mm_s, curve_kind: str = "transient",
+                    reference: dict[str, float] | None = None) -> FitResult:
+    """Fit the named parameters of `nominal` (and the drive amplitude) to `curve`; see `fit_curve`."""
+    samples = curve.samples if curve.samples.ndim == 2 else curve.mean_mm_s[None, :]
+    return fit_curve(curve.freq_hz, curve.mean_mm_s, samples, nominal, amplitude_m, fit, options=options,
+                     predict=predict, curve_kind=curve_kind, reference=reference, sem_mm_s=curve.sem_mm_s)
+
+
+def fit_curve(freq_hz: np.ndarray, mean_mm_s: np.ndarray, samples_mm_s: np.ndarray, nominal: RobotParams,
+              amplitude_m: float, fit: Sequence[str] = ("kappa",), *, options: FitOptions | None = None,
+              predict: Predictor = model_speeds_mm_s, curve_kind: str = "transient",
+              reference: dict[str, float] | None = None, sem_mm_s: np.ndarray | None = None) -> FitResult:
+    """Fit the named parameters (any of FIT_PARAMS) to a measured speed curve (module docstring).
+
+    `freq_hz` (n,), `mean_mm_s` (n,) the mean speed per frequency (NaN: not measured), `samples_mm_s`
+    (repeats, n) the single repeats (NaN where lost); `amplitude_m` the nominal drive amplitude; `predict` the
+    model curve (default: the paper's 2-ms transient); `reference` physical values (e.g. a known truth) at which
+    the fit's own chi² is also reported (`chi2_reference`).
+    """
     options = options or FitOptions()
     names = _check_params(fit)
-    usable = np.isfinite(curve.mean_mm_s)
-    freqs = curve.freq_hz[usable]
+    freq = np.asarray(freq_hz, dtype=float)
+    mean = np.asarray(mean_mm_s, dtype=float)
+    samples = np.atleast_2d(np.asarray(samples_mm_s, dtype=float))
+    if mean.shape != freq.shape or samples.shape[1] != freq.size:
+        raise AnalysisError("frequencies, mean speeds and samples of the curve do not line up — pass arrays of "
+                            "one length (samples: repeats x frequencies)")
+    usable = np.isfinite(mean) & np.isfinite(freq)
+    freqs = freq[usable]
     if freqs.size < len(names) + 2:
         raise AnalysisError(f"only {freqs.size} frequencies with a measured speed — widen --range or measure more "
                             "steps before fitting")
-    repeats = int(curve.samples.shape[0]) if curve.samples.ndim == 2 else 1
-    weights = (_pooled_weights(curve.mean_mm_s[usable], curve.samples[:, usable], curve.sem_mm_s[usable])
-               if repeats >= 2 else np.ones(freqs.size))
+    measured, kept = mean[usable], samples[:, usable]
+    repeats = int(kept.shape[0])
+    var_meas: np.ndarray | None = None
+    if repeats >= 2:
+        sem = np.full(freqs.size, np.nan) if sem_mm_s is None else np.asarray(sem_mm_s, dtype=float)[usable]
+        w = _pooled_weights(measured, kept, sem)
+        var_meas = np.where(w > 0, 1.0 / np.where(w > 0, w, 1.0), np.inf)
     space = _Space(names, nominal, amplitude_m, options)
-    problem = _Problem(freqs, curve.mean_mm_s[usable], weights, space, predict)
-    starts, profile = _basin(problem, options)
-    found = None
-    for start in starts[: 1 if len(names) == 1 else REFINED_STARTS]:
-        trial = least_squares(problem.residuals, start, bounds=(space.lower, space.upper), method="trf",
-                              diff_step=options.rel_step, xtol=options.xtol, max_nfev=40 * len(names) + 40)
-        if found is None or trial.cost < found.cost:
-            found = trial
-    z = np.asarray(found.x, dtype=float)
-    chi2_min = float(np.sum(found.fun**2))
-    dof = freqs.size - len(names)
-    jac = np.asarray(found.jac, dtype=float)
-    kind, cov, scale_sq = _covariance(problem, curve.samples[:, usable], jac, z, chi2_min, dof, repeats, options)
-    at_edge = False
-    if "kappa" in names:
-        k = names.index("kappa")
-        step = (space.upper[k] - space.lower[k]) / (options.grid_points - 1)
-        at_edge = not space.lower[k] + step / 2 < z[k] < space.upper[k] - step / 2
-    return _result(problem, z, names, kind, cov, _null_directions(jac), chi2_min, dof, scale_sq, repeats,
-                   profile, at_edge, curve_kind)
+    problem = _Problem(freqs, measured, np.ones(freqs.size) if var_meas is None else 1.0 / var_meas, space, predict)
+    stages = _Stages(problem, var_meas, options, _scatter_dof(kept) if repeats >= 2 else 0)
+    return stages.run(repeats, curve_kind, reference)
 
 
-#: Damping values (in % of critical) the basin search tries when damping is fitted.
-DAMPING_STARTS = (0.0, 1.0, 3.0, 10.0)
+def _scatter_dof(samples: np.ndarray) -> int:
+    """Degrees of freedom of the pooled scatter model: sum of (repeats - 1) over frequencies, less its 2."""
+    n = np.sum(np.isfinite(samples), axis=0)
+    return int(np.sum(np.maximum(n - 1, 0))) - 2
 
 
-def _basin(problem: _Problem, options: FitOptions) -> tuple[list[np.ndarray], list[ProfilePoint]]:
-    """Starts of the refinement, best first: a kappa grid (times a few damping values when damping is fitted)."""
-    space = problem.space
-    start = space.start()
-    damping_starts = [0.0]
-    if "damping" in space.names:
-        i = space.names.index("damping")
-        damping_starts = [float(np.clip(d, space.lower[i], space.upper[i])) for d in DAMPING_STARTS]
-    if "kappa" not in space.names:
-        starts = []
-        for d in damping_starts:
-            z = start.copy()
-            if "damping" in space.names:
-                z[space.names.index("damping")] = d
-            starts.append((problem.chi2(z), z))
-        return [z for _c, z in sorted(starts, key=lambda item: item[0])], []
-    k = space.names.index("kappa")
-    grid = np.linspace(space.lower[k], space.upper[k], options.grid_points)
-    with_amplitude = "amplitude" in space.names
-    candidates, profile = [], []
-    for d in damping_starts:
-        chi2s = []
-        for value in grid:
-            z = start.copy()
-            z[k] = value
-            if "damping" in space.names:
-                z[space.names.index("damping")] = d
-            c, sc = problem.chi2_scaled(z) if with_amplitude else (problem.chi2(z), 1.0)
-            if with_amplitude:
-                a = space.names.index("amplitude")
-                # speed grows about as amplitude² near the paper's drive: turn the speed scale into an amplitude
-                z[a] = float(np.clip(0.5 * math.log(sc), space.lower[a], space.upper[a]))
-            chi2s.append(c)
-            candidates.append((c, z))
-        if not profile:
-            profile = [ProfilePoint(kappa=space.nominal.kappa * math.exp(v), chi2=float(c)) for v, c in zip(grid, chi2s)]
-    finite = [(c, z) for c, z in candidates if math.isfinite(c)]
-    if not finite:
-        raise AnalysisError("the model gives no finite speed anywhere in the kappa search range — check the "
-                            "robot profile or narrow --range")
-    return [z for _c, z in sorted(finite, key=lambda item: item[0])], profile
+class _Stages:
+    """The nested stages of one fit and their bookkeeping (module docstring)."""
+
+    def __init__(self, problem: _Problem, var_meas: np.ndarray | None, options: FitOptions, scatter_dof: int) -> None:
+        self.problem, self.space, self.var_meas, self.options = problem, problem.space, var_meas, options
+        self.scatter_dof = scatter_dof
+        n = len(self.space.names)
+        self.box_lo, self.box_hi = np.full(n, np.nan), np.full(n, np.nan)
+        self.centre, self.half = np.zeros(n), np.ones(n)
+        self.surface = Surface((), problem.freqs.size)
+        self.weights = np.ones(problem.freqs.size)
+        self.var_model = np.zeros(problem.freqs.size)
+        self.designs: list[np.ndarray] = []
+        self.optima: list[np.ndarray] = []
+        self.dof = problem.freqs.size - n
+
+    # --- helpers ---------------------------------------------------------------------------------------------
+    def _evaluate(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        speeds = np.array([self.problem.speeds(z) for z in points])
+        keep = np.all(np.isfinite(speeds), axis=1)
+        if keep.sum() < max(8, points.shape[0] // 2):
+            raise AnalysisError("the model breaks down around the fit's optimum (most nearby parameter values give "
+                                "no speed) — fit over a narrower --range or fewer parameters")
+        self.designs.append(points[keep])
+        return points[keep], speeds[keep]
+
+    def _delta(self, chi2: float) -> float:
+        """Δχ² of a 1-sigma interval: t² s² (module docstring)."""
+        if self.dof <= 0:
+            return 1.0
+        if self.var_meas is None:
+            return chi2 / self.dof
+        t = float(student_t.ppf(0.841344746, self.scatter_dof)) if self.scatter_dof > 0 else 1.0
+        return t * t * max(1.0, chi2 / self.dof)
+
+    def _weights(self, var_model: np.ndarray) -> np.ndarray:
+        """1 / (measurement + model variance); 0 where the model's own scatter exceeds the measurement's
+        (CHAOS_RATIO): there the model cannot predict the speed to the data's precision (chaotic frequencies)."""
+        if self.var_meas is None:
+            return np.ones(var_model.size)
+        weights = 1.0 / (self.var_meas + var_model)
+        return np.where(var_model > CHAOS_RATIO**2 * self.var_meas, 0.0, weights)
+
+    @staticmethod
+    def _profile(objective: Objective, z: np.ndarray, j: int, value: float, free: list[int], lower: np.ndarray,
+                 upper: np.ndarray) -> float:
+        """chi² with coordinate j at `value`, minimised over the other free coordinates within their box."""
+        base = z.copy()
+        base[j] = value
+        others = [i for i in free if i != j]
+        if not others:
+            return objective.one(base)
+
+        def at(u: np.ndarray) -> float:
+            trial = base.copy()
+            trial[others] = u
+            return objective.one(trial)
+
+        bounds = [(float(lower[free.index(i)]), float(upper[free.index(i)])) for i in others]
+        start = np.clip(z[others], [b[0] for b in bounds], [b[1] for b in bounds])
+        if len(others) == 1:
+            found = minimize_scalar(lambda u: at(np.array([u])), bounds=bounds[0], method="bounded",
+                                    options={"xatol": 1e-7 * max(1.0, bounds[0][1] - bounds[0][0])})
+            return float(min(found.fun, at(start)))
+        found = minimize(at, start, method="L-BFGS-B", bounds=bounds, options={"maxiter": 200})
+        return float(min(found.fun, at(start)))
+
+    def _crossings(self, objective: Objective, z: np.ndarray, chi2: float, j: int, free: list[int],
+                   lower: np.ndarray, upper: np.ndarray) -> tuple[float | None, float | None]:
+        target = chi2 + self._delta(chi2)
+        k = free.index(j)
+
+        def prof(v: float) -> float:
+            return self._profile(objective, z, j, v, free, lower, upper)
+
+        sigma = self._sigma_guess(objective, z, chi2, j)
+        return (profile_crossing(prof, float(z[j]), float(lower[k]), target, sigma),
+                profile_crossing(prof, float(z[j]), float(upper[k]), target, sigma))
+
+    def _sigma_guess(self, objective: Objective, z: np.ndarray, chi2: float, j: int) -> float:
+        """A first guess of the 1-sigma distance along coordinate j from the curvature (the walk's step)."""
+        h = 1e-3 * self.half[j] if self.half[j] > 0 else 1e-5
+        e = np.zeros(z.size)
+        e[j] = h
+        curv = (objective.one(z + e) - 2 * chi2 + objective.one(z - e)) / h**2
+        return math.sqrt(2 * self._delta(chi2) / curv) if curv > 0 else max(self.half[j], 1e-6)
+
+    # --- the stages ------------------------------------------------------------------------------------------
+    def basin(self) -> np.ndarray:
+        """The start of the first stage: the kappa profile scan (or a few damping values)."""
+        space, problem = self.space, self.problem
+        z = space.start()
+        if space.names[0] == "kappa":
+            grid = np.arange(space.lower[0], space.upper[0] + 0.5 * BASIN_STEP, BASIN_STEP)
+            grid = np.clip(grid, space.lower[0], space.upper[0])
+            chi2s = []
+            for v in grid:  # with the best speed scale whether or not the amplitude is fitted: the same basin
+                trial = z.copy()  # (and so the same first stage) for a fit and its nested smaller fit
+                trial[0] = v
+                chi2s.append(problem.chi2_scaled(trial)[0])
+            if not np.any(np.isfinite(chi2s)):
+                raise AnalysisError("the model gives no finite speed anywhere in the kappa search range — check the "
+                                    "robot profile or narrow --range")
+            z[0] = grid[int(np.nanargmin(np.where(np.isfinite(chi2s), chi2s, np.nan)))]
+        elif space.names[0] == "damping":
+            starts = [float(np.clip(d, space.lower[0], space.upper[0])) for d in DAMPING_STARTS]
+            chi2s = []
+            for d in starts:
+                trial = z.copy()
+                trial[0] = d
+                chi2s.append(problem.chi2(trial))
+            z[0] = starts[int(np.argmin(chi2s))]
+        return z
+
+    def first(self, z: np.ndarray) -> np.ndarray:
+        """Stage 1: the first parameter alone, on a 1-D design; fixes the weights (with the model's scatter)."""
+        space, name = self.space, self.space.names[0]
+        count = self.options.design_points
+        centre = float(z[0])
+        half = max(HALF_WIDTH[name], 1.5 * BASIN_STEP) if name == "kappa" else HALF_WIDTH[name]
+        for attempt in range(MAX_PASSES):
+            lo, hi = max(centre - half, space.lower[0]), min(centre + half, space.upper[0])
+            points = np.repeat(z[None, :], count, axis=0)
+            points[:, 0] = np.linspace(lo, hi, count)
+            points, speeds = self._evaluate(points)
+            surface, var_model = fit_layer(Surface((), self.problem.freqs.size), points, speeds, (0,),
+                                           np.array([centre]), np.array([half]), None)
+            weights = self._weights(var_model)
+            self.dof = int(np.sum(weights > 0)) - len(space.names)
+            objective = Objective(surface, self.problem.measured, weights)
+            bounds_lo, bounds_hi = np.array([lo]), np.array([hi])
+            zopt, chi2 = minimise(objective, z, [0], bounds_lo, bounds_hi, [z])
+            down, up = self._crossings(objective, zopt, chi2, 0, [0], bounds_lo, bounds_hi)
+            last = attempt == MAX_PASSES - 1
+            open_side = (down is None and lo > space.lower[0]) or (up is None and hi < space.upper[0])
+            if not last and open_side:
+                centre, half = float(zopt[0]), 2.0 * half
+                continue
+            width = max(zopt[0] - (down if down is not None else lo), (up if up is not None else hi) - zopt[0])
+            if not last and abs(zopt[0] - centre) > 0.6 * half:
+                centre, half = float(zopt[0]), max(HALF_WIDTH[name], 4.0 * width)
+                continue
+            break
+        self.surface, self.weights, self.var_model = surface, weights, var_model
+        self.dof = int(np.sum(weights > 0)) - len(space.names)
+        self.box_lo[0], self.box_hi[0], self.centre[0], self.half[0] = lo, hi, 0.5 * (lo + hi), 0.5 * (hi - lo)
+        self.optima.append(zopt)
+        return zopt
+
+    def next(self, k: int, z: np.ndarray) -> np.ndarray:
+        """Stage k + 1: parameter k freed, terms that vanish at its value so far added to the surface."""
+        space, name = self.space, self.space.names[k]
+        origin_q = float(z[k])
+        centre = origin_q
+        if name == "amplitude":  # speed grows about as amplitude²: start from the best linear speed scale
+            _c, scale = _scaled(self.surface.predict(z)[0], self.problem.measured, self.weights)
+            centre = float(np.clip(0.5 * math.log(scale), space.lower[k], space.upper[k]))
+        half = HALF_WIDTH[name]
+        free = list(range(k + 1))
+        count = max(48, 6 * len(monomials(k + 1, 3, None)))
+        for attempt in range(MAX_PASSES):
+            lo_q = max(min(centre - half, origin_q - 0.25 * half), space.lower[k])
+            hi_q = min(max(centre + half, origin_q + 0.25 * half), space.upper[k])
+            lower = np.append(self.box_lo[:k], lo_q)
+            upper = np.append(self.box_hi[:k], hi_q)
+            points = np.repeat(z[None, :], count + 1, axis=0)
+            points[:count, : k + 1] = design_points(lower, upper, count, self.options.seed + k)
+            points, speeds = self._evaluate(points)
+            surface, var_k = fit_layer(self.surface, points, speeds, tuple(free),
+                                       np.append(self.centre[:k], origin_q), np.append(self.half[:k], half), k)
+            # the model's scatter in the new direction too (a frequency may be chaotic in amplitude only); never
+            # less than before, so the weights only fall and the smaller fits' chi² can only drop on this objective
+            var_model = np.maximum(self.var_model, var_k)
+            weights = self._weights(var_model)
+            self.dof = int(np.sum(weights > 0)) - len(space.names)
+            objective = Objective(surface, self.problem.measured, weights)
+            at_design = objective.many(points)
+            zopt, chi2 = minimise(objective, z, free, lower, upper, [z, points[int(np.argmin(at_design))]],
+                                  self.options.seed)
+            down, up = self._crossings(objective, zopt, chi2, k, free, lower, upper)
+            last = attempt == MAX_PASSES - 1
+            open_side = (down is None and lo_q > space.lower[k]) or (up is None and hi_q < space.upper[k])
+            if not last and open_side:
+                centre, half = float(zopt[k]), 2.0 * half
+                continue
+            width = max(zopt[k] - (down if down is not None else lo_q), (up if up is not None else hi_q) - zopt[k])
+            if not last and abs(zopt[k] - centre) > 0.6 * half:
+                centre, half = float(zopt[k]), max(HALF_WIDTH[name], 4.0 * width)
+                continue
+            break
+        self.surface, self.weights, self.var_model = surface, weights, var_model
+        self.box_lo[k], self.box_hi[k] = lo_q, hi_q
+        self.centre[k], self.half[k] = 0.5 * (lo_q + hi_q), 0.5 * (hi_q - lo_q)
+        self.optima.append(zopt)
+        return zopt
+
+    def run(self, repeats: int, curve_kind: str, reference: dict[str, float] | None) -> FitResult:
+        z = self.first(self.basin())
+        for k in range(1, len(self.space.names)):
+            z = self.next(k, z)
+        return self._result(z, repeats, curve_kind, reference)
+
+    # --- the result ------------------------------------------------------------------------------------------
+    def _result(self, z: np.ndarray, repeats: int, curve_kind: str, reference: dict[str, float] | None
+                ) -> FitResult:
+        space, names = self.space, self.space.names
+        objective = Objective(self.surface, self.problem.measured, self.weights)
+        chi2 = objective.one(z)
+        free = list(range(len(names)))
+        kind: Uncertainty = "unknown" if self.dof <= 0 else (
+            "residual scatter" if self.var_meas is None else "profile likelihood")
+        values = space.values(z)
+        estimates = []
+        for j, name in enumerate(names):
+            down, up = self._crossings(objective, z, chi2, j, free, self.box_lo, self.box_hi)
+            at_lo, at_hi = z[j] <= space.lower[j] + 1e-9, z[j] >= space.upper[j] - 1e-9
+            err_lo = None if down is None else values[name] - _value(space, z, j, down)
+            err_hi = None if up is None else _value(space, z, j, up) - values[name]
+            sides = [e for e in (err_lo, err_hi) if e is not None]
+            determined = bool(sides) and (len(sides) == 2 or at_lo or at_hi)
+            err = float(np.mean(sides)) if determined and kind != "unknown" else None
+            nominal = {"kappa": space.nominal.kappa, "amplitude": space.amplitude_m, "damping": space.nominal.damping,
+                       "mu_k": space.nominal.mu_k, "mu_s": space.nominal.mu_s}[name]
+            unit = {"kappa": "N·m/rad", "amplitude": "m", "damping": "N·m·s/rad"}.get(name, "")
+            estimates.append(ParamEstimate(
+                name=name, value=values[name], err=err, nominal=nominal, determined=determined or kind == "unknown",
+                unit=unit, err_lo=err_lo if determined else None, err_hi=err_hi if determined else None))
+        get = {e.name: e for e in estimates}
+        scanned = np.vstack(self.designs)
+        scan_chi2 = objective.many(scanned)
+        p_value = (float(chi2_dist.sf(chi2, self.dof)) if self.var_meas is not None and self.dof > 0 else None)
+        scale_sq = self._delta(chi2) if kind != "unknown" else 1.0
+        if self.var_meas is not None and self.scatter_dof > 0:
+            scale_sq /= float(student_t.ppf(0.841344746, self.scatter_dof)) ** 2
+        return FitResult(
+            fitted=names, kappa=values.get("kappa", space.nominal.kappa),
+            kappa_err=get["kappa"].err if "kappa" in get else None, kappa_nominal=space.nominal.kappa,
+            amplitude_m=values.get("amplitude", space.amplitude_m),
+            amplitude_err_m=get["amplitude"].err if "amplitude" in get else None,
+            amplitude_nominal_m=space.amplitude_m, estimates=estimates, correlation=self._correlation(objective, z),
+            uncertainty=kind, repeats=repeats, curve="steady" if curve_kind == "steady" else "transient",
+            chi2=chi2, dof=self.dof, error_scale=math.sqrt(max(scale_sq, 0.0)),
+            n_points=int(np.sum(self.weights > 0)),
+            freq_lo_hz=float(self.problem.freqs[0]), freq_hi_hz=float(self.problem.freqs[-1]),
+            evaluations=self.problem.evaluations,
+            at_search_edge="kappa" in names and bool(z[0] <= space.lower[0] + 0.25 * BASIN_STEP
+                                                     or z[0] >= space.upper[0] - 0.25 * BASIN_STEP),
+            profile=self._kappa_profile(objective, z), p_value=p_value, gof_p=self.options.gof_p,
+            chi2_scan_min=float(np.min(scan_chi2)), scan_points=int(scanned.shape[0]),
+            nested=[NestedFit(fitted=list(names[: k + 1]), chi2=objective.one(zk)) for k, zk in enumerate(self.optima)],
+            model_scatter_mm_s=float(np.median(np.sqrt(self.var_model))),
+            chaotic_hz=[float(f) for f in self.problem.freqs[self.weights == 0]] if self.var_meas is not None else [],
+            chi2_reference=None if reference is None else objective.one(space.search(reference)),
+        )
+
+    def _kappa_profile(self, objective: Objective, z: np.ndarray) -> list[ProfilePoint]:
+        if "kappa" not in self.space.names:
+            return []
+        free = list(range(len(self.space.names)))
+        grid = np.linspace(self.box_lo[0], self.box_hi[0], 41)
+        return [ProfilePoint(kappa=self.space.nominal.kappa * math.exp(v),
+                             chi2=self._profile(objective, z, 0, float(v), free, self.box_lo, self.box_hi))
+                for v in grid]
+
+    def _correlation(self, objective: Objective, z: np.ndarray) -> list[list[float]]:
+        n = z.size
+        if n == 1:
+            return [[1.0]]
+        h = hessian(objective.one, z, 1e-3 * self.half)
+        try:
+            cov = 2.0 * np.linalg.inv(h)
+        except np.linalg.LinAlgError:
+            return [[1.0 if i == j else 0.0 for j in range(n)] for i in range(n)]
+        if not np.all(np.isfinite(cov)) or np.any(np.diag(cov) <= 0):
+            return [[1.0 if i == j else 0.0 for j in range(n)] for i in range(n)]
+        return _correlation(cov)
 
 
-def _covariance(problem: _Problem, samples: np.ndarray, jac: np.ndarray, z: np.ndarray, chi2_min: float, dof: int,
-                repeats: int, options: FitOptions) -> tuple[Uncertainty, np.ndarray | None, float]:
-    """(kind, covariance in search units or None, s²) as the module docstring describes."""
-    pinv = _pseudo_inverse(jac)
-    if pinv is None or dof <= 0:
-        return "unknown", None, 1.0
-    surface = _surface_covariance(problem, z, np.sqrt(np.clip(np.diag(pinv @ pinv.T), 0, None)))
-    if repeats < 2:
-        scale_sq = chi2_min / dof
-        return "residual scatter", scale_sq * surface, scale_sq
-    rng = np.random.default_rng(options.seed)
-    mean = np.nanmean(samples, axis=0)
-    shifts = []
-    for _ in range(options.bootstrap):
-        rows = samples[rng.integers(0, repeats, size=repeats)]
-        with warnings.catch_warnings():  # a frequency whose drawn repeats were all lost keeps the mean
-            warnings.simplefilter("ignore", category=RuntimeWarning)
-            resampled = np.where(np.isfinite(rows).any(axis=0), np.nanmean(rows, axis=0), mean)
-        shifts.append(pinv @ np.nan_to_num(np.sqrt(problem.weights) * (resampled - mean)))
-    scale_sq = max(1.0, chi2_min / dof)
-    n = jac.shape[1]
-    boot = np.cov(np.array(shifts), rowvar=False).reshape(n, n) * repeats / (repeats - 1)
-    # per parameter the larger of the bootstrap and the chi² surface's error, with the surface's correlations;
-    # few repeats estimate their own scatter poorly: widen to a 68 % interval of Student's t with n - 1 dof
-    widen = float(student_t.ppf(0.841344746, repeats - 1))
-    sd = widen * np.sqrt(np.maximum(np.clip(np.diag(boot), 0, None), np.clip(np.diag(surface), 0, None)))
-    corr = np.asarray(_correlation(surface))
-    return "bootstrap over repeats", scale_sq * corr * np.outer(sd, sd), scale_sq
-
-
-def _surface_covariance(problem: _Problem, z: np.ndarray, sigma: np.ndarray) -> np.ndarray:
-    """2 H⁻¹ of a quadratic fitted to chi² on a design of +-2 sigma steps (pairs included) around z.
-
-    The model's chi² is rough on small scales (switching sequences change), so its local Jacobian overstates
-    the precision; the surface over +-2 sigma sees the bowl the data really constrain. Falls back to the
-    Jacobian's (JᵀWJ)⁻¹ when the surface is not a bowl.
-    """
-    n = z.size
-    space = problem.space
-    local = np.diag(sigma**2)
-    if not np.all(np.isfinite(sigma)) or np.any(sigma <= 0):
-        return local
-    units = [np.eye(n)[i] * sign for i in range(n) for sign in (1, -1)]
-    units += [np.eye(n)[i] * si + np.eye(n)[j] * sj for i in range(n) for j in range(i + 1, n)
-              for si in (1, -1) for sj in (1, -1)]
-    points = [z] + [np.clip(z + 2.0 * sigma * u, space.lower, space.upper) for u in units]
-    chi2 = np.array([problem.chi2(pt) for pt in points])
-    deltas = (np.array(points) - z) / sigma
-    pairs = [(i, j) for i in range(n) for j in range(i, n)]
-    features = np.column_stack([np.ones(len(points)), deltas] + [deltas[:, i] * deltas[:, j] for i, j in pairs])
-    coef = np.linalg.lstsq(features, chi2, rcond=None)[0]
-    hessian = np.zeros((n, n))
-    for (i, j), c in zip(pairs, coef[1 + n:]):
-        hessian[i, j] = hessian[j, i] = 2.0 * c if i == j else c
-    eigen = np.linalg.eigvalsh(hessian)
-    if not np.all(np.isfinite(eigen)) or eigen.min() <= 0:
-        return local
-    return 2.0 * np.linalg.inv(hessian) * np.outer(sigma, sigma)
-
-
-#: Singular values of J below this fraction of the largest mark directions the data do not constrain.
-_SINGULAR = 1e-8
-
-
-def _pseudo_inverse(jac: np.ndarray) -> np.ndarray | None:
-    """(JᵀJ)⁻¹Jᵀ on the directions the data constrain (see `_null_directions` for the others)."""
-    if not np.all(np.isfinite(jac)):
-        return None
-    u, s, vt = np.linalg.svd(jac, full_matrices=False)
-    if s.size == 0 or s[0] <= 0:
-        return None
-    inv = np.where(s > _SINGULAR * s[0], 1.0 / np.where(s > 0, s, 1.0), 0.0)
-    return (vt.T * inv) @ u.T
-
-
-def _null_directions(jac: np.ndarray) -> np.ndarray:
-    """Per parameter: True when it loads on a direction of parameter space the data do not constrain."""
-    n = jac.shape[1]
-    if not np.all(np.isfinite(jac)):
-        return np.ones(n, dtype=bool)
-    _u, s, vt = np.linalg.svd(jac, full_matrices=True)
-    s_full = np.zeros(n)
-    s_full[: s.size] = s
-    weak = s_full <= _SINGULAR * max(s_full[0], 1e-300)
-    return np.any(np.abs(vt[weak]) > 0.1, axis=0) if weak.any() else np.zeros(n, dtype=bool)
-
-
-def _result(problem: _Problem, z: np.ndarray, names: list[str], kind: Uncertainty, cov: np.ndarray | None,
-            unconstrained: np.ndarray, chi2_min: float, dof: int, scale_sq: float, repeats: int,
-            profile: list[ProfilePoint], at_edge: bool, curve_kind: str) -> FitResult:
-    space = problem.space
-    values = space.values(z)
-    n = len(names)
-    sigma = np.sqrt(np.clip(np.diag(cov), 0, None)) if cov is not None else np.full(n, np.nan)
-    errors = space.errors(z, sigma)
-    spans = space.upper - space.lower
-    estimates = []
-    for i, name in enumerate(names):
-        determined = bool(not unconstrained[i] and (kind == "unknown" or (
-            np.isfinite(sigma[i]) and sigma[i] <= UNDETERMINED_FRACTION * spans[i])))
-        err = errors[i] if determined and kind != "unknown" else None
-        nominal = {"kappa": space.nominal.kappa, "amplitude": space.amplitude_m, "damping": space.nominal.damping,
-                   "mu_k": space.nominal.mu_k, "mu_s": space.nominal.mu_s}[name]
-        unit = {"kappa": "N·m/rad", "amplitude": "m", "damping": "N·m·s/rad"}.get(name, "")
-        estimates.append(ParamEstimate(name=name, value=values[name], err=err, nominal=nominal,
-                                       determined=determined, unit=unit))
-    correlation = _correlation(cov) if cov is not None else []
-    get = {e.name: e for e in estimates}
-    return FitResult(
-        fitted=names, kappa=values.get("kappa", space.nominal.kappa),
-        kappa_err=get["kappa"].err if "kappa" in get else None, kappa_nominal=space.nominal.kappa,
-        amplitude_m=values.get("amplitude", space.amplitude_m),
-        amplitude_err_m=get["amplitude"].err if "amplitude" in get else None, amplitude_nominal_m=space.amplitude_m,
-        estimates=estimates, correlation=correlation, uncertainty=kind, repeats=repeats, curve=curve_kind,
-        chi2=chi2_min, dof=dof, error_scale=math.sqrt(scale_sq), n_points=int(problem.freqs.size),
-        freq_lo_hz=float(problem.freqs[0]), freq_hi_hz=float(problem.freqs[-1]), evaluations=problem.evaluations,
-        at_search_edge=at_edge, profile=profile,
-    )
+def _value(space: _Space, z: np.ndarray, j: int, v: float) -> float:
+    trial = z.copy()
+    trial[j] = v
+    return space.values(trial)[space.names[j]]
 
 
 def _correlation(cov: np.ndarray) -> list[list[float]]:
@@ -478,11 +688,50 @@ def _pooled_weights(mean: np.ndarray, samples: np.ndarray, sem: np.ndarray) -> n
 
     start = np.log([0.5, max(0.5 * scale / max(float(np.mean(m2)), 1e-12), 1e-12)])
     found = minimize(nll, start, method="Nelder-Mead", options={"xatol": 1e-4, "fatol": 1e-8, "maxiter": 2000})
-    a, b = math.exp(found.x[0]) * scale, math.exp(found.x[1])
+    if not found.success:
+        return _weights(sem)
+    a, b = _relative_upper_bound(nll, found.x, float(found.fun), scale)
     model = a + b * mean**2
-    if not found.success or not np.all(np.isfinite(model[n > 0])):
+    if not np.all(np.isfinite(model[n > 0])):
         return _weights(sem)
     return np.where(n > 0, n / np.where(model > 0, model, 1.0), 0.0)
+
+
+#: The relative scatter b is taken at this many sigma above its estimate (profile likelihood, one-sided).
+RELATIVE_SCATTER_Z = 2.0
+
+
+def _relative_upper_bound(nll: Callable[[np.ndarray], float], best: np.ndarray, nll_min: float,
+                          scale: float) -> tuple[float, float]:
+    """(a, b) with b at its upper RELATIVE_SCATTER_Z-sigma profile-likelihood bound and a re-fitted there.
+
+    Why: over a range with one or two fast points (a narrow resonance peak) the relative part of the scatter
+    rests on those points' 2-dof sample variances, so its estimate is often far too small, and the fastest
+    point, the one that fixes kappa, is then weighed far beyond its real precision. The upper bound costs a
+    little width where b is well measured and keeps the errors honest where it is not.
+    """
+    from scipy.optimize import brentq
+    from scipy.optimize import minimize_scalar as minimise_1d
+
+    # nll = sum dof (log model + v / model) is -2 log L + const: its profile rises by z² at z sigma
+    def profile(log_b: float) -> tuple[float, float]:
+        found = minimise_1d(lambda u: nll(np.array([u, log_b])), bracket=(best[0] - 1, best[0] + 1))
+        return float(found.fun), float(found.x)
+
+    def rise(log_b: float) -> float:
+        return profile(log_b)[0] - nll_min - RELATIVE_SCATTER_Z**2
+
+    upper, previous = best[1] + 12, best[1]
+    for step in (0.5, 1, 2, 3, 4, 6, 8, 12):
+        if rise(best[1] + step) > 0:
+            try:
+                upper = brentq(rise, previous, best[1] + step, xtol=1e-3)
+            except ValueError:
+                upper = best[1] + step
+            break
+        previous = best[1] + step
+    _, log_a = profile(upper)
+    return math.exp(log_a) * scale, math.exp(upper)
 
 
 def _weights(sem: np.ndarray) -> np.ndarray:

@@ -282,7 +282,7 @@ class SimConfig(_Strict):
     def _increasing_knots(cls, knots: list[tuple[float, float]]) -> list[tuple[float, float]]:
         if any(not (math.isfinite(a) and math.isfinite(b)) for a, b in knots):
             raise ValueError("freq_map_hz knots must be finite numbers of Hz")
-        if any(b[0] <= a[0] or b[1] <= a[1] for a, b in zip(knots, knots[1:], strict=False)):
+        if any(b[0] <= a[0] or b[1] <= a[1] for a, b in zip(knots, knots[1:])):
             raise ValueError("freq_map_hz knots must increase in both bench and model frequency")
         return knots
 

@@ -10,7 +10,7 @@ import pytest
 
 from labrig.analysis.compare import aggregate_repeats
 from labrig.analysis.errors import AnalysisError
-from labrig.analysis.fit import FitOptions, fit_speed_curve
+from labrig.analysis.fit import fit_speed_curve
 from labrig.analysis.model import RobotParams
 
 FREQS = np.arange(10e3, 100e3 + 1, 1e3)
@@ -46,8 +46,8 @@ def test_kappa_is_recovered_with_an_honest_uncertainty(factor: float) -> None:
     assert result.kappa_err is not None and 0 < result.kappa_err < 0.02 * result.kappa
     assert abs(result.kappa - factor * NOMINAL.kappa) < 4 * result.kappa_err
     assert result.fitted == ["kappa"] and result.amplitude_m == AMPLITUDE and result.amplitude_err_m is None
-    assert result.dof == FREQS.size - 1 and len(result.profile) == FitOptions().grid_points
-    assert not result.at_search_edge
+    assert result.dof == FREQS.size - 1 and len(result.profile) > 10
+    assert not result.at_search_edge and result.uncertainty == "profile likelihood"
 
 
 def test_a_kappa_beyond_the_search_range_is_reported_at_its_edge() -> None:
@@ -70,6 +70,7 @@ def test_a_model_that_misses_the_data_gets_inflated_errors() -> None:
     curve = aggregate_repeats(measured(NOMINAL.kappa, gain=0.6, seed=1))
     result = fit_speed_curve(curve, NOMINAL, AMPLITUDE, predict=stand_in)
     assert result.chi2_reduced > 5 and result.error_scale == pytest.approx(math.sqrt(result.chi2_reduced))
+    assert result.model_form_rejected and "does not fit" in result.verdict
 
 
 def test_only_the_given_range_is_fitted() -> None:
@@ -105,7 +106,7 @@ def test_a_parameter_the_data_cannot_see_is_undetermined() -> None:
     kappa = result.estimate("kappa")
     assert kappa is not None and kappa.determined and kappa.value == pytest.approx(1.1 * NOMINAL.kappa, rel=0.02)
     assert len(result.correlation) == 2 and result.correlation[0][0] == 1.0
-    assert result.uncertainty == "bootstrap over repeats"
+    assert result.uncertainty == "profile likelihood"
 
 
 def test_nothing_to_fit_is_refused() -> None:
@@ -145,7 +146,7 @@ def test_the_stated_uncertainty_covers_the_truth_over_many_seeded_sessions() -> 
     for seed in range(30):
         result = fit_speed_curve(aggregate_repeats(measured(true_kappa, seed=seed)), NOMINAL, AMPLITUDE,
                                  predict=stand_in)
-        assert result.uncertainty == "bootstrap over repeats" and result.kappa_err
+        assert result.uncertainty == "profile likelihood" and result.kappa_err
         pulls.append(abs(result.kappa - true_kappa) / result.kappa_err)
     pulls = np.array(pulls)
     assert np.mean(pulls <= 1) >= 0.6 and np.mean(pulls <= 2) >= 0.9 and pulls.max() < 2.5, np.round(pulls, 2)

@@ -114,8 +114,12 @@ def _fit_table(stored) -> Table:  # noqa: ANN001
             scale, label = 1e12 / stored.volts, "amplitude per volt (pm/V)"
         else:
             scale, label = 1.0, {"kappa": "κ (N·m/rad)", "damping": "ζ (N·m·s/rad)"}.get(e.name, e.name)
-        value = ("undetermined by these data" if not e.determined
-                 else _pm(e.value * scale, e.err * scale if e.err is not None else None))
+        if not e.determined:
+            value = "undetermined by these data"
+        elif result.model_form_rejected:
+            value = f"{e.value * scale:.5g} (best of a model form that does not fit: no ±)"
+        else:
+            value = _pm(e.value * scale, e.err * scale if e.err is not None else None, e.err_lo, e.err_hi, scale)
         nominal = f"{e.nominal * scale:.4g}"
         if e.name == "kappa":
             nominal += f" ({fmt.percent(e.value / e.nominal - 1)})"
@@ -128,13 +132,18 @@ def _fit_table(stored) -> Table:  # noqa: ANN001
     return table
 
 
-def _pm(value: float, error: float | None) -> str:
-    """'value ± error' to the error's second significant digit ('value (± unknown)' without one)."""
+def _pm(value: float, error: float | None, err_lo: float | None = None, err_hi: float | None = None,
+        scale: float = 1.0) -> str:
+    """'value ± error' to the error's second significant digit ('value (± unknown)' without one); 'value
+    -lo/+hi' when the profile interval is clearly asymmetric (sides differing by more than 20 %)."""
     if error is None or not math.isfinite(error) or error <= 0:
         return f"{value:.4g} (± unknown)"
     if value != 0 and not 1e-3 <= abs(value) < 1e5:
         return f"{value:.3e} ± {error:.2g}"
     decimals = max(0, 1 - math.floor(math.log10(error)))
+    if err_lo is not None and err_hi is not None and err_lo > 0 and err_hi > 0 and \
+            max(err_lo, err_hi) > 1.2 * min(err_lo, err_hi):
+        return f"{value:.{decimals}f} -{err_lo * scale:.{decimals}f}/+{err_hi * scale:.{decimals}f}"
     return f"{value:.{decimals}f} ± {error:.{decimals}f}"
 
 
@@ -146,11 +155,33 @@ def _print_quality(result) -> None:  # noqa: ANN001
         console.print(f"χ² / dof = {result.chi2:.4g} / {result.dof} ({meaning}); {result.evaluations} model sweeps",
                       highlight=False)
         return
-    line = f"χ² / dof = {result.chi2:.1f} / {result.dof} (weights 1/SE² from the scatter between repeats)"
-    if result.dof > 0 and result.chi2_reduced > 2:
-        line += (f"; the model misses the data by {math.sqrt(result.chi2_reduced):.3g}x their scatter, "
-                 "so the errors are inflated by that factor")
+    weights = ("weights from the scatter pooled over the repeats plus the model's own scatter"
+               if result.uncertainty == "profile likelihood" else "weights 1/SE² from the scatter between repeats")
+    line = f"χ² / dof = {result.chi2:.1f} / {result.dof} ({weights})"
+    if result.dof > 0 and result.chi2_reduced > 1 and result.error_scale > 1:
+        line += f"; the errors are scaled by √(χ²/dof) = {result.error_scale:.3g}"
     console.print(f"{line}; {result.evaluations} model sweeps", highlight=False)
+    if result.model_form_rejected:
+        console.print(f"[bold red]{result.verdict}[/]", highlight=False)
+    elif result.p_value is not None:
+        console.print(result.verdict, highlight=False)
+    _print_checks(result)
+
+
+def _print_checks(result) -> None:  # noqa: ANN001
+    """The scan check, the nested stages and the frequencies left out, when the fit has them."""
+    if result.chi2_scan_min is not None:
+        status = "ok" if result.scan_ok else "[bold red]FAILED: a scanned point beats the reported optimum[/]"
+        console.print(f"scan check: lowest χ² of the {result.scan_points} scanned points {result.chi2_scan_min:.2f} "
+                      f">= reported {result.chi2:.2f}: {status}", highlight=False)
+    if len(result.nested) > 1:
+        steps = ", ".join(f"{'+'.join(n.fitted)} {n.chi2:.2f}" for n in result.nested)
+        console.print(f"nested fits (χ² on this fit's objective; freeing a parameter never raises it): {steps}",
+                      highlight=False)
+    if result.chaotic_hz:
+        freqs = ", ".join(f"{f / 1e3:g}" for f in result.chaotic_hz)
+        console.print(f"left out: {freqs} kHz, where the model's own speed scatters between nearby parameter "
+                      "values by more than the measurement error (chaotic or grazing motion)", highlight=False)
 
 
 def parse_params(values: list[str]) -> list[str]:

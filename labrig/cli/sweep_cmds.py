@@ -61,8 +61,7 @@ def run_sweep(
     seed: int | None = typer.Option(None, "--seed", help="seed of the shuffled order and, on a sim bench, of its "
                                     "scatter and camera noise (the session stores it as [sim] seed) [default: "
                                     "order 0, the bench file's [sim] seed]"),
-    realtime: bool = typer.Option(False, "--realtime",
-                                  help="sim bench: run on the wall clock instead of a virtual one"),
+    realtime: bool = typer.Option(False, "--realtime", help="sim bench: run on the wall clock instead of a virtual one"),
     reposition: str = typer.Option("auto", "--reposition", help="prompt, auto (sim resets itself) or never"),
     dry_run: bool = typer.Option(False, "--dry-run", help="check and print the plan; switch nothing on"),
     sessions_dir: Path = typer.Option(Path("sessions"), "--sessions-dir", help="where session folders go"),

@@ -261,19 +261,27 @@ def _fits_table(view: SessionView) -> str:
     rows = []
     for fit in view.fits:
         s, r = fit.stored, fit.stored.result
+        rejected = r.model_form_rejected
         amp = (fmt.with_error(s.amplitude_per_volt_m * 1e12, (s.amplitude_per_volt_err_m or 0) * 1e12, 3)
                if "amplitude" in r.fitted else f"{s.nominal_amplitude_per_volt_m * 1e12:.4g} (fixed)")
-        rows.append([s.name, f"{', '.join(r.fitted)} ({curve_label(r)}; ± {r.uncertainty_note})",
-                     (fmt.with_error(r.kappa, r.kappa_err, 3), "num"),
+        kappa = fmt.with_error(r.kappa, r.kappa_err, 3)
+        if rejected:  # no precise-looking ± beside a form that does not fit
+            kappa = f"{fmt.sig(r.kappa)} (no ±: model form does not fit)"
+            if "amplitude" in r.fitted:
+                amp = f"{fmt.sig(s.amplitude_per_volt_m * 1e12)} (no ±: model form does not fit)"
+        verdict = f"; {r.verdict}" if r.p_value is not None else ""
+        rows.append([s.name, f"{', '.join(r.fitted)} ({curve_label(r)}; ± {r.uncertainty_note}{verdict})",
+                     (kappa, "num"),
                      (fmt.percent(r.kappa_ratio - 1), "num"), (amp, "num"),
                      (f"{fmt.khz(r.freq_lo_hz, 1)}–{fmt.khz(r.freq_hi_hz, 1)}", "num"),
                      (f"{r.chi2:.1f} / {r.dof}", "num"), (fmt.number(r.error_scale), "num"),
                      (str(r.evaluations), "num"), s.created_utc.strftime("%Y-%m-%d %H:%M:%S UTC")])
-    note = ('<p class="muted">Least squares of the mean speeds (weights 1/standard error² with several repeats, '
-            "equal with one). Each fit states what its ± is: a bootstrap over repeats, or the residual scatter "
-            "with one repeat (docs/model.md, “Fits”); errors are scaled by √(χ²/dof) when the model misses the "
-            "data by more than their scatter (the “error scale”). They are statistical: a model that is wrong in "
-            "kind biases the fit by more than they show.</p>")
+    note = ('<p class="muted">Least squares of the mean speeds (weights from the scatter pooled over the repeats '
+            "plus the model's own scatter with several repeats, equal with one). Each fit states what its ± is: a "
+            "profile-likelihood interval, or the residual scatter with one repeat (docs/model.md, “Fits”); errors "
+            "are scaled by √(χ²/dof) when the model misses the data by more than their scatter (the “error "
+            "scale”). They are statistical: where the goodness of fit says the model form does not fit, the fit "
+            "shows no ± at all, since a model that is wrong in kind biases the fit by more than any ± shows.</p>")
     return table(["analysis", "fitted", "κ (N·m/rad)", "κ vs nominal", "amplitude per volt (pm/V)",
                   "range (kHz)", "χ² / dof", "error scale", "model sweeps", "created"], rows,
                  table_id=f"fits-{_slug(view.session_id)}") + note
