@@ -7,12 +7,14 @@ from functools import lru_cache
 
 import numpy as np
 
-from labrig.analysis.model import RobotParams, sweep
+from labrig.analysis.model import RobotParams, sweep_details
 from labrig.bench_file import SimConfig
 
 
 class SimRobot:
     """A robot whose true speed is the model's, with its own kappa, a frequency map, gains and scatter.
+
+    The model's speed is the fast engine's with the grazing check on (`sweep_details(check_grazing=True)`).
 
     `robot` names the profile, so that a bench's per-robot gap (`[sim.robots.<name>]`) applies.
 
@@ -33,7 +35,10 @@ class SimRobot:
 
     def _model_speed_uncached(self, freq_hz: float, pzt_volts: float) -> float:
         shifted = max(self.gap.model_frequency(freq_hz), 1.0)
-        speed_m_s = float(sweep(self.true_params, np.array([shifted]), self.amplitude_per_volt * pzt_volts)[0])
+        # the grazing check (a rerun at twice the resolution, whose value is kept) costs ~3x a few ms per new drive
+        # and keeps the sim robot's speed off the rounding-dependent values of grazing frequencies
+        speed_m_s = float(sweep_details(self.true_params, np.array([shifted]), self.amplitude_per_volt * pzt_volts,
+                                        check_grazing=True).speed[0])
         gain = self.gap.speed_gain * (self.gap.backward_gain if speed_m_s < 0 else 1.0)
         return speed_m_s * 1e3 * gain
 
