@@ -35,7 +35,7 @@ import math
 import warnings
 from collections.abc import Callable, Sequence
 from concurrent.futures import Executor
-from typing import Literal
+from typing import Literal, cast
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
@@ -228,8 +228,8 @@ def steady_speeds_mm_s(params: RobotParams, amplitude_m: float, freq_hz: np.ndar
 class _Space:
     """Maps the search vector z to model parameters and back; units chosen so that steps of ~0.01 are small."""
 
-    def __init__(self, names: list[str], nominal: RobotParams, amplitude_m: float, options: FitOptions) -> None:
-        self.names, self.nominal, self.amplitude_m = names, nominal, amplitude_m
+    def __init__(self, names: Sequence[str], nominal: RobotParams, amplitude_m: float, options: FitOptions) -> None:
+        self.names, self.nominal, self.amplitude_m = list(names), nominal, amplitude_m
         # 1 % of critical damping of the stick mode: 2 * 0.01 * sqrt(kappa m R²)
         self.damping_unit = 0.02 * math.sqrt(nominal.kappa * nominal.mass * nominal.leg_length**2)
         mu_hi = min(options.mu_range[1], 0.999 / math.tan(nominal.theta0))
@@ -603,7 +603,7 @@ class _Stages:
         if self.var_meas is not None and self.scatter_dof > 0:
             scale_sq /= float(student_t.ppf(0.841344746, self.scatter_dof)) ** 2
         return FitResult(
-            fitted=names, kappa=values.get("kappa", space.nominal.kappa),
+            fitted=_check_params(names), kappa=values.get("kappa", space.nominal.kappa),
             kappa_err=get["kappa"].err if "kappa" in get else None, kappa_nominal=space.nominal.kappa,
             amplitude_m=values.get("amplitude", space.amplitude_m),
             amplitude_err_m=get["amplitude"].err if "amplitude" in get else None,
@@ -749,4 +749,4 @@ def _check_params(fit: Sequence[str]) -> list[FitParam]:
     unknown = [n for n in names if n not in FIT_PARAMS]
     if unknown or not names:
         raise AnalysisError(f"cannot fit {', '.join(unknown) or 'nothing'} — fit any of {', '.join(FIT_PARAMS)}")
-    return sorted(names, key=FIT_PARAMS.index)  # type: ignore[return-value]
+    return cast(list[FitParam], sorted(names, key=FIT_PARAMS.index))

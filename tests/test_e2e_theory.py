@@ -88,7 +88,10 @@ def test_one_repeat_fit_says_its_uncertainty_comes_from_the_residual_scatter(tmp
     assert run(["fit", str(session.path), "--param", "kappa,amplitude"]) == 0
     out = capsys.readouterr().out
     assert "residual scatter" in out and "1 repeat" in out
-    value, error = (float(v) for v in re.search(r"κ \(N·m/rad\)\s*│?\s*([\d.]+) ± ([\d.]+)", out).groups())
+    found = re.search(r"κ \(N·m/rad\)\s*│?\s*([\d.]+) (?:± ([\d.]+)|-([\d.]+)/\+([\d.]+))", out)
+    assert found is not None, out
+    value = float(found.group(1))
+    error = float(found.group(2)) if found.group(2) else max(float(found.group(3)), float(found.group(4)))
     true_kappa = 0.9 * load_robot("60deg").params.kappa
     assert abs(value - true_kappa) <= 2 * error, (value, error, true_kappa)
     assert error < 0.1 * true_kappa
@@ -100,14 +103,14 @@ def test_fit_recovers_kappa_damping_and_mu_k_together(tmp_path, capsys):
 
     The weights come from a scatter model pooled over the frequencies (analysis.fit._pooled_weights), not from
     each point's own 3-repeat variance, which let chance-agreeing points take over the fit (kappa then landed
-    near 2.5 sigma here)."""
+    near 2.5 sigma here); the errors are profile-likelihood intervals (issue 36)."""
     plan = SweepPlan(start_hz=18e3, stop_hz=45e3, step_hz=1e3, repeats=3, settle_s=0.1, record_s=0.4)
     text_gap = {"kappa_factor": 0.9, "freq_shift_hz": 0.0}
     session = _sim_session(tmp_path, "60deg", plan, **text_gap, extra="damping = 5e-6\nmu_k_factor = 1.1\n",
                            speed_gain=1.0)
     assert run(["fit", str(session.path), "--param", "kappa,damping,mu_k"]) == 0
     out = capsys.readouterr().out
-    assert "bootstrap over 3 repeats" in out and "correlation" in out
+    assert "profile likelihood" in out and "correlation" in out and "scan check" in out
     from labrig.report.session_fit import load_fits
 
     result = load_fits(session)[-1][0].result
