@@ -27,6 +27,7 @@ from labrig.cli.common import (
     seconds,
     visa_library,
     volts,
+    warn_doubts,
 )
 from labrig.errors import ConfigError
 from labrig.units import format_hz
@@ -61,7 +62,8 @@ def run_sweep(
     seed: int | None = typer.Option(None, "--seed", help="seed of the shuffled order and, on a sim bench, of its "
                                     "scatter and camera noise (the session stores it as [sim] seed) [default: "
                                     "order 0, the bench file's [sim] seed]"),
-    realtime: bool = typer.Option(False, "--realtime", help="sim bench: run on the wall clock instead of a virtual one"),
+    realtime: bool = typer.Option(False, "--realtime",
+                                  help="sim bench: run on the wall clock instead of a virtual one"),
     reposition: str = typer.Option("auto", "--reposition", help="prompt, auto (sim resets itself) or never"),
     dry_run: bool = typer.Option(False, "--dry-run", help="check and print the plan; switch nothing on"),
     sessions_dir: Path = typer.Option(Path("sessions"), "--sessions-dir", help="where session folders go"),
@@ -81,6 +83,7 @@ def run_sweep(
     if reposition not in REPOSITION:
         raise ConfigError(f"--reposition {reposition!r} is not known", f"use one of {', '.join(REPOSITION)}")
     profile = load_robot(robot, overrides)
+    warn_doubts(profile.params)
     config = seeded_bench(load_bench(bench), seed)
     library_path = visa_library(library)
     plan = _plan(start=hz(start, "--start"), stop=hz(stop, "--stop"), step=hz(step, "--step"),

@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import typer
+from rich.markup import escape
 
 from labrig.analysis.errors import AnalysisError
 from labrig.cli.common import console, err_console
@@ -19,17 +20,16 @@ if TYPE_CHECKING:  # the tracker (cv2, numba) loads when a video is tracked, so 
     from labrig.analysis.tracking import TrackOptions, TrackSummary
 
 
-def _numbers(text: str | None, count: int, option: str, example: str) -> tuple[float, ...] | None:
+def _numbers(text: str, count: int, option: str, example: str) -> tuple[float, ...]:
     """Parse "a,b[,c...]" with exactly `count` numbers, or raise a one-line LabrigError."""
-    if text is None:
-        return None
     parts = [p.strip() for p in text.split(",")]
     try:
         values = tuple(float(p) for p in parts)
     except ValueError:
         values = ()
     if len(values) != count or not all(math.isfinite(v) for v in values):
-        raise LabrigError(f"cannot read {option} {text!r}", f"give {count} comma-separated numbers, e.g. {option} {example}")
+        raise LabrigError(f"cannot read {option} {text!r}",
+                          f"give {count} comma-separated numbers, e.g. {option} {example}")
     return values
 
 
@@ -60,9 +60,9 @@ def _options(px_per_mm: float | None, fps: float | None, forward: str, seed: str
              window: str | None, method: str, dot_radius: float | None, dark: bool,
              calibration: Calibration | None = None, camera_height_mm: float | None = None,
              dot_height_mm: float = 0.0) -> TrackOptions:
-    seed_xy = _numbers(seed, 2, "--seed", "640,360")
-    roi_box = _numbers(roi, 4, "--roi", "400,200,480,320")
-    span = _numbers(window, 2, "--window", "0.5,2.5")
+    seed_xy = None if seed is None else _numbers(seed, 2, "--seed", "640,360")
+    roi_box = None if roi is None else _numbers(roi, 4, "--roi", "400,200,480,320")
+    span = None if window is None else _numbers(window, 2, "--window", "0.5,2.5")
     from pydantic import ValidationError
 
     from labrig.analysis.tracking import TrackOptions
@@ -74,7 +74,25 @@ def _options(px_per_mm: float | None, fps: float | None, forward: str, seed: str
                             polarity="dark" if dark else "bright", calibration=calibration,
                             camera_height_mm=camera_height_mm, dot_height_mm=dot_height_mm)
     except ValidationError as exc:
-        raise LabrigError(f"invalid {one_line(exc)}", "see `labrig track --help`") from None
+        if any(error["loc"] for error in exc.errors()):  # one option's value: name it as typed
+            problem = f"invalid {one_line(exc, _OPTION_NAMES)}"
+        else:  # a rule between options ("give px_per_mm or calibration, not both"): in the options' names
+            problem = _cli_words(one_line(exc))
+        raise LabrigError(problem, "see `labrig track --help`") from None
+
+
+#: TrackOptions' field names as `labrig track` spells them, for its validation messages.
+_OPTION_NAMES = {"px_per_mm": "--px-per-mm", "calibration": "--scale-points/--checkerboard", "fps": "--fps",
+                 "forward": "--forward", "seed": "--seed", "roi": "--roi", "window": "--window",
+                 "dot_radius_px": "--dot-radius", "camera_height_mm": "--camera-height-mm",
+                 "dot_height_mm": "--dot-height-mm", "method": "--method"}
+
+
+def _cli_words(message: str) -> str:
+    """A model-level message ("give px_per_mm or calibration, not both") in the options' own names."""
+    import re
+
+    return re.sub(r"(?<![-\w])(" + "|".join(_OPTION_NAMES) + r")\b", lambda m: _OPTION_NAMES[m.group(1)], message)
 
 
 def _with_se(value: float, se: float | None, unit: str) -> str:
@@ -112,7 +130,8 @@ def _one_line(summary: TrackSummary, out: Path) -> str:
 
 
 def track(
-    video: Path = typer.Argument(..., help="Video file (AVI/MP4/MKV), folder of TIFF/PNG frames, or Photron .cih/.cihx."),
+    video: Path = typer.Argument(
+        ..., help="Video file (AVI/MP4/MKV), folder of TIFF/PNG frames, or Photron .cih/.cihx."),
     px_per_mm: float | None = typer.Option(None, "--px-per-mm", help="Image scale; without it speeds are in px/s."),
     px_per_mm_se: float = typer.Option(0.0, "--px-per-mm-se", help="Standard uncertainty of --px-per-mm (same unit)."),
     fps: float | None = typer.Option(None, "--fps", help="Frame rate, overriding the file's."),
@@ -163,9 +182,13 @@ def track(
         if rejected:
             console.print(rejected, highlight=False, soft_wrap=True)
         for note in summary.warnings:
-            err_console.print(f"[yellow]warning:[/] {note}", highlight=False, soft_wrap=True)
+            err_console.print(f"[yellow]warning:[/] {escape(note)}", highlight=False, soft_wrap=True)
     if summary.frames_found == 0:
         raise AnalysisError(f"{summary.lost_reason} (trajectory written to {out})")
+    if summary.speed_mm_s is None and summary.speed_px_s is None:
+        why = "; ".join(summary.warnings) or "too few usable frames for a fit"
+        raise AnalysisError(f"no speed measured from {summary.frames_found} of {summary.frames} frames ({why}); "
+                            f"the trajectory is in {out} — check the recording, or widen --window")
 
 
 def register(app: typer.Typer) -> None:
