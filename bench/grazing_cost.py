@@ -47,9 +47,9 @@ def main() -> None:
         checked = best_time(lambda f=freqs: sweep_details(profile.params, f, amplitude, processes=1,
                                                            check_grazing=True), args.repeats)
         marked = sweep_details(profile.params, freqs, amplitude, processes=1, check_grazing=True).status == 3
-        names = ", ".join(f"{f / 1e3:g}" for f in freqs[marked]) or "none"
+        names = ", ".join(f"{f / 1e3:g} kHz" for f in freqs[marked]) or "none"
         print(f"  {label:<36} off {plain * 1e3:8.1f} ms, on {checked * 1e3:8.1f} ms: x{checked / plain:.2f}; "
-              f"grazing: {names} kHz")
+              f"grazing: {names}")
 
 
 if __name__ == "__main__":

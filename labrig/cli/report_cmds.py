@@ -91,8 +91,8 @@ def fit(
     _print_quality(result)
     if len(result.fitted) > 1 and result.correlation:
         corr = Table("", *result.fitted, title="correlation of the fitted parameters", box=None)
-        for label, row in zip(result.fitted, result.correlation):
-            corr.add_row(label, *(f"{v:+.2f}" for v in row))
+        for label, values in zip(result.fitted, result.correlation):
+            corr.add_row(label, *(f"{v:+.2f}" for v in values))
         console.print(corr)
     if result.at_search_edge:
         console.print("[yellow]warning:[/] the best kappa lies at the edge of the searched range (0.5–2 × nominal); "
