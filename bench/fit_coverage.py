@@ -11,6 +11,7 @@ nested check (κ + amplitude never above κ alone) and the time per fit. Exits 1
 is missed.
 
     python bench/fit_coverage.py [--sessions 20] [--start 20k --stop 50k --step 2k] [--repeats 3]
+    python bench/fit_coverage.py --tracking SESSION   # what filming and tracking add, on a recorded sim session
 """
 
 from __future__ import annotations
@@ -53,8 +54,31 @@ def covers(result: FitResult, name: str, truth: float, k: float = 2.0) -> bool:
     return e.value - k * e.err_lo <= truth <= e.value + k * e.err_hi
 
 
+def tracking_error(folder: str) -> int:
+    """Tracked speed against the sim robot's true speed of every step of a recorded sim session."""
+    import json
+    from pathlib import Path
+
+    root = Path(folder)
+    true = {}
+    for line in (root / "steps.jsonl").read_text().splitlines():
+        record = json.loads(line)
+        if record.get("sim_true_speed_mm_s") is not None:
+            true[(record["run"], record["freq_hz"])] = record["sim_true_speed_mm_s"]
+    speeds = pd.read_csv(root / "speeds.csv")
+    diff = np.array([row.speed_mm_s - true[(row.run, row.freq_hz)] for row in speeds.itertuples()
+                     if (row.run, row.freq_hz) in true and np.isfinite(row.speed_mm_s)])
+    if diff.size == 0:
+        print(f"{root.name}: no step with both a tracked and a true speed (not a sim session?)")
+        return 1
+    print(f"{root.name}: tracked - true speed over {diff.size} steps: rms {np.sqrt(np.mean(diff**2)):.4f} mm/s, "
+          f"max |d| {np.max(np.abs(diff)):.4f} mm/s")
+    return 0
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--tracking", metavar="SESSION", help="only print what tracking adds on a sim session")
     parser.add_argument("--sessions", type=int, default=20)
     parser.add_argument("--first-seed", type=int, default=1)
     parser.add_argument("--start", default="20k")
@@ -63,6 +87,8 @@ def main() -> int:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--volts", type=float, default=75.0)
     args = parser.parse_args()
+    if args.tracking:
+        return tracking_error(args.tracking)
     start, stop = parse_quantity(args.start, "Hz", "--start"), parse_quantity(args.stop, "Hz", "--stop")
     freqs = np.arange(start, stop + 1e-6, parse_quantity(args.step, "Hz", "--step"))
     profile = load_robot("60deg")
