@@ -103,7 +103,7 @@ def design_points(lower: np.ndarray, upper: np.ndarray, count: int, seed: int = 
 
 
 class Objective:
-    """chi²(z) = sum_i w_i (y_i - P_i(z))² on a surface, over the free coordinates `free` of a base vector."""
+    """chi²(z) = sum_i w_i (y_i - P_i(z))² of the measured speeds y against a surface P, at search vectors z."""
 
     def __init__(self, surface: Surface, measured: np.ndarray, weights: np.ndarray) -> None:
         self.surface, self.measured, self.weights = surface, measured, weights
@@ -190,7 +190,3 @@ def hessian(f: Callable[[np.ndarray], float], z: np.ndarray, steps: np.ndarray) 
                 h[i, j] = h[j, i] = (f(z + ei + ej) - f(z + ei - ej) - f(z - ei + ej) + f(z - ei - ej)) / (
                     4 * steps[i] * steps[j])
     return h
-
-
-def finite_or_nan(value: float | None) -> float:
-    return math.nan if value is None or not math.isfinite(value) else float(value)
