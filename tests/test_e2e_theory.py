@@ -110,7 +110,8 @@ def test_fit_recovers_kappa_damping_and_mu_k_together(tmp_path, capsys):
                            speed_gain=1.0)
     assert run(["fit", str(session.path), "--param", "kappa,damping,mu_k"]) == 0
     out = capsys.readouterr().out
-    assert "profile likelihood" in out and "correlation" in out and "scan check" in out
+    words = " ".join(out.split())  # the console wraps long lines
+    assert "profile likelihood" in words and "correlation" in words and "scan check" in words
     from labrig.report.session_fit import load_fits
 
     result = load_fits(session)[-1][0].result
