@@ -14,7 +14,8 @@ Method (weighted least squares; docs/model.md "Fits" gives the reasons and the c
   frequency's speeds (`labrig.analysis.fit_surface`), and minimises chi² on it globally over the box. The model's
   scatter about the surface at each frequency (chaotic and grazing frequencies jump between nearby parameter
   values) is the model's own prediction variance and is added to the measurement variance (the largest seen
-  over the stages; a frequency where it exceeds the measurement error is left out, CHAOS_RATIO). A stage's
+  over the stages; a frequency where it exceeds the measurement error is left out, CHAOS_RATIO, at most half
+  of them). A stage's
   surface adds only terms that vanish at the smaller fit's value of the new parameter, its weights are never
   larger, and it starts from the smaller fit's optimum, so freeing a parameter can never raise chi²; the boxes
   move and grow until the optimum and its intervals lie inside.
@@ -409,7 +410,13 @@ class _Stages:
         if self.var_meas is None:
             return np.ones(var_model.size)
         weights = 1.0 / (self.var_meas + var_model)
-        return np.where(var_model > CHAOS_RATIO**2 * self.var_meas, 0.0, weights)
+        ratio = var_model / self.var_meas
+        chaotic = ratio > CHAOS_RATIO**2
+        most = weights.size // 2  # never more than half of the points: past that the model itself is in doubt
+        if chaotic.sum() > most:
+            chaotic = np.zeros(weights.size, dtype=bool)
+            chaotic[np.argsort(ratio)[::-1][:most]] = True
+        return np.where(chaotic, 0.0, weights)
 
     @staticmethod
     def _profile(objective: Objective, z: np.ndarray, j: int, value: float, free: list[int], lower: np.ndarray,
