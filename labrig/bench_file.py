@@ -25,7 +25,7 @@ from labrig.errors import ConfigError
 from labrig.validation import one_line
 
 #: Built-in bench names, shipped in `labrig/bench_files/<name>.toml`.
-BUILTIN_BENCHES = ("sim",)
+BUILTIN_BENCHES = ("sim", "sim-exact")
 SIM_RESOURCE = "sim"
 #: `scheme:` at the start of a camera source (two letters at least, so a Windows drive letter `C:` stays a path).
 URL_SCHEME = re.compile(r"[A-Za-z][A-Za-z0-9+.-]+:")
