@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
 from rich.table import Table
@@ -12,7 +13,10 @@ from labrig.cli.cluster_cmds import scheduler_file_option, scheduler_option
 from labrig.cli.common import SESSION_HELP, SESSIONS_DIR_HELP, console, hz, on_interrupt
 from labrig.errors import LabrigError
 
-FIT_PARAMS = ("kappa", "amplitude", "damping", "mu_k", "mu_s")
+if TYPE_CHECKING:
+    from labrig.analysis.fit import FitParam
+
+FIT_PARAMS: tuple[FitParam, ...] = ("kappa", "amplitude", "damping", "mu_k", "mu_s")
 
 
 def report(
@@ -188,7 +192,7 @@ def _print_checks(result) -> None:  # noqa: ANN001
                       "values by more than the measurement error (chaotic or grazing motion)", highlight=False)
 
 
-def parse_params(values: list[str]) -> list[str]:
+def parse_params(values: list[str]) -> list[FitParam]:
     """`--param kappa --param amplitude` or `--param kappa,amplitude` → ['kappa', 'amplitude']."""
     names = [part.strip().lower() for value in values for part in value.split(",") if part.strip()]
     unknown = [n for n in names if n not in FIT_PARAMS]
@@ -196,7 +200,7 @@ def parse_params(values: list[str]) -> list[str]:
         raise LabrigError(f"cannot fit {', '.join(unknown)}", f"use --param with any of {', '.join(FIT_PARAMS)}")
     if not names:
         raise LabrigError("--param names nothing to fit", f"use --param with any of {', '.join(FIT_PARAMS)}")
-    return sorted(dict.fromkeys(names), key=FIT_PARAMS.index)
+    return [param for param in FIT_PARAMS if param in names]  # the canonical order
 
 
 def parse_range(text: str) -> tuple[float, float]:
