@@ -66,6 +66,8 @@ class TrackSummary(BaseModel):
     speed_se_bias_mm_s: float | None = None
     speed_se_calibration_mm_s: float | None = None
     bias_floor_px: float | None = None
+    frames_missing: list[int] = []  # frame numbers absent from the recording (at most MISSING_LISTED listed)
+    frames_missing_count: int = 0
 
 
 @dataclass
@@ -107,7 +109,6 @@ def analyze_video(path: str | Path, options: TrackOptions | None = None,
     """Track the dot through the video at `path` and summarise its motion; see the module docstring."""
     options = options or TrackOptions()
     path = Path(path)
-    tracker = DotTracker(options)
     frames: list[int] = []
     times: list[float] = []
     want_heading = options.forward == "auto"
@@ -116,6 +117,7 @@ def analyze_video(path: str | Path, options: TrackOptions | None = None,
     decode_problem: str | None = None
     with open_video(path, fps=options.fps) as source, ReadAhead(source, _read_ahead_depth(source)) as decoded:
         total = source.frame_count
+        tracker = DotTracker(options, lossy=source.lossy)
         try:
             for index, t_s, frame in decoded:
                 if first_frame is None:
@@ -127,13 +129,18 @@ def analyze_video(path: str | Path, options: TrackOptions | None = None,
                 frames.append(index)
                 times.append(t_s)
                 if progress is not None:
-                    progress(index + 1, total)
+                    progress(len(frames), total)
         except VideoError as exc:
             if not frames:
                 raise
             decode_problem = str(exc)
         fps, timestamps_from, lossy = source.fps, source.timestamps_from, source.lossy
         source_warnings = list(source.warnings)
+        missing, missing_count = list(source.missing_frames), source.missing_count
+    if missing_count:
+        shown = ", ".join(str(n) for n in missing[:8]) + (", ..." if missing_count > 8 else "")
+        source_warnings.append(f"{missing_count} frame(s) missing from the recording (frame numbers {shown}); "
+                               f"the others are timed by {timestamps_from}")
 
     calibration = options.resolved_calibration()
     fixes = tracker.fixes()
@@ -144,9 +151,8 @@ def analyze_video(path: str | Path, options: TrackOptions | None = None,
         x_mm, y_mm = calibration.to_mm(x_px, y_px)
     else:
         x_mm = y_mm = np.full(len(x_px), np.nan)
-    found = fixes.found
-    columns = {"frame": np.array(frames, dtype=np.int64), "t_s": np.array(times), "x_px": x_px, "y_px": y_px,
-               "x_mm": x_mm, "y_mm": y_mm, "found": found, "quality": fixes.quality}
+    columns: Columns = {"frame": np.array(frames, dtype=np.int64), "t_s": np.array(times), "x_px": x_px,
+                        "y_px": y_px, "x_mm": x_mm, "y_mm": y_mm, "found": fixes.found, "quality": fixes.quality}
     track = pd.DataFrame({**columns, "status": status, "flags": flags})
     columns["masked"] = masked
     warnings = source_warnings + tracker.notes + _lost_warnings(status, tracker.reacquisitions)
@@ -157,6 +163,7 @@ def analyze_video(path: str | Path, options: TrackOptions | None = None,
     frame_size = None if first_frame is None else (first_frame.shape[1], first_frame.shape[0])
     summary = _summarize(path, options, columns, status, fps, timestamps_from, calibration, forward_deg,
                          forward_from, tracker, decode_problem, warnings, frame_size, BIAS_FLOOR_PX[lossy])
+    summary = summary.model_copy(update={"frames_missing": missing, "frames_missing_count": missing_count})
     return VideoAnalysis(track=track, summary=summary, status=status, first_frame=first_frame)
 
 
@@ -185,7 +192,7 @@ def _forward_axis(options: TrackOptions, track: pd.DataFrame, heading_frame: tup
     x, y = (found["x_mm"], found["y_mm"]) if calibration is not None else (found["x_px"], found["y_px"])
     warnings = []
     if axis is None:
-        axis = kinematics.principal_axis_deg(x, y)
+        axis = kinematics.principal_axis_deg(np.asarray(x, float), np.asarray(y, float))
         origin = "auto (direction of motion)"
         warnings.append("forward 'auto': no elongated body found around the dot; using the direction of motion")
     if axis is None:
@@ -223,7 +230,9 @@ def _lost_reason(status: list[str], track: Columns, decode_problem: str | None,
     last_found = int(np.flatnonzero(found)[-1])
     tail = status[last_found + 1:]
     x, y = track["x_px"], track["y_px"]
-    step = float(np.nanmedian(np.hypot(np.diff(x), np.diff(y)))) if found.sum() > 1 else 0.0
+    steps = np.hypot(np.diff(x), np.diff(y))
+    steps = steps[np.isfinite(steps)]  # none when no two found frames are consecutive
+    step = float(np.median(steps)) if steps.size else 0.0
     margin = 3.0 * (dot_radius_px or 8.0) + 3.0 * (step if math.isfinite(step) else 0.0)
     exited = AT_EDGE in status[last_found + 1:last_found + 4] or _near_border(track, last_found, frame_size, margin)
     if tail and all(s in (AT_EDGE, NOT_FOUND) for s in tail) and exited:
@@ -255,8 +264,8 @@ def _summarize(path: Path, options: TrackOptions, track: Columns, status: list[s
             image_forward = calibration.image_angle_deg(*middle, forward_deg)
         # Without a scale there is no mm/s threshold for "stationary"; only the 3 SE test applies.
         stationary_px_s = options.stationary_mm_s * calibration.px_per_mm_at(*middle) if calibration else 0.0
-        px = kinematics.summarize_motion(frame, t, track["x_px"], track["y_px"], image_forward, options.window,
-                                         stationary_px_s, bias_floor_px, 1.0)
+        px = kinematics.summarize_motion(frame, t, track["x_px"], track["y_px"], forward_deg if image_forward is None
+                                         else image_forward, options.window, stationary_px_s, bias_floor_px, 1.0)
     if calibration is None:
         warnings.append("no calibration: mm columns and mm/s figures are empty — give px_per_mm")
     if options.window is not None and px is not None and px.points < 3:
@@ -269,7 +278,7 @@ def _summarize(path: Path, options: TrackOptions, track: Columns, status: list[s
         paper_speed_mm_s=_finite(mm.paper_speed if mm else None),
         path_length_mm=_finite(mm.path_length if mm else None),
         speed_px_s=_finite(px.speed if px else None), speed_se_px_s=_finite(px.speed_se if px else None),
-        direction=(mm or px).direction if (mm or px) else None,
+        direction=mm.direction if mm else (px.direction if px else None),
         forward_deg=None if forward_deg is None else round(forward_deg, 3), forward_from=forward_from,
         calibration=calibration.source if calibration else None,
         dot_radius_px=None if tracker.dot_radius_px is None else round(tracker.dot_radius_px, 3),

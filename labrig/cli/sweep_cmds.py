@@ -30,6 +30,7 @@ from labrig.cli.common import (
     warn_doubts,
 )
 from labrig.errors import ConfigError
+from labrig.terminal_text import shown
 from labrig.units import format_hz
 from labrig.validation import one_line
 
@@ -63,7 +64,9 @@ def run_sweep(
     order: str = typer.Option("ascending", "--order", help="ascending, descending, shuffled or alternating"),
     settle: str = typer.Option("0.5s", "--settle", help="time with the drive on before recording"),
     record: str = typer.Option("1s", "--record", help="recording time per step"),
-    seed: int = typer.Option(0, "--seed", help="seed of the shuffled order (and of the adaptive planner's ties)"),
+    seed: int | None = typer.Option(None, "--seed", help="seed of the shuffled order and, on a sim bench, of its "
+                                    "scatter and camera noise (the session stores it as [sim] seed) [default: "
+                                    "order 0, the bench file's [sim] seed]"),
     adaptive: bool = typer.Option(False, "--adaptive", help="a coarse pass, then steps added where the data call "
                                   "for them: peaks, reversals, unresolved features (docs/sweeps.md)"),
     budget: int = typer.Option(45, "--budget", help="--adaptive: most frequencies per repeat, coarse pass included"),
@@ -90,13 +93,13 @@ def run_sweep(
     mode = _reposition(reposition)
     profile = load_robot(robot, overrides)
     warn_doubts(profile.params)
-    config = load_bench(bench)
+    config = seeded_bench(load_bench(bench), seed)
     library_path = visa_library(library)
     adaptive_settings = _adaptive(budget, hz(min_step, "--min-step"), batch) if adaptive else None
     step_text = step or ("4k" if adaptive else "1k")
     plan = _plan(start=hz(start, "--start"), stop=hz(stop, "--stop"), step=hz(step_text, "--step"),
                  volts=volts(volts_text, "--volts"), repeats=repeats, order=order, settle=seconds(settle, "--settle"),
-                 record=seconds(record, "--record"), seed=seed, adaptive=adaptive_settings)
+                 record=seconds(record, "--record"), seed=0 if seed is None else seed, adaptive=adaptive_settings)
     check_pzt_volts(config, plan.volts)
     _check_sessions_dir(sessions_dir)
     dry = estimate(config, plan, sessions_dir)
@@ -154,6 +157,14 @@ def resume(
 
     _run(session, realtime=realtime, reposition=mode, visa_library=library_path,
          live=reserve(live, host, port), ask_gain=live and not yes)
+
+
+def seeded_bench(config: BenchConfig, seed: int | None) -> BenchConfig:
+    """The bench with `--seed` as its sim robot's and camera's seed (sessions that differ only in their noise);
+    unchanged without a seed or on a real bench (there it seeds only the shuffled order)."""
+    if seed is None or config.sim is None:
+        return config
+    return config.model_copy(update={"sim": config.sim.model_copy(update={"seed": seed})})
 
 
 def _plan(*, start: float, stop: float, step: float, volts: float, repeats: int, order: str, settle: float,
@@ -322,10 +333,10 @@ def _report(session: Session, bus: EventBus, outcome: BaseException | None) -> N
         _say(f"[yellow]interrupted ({how})[/]: finish with: labrig resume {session.path}")
         code = 130
     elif isinstance(outcome, USER_ERRORS):
-        _say(f"[bold red]error:[/] {escape(str(outcome))}", err=True)
+        _say(f"[bold red]error:[/] {shown(str(outcome))}", err=True)
         code = 2
     elif isinstance(outcome, OSError) and outcome.errno == errno.ENOSPC:
-        _say(f"[bold red]error:[/] the disk is full ({escape(str(outcome.filename or outcome))}) — free some "
+        _say(f"[bold red]error:[/] the disk is full ({shown(str(outcome.filename or outcome))}) — free some "
              f"space, then run labrig resume {session.path} (recorded steps are kept)", err=True)
         code = 2
     else:
