@@ -179,8 +179,8 @@ class AdaptiveSource:
 
 
 def kappa_guess(params: object, amplitude_m: float) -> ModelGuessFactory:
-    """The model-guided rule's predictor: the model with kappa fitted (cheaply: a coarse kappa grid, no bootstrap
-    refinement beyond the minimum) to the curve so far; None if the fit fails."""
+    """The model-guided rule's predictor: the model with kappa fitted (cheaply: 15 model evaluations in the first
+    stage) to the curve so far; None if the fit fails."""
     from labrig.analysis.errors import AnalysisError
     from labrig.analysis.fit import FitOptions, fit_speed_curve, model_speeds_mm_s
     from labrig.analysis.model import RobotParams
@@ -189,8 +189,7 @@ def kappa_guess(params: object, amplitude_m: float) -> ModelGuessFactory:
 
     def factory(curve: SpeedCurve) -> Callable[[np.ndarray], np.ndarray] | None:
         try:
-            result = fit_speed_curve(curve, nominal, amplitude_m, fit=("kappa",),
-                                     options=FitOptions(grid_points=15, bootstrap=20))
+            result = fit_speed_curve(curve, nominal, amplitude_m, fit=("kappa",), options=FitOptions(design_points=15))
         except (AnalysisError, ValueError, FloatingPointError) as exc:
             log.warning("model-guided rule skipped: the kappa fit failed (%s)", exc)
             return None
