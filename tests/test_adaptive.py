@@ -215,3 +215,24 @@ def test_live_page_and_report_show_the_points_where_they_were_placed(uninterrupt
     assert state["peaks"]["forward_peak"]["freq_hz"] > 29e3 and state["plan"]["adaptive"]["budget"] == 7
     html = build_report([Session.open(uninterrupted)], out=tmp_path / "report.html").read_text()
     assert "Peak estimates between grid points" in html and "frequencies placed by rule: coarse 3" in html
+
+
+def test_the_model_guided_rule_fits_kappa_and_places_a_point() -> None:
+    """The kappa fit behind the "model" rule runs with the fit's current options (a failure would only be logged)."""
+    from labrig.adaptive_plan import kappa_guess
+    from labrig.analysis.fit import model_speeds_mm_s
+
+    profile = load_robot("60deg")
+    amplitude = profile.amplitude_for(75.0)
+    truth = profile.params.model_copy(update={"kappa": profile.params.kappa * 0.8})
+    freqs = np.arange(20e3, 50e3 + 1, 2e3)
+    speeds = model_speeds_mm_s(truth, amplitude, freqs)
+    rng = np.random.default_rng(0)
+    table = pd.DataFrame([{"run": r, "freq_hz": f, "speed_mm_s": v + 0.2 * rng.standard_normal()}
+                          for r in (1, 2) for f, v in zip(freqs, speeds, strict=True)])
+    curve = aggregate_repeats(table)
+    predictor = kappa_guess(profile.params, amplitude)(curve)
+    assert predictor is not None
+    chosen = next_round(AdaptiveSettings(budget=40, batch=8), 20e3, 50e3, list(freqs), curve, 1,
+                        model=kappa_guess(profile.params, amplitude))
+    assert "model" in {p.rule for p in chosen}
