@@ -147,10 +147,24 @@ def test_ffmpeg_lines_do_not_leak_before_labrigs_own(tmp_path: Path) -> None:
 
 # ---- item 5: a Ctrl-C line for the long commands ------------------------------------------------------------------
 def test_ctrl_c_on_predict_says_what_was_kept_within_seconds(tmp_path: Path) -> None:
+    import threading
+
     proc = subprocess.Popen(labrig_cmd("predict", "--robot", "60deg", "--step", "10", "--out",
                                        str(tmp_path / "p.csv")),
                             cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             start_new_session=True)
+    said_at: list[float] = []
+    lines: list[str] = []
+
+    def read_stderr() -> None:
+        assert proc.stderr is not None
+        for line in proc.stderr:
+            lines.append(line)
+            if line.startswith("interrupted:"):
+                said_at.append(time.monotonic())
+
+    reader = threading.Thread(target=read_stderr, daemon=True)
+    reader.start()
     try:
         watched = psutil.Process(proc.pid)
         deadline = time.monotonic() + 240
@@ -164,15 +178,18 @@ def test_ctrl_c_on_predict_says_what_was_kept_within_seconds(tmp_path: Path) -> 
         assert proc.poll() is None, "predict ended before it could be interrupted"
         sent = time.monotonic()
         proc.send_signal(signal.SIGINT)
-        _out, err = proc.communicate(timeout=60)
+        proc.wait(timeout=120)
         took = time.monotonic() - sent
+        reader.join(timeout=10)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
+    err = "".join(lines)
     assert proc.returncode == 130
     assert "interrupted: predict stopped; nothing was written" in err
     assert "Traceback" not in err
-    assert took < 15, f"{took:.1f} s to stop"
+    assert said_at and said_at[0] - sent < 5, "the Ctrl-C line must come at once, not after the running chunks"
+    assert took < 60, f"{took:.1f} s to stop"  # the running chunks (at most CHUNK_SIZE frequencies each) finish
     assert not (tmp_path / "p.csv").exists()
 
 
