@@ -5,6 +5,8 @@
 `--scheduler-file` joins one described by a file (`dask scheduler --scheduler-file`, dask-jobqueue). Every choice
 yields a `concurrent.futures.Executor`, so the jobs never know which one they got. Dask is imported only when a
 cluster is asked for.
+Every local process pool is `spawn_pool`'s (re-exported here from `labrig.analysis.pools`, the lowest layer that
+needs one: the model's reference sweeps build theirs with it too).
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
+from labrig.analysis.pools import spawn_pool
 from labrig.errors import ConfigError, LabrigError
 
 SCHEDULER_HELP = ("where heavy work runs: local (this machine, as without a cluster), local:N (a Dask LocalCluster "
@@ -137,19 +140,6 @@ def open_executor(where: Where, local: Callable[[], Executor | None] = lambda: N
         return
     with _client(where) as client:
         yield client.get_executor()
-
-
-def spawn_pool(processes: int, initializer: Callable[..., None] | None = None,
-               initargs: tuple = ()) -> Executor:
-    """A process pool of `processes` spawned workers: every local pool of labrig is one of these.
-
-    "spawn", not fork: a forked child of a process whose OpenMP/BLAS/OpenCV threads already ran can deadlock.
-    """
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
-
-    return ProcessPoolExecutor(max_workers=processes, mp_context=multiprocessing.get_context("spawn"),
-                               initializer=initializer, initargs=initargs)
 
 
 def local_pool(processes: int) -> Callable[[], Executor | None]:

@@ -1,12 +1,37 @@
-"""Shared fixtures: a 33220A emulator on a loopback SCPI socket, and an expected-protocol fake resource."""
+"""Shared fixtures: a 33220A emulator on a loopback SCPI socket, and an expected-protocol fake resource.
+
+The suite runs in parallel (README: `pytest -n 2 --dist loadgroup`), so every test must be safe next to any other
+test running at the same time in another process. The rules:
+
+- Ports: bind port 0 on 127.0.0.1 and read the port back (`SCPIServer`, LocalCluster and the live server do);
+  never a fixed port, except a port a test expects to be refused and never listens on.
+- Files: write only under `tmp_path` / `tmp_path_factory` (or a `tempfile` folder the test removes); never the
+  working directory, ./sessions, the home folder or the repository. A test that needs a default relative path
+  `monkeypatch.chdir(tmp_path)` first.
+- Global state: change process state (environment, signal handlers, cwd, module attributes) only through
+  `monkeypatch`, so it is undone after the test; a worker runs many tests in one process.
+- Waiting: wait on an event, a condition or a poll with a deadline, not a fixed sleep sized for an idle machine;
+  the two workers share the cores with each other (and CI with other jobs).
+- Shared expensive fixtures (sim sessions, rendered videos) are session-scoped and read-only; a test that must
+  change one copies it to its `tmp_path` first. Session scope is per worker: each worker builds its own.
+- Tests that must share one process (one server, one browser, order-dependent) carry the same
+  `@pytest.mark.xdist_group("name")`; `--dist loadgroup` runs a group on one worker.
+- A test that takes more than a few seconds is `@pytest.mark.slow` (the quick command `-m "not slow"` skips it);
+  it still runs in the full suite.
+- numba's model cache is warmed once per run, before the workers start (`pytest_configure` below).
+"""
 
 from __future__ import annotations
 
+import fcntl
+import os
 import signal
 import subprocess
 import sys
+import tempfile
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from pathlib import Path
 
 import pytest
 
@@ -28,8 +53,20 @@ def pytest_configure(config: pytest.Config) -> None:
     here in the fraction of time with N < 0: 2.2e-16 at one of 50 frequencies). Tests compare local runs with runs
     in worker processes, which load the cache, bit for bit; with the cache warm, every process runs the same cached
     code. A no-op when the cache is current.
+
+    Once per run: under pytest-xdist only the controller warms it (its pytest_configure runs before the workers
+    start; a worker has `workerinput`), and a file lock makes concurrent runs on one machine take turns instead of
+    compiling the same kernels side by side.
     """
-    subprocess.run([sys.executable, "-c", _WARM_MODEL_CACHE], check=False, capture_output=True)
+    if hasattr(config, "workerinput"):
+        return
+    lock = Path(tempfile.gettempdir()) / f"labrig-numba-warm-{os.getuid()}.lock"
+    with open(lock, "a") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            subprocess.run([sys.executable, "-c", _WARM_MODEL_CACHE], check=False, capture_output=True)
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
 
 
 # A run started in the background of a non-interactive shell inherits SIGINT ignored, and then neither Ctrl-C

@@ -8,10 +8,9 @@ worker processes too. Both return the same `SweepResult`.
 from __future__ import annotations
 
 import math
-import multiprocessing
 import os
 from collections.abc import Callable, Sequence
-from concurrent.futures import Executor, ProcessPoolExecutor, ThreadPoolExecutor, as_completed
+from concurrent.futures import Executor, ThreadPoolExecutor, as_completed
 from dataclasses import dataclass
 from functools import partial
 from typing import TYPE_CHECKING
@@ -34,6 +33,7 @@ from labrig.analysis.model.fast_laws import LAW_CODES
 from labrig.analysis.model.laws import NORMAL_MODES, unknown_law
 from labrig.analysis.model.params import RobotParams
 from labrig.analysis.model.resonances import resonances
+from labrig.analysis.pools import spawn_pool
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -218,11 +218,6 @@ def _balanced_chunks(n: int, size: int) -> list[np.ndarray]:
     return [np.arange(k, n, count) for k in range(count)]
 
 
-def _pool(processes: int) -> ProcessPoolExecutor:
-    # "spawn": a forked child of a process whose OpenMP/BLAS/OpenCV threads already ran can deadlock.
-    return ProcessPoolExecutor(processes, mp_context=multiprocessing.get_context("spawn"))
-
-
 def _resolve_processes(processes: int | None, count: int) -> int:
     if processes is None:
         return default_processes() if count >= POOL_THRESHOLD else 1
@@ -245,7 +240,7 @@ def run_chunks(work: Callable[[np.ndarray], np.ndarray], items: np.ndarray, widt
     if executor is None and processes > 1 and len(chunks) > 1:
         workers = min(processes, len(chunks))
         if not threads:
-            with _pool(workers) as pool:
+            with spawn_pool(workers) as pool:
                 return run_chunks(work, items, width, chunk, pool, 1, progress)
         pool = ThreadPoolExecutor(workers, thread_name_prefix="labrig-sweep")
         try:
