@@ -106,6 +106,21 @@ def test_truncated_manifest_is_restored_from_its_copy(copy, capsys):
     assert list(copy.glob("session.json.damaged-*"))  # the damaged file is kept, not deleted
 
 
+@pytest.mark.parametrize("text", ["freq_hz,oops\n1,2\n", "\x00\x01 not csv \x00\n\"unterminated\n"])
+def test_damaged_steady_predictions_are_found_and_moved_aside(copy, capsys, text):
+    """`predictions-steady.csv` (derived, opt-in) is known to `sessions check`: damaged, it is moved aside (kept)."""
+    (copy / "predictions-steady.csv").write_text(text, encoding="utf-8")
+    assert run(["sessions", "check", str(copy)]) == 2
+    out = capsys.readouterr().out
+    assert "predictions-steady.csv" in out and "--steady computes it again" in out
+    assert (copy / "predictions-steady.csv").exists()  # only --repair moves it
+    assert run(["sessions", "check", str(copy), "--repair"]) == 0
+    assert not (copy / "predictions-steady.csv").exists()
+    kept = list(copy.glob("predictions-steady.csv.damaged-*"))
+    assert len(kept) == 1 and kept[0].read_text(encoding="utf-8") == text
+    assert check_session(copy) == []
+
+
 def test_check_of_an_intact_session_says_so(copy, capsys):
     assert run(["sessions", "check", str(copy)]) == 0
     assert "is intact" in capsys.readouterr().out

@@ -135,8 +135,12 @@ def test_an_inconsistent_law_is_rejected_when_it_is_defined(change: dict, messag
 
 
 def test_the_cli_offers_every_law_and_names_them_in_its_errors() -> None:
-    from labrig.cli.model_cmds import _NORMALS
+    from labrig.cli.model_options import NORMAL_HELP, check_normal
+    from labrig.errors import LabrigError
 
-    assert _NORMALS == NORMAL_MODES
+    assert [check_normal(name) for name in NORMAL_MODES] == list(NORMAL_MODES)  # the CLI's list is laws.LAWS
+    assert all(name in NORMAL_HELP for name in NORMAL_MODES)
+    with pytest.raises(LabrigError, match="use signed, abs or unilateral"):
+        check_normal("bilateral")
     with pytest.raises(AnalysisError, match="unknown normal-force mode 'bilateral' — use 'signed', 'abs' or"):
         ReferenceIntegrator(ROBOT_60, Drive.from_hz(1e-8, 35e3), 1e-4, "bilateral")

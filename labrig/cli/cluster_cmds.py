@@ -8,24 +8,16 @@ from pathlib import Path
 import typer
 
 from labrig.cli.common import console, hz, seconds, volts
+from labrig.cli.model_options import NORMAL_HELP, check_normal, frequency_grid, scheduler_file_option, scheduler_option
 from labrig.errors import ConfigError
-from labrig.executor import SCHEDULER_FILE_HELP, SCHEDULER_HELP
+
+__all__ = ["register", "scheduler_file_option", "scheduler_option", "study"]
 
 ROBOT_HELP = "Built-in robot profile (60deg, 45deg) or a path to a robot TOML file."
 
 
-def scheduler_option() -> str:
-    return typer.Option("local", "--scheduler", help=SCHEDULER_HELP)
-
-
-def scheduler_file_option() -> Path | None:
-    return typer.Option(None, "--scheduler-file", help=SCHEDULER_FILE_HELP)
-
-
 def _grid(start: str, stop: str, step: str) -> list[float]:
-    from labrig.cli.model_cmds import _grid as model_grid
-
-    return [float(f) for f in model_grid(hz(start, "--start"), hz(stop, "--stop"), hz(step, "--step"))]
+    return [float(f) for f in frequency_grid(hz(start, "--start"), hz(stop, "--stop"), hz(step, "--step"))]
 
 
 def study(
@@ -37,7 +29,7 @@ def study(
     stop: str = typer.Option("100k", "--stop", help="Last frequency, e.g. 100k."),
     step: str = typer.Option("1k", "--step", help="Frequency step, e.g. 1k."),
     drive_volts: str = typer.Option("75", "--volts", help="Peak drive voltage at the PZT."),
-    normal: str = typer.Option("signed", "--normal", help="signed, abs or unilateral (see labrig predict)."),
+    normal: str = typer.Option("signed", "--normal", help=NORMAL_HELP),
     steady: bool = typer.Option(False, "--steady", help="steady-state speeds instead of the paper's 2-ms transient"),
     max_duration: str = typer.Option("100ms", "--max-duration", help="Longest run per frequency with --steady."),
     chunk: int = typer.Option(0, "--chunk", help="parameter sets per task [default: about 2000 frequency points]"),
@@ -51,11 +43,10 @@ def study(
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     from labrig.analysis.model.sweeps import default_processes
-    from labrig.cli.model_cmds import _normal as model_normal
     from labrig.executor import local_pool, open_executor, parse_scheduler
     from labrig.study import StudySpec, parse_vary, run_study, summary_path
 
-    normal = model_normal(normal)  # the one list of contact laws the CLI knows (checked against laws.LAWS)
+    normal = check_normal(normal)  # the one list of contact laws: laws.LAWS
     if chunk < 0:
         raise ConfigError(f"--chunk {chunk} is negative", "give a number of parameter sets per task, or 0")
     where = parse_scheduler(scheduler, scheduler_file)

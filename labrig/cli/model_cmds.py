@@ -12,8 +12,11 @@ import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from labrig.cli.cluster_cmds import scheduler_file_option, scheduler_option
 from labrig.cli.common import console, hz, seconds, volts
+from labrig.cli.model_options import NORMAL_HELP as _NORMAL_HELP
+from labrig.cli.model_options import check_normal as _normal
+from labrig.cli.model_options import frequency_grid as _grid
+from labrig.cli.model_options import scheduler_file_option, scheduler_option
 from labrig.errors import LabrigError
 
 if TYPE_CHECKING:  # heavy imports wait until a command runs, so --help starts fast
@@ -25,21 +28,12 @@ model_app = typer.Typer(help="Inspect the dry-friction model of a robot.", no_ar
 
 _ROBOT_HELP = "Built-in robot profile (60deg, 45deg) or a path to a robot TOML file."
 _SET_HELP = "Override a profile field, e.g. --set kappa=0.1 or --set theta0=50deg (repeatable)."
-_NORMALS = ("signed", "abs", "unilateral")
-_NORMAL_HELP = "signed (paper: bilateral contact), abs (|N| in friction) or unilateral (the tip may lift off)."
 
 
 def _robot(name: str, sets: list[str]) -> RobotProfile:
     from labrig.robot import load_robot
 
     return load_robot(name, sets)
-
-
-def _normal(value: str) -> str:
-    if value not in _NORMALS:
-        raise LabrigError(f"unknown --normal {value!r}",
-                          "use signed (the paper's law), abs (|N| friction) or unilateral (lift-off)")
-    return value
 
 
 def _output(path: Path | None, suffix: str) -> Path | None:
@@ -114,18 +108,6 @@ def info(
 
 
 # --- predict -------------------------------------------------------------------------------------------------
-def _grid(start: float, stop: float, step: float) -> np.ndarray:
-    if not (start > 0 and stop >= start and step > 0):
-        raise LabrigError(f"bad frequency range {start:g}..{stop:g} Hz step {step:g} Hz",
-                          "give 0 < --start <= --stop and --step > 0, e.g. --start 10k --stop 100k --step 1k")
-    count = int(math.floor((stop - start) / step + 1e-9)) + 1
-    if count > 2_000_000:
-        raise LabrigError(f"{count} frequencies is too many", "use a coarser --step or a narrower range")
-    import numpy as np
-
-    return start + step * np.arange(count)
-
-
 def _summary(freq_hz: np.ndarray, speed_m_s: np.ndarray, bad: str) -> list[str]:
     """Forward peak and backward band of a sweep, in words."""
     import numpy as np

@@ -9,19 +9,23 @@ from __future__ import annotations
 
 import hashlib
 import json
-import re
 from dataclasses import dataclass
 from pathlib import Path
 
 from labrig.atomic import write_text_atomic
 from labrig.errors import SessionError
-from labrig.session.manifest import SessionManifest, StepRecord, utc_now
-from labrig.session.store import JOURNAL, MANIFEST, MANIFEST_COPY, SPEEDS, Session
+from labrig.session.intact import (
+    BadLine,
+    harmful_lines,
+    manifest_problem,
+    scan_journal,
+    speeds_problem,
+)
+from labrig.session.manifest import SessionManifest, utc_now
+from labrig.session.names import JOURNAL, MANIFEST, MANIFEST_COPY, SPEEDS
+from labrig.session.store import Session
 
 QUARANTINE = "steps.quarantine.jsonl"
-#: Columns every reader of `speeds.csv` relies on.
-REQUIRED_SPEED_COLUMNS = ("run", "freq_hz", "speed_mm_s")
-_STEP_ID = re.compile(r'"step_id"\s*:\s*"([^"]+)"')
 
 
 @dataclass
@@ -32,101 +36,6 @@ class Finding:
     problem: str
     repair: str | None = None
     repaired: bool = False
-
-
-@dataclass(frozen=True)
-class BadLine:
-    number: int  # 1-based line number in steps.jsonl
-    text: str
-    step_id: str | None
-    torn: bool  # looks like a record cut short by a crash (its step is simply redone)
-    reason: str = "not a step record"  # e.g. "field step_id: 'x' is not a step id such as r01_0010000Hz"
-
-
-def fix_hint(path: Path) -> str:
-    return f"run labrig sessions check {path} --repair (raw data is kept)"
-
-
-# ---- reading without trusting -----------------------------------------------------------------------------------
-
-def scan_journal(path: Path) -> tuple[dict[str, StepRecord], list[BadLine]]:
-    """Readable records by step id, and every unreadable non-blank line."""
-    records: dict[str, StepRecord] = {}
-    bad: list[BadLine] = []
-    if not path.exists():
-        return records, bad
-    for number, line in enumerate(path.read_text(encoding="utf-8", errors="replace").splitlines(), start=1):
-        if not line.strip():
-            continue
-        try:
-            record = StepRecord.model_validate_json(line)
-        except ValueError as exc:
-            match = _STEP_ID.search(line)
-            torn = line.lstrip().startswith('{"step_id"') and not line.rstrip().endswith("}")
-            bad.append(BadLine(number, line, match.group(1) if match else None, torn, _reason(exc)))
-            continue
-        records.setdefault(record.step_id, record)
-    return records, bad
-
-
-def _reason(exc: ValueError) -> str:
-    """What is wrong with a journal line, naming the field where pydantic can."""
-    errors = getattr(exc, "errors", None)
-    if not callable(errors) or not errors():
-        return "not a step record"
-    first = errors()[0]
-    where = ".".join(str(p) for p in first.get("loc", ())) or "video"
-    return "not JSON" if first.get("type") == "json_invalid" else f"field {where}: {first.get('msg', '')}"
-
-
-def harmful_lines(bad: list[BadLine], records: dict[str, StepRecord], complete: bool) -> list[BadLine]:
-    """Lines that lose a step: garbage, or a torn record whose step was never redone in a 'complete' session."""
-    return [b for b in bad if not b.torn or (complete and b.step_id not in records)]
-
-
-def manifest_problem(folder: Path) -> str | None:
-    try:
-        SessionManifest.model_validate_json((folder / MANIFEST).read_text(encoding="utf-8"))
-    except (OSError, ValueError) as exc:
-        return str(exc).splitlines()[0]
-    return None
-
-
-def speeds_problem(path: Path) -> str | None:
-    """Why `speeds.csv` at `path` cannot be used, or None (a missing file is not judged here)."""
-    import pandas as pd
-
-    try:
-        table = pd.read_csv(path)
-    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError, OSError) as exc:
-        return f"unreadable ({type(exc).__name__})"
-    missing = [c for c in REQUIRED_SPEED_COLUMNS if c not in table.columns]
-    if missing:
-        return f"lacks column(s) {', '.join(missing)}"
-    if pd.to_numeric(table["speed_mm_s"], errors="coerce").isna().sum() > table["speed_mm_s"].isna().sum():
-        return "holds a non-numeric speed"
-    return None
-
-
-def require_intact(session: Session) -> None:
-    """Raise a one-line `SessionError` pointing at `sessions check` if the journal or `speeds.csv` is damaged."""
-    manifest = session.manifest
-    records, bad = scan_journal(session.path / JOURNAL)
-    harmful = harmful_lines(bad, records, manifest.status == "complete")
-    if harmful:
-        first = harmful[0]
-        raise SessionError(f"session {session.path.name}: {JOURNAL} is damaged, line {first.number} is unreadable "
-                           f"({JOURNAL} line {first.number}: {first.reason}; {len(harmful)} such line(s), that step "
-                           "is not counted)", fix_hint(session.path))
-    speeds = session.path / SPEEDS
-    if speeds.exists():
-        problem = speeds_problem(speeds)
-        if problem:
-            raise SessionError(f"session {session.path.name}: {SPEEDS} is damaged ({problem})",
-                               fix_hint(session.path))
-    elif manifest.status != "running" and any((session.path / "tracks").glob("*.json")):
-        raise SessionError(f"session {session.path.name}: {SPEEDS} is missing although tracks/ holds analyses",
-                           fix_hint(session.path))
 
 
 # ---- the check ----------------------------------------------------------------------------------------------------
@@ -143,6 +52,7 @@ def check_session(folder: Path, repair: bool = False) -> list[Finding]:
     findings += _check_journal(session, repair)
     findings += _check_raw_and_tracks(session)
     findings += _check_derived(session, repair)
+    findings += _check_steady_predictions(session.path, repair)
     return findings
 
 
@@ -253,6 +163,25 @@ def _check_derived(session: Session, repair: bool) -> list[Finding]:
             finding.repaired = True
         findings.append(finding)
     return findings
+
+
+def _check_steady_predictions(folder: Path, repair: bool) -> list[Finding]:
+    """`predictions-steady.csv` (derived, opt-in): a damaged one is moved aside (kept) for `report --steady` to
+    compute again; a missing one is fine."""
+    from labrig.predictions import STEADY_PREDICTIONS, read_steady_predictions
+
+    try:
+        read_steady_predictions(folder)
+    except SessionError as exc:
+        problem = exc.problem.replace(f"{folder / STEADY_PREDICTIONS} ", "", 1).removeprefix("is ")
+        finding = Finding(STEADY_PREDICTIONS, problem, "moved aside; labrig report SESSION --steady computes it again")
+        if repair:
+            aside = folder / f"{STEADY_PREDICTIONS}.damaged-{utc_now().strftime('%Y%m%dT%H%M%SZ')}"
+            (folder / STEADY_PREDICTIONS).replace(aside)
+            finding.repaired = True
+            finding.repair = f"moved aside as {aside.name}; labrig report SESSION --steady computes it again"
+        return [finding]
+    return []
 
 
 def _stale(session: Session, root: Path, path: Path) -> bool:

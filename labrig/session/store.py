@@ -18,14 +18,10 @@ from labrig.atomic import append_line_durable, open_nofollow, read_bytes_nofollo
 from labrig.errors import SessionError, UnsafePath
 from labrig.events import decode_nonfinite
 from labrig.session import paths
+from labrig.session.intact import require_intact
 from labrig.session.manifest import SessionManifest, Status, StepRecord, utc_now
+from labrig.session.names import JOURNAL, LOCK, MANIFEST, MANIFEST_COPY, PREDICTIONS, SPEEDS
 
-MANIFEST = "session.json"
-MANIFEST_COPY = "session.json.bak"  # a truncated session.json is restored from it (labrig sessions check)
-LOCK = ".lock"
-JOURNAL = "steps.jsonl"
-SPEEDS = "speeds.csv"
-PREDICTIONS = "predictions.csv"
 SPEED_COLUMNS = ["run", "freq_hz", "volts", "speed_mm_s", "speed_se_mm_s", "frames", "frames_found",
                  "predicted_speed_mm_s"]
 EXTRA_SPEED_COLUMNS = ["step_id", "paper_speed_mm_s", "direction", "lost_reason", "frames_rejected", "frames_masked"]
@@ -99,9 +95,8 @@ class Session:
             raise SessionError(f"{session.path} is not a labrig session (no {MANIFEST})",
                                "give a folder under sessions/ made by labrig run-sweep (see labrig sessions list)")
         session.refuse_links()
-        from labrig.session.check import require_intact
-
-        require_intact(session)  # validates the manifest; damage points at `labrig sessions check`
+        # validates the manifest; damage points at `labrig sessions check`
+        require_intact(session.path, session.manifest.status)
         return session
 
     def refuse_links(self) -> None:
