@@ -10,11 +10,14 @@ from __future__ import annotations
 
 import hashlib
 import inspect
-from collections.abc import Callable
+import threading
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 import numba
+from numba.core import event
 
 _STAMP = "labrig-sources.sha256"
 _checked: set[str] = set()
@@ -69,3 +72,35 @@ def jit(**options: Any) -> Callable[[Callable[..., Any]], Any]:
         return dispatcher
 
     return decorate
+
+
+class _FirstCompile(event.Listener):
+    """Calls `notify` once, when numba starts compiling a kernel (a cache miss; a cache load fires no event)."""
+
+    def __init__(self, notify: Callable[[str], None]) -> None:
+        self._notify = notify
+        self._lock = threading.Lock()
+        self.fired = False
+
+    def on_start(self, ev: event.Event) -> None:
+        with self._lock:
+            if self.fired:
+                return
+            self.fired = True
+        dispatcher = (ev.data or {}).get("dispatcher")
+        self._notify(getattr(getattr(dispatcher, "py_func", None), "__qualname__", "a kernel"))
+
+    def on_end(self, ev: event.Event) -> None:
+        pass
+
+
+@contextmanager
+def on_first_compile(notify: Callable[[str], None]) -> Iterator[None]:
+    """Within the block, call `notify(kernel name)` once if numba compiles anything (the cache was cold or stale),
+    so a command can say why its first run waits; nothing happens when every kernel loads from the cache."""
+    listener = _FirstCompile(notify)
+    event.register("numba:compile", listener)
+    try:
+        yield
+    finally:
+        event.unregister("numba:compile", listener)

@@ -15,8 +15,8 @@ from rich.table import Table
 from labrig.cli.common import console, hz, seconds, volts
 from labrig.cli.model_options import NORMAL_HELP as _NORMAL_HELP
 from labrig.cli.model_options import check_normal as _normal
+from labrig.cli.model_options import compile_notice, scheduler_file_option, scheduler_option
 from labrig.cli.model_options import frequency_grid as _grid
-from labrig.cli.model_options import scheduler_file_option, scheduler_option
 from labrig.errors import LabrigError
 
 if TYPE_CHECKING:  # heavy imports wait until a command runs, so --help starts fast
@@ -196,7 +196,7 @@ def predict(
     out, plot = _output(out, ".csv"), _output(plot, ".png")
     where = parse_scheduler(scheduler, scheduler_file)
     began = time.perf_counter()
-    with _progress_bar() as bar, open_executor(where) as executor:
+    with _progress_bar() as bar, open_executor(where) as executor, compile_notice():
         task = bar.add_task(f"{'steady states' if steady else 'sweeping'} {profile.name}", total=freqs.size)
         tick = lambda done: bar.update(task, completed=done)  # noqa: E731
         if steady:

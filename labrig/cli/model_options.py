@@ -4,11 +4,14 @@ one module that both `model_cmds` and `cluster_cmds` import, so neither imports 
 from __future__ import annotations
 
 import math
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import typer
 
+from labrig.cli.common import console
 from labrig.errors import LabrigError
 from labrig.executor import SCHEDULER_FILE_HELP, SCHEDULER_HELP
 
@@ -48,3 +51,16 @@ def frequency_grid(start: float, stop: float, step: float) -> np.ndarray:
     import numpy as np
 
     return start + step * np.arange(count)
+
+
+#: What the terminal says while numba compiles the model on a fresh install (or after an upgrade).
+COMPILE_NOTICE = "compiling the model's kernels (once per install; numba caches them on disk)…"
+
+
+@contextmanager
+def compile_notice() -> Iterator[None]:
+    """Within the block, print COMPILE_NOTICE once if the model's kernels are being compiled rather than loaded."""
+    from labrig.analysis._jit import on_first_compile
+
+    with on_first_compile(lambda _kernel: console.print(f"[dim]{COMPILE_NOTICE}[/]", highlight=False)):
+        yield

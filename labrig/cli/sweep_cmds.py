@@ -8,7 +8,7 @@ import socket
 import tempfile
 import threading
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, TypeVar
 
 import typer
 from rich.markup import escape
@@ -31,6 +31,8 @@ from labrig.cli.common import (
 from labrig.errors import ConfigError
 from labrig.units import format_hz
 from labrig.validation import one_line
+
+T = TypeVar("T")
 
 if TYPE_CHECKING:  # the bench, model and session modules load when a command runs, so --help starts fast
     from collections.abc import Callable
@@ -94,18 +96,51 @@ def run_sweep(
         console.print("[green]dry run: every limit checked for the whole plan; nothing was switched on[/]")
         return
     require_space(dry, sessions_dir)
-    _confirm_manual_settings(config, plan.volts, yes, live)
-    from labrig.live.link import reserve
+    from labrig.cli.model_options import compile_notice
 
-    live_socket = reserve(live, host, port)
-    with console.status("computing the model's predictions"):
-        predictions = predictions_table(profile, plan)
+    # The predictions (on a fresh install: the model's one-off compile) run on a thread while the user confirms
+    # the manual settings and the live page's port is reserved.
+    with compile_notice():
+        pending = _in_background(predictions_table, profile, plan)
+        _confirm_manual_settings(config, plan.volts, yes, live)
+        from labrig.live.link import reserve
+
+        live_socket = reserve(live, host, port)
+        with console.status("computing the model's predictions"):
+            predictions = pending()
     session = create_session(sessions_dir, robot, profile, config, plan, tracking_options(config),
                              bench_source=bench_source(bench))
     session.write_predictions(predictions)
     console.print(f"session [bold]{session.path}[/]")
     _run(session, realtime=realtime, reposition=reposition, visa_library=library_path, live=live_socket,
          ask_gain=live and not yes)
+
+
+def _in_background(work: Callable[..., T], *args: object) -> Callable[[], T]:
+    """Start `work(*args)` on a daemon thread; the returned function waits for its result (or re-raises its
+    error). A daemon thread, so a declined prompt or Ctrl-C exits at once instead of waiting for the work."""
+    done = threading.Event()
+    outcome: list[object] = []
+
+    def target() -> None:
+        try:
+            outcome.append((True, work(*args)))
+        except BaseException as exc:  # handed to the waiting caller, raised there
+            outcome.append((False, exc))
+        finally:
+            done.set()
+
+    threading.Thread(target=target, name="labrig-background", daemon=True).start()
+
+    def result() -> T:
+        while not done.wait(0.1):  # a timed wait, so Ctrl-C reaches the main thread
+            pass
+        ok, value = outcome[0]  # type: ignore[misc]
+        if not ok:
+            raise value  # type: ignore[misc]
+        return value  # type: ignore[return-value]
+
+    return result
 
 
 def resume(
