@@ -67,6 +67,7 @@ def _scene_feed(style: SceneStyle, start_px: tuple[float, float], speed_px_s: fl
     return feed
 
 
+@pytest.mark.slow
 def test_replayed_scene_frames_track_at_the_rendered_speed(tmp_path: Path) -> None:
     style = SceneStyle(width=320, height=240, px_per_mm=10.0, noise_sigma=2.0, seed=3)
     speed_mm_s = 12.0

@@ -101,6 +101,7 @@ def test_predict_unilateral_runs_the_1khz_grid_with_a_status_per_row(capsys) -> 
     assert len(statuses) == 91 and set(statuses) <= {"ok", "grazing", "breakdown", "chatter"}
 
 
+@pytest.mark.slow
 def test_simulate_reports_a_breakdown_as_a_status_and_warns_about_transients(capsys) -> None:
     assert run(["simulate", "--robot", "60deg", "--freq", "35k", "--duration", "19ms"]) == 0
     out = capsys.readouterr().out

@@ -20,6 +20,9 @@ from labrig.runner import RunnerHooks
 from labrig.session.check import QUARANTINE, check_session
 from labrig.session.store import MANIFEST_COPY, Session
 
+#: One worker runs this module (pytest-xdist --dist loadgroup): its module-scoped fixtures are built once.
+pytestmark = pytest.mark.xdist_group("cli_sessions")
+
 SHORT = ["--start", "30k", "--stop", "40k", "--step", "5k", "--repeats", "1", "--settle", "0.1s", "--record", "0.5s"]
 
 

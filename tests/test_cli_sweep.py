@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 
 import pandas as pd
+import pytest
 
 from labrig.cli.main import run
 
@@ -24,6 +25,7 @@ def test_dry_run_checks_and_switches_nothing_on(tmp_path, capsys):
     assert not sessions.exists()
 
 
+@pytest.mark.slow
 def test_sweep_then_sessions_then_analyze_reproduces_speeds(tmp_path, capsys):
     sessions = tmp_path / "sessions"
     assert run(["run-sweep", "--robot", "60deg", "--bench", "sim", "--sessions-dir", str(sessions), *SHORT]) == 0
@@ -52,6 +54,7 @@ def test_sweep_then_sessions_then_analyze_reproduces_speeds(tmp_path, capsys):
     assert "already complete" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_analyze_with_other_calibration_scales_speeds(tmp_path, capsys):
     sessions = tmp_path / "sessions"
     assert run(["run-sweep", "--robot", "60deg", "--sessions-dir", str(sessions), *SHORT]) == 0
@@ -62,6 +65,7 @@ def test_analyze_with_other_calibration_scales_speeds(tmp_path, capsys):
     assert ((half - live / 2).abs() < 1e-6 + 1e-6 * live.abs()).all()
 
 
+@pytest.mark.slow
 def test_show_and_list_survive_bad_derived_tables(tmp_path, capsys):
     sessions = tmp_path / "sessions"
     assert run(["run-sweep", "--robot", "60deg", "--sessions-dir", str(sessions), *SHORT]) == 0

@@ -23,6 +23,9 @@ from labrig.reanalysis import reanalyze
 from labrig.session.store import Session
 from labrig.study import StudySpec, Vary, read_table, run_study, summary_path
 
+#: One worker runs this module (pytest-xdist --dist loadgroup): its module-scoped fixtures are built once.
+pytestmark = pytest.mark.xdist_group("cluster")
+
 distributed = pytest.importorskip("distributed", reason="the cluster extra is not installed: pip install -e '.[cluster]'")
 
 SHORT = ["--start", "30k", "--stop", "40k", "--step", "5k", "--repeats", "1", "--settle", "0.1s", "--record", "0.4s"]
@@ -74,6 +77,7 @@ def _local(session: Session) -> Path:
     return root
 
 
+@pytest.mark.slow
 def test_archive_analysis_on_the_cluster_equals_the_local_result(archive, client):
     sessions = _sessions(archive)
     jobs = [prepare(s, dict(s.manifest.tracking), "cluster") for s in sessions]
@@ -84,6 +88,7 @@ def test_archive_analysis_on_the_cluster_equals_the_local_result(archive, client
         assert local == cluster and "speeds.csv" in local and len(local) == 7  # 3 tracks × (csv, json) + speeds
 
 
+@pytest.mark.slow
 def test_restarted_archive_run_tracks_only_what_is_missing(archive, client):
     sessions = _sessions(archive)
     jobs = [prepare(s, dict(s.manifest.tracking), "restart") for s in sessions]
@@ -232,6 +237,7 @@ def test_study_user_errors_are_one_line(tmp_path, capsys, argv, words):
     assert words in err and "Traceback" not in err and len(err.splitlines()) == 1
 
 
+@pytest.mark.slow
 def test_study_cli_writes_table_summary_and_maps(tmp_path):
     out = tmp_path / "study.csv"
     argv = ["study", "--vary", "kappa=22:29:3", "--vary", "theta0=58deg:62deg:2", "--start", "20k", "--stop",
@@ -256,6 +262,7 @@ def test_fit_on_the_cluster_equals_the_local_fit(archive, client):
             == (session.path / "analyses" / "fit-cluster" / "predictions.csv").read_bytes())
 
 
+@pytest.mark.slow
 def test_predict_and_analyze_take_the_scheduler(archive, tmp_path):
     argv = ["predict", "--start", "20k", "--stop", "50k", "--step", "10k", "--out"]
     assert run([*argv, str(tmp_path / "local.csv")]) == 0

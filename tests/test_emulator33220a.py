@@ -247,6 +247,7 @@ _SCPI_WORDS = st.sampled_from([
 
 @settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(st.one_of(st.text(max_size=80), st.lists(_SCPI_WORDS, max_size=25).map("".join)))
+@pytest.mark.slow
 def test_random_input_never_crashes_and_the_queue_stays_bounded(line):
     emu = Emulator33220A(command_delay_s=0.0, reset_delay_s=0.0)
     for _ in range(2):

@@ -47,6 +47,7 @@ def test_pyproject_lists_every_package_folder() -> None:
     assert config["package-dir"] == {"labrig": "labrig", "labrig.drivers": "drivers", "labrig.analysis": "analysis"}
 
 
+@pytest.mark.slow
 def test_own_analysis_and_drivers_files_do_not_shadow_labrig(tmp_path: Path) -> None:
     """A notebook folder with its own analysis.py, drivers.py and drivers/ first on sys.path: every module imports."""
     (tmp_path / "analysis.py").write_text("x = 1\n")
@@ -77,9 +78,15 @@ def test_normal_install_has_no_top_level_analysis_or_drivers(tmp_path: Path) -> 
     The dependencies come from this test's environment; the target folder goes first on sys.path so the
     installed copy, not the editable one, is the one imported.
     """
+    import shutil
+
+    # pip builds in the source tree (build/, *.egg-info): build from a copy, so the test writes only to tmp_path
+    source = tmp_path / "src"
+    shutil.copytree(REPO, source, ignore=shutil.ignore_patterns(".git", ".venv", "build", "dist", "*.egg-info",
+                                                                "__pycache__", ".*_cache", ".hypothesis", "sessions"))
     install = subprocess.run(
         [sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--no-build-isolation", "--target",
-         str(tmp_path / "site"), str(REPO)],
+         str(tmp_path / "site"), str(source)],
         capture_output=True, text=True, timeout=600)
     assert install.returncode == 0, install.stderr[-3000:]
     site = tmp_path / "site"

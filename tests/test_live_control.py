@@ -9,6 +9,9 @@ import time
 
 import pytest
 
+#: One worker runs this module (pytest-xdist --dist loadgroup): its module-scoped fixtures are built once.
+pytestmark = pytest.mark.xdist_group("live_control")
+
 pytest.importorskip("uvicorn", reason="the live view needs the live extra: pip install -e '.[live]'")
 
 from live_helpers import finished_sim_session, get, post, strict_json  # noqa: E402

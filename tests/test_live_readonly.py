@@ -11,6 +11,9 @@ from pathlib import Path
 
 import pytest
 
+#: One worker runs this module (pytest-xdist --dist loadgroup): its module-scoped fixtures are built once.
+pytestmark = pytest.mark.xdist_group("live_readonly")
+
 pytest.importorskip("uvicorn", reason="the live view needs the live extra: pip install -e '.[live]'")
 
 from live_helpers import EventReader, finished_sim_session, get, post, strict_json  # noqa: E402

@@ -46,6 +46,7 @@ def test_diagnostics_agree_with_the_reference() -> None:
     assert fast.first_slip_time[0] == ref.first_slip_time[0] == 0.0
 
 
+@pytest.mark.slow
 def test_more_steps_converge_to_the_reference() -> None:
     """steps_per_cycle counts steps per period of the current regime's own resonance (and its quarter per drive
     period): the worst error over three frequencies falls as steps are added (8th order; at a single frequency the
@@ -87,6 +88,7 @@ def test_breakdown_is_flagged_not_raised() -> None:
 @pytest.mark.parametrize("normal", ["signed", "abs"])
 @pytest.mark.parametrize(("p", "freqs"), [(ROBOT_60, [15e3, 35e3, 79e3]), (ROBOT_45, [15e3, 24e3, 79e3])],
                          ids=["60deg", "45deg"])
+@pytest.mark.slow
 def test_default_engine_is_converged_on_a_fixed_sample(p: RobotParams, freqs: list[float], normal: str) -> None:
     """Issue 10: the default fast engine within 1e-3 of the reference at every sampled frequency."""
     reference = _reference(p, freqs, normal=normal)

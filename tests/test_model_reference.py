@@ -10,6 +10,9 @@ import pytest
 from labrig.analysis.errors import AnalysisError
 from labrig.analysis.model import Drive, Regime, RobotParams, SimulationResult, simulate, speed_bound
 
+#: One worker runs this module (pytest-xdist --dist loadgroup): its module-scoped fixtures are built once.
+pytestmark = pytest.mark.xdist_group("model_reference")
+
 FIGURE = RobotParams(mass=1.0, leg_length=1.0, theta0=math.pi / 3, kappa=100.0, mu_s=0.17, mu_k=0.15)
 ROBOT_60 = RobotParams(mass=0.27e-3, leg_length=2.7e-3, theta0=math.pi / 3, kappa=25.58, mu_s=0.36, mu_k=0.32)
 

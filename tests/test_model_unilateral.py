@@ -85,6 +85,7 @@ def test_unilateral_steady_state_runs() -> None:
     assert state.status in ("steady", "unsettled") and state.breakdown_at is None
 
 
+@pytest.mark.slow
 def test_reference_and_fast_engine_agree_on_lift_off_and_touchdown() -> None:
     """Two independent implementations of the flight (closed form in both, located events in the reference)."""
     from labrig.analysis.model import Regime, simulate

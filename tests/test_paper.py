@@ -18,6 +18,9 @@ from labrig.paper.reproduction import ROBOTS, Reproduction, reproduce
 from labrig.paper.theory import features, model_features
 from labrig.robot import load_robot
 
+#: One worker runs this module (pytest-xdist --dist loadgroup): its module-scoped fixtures are built once.
+pytestmark = pytest.mark.xdist_group("paper")
+
 REPO = Path(__file__).resolve().parents[1]
 
 

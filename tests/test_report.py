@@ -22,6 +22,9 @@ from labrig.errors import SessionError
 from labrig.report import build_report, fit_session, load_fits
 from labrig.robot import load_robot
 
+#: One worker runs this module (pytest-xdist --dist loadgroup): its module-scoped fixtures are built once.
+pytestmark = pytest.mark.xdist_group("report")
+
 KAPPA_FACTOR = 0.9
 NOMINAL_KAPPA = load_robot("60deg").kappa
 

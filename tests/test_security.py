@@ -33,6 +33,9 @@ from labrig.session import Session, paths
 from labrig.session.store import list_sessions
 from labrig.sweep import create_session, tracking_options
 
+#: One worker runs this module (pytest-xdist --dist loadgroup): its module-scoped fixtures are built once.
+pytestmark = pytest.mark.xdist_group("security")
+
 TWO_STEPS = ["--start", "30k", "--stop", "35k", "--step", "5k", "--repeats", "1", "--settle", "0.1s",
              "--record", "0.3s"]
 UMASK = 0o027

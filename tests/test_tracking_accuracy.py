@@ -14,6 +14,9 @@ from labrig.analysis.tracking import DotTracker, TrackOptions, analyze_video
 from labrig.drivers.sim.scene import SceneStyle
 from labrig.drivers.sim.synthvideo import rest_poses, reversal_poses, steady_poses, write_synthetic_video
 
+#: One worker runs this module (pytest-xdist --dist loadgroup): its module-scoped fixtures are built once.
+pytestmark = pytest.mark.xdist_group("tracking_accuracy")
+
 FRAMES = 60
 REVERSAL_FRAMES = 90
 PX_PER_MM = 10.0

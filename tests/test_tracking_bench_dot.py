@@ -24,6 +24,9 @@ from labrig.robot import load_robot
 from labrig.session.store import Session
 from labrig.sweep import create_session, tracking_options
 
+#: One worker runs this module (pytest-xdist --dist loadgroup): its module-scoped fixtures are built once.
+pytestmark = pytest.mark.xdist_group("tracking_bench_dot")
+
 FPS = 60.0
 PX_PER_MM = 10.0
 SIM_TOML = (Path(__file__).resolve().parents[1] / "labrig" / "bench_files" / "sim.toml").read_text()
