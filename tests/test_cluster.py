@@ -26,7 +26,8 @@ from labrig.study import StudySpec, Vary, read_table, run_study, summary_path
 #: One worker runs this module (pytest-xdist --dist loadgroup): its module-scoped fixtures are built once.
 pytestmark = pytest.mark.xdist_group("cluster")
 
-distributed = pytest.importorskip("distributed", reason="the cluster extra is not installed: pip install -e '.[cluster]'")
+distributed = pytest.importorskip("distributed",
+                                  reason="the cluster extra is not installed: pip install -e '.[cluster]'")
 
 SHORT = ["--start", "30k", "--stop", "40k", "--step", "5k", "--repeats", "1", "--settle", "0.1s", "--record", "0.4s"]
 

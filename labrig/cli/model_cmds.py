@@ -9,10 +9,10 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import typer
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
-from labrig.cli.common import console, hz, seconds, volts
+from labrig.cli.common import PlainProgress, console, hz, on_interrupt, seconds, volts, warn_doubts
 from labrig.cli.model_options import NORMAL_HELP as _NORMAL_HELP
 from labrig.cli.model_options import check_normal as _normal
 from labrig.cli.model_options import compile_notice, scheduler_file_option, scheduler_option
@@ -33,7 +33,9 @@ _SET_HELP = "Override a profile field, e.g. --set kappa=0.1 or --set theta0=50de
 def _robot(name: str, sets: list[str]) -> RobotProfile:
     from labrig.robot import load_robot
 
-    return load_robot(name, sets)
+    profile = load_robot(name, sets)
+    warn_doubts(profile.params)
+    return profile
 
 
 def _output(path: Path | None, suffix: str) -> Path | None:
@@ -42,13 +44,18 @@ def _output(path: Path | None, suffix: str) -> Path | None:
         return None
     if path.suffix.lower() != suffix:
         raise LabrigError(f"output file {str(path)!r} does not end in {suffix}", f"give a {suffix} file name")
-    if not path.parent.exists():
-        raise LabrigError(f"folder {str(path.parent)!r} does not exist", "create it or choose another path")
+    existing = path.parent
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    if not existing.is_dir():  # missing folders are made, as for track, report, paper and study
+        raise LabrigError(f"cannot make the folder {str(path.parent)!r}: {str(existing)!r} is a file",
+                          "choose another path")
     return path
 
 
 def _write(path: Path, write) -> None:
     try:
+        path.parent.mkdir(parents=True, exist_ok=True)
         write(path)
     except OSError as exc:
         raise LabrigError(f"cannot write {str(path)!r} ({exc.strerror or exc})",
@@ -141,7 +148,7 @@ GRAZING_CHECK_MAX = 20_000
 
 def _progress_bar() -> Progress:
     return Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                    console=console, transient=True)
+                    TimeRemainingColumn(), console=console, transient=True)
 
 
 def _print_rows(frame, steady: bool) -> None:  # noqa: ANN001
@@ -180,6 +187,8 @@ def predict(
     scheduler_file: Path | None = scheduler_file_option(),
 ) -> None:
     """Predict mean speed against drive frequency: the paper's 2-ms transient (default) or the steady state."""
+    on_interrupt("predict stopped; nothing was written (--out and --plot are written at the end): run it again, "
+                 "or narrow the range")
     from labrig.analysis.model import resonances, steady_sweep, sweep_details
     from labrig.executor import open_executor, parse_scheduler
 
@@ -197,8 +206,14 @@ def predict(
     where = parse_scheduler(scheduler, scheduler_file)
     began = time.perf_counter()
     with _progress_bar() as bar, open_executor(where) as executor, compile_notice():
-        task = bar.add_task(f"{'steady states' if steady else 'sweeping'} {profile.name}", total=freqs.size)
-        tick = lambda done: bar.update(task, completed=done)  # noqa: E731
+        label = f"{'steady states' if steady else 'sweeping'} {profile.name}"
+        task = bar.add_task(label, total=freqs.size)
+        plain = PlainProgress(label, freqs.size)
+
+        def tick(done: int) -> None:
+            bar.update(task, completed=done)
+            plain.update(done)
+
         if steady:
             result = steady_sweep(profile.params, freqs, amplitude, max_duration=long_s, normal=normal, progress=tick,
                                   executor=executor)
@@ -233,7 +248,9 @@ def _bad_count(result, steady: bool) -> str:  # noqa: ANN001
     if steady:
         counts = {k: int(np.sum(result.status == k)) for k in ("breakdown", "unsettled")}
         parts = [f"{n} {k}" for k, n in counts.items() if n]
-        return f"no steady speed at {' and '.join(parts)} frequencies (speed NaN, see the status column)" if parts else ""
+        if not parts:
+            return ""
+        return f"no steady speed at {' and '.join(parts)} frequencies (speed NaN, see the status column)"
     broken = int(np.sum((result.status == 1) | (result.status == 2)))
     grazing = int(np.sum(result.status == 3))
     lines = []
@@ -282,6 +299,7 @@ def simulate(
     plot: Path | None = typer.Option(None, "--plot", help="Draw time traces and phase portraits to this PNG."),
 ) -> None:
     """Run the accurate reference integrator at one frequency; report speed, switches and diagnostics."""
+    on_interrupt("simulate stopped; nothing was written: run it again, or shorten --duration")
     from labrig.analysis.model import Drive
     from labrig.analysis.model import simulate as run_model
     from labrig.analysis.model.reference import ModelBreakdown

@@ -42,9 +42,15 @@ def check_normal(value: str) -> str:
 
 def frequency_grid(start: float, stop: float, step: float) -> np.ndarray:
     """start, start + step, ... up to stop (Hz); a bad or huge range is a one-line error."""
+    from labrig.plan import grid_problem
+
     if not (start > 0 and stop >= start and step > 0):
         raise LabrigError(f"bad frequency range {start:g}..{stop:g} Hz step {step:g} Hz",
                           "give 0 < --start <= --stop and --step > 0, e.g. --start 10k --stop 100k --step 1k")
+    problem = grid_problem(start, stop, step)
+    if problem is not None:
+        head, _, fix = problem.partition("; ")
+        raise LabrigError(head, fix.replace("give a step", "give a --step"))
     count = int(math.floor((stop - start) / step + 1e-9)) + 1
     if count > 2_000_000:
         raise LabrigError(f"{count} frequencies is too many", "use a coarser --step or a narrower range")
