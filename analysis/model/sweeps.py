@@ -240,8 +240,8 @@ def run_chunks(work: Callable[[np.ndarray], np.ndarray], items: np.ndarray, widt
     if executor is None and processes > 1 and len(chunks) > 1:
         workers = min(processes, len(chunks))
         if not threads:
-            with spawn_pool(workers) as pool:
-                return run_chunks(work, items, width, chunk, pool, 1, progress)
+            with spawn_pool(workers) as processes_pool:
+                return run_chunks(work, items, width, chunk, processes_pool, 1, progress)
         pool = ThreadPoolExecutor(workers, thread_name_prefix="labrig-sweep")
         try:
             return run_chunks(work, items, width, chunk, pool, 1, progress)

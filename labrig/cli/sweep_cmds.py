@@ -123,13 +123,14 @@ def _in_background(work: Callable[..., T], *args: object) -> Callable[[], T]:
     """Start `work(*args)` on a daemon thread; the returned function waits for its result (or re-raises its
     error). A daemon thread, so a declined prompt or Ctrl-C exits at once instead of waiting for the work."""
     done = threading.Event()
-    outcome: list[object] = []
+    results: list[T] = []
+    errors: list[BaseException] = []
 
     def target() -> None:
         try:
-            outcome.append((True, work(*args)))
+            results.append(work(*args))
         except BaseException as exc:  # handed to the waiting caller, raised there
-            outcome.append((False, exc))
+            errors.append(exc)
         finally:
             done.set()
 
@@ -138,10 +139,9 @@ def _in_background(work: Callable[..., T], *args: object) -> Callable[[], T]:
     def result() -> T:
         while not done.wait(0.1):  # a timed wait, so Ctrl-C reaches the main thread
             pass
-        ok, value = outcome[0]  # type: ignore[misc]
-        if not ok:
-            raise value  # type: ignore[misc]
-        return value  # type: ignore[return-value]
+        if errors:
+            raise errors[0]
+        return results[0]
 
     return result
 
