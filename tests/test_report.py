@@ -151,6 +151,7 @@ def test_amplitude_per_volt_is_fitted_when_asked(sessions: dict, tmp_path: Path)
     (sessions["s45"].path / "analyses" / "fit-both" / "fit.json").unlink()  # keep the 45deg report fit-free
 
 
+@pytest.mark.slow
 def test_single_session_report(sessions: dict, tmp_path: Path) -> None:
     s60 = sessions["s60"]
     out = build_report([s60], out=tmp_path / "one.html")
@@ -189,6 +190,7 @@ def test_single_session_report(sessions: dict, tmp_path: Path) -> None:
     assert model["κ (N·m/rad)"] == "25.58" and model["θ0 (rad)"].endswith("(60.0°)")
 
 
+@pytest.mark.slow
 def test_report_of_45_and_60_deg_shows_the_forward_peak_moving_with_the_leg_angle(sessions: dict,
                                                                                    tmp_path: Path) -> None:
     out = build_report([sessions["s45"], sessions["s60"]], out=tmp_path / "both.html")
