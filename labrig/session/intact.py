@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from labrig.errors import SessionError
+from labrig.session.journal import is_void_line
 from labrig.session.manifest import SessionManifest, StepRecord
 from labrig.session.names import JOURNAL, MANIFEST, SPEEDS
 
@@ -38,7 +39,7 @@ def scan_journal(path: Path) -> tuple[dict[str, StepRecord], list[BadLine]]:
     if not path.exists():
         return records, bad
     for number, line in enumerate(path.read_text(encoding="utf-8", errors="replace").splitlines(), start=1):
-        if not line.strip():
+        if not line.strip() or is_void_line(line):  # a voided attempt is journaled, not damage
             continue
         try:
             record = StepRecord.model_validate_json(line)
