@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import typer
 from rich.table import Table
@@ -12,7 +13,10 @@ from labrig.cli.cluster_cmds import scheduler_file_option, scheduler_option
 from labrig.cli.common import SESSION_HELP, SESSIONS_DIR_HELP, console, hz, on_interrupt
 from labrig.errors import LabrigError
 
-FIT_PARAMS = ("kappa", "amplitude", "damping", "mu_k", "mu_s")
+if TYPE_CHECKING:
+    from labrig.analysis.fit import FitParam
+
+FIT_PARAMS: tuple[FitParam, ...] = ("kappa", "amplitude", "damping", "mu_k", "mu_s")
 
 
 def report(
@@ -93,8 +97,8 @@ def fit(
     _print_quality(result)
     if len(result.fitted) > 1 and result.correlation:
         corr = Table("", *result.fitted, title="correlation of the fitted parameters", box=None)
-        for label, row in zip(result.fitted, result.correlation):
-            corr.add_row(label, *(f"{v:+.2f}" for v in row))
+        for label, values in zip(result.fitted, result.correlation):
+            corr.add_row(label, *(f"{v:+.2f}" for v in values))
         console.print(corr)
     if result.at_search_edge:
         console.print("[yellow]warning:[/] the best kappa lies at the edge of the searched range (0.5–2 × nominal); "
@@ -118,8 +122,12 @@ def _fit_table(stored) -> Table:  # noqa: ANN001
             scale, label = 1e12 / stored.volts, "amplitude per volt (pm/V)"
         else:
             scale, label = 1.0, {"kappa": "κ (N·m/rad)", "damping": "ζ (N·m·s/rad)"}.get(e.name, e.name)
-        value = ("undetermined by these data" if not e.determined
-                 else _pm(e.value * scale, e.err * scale if e.err is not None else None))
+        if not e.determined:
+            value = "undetermined by these data"
+        elif result.model_form_rejected:
+            value = f"{e.value * scale:.5g} (best of a model form that does not fit: no ±)"
+        else:
+            value = _pm(e.value * scale, e.err * scale if e.err is not None else None, e.err_lo, e.err_hi, scale)
         nominal = f"{e.nominal * scale:.4g}"
         if e.name == "kappa":
             nominal += f" ({fmt.percent(e.value / e.nominal - 1)})"
@@ -132,13 +140,18 @@ def _fit_table(stored) -> Table:  # noqa: ANN001
     return table
 
 
-def _pm(value: float, error: float | None) -> str:
-    """'value ± error' to the error's second significant digit ('value (± unknown)' without one)."""
+def _pm(value: float, error: float | None, err_lo: float | None = None, err_hi: float | None = None,
+        scale: float = 1.0) -> str:
+    """'value ± error' to the error's second significant digit ('value (± unknown)' without one); 'value
+    -lo/+hi' when the profile interval is clearly asymmetric (sides differing by more than 20 %)."""
     if error is None or not math.isfinite(error) or error <= 0:
         return f"{value:.4g} (± unknown)"
     if value != 0 and not 1e-3 <= abs(value) < 1e5:
         return f"{value:.3e} ± {error:.2g}"
     decimals = max(0, 1 - math.floor(math.log10(error)))
+    if err_lo is not None and err_hi is not None and err_lo > 0 and err_hi > 0 and \
+            max(err_lo, err_hi) > 1.2 * min(err_lo, err_hi):
+        return f"{value:.{decimals}f} -{err_lo * scale:.{decimals}f}/+{err_hi * scale:.{decimals}f}"
     return f"{value:.{decimals}f} ± {error:.{decimals}f}"
 
 
@@ -150,14 +163,36 @@ def _print_quality(result) -> None:  # noqa: ANN001
         console.print(f"χ² / dof = {result.chi2:.4g} / {result.dof} ({meaning}); {result.evaluations} model sweeps",
                       highlight=False)
         return
-    line = f"χ² / dof = {result.chi2:.1f} / {result.dof} (weights 1/SE² from the scatter between repeats)"
-    if result.dof > 0 and result.chi2_reduced > 2:
-        line += (f"; the model misses the data by {math.sqrt(result.chi2_reduced):.3g}x their scatter, "
-                 "so the errors are inflated by that factor")
+    weights = ("weights from the scatter pooled over the repeats plus the model's own scatter"
+               if result.uncertainty == "profile likelihood" else "weights 1/SE² from the scatter between repeats")
+    line = f"χ² / dof = {result.chi2:.1f} / {result.dof} ({weights})"
+    if result.dof > 0 and result.chi2_reduced > 1 and result.error_scale > 1:
+        line += f"; the errors are scaled by √(χ²/dof) = {result.error_scale:.3g}"
     console.print(f"{line}; {result.evaluations} model sweeps", highlight=False)
+    if result.model_form_rejected:
+        console.print(f"[bold red]{result.verdict}[/]", highlight=False)
+    elif result.p_value is not None:
+        console.print(result.verdict, highlight=False)
+    _print_checks(result)
 
 
-def parse_params(values: list[str]) -> list[str]:
+def _print_checks(result) -> None:  # noqa: ANN001
+    """The scan check, the nested stages and the frequencies left out, when the fit has them."""
+    if result.chi2_scan_min is not None:
+        status = "ok" if result.scan_ok else "[bold red]FAILED: a scanned point beats the reported optimum[/]"
+        console.print(f"scan check: lowest χ² of the {result.scan_points} scanned points {result.chi2_scan_min:.2f} "
+                      f">= reported {result.chi2:.2f}: {status}", highlight=False)
+    if len(result.nested) > 1:
+        steps = ", ".join(f"{'+'.join(n.fitted)} {n.chi2:.2f}" for n in result.nested)
+        console.print(f"nested fits (χ² on this fit's objective; freeing a parameter never raises it): {steps}",
+                      highlight=False)
+    if result.chaotic_hz:
+        freqs = ", ".join(f"{f / 1e3:g}" for f in result.chaotic_hz)
+        console.print(f"left out: {freqs} kHz, where the model's own speed scatters between nearby parameter "
+                      "values by more than the measurement error (chaotic or grazing motion)", highlight=False)
+
+
+def parse_params(values: list[str]) -> list[FitParam]:
     """`--param kappa --param amplitude` or `--param kappa,amplitude` → ['kappa', 'amplitude']."""
     names = [part.strip().lower() for value in values for part in value.split(",") if part.strip()]
     unknown = [n for n in names if n not in FIT_PARAMS]
@@ -165,7 +200,7 @@ def parse_params(values: list[str]) -> list[str]:
         raise LabrigError(f"cannot fit {', '.join(unknown)}", f"use --param with any of {', '.join(FIT_PARAMS)}")
     if not names:
         raise LabrigError("--param names nothing to fit", f"use --param with any of {', '.join(FIT_PARAMS)}")
-    return sorted(dict.fromkeys(names), key=FIT_PARAMS.index)
+    return [param for param in FIT_PARAMS if param in names]  # the canonical order
 
 
 def parse_range(text: str) -> tuple[float, float]:

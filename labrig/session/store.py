@@ -14,10 +14,10 @@ from typing import TYPE_CHECKING, Any
 
 from pydantic import ValidationError
 
-from labrig.atomic import append_line_durable, open_nofollow, read_bytes_nofollow, write_text_atomic
+from labrig.atomic import append_line_durable, open_nofollow, write_text_atomic
 from labrig.errors import SessionError, UnsafePath
 from labrig.events import decode_nonfinite
-from labrig.session import journal, paths
+from labrig.session import journal, paths, untrusted
 from labrig.session.intact import require_intact
 from labrig.session.manifest import SessionManifest, Status, StepRecord, utc_now
 from labrig.session.names import JOURNAL, LOCK, MANIFEST, MANIFEST_COPY, PREDICTIONS, SPEEDS
@@ -137,7 +137,7 @@ class Session:
     @property
     def manifest(self) -> SessionManifest:
         try:
-            data = read_bytes_nofollow(self.path / MANIFEST)
+            data = untrusted.read_bytes(self.path / MANIFEST, max_bytes=untrusted.MANIFEST_BYTES, what="manifest")
         except OSError as exc:
             raise SessionError(f"cannot read {self.path / MANIFEST} ({exc.strerror})",
                                "check the file's permissions (ls -l) and that the folder is a labrig session") from None
@@ -191,10 +191,9 @@ class Session:
         if not path.exists() and not path.is_symlink():
             return []
         try:
-            text = read_bytes_nofollow(path).decode("utf-8", errors="replace")
+            return journal.read_attempts(_journal_lines(path), str(path))
         except OSError as exc:
             raise SessionError(f"cannot read {path} ({exc.strerror})", "check the file's permissions (ls -l)") from None
-        return journal.read_attempts(enumerate(text.splitlines(), start=1), str(path))
 
     def void_step(self, record: StepRecord, reason: str) -> None:
         """Journal that this attempt of a step is not to be trusted (e.g. its video was damaged): it is redone."""
@@ -240,8 +239,11 @@ class Session:
                              "check that videos/ in the session is a real folder, not a link") from None
 
     def video_path(self, record: StepRecord) -> Path:
-        """The video a journal line names, checked to be that step's file under videos/ (no link followed)."""
-        return paths.video_file(self.path, record.video, record.step_id, source=str(self.journal_path))
+        """The video a journal line names, checked to be that step's file under videos/ (no link followed, at any
+        depth; a regular, non-sparse file or a folder of them, see `untrusted.check_video`)."""
+        path = paths.video_file(self.path, record.video, record.step_id, source=str(self.journal_path))
+        untrusted.check_video(self.path, path)
+        return path
 
     def tracks_dir(self, root: Path | None = None) -> Path:
         """`root/tracks/` (the live analysis's by default), a real folder inside the session."""
@@ -275,9 +277,10 @@ class Session:
             if not paths.STEP_ID.fullmatch(file.stem):
                 continue
             try:
-                summary = decode_nonfinite(json.loads(read_bytes_nofollow(file)))
-            except (OSError, ValueError, UnsafePath):
-                continue  # unreadable or a link: the step counts as not analysed
+                summary = decode_nonfinite(json.loads(untrusted.read_bytes(
+                    file, max_bytes=untrusted.SUMMARY_BYTES, root=self.path, what="tracking summary")))
+            except (OSError, ValueError, RecursionError, UnsafePath):
+                continue  # unreadable, too deep, too large, a FIFO or a link: the step counts as not analysed
             if isinstance(summary, dict):
                 out[file.stem] = summary
         return out
@@ -285,7 +288,8 @@ class Session:
     def read_track(self, root: Path, step_id: str) -> bytes | None:
         """A step's trajectory CSV under `root/tracks/` as bytes, or None when missing or unreadable."""
         try:
-            return read_bytes_nofollow(paths.step_file(root, "tracks", step_id, ".csv", source="the journal"))
+            return untrusted.read_bytes(paths.step_file(root, "tracks", step_id, ".csv", source="the journal"),
+                                        max_bytes=untrusted.TABLE_BYTES, root=self.path, what="trajectory")
         except (OSError, UnsafePath):
             return None
 
@@ -343,12 +347,22 @@ class Session:
         return _read_table(path, "speeds")
 
 
+def _journal_lines(path: Path) -> Iterator[tuple[int, str]]:
+    """The journal's `(line number, text)` pairs through the one reader: a regular file, streamed, each line at
+    most `untrusted.LINE_BYTES` (a longer one is an error naming it, and is never held in memory)."""
+    for line in untrusted.read_lines(path, what="journal"):
+        if line.text is None:
+            raise UnsafePath(f"{path} line {line.number} is {line.length:,} bytes long, more than the "
+                             f"{untrusted.LINE_BYTES:,} a step record can be", paths.JOURNAL_FIX)
+        yield line.number, line.text
+
+
 def _read_table(path: Path, what: str) -> pd.DataFrame:
     """A derived CSV of the session; a damaged one is a one-line error (it can be rebuilt from the journal)."""
     import pandas as pd
 
     try:
-        return pd.read_csv(io.BytesIO(read_bytes_nofollow(path)))
+        return pd.read_csv(io.BytesIO(untrusted.read_bytes(path, max_bytes=untrusted.TABLE_BYTES, what="table")))
     except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError, OSError) as exc:
         raise SessionError(f"{path} is damaged ({type(exc).__name__})",
                            f"run labrig sessions check {path.parent} --repair to rebuild the {what} table") from None
