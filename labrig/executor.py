@@ -18,9 +18,13 @@ from concurrent.futures import Executor
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from labrig.analysis.pools import spawn_pool
 from labrig.errors import ConfigError, LabrigError
+
+if TYPE_CHECKING:  # Dask is imported only when a cluster is asked for
+    from distributed import Client
 
 SCHEDULER_HELP = ("where heavy work runs: local (this machine, as without a cluster), local:N (a Dask LocalCluster "
                   "of N worker processes), or tcp://HOST:8786 (a running Dask scheduler)")
@@ -140,7 +144,7 @@ QUIET_LOCAL_CLUSTER = {
 
 
 @contextmanager
-def local_cluster_client(workers: int) -> Iterator[object]:
+def local_cluster_client(workers: int) -> Iterator[Client]:
     """A Client of a LocalCluster of `workers` single-threaded worker processes on loopback, for the block."""
     distributed = _import_distributed()
     import dask
@@ -153,7 +157,7 @@ def local_cluster_client(workers: int) -> Iterator[object]:
 
 
 @contextmanager
-def _client(where: Where) -> Iterator[object]:
+def _client(where: Where) -> Iterator[Client]:
     """A `distributed.Client` for a cluster choice; a LocalCluster lives exactly as long as the block."""
     distributed = _import_distributed()
     if where.kind == "localcluster":
