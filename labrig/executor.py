@@ -5,6 +5,8 @@
 `--scheduler-file` joins one described by a file (`dask scheduler --scheduler-file`, dask-jobqueue). Every choice
 yields a `concurrent.futures.Executor`, so the jobs never know which one they got. Dask is imported only when a
 cluster is asked for.
+Every local process pool is `spawn_pool`'s (re-exported here from `labrig.analysis.pools`, the lowest layer that
+needs one: the model's reference sweeps build theirs with it too).
 """
 
 from __future__ import annotations
@@ -16,8 +18,13 @@ from concurrent.futures import Executor
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
+from labrig.analysis.pools import spawn_pool
 from labrig.errors import ConfigError, LabrigError
+
+if TYPE_CHECKING:  # Dask is imported only when a cluster is asked for
+    from distributed import Client
 
 SCHEDULER_HELP = ("where heavy work runs: local (this machine, as without a cluster), local:N (a Dask LocalCluster "
                   "of N worker processes), or tcp://HOST:8786 (a running Dask scheduler)")
@@ -137,7 +144,7 @@ QUIET_LOCAL_CLUSTER = {
 
 
 @contextmanager
-def local_cluster_client(workers: int) -> Iterator[object]:
+def local_cluster_client(workers: int) -> Iterator[Client]:
     """A Client of a LocalCluster of `workers` single-threaded worker processes on loopback, for the block."""
     distributed = _import_distributed()
     import dask
@@ -150,7 +157,7 @@ def local_cluster_client(workers: int) -> Iterator[object]:
 
 
 @contextmanager
-def _client(where: Where) -> Iterator[object]:
+def _client(where: Where) -> Iterator[Client]:
     """A `distributed.Client` for a cluster choice; a LocalCluster lives exactly as long as the block."""
     distributed = _import_distributed()
     if where.kind == "localcluster":
@@ -183,19 +190,6 @@ def open_executor(where: Where, local: Callable[[], Executor | None] = lambda: N
         return
     with _client(where) as client:
         yield client.get_executor()
-
-
-def spawn_pool(processes: int, initializer: Callable[..., None] | None = None,
-               initargs: tuple = ()) -> Executor:
-    """A process pool of `processes` spawned workers: every local pool of labrig is one of these.
-
-    "spawn", not fork: a forked child of a process whose OpenMP/BLAS/OpenCV threads already ran can deadlock.
-    """
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
-
-    return ProcessPoolExecutor(max_workers=processes, mp_context=multiprocessing.get_context("spawn"),
-                               initializer=initializer, initargs=initargs)
 
 
 def local_pool(processes: int) -> Callable[[], Executor | None]:

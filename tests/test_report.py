@@ -22,6 +22,9 @@ from labrig.errors import SessionError
 from labrig.report import build_report, fit_session, load_fits
 from labrig.robot import load_robot
 
+#: One worker runs this module (pytest-xdist --dist loadgroup): its module-scoped fixtures are built once.
+pytestmark = pytest.mark.xdist_group("report")
+
 KAPPA_FACTOR = 0.9
 NOMINAL_KAPPA = load_robot("60deg").kappa
 
@@ -148,6 +151,7 @@ def test_amplitude_per_volt_is_fitted_when_asked(sessions: dict, tmp_path: Path)
     (sessions["s45"].path / "analyses" / "fit-both" / "fit.json").unlink()  # keep the 45deg report fit-free
 
 
+@pytest.mark.slow
 def test_single_session_report(sessions: dict, tmp_path: Path) -> None:
     s60 = sessions["s60"]
     out = build_report([s60], out=tmp_path / "one.html")
@@ -186,6 +190,7 @@ def test_single_session_report(sessions: dict, tmp_path: Path) -> None:
     assert model["κ (N·m/rad)"] == "25.58" and model["θ0 (rad)"].endswith("(60.0°)")
 
 
+@pytest.mark.slow
 def test_report_of_45_and_60_deg_shows_the_forward_peak_moving_with_the_leg_angle(sessions: dict,
                                                                                    tmp_path: Path) -> None:
     out = build_report([sessions["s45"], sessions["s60"]], out=tmp_path / "both.html")

@@ -8,7 +8,7 @@ import socket
 import tempfile
 import threading
 from pathlib import Path
-from typing import TYPE_CHECKING, cast
+from typing import TYPE_CHECKING, TypeVar, cast
 
 import typer
 from rich.markup import escape
@@ -33,6 +33,8 @@ from labrig.errors import ConfigError
 from labrig.terminal_text import shown
 from labrig.units import format_hz
 from labrig.validation import one_line
+
+T = TypeVar("T")
 
 if TYPE_CHECKING:  # the bench, model and session modules load when a command runs, so --help starts fast
     from collections.abc import Callable
@@ -114,18 +116,51 @@ def run_sweep(
         console.print("[green]dry run: every limit checked for the whole plan; nothing was switched on[/]")
         return
     require_space(dry, sessions_dir)
-    _confirm_manual_settings(config, plan.volts, yes, live)
-    from labrig.live.link import reserve
+    from labrig.cli.model_options import compile_notice
 
-    live_socket = reserve(live, host, port)
-    with console.status("computing the model's predictions"):
-        predictions = predictions_table(profile, plan)
+    # The predictions (on a fresh install: the model's one-off compile) run on a thread while the user confirms
+    # the manual settings and the live page's port is reserved.
+    with compile_notice():
+        pending = _in_background(predictions_table, profile, plan)
+        _confirm_manual_settings(config, plan.volts, yes, live)
+        from labrig.live.link import reserve
+
+        live_socket = reserve(live, host, port)
+        with console.status("computing the model's predictions"):
+            predictions = pending()
     session = create_session(sessions_dir, robot, profile, config, plan, tracking_options(config),
                              bench_source=bench_source(bench))
     session.write_predictions(predictions)
     console.print(f"session [bold]{session.path}[/]")
     _run(session, realtime=realtime, reposition=mode, visa_library=library_path, live=live_socket,
          ask_gain=live and not yes)
+
+
+def _in_background(work: Callable[..., T], *args: object) -> Callable[[], T]:
+    """Start `work(*args)` on a daemon thread; the returned function waits for its result (or re-raises its
+    error). A daemon thread, so a declined prompt or Ctrl-C exits at once instead of waiting for the work."""
+    done = threading.Event()
+    results: list[T] = []
+    errors: list[BaseException] = []
+
+    def target() -> None:
+        try:
+            results.append(work(*args))
+        except BaseException as exc:  # handed to the waiting caller, raised there
+            errors.append(exc)
+        finally:
+            done.set()
+
+    threading.Thread(target=target, name="labrig-background", daemon=True).start()
+
+    def result() -> T:
+        while not done.wait(0.1):  # a timed wait, so Ctrl-C reaches the main thread
+            pass
+        if errors:
+            raise errors[0]
+        return results[0]
+
+    return result
 
 
 def resume(
