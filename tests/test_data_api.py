@@ -176,7 +176,9 @@ def test_fits_parameters_uncertainties_correlation_chi2(resumed):
     assert math.isfinite(fit.params.loc["kappa", "err"]) and fit.params.loc["kappa", "err"] == stored.kappa_err
     assert fit.params.loc["kappa", "nominal"] == pytest.approx(data.robot.params.kappa)
     assert fit.correlation.shape == (1, 1) and fit.correlation.loc["kappa", "kappa"] == pytest.approx(1.0)
-    assert fit.chi2 == stored.chi2 and fit.dof == stored.dof == 2 and fit.chi2_reduced == pytest.approx(stored.chi2 / 2)
+    # dof: frequencies less fitted parameters, less any the fit left out as chaotic (stored.chaotic_hz)
+    assert fit.chi2 == stored.chi2 and fit.dof == stored.dof >= 1
+    assert fit.chi2_reduced == pytest.approx(stored.chi2 / stored.dof)
     assert fit.curve == "transient" and (fit.freq_lo_hz, fit.freq_hi_hz) == (30e3, 32e3)
     assert "bootstrap over 2 repeats" in fit.uncertainty and fit.repeats == 2
     assert set(fit.predictions["grid"]) == {"plan", "fine"} and "f_y" in fit.resonances_hz
