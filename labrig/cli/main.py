@@ -102,9 +102,10 @@ def run(argv: list[str] | None = None) -> int:
 def main() -> None:
     """Console-script entry point."""
     code = run()
-    from labrig.safety.signals import absorb_until_exit
+    from labrig.safety.signals import absorb_until_exit, ignore_during_shutdown
 
     absorb_until_exit()  # the process is exiting: a late Ctrl-C must not turn that into a traceback
     for stream in (sys.stdout, sys.stderr):  # the interpreter's shutdown resets the handlers: a signal landing
         stream.flush()  # then ends the process at once, and must not take the final lines with it
+    ignore_during_shutdown()  # ...so they are ignored from here: the exit status stays labrig's (130, 2, 0)
     sys.exit(code)

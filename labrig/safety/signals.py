@@ -1,5 +1,11 @@
-"""Every catchable termination (SIGINT, SIGTERM, SIGHUP, SIGQUIT) becomes an exception in the main thread, so
+"""Every catchable signal whose default action ends the process becomes an exception in the main thread, so
 the output-off path runs; while that path runs (`shielded()`), further signals are absorbed, not raised.
+
+`CAUGHT`: SIGINT, SIGTERM, SIGHUP, SIGQUIT and every other catchable default-terminate signal (SIGUSR1, SIGUSR2,
+SIGALRM, SIGPIPE, SIGVTALRM, SIGPROF, SIGXCPU, SIGXFSZ, SIGPOLL/SIGIO, SIGABRT, SIGTRAP, SIGSYS, SIGSTKFLT, SIGPWR
+where the platform has them). Not caught: SIGKILL and SIGSTOP (the kernel does not allow it), the faults a bad
+instruction raises (SIGSEGV, SIGBUS, SIGFPE, SIGILL: Python cannot continue after them), and the signals whose
+default is not to end the process (SIGCHLD, SIGCONT, SIGURG, SIGWINCH, SIGTSTP, SIGTTIN, SIGTTOU).
 
 SIGHUP keeps an inherited "ignore" disposition: under `nohup` a closed terminal does not stop the sweep.
 """
@@ -13,7 +19,10 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
 
-CAUGHT = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGQUIT)
+_TERMINATING = ("SIGINT", "SIGTERM", "SIGHUP", "SIGQUIT", "SIGUSR1", "SIGUSR2", "SIGALRM", "SIGPIPE", "SIGVTALRM",
+                "SIGPROF", "SIGXCPU", "SIGXFSZ", "SIGPOLL", "SIGABRT", "SIGTRAP", "SIGSYS", "SIGSTKFLT", "SIGPWR")
+#: Every catchable signal that would otherwise end the process (SIGIO is SIGPOLL's alias on Linux).
+CAUGHT = tuple(dict.fromkeys(getattr(signal, name) for name in _TERMINATING if hasattr(signal, name)))
 
 
 class Terminated(BaseException):
@@ -130,6 +139,19 @@ def absorb_until_exit() -> None:
             continue
         signal.signal(signum, _handler)
     _state.installed += 1  # never restored: the process is exiting
+
+
+def ignore_during_shutdown() -> None:
+    """The very last call before `sys.exit`: the interpreter's shutdown puts the default action back on every
+    signal with a Python handler, so a signal landing then would end the process by that signal (exit -2,
+    -15) instead of labrig's exit status; an ignored signal is left ignored, so the status stands."""
+    if threading.current_thread() is not threading.main_thread():
+        return
+    for signum in CAUGHT:
+        try:
+            signal.signal(signum, signal.SIG_IGN)
+        except (OSError, ValueError):
+            continue
 
 
 def absorbed_signals() -> list[str]:

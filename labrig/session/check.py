@@ -9,19 +9,19 @@ from __future__ import annotations
 
 import hashlib
 import json
-import re
 from dataclasses import dataclass
 from pathlib import Path
 
 from labrig.atomic import write_text_atomic
 from labrig.errors import SessionError
+from labrig.session import journal
+from labrig.session.journal import BadLine
 from labrig.session.manifest import SessionManifest, StepRecord, utc_now
 from labrig.session.store import JOURNAL, MANIFEST, MANIFEST_COPY, SPEEDS, Session
 
 QUARANTINE = "steps.quarantine.jsonl"
 #: Columns every reader of `speeds.csv` relies on.
 REQUIRED_SPEED_COLUMNS = ("run", "freq_hz", "speed_mm_s")
-_STEP_ID = re.compile(r'"step_id"\s*:\s*"([^"]+)"')
 
 
 @dataclass
@@ -34,15 +34,6 @@ class Finding:
     repaired: bool = False
 
 
-@dataclass(frozen=True)
-class BadLine:
-    number: int  # 1-based line number in steps.jsonl
-    text: str
-    step_id: str | None
-    torn: bool  # looks like a record cut short by a crash (its step is simply redone)
-    reason: str = "not a step record"  # e.g. "field step_id: 'x' is not a step id such as r01_0010000Hz"
-
-
 def fix_hint(path: Path) -> str:
     return f"run labrig sessions check {path} --repair (raw data is kept)"
 
@@ -50,33 +41,12 @@ def fix_hint(path: Path) -> str:
 # ---- reading without trusting -----------------------------------------------------------------------------------
 
 def scan_journal(path: Path) -> tuple[dict[str, StepRecord], list[BadLine]]:
-    """Readable records by step id, and every unreadable non-blank line."""
-    records: dict[str, StepRecord] = {}
-    bad: list[BadLine] = []
+    """The attempt in force of each step, and every line that is neither a record nor a void line (the grammar
+    of `labrig.session.journal`, shared with resume and analyze)."""
     if not path.exists():
-        return records, bad
-    for number, line in enumerate(path.read_text(encoding="utf-8", errors="replace").splitlines(), start=1):
-        if not line.strip():
-            continue
-        try:
-            record = StepRecord.model_validate_json(line)
-        except ValueError as exc:
-            match = _STEP_ID.search(line)
-            torn = line.lstrip().startswith('{"step_id"') and not line.rstrip().endswith("}")
-            bad.append(BadLine(number, line, match.group(1) if match else None, torn, _reason(exc)))
-            continue
-        records.setdefault(record.step_id, record)
-    return records, bad
-
-
-def _reason(exc: ValueError) -> str:
-    """What is wrong with a journal line, naming the field where pydantic can."""
-    errors = getattr(exc, "errors", None)
-    if not callable(errors) or not errors():
-        return "not a step record"
-    first = errors()[0]
-    where = ".".join(str(p) for p in first.get("loc", ())) or "video"
-    return "not JSON" if first.get("type") == "json_invalid" else f"field {where}: {first.get('msg', '')}"
+        return {}, []
+    parsed = journal.parse(path.read_text(encoding="utf-8", errors="replace"))
+    return parsed.in_force(), parsed.bad
 
 
 def harmful_lines(bad: list[BadLine], records: dict[str, StepRecord], complete: bool) -> list[BadLine]:

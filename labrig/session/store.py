@@ -17,7 +17,7 @@ from pydantic import ValidationError
 from labrig.atomic import append_line_durable, open_nofollow, read_bytes_nofollow, write_text_atomic
 from labrig.errors import SessionError, UnsafePath
 from labrig.events import decode_nonfinite
-from labrig.session import paths
+from labrig.session import journal, paths
 from labrig.session.manifest import SessionManifest, Status, StepRecord, utc_now
 
 MANIFEST = "session.json"
@@ -183,8 +183,8 @@ class Session:
         return self.path / JOURNAL
 
     def steps(self) -> list[StepRecord]:
-        """Every complete journal line not voided later; a line cut short by a crash is skipped (its step is
-        redone). A void line (`{"void": step_id, "attempt": n, ...}`, see `void_step`) drops that attempt."""
+        """The attempt in force of each step (`labrig.session.journal`: its latest record that no void line
+        names); a line cut short by a crash or damaged is skipped (its step is redone)."""
         path = self.journal_path
         if not path.exists() and not path.is_symlink():
             return []
@@ -192,34 +192,17 @@ class Session:
             text = read_bytes_nofollow(path).decode("utf-8", errors="replace")
         except OSError as exc:
             raise SessionError(f"cannot read {path} ({exc.strerror})", "check the file's permissions (ls -l)") from None
-        records: dict[str, StepRecord] = {}
-        voided: set[tuple[str, int]] = set()
-        for number, line in enumerate(text.splitlines(), start=1):
-            if not line.strip():
-                continue
-            if line.startswith('{"void"'):
-                void = _void_line(line)
-                if void is not None:
-                    voided.add(void)
-                    if void[0] in records and records[void[0]].attempt == void[1]:
-                        del records[void[0]]
-                continue
-            try:
-                record = StepRecord.model_validate_json(line)
-            except ValidationError as exc:
-                _raise_if_unsafe(exc, f"{path} line {number}")
-                continue
-            except ValueError:
-                continue
-            if (record.step_id, record.attempt) not in voided:
-                records.setdefault(record.step_id, record)
-        return list(records.values())
+        parsed = journal.parse(text)
+        for bad in parsed.bad:
+            if bad.unsafe:
+                _raise_unsafe(bad, f"{path} line {bad.number}")
+        return list(parsed.in_force().values())
 
     def void_step(self, record: StepRecord, reason: str) -> None:
         """Journal that this attempt of a step is not to be trusted (e.g. its video was damaged): it is redone."""
         self._repair_journal_tail()
-        append_line_durable(self.journal_path, json.dumps({"void": record.step_id, "attempt": record.attempt,
-                                                           "reason": reason, "utc": utc_now().isoformat()}))
+        append_line_durable(self.journal_path, journal.void_text(record.step_id, record.attempt, reason,
+                                                                 utc_now().isoformat()))
 
     def append_step(self, record: StepRecord) -> None:
         """Journal a recorded step durably; the step counts as done once this returns."""
@@ -349,7 +332,8 @@ class Session:
     def predicted_by_frequency(self) -> dict[float, float]:
         table = self.predictions()
         plan_rows = table[table["grid"] == "plan"] if "grid" in table else table
-        return {round(float(f), 3): float(v) for f, v in zip(plan_rows["freq_hz"], plan_rows["speed_mm_s"])}
+        pairs = zip(plan_rows["freq_hz"], plan_rows["speed_mm_s"], strict=True)
+        return {round(float(f), 3): float(v) for f, v in pairs}
 
     def speeds(self, name: str | None = None) -> pd.DataFrame:
         """The measured speeds of the live analysis, or of the named re-analysis."""
@@ -359,14 +343,6 @@ class Session:
         if not path.exists() and not path.is_symlink():
             return pd.DataFrame(columns=SPEED_COLUMNS + EXTRA_SPEED_COLUMNS)
         return _read_table(path, "speeds")
-
-
-def _void_line(line: str) -> tuple[str, int] | None:
-    try:
-        data = json.loads(line)
-        return str(data["void"]), int(data["attempt"])
-    except (ValueError, KeyError, TypeError):
-        return None
 
 
 def _read_table(path: Path, what: str) -> pd.DataFrame:
@@ -380,13 +356,9 @@ def _read_table(path: Path, what: str) -> pd.DataFrame:
                            f"run labrig sessions check {path.parent} --repair to rebuild the {what} table") from None
 
 
-def _raise_if_unsafe(exc: ValidationError, where: str) -> None:
+def _raise_unsafe(bad: journal.BadLine, where: str) -> None:
     """A journal line whose names would leave the session is an error, not a line to skip silently."""
-    for error in exc.errors():
-        if error["type"] == paths.UNSAFE_ERROR:
-            field = ".".join(str(p) for p in error["loc"]) or "video"
-            raise UnsafePath(f"{where}: field {field}: {error['msg']}",
-                             paths.JOURNAL_FIX)
+    raise UnsafePath(f"{where}: {bad.reason}", paths.JOURNAL_FIX)
 
 
 @dataclass(frozen=True)
