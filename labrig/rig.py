@@ -21,7 +21,7 @@ from labrig.drivers.camera.base import Camera, Recording
 from labrig.drivers.errors import ConnectionFailed, DriverError, LimitExceeded
 from labrig.errors import ConfigError, LabrigError
 from labrig.plan import SweepPlan
-from labrig.safety.genlock import GeneratorLock
+from labrig.safety.genlock import GeneratorBusy, GeneratorLock, identity_key
 from labrig.surroundings import Lab, Surroundings
 
 log = logging.getLogger(__name__)
@@ -126,11 +126,10 @@ class Rig:
             if self.config.is_simulated:
                 resource = self._start_world()  # a private emulator: nothing to share, nothing to lock
                 self.surroundings = self.world
-            else:
-                self._lock = GeneratorLock(resource)
-                self._lock.acquire()
             self.generator = Agilent33220A.open(resource, timeout_s=self.config.generator.timeout_s,
                                                 max_vpp=self.vpp_ceiling, backend=self.visa_backend)
+            if not self.config.is_simulated:
+                self._lock_identified(resource)  # after *IDN? (which changes nothing), before any setting
             self._ever_connected = True
             self.generator.prepare_safe(self.config.amplifier.generator_load_ohm)
             if self._open_camera:
@@ -140,6 +139,22 @@ class Rig:
             self.close()
             raise
         return self
+
+    def _lock_identified(self, resource: str) -> None:
+        """Take the generator's lock, keyed on its identity. If another process holds it, the link is closed
+        sending nothing more: the output belongs to that process (not even OUTP OFF, which would stop its
+        step), and this one switched nothing on."""
+        assert self.generator is not None
+        ident = self.generator.identity
+        self._lock = GeneratorLock(resource, identity_key(ident.model, ident.serial),
+                                   f"{ident.manufacturer} {ident.model} serial {ident.serial} (at {resource})")
+        try:
+            self._lock.acquire()
+        except GeneratorBusy:
+            self._lock = None
+            generator, self.generator = self.generator, None
+            _quietly(generator.close, "closing the generator")
+            raise
 
     def _start_world(self) -> str:
         from labrig.simworld.world import SimWorld

@@ -1,6 +1,8 @@
-"""An exclusive lock per generator resource on this host: two labrig processes never drive one generator.
+"""An exclusive lock per generator on this host: two labrig processes never drive one generator.
 
-The lock is an `flock` on a file named after the normalised VISA resource in a host-wide folder
+The lock is keyed on the generator's identity (`*IDN?` model and serial), so two names for one unit
+(`TCPIP0::localhost::...` and `TCPIP0::127.0.0.1::...`, a USB and a LAN resource) are one lock; a unit that
+reports no serial is keyed on its normalised VISA resource instead. It is an `flock` on a file in a host-wide folder
 (`LABRIG_LOCK_DIR`, default `<tmp>/labrig-locks`); the kernel drops it when the process dies, so a crash never
 leaves a stale lock. The file holds the owner's pid for the error message only.
 """
@@ -35,12 +37,22 @@ def normalise(resource: str) -> str:
     return "::".join(part.strip() for part in resource.strip().upper().split("::"))
 
 
-class GeneratorLock:
-    """Held from before the generator is opened until after it is released."""
+def identity_key(model: str, serial: str) -> str | None:
+    """What names one generator whatever the resource string: model and serial (None without a real serial)."""
+    serial = serial.strip().upper()
+    if serial in ("", "0", "NONE", "N/A"):
+        return None
+    return f"IDN::{model.strip().upper()}::{serial}"
 
-    def __init__(self, resource: str) -> None:
+
+class GeneratorLock:
+    """Held from just after identification (`*IDN?`, which changes nothing) until the generator is released;
+    `identity` (see `identity_key`) keys it, else the resource string."""
+
+    def __init__(self, resource: str, identity: str | None = None, label: str | None = None) -> None:
         self.resource = resource
-        key = hashlib.sha256(normalise(resource).encode()).hexdigest()[:24]
+        self.label = label or resource  # how the error names the generator
+        key = hashlib.sha256((identity or normalise(resource)).encode()).hexdigest()[:24]
         self.path = lock_dir() / f"generator-{key}.lock"
         self._fd: int | None = None
 
@@ -51,7 +63,7 @@ class GeneratorLock:
         except BlockingIOError:
             owner = os.pread(fd, 64, 0).decode(errors="replace").strip() or "?"
             os.close(fd)
-            raise GeneratorBusy(f"generator {self.resource} is in use by another labrig process (pid {owner})",
+            raise GeneratorBusy(f"generator {self.label} is in use by another labrig process (pid {owner})",
                                 "wait for that sweep to finish or stop it; two processes must never drive one "
                                 "generator") from None
         except BaseException:
