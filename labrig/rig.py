@@ -21,6 +21,7 @@ from labrig.drivers.camera.base import Camera, Recording
 from labrig.drivers.errors import ConnectionFailed, DriverError, LimitExceeded
 from labrig.errors import ConfigError, LabrigError
 from labrig.plan import SweepPlan
+from labrig.safety.drive_guard import DriveGuard
 from labrig.safety.genlock import GeneratorBusy, GeneratorLock, identity_key
 from labrig.surroundings import Lab, Surroundings
 
@@ -115,6 +116,7 @@ class Rig:
         self._ever_connected = False
         self._gave_up = False  # safe_off spent its budget: later calls do not keep the operator waiting again
         self._lock: GeneratorLock | None = None
+        self.guard: DriveGuard | None = None
         self.operator_message = operator_message or _print_to_operator
         self.generator: Agilent33220A | None = None
         self.camera: Camera | None = None
@@ -132,6 +134,8 @@ class Rig:
                 self._lock_identified(resource)  # after *IDN? (which changes nothing), before any setting
             self._ever_connected = True
             self.generator.prepare_safe(self.config.amplifier.generator_load_ohm)
+            if not self.config.is_simulated:  # the sim's emulator lives (and freezes) in this process
+                self._start_guard(resource)
             if self._open_camera:
                 self.camera = self._make_camera()
                 self.camera.open()
@@ -156,6 +160,29 @@ class Rig:
             _quietly(generator.close, "closing the generator")
             raise
 
+    def _start_guard(self, resource: str) -> None:
+        from labrig.safety.drive_guard import DriveGuard
+
+        guard = DriveGuard(resource, self.visa_backend, self.config.generator.timeout_s)
+        if guard.available:
+            self.guard = guard
+        else:
+            log.warning("no drive guard process (%s): safety.max_drive_on_s holds only while labrig runs",
+                        guard.problem)
+
+    def arm_guard(self, limit_s: float) -> None:
+        """Before OUTP ON: the guard process switches the output off after `limit_s` even if labrig freezes."""
+        if self.guard is not None:
+            self.guard.arm(limit_s)
+
+    def disarm_guard(self) -> None:
+        """After the step: disarmed only once OFF was read back (else the guard keeps its deadline)."""
+        if self.guard is not None and self._off_confirmed:
+            self.guard.disarm()
+
+    def guard_tripped(self) -> bool:
+        return self.guard is not None and self.guard.tripped()
+
     def _start_world(self) -> str:
         from labrig.simworld.world import SimWorld
 
@@ -177,6 +204,10 @@ class Rig:
     def close(self) -> None:
         """Output off first, then release everything; never raises."""
         self.safe_off()
+        if self.guard is not None:
+            self.disarm_guard()
+            _quietly(self.guard.close, "ending the drive guard")  # still armed (OFF not confirmed): it tries too
+            self.guard = None
         if self.generator is not None and not self._gave_up:  # a hung link would only hang here too
             _quietly(self.generator.local, "returning the generator to local control")
             _quietly(self.generator.close, "closing the generator")

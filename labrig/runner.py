@@ -38,6 +38,16 @@ SPACE_RESERVE_BYTES = 1 << 20
 SPACE_RESERVE = ".space-reserve"
 
 
+#: A settle longer than planned by more than max(this, the settle itself) voids the step (it is redone).
+STRETCH_SLACK_S = 1.0
+#: How often a stretched step is recorded again at once before the run fails (resume then redoes it).
+STRETCH_REDOS = 2
+
+
+class StretchedStep(LabrigError):
+    """The drive stayed on longer than planned before the recording (a frozen or overloaded process)."""
+
+
 class DiskFull(LabrigError):
     """The session's disk is full; the step being written is not journaled and will be redone on resume."""
 
@@ -188,12 +198,26 @@ class SweepRunner:
             self.bus.publish(ev.StepStarted(step_id=step.step_id, run=step.run, freq_hz=step.freq_hz,
                                             volts=step.volts, done=done, total=total))
             repositioned = self._maybe_reposition(step, position)
-            record = self._record_step(step, repositioned)
+            record = self._record_until_unstretched(step, repositioned)
             done += 1
             self.bus.publish(ev.StepJournaled(step_id=step.step_id, run=step.run, freq_hz=step.freq_hz, done=done,
                                               total=total))
             with deferred():
                 worker.submit(step.step_id, self.session.video_path(record), self.session.tracks_dir())
+
+    def _record_until_unstretched(self, step: PlannedStep, repositioned: bool) -> StepRecord:
+        """Record the step; one whose settle was stretched (a frozen or overloaded process) is set aside and
+        recorded again, up to `STRETCH_REDOS` times."""
+        for redo in range(STRETCH_REDOS + 1):
+            try:
+                return self._record_step(step, repositioned)
+            except StretchedStep as exc:
+                if redo == STRETCH_REDOS:
+                    raise LabrigError(str(exc).removesuffix("; the step is not kept") +
+                                      f"; {STRETCH_REDOS + 1} attempts in a row",
+                                      "close what loads the PC, then labrig resume SESSION redoes the step") from None
+                self._warn(f"{exc}; it is recorded again")
+        raise AssertionError("unreachable")
 
     def _phase(self, phase: ev.Phase, step: PlannedStep) -> None:
         self.bus.publish(ev.PhaseChanged(step_id=step.step_id, phase=phase))
@@ -219,9 +243,14 @@ class SweepRunner:
                 bench.check_state(readback, link_opens)
                 switched_off.append((bench.output_off(), utc_now(), time.monotonic()))
 
+            phase_at: dict[str, float] = {}
+
+            def on_phase(name: str) -> None:
+                phase_at.setdefault(name, time.monotonic())
+                self._phase(ev.Phase(name), step)
+
             try:
-                recording = bench.settle_and_record(self.plan.settle_s, lambda name: self._phase(ev.Phase(name), step),
-                                                    drive_off)
+                recording = bench.settle_and_record(self.plan.settle_s, on_phase, drive_off)
             except BaseException:
                 self.bus.publish(ev.OutputOff(step_id=step.step_id, confirmed=bench.safe_off()))
                 raise
@@ -244,6 +273,12 @@ class SweepRunner:
             fps=recording.fps, sim_true_speed_mm_s=bench.surroundings.true_speed_mm_s(),
             repositioned_before=repositioned, camera_start_on=bench.config.camera.start_on,
         )
+        settled_s = phase_at.get("record", t_off) - t_on
+        if settled_s > self.plan.settle_s + max(STRETCH_SLACK_S, self.plan.settle_s):
+            set_aside(self.session.path, record)
+            raise StretchedStep(f"step {step.step_id}: the drive was on {settled_s:.2f} s before the recording "
+                                f"instead of the planned {self.plan.settle_s:g} s settle (was labrig frozen or the "
+                                "PC overloaded?); the step is not kept")
         try:
             self.session.append_step(record)
         except OSError as exc:
@@ -267,18 +302,28 @@ class SweepRunner:
 
         timer = threading.Timer(limit, trip)
         timer.daemon = True
+        self.bench.arm_guard(limit)  # the guard process holds the limit even if this process freezes or dies
         timer.start()
         overrun = LabrigError(f"a step kept the output on longer than safety.max_drive_on_s = {limit:g} s",
                               "check the camera (a slow recording holds the drive on) or raise the limit")
+
+        def over() -> bool:
+            if self.bench.guard_tripped():
+                log.error("the drive guard process switched the output off at the %g s limit (was labrig frozen?)",
+                          limit)
+                tripped.set()
+            return tripped.is_set()
+
         try:
             yield
         except Exception as exc:  # e.g. the state check sees the output the watchdog switched off
-            if tripped.is_set():
+            if over():
                 raise overrun from exc
             raise
         finally:
             timer.cancel()
-        if tripped.is_set():
+            self.bench.disarm_guard()
+        if over():
             raise overrun
 
     # ---- analysis results and repositioning ---------------------------------------------------
