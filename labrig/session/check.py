@@ -1,8 +1,9 @@
 """`labrig sessions check [--repair]`: find (and mend) damage to a session folder without losing a byte of raw data.
 
 Checked: the manifest (restored from its copy `session.json.bak` if damaged), the journal (an unreadable line is
-moved to `steps.quarantine.jsonl`, never deleted, and its step left for `resume` to record again), the videos,
-the per-step tracks and the derived tables (rebuilt from the journal and `tracks/`).
+moved to `steps.quarantine.jsonl`, never deleted, and its step left for `resume` to record again), each journal
+line against the plan, the limits, its video and timestamps (`labrig.session.verify`), the videos, the per-step
+tracks against their trajectories, and the derived tables against what the journal and `tracks/` give.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ from pathlib import Path
 
 from labrig.atomic import write_text_atomic
 from labrig.errors import SessionError
-from labrig.session import journal
+from labrig.session import journal, verify
 from labrig.session.journal import BadLine
 from labrig.session.manifest import SessionManifest, StepRecord, utc_now
 from labrig.session.store import JOURNAL, MANIFEST, MANIFEST_COPY, SPEEDS, Session
@@ -111,7 +112,9 @@ def check_session(folder: Path, repair: bool = False) -> list[Finding]:
         return findings  # nothing else can be interpreted without the manifest
     session = Session(folder)
     findings += _check_journal(session, repair)
+    findings += verify.check_records(session, repair)
     findings += _check_raw_and_tracks(session)
+    findings += verify.check_tracks(session, repair)
     findings += _check_derived(session, repair)
     return findings
 
@@ -213,8 +216,8 @@ def _check_derived(session: Session, repair: bool) -> list[Finding]:
         where = Path(session.relative(root)) / SPEEDS if root != session.path else Path(SPEEDS)
         path = root / SPEEDS
         problem = speeds_problem(path) if path.exists() else "missing"
-        if problem is None and _stale(session, root, path):
-            problem = "out of date with tracks/"
+        if problem is None:
+            problem = verify.speeds_mismatch(session, root)
         if problem is None or (problem == "missing" and not any((root / "tracks").glob("*.json"))):
             continue
         finding = Finding(str(where), problem, "rebuilt from the journal and tracks/")
@@ -223,11 +226,3 @@ def _check_derived(session: Session, repair: bool) -> list[Finding]:
             finding.repaired = True
         findings.append(finding)
     return findings
-
-
-def _stale(session: Session, root: Path, path: Path) -> bool:
-    import pandas as pd
-
-    listed = set(pd.read_csv(path).get("step_id", pd.Series(dtype=str)).dropna().astype(str))
-    expected = set(session.step_summaries(root)) & {r.step_id for r in session.steps()}
-    return listed != expected
