@@ -204,10 +204,12 @@ class Rig:
     def close(self) -> None:
         """Output off first, then release everything; never raises."""
         self.safe_off()
-        if self.guard is not None:
-            self.disarm_guard()
-            _quietly(self.guard.close, "ending the drive guard")  # still armed (OFF not confirmed): it tries too
-            self.guard = None
+        guard, self.guard = self.guard, None
+        if guard is not None:
+            if self._off_confirmed:
+                guard.disarm()
+            wait_s = 0.0 if self._gave_up else 5.0  # still armed (OFF not confirmed): it tries too, on its own
+            _quietly(lambda: guard.close(wait_s), "ending the drive guard")  # if labrig gave up already
         if self.generator is not None and not self._gave_up:  # a hung link would only hang here too
             _quietly(self.generator.local, "returning the generator to local control")
             _quietly(self.generator.close, "closing the generator")

@@ -24,6 +24,8 @@ import time
 log = logging.getLogger(__name__)
 #: How long labrig waits for the guard to connect before going on without it.
 START_TIMEOUT_S = 20.0
+#: How long the guard keeps trying OUTP OFF on an unresponsive generator before it gives up.
+SWITCH_OFF_BUDGET_S = 3.0
 
 
 class DriveGuard:
@@ -71,8 +73,10 @@ class DriveGuard:
             self._tripped = line.startswith("tripped")
         return self._tripped
 
-    def close(self) -> None:
-        """Tell the guard to end (disarmed: it sends nothing) and reap it."""
+    def close(self, wait_s: float = 5.0) -> None:
+        """Tell the guard to end (disarmed: it sends nothing; armed: it tries OUTP OFF first, for at most
+        `SWITCH_OFF_BUDGET_S`) and reap it; `wait_s` 0 leaves it to finish on its own (labrig gave up on an
+        unresponsive generator and must tell the operator now)."""
         proc, self._proc = self._proc, None
         self.available = False
         if proc is None:
@@ -83,8 +87,10 @@ class DriveGuard:
                 proc.stdin.close()
         except OSError:
             pass
+        if wait_s <= 0:
+            return
         try:
-            proc.wait(5.0)
+            proc.wait(wait_s)
         except subprocess.TimeoutExpired:
             proc.kill()
             proc.wait(5.0)
@@ -134,7 +140,8 @@ def _switch_off(connection: object) -> bool:
     from labrig.drivers.scpi import SCPIConnection
 
     assert isinstance(connection, SCPIConnection)
-    for _ in range(3):
+    deadline = time.monotonic() + SWITCH_OFF_BUDGET_S
+    while time.monotonic() < deadline:
         try:
             connection.send_urgent("OUTP OFF")
             if not connection.query_bool("OUTP?"):

@@ -119,16 +119,17 @@ def track_problem(session: Session, step_id: str, summary: dict[str, Any]) -> st
     if summary.get("frames") != len(table) or summary.get("frames_found") != int(found.sum()):
         return (f"tracks/{step_id}.json says {summary.get('frames')} frames, {summary.get('frames_found')} found; "
                 f"the trajectory has {len(table)}, {int(found.sum())} found")
-    speed, forward = summary.get("speed_mm_s"), summary.get("forward_deg")
-    if forward is None or _nan(speed):
+    raw_speed, forward = summary.get("speed_mm_s"), summary.get("forward_deg")
+    if forward is None or raw_speed is None or _nan(raw_speed):
         return None
+    speed = float(raw_speed)
     window = summary.get("window_s")
     columns = {c: np.asarray(table[c], dtype=float) for c in ("t_s", "x_mm", "y_mm")}
     refit = kinematics.summarize_motion(np.asarray(table["frame"]), columns["t_s"], columns["x_mm"],
                                         columns["y_mm"], float(forward), tuple(window) if window else None).speed
-    if refit is None or not math.isclose(refit, float(speed), abs_tol=SPEED_ABS_TOL, rel_tol=1e-5):
+    if refit is None or not math.isclose(refit, speed, abs_tol=SPEED_ABS_TOL, rel_tol=1e-5):
         shown = "none" if refit is None else f"{refit:+.3f}"
-        return f"tracks/{step_id}.json says {float(speed):+.3f} mm/s; its trajectory gives {shown} mm/s"
+        return f"tracks/{step_id}.json says {speed:+.3f} mm/s; its trajectory gives {shown} mm/s"
     return None
 
 
