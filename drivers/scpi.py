@@ -32,6 +32,9 @@ from labrig.drivers.errors import (
 )
 
 log = logging.getLogger("labrig.drivers.scpi")
+#: A reply slower than this is warned about (a healthy 33220A on LAN or USB answers in a few milliseconds).
+SLOW_REPLY_S = 0.5
+SLOW_REPLY_WARN_EVERY_S = 60.0
 
 ERROR_QUERY = "SYST:ERR?"
 #: Reads of SYST:ERR? before giving up on an error queue that never empties (the queue holds 20).
@@ -147,6 +150,7 @@ class SCPIConnection:
         self._lock = threading.RLock()
         #: How many times the link was opened; a change during a step means it was lost and re-opened.
         self.opens = 0
+        self._slow_warned_at: float | None = None
 
     @classmethod
     def open(
@@ -267,7 +271,9 @@ class SCPIConnection:
             resource.write(command)
             if not expect_reply:
                 return ""
+            asked = time.monotonic()
             reply = resource.read()
+            self._note_latency(command, time.monotonic() - asked)
         except visa_errors.VisaIOError as exc:
             kind = "timeout" if exc.error_code == constants.StatusCode.error_timeout else "dropped"
             raise _LinkFailure(kind, _one_line(exc)) from None
@@ -290,6 +296,19 @@ class SCPIConnection:
         reply = reply.rstrip("\r\n")
         log.debug("%s << %s", self.name, reply)
         return reply
+
+    def _note_latency(self, command: str, seconds: float) -> None:
+        """Warn (at most once a minute) when a reply takes longer than `SLOW_REPLY_S`: a late instrument stretches
+        every step, and its next delay may be a timeout."""
+        if seconds < SLOW_REPLY_S:
+            return
+        now = time.monotonic()
+        if self._slow_warned_at is not None and now - self._slow_warned_at < SLOW_REPLY_WARN_EVERY_S:
+            return
+        self._slow_warned_at = now
+        log.warning("%s took %.2f s to answer %r (it usually answers in milliseconds; timeout %g s): the link or "
+                    "the instrument is slow, so the sweep will take longer", self.name, seconds, command[:40],
+                    self.timeout_s)
 
     def write(self, command: str, check: bool = True) -> None:
         """Send a setting and (if `check`) drain SYST:ERR?, raising SCPIError with every queued error.
@@ -383,7 +402,8 @@ class SCPIConnection:
 
     def query_floats(self, commands: Sequence[str]) -> list[float]:
         """`query_many` of numeric queries."""
-        return [reply_float(reply, command, self) for reply, command in zip(self.query_many(commands), commands)]
+        replies = self.query_many(commands)
+        return [reply_float(reply, command, self) for reply, command in zip(replies, commands, strict=False)]
 
     def query_int(self, command: str) -> int:
         """Query an NR1 integer, e.g. `+1`."""

@@ -43,9 +43,17 @@ def estimate(bench: BenchConfig, plan: SweepPlan, sessions_dir: Path) -> DryRun:
     return DryRun(check=check, n_steps=plan.n_steps, duration_s=duration, disk_bytes=disk, free_bytes=free)
 
 
-def require_space(dry: DryRun, sessions_dir: Path) -> None:
+def require_space(dry: DryRun, sessions_dir: Path, what: str = "the plan") -> None:
+    """Refuse a plan whose videos and the `DISK_RESERVE_BYTES` kept free do not fit on the disk (both stated)."""
     if dry.disk_bytes + DISK_RESERVE_BYTES > dry.free_bytes:
         raise SessionError(
-            f"the plan needs about {dry.disk_bytes / 2**20:.0f} MiB but only {dry.free_bytes / 2**20:.0f} MiB "
-            f"are free under {sessions_dir}",
+            f"{what} needs about {dry.disk_bytes / 2**20:.0f} MiB + {DISK_RESERVE_BYTES / 2**20:.0f} MiB kept free "
+            f"(reserve) but only {dry.free_bytes / 2**20:.0f} MiB are free under {sessions_dir}",
             "free disk space, pass another --sessions-dir, or shorten the plan (--record, --repeats)")
+
+
+def for_steps(dry: DryRun, steps: int) -> DryRun:
+    """The same estimate for only `steps` of the plan's steps (what a resume still has to record)."""
+    share = steps / dry.n_steps if dry.n_steps else 0.0
+    return DryRun(check=dry.check, n_steps=steps, duration_s=dry.duration_s * share,
+                  disk_bytes=int(dry.disk_bytes * share), free_bytes=dry.free_bytes)

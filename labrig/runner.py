@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import errno
 import logging
+import shutil
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -36,6 +37,8 @@ EDGE_MARGIN = 0.08
 #: Bytes kept aside in the session folder so that the final status can be saved on a full disk.
 SPACE_RESERVE_BYTES = 1 << 20
 SPACE_RESERVE = ".space-reserve"
+#: A camera or verification error with less than this free on the session's disk is reported as a full disk.
+NEARLY_FULL_BYTES = 4 << 20
 
 
 #: A settle longer than planned by more than max(this, the settle itself) voids the step (it is redone).
@@ -251,14 +254,23 @@ class SweepRunner:
 
             try:
                 recording = bench.settle_and_record(self.plan.settle_s, on_phase, drive_off)
-            except BaseException:
+            except BaseException as exc:
                 self.bus.publish(ev.OutputOff(step_id=step.step_id, confirmed=bench.safe_off()))
+                full = self._disk_full(exc, step)
+                if full is not None:
+                    raise full from exc
                 raise
             confirmed, off_at, t_off = switched_off[0]
         self.bus.publish(ev.OutputOff(step_id=step.step_id, confirmed=confirmed))
         self._phase(ev.Phase.VERIFY, step)
         cam = bench.config.camera
-        verify_recording(recording, self.plan, cam.width, cam.height, cam.fps)
+        try:
+            verify_recording(recording, self.plan, cam.width, cam.height, cam.fps)
+        except Exception as exc:
+            full = self._disk_full(exc, step)
+            if full is not None:
+                raise full from exc
+            raise
         video = self.session.relative(recording.path)
         self.bus.publish(ev.RecordingSaved(step_id=step.step_id, video=video, frames=recording.frames,
                                            sha256=recording.sha256))
@@ -282,12 +294,30 @@ class SweepRunner:
         try:
             self.session.append_step(record)
         except OSError as exc:
-            if exc.errno == errno.ENOSPC:
-                raise DiskFull(f"the disk holding {self.session.path} is full; step {step.step_id} was not saved",
-                               "free some space, then run labrig resume SESSION (finished steps are kept)") from None
+            full = self._disk_full(exc, step)
+            if full is not None:
+                raise full from None
             raise
         self._phase(ev.Phase.JOURNALED, step)
         return record
+
+    def _disk_full(self, exc: BaseException, step: PlannedStep) -> DiskFull | None:
+        """The documented disk-full error if `exc` came from a full disk: an ENOSPC anywhere in its chain, or a
+        camera/verification error while the session's disk has (almost) nothing free."""
+        seen: BaseException | None = exc
+        full = False
+        while seen is not None and not full:
+            full = isinstance(seen, OSError) and seen.errno == errno.ENOSPC
+            seen = seen.__cause__ or seen.__context__
+        if not full and isinstance(exc, Exception):
+            try:
+                full = shutil.disk_usage(self.session.path).free < NEARLY_FULL_BYTES
+            except OSError:
+                full = False
+        if not full:
+            return None
+        return DiskFull(f"the disk holding {self.session.path} is full; step {step.step_id} was not saved",
+                        "free some space, then run labrig resume SESSION (finished steps are kept)")
 
     @contextmanager
     def _drive_watchdog(self) -> Iterator[None]:

@@ -175,7 +175,16 @@ class GeneratorProcess:
         self.resource = self.proc.stdout.readline().strip()
 
     def output_on(self) -> bool:
-        return self.state_file.read_text() == "on"
+        """The emulator's output state (a read caught while the file is being rewritten, or before its first
+        write, is read again)."""
+        while True:
+            try:
+                state = self.state_file.read_text()
+            except FileNotFoundError:
+                state = ""
+            if state:
+                return state == "on"
+            time.sleep(0.005)
 
     def freeze(self) -> None:
         os.kill(self.proc.pid, signal.SIGSTOP)

@@ -50,10 +50,8 @@ def driving(tmp_path):
 
 
 def _reads_off(generator: GeneratorProcess) -> bool:
-    """The emulator's state file says off (an empty read, caught mid-rewrite, is read again)."""
-    while not (state := generator.state_file.read_text()):
-        time.sleep(0.005)
-    return state == "off"
+    """The emulator's state file says off."""
+    return not generator.output_on()
 
 
 def _seconds_until_off(generator: GeneratorProcess, since: float, timeout_s: float) -> float:

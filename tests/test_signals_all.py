@@ -1,6 +1,6 @@
-"""Issue 30 item 2: every catchable signal whose default would end labrig (SIGUSR1, SIGUSR2, SIGALRM, SIGPIPE, ...)
+"""Issue 30 item 2: every catchable signal whose default would end labrig (SIGUSR1, SIGUSR2, SIGALRM, SIGXCPU, ...)
 is handled like SIGTERM by a real `labrig run-sweep`: OUTP OFF read back, the session `interrupted`, the closing
-line, exit status 130, no orphaned worker."""
+line, exit status 130, no orphaned worker. SIGPIPE stays ignored (Python's default): it cannot end the sweep."""
 
 from __future__ import annotations
 
@@ -24,15 +24,15 @@ def _output_on_sent(sessions: Path) -> bool:
 
 
 def test_every_default_terminate_signal_is_caught():
-    for name in ("SIGUSR1", "SIGUSR2", "SIGALRM", "SIGPIPE", "SIGVTALRM", "SIGPROF", "SIGXCPU", "SIGXFSZ",
-                 "SIGPOLL", "SIGTERM", "SIGINT", "SIGHUP", "SIGQUIT"):
+    for name in ("SIGUSR1", "SIGUSR2", "SIGALRM", "SIGVTALRM", "SIGPROF", "SIGXCPU", "SIGXFSZ", "SIGPOLL",
+                 "SIGTERM", "SIGINT", "SIGHUP", "SIGQUIT"):
         assert getattr(signal, name) in CAUGHT, name
-    for name in ("SIGKILL", "SIGSTOP", "SIGCHLD", "SIGSEGV"):
+    for name in ("SIGKILL", "SIGSTOP", "SIGCHLD", "SIGSEGV", "SIGPIPE"):  # SIGPIPE: ignored (Python's default)
         assert getattr(signal, name) not in CAUGHT, name
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("signum", [signal.SIGUSR1, signal.SIGUSR2, signal.SIGALRM, signal.SIGPIPE],
+@pytest.mark.parametrize("signum", [signal.SIGUSR1, signal.SIGUSR2, signal.SIGALRM, signal.SIGXCPU],
                          ids=lambda s: signal.Signals(s).name)
 def test_a_signal_after_the_first_output_on_ends_off_confirmed(tmp_path, signum):
     sessions = tmp_path / "sessions"
@@ -58,3 +58,20 @@ def test_a_signal_after_the_first_output_on_ends_off_confirmed(tmp_path, signum)
     switches = [line for line in log if line.rstrip().endswith((">> OUTP ON", ">> OUTP OFF"))]
     assert switches[-1].endswith(">> OUTP OFF")
     wait_until(lambda: not [pid for pid in children if alive(pid)], 15, "the worker to end")
+
+
+@pytest.mark.slow
+def test_sigpipe_cannot_end_the_sweep(tmp_path):
+    sessions = tmp_path / "sessions"
+    proc = subprocess.Popen(labrig_cmd("run-sweep", "--robot", "60deg", "--sessions-dir", str(sessions), *PLAN),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
+    try:
+        wait_until(lambda: _output_on_sent(sessions), 120, "the first OUTP ON", proc)
+        proc.send_signal(signal.SIGPIPE)
+        out, err = proc.communicate(timeout=180)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 0, (out + err).decode()[-2000:]
+    assert Session.open(next(sessions.iterdir())).manifest.status == "complete"

@@ -59,7 +59,8 @@ def run_sweep(
     settle: str = typer.Option("0.5s", "--settle", help="time with the drive on before recording"),
     record: str = typer.Option("1s", "--record", help="recording time per step"),
     seed: int = typer.Option(0, "--seed", help="seed of the shuffled order"),
-    realtime: bool = typer.Option(False, "--realtime", help="sim bench: run on the wall clock instead of a virtual one"),
+    realtime: bool = typer.Option(False, "--realtime",
+                                  help="sim bench: run on the wall clock instead of a virtual one"),
     reposition: str = typer.Option("auto", "--reposition", help="prompt, auto (sim resets itself) or never"),
     dry_run: bool = typer.Option(False, "--dry-run", help="check and print the plan; switch nothing on"),
     sessions_dir: Path = typer.Option(Path("sessions"), "--sessions-dir", help="where session folders go"),
@@ -130,6 +131,7 @@ def resume(
         pass
     manifest = session.manifest
     done = len(session.steps())
+    _require_space_left(session, manifest.plan.n_steps - done)
     console.print(f"resuming [bold]{session.path}[/]: {done} of {plural(manifest.plan.n_steps, 'step')} already "
                   "recorded")
     _confirm_manual_settings(manifest.bench, manifest.plan.volts, yes, live)
@@ -137,6 +139,16 @@ def resume(
 
     _run(session, realtime=realtime, reposition=reposition, visa_library=library_path,
          live=reserve(live, host, port), ask_gain=live and not yes)
+
+
+def _require_space_left(session: Session, left: int) -> None:
+    """Resume checks the disk like run-sweep, before the bench is opened (nothing switched on for a full disk)."""
+    from labrig.estimate import estimate, for_steps, require_space
+
+    if left > 0:
+        manifest = session.manifest
+        dry = estimate(manifest.bench, manifest.plan, session.path)
+        require_space(for_steps(dry, left), session.path, f"the {plural(left, 'step')} left")
 
 
 def _plan(*, start: float, stop: float, step: float, volts: float, repeats: int, order: str, settle: float,

@@ -2,8 +2,10 @@
 the output-off path runs; while that path runs (`shielded()`), further signals are absorbed, not raised.
 
 `CAUGHT`: SIGINT, SIGTERM, SIGHUP, SIGQUIT and every other catchable default-terminate signal (SIGUSR1, SIGUSR2,
-SIGALRM, SIGPIPE, SIGVTALRM, SIGPROF, SIGXCPU, SIGXFSZ, SIGPOLL/SIGIO, SIGABRT, SIGTRAP, SIGSYS, SIGSTKFLT, SIGPWR
-where the platform has them). Not caught: SIGKILL and SIGSTOP (the kernel does not allow it), the faults a bad
+SIGALRM, SIGVTALRM, SIGPROF, SIGXCPU, SIGXFSZ, SIGPOLL/SIGIO, SIGABRT, SIGTRAP, SIGSYS, SIGSTKFLT, SIGPWR where the
+platform has them). SIGPIPE stays ignored, as Python sets it at start-up: it cannot end the sweep, and a write to
+a closed pipe is an ordinary error (EPIPE) where it happens, not a reason to stop (the analysis worker and the
+camera's encoder use pipes). Not caught: SIGKILL and SIGSTOP (the kernel does not allow it), the faults a bad
 instruction raises (SIGSEGV, SIGBUS, SIGFPE, SIGILL: Python cannot continue after them), and the signals whose
 default is not to end the process (SIGCHLD, SIGCONT, SIGURG, SIGWINCH, SIGTSTP, SIGTTIN, SIGTTOU).
 
@@ -19,8 +21,8 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
 
-_TERMINATING = ("SIGINT", "SIGTERM", "SIGHUP", "SIGQUIT", "SIGUSR1", "SIGUSR2", "SIGALRM", "SIGPIPE", "SIGVTALRM",
-                "SIGPROF", "SIGXCPU", "SIGXFSZ", "SIGPOLL", "SIGABRT", "SIGTRAP", "SIGSYS", "SIGSTKFLT", "SIGPWR")
+_TERMINATING = ("SIGINT", "SIGTERM", "SIGHUP", "SIGQUIT", "SIGUSR1", "SIGUSR2", "SIGALRM", "SIGVTALRM", "SIGPROF",
+                "SIGXCPU", "SIGXFSZ", "SIGPOLL", "SIGABRT", "SIGTRAP", "SIGSYS", "SIGSTKFLT", "SIGPWR")
 #: Every catchable signal that would otherwise end the process (SIGIO is SIGPOLL's alias on Linux).
 CAUGHT = tuple(dict.fromkeys(getattr(signal, name) for name in _TERMINATING if hasattr(signal, name)))
 
