@@ -27,6 +27,16 @@ from labrig.errors import ConfigError
 #: Frequency points per chunk (about a second of fast-engine work): coarse enough to amortise scheduling,
 #: fine enough that two workers share the load and a lost worker costs little.
 POINTS_PER_CHUNK = 2000
+#: A default chunking aims at this many chunks at least, so progress (and its ETA) moves from the start.
+TARGET_CHUNKS = 50
+#: CPU seconds per frequency point of the 2-ms transient protocol (docs/model.md: 0.277 ms wall per frequency
+#: on 2 workers); the steady protocol's bound scales it by max_duration_s / duration_s.
+CPU_S_PER_POINT = 0.55e-3
+#: Bytes per row of the tidy table (set, parameters, frequency, speed, status).
+BYTES_PER_ROW = 70
+#: A study estimated above either of these is refused unless confirmed (--yes).
+CONFIRM_ABOVE_S = 600.0
+CONFIRM_ABOVE_ROWS = 5_000_000
 PARTS_SUFFIX = ".parts"
 SPEC_FILE = "study.json"
 
@@ -54,8 +64,12 @@ class StudySpec(BaseModel):
     chunk: int = Field(0, ge=0, description="parameter sets per chunk; 0: sized from POINTS_PER_CHUNK")
 
     @property
+    def n_sets(self) -> int:
+        return math.prod(len(v.values) for v in self.vary)
+
+    @property
     def sets_per_chunk(self) -> int:
-        return self.chunk or max(1, POINTS_PER_CHUNK // len(self.freq_hz))
+        return self.chunk or default_chunk(self.n_sets, len(self.freq_hz))
 
     def grid(self) -> list[tuple[float, ...]]:
         """The parameter sets, first varied parameter slowest."""
@@ -63,6 +77,99 @@ class StudySpec(BaseModel):
 
     def digest(self) -> str:
         return hashlib.sha256(self.model_dump_json().encode()).hexdigest()[:16]
+
+
+def default_chunk(n_sets: int, n_freq: int) -> int:
+    """Parameter sets per chunk: about `POINTS_PER_CHUNK` points, fewer where that would leave under
+    `TARGET_CHUNKS` chunks (a small study still shows progress)."""
+    return max(1, min(POINTS_PER_CHUNK // max(1, n_freq), math.ceil(n_sets / TARGET_CHUNKS)))
+
+
+@dataclass(frozen=True)
+class StudyEstimate:
+    """What a study will cost, told before it starts."""
+
+    sets: int
+    points: int
+    chunks: int
+    cpu_s: float
+    wall_s: float
+    out_bytes: int
+
+    @property
+    def needs_confirmation(self) -> bool:
+        return self.wall_s > CONFIRM_ABOVE_S or self.points > CONFIRM_ABOVE_ROWS
+
+    def describe(self) -> str:
+        return (f"{self.sets:,} parameter sets × {self.points // max(1, self.sets):,} frequencies = "
+                f"{self.points:,} model runs in {self.chunks:,} chunks: about {_duration(self.wall_s)} "
+                f"({_duration(self.cpu_s)} of CPU) and {self.out_bytes / 2**20:,.0f} MiB of tables")
+
+
+def estimate_study(spec: StudySpec, processes: int) -> StudyEstimate:
+    """Size and time of `spec` on `processes` workers, from `CPU_S_PER_POINT` (an estimate, not a promise)."""
+    sets = spec.n_sets
+    points = sets * len(spec.freq_hz)
+    per_point = CPU_S_PER_POINT * (spec.max_duration_s / spec.duration_s if spec.steady else 1.0)
+    cpu = points * per_point
+    chunks = -(-sets // spec.sets_per_chunk)
+    return StudyEstimate(sets=sets, points=points, chunks=chunks, cpu_s=cpu,
+                         wall_s=cpu / max(1, min(processes, chunks)), out_bytes=points * BYTES_PER_ROW)
+
+
+def _duration(seconds: float) -> str:
+    if seconds < 90:
+        return f"{seconds:.0f} s"
+    if seconds < 5400:
+        return f"{seconds / 60:.0f} min"
+    return f"{seconds / 3600:.1f} h"
+
+
+def stop_pool(executor: Executor | None) -> None:
+    """Stop a local process pool now: queued chunks cancelled, running workers terminated (their chunks are
+    simply not written; a restart computes them). Other executors are only told to cancel what is queued."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    if executor is None:
+        return
+    pool_processes = getattr(executor, "_processes", None) if isinstance(executor, ProcessPoolExecutor) else None
+    processes = list((pool_processes or {}).values())
+    try:
+        executor.shutdown(wait=False, cancel_futures=True)
+    except TypeError:  # a Dask client's executor: its futures were cancelled; the cluster closes with its block
+        executor.shutdown(wait=False)
+    for process in processes:  # ProcessPoolExecutor has no public way to stop a running task
+        if process.is_alive():
+            process.terminate()
+    for process in processes:
+        process.join(2.0)
+        if process.is_alive():
+            process.kill()
+            process.join(2.0)
+
+
+def _worker_init() -> None:
+    """In each study worker: Ctrl-C at the terminal is the parent's to handle (it stops the pool), and on Linux
+    the worker dies with its parent, so a killed study leaves no orphan computing at 100 % CPU."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
+def study_pool(processes: int) -> Callable[[], Executor | None]:
+    """The study's local pool (None below 2 processes: work in this process), with `_worker_init`."""
+    from labrig.executor import spawn_pool
+
+    def make() -> Executor | None:
+        return spawn_pool(processes, initializer=_worker_init) if processes >= 2 else None
+    return make
 
 
 def parse_vary(text: str) -> Vary:
@@ -108,7 +215,7 @@ def build_inputs(spec: StudySpec) -> tuple[list, list[float]]:
     names = [v.name for v in spec.vary]
     if len(set(names)) != len(names):
         raise ConfigError(f"a parameter is varied twice ({', '.join(names)})", "give each --vary name once")
-    profiles = robot_variants(spec.robot, ([*spec.sets, *(_override(n, v) for n, v in zip(names, values))]
+    profiles = robot_variants(spec.robot, ([*spec.sets, *(_override(n, v) for n, v in zip(names, values, strict=True))]
                                            for values in spec.grid()))
     return [p.params for p in profiles], [p.amplitude_for(spec.volts) for p in profiles]
 
@@ -120,7 +227,7 @@ def study_chunk(params: Sequence, amplitudes: Sequence[float], freqs: np.ndarray
     from labrig.analysis.model.sweeps import STATUS_TEXT
 
     speeds, statuses = [], []
-    for p, amplitude in zip(params, amplitudes):
+    for p, amplitude in zip(params, amplitudes, strict=True):
         if protocol["steady"]:
             result = steady_sweep(p, freqs, amplitude, max_duration=protocol["max_duration_s"],
                                   normal=protocol["normal"], processes=1)
@@ -218,8 +325,14 @@ def run_study(spec: StudySpec, out: Path, executor: Executor | None = None,
             store(i, study_chunk(*args[i]))
     else:
         futures = {executor.submit(study_chunk, *args[i]): i for i in todo}
-        for future in as_completed(futures):
-            store(futures[future], future.result())
+        try:
+            for future in as_completed(futures):
+                store(futures[future], future.result())
+        except BaseException:  # Ctrl-C, SIGTERM, a failed chunk: stop the workers now, keep what is on disk
+            for future in futures:
+                future.cancel()
+            stop_pool(executor)
+            raise
     table = pd.concat([computed[i] if i in computed else parts.read(i) for i in range(len(starts))],
                       ignore_index=True)
     summary = summarise(table, [v.name for v in spec.vary])

@@ -42,18 +42,36 @@ def study(
     max_duration: str = typer.Option("100ms", "--max-duration", help="Longest run per frequency with --steady."),
     chunk: int = typer.Option(0, "--chunk", help="parameter sets per task [default: about 2000 frequency points]"),
     scheduler: str = scheduler_option(),
-    scheduler_file: Path | None = scheduler_file_option(),
+    scheduler_file: Path | None = scheduler_file_option(),  # noqa: B008 - a typer.Option, like the others
     out: Path = typer.Option(..., "--out", help="tidy CSV (one row per parameter set and frequency); the summary "
                              "goes to <out>.summary.csv, finished chunks to <out>.parts/"),
     plot: Path | None = typer.Option(None, "--plot", help="draw maps of the summary to this PNG"),
+    yes: bool = typer.Option(False, "--yes", help="run a study estimated above 10 min or 5 million rows"),
 ) -> None:
     """Model sweeps over every combination of --vary values; an interrupted study resumes from its chunks."""
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
 
     from labrig.analysis.model.sweeps import default_processes
     from labrig.cli.model_cmds import _normal as model_normal
-    from labrig.executor import local_pool, open_executor, parse_scheduler
-    from labrig.study import StudySpec, parse_vary, run_study, summary_path
+    from labrig.executor import open_executor, parse_scheduler
+    from labrig.safety.signals import Terminated, describe, termination_guard
+    from labrig.study import (
+        PARTS_SUFFIX,
+        StudySpec,
+        default_chunk,
+        estimate_study,
+        parse_vary,
+        run_study,
+        study_pool,
+        summary_path,
+    )
 
     normal = model_normal(normal)  # the one list of contact laws the CLI knows (checked against laws.LAWS)
     if chunk < 0:
@@ -64,17 +82,35 @@ def study(
                      steady=steady, max_duration_s=seconds(max_duration, "--max-duration"), chunk=chunk)
     if out.suffix.lower() != ".csv":
         raise ConfigError(f"--out {out} is not a .csv file", "give a path ending in .csv")
+    if spec.chunk == 0:  # the default chunking is stored, so a restart finds its chunks (and a changed
+        spec = spec.model_copy(update={"chunk": default_chunk(spec.n_sets, len(spec.freq_hz))})  # default cannot)
+    n_chunks = -(-spec.n_sets // spec.sets_per_chunk)
+    processes = min(default_processes(), n_chunks) if not where.is_cluster else default_processes()
+    cost = estimate_study(spec, processes)
+    console.print(f"study on {where.describe()}: {cost.describe()}", highlight=False)
+    if cost.needs_confirmation and not yes:
+        raise ConfigError("the study is estimated above 10 min or 5 million rows (see the line above)",
+                          "pass --yes to run it, or narrow --vary / --step (or use --scheduler for a cluster)")
     out.parent.mkdir(parents=True, exist_ok=True)
-    n_sets = len(spec.grid())
-    n_chunks = -(-n_sets // spec.sets_per_chunk)
-    console.print(f"study of {n_sets} parameter sets × {len(spec.freq_hz)} frequencies on {where.describe()}",
-                  highlight=False)
-    with Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                  console=console, transient=True) as bar, \
-            open_executor(where, local_pool(min(default_processes(), n_chunks))) as executor:
-        task = bar.add_task("chunks", total=None)
-        result = run_study(spec, out, executor, on_chunk=lambda done, total: bar.update(task, completed=done,
-                                                                                      total=total))
+    parts = out.with_name(out.name + PARTS_SUFFIX)
+    progress = {"done": 0, "total": n_chunks}
+
+    def on_chunk(done: int, total: int) -> None:
+        progress.update(done=done, total=total)
+        bar.update(task, completed=done, total=total)
+
+    try:
+        with termination_guard(), \
+                Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+                         TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(), console=console,
+                         transient=True) as bar, \
+                open_executor(where, study_pool(processes)) as executor:
+            task = bar.add_task("chunks", total=n_chunks)
+            result = run_study(spec, out, executor, on_chunk=on_chunk)
+    except (KeyboardInterrupt, Terminated) as exc:
+        console.print(f"[yellow]interrupted ({describe(exc)})[/]: {progress['done']} of {progress['total']} chunks "
+                      f"are kept in {parts}; run the same command again to finish the study", highlight=False)
+        raise typer.Exit(130) from None
     reused = result.chunks - result.ran
     console.print(f"{result.chunks} chunks ({reused} found finished in {out.name}.parts); wrote {out} and "
                   f"{summary_path(out)}", highlight=False)
