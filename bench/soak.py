@@ -1,17 +1,23 @@
-"""Soak test of issue 9: N random faults against a short sim sweep, each followed by `labrig resume` until complete.
+"""Soak test of issues 9 and 30: N random faults against a short sim sweep, each followed by `labrig resume` until
+complete.
 
-Usage: python bench/soak.py [--trials 50] [--seed 1] [--keep DIR]
+Usage: python bench/soak.py [--trials 60] [--seed 1] [--keep DIR]
 
-Faults: SIGINT, SIGTERM, SIGHUP, SIGQUIT, a burst of 4 SIGINTs, SIGKILL, an unresponsive generator, a vanished
-generator (link refused), a foreign *RST of the generator, and a full disk (a small tmpfs, when this machine can
-mount one: root). Each fault lands at a random moment of a real `labrig run-sweep` process on the sim bench
-(realtime clock). The sweep runs in a child that records the emulator's real output state on exit (and every
-20 ms, for SIGKILL), so "output left on" is the instrument's state, not what labrig believed.
+Faults, drawn at random (seeded) for every trial: SIGINT, SIGTERM, SIGHUP, SIGQUIT, SIGUSR1, SIGALRM, a burst of 4
+SIGINTs, SIGKILL, SIGSTOP (the process frozen for 2-4 s, then continued), an unresponsive generator, a vanished
+generator (link refused), a foreign *RST of the generator, a full disk (a small tmpfs, when this machine can mount
+one: root), and media damage (one video of the finished session deleted, bit-flipped, truncated or its header
+overwritten, then the documented recovery: resume --yes, sessions check, check --repair, analyze). Each fault
+lands at a random moment of a real `labrig run-sweep` process on the sim bench (realtime clock). The sweep runs
+in a child that records the emulator's real output state on exit (and every 20 ms, for SIGKILL), so "output
+left on" is the instrument's state, not what labrig believed.
 
-Prints per fault kind and in total: trials, output left on after a catchable fault without the front-panel line
-(goal 0), output left on after SIGKILL (a killed process cannot switch anything off: `labrig safe` is the remedy),
-steps lost or duplicated after resume (goal 0), silent corruptions — a journaled step whose video does not verify,
-or a session called complete that is not (goal 0). FAIL is printed if a goal is missed.
+Prints one line per trial as it ends, then per fault kind and in total: trials, failures (trials that missed any
+goal), output left on after a catchable fault without the front-panel line (goal 0), output left on after SIGKILL
+(a killed process cannot switch anything off: `labrig safe` is the remedy), steps lost or duplicated after
+resume (goal 0), silent corruptions — a journaled step whose video does not verify, or a session called complete
+that is not (goal 0) — and recoveries that failed (media damage: a step of the recovery path failing, or
+`analyze` measuring fewer than every step; goal 0). FAIL is printed if a goal is missed.
 """
 
 from __future__ import annotations
@@ -30,11 +36,15 @@ from pathlib import Path
 
 from labrig.testing import fill_disk
 
-CATCHABLE = ["sigint", "sigterm", "sighup", "sigquit", "sigint_burst", "unresponsive", "vanished", "foreign_reset"]
+CATCHABLE = ["sigint", "sigterm", "sighup", "sigquit", "sigusr1", "sigalrm", "sigint_burst", "unresponsive", "vanished",
+             "foreign_reset"]
+#: Faults that are not a signal to end the sweep: it must still be complete after resume, with nothing lost.
+OTHER = ["sigstop", "media_damage"]
+DAMAGE = ["delete", "flip", "truncate", "header"]
 PLAN = ["--start", "30k", "--stop", "39k", "--step", "3k", "--repeats", "1", "--settle", "0.2s", "--record", "0.3s",
         "--realtime"]
 SIGNALS = {"sigint": signal.SIGINT, "sigterm": signal.SIGTERM, "sighup": signal.SIGHUP, "sigquit": signal.SIGQUIT,
-           "sigkill": signal.SIGKILL}
+           "sigusr1": signal.SIGUSR1, "sigalrm": signal.SIGALRM, "sigkill": signal.SIGKILL}
 
 CHILD = r"""
 import sys, threading, time, atexit
@@ -101,7 +111,7 @@ def run_trial(fault: str, rng: random.Random, sessions: Path, disk: Path | None)
              "--robot", "60deg", "--sessions-dir", str(sessions), *PLAN]
     proc = subprocess.Popen(child, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     ballast: list[Path] = []
-    if fault in SIGNALS or fault in ("sigint_burst", "disk_full"):
+    if fault in SIGNALS or fault in ("sigint_burst", "disk_full", "sigstop"):
         deadline = time.monotonic() + 120
         while journal_lines(sessions) < 1 and proc.poll() is None and time.monotonic() < deadline:
             time.sleep(0.02)
@@ -113,6 +123,10 @@ def run_trial(fault: str, rng: random.Random, sessions: Path, disk: Path | None)
                 for _ in range(4):
                     proc.send_signal(signal.SIGINT)
                     time.sleep(rng.uniform(0.02, 0.3))
+            elif fault == "sigstop":
+                proc.send_signal(signal.SIGSTOP)
+                time.sleep(rng.uniform(2.0, 4.0))
+                proc.send_signal(signal.SIGCONT)
             elif fault in SIGNALS:
                 proc.send_signal(SIGNALS[fault])
     try:
@@ -130,8 +144,46 @@ def run_trial(fault: str, rng: random.Random, sessions: Path, disk: Path | None)
     while folder is not None and resumes < 3 and _status(folder) != "complete":
         resumes += 1
         subprocess.run(labrig("resume", str(folder)), capture_output=True, text=True, timeout=300)
-    return {"fault": fault, "left_on": left_on, "told": told_front_panel, "traceback": "Traceback" in err,
-            "code": proc.returncode, **_check(folder)}
+    recovery_failed, traceback = 0, "Traceback" in err
+    code = proc.returncode
+    if fault == "media_damage" and folder is not None:
+        recovery_failed, traceback, code = _damage_and_recover(folder, rng)
+    return {"fault": fault, "left_on": left_on, "told": told_front_panel, "traceback": traceback,
+            "code": code, "recovery_failed": recovery_failed, **_check(folder)}
+
+
+def _damage_and_recover(folder: Path, rng: random.Random) -> tuple[int, bool, int]:
+    """Damage one video of the finished session, then the documented recovery path; (failed, traceback, 1)."""
+    from labrig.session.store import Session
+
+    records = Session(folder).steps()
+    if not records:
+        return 1, False, 0
+    video = folder / rng.choice(records).video
+    how = rng.choice(DAMAGE)
+    data = bytearray(video.read_bytes())
+    if how == "delete":
+        video.unlink()
+    else:
+        if how == "flip":
+            for at in range(len(data) // 2, len(data) // 2 + 64):
+                data[at] ^= 0xFF
+        elif how == "truncate":
+            del data[len(data) // 2:]
+        else:
+            data[:16] = b"\0" * 16
+        video.write_bytes(bytes(data))
+    steps = [("resume", str(folder), "--yes"), ("sessions", "check", str(folder)),
+             ("sessions", "check", str(folder), "--repair"), ("analyze", str(folder), "--name", "soak", "--jobs", "1"),
+             ("sessions", "check", str(folder))]
+    failed, traceback = 0, False
+    for args in steps:
+        done = subprocess.run(labrig(*args), capture_output=True, text=True, timeout=600)
+        traceback = traceback or "Traceback" in done.stderr
+        n = len(Session(folder).manifest.plan.steps())
+        if done.returncode != 0 or (args[0] == "analyze" and f"{n} of {n} steps" not in " ".join(done.stdout.split())):
+            failed = 1
+    return failed, traceback, 1
 
 
 def _status(folder: Path) -> str:
@@ -175,15 +227,19 @@ def main() -> None:
     root = args.keep or Path(tempfile.mkdtemp(prefix="labrig-soak-"))
     disk = root / "small-disk"
     has_disk = mount_tmpfs(disk)
-    kinds = CATCHABLE + ["sigkill"] + (["disk_full"] if has_disk else [])
+    kinds = CATCHABLE + OTHER + ["sigkill"] + (["disk_full"] if has_disk else [])
     results = []
+    started = time.monotonic()
     try:
-        from rich.progress import track
-
-        for trial in track(range(args.trials), description="soak"):
-            fault = kinds[trial % len(kinds)] if trial < len(kinds) else rng.choice(kinds)
+        for trial in range(args.trials):
+            fault = rng.choice(kinds)
             base = disk if fault == "disk_full" else root
-            results.append(run_trial(fault, rng, base / f"t{trial:03d}", disk if fault == "disk_full" else None))
+            result = run_trial(fault, rng, base / f"t{trial:03d}", disk if fault == "disk_full" else None)
+            results.append(result)
+            print(f"trial {trial + 1:3d}/{args.trials} {fault:13s} exit {result['code']:4d}  "
+                  f"{'FAILED' if _failed(result) else 'ok':6s} left on {'yes' if result['left_on'] else 'no ':3s} "
+                  f"lost {result['lost']} dup {result['duplicated']} corrupt {result['corrupt']} "
+                  f"complete {'yes' if result['complete'] else 'no'}  ({time.monotonic() - started:.0f} s)", flush=True)
             if fault == "disk_full":  # keep the tmpfs free for the next disk trial
                 shutil.rmtree(base / f"t{trial:03d}", ignore_errors=True)
     finally:
@@ -194,11 +250,21 @@ def main() -> None:
     report(results, has_disk)
 
 
+def _failed(r: dict) -> bool:
+    """A trial that missed a goal (output left on unannounced after a catchable fault, a step lost, duplicated or
+    silently corrupt, the session not completed, a failed recovery, a traceback)."""
+    unannounced = r["left_on"] and not r["told"] and r["fault"] != "sigkill"
+    return bool(unannounced or r["lost"] or r["duplicated"] or r["corrupt"] or not r["complete"]
+                or r["recovery_failed"] or r["traceback"])
+
+
 def report(results: list[dict], has_disk: bool) -> None:
     by_kind: dict[str, Counter] = defaultdict(Counter)
     for r in results:
         c = by_kind[r["fault"]]
         c["trials"] += 1
+        c["failed"] += _failed(r)
+        c["recovery_failed"] += r["recovery_failed"]
         c["left_on_unannounced"] += r["left_on"] and not r["told"] and r["fault"] != "sigkill"
         c["left_on_announced"] += r["left_on"] and r["told"]
         c["left_on_after_sigkill"] += r["left_on"] and r["fault"] == "sigkill"
@@ -209,19 +275,19 @@ def report(results: list[dict], has_disk: bool) -> None:
         c["traceback"] += r["traceback"]
         c["hit"] += r["code"] != 0
     total = sum(by_kind.values(), Counter())
-    print(f"{'fault':14s} trials  hit  on-unannounced  on-announced  on-after-kill  lost  dup  corrupt  incomplete  "
-          "traceback")
+    print(f"{'fault':14s} trials  failed  hit  on-unannounced  on-announced  on-after-kill  lost  dup  corrupt  "
+          "incomplete  recovery-failed  traceback")
     for kind, c in sorted(by_kind.items()) + [("TOTAL", total)]:
-        print(f"{kind:14s} {c['trials']:6d}  {c['hit']:3d}  {c['left_on_unannounced']:14d}  "
-              f"{c['left_on_announced']:12d}  {c['left_on_after_sigkill']:13d}  {c['lost']:4d}  {c['duplicated']:3d}  {c['corrupt']:7d}  "
-              f"{c['not_complete']:10d}  {c['traceback']:9d}")
+        print(f"{kind:14s} {c['trials']:6d}  {c['failed']:6d}  {c['hit']:3d}  {c['left_on_unannounced']:14d}  "
+              f"{c['left_on_announced']:12d}  {c['left_on_after_sigkill']:13d}  {c['lost']:4d}  {c['duplicated']:3d}  "
+              f"{c['corrupt']:7d}  {c['not_complete']:10d}  {c['recovery_failed']:15d}  {c['traceback']:9d}")
     print("hit: the sweep ended early because of the fault (the others finished before it landed)")
     if not has_disk:
         print("note: disk-full faults skipped (no tmpfs could be mounted: needs root)")
     goals = {"output left on after a catchable fault without the front-panel line": total["left_on_unannounced"],
              "steps lost": total["lost"], "steps duplicated": total["duplicated"],
              "silent corruptions": total["corrupt"], "sessions not completed by resume": total["not_complete"],
-             "tracebacks": total["traceback"]}
+             "failed recoveries of a damaged video": total["recovery_failed"], "tracebacks": total["traceback"]}
     for what, count in goals.items():
         print(f"{'FAIL' if count else 'ok  '} {what}: {count} (goal 0)")
 

@@ -127,17 +127,14 @@ def _duration(seconds: float) -> str:
 
 def stop_pool(executor: Executor | None) -> None:
     """Stop a local process pool now: queued chunks cancelled, running workers terminated (their chunks are
-    simply not written; a restart computes them). Other executors are only told to cancel what is queued."""
+    simply not written; a restart computes them). Another executor (a Dask client's) is left alone: its
+    futures may be shared with a restart (Dask keys tasks by their inputs), and its cluster ends with its block."""
     from concurrent.futures import ProcessPoolExecutor
 
-    if executor is None:
+    if not isinstance(executor, ProcessPoolExecutor):
         return
-    pool_processes = getattr(executor, "_processes", None) if isinstance(executor, ProcessPoolExecutor) else None
-    processes = list((pool_processes or {}).values())
-    try:
-        executor.shutdown(wait=False, cancel_futures=True)
-    except TypeError:  # a Dask client's executor: its futures were cancelled; the cluster closes with its block
-        executor.shutdown(wait=False)
+    processes = list((getattr(executor, "_processes", None) or {}).values())
+    executor.shutdown(wait=False, cancel_futures=True)
     for process in processes:  # ProcessPoolExecutor has no public way to stop a running task
         if process.is_alive():
             process.terminate()
@@ -329,8 +326,6 @@ def run_study(spec: StudySpec, out: Path, executor: Executor | None = None,
             for future in as_completed(futures):
                 store(futures[future], future.result())
         except BaseException:  # Ctrl-C, SIGTERM, a failed chunk: stop the workers now, keep what is on disk
-            for future in futures:
-                future.cancel()
             stop_pool(executor)
             raise
     table = pd.concat([computed[i] if i in computed else parts.read(i) for i in range(len(starts))],
