@@ -64,6 +64,7 @@ def test_a_second_name_for_a_driven_generator_is_refused_and_changes_nothing(tmp
         assert len(errors) == 1 and "in use by another labrig process" in errors[0], second.stderr
         assert "33220A serial" in second.stderr.replace("\n", " ")
         assert "-203" not in second.stdout + second.stderr and "Traceback" not in second.stderr
+        assert second.stdout.rstrip().splitlines()[-1] == "generator output never switched on by this run"
         assert generator.output_on(), (first.poll(), sent_by(tmp_path))  # the first step is not switched off
         sent = sent_by(tmp_path)
         assert set(sent) <= {"*IDN?"}, sent  # identification only: no *CLS, *RST, not even OUTP OFF
