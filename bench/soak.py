@@ -1,7 +1,7 @@
 """Soak test of issues 9 and 30: N random faults against a short sim sweep, each followed by `labrig resume` until
 complete.
 
-Usage: python bench/soak.py [--trials 60] [--seed 1] [--keep DIR]
+Usage: python bench/soak.py [--trials 60] [--seed 1] [--keep DIR] [--minutes M]
 
 Faults, drawn at random (seeded) for every trial: SIGINT, SIGTERM, SIGHUP, SIGQUIT, SIGUSR1, SIGALRM, a burst of 4
 SIGINTs, SIGKILL, SIGSTOP (the process frozen for 2-4 s, then continued), an unresponsive generator, a vanished
@@ -222,6 +222,8 @@ def main() -> None:
     parser.add_argument("--trials", type=int, default=50)
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--keep", type=Path, default=None, help="keep the sessions in this folder")
+    parser.add_argument("--minutes", type=float, default=None,
+                        help="start no new trial after this many minutes (the report covers the trials run)")
     args = parser.parse_args()
     rng = random.Random(args.seed)
     root = args.keep or Path(tempfile.mkdtemp(prefix="labrig-soak-"))
@@ -232,6 +234,9 @@ def main() -> None:
     started = time.monotonic()
     try:
         for trial in range(args.trials):
+            if args.minutes is not None and time.monotonic() - started > 60 * args.minutes:
+                print(f"time limit of {args.minutes:g} min reached: {trial} of {args.trials} trials run", flush=True)
+                break
             fault = rng.choice(kinds)
             base = disk if fault == "disk_full" else root
             result = run_trial(fault, rng, base / f"t{trial:03d}", disk if fault == "disk_full" else None)
