@@ -55,15 +55,15 @@ original_world, original_on = rig.Rig._start_world, rig.Rig.output_on
 count = {"on": 0}
 
 def start_world(self):
-    resource = original_world(self)
-    world = self.world
+    started = original_world(self)  # (world, resource); older labrig: the resource, with self.world set
+    world = started[0] if isinstance(started, tuple) else self.world
     def report():
         while True:
             state_file.write_text("on" if world.emulator.snapshot().output_on else "off")
             time.sleep(0.02)
     threading.Thread(target=report, daemon=True).start()
     atexit.register(lambda: state_file.write_text("on" if world.emulator.snapshot().output_on else "off"))
-    return resource
+    return started
 
 def inject(world):
     time.sleep(delay)
