@@ -311,13 +311,21 @@ class SweepRunner:
             seen = seen.__cause__ or seen.__context__
         if not full and isinstance(exc, Exception):
             try:
-                full = shutil.disk_usage(self.session.path).free < NEARLY_FULL_BYTES
-            except OSError:
+                full = shutil.disk_usage(self.session.path).free < self._nearly_full_bytes()
+            except Exception:  # noqa: BLE001 - only a better message is at stake
                 full = False
         if not full:
             return None
         return DiskFull(f"the disk holding {self.session.path} is full; step {step.step_id} was not saved",
                         "free some space, then run labrig resume SESSION (finished steps are kept)")
+
+    def _nearly_full_bytes(self) -> int:
+        """Free space below which a failed or short recording is put down to the disk: less than two more
+        recordings of this plan (as the dry run estimates them) and `NEARLY_FULL_BYTES`."""
+        from labrig.cameras import bytes_per_frame
+
+        cam = self.bench.config.camera
+        return NEARLY_FULL_BYTES + int(2 * self.plan.record_s * cam.fps * bytes_per_frame(cam))
 
     @contextmanager
     def _drive_watchdog(self) -> Iterator[None]:
