@@ -22,7 +22,8 @@ from labrig.drivers.camera.base import Camera, Recording
 from labrig.drivers.errors import ConnectionFailed, DriverError, LimitExceeded
 from labrig.errors import ConfigError, LabrigError
 from labrig.plan import SweepPlan
-from labrig.safety.genlock import GeneratorLock
+from labrig.safety.drive_guard import DriveGuard
+from labrig.safety.genlock import GeneratorBusy, GeneratorLock, identity_key
 from labrig.surroundings import Lab, Surroundings
 
 if TYPE_CHECKING:
@@ -125,6 +126,7 @@ class Rig:
         self._ever_connected = False
         self._gave_up = False  # safe_off spent its budget: later calls do not keep the operator waiting again
         self._lock: GeneratorLock | None = None
+        self.guard: DriveGuard | None = None
         self.operator_message = operator_message or _print_to_operator
         self.generator: Agilent33220A | None = None
         #: The generator last opened, kept after close() so its link statistics can still be read.
@@ -138,14 +140,15 @@ class Rig:
             if self.config.is_simulated:
                 world, resource = self._start_world()  # a private emulator: nothing to share, nothing to lock
                 self.world = self.surroundings = world
-            else:
-                self._lock = GeneratorLock(resource)
-                self._lock.acquire()
             self.generator = Agilent33220A.open(resource, timeout_s=self.config.generator.timeout_s,
                                                 max_vpp=self.vpp_ceiling, backend=self.visa_backend)
+            if not self.config.is_simulated:
+                self._lock_identified(resource)  # after *IDN? (which changes nothing), before any setting
             self._ever_connected = True
             self.last_generator = self.generator
             self.generator.prepare_safe(self.config.amplifier.generator_load_ohm)
+            if not self.config.is_simulated:  # the sim's emulator lives (and freezes) in this process
+                self._start_guard(resource)
             if self._open_camera:
                 self.camera = self._make_camera()
                 self.camera.open()
@@ -153,6 +156,45 @@ class Rig:
             self.close()
             raise
         return self
+
+    def _lock_identified(self, resource: str) -> None:
+        """Take the generator's lock, keyed on its identity. If another process holds it, the link is closed
+        sending nothing more: the output belongs to that process (not even OUTP OFF, which would stop its
+        step), and this one switched nothing on."""
+        assert self.generator is not None
+        ident = self.generator.identity
+        self._lock = GeneratorLock(resource, identity_key(ident.model, ident.serial),
+                                   f"{ident.manufacturer} {ident.model} serial {ident.serial} (at {resource})")
+        try:
+            self._lock.acquire()
+        except GeneratorBusy:
+            self._lock = None
+            generator, self.generator = self.generator, None
+            _quietly(generator.close, "closing the generator")
+            raise
+
+    def _start_guard(self, resource: str) -> None:
+        from labrig.safety.drive_guard import DriveGuard
+
+        guard = DriveGuard(resource, self.visa_backend, self.config.generator.timeout_s)
+        if guard.available:
+            self.guard = guard
+        else:
+            log.warning("no drive guard process (%s): safety.max_drive_on_s holds only while labrig runs",
+                        guard.problem)
+
+    def arm_guard(self, limit_s: float) -> None:
+        """Before OUTP ON: the guard process switches the output off after `limit_s` even if labrig freezes."""
+        if self.guard is not None:
+            self.guard.arm(limit_s)
+
+    def disarm_guard(self) -> None:
+        """After the step: disarmed only once OFF was read back (else the guard keeps its deadline)."""
+        if self.guard is not None and self._off_confirmed:
+            self.guard.disarm()
+
+    def guard_tripped(self) -> bool:
+        return self.guard is not None and self.guard.tripped()
 
     def _start_world(self) -> tuple[SimWorld, str]:
         """Start the sim world; returns it and its emulator's VISA resource."""
@@ -176,6 +218,12 @@ class Rig:
     def close(self) -> None:
         """Output off first, then release everything; never raises."""
         self.safe_off()
+        guard, self.guard = self.guard, None
+        if guard is not None:
+            if self._off_confirmed:
+                guard.disarm()
+            wait_s = 0.0 if self._gave_up else 5.0  # still armed (OFF not confirmed): it tries too, on its own
+            _quietly(lambda: guard.close(wait_s), "ending the drive guard")  # if labrig gave up already
         if self.generator is not None and not self._gave_up:  # a hung link would only hang here too
             _quietly(self.generator.local, "returning the generator to local control")
             _quietly(self.generator.close, "closing the generator")

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import errno
 import logging
+import shutil
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -36,6 +37,18 @@ EDGE_MARGIN = 0.08
 #: Bytes kept aside in the session folder so that the final status can be saved on a full disk.
 SPACE_RESERVE_BYTES = 1 << 20
 SPACE_RESERVE = ".space-reserve"
+#: A camera or verification error with less than this free on the session's disk is reported as a full disk.
+NEARLY_FULL_BYTES = 4 << 20
+
+
+#: A settle longer than planned by more than max(this, the settle itself) voids the step (it is redone).
+STRETCH_SLACK_S = 1.0
+#: How often a stretched step is recorded again at once before the run fails (resume then redoes it).
+STRETCH_REDOS = 2
+
+
+class StretchedStep(LabrigError):
+    """The drive stayed on longer than planned before the recording (a frozen or overloaded process)."""
 
 
 class DiskFull(LabrigError):
@@ -225,7 +238,7 @@ class SweepRunner:
             self.bus.publish(ev.StepStarted(step_id=step.step_id, run=step.run, freq_hz=step.freq_hz,
                                             volts=step.volts, done=done, total=total))
             repositioned = self._maybe_reposition(step, position)
-            record = self._record_step(step, repositioned)
+            record = self._record_until_unstretched(step, repositioned)
             done += 1
             position += 1
             self.bus.publish(ev.StepJournaled(step_id=step.step_id, run=step.run, freq_hz=step.freq_hz, done=done,
@@ -233,6 +246,20 @@ class SweepRunner:
             with deferred():
                 worker.submit(step.step_id, self.session.video_path(record), self.session.tracks_dir())
         return done, position
+
+    def _record_until_unstretched(self, step: PlannedStep, repositioned: bool) -> StepRecord:
+        """Record the step; one whose settle was stretched (a frozen or overloaded process) is set aside and
+        recorded again, up to `STRETCH_REDOS` times."""
+        for redo in range(STRETCH_REDOS + 1):
+            try:
+                return self._record_step(step, repositioned)
+            except StretchedStep as exc:
+                if redo == STRETCH_REDOS:
+                    raise LabrigError(str(exc).removesuffix("; the step is not kept") +
+                                      f"; {STRETCH_REDOS + 1} attempts in a row",
+                                      "close what loads the PC, then labrig resume SESSION redoes the step") from None
+                self._warn(f"{exc}; it is recorded again")
+        raise AssertionError("unreachable")
 
     def _phase(self, phase: ev.Phase, step: PlannedStep) -> None:
         self.bus.publish(ev.PhaseChanged(step_id=step.step_id, phase=phase))
@@ -258,17 +285,31 @@ class SweepRunner:
                 bench.check_state(readback, link_opens)
                 switched_off.append((bench.output_off(), utc_now(), time.monotonic()))
 
+            phase_at: dict[str, float] = {}
+
+            def on_phase(name: str) -> None:
+                phase_at.setdefault(name, time.monotonic())
+                self._phase(ev.Phase(name), step)
+
             try:
-                recording = bench.settle_and_record(self.plan.settle_s, lambda name: self._phase(ev.Phase(name), step),
-                                                    drive_off)
-            except BaseException:
+                recording = bench.settle_and_record(self.plan.settle_s, on_phase, drive_off)
+            except BaseException as exc:
                 self.bus.publish(ev.OutputOff(step_id=step.step_id, confirmed=bench.safe_off()))
+                full = self._disk_full(exc, step)
+                if full is not None:
+                    raise full from exc
                 raise
             confirmed, off_at, t_off = switched_off[0]
         self.bus.publish(ev.OutputOff(step_id=step.step_id, confirmed=confirmed))
         self._phase(ev.Phase.VERIFY, step)
         cam = bench.config.camera
-        verify_recording(recording, self.plan, cam.width, cam.height, cam.fps)
+        try:
+            verify_recording(recording, self.plan, cam.width, cam.height, cam.fps)
+        except Exception as exc:
+            full = self._disk_full(exc, step)
+            if full is not None:
+                raise full from exc
+            raise
         video = self.session.relative(recording.path)
         self.bus.publish(ev.RecordingSaved(step_id=step.step_id, video=video, frames=recording.frames,
                                            sha256=recording.sha256))
@@ -283,15 +324,47 @@ class SweepRunner:
             fps=recording.fps, sim_true_speed_mm_s=bench.surroundings.true_speed_mm_s(),
             repositioned_before=repositioned, camera_start_on=bench.config.camera.start_on,
         )
+        settled_s = phase_at.get("record", t_off) - t_on
+        if settled_s > self.plan.settle_s + max(STRETCH_SLACK_S, self.plan.settle_s):
+            set_aside(self.session.path, record)
+            raise StretchedStep(f"step {step.step_id}: the drive was on {settled_s:.2f} s before the recording "
+                                f"instead of the planned {self.plan.settle_s:g} s settle (was labrig frozen or the "
+                                "PC overloaded?); the step is not kept")
         try:
             self.session.append_step(record)
         except OSError as exc:
-            if exc.errno == errno.ENOSPC:
-                raise DiskFull(f"the disk holding {self.session.path} is full; step {step.step_id} was not saved",
-                               "free some space, then run labrig resume SESSION (finished steps are kept)") from None
+            full = self._disk_full(exc, step)
+            if full is not None:
+                raise full from None
             raise
         self._phase(ev.Phase.JOURNALED, step)
         return record
+
+    def _disk_full(self, exc: BaseException, step: PlannedStep) -> DiskFull | None:
+        """The documented disk-full error if `exc` came from a full disk: an ENOSPC anywhere in its chain, or a
+        camera/verification error while the session's disk has (almost) nothing free."""
+        seen: BaseException | None = exc
+        full = False
+        while seen is not None and not full:
+            full = isinstance(seen, OSError) and seen.errno == errno.ENOSPC
+            seen = seen.__cause__ or seen.__context__
+        if not full and isinstance(exc, Exception):
+            try:
+                full = shutil.disk_usage(self.session.path).free < self._nearly_full_bytes()
+            except Exception:  # noqa: BLE001 - only a better message is at stake
+                full = False
+        if not full:
+            return None
+        return DiskFull(f"the disk holding {self.session.path} is full; step {step.step_id} was not saved",
+                        "free some space, then run labrig resume SESSION (finished steps are kept)")
+
+    def _nearly_full_bytes(self) -> int:
+        """Free space below which a failed or short recording is put down to the disk: less than two more
+        recordings of this plan (as the dry run estimates them) and `NEARLY_FULL_BYTES`."""
+        from labrig.cameras import bytes_per_frame
+
+        cam = self.bench.config.camera
+        return NEARLY_FULL_BYTES + int(2 * self.plan.record_s * cam.fps * bytes_per_frame(cam))
 
     @contextmanager
     def _drive_watchdog(self) -> Iterator[None]:
@@ -306,18 +379,28 @@ class SweepRunner:
 
         timer = threading.Timer(limit, trip)
         timer.daemon = True
+        self.bench.arm_guard(limit)  # the guard process holds the limit even if this process freezes or dies
         timer.start()
         overrun = LabrigError(f"a step kept the output on longer than safety.max_drive_on_s = {limit:g} s",
                               "check the camera (a slow recording holds the drive on) or raise the limit")
+
+        def over() -> bool:
+            if self.bench.guard_tripped():
+                log.error("the drive guard process switched the output off at the %g s limit (was labrig frozen?)",
+                          limit)
+                tripped.set()
+            return tripped.is_set()
+
         try:
             yield
         except Exception as exc:  # e.g. the state check sees the output the watchdog switched off
-            if tripped.is_set():
+            if over():
                 raise overrun from exc
             raise
         finally:
             timer.cancel()
-        if tripped.is_set():
+            self.bench.disarm_guard()
+        if over():
             raise overrun
 
     # ---- analysis results and repositioning ---------------------------------------------------

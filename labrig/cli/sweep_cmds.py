@@ -184,6 +184,7 @@ def resume(
         pass
     manifest = session.manifest
     done = len(session.steps())
+    _require_space_left(session, manifest.plan.n_steps - done)
     at_most = "at most " if manifest.plan.adaptive is not None else ""
     console.print(f"resuming [bold]{session.path}[/]: {done} of {at_most}{plural(manifest.plan.n_steps, 'step')} "
                   "already recorded")
@@ -200,6 +201,16 @@ def seeded_bench(config: BenchConfig, seed: int | None) -> BenchConfig:
     if seed is None or config.sim is None:
         return config
     return config.model_copy(update={"sim": config.sim.model_copy(update={"seed": seed})})
+
+
+def _require_space_left(session: Session, left: int) -> None:
+    """Resume checks the disk like run-sweep, before the bench is opened (nothing switched on for a full disk)."""
+    from labrig.estimate import estimate, for_steps, require_space
+
+    if left > 0:
+        manifest = session.manifest
+        dry = estimate(manifest.bench, manifest.plan, session.path)
+        require_space(for_steps(dry, left), session.path, f"the {plural(left, 'step')} left")
 
 
 def _plan(*, start: float, stop: float, step: float, volts: float, repeats: int, order: str, settle: float,

@@ -4,31 +4,17 @@ points at `labrig sessions check` when they cannot (used by `Session.open` and b
 from __future__ import annotations
 
 import io
-import re
-from dataclasses import dataclass
 from pathlib import Path
 
 from labrig.errors import SessionError, UnsafePath
-from labrig.session import untrusted
-from labrig.session.journal import is_void_line
+from labrig.session import journal, untrusted
+from labrig.session.journal import BadLine
 from labrig.session.manifest import StepRecord
 from labrig.session.names import JOURNAL, SPEEDS
 
 #: Columns every reader of `speeds.csv` relies on.
 REQUIRED_SPEED_COLUMNS = ("run", "freq_hz", "speed_mm_s")
 
-_STEP_ID = re.compile(r'"step_id"\s*:\s*"([^"]+)"')
-
-
-
-@dataclass(frozen=True)
-class BadLine:
-    number: int  # 1-based line number in steps.jsonl
-    text: str
-    step_id: str | None
-    torn: bool  # looks like a record cut short by a crash (its step is simply redone)
-    reason: str = "not a step record"  # e.g. "field step_id: 'x' is not a step id such as r01_0010000Hz"
-    overlong: bool = False  # longer than untrusted.LINE_BYTES: its text is not held (see `_quarantine`)
 
 
 
@@ -36,42 +22,28 @@ def fix_hint(path: Path) -> str:
     return f"run labrig sessions check {path} --repair (raw data is kept)"
 
 
-
 def scan_journal(path: Path) -> tuple[dict[str, StepRecord], list[BadLine]]:
-    """Readable records by step id, and every unreadable non-blank line."""
-    records: dict[str, StepRecord] = {}
-    bad: list[BadLine] = []
+    """The attempt in force of each step and every bad line, by the journal's one grammar
+    (`labrig.session.journal`: void lines are part of it, the latest unvoided attempt is in force), read through
+    the one reader (a regular file, streamed, an overlong line never held in memory)."""
     if not path.exists() and not path.is_symlink():
-        return records, bad
+        return {}, []
+    parsed = journal.Journal()
     for read in untrusted.read_lines(path, what="journal"):
-        number, line = read.number, read.text
-        if line is None:  # one huge line is never held in memory; --repair keeps the journal's bytes aside
-            bad.append(BadLine(number, "", None, False, f"{read.length:,} bytes long, more than the "
-                               f"{untrusted.LINE_BYTES:,} a step record can be", overlong=True))
+        if read.text is None:  # one huge line is never held in memory; --repair keeps the journal's bytes aside
+            parsed.bad.append(BadLine(read.number, "", None, False, f"{read.length:,} bytes long, more than the "
+                                      f"{untrusted.LINE_BYTES:,} a step record can be", overlong=True))
             continue
-        if not line.strip() or is_void_line(line):  # a voided attempt is journaled, not damage
+        if not read.text.strip():
             continue
-        try:
-            record = StepRecord.model_validate_json(line)
-        except (ValueError, RecursionError) as exc:
-            match = _STEP_ID.search(line)
-            torn = line.lstrip().startswith('{"step_id"') and not line.rstrip().endswith("}")
-            bad.append(BadLine(number, line, match.group(1) if match else None, torn, _reason(exc)))
-            continue
-        records.setdefault(record.step_id, record)
-    return records, bad
-
-
-
-def _reason(exc: ValueError | RecursionError) -> str:
-    """What is wrong with a journal line, naming the field where pydantic can."""
-    errors = getattr(exc, "errors", None)
-    if not callable(errors) or not errors():
-        return "not a step record"
-    first = errors()[0]
-    where = ".".join(str(p) for p in first.get("loc", ())) or "video"
-    return "not JSON" if first.get("type") == "json_invalid" else f"field {where}: {first.get('msg', '')}"
-
+        item = journal.classify(read.number, read.text)
+        if isinstance(item, journal.VoidLine):
+            parsed.voids.append(item)
+        elif isinstance(item, BadLine):
+            parsed.bad.append(item)
+        else:
+            parsed.records.append((read.number, item))
+    return parsed.in_force(), parsed.bad
 
 
 def harmful_lines(bad: list[BadLine], records: dict[str, StepRecord], complete: bool) -> list[BadLine]:

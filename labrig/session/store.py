@@ -198,8 +198,8 @@ class Session:
     def void_step(self, record: StepRecord, reason: str) -> None:
         """Journal that this attempt of a step is not to be trusted (e.g. its video was damaged): it is redone."""
         self._repair_journal_tail()
-        append_line_durable(self.journal_path, json.dumps({"void": record.step_id, "attempt": record.attempt,
-                                                           "reason": reason, "utc": utc_now().isoformat()}))
+        append_line_durable(self.journal_path, journal.void_text(record.step_id, record.attempt, reason,
+                                                                 utc_now().isoformat()))
 
     def append_step(self, record: StepRecord) -> None:
         """Journal a recorded step durably; the step counts as done once this returns."""
