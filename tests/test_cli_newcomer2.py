@@ -319,3 +319,16 @@ def test_study_maps_give_the_varied_parameters_units(tmp_path: Path) -> None:
         Axes.set_xlabel = original  # type: ignore[method-assign]
     assert labels and all(label == "κ (N·m/rad)" for label in labels)
     assert (tmp_path / "s.png").stat().st_size > 0
+
+
+def test_sessions_show_names_no_backward_where_nothing_moves_backward(tmp_path: Path,
+                                                                       capsys: pytest.CaptureFixture[str]) -> None:
+    """A 30-34 kHz session of the 60deg robot moves forward only: it once printed "fastest backward: +1.11 mm/s"."""
+    from tests.session_factory import make_session
+
+    session = make_session(tmp_path, start_hz=30e3, stop_hz=34e3, kappa_factor=0.78, speed_gain=1.0)
+    assert run(["sessions", "show", str(session.path)]) == 0
+    out = capsys.readouterr().out
+    fastest = [line for line in out.splitlines() if "forward" in line and ("fastest" in line or "significant" in line)]
+    assert fastest and "no significant backward motion" in fastest[0], out
+    assert "fastest backward: +" not in out

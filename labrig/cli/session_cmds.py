@@ -104,9 +104,13 @@ def sessions_show(
     if len(summary):
         freqs, means = summary["freq_hz"].to_numpy(float), summary["mean_mm_s"].to_numpy(float)
         fwd, bwd = int(means.argmax()), int(means.argmin())
-        console.print(f"fastest forward: {means[fwd]:+.2f} mm/s at {freqs[fwd] / 1e3:g} kHz; "
-                      f"fastest backward: {means[bwd]:+.2f} mm/s at {freqs[bwd] / 1e3:g} kHz")
         found = data.peak_set
+        # a direction is named only where the sign says so and the peak estimator finds it significant
+        fastest = [f"fastest forward: {means[fwd]:+.2f} mm/s at {freqs[fwd] / 1e3:g} kHz"
+                   if means[fwd] > 0 and found.peaks.forward is not None else "no significant forward motion",
+                   f"fastest backward: {means[bwd]:+.2f} mm/s at {freqs[bwd] / 1e3:g} kHz"
+                   if means[bwd] < 0 and found.peaks.backward is not None else "no significant backward motion"]
+        console.print("; ".join(fastest))
         console.print(f"forward peak: {describe_peak(found.peaks.forward)}")
         console.print(f"backward peak: {describe_peak(found.peaks.backward)}")
         if found.se_kind:
