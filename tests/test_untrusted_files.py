@@ -22,7 +22,7 @@ from labrig.session import Session, untrusted
 from labrig.session.check import check_session
 
 #: A FIFO open or read that blocks would hang; every refusal must come well within this.
-QUICK_S = 3.0
+QUICK_S = 1.0  # the refusals take ~0.03 s here (checked before anything is read)
 
 
 @pytest.fixture(scope="module")
@@ -150,8 +150,10 @@ def test_a_sparse_video_is_refused_before_decoding(copy, capsys):
     video = copy / record.video
     with open(video, "r+b") as handle:
         handle.truncate(20 * 1024**3)
+    started = time.monotonic()
     with pytest.raises(UnsafePath, match="sparse"):
         Session.open(copy).video_path(record)
+    assert time.monotonic() - started < QUICK_S  # refused by its holes, before a byte is decoded
     started = time.monotonic()
     assert run(["analyze", str(copy), "--name", "again"]) == 2
     assert time.monotonic() - started < 30 and "sparse" in _one_line(capsys.readouterr().err)
