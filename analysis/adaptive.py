@@ -24,14 +24,15 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from labrig.analysis.compare.aggregate import SpeedCurve
-from labrig.analysis.compare.regions import RegionOptions, detect_regions
-from labrig.analysis.peaks import PeakDirection, PeakEstimate, find_peaks
+if TYPE_CHECKING:  # the plan model imports this module: pandas and the peak fits load only when a round is planned
+    from labrig.analysis.compare.aggregate import SpeedCurve
+    from labrig.analysis.compare.regions import RegionOptions
+    from labrig.analysis.peaks import PeakDirection, PeakEstimate
 
 Rule = Literal["coarse", "forward-peak", "backward-peak", "model", "reversal", "roughness", "range-end"]
 RULES: tuple[str, ...] = ("coarse", "forward-peak", "backward-peak", "model", "reversal", "roughness", "range-end")
@@ -40,7 +41,7 @@ RULES: tuple[str, ...] = ("coarse", "forward-peak", "backward-peak", "model", "r
 PEAK_WEIGHT = 1
 UNRESOLVED_STEPS = 4
 #: (frequencies in Hz) -> model speeds in mm/s, e.g. a fitted model; None when no fit is possible.
-ModelGuess = Callable[[SpeedCurve], Callable[[np.ndarray], np.ndarray] | None]
+ModelGuess = Callable[["SpeedCurve"], Callable[[np.ndarray], np.ndarray] | None]
 
 
 class AdaptiveSettings(BaseModel):
@@ -97,6 +98,8 @@ def next_round(settings: AdaptiveSettings, start_hz: float, stop_hz: float, plac
         return []
     chooser = _Chooser(settings, start_hz, stop_hz, placed, room)
     freqs, values, errors = _points(curve)
+    from labrig.analysis.peaks import find_peaks
+
     peaks = find_peaks(curve)
     queues: list[tuple[str, list[float]]] = []
     weights: dict[str, int] = {}
@@ -206,6 +209,8 @@ def _reversal_candidates(freqs: np.ndarray, values: np.ndarray, errors: np.ndarr
                          settings: AdaptiveSettings) -> list[float]:
     """Middles of intervals where the speed goes from significantly one way to significantly the other, the
     ones nearest the regions' edges (the reversals the report measures) first."""
+    from labrig.analysis.compare.regions import RegionOptions, detect_regions
+
     options = RegionOptions(bootstrap=0)
     moving = _significant(values, errors, options)
     candidates = []

@@ -7,7 +7,8 @@ bench file or a session is accepted only if it is one of
 
 - `GPIB[n]::<primary 0-30>[::<secondary 0-30>][::INSTR]`
 - `USB[n]::<vendor id>::<product id>::<serial>[::<interface>][::INSTR]` (ids decimal or 0x hex)
-- `TCPIP[n]::<host>[::<LAN device name>][::INSTR]` and `TCPIP[n]::<host>::<port>::SOCKET`
+- `TCPIP[n]::<host>[,<port>][::<LAN device name>][::INSTR]` (`,<port>`: pyvisa-py's form without the
+  portmapper) and `TCPIP[n]::<host>::<port>::SOCKET`
 - `ASRL<n>[::INSTR]` (a board number) or `ASRL/dev/tty<name>[::INSTR]` (a serial device, which must be a character
   device when it is opened: `serial_device_problem`)
 
@@ -30,8 +31,9 @@ _HOST = rf"(?:{_HOSTNAME}|\[[0-9A-Fa-f:.]{{2,45}}\])"
 
 GPIB = re.compile(rf"GPIB{_BOARD}::{_ADDRESS}(?:::{_ADDRESS})?(?:::INSTR)?", re.IGNORECASE)
 USB = re.compile(rf"USB{_BOARD}::{_ID}::{_ID}::[A-Za-z0-9_.-]{{1,64}}(?:::[0-9]{{1,3}})?(?:::INSTR)?", re.IGNORECASE)
-TCPIP_INSTR = re.compile(rf"TCPIP{_BOARD}::(?P<host>{_HOST})(?:::[A-Za-z][A-Za-z0-9_]{{0,31}}(?:,[0-9]{{1,3}})?)?"
-                         r"(?:::INSTR)?", re.IGNORECASE)
+# VXI-11 INSTR; pyvisa-py also takes `<host>,<port>` to reach the core channel without the portmapper (port 111)
+TCPIP_INSTR = re.compile(rf"TCPIP{_BOARD}::(?P<host>{_HOST})(?:,(?P<port>[1-9][0-9]{{0,4}}))?"
+                         r"(?:::[A-Za-z][A-Za-z0-9_]{0,31}(?:,[0-9]{1,3})?)?(?:::INSTR)?", re.IGNORECASE)
 TCPIP_SOCKET = re.compile(rf"TCPIP{_BOARD}::(?P<host>{_HOST})::(?P<port>[1-9][0-9]{{0,4}})::SOCKET", re.IGNORECASE)
 ASRL_BOARD = re.compile(r"ASRL(?:0|[1-9][0-9]{0,2})(?:::INSTR)?", re.IGNORECASE)
 ASRL_DEVICE = re.compile(r"ASRL(?P<device>/dev/tty[A-Za-z0-9_]{1,32})(?:::INSTR)?", re.IGNORECASE)

@@ -143,6 +143,10 @@ def stop_pool(executor: Executor | None) -> None:
         if process.is_alive():
             process.kill()
             process.join(2.0)
+    try:  # the pool's manager thread ends here, not in the interpreter's exit hook (a traceback there, under load)
+        executor.shutdown(wait=True)
+    except Exception:  # noqa: BLE001 - a pool whose workers were just killed may report itself broken
+        pass
 
 
 def _worker_init() -> None:

@@ -78,6 +78,23 @@ if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
 if signal.getsignal(signal.SIGHUP) == signal.SIG_IGN:
     signal.signal(signal.SIGHUP, signal.SIG_DFL)
 
+@pytest.fixture(autouse=True, scope="session")
+def _private_lock_folder(tmp_path_factory: pytest.TempPathFactory) -> Iterator[None]:
+    """Generator locks in a folder of this test process (each xdist worker its own), never the user's.
+
+    The lock is keyed on the unit's identity, and every emulator answers the same serial: two tests running side by
+    side in two workers would otherwise see each other's sweep as a second controller of one generator. Subprocesses
+    inherit the variable; a test of the lock folder itself sets or removes it with monkeypatch."""
+    folder = tmp_path_factory.mktemp("locks")
+    previous = os.environ.get("LABRIG_LOCK_DIR")
+    os.environ["LABRIG_LOCK_DIR"] = str(folder)
+    yield
+    if previous is None:
+        os.environ.pop("LABRIG_LOCK_DIR", None)
+    else:
+        os.environ["LABRIG_LOCK_DIR"] = previous
+
+
 #: Client timeout for tests through pyvisa: short so that fault tests stay fast.
 TEST_TIMEOUT_S = 0.3
 IDN_33220A = "Agilent Technologies,33220A,MY44012345,2.02-2.02-22-2"

@@ -180,7 +180,7 @@ def test_fits_parameters_uncertainties_correlation_chi2(resumed):
     assert fit.chi2 == stored.chi2 and fit.dof == stored.dof >= 1
     assert fit.chi2_reduced == pytest.approx(stored.chi2 / stored.dof)
     assert fit.curve == "transient" and (fit.freq_lo_hz, fit.freq_hi_hz) == (30e3, 32e3)
-    assert "bootstrap over 2 repeats" in fit.uncertainty and fit.repeats == 2
+    assert "profile likelihood" in fit.uncertainty and "2 repeats" in fit.uncertainty and fit.repeats == 2
     assert set(fit.predictions["grid"]) == {"plan", "fine"} and "f_y" in fit.resonances_hz
     assert data.unreadable_fits == []
 
