@@ -95,6 +95,18 @@ def _private_lock_folder(tmp_path_factory: pytest.TempPathFactory) -> Iterator[N
         os.environ["LABRIG_LOCK_DIR"] = previous
 
 
+@pytest.fixture
+def small_disk(tmp_path: Path) -> Iterator[Path]:
+    """A 240 MiB tmpfs of the test's own, for disk-full cases (skipped where mounting is not allowed)."""
+    mount = tmp_path / "small"
+    mount.mkdir()
+    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=240m", "tmpfs", str(mount)], capture_output=True)
+    if done.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {done.stderr.decode().strip()}")
+    yield mount
+    subprocess.run(["umount", "-l", str(mount)], check=False)
+
+
 #: Client timeout for tests through pyvisa: short so that fault tests stay fast.
 TEST_TIMEOUT_S = 0.3
 IDN_33220A = "Agilent Technologies,33220A,MY44012345,2.02-2.02-22-2"

@@ -71,17 +71,6 @@ def test_signals_during_the_interpreter_shutdown_are_ignored_so_the_exit_status_
     assert done.stdout.strip().splitlines()[-1] == "[]", done.stdout  # no caught signal left with a handler
 
 
-@pytest.fixture
-def small_disk(tmp_path):
-    mount = tmp_path / "small"
-    mount.mkdir()
-    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=240m", "tmpfs", str(mount)], capture_output=True)
-    if done.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs here: {done.stderr.decode().strip()}")
-    yield mount
-    subprocess.run(["umount", "-l", str(mount)], check=False)
-
-
 @pytest.mark.slow
 def test_a_disk_filling_mid_step_is_reported_as_full_and_resume_checks_before_switching_on(small_disk):
     sessions = small_disk / "sessions"

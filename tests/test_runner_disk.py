@@ -17,17 +17,6 @@ PLAN = ["--start", "30k", "--stop", "45k", "--step", "3k", "--repeats", "1", "--
         "--realtime"]
 
 
-@pytest.fixture
-def small_disk(tmp_path):
-    mount = tmp_path / "small"
-    mount.mkdir()
-    done = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=240m", "tmpfs", str(mount)], capture_output=True)
-    if done.returncode != 0:
-        pytest.skip(f"cannot mount a tmpfs here: {done.stderr.decode().strip()}")
-    yield mount
-    subprocess.run(["umount", "-l", str(mount)], check=False)
-
-
 @pytest.mark.slow
 def test_disk_full_mid_sweep_ends_safe_and_resumes_without_corruption(small_disk):
     sessions = small_disk / "sessions"
